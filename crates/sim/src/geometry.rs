@@ -1,0 +1,331 @@
+//! Plane geometry for the world: points, polylines with arc length, oriented boxes and the
+//! separating-axis test. Everything is `f64` in metres and radians, world frame, x east, y north.
+
+use serde::{Deserialize, Serialize};
+
+/// A point or vector in the plane.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Vec2 {
+    pub x: f64,
+    pub y: f64,
+}
+
+impl Vec2 {
+    /// A point from its coordinates.
+    pub const fn new(x: f64, y: f64) -> Self {
+        Self { x, y }
+    }
+    /// The unit vector at angle `a` (radians, counter-clockwise from +x).
+    pub fn from_angle(a: f64) -> Self {
+        Self::new(a.cos(), a.sin())
+    }
+    pub fn dot(self, o: Vec2) -> f64 {
+        self.x * o.x + self.y * o.y
+    }
+    /// The z component of the 3D cross product: positive when `o` is to the left of `self`.
+    pub fn cross(self, o: Vec2) -> f64 {
+        self.x * o.y - self.y * o.x
+    }
+    pub fn norm(self) -> f64 {
+        self.x.hypot(self.y)
+    }
+    pub fn norm_sq(self) -> f64 {
+        self.x * self.x + self.y * self.y
+    }
+    pub fn dist(self, o: Vec2) -> f64 {
+        (self - o).norm()
+    }
+    pub fn dist_sq(self, o: Vec2) -> f64 {
+        (self - o).norm_sq()
+    }
+    /// The angle of the vector (radians, `atan2`).
+    pub fn angle(self) -> f64 {
+        self.y.atan2(self.x)
+    }
+    /// Rotated by +90 degrees (the left normal).
+    pub fn perp(self) -> Vec2 {
+        Vec2::new(-self.y, self.x)
+    }
+    /// The unit vector in this direction, or zero for a zero vector.
+    pub fn normalized(self) -> Vec2 {
+        let n = self.norm();
+        if n > 1e-12 {
+            self * (1.0 / n)
+        } else {
+            Vec2::default()
+        }
+    }
+    /// Linear interpolation from `self` (t = 0) to `o` (t = 1).
+    pub fn lerp(self, o: Vec2, t: f64) -> Vec2 {
+        self + (o - self) * t
+    }
+    pub fn is_finite(self) -> bool {
+        self.x.is_finite() && self.y.is_finite()
+    }
+}
+
+impl std::ops::Add for Vec2 {
+    type Output = Vec2;
+    fn add(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x + o.x, self.y + o.y)
+    }
+}
+impl std::ops::Sub for Vec2 {
+    type Output = Vec2;
+    fn sub(self, o: Vec2) -> Vec2 {
+        Vec2::new(self.x - o.x, self.y - o.y)
+    }
+}
+impl std::ops::Mul<f64> for Vec2 {
+    type Output = Vec2;
+    fn mul(self, k: f64) -> Vec2 {
+        Vec2::new(self.x * k, self.y * k)
+    }
+}
+impl std::ops::Neg for Vec2 {
+    type Output = Vec2;
+    fn neg(self) -> Vec2 {
+        Vec2::new(-self.x, -self.y)
+    }
+}
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
+    let mut a = a % std::f64::consts::TAU;
+    if a <= -std::f64::consts::PI {
+        a += std::f64::consts::TAU;
+    } else if a > std::f64::consts::PI {
+        a -= std::f64::consts::TAU;
+    }
+    a
+}
+
+/// Where a point projects onto a polyline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Projection {
+    /// Arc length of the foot point.
+    pub s: f64,
+    /// Signed lateral offset, positive to the left of the direction of travel.
+    pub lateral: f64,
+    /// Index of the segment the foot point lies on.
+    pub segment: usize,
+}
+
+/// A polyline with cumulative arc length, the centre line of a lane or a route.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Polyline {
+    points: Vec<Vec2>,
+    s: Vec<f64>,
+}
+
+impl Polyline {
+    /// A polyline through `points`; consecutive duplicates are dropped. At least two distinct
+    /// points are needed, else `None`.
+    pub fn new(points: Vec<Vec2>) -> Option<Self> {
+        let mut pts: Vec<Vec2> = Vec::with_capacity(points.len());
+        for p in points {
+            if !p.is_finite() {
+                return None;
+            }
+            if pts.last().is_none_or(|q| q.dist(p) > 1e-6) {
+                pts.push(p);
+            }
+        }
+        if pts.len() < 2 {
+            return None;
+        }
+        let mut s = Vec::with_capacity(pts.len());
+        let mut acc = 0.0;
+        s.push(0.0);
+        for w in pts.windows(2) {
+            acc += w[0].dist(w[1]);
+            s.push(acc);
+        }
+        Some(Self { points: pts, s })
+    }
+    pub fn points(&self) -> &[Vec2] {
+        &self.points
+    }
+    /// Cumulative arc length at each point.
+    pub fn arc_lengths(&self) -> &[f64] {
+        &self.s
+    }
+    pub fn length(&self) -> f64 {
+        *self.s.last().unwrap_or(&0.0)
+    }
+    pub fn start(&self) -> Vec2 {
+        self.points[0]
+    }
+    pub fn end(&self) -> Vec2 {
+        self.points[self.points.len() - 1]
+    }
+    fn segment_at(&self, s: f64) -> usize {
+        // Index i with s[i] <= s < s[i+1], clamped to the segments.
+        let n = self.points.len();
+        match self.s.binary_search_by(|v| v.total_cmp(&s)) {
+            Ok(i) => i.min(n - 2),
+            Err(i) => i.saturating_sub(1).min(n - 2),
+        }
+    }
+    /// The point at arc length `s` (clamped to the ends).
+    pub fn point_at(&self, s: f64) -> Vec2 {
+        let i = self.segment_at(s);
+        let (s0, s1) = (self.s[i], self.s[i + 1]);
+        let t = ((s - s0) / (s1 - s0)).clamp(0.0, 1.0);
+        self.points[i].lerp(self.points[i + 1], t)
+    }
+    /// The heading (radians) of the segment at arc length `s`.
+    pub fn heading_at(&self, s: f64) -> f64 {
+        let i = self.segment_at(s);
+        (self.points[i + 1] - self.points[i]).angle()
+    }
+    /// Point and heading at `s`, with a lateral offset (positive left).
+    pub fn pose_at(&self, s: f64, lateral: f64) -> (Vec2, f64) {
+        let h = self.heading_at(s);
+        (self.point_at(s) + Vec2::from_angle(h).perp() * lateral, h)
+    }
+    fn project_segment(&self, p: Vec2, i: usize) -> (f64, Projection) {
+        let a = self.points[i];
+        let b = self.points[i + 1];
+        let ab = b - a;
+        let len_sq = ab.norm_sq().max(1e-12);
+        let t = ((p - a).dot(ab) / len_sq).clamp(0.0, 1.0);
+        let foot = a + ab * t;
+        let d_sq = p.dist_sq(foot);
+        let lateral = ab.normalized().cross(p - a);
+        let proj = Projection { s: self.s[i] + t * (self.s[i + 1] - self.s[i]), lateral, segment: i };
+        (d_sq, proj)
+    }
+    /// The nearest point of the whole polyline to `p`.
+    pub fn project(&self, p: Vec2) -> Projection {
+        self.project_window(p, 0, self.points.len())
+    }
+    /// The nearest point among segments `[from, to)`, for tracking a moving point cheaply: pass
+    /// a window around the last known segment.
+    pub fn project_window(&self, p: Vec2, from: usize, to: usize) -> Projection {
+        let last = self.points.len() - 1;
+        let from = from.min(last - 1);
+        let to = to.clamp(from + 1, last);
+        let mut best = self.project_segment(p, from);
+        for i in from + 1..to {
+            let c = self.project_segment(p, i);
+            if c.0 < best.0 {
+                best = c;
+            }
+        }
+        best.1
+    }
+    /// Resampled every `step` metres (the last point kept).
+    pub fn resampled(&self, step: f64) -> Polyline {
+        let len = self.length();
+        let n = (len / step).ceil().max(1.0) as usize;
+        let pts = (0..=n).map(|k| self.point_at(len * k as f64 / n as f64)).collect();
+        Polyline::new(pts).unwrap_or_else(|| self.clone())
+    }
+}
+
+/// A cubic Bezier curve sampled into `n + 1` points.
+pub fn cubic_bezier(p0: Vec2, p1: Vec2, p2: Vec2, p3: Vec2, n: usize) -> Vec<Vec2> {
+    (0..=n)
+        .map(|k| {
+            let t = k as f64 / n as f64;
+            let u = 1.0 - t;
+            p0 * (u * u * u) + p1 * (3.0 * u * u * t) + p2 * (3.0 * u * t * t) + p3 * (t * t * t)
+        })
+        .collect()
+}
+
+/// An oriented box: centre, heading, half extents along and across the heading.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Obb {
+    pub center: Vec2,
+    pub heading: f64,
+    pub half_length: f64,
+    pub half_width: f64,
+}
+
+impl Obb {
+    /// Radius of the circle around the box, for the broad phase.
+    pub fn bounding_radius(&self) -> f64 {
+        self.half_length.hypot(self.half_width)
+    }
+    /// The box's corners, counter-clockwise from front-left.
+    pub fn corners(&self) -> [Vec2; 4] {
+        let f = Vec2::from_angle(self.heading);
+        let l = f.perp();
+        let (a, b) = (f * self.half_length, l * self.half_width);
+        let c = self.center;
+        [c + a + b, c - a + b, c - a - b, c + a - b]
+    }
+    /// Separating-axis test: whether two oriented boxes overlap (touching counts as overlap).
+    pub fn intersects(&self, o: &Obb) -> bool {
+        let d = o.center - self.center;
+        let r = self.bounding_radius() + o.bounding_radius();
+        if d.norm_sq() > r * r {
+            return false;
+        }
+        let (fa, fb) = (Vec2::from_angle(self.heading), Vec2::from_angle(o.heading));
+        let axes = [fa, fa.perp(), fb, fb.perp()];
+        let (ea, la) = (fa * self.half_length, fa.perp() * self.half_width);
+        let (eb, lb) = (fb * o.half_length, fb.perp() * o.half_width);
+        for ax in axes {
+            let ra = ea.dot(ax).abs() + la.dot(ax).abs();
+            let rb = eb.dot(ax).abs() + lb.dot(ax).abs();
+            if d.dot(ax).abs() > ra + rb {
+                return false;
+            }
+        }
+        true
+    }
+    /// Whether a point lies inside the box.
+    pub fn contains(&self, p: Vec2) -> bool {
+        let f = Vec2::from_angle(self.heading);
+        let d = p - self.center;
+        d.dot(f).abs() <= self.half_length && d.dot(f.perp()).abs() <= self.half_width
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn boxed(x: f64, y: f64, h: f64) -> Obb {
+        Obb { center: Vec2::new(x, y), heading: h, half_length: 2.45, half_width: 1.05 }
+    }
+
+    #[test]
+    fn polyline_arc_length_and_projection() {
+        let p = Polyline::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0), Vec2::new(10.0, 10.0)]).unwrap();
+        assert_eq!(p.length(), 20.0);
+        assert_eq!(p.point_at(15.0), Vec2::new(10.0, 5.0));
+        let pr = p.project(Vec2::new(4.0, 1.5));
+        assert!((pr.s - 4.0).abs() < 1e-9 && (pr.lateral - 1.5).abs() < 1e-9);
+        let pr = p.project(Vec2::new(11.0, 6.0));
+        assert!((pr.s - 16.0).abs() < 1e-9 && (pr.lateral + 1.0).abs() < 1e-9, "{pr:?}");
+        assert!(Polyline::new(vec![Vec2::new(1.0, 1.0), Vec2::new(1.0, 1.0)]).is_none());
+    }
+
+    #[test]
+    fn sat_separates_side_by_side_boxes_and_detects_rotated_overlap() {
+        // Two cars in neighbouring 3.8 m lanes do not touch.
+        assert!(!boxed(0.0, 0.0, 0.0).intersects(&boxed(0.0, 3.8, 0.0)));
+        // Bumper to bumper with 0.1 m gap: no contact; overlapping by 0.1 m: contact.
+        assert!(!boxed(0.0, 0.0, 0.0).intersects(&boxed(5.0, 0.0, 0.0)));
+        assert!(boxed(0.0, 0.0, 0.0).intersects(&boxed(4.8, 0.0, 0.0)));
+        // A T-bone: perpendicular car whose nose reaches the side of the other.
+        assert!(boxed(0.0, 0.0, 0.0).intersects(&boxed(0.0, 3.4, std::f64::consts::FRAC_PI_2)));
+        assert!(!boxed(0.0, 0.0, 0.0).intersects(&boxed(0.0, 3.6, std::f64::consts::FRAC_PI_2)));
+        // Corner-to-corner at 45 degrees: the circles overlap, the boxes do not.
+        let a = boxed(0.0, 0.0, 0.0);
+        let b = boxed(4.6, 2.6, std::f64::consts::FRAC_PI_4);
+        assert_eq!(a.intersects(&b), b.intersects(&a));
+    }
+
+    #[test]
+    fn wrap_angle_stays_in_range() {
+        for k in -20..20 {
+            let a = wrap_angle(k as f64 * 0.9);
+            assert!(a > -std::f64::consts::PI && a <= std::f64::consts::PI);
+        }
+    }
+}

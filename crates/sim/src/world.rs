@@ -1,0 +1,395 @@
+//! The world: the map, the actors and 20 Hz physics. It owns the truth; the driving stack sees it
+//! only through [`observe`](crate::observation). CAVs move by the kinematic bicycle model under
+//! their last [`Control`]; background vehicles and cyclists follow lanes with [`Idm`] and yield at
+//! junction conflict zones; pedestrians walk crosswalks (waiting for a gap, unless reckless).
+//! After each step the overlapping pairs of actors are in [`World::contacts`] (broad phase by
+//! bounding circles on x-sorted actors, then the separating-axis test).
+//!
+//! The step allocates nothing: scratch buffers live in the world and are reused.
+
+use crate::actor::{Actor, ActorId, ActorKind, Behavior, Control, LaneFollower, Walker};
+use crate::geometry::{wrap_angle, Vec2};
+use crate::idm::Idm;
+use crate::map::{Map, WalkPath};
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Simulation constants, with the defaults of the benchmark's set-up (REFERENCE section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimParams {
+    /// Physics step, seconds: 20 Hz (REFERENCE section 2).
+    pub dt: f64,
+    /// Simulation frames per control and planning step: 4 (5 Hz, REFERENCE section 2).
+    pub control_period: u32,
+    /// Acceleration at full throttle, m/s^2.
+    pub max_throttle_accel: f64,
+    /// Deceleration at full brake, m/s^2.
+    pub max_brake_decel: f64,
+    /// Steering angle at steer = 1, radians.
+    pub max_steer_angle: f64,
+    /// Rolling and air resistance: deceleration k * v^2 (plus a constant 0.1 m/s^2 when moving).
+    pub drag: f64,
+    /// Background vehicles' and cyclists' car-following model.
+    pub idm: Idm,
+    /// Distance before a conflict zone within which a background vehicle checks whether to yield.
+    pub yield_lookahead: f64,
+    /// A background vehicle yields to another one expected in the zone less than this many seconds
+    /// after its own arrival.
+    pub yield_margin_s: f64,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            dt: 0.05,
+            control_period: 4,
+            max_throttle_accel: 4.0,
+            max_brake_decel: 8.0,
+            max_steer_angle: 0.6,
+            drag: 0.0012,
+            idm: Idm::default(),
+            yield_lookahead: 25.0,
+            yield_margin_s: 2.0,
+        }
+    }
+}
+
+/// A pair of actors whose footprints overlap after a step (`a < b`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Contact {
+    pub a: ActorId,
+    pub b: ActorId,
+}
+
+/// The world's state.
+#[derive(Debug, Clone)]
+pub struct World {
+    pub map: Arc<Map>,
+    pub params: SimParams,
+    actors: Vec<Actor>,
+    time: f64,
+    frame: u64,
+    rng: Rng,
+    /// Extra walk paths (crosswalks first, then reckless crossings), indexed by [`Walker::path`].
+    walk_paths: Vec<WalkPath>,
+    contacts: Vec<Contact>,
+    // Scratch buffers of the step.
+    accel_buf: Vec<f64>,
+    order_buf: Vec<u32>,
+}
+
+impl World {
+    /// An empty world on `map`, with the episode's random generator.
+    pub fn new(map: Arc<Map>, params: SimParams, rng: Rng) -> World {
+        let mut walk_paths = map.crosswalks.clone();
+        for &(a, b) in &map.reckless_crossings {
+            if let Some(path) = crate::geometry::Polyline::new(vec![a, b]) {
+                walk_paths.push(WalkPath { path, crossing: true });
+            }
+        }
+        World {
+            map,
+            params,
+            actors: Vec::new(),
+            time: 0.0,
+            frame: 0,
+            rng,
+            walk_paths,
+            contacts: Vec::new(),
+            accel_buf: Vec::new(),
+            order_buf: Vec::new(),
+        }
+    }
+
+    /// Simulated time, seconds.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    /// Frames simulated so far.
+    pub fn frame(&self) -> u64 {
+        self.frame
+    }
+    /// The episode's random generator (the only one: every draw of the episode comes from it).
+    pub fn rng(&mut self) -> &mut Rng {
+        &mut self.rng
+    }
+    pub fn actors(&self) -> &[Actor] {
+        &self.actors
+    }
+    pub fn actor(&self, id: ActorId) -> &Actor {
+        &self.actors[id.0 as usize]
+    }
+    pub fn actor_mut(&mut self, id: ActorId) -> &mut Actor {
+        &mut self.actors[id.0 as usize]
+    }
+    /// Walk paths for pedestrians: the map's crosswalks, then its reckless crossings.
+    pub fn walk_paths(&self) -> &[WalkPath] {
+        &self.walk_paths
+    }
+    /// Overlapping pairs after the last step.
+    pub fn contacts(&self) -> &[Contact] {
+        &self.contacts
+    }
+
+    /// Adds an actor; its id is its index.
+    pub fn spawn(&mut self, kind: ActorKind, pos: Vec2, heading: f64, speed: f64, size: (f64, f64), behavior: Behavior) -> ActorId {
+        let id = ActorId(self.actors.len() as u32);
+        self.actors.push(Actor { id, kind, pos, heading, speed, accel: 0.0, length: size.0, width: size.1, behavior, active: true });
+        self.accel_buf.push(0.0);
+        self.order_buf.push(id.0);
+        id
+    }
+
+    /// Sets a CAV's control for the following steps.
+    pub fn set_control(&mut self, id: ActorId, control: Control) {
+        if let Behavior::Controlled(c) = &mut self.actors[id.0 as usize].behavior {
+            *c = control.sanitized();
+        }
+    }
+
+    /// Removes an actor from the world (it no longer moves, collides or is observed).
+    pub fn remove(&mut self, id: ActorId) {
+        self.actors[id.0 as usize].active = false;
+    }
+
+    /// Pose of a lane follower from its lane and arc length.
+    fn lane_pose(map: &Map, f: &LaneFollower) -> (Vec2, f64) {
+        map.lane(f.lanes[f.index]).center.pose_at(f.s, f.lateral)
+    }
+
+    /// Advances the world by one step of `params.dt`.
+    pub fn step(&mut self) {
+        let dt = self.params.dt;
+        // 1. Accelerations of lane followers, from the state before the step.
+        for i in 0..self.actors.len() {
+            let acc = match &self.actors[i].behavior {
+                Behavior::Lane(f) if self.actors[i].active => self.lane_accel(i, f),
+                _ => 0.0,
+            };
+            self.accel_buf[i] = acc;
+        }
+        // 2. Integrate.
+        let p = &self.params;
+        for i in 0..self.actors.len() {
+            let a = &mut self.actors[i];
+            if !a.active {
+                continue;
+            }
+            match &mut a.behavior {
+                Behavior::Controlled(c) => {
+                    let v = a.speed;
+                    let resist = if v > 0.0 { 0.1 + p.drag * v * v } else { 0.0 };
+                    let acc = c.throttle * p.max_throttle_accel - c.brake * p.max_brake_decel - resist;
+                    let v_new = (v + acc * dt).clamp(0.0, 30.0);
+                    a.accel = (v_new - v) / dt;
+                    let delta = c.steer * p.max_steer_angle;
+                    let beta = (0.5 * delta.tan()).atan();
+                    let vm = 0.5 * (v + v_new);
+                    a.pos = a.pos + Vec2::from_angle(a.heading + beta) * (vm * dt);
+                    a.heading = wrap_angle(a.heading + vm / (0.5 * crate::actor::VEHICLE_WHEELBASE) * beta.sin() * dt);
+                    a.speed = v_new;
+                }
+                Behavior::Lane(f) => {
+                    let v = a.speed;
+                    let v_new = (v + self.accel_buf[i] * dt).max(0.0);
+                    a.accel = (v_new - v) / dt;
+                    a.speed = v_new;
+                    f.s += 0.5 * (v + v_new) * dt;
+                    // Move on to the next lanes; leave the map at the end of the last one.
+                    loop {
+                        let len = self.map.lane(f.lanes[f.index]).length();
+                        if f.s <= len {
+                            break;
+                        }
+                        if f.index + 1 < f.lanes.len() {
+                            f.s -= len;
+                            f.index += 1;
+                        } else {
+                            a.active = false;
+                            break;
+                        }
+                    }
+                    if a.active {
+                        let (pos, h) = Self::lane_pose(&self.map, f);
+                        a.pos = pos;
+                        a.heading = h;
+                    }
+                }
+                Behavior::Walk(w) => {
+                    let path = &self.walk_paths[w.path].path;
+                    if w.wait > 0.0 {
+                        w.wait -= dt;
+                        a.speed = 0.0;
+                        continue;
+                    }
+                    a.speed = w.speed;
+                    let ds = w.speed * dt;
+                    w.s = if w.forward { w.s + ds } else { w.s - ds };
+                    if w.s >= path.length() || w.s <= 0.0 {
+                        // Turn round at the kerb and wait a moment before crossing back.
+                        w.s = w.s.clamp(0.0, path.length());
+                        w.forward = !w.forward;
+                        w.wait = 1.0 + 4.0 * self.rng.uniform();
+                    }
+                    let h = path.heading_at(w.s);
+                    a.pos = path.point_at(w.s);
+                    a.heading = if w.forward { h } else { wrap_angle(h + std::f64::consts::PI) };
+                }
+                Behavior::Parked => {}
+            }
+        }
+        // Careful pedestrians at a kerb wait while a vehicle is near.
+        for i in 0..self.actors.len() {
+            let gap_needed = match &self.actors[i].behavior {
+                Behavior::Walk(w) if !w.reckless && self.actors[i].active && self.at_kerb(w) => true,
+                _ => false,
+            };
+            if gap_needed && self.vehicle_near(self.actors[i].pos, 14.0) {
+                if let Behavior::Walk(w) = &mut self.actors[i].behavior {
+                    w.wait = w.wait.max(0.5);
+                }
+            }
+        }
+        self.time += dt;
+        self.frame += 1;
+        self.detect_contacts();
+    }
+
+    fn at_kerb(&self, w: &Walker) -> bool {
+        let len = self.walk_paths[w.path].path.length();
+        (w.forward && w.s < 0.3) || (!w.forward && w.s > len - 0.3)
+    }
+
+    fn vehicle_near(&self, p: Vec2, r: f64) -> bool {
+        self.actors.iter().any(|o| {
+            o.active && o.kind.is_vehicle() && o.speed > 0.5 && o.pos.dist_sq(p) < r * r && o.velocity().dot(p - o.pos) > 0.0
+        })
+    }
+
+    /// IDM acceleration of lane follower `i`: towards its desired speed, behind the nearest actor
+    /// in its path, and stopping before a conflict zone where it has to yield.
+    fn lane_accel(&self, i: usize, f: &LaneFollower) -> f64 {
+        let me = &self.actors[i];
+        let fwd = Vec2::from_angle(me.heading);
+        let mut leader: Option<(f64, f64)> = None;
+        let mut consider = |gap: f64, v: f64| {
+            if leader.is_none_or(|(g, _)| gap < g) {
+                leader = Some((gap, v));
+            }
+        };
+        for (j, o) in self.actors.iter().enumerate() {
+            if j == i || !o.active {
+                continue;
+            }
+            let d = o.pos - me.pos;
+            let long = d.dot(fwd);
+            if !(0.0..=50.0).contains(&long) {
+                continue;
+            }
+            let lat = d.cross(fwd).abs();
+            if lat > (me.width + o.width) / 2.0 + 0.3 {
+                continue;
+            }
+            let v_along = o.velocity().dot(fwd).max(0.0);
+            consider(long - (me.length + o.length) / 2.0, v_along);
+        }
+        if !f.reckless {
+            if let Some(gap) = self.yield_gap(i, f) {
+                consider(gap, 0.0);
+            }
+        }
+        self.params.idm.accel(me.speed, f.desired_speed, leader)
+    }
+
+    /// Distance to the entry of the first conflict zone ahead where this follower must yield.
+    fn yield_gap(&self, i: usize, f: &LaneFollower) -> Option<f64> {
+        let me = &self.actors[i];
+        let mut ahead = -f.s;
+        for k in f.index..f.lanes.len() {
+            let lane = f.lanes[k];
+            let len = self.map.lane(lane).length();
+            if ahead > self.params.yield_lookahead {
+                break;
+            }
+            for z in self.map.zones_of(lane) {
+                let entry = if z.a == lane { z.a_s.0 } else { z.b_s.0 };
+                let dist = ahead + entry;
+                // Already in (or at) the zone: go on through; too far: decide later.
+                if dist < 0.5 || dist > self.params.yield_lookahead {
+                    continue;
+                }
+                let other_lane = if z.a == lane { z.b } else { z.a };
+                let (o_entry, o_exit) = if z.a == lane { z.b_s } else { z.a_s };
+                let ol = &self.map.lane(other_lane).center;
+                let zone_center = ol.point_at(0.5 * (o_entry + o_exit));
+                let my_eta = dist / me.speed.max(1.0);
+                let zone_radius = 0.5 * (o_exit - o_entry) + 1.0;
+                for (j, o) in self.actors.iter().enumerate() {
+                    if j == i || !o.active || !(o.kind.is_vehicle() || o.kind == ActorKind::Cyclist) {
+                        continue;
+                    }
+                    let to_zone = zone_center - o.pos;
+                    let d = to_zone.norm();
+                    if d < zone_radius && o.speed > 0.1 {
+                        // Someone is crossing the zone now.
+                        return Some(dist - me.length / 2.0 - 1.0);
+                    }
+                    if d > 60.0 || o.speed < 0.5 {
+                        continue;
+                    }
+                    // Heading for the zone: its velocity points at it.
+                    let cos = o.velocity().dot(to_zone) / (o.speed * d.max(1e-6));
+                    if cos < 0.85 {
+                        continue;
+                    }
+                    let eta = (d - zone_radius).max(0.0) / o.speed;
+                    let first = eta < my_eta || ((eta - my_eta).abs() < 0.3 && j < i);
+                    if first && eta < my_eta + self.params.yield_margin_s {
+                        return Some(dist - me.length / 2.0 - 1.0);
+                    }
+                }
+            }
+            ahead += len;
+        }
+        None
+    }
+
+    fn detect_contacts(&mut self) {
+        self.contacts.clear();
+        // Sort active actors by x once (insertion sort: nearly sorted from the last step).
+        let actors = &self.actors;
+        let order = &mut self.order_buf;
+        for k in 1..order.len() {
+            let mut m = k;
+            while m > 0 && actors[order[m - 1] as usize].pos.x > actors[order[m] as usize].pos.x {
+                order.swap(m - 1, m);
+                m -= 1;
+            }
+        }
+        for k in 0..order.len() {
+            let a = &actors[order[k] as usize];
+            if !a.active {
+                continue;
+            }
+            let ra = a.length.hypot(a.width) / 2.0;
+            let oa = a.obb();
+            for &jb in &order[k + 1..] {
+                let b = &actors[jb as usize];
+                // Max half-diagonal in the world is a vehicle's (2.69 m).
+                if b.pos.x - a.pos.x > ra + 2.7 {
+                    break;
+                }
+                if !b.active || (a.kind == ActorKind::Static && b.kind == ActorKind::Static) {
+                    continue;
+                }
+                if oa.intersects(&b.obb()) {
+                    let (x, y) = if a.id < b.id { (a.id, b.id) } else { (b.id, a.id) };
+                    self.contacts.push(Contact { a: x, b: y });
+                }
+            }
+        }
+        self.contacts.sort_unstable_by_key(|c| (c.a, c.b));
+    }
+}
