@@ -1,0 +1,136 @@
+//! The intent-conditioned waypoint planner (REFERENCE section 2): 20 waypoints at 0.2 s along
+//! the route, with the acceleration a = 0.5 a_dis + 0.5 a_den given by the intent's bounds, the
+//! distance to the nearest obstacle and the number of objects nearby; speed capped at 8 m/s.
+
+use crate::intent::SpeedIntent;
+use colmin_sim::{Route, Vec2};
+use serde::{Deserialize, Serialize};
+
+/// Planner constants (REFERENCE section 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlannerParams {
+    /// Number of waypoints: 20.
+    pub waypoints: usize,
+    /// Time between waypoints: 0.2 s.
+    pub step_s: f64,
+    /// Speed cap: 8 m/s.
+    pub speed_cap: f64,
+}
+
+impl Default for PlannerParams {
+    fn default() -> Self {
+        Self { waypoints: 20, step_s: 0.2, speed_cap: 8.0 }
+    }
+}
+
+/// What the planner needs to know of a vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlannerInput {
+    /// Arc length of the vehicle on its route.
+    pub s: f64,
+    pub speed: f64,
+    /// Distance to the nearest perceived obstacle, metres.
+    pub d_min: f64,
+    /// Number of perceived objects nearby.
+    pub n_objects: usize,
+}
+
+/// A plan: waypoints at `step_s`, with the speed reached at each.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Plan {
+    pub points: Vec<Vec2>,
+    pub speeds: Vec<f64>,
+    /// Route arc length of each waypoint.
+    pub s: Vec<f64>,
+}
+
+impl Plan {
+    /// Path length covered by the plan from `s0`.
+    pub fn length_from(&self, s0: f64) -> f64 {
+        self.s.last().map_or(0.0, |&s| s - s0)
+    }
+}
+
+/// The planner's acceleration for an intent (REFERENCE section 2):
+/// a_dis = a_l + (a_h - a_l)(clip(d_min, 5, 50) - 5)/45,
+/// a_den = 1 / (1/a_h + (1/a_l - 1/a_h)(clip(n, 1, 20) - 1)/19), a = (a_dis + a_den)/2.
+pub fn intent_accel(intent: SpeedIntent, d_min: f64, n_objects: usize) -> f64 {
+    let (al, ah) = intent.accel_bounds();
+    if al == 0.0 || ah == 0.0 {
+        return 0.0; // KEEP
+    }
+    let d = if d_min.is_nan() { 50.0 } else { d_min.clamp(5.0, 50.0) };
+    let a_dis = al + (ah - al) * (d - 5.0) / 45.0;
+    let n = (n_objects as f64).clamp(1.0, 20.0);
+    let a_den = 1.0 / (1.0 / ah + (1.0 / al - 1.0 / ah) * (n - 1.0) / 19.0);
+    0.5 * a_dis + 0.5 * a_den
+}
+
+/// Plans `params.waypoints` waypoints along `route` for `intent`, into `out` (reused).
+pub fn plan_into(route: &Route, input: &PlannerInput, intent: SpeedIntent, params: &PlannerParams, out: &mut Plan) {
+    out.points.clear();
+    out.speeds.clear();
+    out.s.clear();
+    let a = intent_accel(intent, input.d_min, input.n_objects);
+    let mut v = input.speed.clamp(0.0, params.speed_cap.max(input.speed));
+    let mut s = input.s;
+    let len = route.length();
+    for _ in 0..params.waypoints {
+        let v_next = (v + a * params.step_s).clamp(0.0, params.speed_cap);
+        s += 0.5 * (v + v_next) * params.step_s;
+        v = v_next;
+        // Past the route's end the vehicle keeps going straight on.
+        let p = if s <= len {
+            route.path.point_at(s)
+        } else {
+            route.path.end() + Vec2::from_angle(route.path.heading_at(len)) * (s - len)
+        };
+        out.points.push(p);
+        out.speeds.push(v);
+        out.s.push(s);
+    }
+}
+
+/// [`plan_into`] into a new plan.
+pub fn plan(route: &Route, input: &PlannerInput, intent: SpeedIntent, params: &PlannerParams) -> Plan {
+    let mut p = Plan::default();
+    plan_into(route, input, intent, params, &mut p);
+    p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use colmin_sim::builders::{highway, HighwayParams};
+
+    #[test]
+    fn acceleration_formula_matches_hand_computed_values() {
+        // STOP is -10 whatever the surroundings.
+        assert_eq!(intent_accel(SpeedIntent::Stop, 20.0, 7), -10.0);
+        // FASTER, free road (d 50, n 1): a_dis = 5, a_den = 5 -> 5.
+        assert!((intent_accel(SpeedIntent::Faster, 80.0, 0) - 5.0).abs() < 1e-12);
+        // FASTER, crowded (d 5, n 20): a_dis = 1, a_den = 1 -> 1.
+        assert!((intent_accel(SpeedIntent::Faster, 2.0, 30) - 1.0).abs() < 1e-12);
+        // SLOWER, d 27.5 (halfway), n 1: a_dis = -4.5, a_den = -1 -> -2.75.
+        assert!((intent_accel(SpeedIntent::Slower, 27.5, 1) + 2.75).abs() < 1e-12);
+        assert_eq!(intent_accel(SpeedIntent::Keep, 10.0, 3), 0.0);
+    }
+
+    #[test]
+    fn waypoints_follow_the_route_with_the_intents_speed_profile() {
+        let m = highway(&HighwayParams::default()).unwrap();
+        let r = Route::build(&m, "h_1", 10.0, &[], None).unwrap();
+        let input = PlannerInput { s: 0.0, speed: 6.0, d_min: 50.0, n_objects: 1 };
+        let p = plan(&r, &input, SpeedIntent::Faster, &PlannerParams::default());
+        assert_eq!(p.points.len(), 20);
+        // +5 m/s^2 from 6 m/s reaches the 8 m/s cap at the 2nd waypoint.
+        assert!((p.speeds[0] - 7.0).abs() < 1e-9 && p.speeds[1] == 8.0 && p.speeds[19] == 8.0);
+        assert!(p.points.iter().all(|q| (q.y - 3.8).abs() < 1e-9));
+        let k = plan(&r, &input, SpeedIntent::Keep, &PlannerParams::default());
+        assert!((k.s[19] - 6.0 * 4.0).abs() < 1e-9, "KEEP covers 4 s at 6 m/s");
+        let st = plan(&r, &input, SpeedIntent::Stop, &PlannerParams::default());
+        // From 6 m/s at -10 m/s^2: 4, 2, 0 -> 0.2*(5 + 3 + 1) = 1.8 m, then stands.
+        assert!((st.s[19] - 1.8).abs() < 1e-9 && st.speeds[2] == 0.0);
+    }
+}

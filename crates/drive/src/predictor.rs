@@ -1,0 +1,203 @@
+//! The initial intent of a CAV, from its observation alone: follow the vehicle ahead in its own
+//! lane and stop for obstacles in its path. Crossing and merging conflicts with other vehicles
+//! are not resolved here: a vehicle crossing its path at speed is not an obstacle to this rule
+//! (that is the negotiation's job); a slow or stopped one, a pedestrian, a cyclist or a static
+//! object in the path is.
+
+use crate::intent::{Direction, Intent, SpeedIntent};
+use crate::planner::PlannerInput;
+use colmin_sim::observation::ObservedObject;
+use colmin_sim::{ActorKind, Route, Vec2};
+use serde::{Deserialize, Serialize};
+
+/// Predictor thresholds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PredictorParams {
+    /// Cruise speed on a free road, m/s (the planner's cap).
+    pub cruise_speed: f64,
+    /// Speed through junction turns, m/s.
+    pub turn_speed: f64,
+    /// Time gap kept to a leader, seconds.
+    pub time_gap: f64,
+    /// Standstill distance kept to a leader or obstacle (bumper to bumper), metres.
+    pub standstill_gap: f64,
+    /// Braking assumed when deciding to STOP, m/s^2.
+    pub comfort_brake: f64,
+    /// Radius within which objects count as "nearby" for the planner's density term, metres.
+    pub nearby_radius: f64,
+    /// How far ahead pedestrians and cyclists are projected along their velocity, seconds.
+    pub vru_horizon_s: f64,
+}
+
+impl Default for PredictorParams {
+    fn default() -> Self {
+        Self {
+            cruise_speed: 8.0,
+            turn_speed: 5.0,
+            time_gap: 1.0,
+            standstill_gap: 2.5,
+            comfort_brake: 5.0,
+            nearby_radius: 30.0,
+            vru_horizon_s: 1.0,
+        }
+    }
+}
+
+/// The nearest relevant object in the path: bumper-to-bumper gap and its speed along the path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathObstacle {
+    pub gap: f64,
+    pub speed: f64,
+}
+
+/// What the predictor found, with the planner's inputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    pub intent: Intent,
+    pub obstacle: Option<PathObstacle>,
+    pub planner: PlannerInput,
+}
+
+/// The ego vehicle as it knows itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ego {
+    pub pos: Vec2,
+    pub heading: f64,
+    pub speed: f64,
+    pub length: f64,
+    pub width: f64,
+    /// Route arc length.
+    pub s: f64,
+}
+
+/// The nearest object ahead in the path that this vehicle must follow or stop for.
+pub fn path_obstacle(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &PredictorParams) -> Option<PathObstacle> {
+    let lookahead = 12.0 + ego.speed * 3.0;
+    let mut best: Option<PathObstacle> = None;
+    let path = &route.path;
+    for o in objects {
+        if o.pos.dist_sq(ego.pos) > (lookahead + 10.0) * (lookahead + 10.0) {
+            continue;
+        }
+        let vru = matches!(o.kind, ActorKind::Pedestrian | ActorKind::Cyclist);
+        // Vulnerable road users are also checked where they will be shortly.
+        let probes: [Vec2; 2] = if vru {
+            [o.pos, o.pos + Vec2::from_angle(o.heading) * (o.speed * p.vru_horizon_s)]
+        } else {
+            [o.pos, o.pos]
+        };
+        for q in probes {
+            let pr = path.project(q);
+            let ahead = pr.s - ego.s;
+            if ahead <= 0.0 || ahead > lookahead || pr.s >= path.length() + 2.0 {
+                continue;
+            }
+            if pr.lateral.abs() > (ego.width + o.width) / 2.0 + 0.4 {
+                continue;
+            }
+            let path_heading = path.heading_at(pr.s);
+            let dh = colmin_sim::geometry::wrap_angle(o.heading - path_heading).abs();
+            let follow = dh < std::f64::consts::FRAC_PI_4;
+            let obstacle = vru || o.kind == ActorKind::Static || o.speed < 1.0;
+            if !(follow || obstacle) {
+                continue;
+            }
+            let along = if follow { o.speed * dh.cos() } else { 0.0 };
+            let gap = ahead - (ego.length + o.length) / 2.0;
+            if best.is_none_or(|b| gap < b.gap) {
+                best = Some(PathObstacle { gap, speed: along });
+            }
+        }
+    }
+    best
+}
+
+/// The initial intent of a CAV from its observation.
+pub fn predict(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &PredictorParams) -> Prediction {
+    let obstacle = path_obstacle(route, ego, objects, p);
+    let maneuver = route.maneuver_near(ego.s, 15.0);
+    let direction = Direction::from_maneuver(maneuver);
+    let target = match direction {
+        Direction::TurnLeft | Direction::TurnRight => p.turn_speed,
+        _ => p.cruise_speed,
+    };
+    let v = ego.speed;
+    let speed = match obstacle {
+        Some(o) => {
+            let stop_dist = v * v / (2.0 * p.comfort_brake) + p.standstill_gap;
+            let follow_dist = p.standstill_gap + p.time_gap * v + (v - o.speed).max(0.0) * 1.5;
+            if o.gap < stop_dist.max(p.standstill_gap + 0.5) && o.speed < v + 0.5 {
+                SpeedIntent::Stop
+            } else if o.gap < follow_dist && v > o.speed - 0.3 {
+                SpeedIntent::Slower
+            } else if o.gap < follow_dist * 1.5 || v > target + 0.3 {
+                if v > target + 0.3 {
+                    SpeedIntent::Slower
+                } else {
+                    SpeedIntent::Keep
+                }
+            } else if v < target - 0.3 {
+                SpeedIntent::Faster
+            } else {
+                SpeedIntent::Keep
+            }
+        }
+        None if v > target + 0.3 => SpeedIntent::Slower,
+        None if v < target - 0.3 => SpeedIntent::Faster,
+        None => SpeedIntent::Keep,
+    };
+    let mut d_min = f64::INFINITY;
+    let mut n = 0;
+    for o in objects {
+        let d = o.pos.dist(ego.pos);
+        d_min = d_min.min(d);
+        if d < p.nearby_radius {
+            n += 1;
+        }
+    }
+    let planner = PlannerInput { s: ego.s, speed: v, d_min: if d_min.is_finite() { d_min } else { 50.0 }, n_objects: n };
+    Prediction { intent: Intent { speed, direction }, obstacle, planner }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use colmin_sim::builders::{highway, HighwayParams};
+    use colmin_sim::ActorId;
+
+    fn obj(id: u32, kind: ActorKind, x: f64, y: f64, heading: f64, speed: f64) -> ObservedObject {
+        ObservedObject { id: ActorId(id), kind, pos: Vec2::new(x, y), heading, speed, length: 4.9, width: 2.1, range: 0.0 }
+    }
+
+    fn setup() -> (Route, Ego) {
+        let m = highway(&HighwayParams::default()).unwrap();
+        let r = Route::build(&m, "h_0", 0.0, &[], None).unwrap();
+        (r, Ego { pos: Vec2::new(0.0, 0.0), heading: 0.0, speed: 6.0, length: 4.9, width: 2.1, s: 0.0 })
+    }
+
+    #[test]
+    fn free_road_accelerates_and_a_close_stopped_car_means_stop() {
+        let (r, ego) = setup();
+        let p = PredictorParams::default();
+        assert_eq!(predict(&r, &ego, &[], &p).intent.speed, SpeedIntent::Faster);
+        let stopped = [obj(1, ActorKind::Vehicle, 9.0, 0.0, 0.0, 0.0)];
+        assert_eq!(predict(&r, &ego, &stopped, &p).intent.speed, SpeedIntent::Stop);
+        // A slower leader 12 m ahead: slow down.
+        let slow = [obj(1, ActorKind::Vehicle, 14.0, 0.0, 0.0, 3.0)];
+        assert_eq!(predict(&r, &ego, &slow, &p).intent.speed, SpeedIntent::Slower);
+        // The same car in the next lane does not matter.
+        let beside = [obj(1, ActorKind::Vehicle, 9.0, 3.8, 0.0, 0.0)];
+        assert_eq!(predict(&r, &ego, &beside, &p).intent.speed, SpeedIntent::Faster);
+    }
+
+    #[test]
+    fn a_vehicle_crossing_at_speed_is_left_to_the_negotiation_but_a_pedestrian_is_not() {
+        let (r, ego) = setup();
+        let p = PredictorParams::default();
+        let crossing = [obj(1, ActorKind::Vehicle, 10.0, 0.5, std::f64::consts::FRAC_PI_2, 7.0)];
+        assert_eq!(predict(&r, &ego, &crossing, &p).intent.speed, SpeedIntent::Faster);
+        let ped = [obj(1, ActorKind::Pedestrian, 9.0, -2.5, std::f64::consts::FRAC_PI_2, 1.5)];
+        assert_eq!(predict(&r, &ego, &ped, &p).intent.speed, SpeedIntent::Stop);
+    }
+}
