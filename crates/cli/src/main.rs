@@ -1,1 +1,383 @@
-fn main() {}
+//! The `colmin` command: list scenarios, run one episode, run the benchmark, merge shards,
+//! measure the simulator.
+
+mod ascii;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use colmin_bench::config::Config;
+use colmin_bench::episode::{plan_text, run_episode, EpisodeResult};
+use colmin_bench::results::{self, ResultLine, TestKey, TranscriptLine};
+use colmin_bench::runner::{self, BenchSpec};
+use colmin_bench::suite;
+use colmin_sim::metrics::Infraction;
+use colmin_sim::{Scenario, Traffic};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "colmin", version, about = "CoLMIN cooperative driving: closed-loop simulator and InterDrive-style benchmark")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TrafficArg {
+    None,
+    Participants,
+    Both,
+}
+
+impl TrafficArg {
+    fn settings(self) -> Vec<Traffic> {
+        match self {
+            TrafficArg::None => vec![Traffic::None],
+            TrafficArg::Participants => vec![Traffic::Participants],
+            TrafficArg::Both => vec![Traffic::None, Traffic::Participants],
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the scenarios.
+    List {
+        /// Directory of scenario files.
+        #[arg(long)]
+        scenarios: Option<PathBuf>,
+    },
+    /// Run one episode and print what happened.
+    Run {
+        /// Scenario name (see `colmin list`) or path to a .toml file.
+        scenario: String,
+        #[arg(long, value_enum, default_value = "none")]
+        traffic: TrafficArg,
+        /// Coordination method: none, rule.
+        #[arg(long, default_value = "rule")]
+        method: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the results line and the negotiation transcript into this directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Configuration file (TOML).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        scenarios: Option<PathBuf>,
+        /// Do not draw the scenario.
+        #[arg(long)]
+        no_map: bool,
+    },
+    /// Run the benchmark: every route of the suite, per method, traffic setting and seed.
+    Bench {
+        /// Coordination methods to compare (repeatable; default: none and rule).
+        #[arg(long = "method")]
+        methods: Vec<String>,
+        #[arg(long, value_enum, default_value = "both")]
+        traffic: TrafficArg,
+        /// Seeds per test (seeds 0..N).
+        #[arg(long, default_value_t = 1)]
+        seeds: u64,
+        /// Worker threads (default: all cores).
+        #[arg(long, default_value_t = 0)]
+        jobs: usize,
+        /// Results directory (default: results/bench-<UTC time>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Complete an interrupted run in --out, skipping finished episodes.
+        #[arg(long)]
+        resume: bool,
+        /// Run only every N-th test, starting at I (I/N, 0-based), for array jobs.
+        #[arg(long)]
+        shard: Option<String>,
+        /// Only scenarios whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Directory of scenario files (default: scenarios/interdrive).
+        #[arg(long)]
+        scenarios: Option<PathBuf>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Merge shard directories into one results file and summary.
+    Merge {
+        dirs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Measure the simulator alone (no driving stack) on one thread.
+    Perf {
+        /// Simulation steps to time.
+        #[arg(long, default_value_t = 400_000)]
+        steps: u64,
+    },
+}
+
+fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
+    if let Some(p) = arg {
+        return p;
+    }
+    let local = Path::new("scenarios").join(sub);
+    if local.is_dir() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(sub)
+}
+
+fn load_config(path: Option<&Path>) -> Result<Config> {
+    match path {
+        Some(p) => Ok(Config::load(p)?),
+        None => Ok(Config::default()),
+    }
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let (i, n) = s.split_once('/').with_context(|| format!("--shard {s}: expected I/N, e.g. 0/4"))?;
+    let i: usize = i.trim().parse().with_context(|| format!("--shard {s}: I is not a number"))?;
+    let n: usize = n.trim().parse().with_context(|| format!("--shard {s}: N is not a number"))?;
+    if n == 0 || i >= n {
+        bail!("--shard {s}: need 0 <= I < N");
+    }
+    Ok((i, n))
+}
+
+fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+fn describe(s: &Scenario) -> String {
+    let mut out = format!(
+        "scenario {} ({}, {:?}): {}\nmap: {}, {} lanes, {} conflict zones; timeout {:.1} s\n",
+        s.name(),
+        s.kind().as_str(),
+        s.kind().category(),
+        s.file.description,
+        s.map.builder,
+        s.map.lanes().len(),
+        s.map.conflict_zones().len(),
+        s.timeout_s()
+    );
+    for (i, (c, r)) in s.file.cav.iter().zip(&s.routes).enumerate() {
+        let lanes: Vec<&str> = r.lanes.iter().map(|&id| s.map.lane(id).name.as_str()).collect();
+        let moves: Vec<String> = r.maneuvers.iter().map(|m| format!("{:?}@{:.0}m", m.kind, m.s0)).collect();
+        out.push_str(&format!(
+            "cav{}: {} at {:.1} m, {:.1} m/s; route {:.1} m: {}{}\n",
+            i + 1,
+            c.lane,
+            c.offset,
+            c.speed,
+            r.length(),
+            lanes.join(" > "),
+            if moves.is_empty() { String::new() } else { format!(" [{}]", moves.join(", ")) }
+        ));
+    }
+    out
+}
+
+fn infraction_text(i: &Infraction) -> String {
+    match i {
+        Infraction::Collision { time_s, other_id, target, x, y } => {
+            format!("collision with {target:?} #{other_id} at {time_s:.2} s ({x:.1}, {y:.1})").to_lowercase()
+        }
+        Infraction::RedLight { time_s } => format!("red light at {time_s:.2} s"),
+        Infraction::StopSign { time_s } => format!("stop sign at {time_s:.2} s"),
+        Infraction::OutsideRouteLanes { pct } => format!("outside route lanes {pct:.1} %"),
+        Infraction::RouteTimeout { time_s } => format!("route timeout at {time_s:.2} s"),
+        Infraction::AgentBlocked { time_s } => format!("blocked at {time_s:.2} s"),
+        Infraction::RouteDeviation { time_s } => format!("off route at {time_s:.2} s"),
+    }
+}
+
+fn print_result(r: &EpisodeResult) {
+    for c in &r.cavs {
+        let inf: Vec<String> = c.outcome.infractions.iter().map(infraction_text).collect();
+        println!(
+            "{}: {:<9} RC {:6.2}  penalty {:.3}  {}",
+            c.name,
+            format!("{:?}", c.outcome.status).to_lowercase(),
+            c.outcome.route_completion,
+            c.penalty,
+            if inf.is_empty() { "no infractions".to_string() } else { inf.join("; ") }
+        );
+    }
+    for n in r.records.iter().take(12) {
+        println!(
+            "negotiation at {:.1} s [{}], min safety {:.2}: {} -> {}",
+            n.time_s,
+            n.members.join(", "),
+            n.min_safety,
+            plan_text(&n.initial),
+            plan_text(&n.plan)
+        );
+    }
+    if r.records.len() > 12 {
+        println!("... {} negotiations in all", r.records.len());
+    }
+    println!(
+        "route: DS {:.2}  RC {:.2}  IS {:.3}  success {}  ({} collisions, {} negotiations, {:.1} s simulated of {:.1} s timeout)",
+        r.score.ds,
+        r.score.rc,
+        r.score.is,
+        if r.score.success { "yes" } else { "no" },
+        r.collisions,
+        r.negotiations,
+        r.sim_time_s,
+        r.timeout_s
+    );
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::List { scenarios } => {
+            let dir = scenario_dir(scenarios, "");
+            let all = suite::load_dir(&dir)?;
+            println!("{:<34} {:<22} {:<3} {:>4} {:>8}  description", "name", "kind", "cat", "CAVs", "route_m");
+            for s in &all {
+                println!(
+                    "{:<34} {:<22} {:<3} {:>4} {:>8.1}  {}",
+                    s.name(),
+                    s.kind().as_str(),
+                    format!("{:?}", s.kind().category()),
+                    s.routes.len(),
+                    s.routes[0].length(),
+                    s.file.description
+                );
+            }
+            println!("{} scenarios in {}", all.len(), dir.display());
+        }
+        Command::Run { scenario, traffic, method, seed, out, config, scenarios, no_map } => {
+            let config = load_config(config.as_deref())?;
+            let traffic = match traffic {
+                TrafficArg::None => Traffic::None,
+                TrafficArg::Participants => Traffic::Participants,
+                TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
+            };
+            let mut coord = colmin_negotiate::coordinator(&method)?;
+            let s = suite::find(&scenario_dir(scenarios, ""), &scenario)?;
+            if let Some(dir) = &out {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+                let probe = dir.join(".colmin-write-probe");
+                std::fs::write(&probe, b"").with_context(|| format!("cannot write to output directory {}", dir.display()))?;
+                let _ = std::fs::remove_file(probe);
+            }
+            print!("{}", describe(&s));
+            if !no_map {
+                print!("{}", ascii::draw(&s, 78, 30));
+            }
+            println!("running: method {method}, traffic {}, seed {seed}", traffic.as_str());
+            let t0 = Instant::now();
+            let r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
+            let wall = t0.elapsed().as_secs_f64();
+            print_result(&r);
+            println!("wall time {:.3} s", wall);
+            if let Some(dir) = out {
+                let key = TestKey { scenario: r.scenario.clone(), traffic, method: r.method.clone(), seed };
+                let tl = TranscriptLine { key, negotiations: r.records.clone() };
+                let line = ResultLine { result: r, config };
+                results::write_atomic(&dir.join("results.jsonl"), &results::to_jsonl(&[line]))?;
+                results::write_atomic(&dir.join("transcripts.jsonl"), &results::to_jsonl(&[tl]))?;
+                println!("wrote {} and {}", dir.join("results.jsonl").display(), dir.join("transcripts.jsonl").display());
+            }
+        }
+        Command::Bench { methods, traffic, seeds, jobs, out, resume, shard, filter, config, scenarios, quiet } => {
+            let config = load_config(config.as_deref())?;
+            let methods = if methods.is_empty() { vec!["none".to_string(), "rule".to_string()] } else { methods };
+            for m in &methods {
+                colmin_negotiate::coordinator(m)?;
+            }
+            if seeds == 0 {
+                bail!("--seeds must be at least 1");
+            }
+            let shard = shard.as_deref().map(parse_shard).transpose()?;
+            let dir = scenario_dir(scenarios, "interdrive");
+            let mut all = suite::load_dir(&dir)?;
+            if let Some(f) = &filter {
+                all.retain(|s| s.name().contains(f.as_str()));
+                if all.is_empty() {
+                    bail!("--filter {f}: no scenario name in {} contains it", dir.display());
+                }
+            }
+            let out = out.unwrap_or_else(|| PathBuf::from("results").join(format!("bench-{}", utc_stamp())));
+            let spec = BenchSpec {
+                scenarios: all,
+                methods: methods.clone(),
+                traffic: traffic.settings(),
+                seeds: (0..seeds).collect(),
+                config,
+                jobs,
+                shard,
+                out: out.clone(),
+                resume,
+            };
+            let total = runner::shard_tests(&spec).len();
+            eprintln!(
+                "colmin bench: {} scenarios x {} traffic x {} methods x {} seeds = {} episodes{} -> {}",
+                spec.scenarios.len(),
+                spec.traffic.len(),
+                methods.len(),
+                seeds,
+                runner::all_tests(&spec).len(),
+                shard.map(|(i, n)| format!(" (shard {i}/{n}: {total})")).unwrap_or_default(),
+                out.display()
+            );
+            let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
+            bar.set_style(
+                ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            let t0 = Instant::now();
+            let outcome = runner::run_bench(&spec, &|done, _total, r: &EpisodeResult| {
+                bar.set_position(done as u64);
+                bar.set_message(format!("{} {} DS {:.0}", r.scenario, r.method, r.score.ds));
+            })?;
+            bar.finish_and_clear();
+            println!("{}", outcome.summary);
+            eprintln!(
+                "{} episodes run, {} already done{}; {:.1} s wall; results in {}",
+                outcome.ran,
+                outcome.skipped,
+                if outcome.repaired_torn_line { ", a torn last line was repaired" } else { "" },
+                t0.elapsed().as_secs_f64(),
+                out.display()
+            );
+        }
+        Command::Merge { dirs, out } => {
+            let (results, summary) = runner::merge(&dirs, &out)?;
+            println!("{summary}");
+            eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
+        }
+        Command::Perf { steps } => {
+            let r = colmin_sim::perf::measure(steps, 600);
+            println!("workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread", r.mean_moving_actors);
+            println!("steps={} vehicle_steps={} seconds={:.3}", r.steps, r.vehicle_steps, r.seconds);
+            println!("vehicle_steps_per_s={:.0}", r.vehicle_steps_per_s());
+        }
+    }
+    Ok(())
+}

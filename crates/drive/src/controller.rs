@@ -117,7 +117,10 @@ impl Controller {
 
     /// The control for the next control period, following `plan` along `route` from pose
     /// (`pos`, `heading`) at `speed`, at route arc length `s`.
-    pub fn control(&mut self, route: &Route, s: f64, pos: Vec2, heading: f64, speed: f64, plan: &Plan, step_s: f64) -> ControlOutput {
+    /// `clear_ahead` is false while something stands right in front of the vehicle in its path:
+    /// the anti-deadlock push is held back then (it breaks standoffs, it does not ram).
+    #[allow(clippy::too_many_arguments)]
+    pub fn control(&mut self, route: &Route, s: f64, pos: Vec2, heading: f64, speed: f64, plan: &Plan, step_s: f64, clear_ahead: bool) -> ControlOutput {
         let p = &self.params;
         // Steering: angle to the route point `lookahead_m` ahead.
         let len = route.length();
@@ -152,7 +155,7 @@ impl Controller {
                 throttle = p.deadlock_throttle;
                 brake = 0.0;
                 pushing = true;
-            } else if speed < p.deadlock_speed {
+            } else if speed < p.deadlock_speed && clear_ahead {
                 self.stuck_steps += 1;
                 if self.stuck_steps >= p.deadlock_steps {
                     self.stuck_steps = 0;
@@ -161,7 +164,7 @@ impl Controller {
                     brake = 0.0;
                     pushing = true;
                 }
-            } else {
+            } else if speed >= p.deadlock_speed {
                 self.stuck_steps = 0;
             }
         }
@@ -194,23 +197,26 @@ mod tests {
         let mut c = Controller::new(ControllerParams::default());
         let input = PlannerInput { s: 0.0, speed: 4.0, d_min: 50.0, n_objects: 1 };
         let fast = plan(&r, &input, SpeedIntent::Faster, &pp);
-        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &fast, 0.2);
+        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &fast, 0.2, true);
         assert_eq!(out.control.throttle, 0.75);
         assert_eq!(out.control.brake, 0.0);
         let stop = plan(&r, &input, SpeedIntent::Stop, &pp);
-        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &stop, 0.2);
+        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &stop, 0.2, true);
         assert_eq!(out.control.throttle, 0.0);
         assert!(out.control.brake > 0.5);
         // Offset to the right of the lane: steers left.
-        let out = c.control(&r, 0.0, Vec2::new(0.0, -1.0), 0.0, 4.0, &fast, 0.2);
+        let out = c.control(&r, 0.0, Vec2::new(0.0, -1.0), 0.0, 4.0, &fast, 0.2, true);
         assert!(out.control.steer > 0.0);
         // Standing still with a STOP plan: the 100th step below 0.2 m/s starts a 12-step push.
         let mut c = Controller::new(ControllerParams::default());
         let standing = PlannerInput { s: 0.0, speed: 0.0, d_min: 50.0, n_objects: 1 };
         let stop = plan(&r, &standing, SpeedIntent::Stop, &pp);
-        let pushes: Vec<bool> = (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2).pushing).collect();
+        let pushes: Vec<bool> = (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing).collect();
         assert!(!pushes[..99].iter().any(|&p| p));
         assert!(pushes[99..111].iter().all(|&p| p));
         assert!(!pushes[111]);
+        // Never into something standing right ahead: no push however long it waits.
+        let mut c = Controller::new(ControllerParams::default());
+        assert!((0..300).all(|_| !c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, false).pushing));
     }
 }

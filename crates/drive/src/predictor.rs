@@ -1,8 +1,9 @@
 //! The initial intent of a CAV, from its observation alone: follow the vehicle ahead in its own
-//! lane and stop for obstacles in its path. Crossing and merging conflicts with other vehicles
-//! are not resolved here: a vehicle crossing its path at speed is not an obstacle to this rule
-//! (that is the negotiation's job); a slow or stopped one, a pedestrian, a cyclist or a static
-//! object in the path is.
+//! lane and stop for obstacles in its path. Crossing and merging conflicts with other CAVs are
+//! not resolved here: a CAV crossing its path at speed is not an obstacle to this rule (that is
+//! the negotiation's job); a slow or stopped one is, and so is a traffic participant (background
+//! vehicle, cyclist, pedestrian) that is in the path or, at constant velocity, will be in it
+//! within 2 s when the ego gets there: those have no one to negotiate with.
 
 use crate::intent::{Direction, Intent, SpeedIntent};
 use crate::planner::PlannerInput;
@@ -26,8 +27,9 @@ pub struct PredictorParams {
     pub comfort_brake: f64,
     /// Radius within which objects count as "nearby" for the planner's density term, metres.
     pub nearby_radius: f64,
-    /// How far ahead pedestrians and cyclists are projected along their velocity, seconds.
-    pub vru_horizon_s: f64,
+    /// A traffic participant predicted to cross the path counts if the ego would reach that
+    /// point less than this many seconds after it.
+    pub crossing_window_s: f64,
 }
 
 impl Default for PredictorParams {
@@ -39,14 +41,19 @@ impl Default for PredictorParams {
             standstill_gap: 2.5,
             comfort_brake: 5.0,
             nearby_radius: 30.0,
-            vru_horizon_s: 1.0,
+            crossing_window_s: 1.5,
         }
     }
 }
 
+/// Times (s) at which traffic participants' constant-velocity positions are checked against the path.
+const PROBE_TIMES: [f64; 5] = [0.0, 0.5, 1.0, 1.5, 2.0];
+
 /// The nearest relevant object in the path: bumper-to-bumper gap and its speed along the path.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PathObstacle {
+    pub id: colmin_sim::ActorId,
+    pub kind: ActorKind,
     pub gap: f64,
     pub speed: f64,
 }
@@ -80,14 +87,13 @@ pub fn path_obstacle(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &P
         if o.pos.dist_sq(ego.pos) > (lookahead + 10.0) * (lookahead + 10.0) {
             continue;
         }
-        let vru = matches!(o.kind, ActorKind::Pedestrian | ActorKind::Cyclist);
-        // Vulnerable road users are also checked where they will be shortly.
-        let probes: [Vec2; 2] = if vru {
-            [o.pos, o.pos + Vec2::from_angle(o.heading) * (o.speed * p.vru_horizon_s)]
-        } else {
-            [o.pos, o.pos]
-        };
-        for q in probes {
+        // Where the object is now, and, for anything that is not a CAV (CAV conflicts are the
+        // negotiation's), where it will be over the next seconds at constant velocity.
+        let predicts = o.kind != ActorKind::Cav && o.kind != ActorKind::Static && o.speed > 0.3;
+        let n_probes = if predicts { PROBE_TIMES.len() } else { 1 };
+        let vel = Vec2::from_angle(o.heading) * o.speed;
+        for &tp in &PROBE_TIMES[..n_probes] {
+            let q = o.pos + vel * tp;
             let pr = path.project(q);
             let ahead = pr.s - ego.s;
             if ahead <= 0.0 || ahead > lookahead || pr.s >= path.length() + 2.0 {
@@ -99,14 +105,23 @@ pub fn path_obstacle(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &P
             let path_heading = path.heading_at(pr.s);
             let dh = colmin_sim::geometry::wrap_angle(o.heading - path_heading).abs();
             let follow = dh < std::f64::consts::FRAC_PI_4;
-            let obstacle = vru || o.kind == ActorKind::Static || o.speed < 1.0;
-            if !(follow || obstacle) {
-                continue;
+            if tp > 0.0 {
+                // A predicted position matters if the ego gets there at about that time.
+                let ego_eta = ahead / ego.speed.max(1.0);
+                if follow || ego_eta > tp + p.crossing_window_s {
+                    continue;
+                }
+            } else {
+                let vru = matches!(o.kind, ActorKind::Pedestrian | ActorKind::Cyclist);
+                let obstacle = vru || o.kind == ActorKind::Static || o.speed < 1.0;
+                if !(follow || obstacle) {
+                    continue;
+                }
             }
-            let along = if follow { o.speed * dh.cos() } else { 0.0 };
+            let along = if follow && tp == 0.0 { o.speed * dh.cos() } else { 0.0 };
             let gap = ahead - (ego.length + o.length) / 2.0;
             if best.is_none_or(|b| gap < b.gap) {
-                best = Some(PathObstacle { gap, speed: along });
+                best = Some(PathObstacle { id: o.id, kind: o.kind, gap, speed: along });
             }
         }
     }

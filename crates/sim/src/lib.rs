@@ -35,6 +35,7 @@ pub mod idm;
 pub mod map;
 pub mod metrics;
 pub mod observation;
+pub mod perf;
 pub mod rng;
 pub mod route;
 pub mod scenario;

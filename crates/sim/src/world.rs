@@ -56,6 +56,10 @@ impl Default for SimParams {
     }
 }
 
+/// Where the virtual car a yielding vehicle stops behind stands, past the zone entry: with the
+/// 10 m centre jam distance and a 4.9 m car, the yielding car's bumper stops ~2.5 m short.
+const YIELD_STOP_OFFSET: f64 = 5.0;
+
 /// A pair of actors whose footprints overlap after a step (`a < b`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Contact {
@@ -78,6 +82,8 @@ pub struct World {
     // Scratch buffers of the step.
     accel_buf: Vec<f64>,
     order_buf: Vec<u32>,
+    /// Walkers with a vehicle right in front of them this step (nobody walks into a car).
+    blocked_walkers: Vec<u32>,
 }
 
 impl World {
@@ -100,6 +106,7 @@ impl World {
             contacts: Vec::new(),
             accel_buf: Vec::new(),
             order_buf: Vec::new(),
+            blocked_walkers: Vec::new(),
         }
     }
 
@@ -154,6 +161,19 @@ impl World {
         self.actors[id.0 as usize].active = false;
     }
 
+    /// Pose on a lane follower's path `ds` metres ahead of it, if its lanes reach that far.
+    fn path_pose(map: &Map, f: &LaneFollower, ds: f64) -> Option<(Vec2, f64)> {
+        let mut s = f.s + ds;
+        for &lane in &f.lanes[f.index..] {
+            let l = map.lane(lane);
+            if s <= l.length() {
+                return Some(l.center.pose_at(s, f.lateral));
+            }
+            s -= l.length();
+        }
+        None
+    }
+
     /// Pose of a lane follower from its lane and arc length.
     fn lane_pose(map: &Map, f: &LaneFollower) -> (Vec2, f64) {
         map.lane(f.lanes[f.index]).center.pose_at(f.s, f.lateral)
@@ -169,6 +189,19 @@ impl World {
                 _ => 0.0,
             };
             self.accel_buf[i] = acc;
+        }
+        // Walkers stop rather than walk into a vehicle's side.
+        self.blocked_walkers.clear();
+        for i in 0..self.actors.len() {
+            let a = &self.actors[i];
+            if !(a.active && matches!(a.behavior, Behavior::Walk(_))) {
+                continue;
+            }
+            let ahead = a.pos + Vec2::from_angle(a.heading) * 1.0;
+            let blocked = self.actors.iter().any(|o| o.active && o.kind.is_vehicle() && o.pos.dist_sq(a.pos) < 16.0 && o.obb().contains(ahead));
+            if blocked {
+                self.blocked_walkers.push(i as u32);
+            }
         }
         // 2. Integrate.
         let p = &self.params;
@@ -226,6 +259,10 @@ impl World {
                     }
                     a.speed = w.speed;
                     let ds = w.speed * dt;
+                    if self.blocked_walkers.contains(&(i as u32)) {
+                        a.speed = 0.0;
+                        continue;
+                    }
                     w.s = if w.forward { w.s + ds } else { w.s - ds };
                     if w.s >= path.length() || w.s <= 0.0 {
                         // Turn round at the kerb and wait a moment before crossing back.
@@ -246,7 +283,7 @@ impl World {
                 Behavior::Walk(w) if !w.reckless && self.actors[i].active && self.at_kerb(w) => true,
                 _ => false,
             };
-            if gap_needed && self.vehicle_near(self.actors[i].pos, 14.0) {
+            if gap_needed && self.vehicle_near(self.actors[i].pos, 25.0) {
                 if let Behavior::Walk(w) = &mut self.actors[i].behavior {
                     w.wait = w.wait.max(0.5);
                 }
@@ -284,16 +321,25 @@ impl World {
                 continue;
             }
             let d = o.pos - me.pos;
-            let long = d.dot(fwd);
-            if !(0.0..=50.0).contains(&long) {
+            if d.norm_sq() > 50.0 * 50.0 || d.dot(fwd) <= 0.0 {
                 continue;
             }
-            let lat = d.cross(fwd).abs();
-            if lat > (me.width + o.width) / 2.0 + 0.3 {
+            // Where along its own path (lanes ahead, turns included) the other actor is: start
+            // from the chord length, refine once along the path's tangent.
+            let mut ds = d.norm();
+            let Some((p, h)) = Self::path_pose(&self.map, f, ds) else { continue };
+            ds += (o.pos - p).dot(Vec2::from_angle(h));
+            if ds <= 0.0 {
                 continue;
             }
-            let v_along = o.velocity().dot(fwd).max(0.0);
-            consider(long - (me.length + o.length) / 2.0, v_along);
+            let Some((p, h)) = Self::path_pose(&self.map, f, ds) else { continue };
+            if o.pos.dist(p) > (me.width + o.width) / 2.0 + 0.3 {
+                continue;
+            }
+            // IDM's gap is centre to centre here, as in highway-env, whose jam distance (10 m)
+            // includes a car length.
+            let v_along = o.velocity().dot(Vec2::from_angle(h)).max(0.0);
+            consider(ds, v_along);
         }
         if !f.reckless {
             if let Some(gap) = self.yield_gap(i, f) {
@@ -303,7 +349,8 @@ impl World {
         self.params.idm.accel(me.speed, f.desired_speed, leader)
     }
 
-    /// Distance to the entry of the first conflict zone ahead where this follower must yield.
+    /// Centre distance to a virtual stopped car just inside the first conflict zone ahead where
+    /// this follower must yield (so that, with IDM's jam distance, it stops short of the zone).
     fn yield_gap(&self, i: usize, f: &LaneFollower) -> Option<f64> {
         let me = &self.actors[i];
         let mut ahead = -f.s;
@@ -324,7 +371,12 @@ impl World {
                 let (o_entry, o_exit) = if z.a == lane { z.b_s } else { z.a_s };
                 let ol = &self.map.lane(other_lane).center;
                 let zone_center = ol.point_at(0.5 * (o_entry + o_exit));
-                let my_eta = dist / me.speed.max(1.0);
+                // From standstill, the time to reach the zone accelerating comfortably.
+                let my_eta = if me.speed < 1.0 {
+                    (2.0 * dist / self.params.idm.comfort_accel).sqrt()
+                } else {
+                    dist / me.speed
+                };
                 let zone_radius = 0.5 * (o_exit - o_entry) + 1.0;
                 for (j, o) in self.actors.iter().enumerate() {
                     if j == i || !o.active || !(o.kind.is_vehicle() || o.kind == ActorKind::Cyclist) {
@@ -334,7 +386,7 @@ impl World {
                     let d = to_zone.norm();
                     if d < zone_radius && o.speed > 0.1 {
                         // Someone is crossing the zone now.
-                        return Some(dist - me.length / 2.0 - 1.0);
+                        return Some(dist + YIELD_STOP_OFFSET);
                     }
                     if d > 60.0 || o.speed < 0.5 {
                         continue;
@@ -347,7 +399,7 @@ impl World {
                     let eta = (d - zone_radius).max(0.0) / o.speed;
                     let first = eta < my_eta || ((eta - my_eta).abs() < 0.3 && j < i);
                     if first && eta < my_eta + self.params.yield_margin_s {
-                        return Some(dist - me.length / 2.0 - 1.0);
+                        return Some(dist + YIELD_STOP_OFFSET);
                     }
                 }
             }

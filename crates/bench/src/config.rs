@@ -1,0 +1,68 @@
+//! The configuration of a run: every tunable of the world, the sensors, the driving stack and
+//! the leaderboard, with the defaults of REFERENCE.md, loadable from a TOML file in which any
+//! subset of fields may be given.
+//!
+//! ```toml
+//! [sim]
+//! dt = 0.05
+//! [sensor]
+//! dropout = 0.05
+//! [drive.planner]
+//! speed_cap = 8.0
+//! [leaderboard]
+//! penalty_vehicle = 0.6
+//! ```
+
+use colmin_drive::DriveParams;
+use colmin_sim::metrics::LeaderboardParams;
+use colmin_sim::observation::SensorParams;
+use colmin_sim::SimParams;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything a run is configured by (apart from scenario, traffic, method and seed).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub sim: SimParams,
+    pub sensor: SensorParams,
+    pub drive: DriveParams,
+    pub leaderboard: LeaderboardParams,
+}
+
+/// A configuration file that could not be used.
+#[derive(Debug, thiserror::Error)]
+#[error("config {path}: {message}")]
+pub struct ConfigError {
+    pub path: String,
+    pub message: String,
+}
+
+impl Config {
+    /// Reads a TOML configuration file; missing fields keep their defaults, unknown ones are errors.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let err = |message: String| ConfigError { path: path.display().to_string(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let c: Config = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
+        c.validate().map_err(err)?;
+        Ok(c)
+    }
+
+    /// Checks the values that would make the loop meaningless.
+    pub fn validate(&self) -> Result<(), String> {
+        let s = &self.sim;
+        if !(s.dt.is_finite() && s.dt > 0.0 && s.dt <= 0.5) {
+            return Err(format!("sim.dt = {}: must be in (0, 0.5] seconds", s.dt));
+        }
+        if s.control_period == 0 {
+            return Err("sim.control_period must be at least 1".into());
+        }
+        if self.drive.planner.waypoints == 0 || !(self.drive.planner.step_s > 0.0) {
+            return Err("drive.planner: waypoints must be >= 1 and step_s > 0".into());
+        }
+        if !(0.0..=1.0).contains(&self.sensor.dropout) {
+            return Err(format!("sensor.dropout = {}: must be in [0, 1]", self.sensor.dropout));
+        }
+        Ok(())
+    }
+}

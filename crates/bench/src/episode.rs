@@ -1,0 +1,329 @@
+//! One closed-loop episode: the world at 20 Hz, the driving stack at 5 Hz for every CAV
+//! (observe, initial intent, plan, detect conflicts, coordinate, control), and the leaderboard
+//! monitors fed every step. A negotiated speed intent caps the CAV's own intent for its hold
+//! time: it can make a CAV more careful than its own rule, never bolder than what its own
+//! observation allows.
+
+use crate::config::Config;
+use colmin_drive::conflict::{detect_groups, ConflictEdge};
+use colmin_drive::controller::Controller;
+use colmin_drive::planner::{plan_into, Plan};
+use colmin_drive::predictor::{predict, Ego, Prediction};
+use colmin_drive::SpeedIntent;
+use colmin_negotiate::{Coordinator, Member, NegotiationRequest};
+use colmin_sim::metrics::{route_score, CavOutcome, CollisionTarget, RouteMonitor, RouteScore, RouteStatus};
+use colmin_sim::observation::Perception;
+use colmin_sim::route::RouteTracker;
+use colmin_sim::scenario::{Category, Episode, ScenarioKind};
+use colmin_sim::{ActorId, ActorKind, Scenario, Traffic, Vec2};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The outcome of one CAV.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CavResult {
+    pub name: String,
+    #[serde(flatten)]
+    pub outcome: CavOutcome,
+    pub penalty: f64,
+}
+
+/// One negotiation of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NegotiationRecord {
+    pub time_s: f64,
+    pub members: Vec<String>,
+    /// Initial speed intent of each member.
+    pub initial: BTreeMap<String, SpeedIntent>,
+    /// The joint plan executed.
+    pub plan: BTreeMap<String, SpeedIntent>,
+    pub min_safety: f64,
+    pub transcript: serde_json::Value,
+}
+
+/// Everything an episode produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub scenario: String,
+    pub kind: ScenarioKind,
+    pub category: Category,
+    pub traffic: Traffic,
+    pub method: String,
+    pub seed: u64,
+    #[serde(flatten)]
+    pub score: RouteScore,
+    pub cavs: Vec<CavResult>,
+    /// Counted collisions over all CAVs.
+    pub collisions: usize,
+    /// Control steps at which at least one conflict group was detected.
+    pub conflict_steps: usize,
+    pub negotiations: usize,
+    pub sim_time_s: f64,
+    pub timeout_s: f64,
+    #[serde(skip)]
+    pub records: Vec<NegotiationRecord>,
+}
+
+/// The anti-deadlock push is held back while something stands closer than this in the path.
+const PUSH_CLEARANCE_M: f64 = 4.0;
+
+struct Hold {
+    intent: SpeedIntent,
+    until: f64,
+}
+
+struct Agent {
+    actor: ActorId,
+    tracker: RouteTracker,
+    monitor: RouteMonitor,
+    controller: Controller,
+    plan: Plan,
+    prediction: Option<Prediction>,
+    hold: Option<Hold>,
+    last_pos: Vec2,
+    s: f64,
+}
+
+fn collision_target(kind: ActorKind) -> CollisionTarget {
+    match kind {
+        ActorKind::Pedestrian => CollisionTarget::Pedestrian,
+        ActorKind::Static => CollisionTarget::Static,
+        ActorKind::Cav | ActorKind::Vehicle | ActorKind::Cyclist => CollisionTarget::Vehicle,
+    }
+}
+
+/// Runs one episode to its end (every CAV's route ended, or the route timeout).
+pub fn run_episode(
+    scenario: &Scenario,
+    traffic: Traffic,
+    coordinator: &mut dyn Coordinator,
+    seed: u64,
+    config: &Config,
+) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
+    let Episode { mut world, cavs, timeout_s } = scenario.instantiate_with(traffic, seed, config.sim.clone())?;
+    let lb = &config.leaderboard;
+    let dp = &config.drive;
+    let mut agents: Vec<Agent> = cavs
+        .iter()
+        .map(|c| Agent {
+            actor: c.actor,
+            tracker: RouteTracker::new(),
+            monitor: RouteMonitor::new(c.route.length()),
+            controller: Controller::new(dp.controller.clone()),
+            plan: Plan::default(),
+            prediction: None,
+            hold: None,
+            last_pos: world.actor(c.actor).pos,
+            s: 0.0,
+        })
+        .collect();
+    let mut perception = Perception::default();
+    let mut cooldown: BTreeMap<Vec<usize>, f64> = BTreeMap::new();
+    let mut records = Vec::new();
+    let mut conflict_steps = 0;
+    let mut active: Vec<usize> = Vec::with_capacity(agents.len());
+    let mut active_ids: Vec<ActorId> = Vec::with_capacity(agents.len());
+    let period = config.sim.control_period.max(1) as u64;
+    let control_dt = config.sim.dt * period as f64;
+    let debug = std::env::var_os("COLMIN_DEBUG").is_some();
+    loop {
+        let t = world.time();
+        active.clear();
+        active.extend((0..agents.len()).filter(|&k| agents[k].monitor.status() == RouteStatus::Running));
+        if active.is_empty() {
+            break;
+        }
+        if t >= timeout_s - 1e-9 {
+            for &k in &active {
+                agents[k].monitor.timeout(t);
+            }
+            break;
+        }
+        if world.frame() % period == 0 {
+            active_ids.clear();
+            active_ids.extend(active.iter().map(|&k| agents[k].actor));
+            perception.update(&mut world, &active_ids, &config.sensor);
+            // Initial intents and plans.
+            for (slot, &k) in active.iter().enumerate() {
+                let a = world.actor(agents[k].actor);
+                let ego = Ego { pos: a.pos, heading: a.heading, speed: a.speed, length: a.length, width: a.width, s: agents[k].s };
+                let pred = predict(&cavs[k].route, &ego, perception.merged(slot), &dp.predictor);
+                let ag = &mut agents[k];
+                if ag.hold.as_ref().is_some_and(|h| h.until <= t) {
+                    ag.hold = None;
+                }
+                let intent = ag.hold.as_ref().map_or(pred.intent.speed, |h| h.intent.min(pred.intent.speed));
+                if debug {
+                    eprintln!("t={t:.1} {} s={:.1} v={:.2} own={:?} exec={:?} obst={:?}", cavs[k].name, ag.s, a.speed, pred.intent.speed, intent, pred.obstacle);
+                    if let Some(o) = pred.obstacle {
+                        let b = world.actor(o.id);
+                        eprintln!("    obstacle #{} {:?} at ({:.1},{:.1}) v={:.2} {:?}", o.id.0, b.kind, b.pos.x, b.pos.y, b.speed, b.behavior);
+                    }
+                }
+                plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
+                ag.prediction = Some(pred);
+            }
+            // Conflicts on the planning bank.
+            let bank: Vec<Option<&Plan>> = active.iter().map(|&k| Some(&agents[k].plan)).collect();
+            let groups = detect_groups(&bank, &dp.conflict);
+            drop(bank);
+            if !groups.is_empty() {
+                conflict_steps += 1;
+            }
+            for g in groups {
+                let members: Vec<usize> = g.members.iter().map(|&slot| active[slot]).collect();
+                let worst = g.worst_edge().map_or(0, |e| e.approach.index);
+                let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
+                if cooldown.get(&members).is_some_and(|&t0| t - t0 < dp.conflict.cooldown_s - 1e-9) {
+                    // Negotiated moments ago: keep the plan while the conflict persists.
+                    for &k in &members {
+                        if let Some(h) = agents[k].hold.as_mut() {
+                            h.until = h.until.max(t + hold_for);
+                        }
+                    }
+                    continue;
+                }
+                let slot_of = |k: usize| members.iter().position(|&m| m == k).unwrap_or(0);
+                let edges: Vec<ConflictEdge> = g
+                    .edges
+                    .iter()
+                    .map(|e| ConflictEdge { i: slot_of(active[e.i]), j: slot_of(active[e.j]), ..*e })
+                    .collect();
+                let min_safety = g.edges.iter().map(|e| e.safety).fold(1.0, f64::min);
+                let coordination = {
+                    let request = NegotiationRequest {
+                        time: t,
+                        members: members
+                            .iter()
+                            .map(|&k| {
+                                let a = world.actor(agents[k].actor);
+                                let pred = agents[k].prediction.as_ref().copied().unwrap_or_else(|| unreachable_prediction(a.speed));
+                                let slot = active.iter().position(|&x| x == k).unwrap_or(0);
+                                Member {
+                                    vehicle: a.id,
+                                    name: &cavs[k].name,
+                                    pos: a.pos,
+                                    heading: a.heading,
+                                    speed: a.speed,
+                                    intent: pred.intent,
+                                    route: &cavs[k].route,
+                                    planner: pred.planner,
+                                    plan: &agents[k].plan,
+                                    observation: perception.merged(slot),
+                                }
+                            })
+                            .collect(),
+                        edges,
+                        planner: &dp.planner,
+                    };
+                    coordinator.coordinate(&request)
+                };
+                let Some(c) = coordination else { continue };
+                cooldown.insert(members.clone(), t);
+                let mut initial = BTreeMap::new();
+                let mut executed = BTreeMap::new();
+                for &k in &members {
+                    let Some(pred) = agents[k].prediction else { continue };
+                    let own = pred.intent.speed;
+                    let negotiated = c.plan.get(agents[k].actor).unwrap_or(own);
+                    initial.insert(cavs[k].name.clone(), own);
+                    executed.insert(cavs[k].name.clone(), negotiated);
+                    let ag = &mut agents[k];
+                    ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
+                    plan_into(&cavs[k].route, &pred.planner, negotiated.min(own), &dp.planner, &mut ag.plan);
+                }
+                records.push(NegotiationRecord {
+                    time_s: round3(t),
+                    members: members.iter().map(|&k| cavs[k].name.clone()).collect(),
+                    initial,
+                    plan: executed,
+                    min_safety,
+                    transcript: c.transcript,
+                });
+            }
+            // Control.
+            for &k in &active {
+                let ag = &mut agents[k];
+                let a = world.actor(ag.actor);
+                let clear = ag.prediction.and_then(|p| p.obstacle).is_none_or(|o| o.gap > PUSH_CLEARANCE_M);
+                let out = ag.controller.control(&cavs[k].route, ag.s, a.pos, a.heading, a.speed, &ag.plan, control_dt.min(dp.planner.step_s), clear);
+                world.set_control(ag.actor, out.control);
+            }
+        }
+        world.step();
+        let t = world.time();
+        let dt = config.sim.dt;
+        for &k in &active {
+            let ag = &mut agents[k];
+            let a = world.actor(ag.actor);
+            let route = &cavs[k].route;
+            let pr = ag.tracker.project(route, a.pos);
+            ag.s = pr.s;
+            let foot = route.path.point_at(pr.s);
+            let moved = a.pos.dist(ag.last_pos);
+            ag.last_pos = a.pos;
+            let in_lanes = route.contains(&world.map, a.pos);
+            ag.monitor.step(lb, t, dt, pr.s, foot.dist(a.pos), a.pos.dist(route.target()), a.speed, moved, in_lanes);
+        }
+        for c in world.contacts() {
+            for (me, other) in [(c.a, c.b), (c.b, c.a)] {
+                if let Some(k) = active.iter().copied().find(|&k| agents[k].actor == me) {
+                    let o = world.actor(other);
+                    let p = world.actor(me).pos.lerp(o.pos, 0.5);
+                    agents[k].monitor.collision(lb, t, other.0, collision_target(o.kind), p.x, p.y);
+                }
+            }
+        }
+        for &k in &active {
+            if agents[k].monitor.status() != RouteStatus::Running {
+                world.remove(agents[k].actor);
+            }
+        }
+    }
+    let outcomes: Vec<CavOutcome> = agents.iter().map(|a| a.monitor.outcome()).collect();
+    let score = route_score(&outcomes, lb);
+    let collisions = outcomes
+        .iter()
+        .map(|o| o.infractions.iter().filter(|i| matches!(i, colmin_sim::metrics::Infraction::Collision { .. })).count())
+        .sum();
+    let cav_results = outcomes
+        .into_iter()
+        .zip(&cavs)
+        .map(|(o, c)| CavResult { name: c.name.clone(), penalty: o.penalty(lb), outcome: o })
+        .collect();
+    Ok(EpisodeResult {
+        scenario: scenario.name().to_string(),
+        kind: scenario.kind(),
+        category: scenario.kind().category(),
+        traffic,
+        method: coordinator.name().to_string(),
+        seed,
+        score,
+        cavs: cav_results,
+        collisions,
+        conflict_steps,
+        negotiations: records.len(),
+        sim_time_s: round3(world.time()),
+        timeout_s: round3(timeout_s),
+        records,
+    })
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+/// A prediction for a vehicle that somehow has none yet (cannot happen after the first control
+/// step; kept so a logic slip degrades to a careful answer rather than a panic).
+fn unreachable_prediction(speed: f64) -> Prediction {
+    Prediction {
+        intent: colmin_drive::Intent { speed: SpeedIntent::Stop, direction: colmin_drive::Direction::FollowLane },
+        obstacle: None,
+        planner: colmin_drive::planner::PlannerInput { s: 0.0, speed, d_min: 50.0, n_objects: 0 },
+    }
+}
+
+/// The joint plan of a record, by vehicle name (for display).
+pub fn plan_text(plan: &BTreeMap<String, SpeedIntent>) -> String {
+    plan.iter().map(|(k, v)| format!("{k}={}", v.as_str())).collect::<Vec<_>>().join(" ")
+}

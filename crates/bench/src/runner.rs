@@ -1,0 +1,259 @@
+//! The benchmark runner: every (scenario, traffic, method, seed) test, in parallel on a rayon
+//! pool, each finished episode appended to `results.jsonl` as it ends; `resume` skips what a
+//! directory already holds; `shard` runs every N-th test; at the end the results are rewritten
+//! in canonical order (so the file does not depend on the thread count) and summarised.
+
+use crate::config::Config;
+use crate::episode::{run_episode, EpisodeResult};
+use crate::results::{self, Manifest, ResultLine, ResultsError, TestKey, TranscriptLine};
+use crate::summary;
+use colmin_sim::{Scenario, Traffic};
+use rayon::prelude::*;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct BenchSpec {
+    pub scenarios: Vec<Scenario>,
+    pub methods: Vec<String>,
+    pub traffic: Vec<Traffic>,
+    pub seeds: Vec<u64>,
+    pub config: Config,
+    /// Worker threads (0 = all cores).
+    pub jobs: usize,
+    /// `(i, n)`: run only tests whose index is `i` modulo `n`.
+    pub shard: Option<(usize, usize)>,
+    pub out: PathBuf,
+    pub resume: bool,
+}
+
+/// A benchmark problem.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Results(#[from] ResultsError),
+    #[error("cannot write to the output directory {0}: {1}")]
+    Unwritable(String, std::io::Error),
+    #[error("{0} already holds results; pass --resume to complete that run, or choose another --out")]
+    Exists(String),
+    #[error("{dir} was made with a different {what}; resume it with the same settings, or choose another --out")]
+    Mismatch { dir: String, what: &'static str },
+    #[error(transparent)]
+    Method(#[from] colmin_negotiate::UnknownMethod),
+    #[error("episode {key}: {message}")]
+    Episode { key: String, message: String },
+    #[error("merge: {0}")]
+    Merge(String),
+}
+
+/// What a run did.
+#[derive(Debug)]
+pub struct BenchOutcome {
+    /// All results in the directory (resumed and new), in canonical order.
+    pub results: Vec<EpisodeResult>,
+    pub ran: usize,
+    pub skipped: usize,
+    pub repaired_torn_line: bool,
+    pub summary: String,
+}
+
+/// Every test of the spec, in canonical order, before sharding.
+pub fn all_tests(spec: &BenchSpec) -> Vec<TestKey> {
+    let mut v = Vec::new();
+    for s in &spec.scenarios {
+        for &t in &spec.traffic {
+            for m in &spec.methods {
+                for &seed in &spec.seeds {
+                    v.push(TestKey { scenario: s.name().to_string(), traffic: t, method: m.clone(), seed });
+                }
+            }
+        }
+    }
+    v
+}
+
+/// The tests this invocation is responsible for (its shard).
+pub fn shard_tests(spec: &BenchSpec) -> Vec<TestKey> {
+    let all = all_tests(spec);
+    match spec.shard {
+        Some((i, n)) => all.into_iter().enumerate().filter(|(k, _)| k % n == i).map(|(_, t)| t).collect(),
+        None => all,
+    }
+}
+
+fn manifest(spec: &BenchSpec) -> Manifest {
+    Manifest {
+        colmin_version: env!("CARGO_PKG_VERSION").to_string(),
+        config: spec.config.clone(),
+        methods: spec.methods.clone(),
+        traffic: spec.traffic.clone(),
+        seeds: spec.seeds.clone(),
+        scenarios: spec.scenarios.iter().map(|s| s.name().to_string()).collect(),
+        shard: spec.shard.map(|(i, n)| format!("{i}/{n}")),
+    }
+}
+
+/// Paths of a results directory.
+pub fn paths(dir: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
+    (dir.join("results.jsonl"), dir.join("transcripts.jsonl"), dir.join("run.json"), dir.join("summary.md"))
+}
+
+/// Runs the benchmark; `progress(done, total, result)` is called after every episode.
+pub fn run_bench(spec: &BenchSpec, progress: &(dyn Fn(usize, usize, &EpisodeResult) + Sync)) -> Result<BenchOutcome, BenchError> {
+    for m in &spec.methods {
+        colmin_negotiate::coordinator(m)?;
+    }
+    let dir = &spec.out;
+    let unwritable = |e: std::io::Error| BenchError::Unwritable(dir.display().to_string(), e);
+    std::fs::create_dir_all(dir).map_err(unwritable)?;
+    let (res_path, tr_path, man_path, sum_path) = paths(dir);
+    let probe = dir.join(".colmin-write-probe");
+    std::fs::write(&probe, b"").map_err(unwritable)?;
+    let _ = std::fs::remove_file(&probe);
+
+    let man = manifest(spec);
+    let mut repaired = false;
+    let mut done: BTreeSet<TestKey> = BTreeSet::new();
+    if res_path.exists() || man_path.exists() {
+        if !spec.resume {
+            return Err(BenchError::Exists(dir.display().to_string()));
+        }
+        if let Ok(text) = std::fs::read_to_string(&man_path) {
+            let old: Manifest = serde_json::from_str(&text)
+                .map_err(|e| BenchError::Merge(format!("{}: unreadable manifest: {e}", man_path.display())))?;
+            if old.config != man.config {
+                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+            }
+            if old.shard != man.shard {
+                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "shard" });
+            }
+        }
+        let read: results::Read<ResultLine> = results::read_jsonl(&res_path, true)?;
+        repaired = read.torn;
+        for l in &read.lines {
+            if l.config != spec.config {
+                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+            }
+            done.insert(l.key());
+        }
+        let tr: results::Read<TranscriptLine> = results::read_jsonl(&tr_path, true)?;
+        repaired |= tr.torn;
+    }
+    results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
+
+    let tests = shard_tests(spec);
+    let pending: Vec<&TestKey> = tests.iter().filter(|t| !done.contains(t)).collect();
+    let skipped = tests.len() - pending.len();
+    let total = tests.len();
+    let writer = Mutex::new((results::open_append(&res_path)?, results::open_append(&tr_path)?, skipped));
+    let by_name = |n: &str| spec.scenarios.iter().find(|s| s.name() == n);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(spec.jobs)
+        .build()
+        .map_err(|e| BenchError::Episode { key: "thread pool".into(), message: e.to_string() })?;
+    let run_one = |key: &&TestKey| -> Result<(), BenchError> {
+        let scenario = by_name(&key.scenario).ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
+        let mut coord = colmin_negotiate::coordinator(&key.method)?;
+        let result = run_episode(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config)
+            .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
+        let line = ResultLine { result, config: spec.config.clone() };
+        let tl = TranscriptLine { key: (*key).clone(), negotiations: line.result.records.clone() };
+        let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
+        results::append_jsonl(&mut w.0, &res_path, &line)?;
+        results::append_jsonl(&mut w.1, &tr_path, &tl)?;
+        w.2 += 1;
+        progress(w.2, total, &line.result);
+        Ok(())
+    };
+    let outcome: Result<Vec<()>, BenchError> = pool.install(|| pending.par_iter().map(run_one).collect());
+    drop(writer);
+    outcome?;
+    let ran = pending.len();
+    let (results, summary) = finalize(dir, &spec.methods, &man)?;
+    let _ = sum_path;
+    Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
+}
+
+/// Rewrites a directory's results and transcripts in canonical order and writes its summary.
+pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<EpisodeResult>, String), BenchError> {
+    let (res_path, tr_path, _, sum_path) = paths(dir);
+    let mut lines: Vec<ResultLine> = results::read_jsonl(&res_path, true)?.lines;
+    lines.sort_by_key(|l| l.key());
+    lines.dedup_by_key(|l| l.key());
+    results::write_atomic(&res_path, &results::to_jsonl(&lines))?;
+    let mut tr: Vec<TranscriptLine> = results::read_jsonl(&tr_path, true)?.lines;
+    tr.sort_by(|a, b| a.key.cmp(&b.key));
+    tr.dedup_by(|a, b| a.key == b.key);
+    results::write_atomic(&tr_path, &results::to_jsonl(&tr))?;
+    let results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
+    let header = format!(
+        "colmin {} · methods: {} · seeds: {} · {} results · configuration in run.json",
+        man.colmin_version,
+        methods.join(", "),
+        man.seeds.len(),
+        results.len()
+    );
+    let md = summary::markdown(&results, methods, &header);
+    results::write_atomic(&sum_path, md.as_bytes())?;
+    Ok((results, md))
+}
+
+/// Merges shard directories into `out`: their configurations must be identical; a test present
+/// in two shards must have identical results.
+pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String), BenchError> {
+    if dirs.is_empty() {
+        return Err(BenchError::Merge("no directories given".into()));
+    }
+    let mut manifests = Vec::new();
+    for d in dirs {
+        let (_, _, man_path, _) = paths(d);
+        let text = std::fs::read_to_string(&man_path).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
+        manifests.push(m);
+    }
+    for (d, m) in dirs.iter().zip(&manifests).skip(1) {
+        if m.config != manifests[0].config {
+            return Err(BenchError::Merge(format!(
+                "{} and {} were run with different configurations; refusing to merge",
+                dirs[0].display(),
+                d.display()
+            )));
+        }
+    }
+    let mut all: Vec<ResultLine> = Vec::new();
+    let mut transcripts: Vec<TranscriptLine> = Vec::new();
+    for d in dirs {
+        let (res, tr, _, _) = paths(d);
+        all.extend(results::read_jsonl::<ResultLine>(&res, false)?.lines);
+        transcripts.extend(results::read_jsonl::<TranscriptLine>(&tr, false)?.lines);
+    }
+    all.sort_by_key(|l| l.key());
+    for w in all.windows(2) {
+        if w[0].key() == w[1].key() && w[0] != w[1] {
+            return Err(BenchError::Merge(format!("{} appears twice with different results", w[0].key())));
+        }
+    }
+    all.dedup_by_key(|l| l.key());
+    transcripts.sort_by(|a, b| a.key.cmp(&b.key));
+    transcripts.dedup_by(|a, b| a.key == b.key);
+    std::fs::create_dir_all(out).map_err(|e| BenchError::Unwritable(out.display().to_string(), e))?;
+    let (res_path, tr_path, man_path, _) = paths(out);
+    if res_path.exists() {
+        return Err(BenchError::Exists(out.display().to_string()));
+    }
+    let mut methods: Vec<String> = Vec::new();
+    for m in manifests.iter().flat_map(|m| &m.methods) {
+        if !methods.contains(m) {
+            methods.push(m.clone());
+        }
+    }
+    let mut man = manifests[0].clone();
+    man.shard = None;
+    man.methods = methods.clone();
+    results::write_atomic(&res_path, &results::to_jsonl(&all))?;
+    results::write_atomic(&tr_path, &results::to_jsonl(&transcripts))?;
+    results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
+    finalize(out, &methods, &man)
+}
