@@ -27,7 +27,8 @@ impl Vec2 {
         self.x * o.y - self.y * o.x
     }
     pub fn norm(self) -> f64 {
-        self.x.hypot(self.y)
+        // Not `hypot`: coordinates here are metres, far from overflow, and this is 5x cheaper.
+        (self.x * self.x + self.y * self.y).sqrt()
     }
     pub fn norm_sq(self) -> f64 {
         self.x * self.x + self.y * self.y
@@ -111,11 +112,16 @@ pub struct Projection {
     pub segment: usize,
 }
 
-/// A polyline with cumulative arc length, the centre line of a lane or a route.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A polyline with cumulative arc length, the centre line of a lane or a route. Segment
+/// directions and headings are precomputed: pose look-ups are on the simulator's hot path.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Polyline {
     points: Vec<Vec2>,
     s: Vec<f64>,
+    /// Unit direction of each segment.
+    dirs: Vec<Vec2>,
+    /// Heading of each segment, radians.
+    headings: Vec<f64>,
 }
 
 impl Polyline {
@@ -141,7 +147,9 @@ impl Polyline {
             acc += w[0].dist(w[1]);
             s.push(acc);
         }
-        Some(Self { points: pts, s })
+        let dirs: Vec<Vec2> = pts.windows(2).map(|w| (w[1] - w[0]).normalized()).collect();
+        let headings = dirs.iter().map(|d| d.angle()).collect();
+        Some(Self { points: pts, s, dirs, headings })
     }
     pub fn points(&self) -> &[Vec2] {
         &self.points
@@ -176,13 +184,19 @@ impl Polyline {
     }
     /// The heading (radians) of the segment at arc length `s`.
     pub fn heading_at(&self, s: f64) -> f64 {
-        let i = self.segment_at(s);
-        (self.points[i + 1] - self.points[i]).angle()
+        self.headings[self.segment_at(s)]
+    }
+    /// The unit direction of the segment at arc length `s`.
+    pub fn direction_at(&self, s: f64) -> Vec2 {
+        self.dirs[self.segment_at(s)]
     }
     /// Point and heading at `s`, with a lateral offset (positive left).
     pub fn pose_at(&self, s: f64, lateral: f64) -> (Vec2, f64) {
-        let h = self.heading_at(s);
-        (self.point_at(s) + Vec2::from_angle(h).perp() * lateral, h)
+        let i = self.segment_at(s);
+        let (s0, s1) = (self.s[i], self.s[i + 1]);
+        let t = ((s - s0) / (s1 - s0)).clamp(0.0, 1.0);
+        let p = self.points[i].lerp(self.points[i + 1], t);
+        (p + self.dirs[i].perp() * lateral, self.headings[i])
     }
     fn project_segment(&self, p: Vec2, i: usize) -> (f64, Projection) {
         let a = self.points[i];
@@ -192,7 +206,7 @@ impl Polyline {
         let t = ((p - a).dot(ab) / len_sq).clamp(0.0, 1.0);
         let foot = a + ab * t;
         let d_sq = p.dist_sq(foot);
-        let lateral = ab.normalized().cross(p - a);
+        let lateral = self.dirs[i].cross(p - a);
         let proj = Projection { s: self.s[i] + t * (self.s[i + 1] - self.s[i]), lateral, segment: i };
         (d_sq, proj)
     }

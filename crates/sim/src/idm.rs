@@ -42,7 +42,8 @@ impl Idm {
     /// `gap` (metres) moving at `v_lead`.
     pub fn accel(&self, v: f64, v0: f64, leader: Option<(f64, f64)>) -> f64 {
         let v0 = v0.max(0.1);
-        let free = 1.0 - (v.max(0.0) / v0).powf(self.delta);
+        let r = v.max(0.0) / v0;
+        let free = 1.0 - if self.delta == 4.0 { (r * r) * (r * r) } else { r.powf(self.delta) };
         let mut a = self.comfort_accel * free;
         if let Some((gap, v_lead)) = leader {
             let dv = v - v_lead;

@@ -35,7 +35,7 @@ impl Turn {
 }
 
 /// One lane: a directed centre line with a width and its topology.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Lane {
     pub id: LaneId,
     /// The name scenario files use, e.g. `s_in_0` or `s_in_0>n_out_0`.
@@ -66,10 +66,13 @@ pub struct ConflictZone {
     pub b_s: (f64, f64),
     /// True where the two lanes share a successor (merge), false where they cross.
     pub merge: bool,
+    /// Middle of the zone on each lane.
+    pub a_center: Vec2,
+    pub b_center: Vec2,
 }
 
 /// A path for pedestrians or cyclists (a crosswalk, a kerb-side cycle track).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct WalkPath {
     pub path: Polyline,
     /// Whether the path crosses a carriageway (pedestrians wait at its start unless reckless).
@@ -290,12 +293,16 @@ fn find_conflict_zones(lanes: &[Lane]) -> Vec<ConflictZone> {
             }
             if ra.0.is_finite() {
                 let merge = a.successors.iter().any(|s| b.successors.contains(s));
+                let a_s = ((ra.0 - CONFLICT_PAD).max(0.0), (ra.1 + CONFLICT_PAD).min(a.length()));
+                let b_s = ((rb.0 - CONFLICT_PAD).max(0.0), (rb.1 + CONFLICT_PAD).min(b.length()));
                 zones.push(ConflictZone {
                     a: a.id,
-                    a_s: ((ra.0 - CONFLICT_PAD).max(0.0), (ra.1 + CONFLICT_PAD).min(a.length())),
+                    a_s,
                     b: b.id,
-                    b_s: ((rb.0 - CONFLICT_PAD).max(0.0), (rb.1 + CONFLICT_PAD).min(b.length())),
+                    b_s,
                     merge,
+                    a_center: a.center.point_at(0.5 * (a_s.0 + a_s.1)),
+                    b_center: b.center.point_at(0.5 * (b_s.0 + b_s.1)),
                 });
             }
         }

@@ -60,6 +60,9 @@ impl Default for SimParams {
 /// 10 m centre jam distance and a 4.9 m car, the yielding car's bumper stops ~2.5 m short.
 const YIELD_STOP_OFFSET: f64 = 5.0;
 
+/// How far ahead a lane follower looks for a leader, metres.
+const LEADER_RANGE: f64 = 50.0;
+
 /// A pair of actors whose footprints overlap after a step (`a < b`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Contact {
@@ -82,6 +85,8 @@ pub struct World {
     // Scratch buffers of the step.
     accel_buf: Vec<f64>,
     order_buf: Vec<u32>,
+    /// Velocity vectors at the start of the step.
+    vel_buf: Vec<Vec2>,
     /// Walkers with a vehicle right in front of them this step (nobody walks into a car).
     blocked_walkers: Vec<u32>,
 }
@@ -106,6 +111,7 @@ impl World {
             contacts: Vec::new(),
             accel_buf: Vec::new(),
             order_buf: Vec::new(),
+            vel_buf: Vec::new(),
             blocked_walkers: Vec::new(),
         }
     }
@@ -146,6 +152,7 @@ impl World {
         self.actors.push(Actor { id, kind, pos, heading, speed, accel: 0.0, length: size.0, width: size.1, behavior, active: true });
         self.accel_buf.push(0.0);
         self.order_buf.push(id.0);
+        self.vel_buf.push(Vec2::default());
         id
     }
 
@@ -161,13 +168,29 @@ impl World {
         self.actors[id.0 as usize].active = false;
     }
 
-    /// Pose on a lane follower's path `ds` metres ahead of it, if its lanes reach that far.
-    fn path_pose(map: &Map, f: &LaneFollower, ds: f64) -> Option<(Vec2, f64)> {
+    /// Arc length from follower `f` ahead to follower `g`, when `g` is on one of `f`'s lanes
+    /// (the current one or the next two); `None` otherwise.
+    fn arc_ahead(map: &Map, f: &LaneFollower, g: &LaneFollower) -> Option<f64> {
+        let g_lane = g.lanes[g.index];
+        let mut offset = -f.s;
+        for k in f.index..(f.index + 3).min(f.lanes.len()) {
+            if f.lanes[k] == g_lane {
+                return Some(offset + g.s);
+            }
+            offset += map.lane(f.lanes[k]).length();
+        }
+        None
+    }
+
+    /// Point and unit direction on a lane follower's path `ds` metres ahead of it, if its lanes
+    /// reach that far.
+    fn path_pose(map: &Map, f: &LaneFollower, ds: f64) -> Option<(Vec2, Vec2)> {
         let mut s = f.s + ds;
         for &lane in &f.lanes[f.index..] {
             let l = map.lane(lane);
             if s <= l.length() {
-                return Some(l.center.pose_at(s, f.lateral));
+                let dir = l.center.direction_at(s);
+                return Some((l.center.point_at(s) + dir.perp() * f.lateral, dir));
             }
             s -= l.length();
         }
@@ -183,6 +206,9 @@ impl World {
     pub fn step(&mut self) {
         let dt = self.params.dt;
         // 1. Accelerations of lane followers, from the state before the step.
+        for (v, a) in self.vel_buf.iter_mut().zip(&self.actors) {
+            *v = a.velocity();
+        }
         for i in 0..self.actors.len() {
             let acc = match &self.actors[i].behavior {
                 Behavior::Lane(f) if self.actors[i].active => self.lane_accel(i, f),
@@ -321,24 +347,38 @@ impl World {
                 continue;
             }
             let d = o.pos - me.pos;
-            if d.norm_sq() > 50.0 * 50.0 || d.dot(fwd) <= 0.0 {
+            let dsq = d.norm_sq();
+            if dsq > LEADER_RANGE * LEADER_RANGE || d.dot(fwd) <= 0.0 {
                 continue;
+            }
+            // Another lane follower on one of this one's lanes ahead: the gap is plain arc
+            // length. One elsewhere is only checked by geometry when close (merging, crossing).
+            if let Behavior::Lane(g) = &o.behavior {
+                if let Some(ahead) = Self::arc_ahead(&self.map, f, g) {
+                    if ahead > 0.0 && (g.lateral - f.lateral).abs() < (me.width + o.width) / 2.0 + 0.3 {
+                        consider(ahead, o.speed);
+                    }
+                    continue;
+                }
+                if dsq > 10.0 * 10.0 {
+                    continue;
+                }
             }
             // Where along its own path (lanes ahead, turns included) the other actor is: start
             // from the chord length, refine once along the path's tangent.
-            let mut ds = d.norm();
-            let Some((p, h)) = Self::path_pose(&self.map, f, ds) else { continue };
-            ds += (o.pos - p).dot(Vec2::from_angle(h));
+            let mut ds = dsq.sqrt();
+            let Some((p, dir)) = Self::path_pose(&self.map, f, ds) else { continue };
+            ds += (o.pos - p).dot(dir);
             if ds <= 0.0 {
                 continue;
             }
-            let Some((p, h)) = Self::path_pose(&self.map, f, ds) else { continue };
+            let Some((p, dir)) = Self::path_pose(&self.map, f, ds) else { continue };
             if o.pos.dist(p) > (me.width + o.width) / 2.0 + 0.3 {
                 continue;
             }
             // IDM's gap is centre to centre here, as in highway-env, whose jam distance (10 m)
             // includes a car length.
-            let v_along = o.velocity().dot(Vec2::from_angle(h)).max(0.0);
+            let v_along = self.vel_buf[j].dot(dir).max(0.0);
             consider(ds, v_along);
         }
         if !f.reckless {
@@ -367,10 +407,8 @@ impl World {
                 if dist < 0.5 || dist > self.params.yield_lookahead {
                     continue;
                 }
-                let other_lane = if z.a == lane { z.b } else { z.a };
                 let (o_entry, o_exit) = if z.a == lane { z.b_s } else { z.a_s };
-                let ol = &self.map.lane(other_lane).center;
-                let zone_center = ol.point_at(0.5 * (o_entry + o_exit));
+                let zone_center = if z.a == lane { z.b_center } else { z.a_center };
                 // From standstill, the time to reach the zone accelerating comfortably.
                 let my_eta = if me.speed < 1.0 {
                     (2.0 * dist / self.params.idm.comfort_accel).sqrt()
@@ -392,7 +430,7 @@ impl World {
                         continue;
                     }
                     // Heading for the zone: its velocity points at it.
-                    let cos = o.velocity().dot(to_zone) / (o.speed * d.max(1e-6));
+                    let cos = self.vel_buf[j].dot(to_zone) / (o.speed * d.max(1e-6));
                     if cos < 0.85 {
                         continue;
                     }
