@@ -112,9 +112,8 @@ impl ScenarioKind {
     }
 }
 
-/// The map section: a builder and its parameters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "builder", rename_all = "snake_case")]
+/// A map builder with its parameters.
+#[derive(Debug, Clone, PartialEq)]
 pub enum MapSpec {
     FourWay(JunctionParams),
     TJunction(JunctionParams),
@@ -203,6 +202,100 @@ impl Default for TimeoutSpec {
     }
 }
 
+/// Which map builder a scenario uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Builder {
+    FourWay,
+    TJunction,
+    Highway,
+    HighwayOnRamp,
+}
+
+/// The `[map]` table as written: the builder and any of its parameters (a flat table, so that
+/// a wrong value is reported at its own line).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapSection {
+    pub builder: Option<Builder>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lanes: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lane_width: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arm_length: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub corner_margin: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub length: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub merge_x: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub merge_length: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ramp_offset: Option<f64>,
+}
+
+impl MapSection {
+    /// The builder and its parameters; a parameter the builder does not take is an error.
+    pub fn spec(&self) -> Result<MapSpec, String> {
+        let builder = self.builder.ok_or("missing `builder` (four_way, t_junction, highway or highway_on_ramp)")?;
+        let given: Vec<(&str, bool)> = vec![
+            ("lanes", self.lanes.is_some()),
+            ("lane_width", self.lane_width.is_some()),
+            ("arm_length", self.arm_length.is_some()),
+            ("corner_margin", self.corner_margin.is_some()),
+            ("length", self.length.is_some()),
+            ("merge_x", self.merge_x.is_some()),
+            ("merge_length", self.merge_length.is_some()),
+            ("ramp_offset", self.ramp_offset.is_some()),
+        ];
+        let allowed: &[&str] = match builder {
+            Builder::FourWay | Builder::TJunction => &["lanes", "lane_width", "arm_length", "corner_margin"],
+            Builder::Highway => &["lanes", "lane_width", "length"],
+            Builder::HighwayOnRamp => &["lanes", "lane_width", "length", "merge_x", "merge_length", "ramp_offset"],
+        };
+        if let Some((bad, _)) = given.iter().find(|(k, set)| *set && !allowed.contains(k)) {
+            return Err(format!("`{bad}` is not a parameter of this builder (it takes: {})", allowed.join(", ")));
+        }
+        Ok(match builder {
+            Builder::FourWay | Builder::TJunction => {
+                let d = JunctionParams::default();
+                let p = JunctionParams {
+                    lanes: self.lanes.unwrap_or(d.lanes),
+                    lane_width: self.lane_width.unwrap_or(d.lane_width),
+                    arm_length: self.arm_length.unwrap_or(d.arm_length),
+                    corner_margin: self.corner_margin.unwrap_or(d.corner_margin),
+                };
+                if builder == Builder::FourWay {
+                    MapSpec::FourWay(p)
+                } else {
+                    MapSpec::TJunction(p)
+                }
+            }
+            Builder::Highway => {
+                let d = HighwayParams::default();
+                MapSpec::Highway(HighwayParams {
+                    lanes: self.lanes.unwrap_or(d.lanes),
+                    lane_width: self.lane_width.unwrap_or(d.lane_width),
+                    length: self.length.unwrap_or(d.length),
+                })
+            }
+            Builder::HighwayOnRamp => {
+                let d = OnRampParams::default();
+                MapSpec::HighwayOnRamp(OnRampParams {
+                    lanes: self.lanes.unwrap_or(d.lanes),
+                    lane_width: self.lane_width.unwrap_or(d.lane_width),
+                    length: self.length.unwrap_or(d.length),
+                    merge_x: self.merge_x.unwrap_or(d.merge_x),
+                    merge_length: self.merge_length.unwrap_or(d.merge_length),
+                    ramp_offset: self.ramp_offset.unwrap_or(d.ramp_offset),
+                })
+            }
+        })
+    }
+}
+
 /// A scenario file, as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -211,7 +304,7 @@ pub struct ScenarioFile {
     pub kind: ScenarioKind,
     #[serde(default)]
     pub description: String,
-    pub map: MapSpec,
+    pub map: MapSection,
     pub cav: Vec<CavSpec>,
     #[serde(default, rename = "static")]
     pub statics: Vec<StaticSpec>,
@@ -279,12 +372,16 @@ impl Scenario {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         let e = |field: &str, message: String| ScenarioError { origin: origin.to_string(), field: field.to_string(), message };
         let file: ScenarioFile = toml::from_str(text).map_err(|t| {
-            let msg = t.message().to_string();
-            let loc = t.span().map(|s| {
-                let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                format!("line {line}")
-            });
-            e(loc.as_deref().unwrap_or("toml"), msg)
+            let msg = t.message().trim().to_string();
+            match t.span() {
+                Some(sp) => {
+                    let start = sp.start.min(text.len());
+                    let line = text[..start].matches('\n').count() + 1;
+                    let src = text.lines().nth(line - 1).unwrap_or("").trim();
+                    e(&format!("line {line}"), format!("{msg} (at `{src}`)"))
+                }
+                None => e("toml", msg),
+            }
         })?;
         if file.name.trim().is_empty() {
             return Err(e("name", "must not be empty".into()));
@@ -295,7 +392,7 @@ impl Scenario {
         if file.cav.len() > 16 {
             return Err(e("cav", format!("{} CAVs: at most 16 are supported", file.cav.len())));
         }
-        let map = file.map.build().map_err(|m| e("map", m.to_string()))?;
+        let map = file.map.spec().map_err(|m| e("map", m))?.build().map_err(|m| e("map", m.to_string()))?;
         let mut routes = Vec::with_capacity(file.cav.len());
         for (i, c) in file.cav.iter().enumerate() {
             if !(c.speed.is_finite() && (0.0..=20.0).contains(&c.speed)) {

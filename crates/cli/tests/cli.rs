@@ -1,0 +1,163 @@
+//! The `colmin` binary end to end: bad input gets a clear message and a non-zero exit and leaves
+//! no results behind; runs are deterministic across seeds and thread counts; an interrupted
+//! benchmark resumes to the same results; shards merge to the whole.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn colmin(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_colmin")).args(args).output().expect("colmin runs")
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+fn fixture(name: &str) -> String {
+    fixtures().join(name).display().to_string()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn bench(out: &Path, extra: &[&str]) -> Output {
+    let fx = fixtures().display().to_string();
+    let out = out.display().to_string();
+    let mut args = vec!["bench", "--scenarios", fx.as_str(), "--out", out.as_str(), "--quiet", "--seeds", "2"];
+    args.extend_from_slice(extra);
+    colmin(&args)
+}
+
+#[test]
+fn malformed_scenario_names_file_field_and_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("broken.toml");
+    std::fs::copy(fixtures().join("malformed.txt"), &p).unwrap();
+    let o = colmin(&["run", p.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("broken.toml: line 5: invalid type: string \"two\", expected usize (at `lanes = \"two\"`)"), "{e}");
+    // A route that cannot be driven is rejected at load time, naming the CAV.
+    let text = std::fs::read_to_string(fixtures().join("cross.toml")).unwrap().replace("lane = \"e_in_0\"", "lane = \"e_in_7\"");
+    std::fs::write(&p, text).unwrap();
+    let o = colmin(&["run", p.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cav[1].route: unknown lane `e_in_7`"), "{}", stderr(&o));
+}
+
+#[test]
+fn unknown_scenario_and_unknown_method_are_refused() {
+    let fx = fixtures().display().to_string();
+    let o = colmin(&["run", "no_such_route", "--scenarios", &fx]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("unknown scenario `no_such_route`"), "{}", stderr(&o));
+    let o = colmin(&["run", &fixture("cross.toml"), "--method", "telepathy"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("unknown method `telepathy` (known methods: none, rule)"), "{}", stderr(&o));
+    let dir = tempfile::tempdir().unwrap();
+    let o = bench(&dir.path().join("r"), &["--method", "telepathy"]);
+    assert!(!o.status.success());
+    assert!(!dir.path().join("r").join("results.jsonl").exists(), "no partial results");
+}
+
+#[test]
+fn unwritable_output_directory_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let out = file.join("results");
+    let o = bench(&out, &[]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot write to the output directory"), "{}", stderr(&o));
+    let o = colmin(&["run", &fixture("cross.toml"), "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("cannot create output directory"), "{}", stderr(&o));
+}
+
+#[test]
+fn run_prints_the_scenario_outcomes_and_scores_and_writes_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = colmin(&["run", &fixture("cross.toml"), "--method", "none", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    assert!(out.contains("scenario fixture_cross (straight_straight, IC)"), "{out}");
+    assert!(out.contains("legend:"), "the scenario is drawn");
+    assert!(out.contains("collision with vehicle"), "without coordination the two CAVs collide: {out}");
+    assert!(out.contains("route: DS 36.00"), "{out}");
+    let line = std::fs::read_to_string(dir.path().join("results.jsonl")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    assert_eq!(v["method"], "none");
+    assert_eq!(v["config"]["sim"]["dt"], 0.05);
+    let o = colmin(&["run", &fixture("cross.toml"), "--method", "rule", "--no-map"]);
+    assert!(stdout(&o).contains("route: DS 100.00"), "{}", stdout(&o));
+    assert!(stdout(&o).contains("negotiation at"), "{}", stdout(&o));
+}
+
+#[test]
+fn same_seed_gives_identical_results_whatever_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b, c) = (dir.path().join("a"), dir.path().join("b"), dir.path().join("c"));
+    assert!(bench(&a, &["--jobs", "1"]).status.success());
+    assert!(bench(&b, &["--jobs", "2"]).status.success());
+    assert!(bench(&c, &["--jobs", "2"]).status.success());
+    let ra = std::fs::read(a.join("results.jsonl")).unwrap();
+    assert_eq!(ra, std::fs::read(b.join("results.jsonl")).unwrap());
+    assert_eq!(ra, std::fs::read(c.join("results.jsonl")).unwrap());
+    assert_eq!(std::fs::read(a.join("transcripts.jsonl")).unwrap(), std::fs::read(b.join("transcripts.jsonl")).unwrap());
+    // 2 scenarios x 2 traffic x 2 methods x 2 seeds.
+    assert_eq!(String::from_utf8(ra).unwrap().lines().count(), 16);
+    let summary = std::fs::read_to_string(a.join("summary.md")).unwrap();
+    assert!(summary.contains("| none |") && summary.contains("| rule |") && summary.contains("With traffic participants"));
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_results_and_a_torn_line_is_repaired() {
+    let dir = tempfile::tempdir().unwrap();
+    let (full, cut) = (dir.path().join("full"), dir.path().join("cut"));
+    assert!(bench(&full, &[]).status.success());
+    assert!(bench(&cut, &[]).status.success());
+    // Keep 5 lines and half of the 6th, as if killed mid-write.
+    let text = std::fs::read_to_string(cut.join("results.jsonl")).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let torn = format!("{}\n{}", lines[..5].join("\n"), &lines[5][..lines[5].len() / 2]);
+    std::fs::write(cut.join("results.jsonl"), torn).unwrap();
+    // Without --resume the directory is refused.
+    let o = bench(&cut, &[]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("pass --resume"), "{}", stderr(&o));
+    let o = bench(&cut, &["--resume"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("11 episodes run, 5 already done, a torn last line was repaired"), "{}", stderr(&o));
+    assert_eq!(std::fs::read(full.join("results.jsonl")).unwrap(), std::fs::read(cut.join("results.jsonl")).unwrap());
+    // A different configuration cannot resume into it.
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
+    let o = bench(&cut, &["--resume", "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("different configuration"), "{}", stderr(&o));
+}
+
+#[test]
+fn shards_merge_into_the_whole_and_different_configs_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n);
+    assert!(bench(&p("full"), &[]).status.success());
+    assert!(bench(&p("s0"), &["--shard", "0/2"]).status.success());
+    assert!(bench(&p("s1"), &["--shard", "1/2"]).status.success());
+    let o = colmin(&["merge", p("s0").to_str().unwrap(), p("s1").to_str().unwrap(), "--out", p("merged").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(p("full").join("results.jsonl")).unwrap(), std::fs::read(p("merged").join("results.jsonl")).unwrap());
+    let cfg = p("c.toml");
+    std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
+    assert!(bench(&p("other"), &["--shard", "1/2", "--config", cfg.to_str().unwrap()]).status.success());
+    let o = colmin(&["merge", p("s0").to_str().unwrap(), p("other").to_str().unwrap(), "--out", p("bad").to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("different configurations; refusing to merge"), "{}", stderr(&o));
+    let o = bench(&p("x"), &["--shard", "2/2"]);
+    assert!(!o.status.success() && stderr(&o).contains("need 0 <= I < N"));
+}
