@@ -57,7 +57,9 @@ impl Config {
         if s.control_period == 0 {
             return Err("sim.control_period must be at least 1".into());
         }
-        if self.drive.planner.waypoints == 0 || !(self.drive.planner.step_s > 0.0) {
+        if self.drive.planner.waypoints == 0
+            || !(self.drive.planner.step_s.is_finite() && self.drive.planner.step_s >= 1e-3)
+        {
             return Err("drive.planner: waypoints must be >= 1 and step_s > 0".into());
         }
         if !(0.0..=1.0).contains(&self.sensor.dropout) {

@@ -146,7 +146,14 @@ pub fn run_episode(
             // Initial intents and plans.
             for (slot, &k) in active.iter().enumerate() {
                 let a = world.actor(agents[k].actor);
-                let ego = Ego { pos: a.pos, heading: a.heading, speed: a.speed, length: a.length, width: a.width, s: agents[k].s };
+                let ego = Ego {
+                    pos: a.pos,
+                    heading: a.heading,
+                    speed: a.speed,
+                    length: a.length,
+                    width: a.width,
+                    s: agents[k].s,
+                };
                 let pred = predict(&cavs[k].route, &ego, perception.merged(slot), &dp.predictor);
                 let ag = &mut agents[k];
                 if ag.hold.as_ref().is_some_and(|h| h.until <= t) {
@@ -154,10 +161,16 @@ pub fn run_episode(
                 }
                 let intent = ag.hold.as_ref().map_or(pred.intent.speed, |h| h.intent.min(pred.intent.speed));
                 if debug {
-                    eprintln!("t={t:.1} {} s={:.1} v={:.2} own={:?} exec={:?} obst={:?}", cavs[k].name, ag.s, a.speed, pred.intent.speed, intent, pred.obstacle);
+                    eprintln!(
+                        "t={t:.1} {} s={:.1} v={:.2} own={:?} exec={:?} obst={:?}",
+                        cavs[k].name, ag.s, a.speed, pred.intent.speed, intent, pred.obstacle
+                    );
                     if let Some(o) = pred.obstacle {
                         let b = world.actor(o.id);
-                        eprintln!("    obstacle #{} {:?} at ({:.1},{:.1}) v={:.2} {:?}", o.id.0, b.kind, b.pos.x, b.pos.y, b.speed, b.behavior);
+                        eprintln!(
+                            "    obstacle #{} {:?} at ({:.1},{:.1}) v={:.2} {:?}",
+                            o.id.0, b.kind, b.pos.x, b.pos.y, b.speed, b.behavior
+                        );
                     }
                 }
                 plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
@@ -197,7 +210,11 @@ pub fn run_episode(
                             .iter()
                             .map(|&k| {
                                 let a = world.actor(agents[k].actor);
-                                let pred = agents[k].prediction.as_ref().copied().unwrap_or_else(|| unreachable_prediction(a.speed));
+                                let pred = agents[k]
+                                    .prediction
+                                    .as_ref()
+                                    .copied()
+                                    .unwrap_or_else(|| unreachable_prediction(a.speed));
                                 let slot = active.iter().position(|&x| x == k).unwrap_or(0);
                                 Member {
                                     vehicle: a.id,
@@ -246,7 +263,16 @@ pub fn run_episode(
                 let ag = &mut agents[k];
                 let a = world.actor(ag.actor);
                 let clear = ag.prediction.and_then(|p| p.obstacle).is_none_or(|o| o.gap > PUSH_CLEARANCE_M);
-                let out = ag.controller.control(&cavs[k].route, ag.s, a.pos, a.heading, a.speed, &ag.plan, control_dt.min(dp.planner.step_s), clear);
+                let out = ag.controller.control(
+                    &cavs[k].route,
+                    ag.s,
+                    a.pos,
+                    a.heading,
+                    a.speed,
+                    &ag.plan,
+                    control_dt.min(dp.planner.step_s),
+                    clear,
+                );
                 world.set_control(ag.actor, out.control);
             }
         }
@@ -284,7 +310,9 @@ pub fn run_episode(
     let score = route_score(&outcomes, lb);
     let collisions = outcomes
         .iter()
-        .map(|o| o.infractions.iter().filter(|i| matches!(i, colmin_sim::metrics::Infraction::Collision { .. })).count())
+        .map(|o| {
+            o.infractions.iter().filter(|i| matches!(i, colmin_sim::metrics::Infraction::Collision { .. })).count()
+        })
         .sum();
     let cav_results = outcomes
         .into_iter()

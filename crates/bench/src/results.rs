@@ -127,7 +127,11 @@ pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Re
                 good_len = next;
             }
             Err(e) => {
-                return Err(ResultsError::Corrupt { path: path.display().to_string(), line: lineno, message: e.to_string() });
+                return Err(ResultsError::Corrupt {
+                    path: path.display().to_string(),
+                    line: lineno,
+                    message: e.to_string(),
+                });
             }
         }
         start = next;
@@ -142,7 +146,8 @@ pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Re
 
 /// Appends one JSON line (a single write, then flushed).
 pub fn append_jsonl<T: Serialize>(file: &mut File, path: &Path, value: &T) -> Result<(), ResultsError> {
-    let mut line = serde_json::to_vec(value).map_err(|e| ResultsError::Io { path: path.display().to_string(), source: e.into() })?;
+    let mut line = serde_json::to_vec(value)
+        .map_err(|e| ResultsError::Io { path: path.display().to_string(), source: e.into() })?;
     line.push(b'\n');
     file.write_all(&line).map_err(io(path))?;
     file.flush().map_err(io(path))

@@ -101,7 +101,10 @@ pub fn paths(dir: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
 }
 
 /// Runs the benchmark; `progress(done, total, result)` is called after every episode.
-pub fn run_bench(spec: &BenchSpec, progress: &(dyn Fn(usize, usize, &EpisodeResult) + Sync)) -> Result<BenchOutcome, BenchError> {
+pub fn run_bench(
+    spec: &BenchSpec,
+    progress: &(dyn Fn(usize, usize, &EpisodeResult) + Sync),
+) -> Result<BenchOutcome, BenchError> {
     for m in &spec.methods {
         colmin_negotiate::coordinator(m)?;
     }
@@ -154,7 +157,8 @@ pub fn run_bench(spec: &BenchSpec, progress: &(dyn Fn(usize, usize, &EpisodeResu
         .build()
         .map_err(|e| BenchError::Episode { key: "thread pool".into(), message: e.to_string() })?;
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
-        let scenario = by_name(&key.scenario).ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
+        let scenario = by_name(&key.scenario)
+            .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
         let mut coord = colmin_negotiate::coordinator(&key.method)?;
         let result = run_episode(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config)
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
@@ -209,8 +213,10 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
     let mut manifests = Vec::new();
     for d in dirs {
         let (_, _, man_path, _) = paths(d);
-        let text = std::fs::read_to_string(&man_path).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
-        let m: Manifest = serde_json::from_str(&text).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
+        let text = std::fs::read_to_string(&man_path)
+            .map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
+        let m: Manifest =
+            serde_json::from_str(&text).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
         manifests.push(m);
     }
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {

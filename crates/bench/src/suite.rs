@@ -47,7 +47,11 @@ pub fn load_dir(dir: &Path) -> Result<Vec<Scenario>, SuiteError> {
     out.sort_by(|a, b| a.name().cmp(b.name()));
     for w in out.windows(2) {
         if w[0].name() == w[1].name() {
-            return Err(SuiteError::Duplicate { name: w[0].name().to_string(), a: w[0].origin.clone(), b: w[1].origin.clone() });
+            return Err(SuiteError::Duplicate {
+                name: w[0].name().to_string(),
+                a: w[0].origin.clone(),
+                b: w[1].origin.clone(),
+            });
         }
     }
     Ok(out)

@@ -73,19 +73,34 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
         if rs.is_empty() {
             continue;
         }
-        let n = results.iter().filter(|r| r.traffic == traffic).map(|r| (&r.scenario, r.seed)).collect::<std::collections::BTreeSet<_>>().len();
+        let n = results
+            .iter()
+            .filter(|r| r.traffic == traffic)
+            .map(|r| (&r.scenario, r.seed))
+            .collect::<std::collections::BTreeSet<_>>()
+            .len();
         let title = match traffic {
             Traffic::None => "Without traffic participants",
             Traffic::Participants => "With traffic participants",
         };
         let _ = writeln!(out, "## {title} ({n} routes per method)\n");
-        let _ = writeln!(out, "DS and RC in %, IS in (0, 1], SR as a share of routes; category figures are means over routes.\n");
-        let _ = writeln!(out, "| Method | Total DS | RC | IS | SR | IC DS | RC | IS | SR | LM DS | RC | IS | SR | LC DS | RC | IS | SR |");
+        let _ = writeln!(
+            out,
+            "DS and RC in %, IS in (0, 1], SR as a share of routes; category figures are means over routes.\n"
+        );
+        let _ = writeln!(
+            out,
+            "| Method | Total DS | RC | IS | SR | IC DS | RC | IS | SR | LM DS | RC | IS | SR | LC DS | RC | IS | SR |"
+        );
         let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for r in &rs {
-            let _ = writeln!(out, "| {} |{}{}{}{}", r.method, cells(&r.total), cells(&r.ic), cells(&r.lm), cells(&r.lc));
+            let _ =
+                writeln!(out, "| {} |{}{}{}{}", r.method, cells(&r.total), cells(&r.ic), cells(&r.lm), cells(&r.lc));
         }
-        let _ = writeln!(out, "\n| Method | collisions | routes with a collision | CAVs timed out | CAVs blocked | negotiations |");
+        let _ = writeln!(
+            out,
+            "\n| Method | collisions | routes with a collision | CAVs timed out | CAVs blocked | negotiations |"
+        );
         let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|");
         for r in &rs {
             let _ = writeln!(

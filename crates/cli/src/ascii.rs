@@ -31,7 +31,13 @@ pub fn draw(s: &Scenario, width: usize, height: usize) -> String {
         for k in 0..=n {
             if let Some((r, c)) = cell(line.point_at(line.length() * k as f64 / n.max(1) as f64)) {
                 let cur = grid[r][c];
-                grid[r][c] = if over && cur.is_ascii_digit() && cur != ch { '*' } else if over || cur == ' ' { ch } else { cur };
+                grid[r][c] = if over && cur.is_ascii_digit() && cur != ch {
+                    '*'
+                } else if over || cur == ' ' {
+                    ch
+                } else {
+                    cur
+                };
             }
         }
     };

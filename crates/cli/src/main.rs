@@ -17,7 +17,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(name = "colmin", version, about = "CoLMIN cooperative driving: closed-loop simulator and InterDrive-style benchmark")]
+#[command(
+    name = "colmin",
+    version,
+    about = "CoLMIN cooperative driving: closed-loop simulator and InterDrive-style benchmark"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -281,9 +285,11 @@ fn real_main() -> Result<()> {
             let mut coord = colmin_negotiate::coordinator(&method)?;
             let s = suite::find(&scenario_dir(scenarios, ""), &scenario)?;
             if let Some(dir) = &out {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create output directory {}", dir.display()))?;
                 let probe = dir.join(".colmin-write-probe");
-                std::fs::write(&probe, b"").with_context(|| format!("cannot write to output directory {}", dir.display()))?;
+                std::fs::write(&probe, b"")
+                    .with_context(|| format!("cannot write to output directory {}", dir.display()))?;
                 let _ = std::fs::remove_file(probe);
             }
             print!("{}", describe(&s));
@@ -302,7 +308,11 @@ fn real_main() -> Result<()> {
                 let line = ResultLine { result: r, config };
                 results::write_atomic(&dir.join("results.jsonl"), &results::to_jsonl(&[line]))?;
                 results::write_atomic(&dir.join("transcripts.jsonl"), &results::to_jsonl(&[tl]))?;
-                println!("wrote {} and {}", dir.join("results.jsonl").display(), dir.join("transcripts.jsonl").display());
+                println!(
+                    "wrote {} and {}",
+                    dir.join("results.jsonl").display(),
+                    dir.join("transcripts.jsonl").display()
+                );
             }
         }
         Command::Bench { methods, traffic, seeds, jobs, out, resume, shard, filter, config, scenarios, quiet } => {
@@ -374,7 +384,10 @@ fn real_main() -> Result<()> {
         }
         Command::Perf { steps } => {
             let r = colmin_sim::perf::measure(steps, 600);
-            println!("workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread", r.mean_moving_actors);
+            println!(
+                "workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread",
+                r.mean_moving_actors
+            );
             println!("steps={} vehicle_steps={} seconds={:.3}", r.steps, r.vehicle_steps, r.seconds);
             println!("vehicle_steps_per_s={:.0}", r.vehicle_steps_per_s());
         }

@@ -41,9 +41,14 @@ fn malformed_scenario_names_file_field_and_problem() {
     let o = colmin(&["run", p.to_str().unwrap()]);
     assert!(!o.status.success());
     let e = stderr(&o);
-    assert!(e.contains("broken.toml: line 5: invalid type: string \"two\", expected usize (at `lanes = \"two\"`)"), "{e}");
+    assert!(
+        e.contains("broken.toml: line 5: invalid type: string \"two\", expected usize (at `lanes = \"two\"`)"),
+        "{e}"
+    );
     // A route that cannot be driven is rejected at load time, naming the CAV.
-    let text = std::fs::read_to_string(fixtures().join("cross.toml")).unwrap().replace("lane = \"e_in_0\"", "lane = \"e_in_7\"");
+    let text = std::fs::read_to_string(fixtures().join("cross.toml"))
+        .unwrap()
+        .replace("lane = \"e_in_0\"", "lane = \"e_in_7\"");
     std::fs::write(&p, text).unwrap();
     let o = colmin(&["run", p.to_str().unwrap()]);
     assert!(!o.status.success());
@@ -108,11 +113,16 @@ fn same_seed_gives_identical_results_whatever_the_thread_count() {
     let ra = std::fs::read(a.join("results.jsonl")).unwrap();
     assert_eq!(ra, std::fs::read(b.join("results.jsonl")).unwrap());
     assert_eq!(ra, std::fs::read(c.join("results.jsonl")).unwrap());
-    assert_eq!(std::fs::read(a.join("transcripts.jsonl")).unwrap(), std::fs::read(b.join("transcripts.jsonl")).unwrap());
+    assert_eq!(
+        std::fs::read(a.join("transcripts.jsonl")).unwrap(),
+        std::fs::read(b.join("transcripts.jsonl")).unwrap()
+    );
     // 2 scenarios x 2 traffic x 2 methods x 2 seeds.
     assert_eq!(String::from_utf8(ra).unwrap().lines().count(), 16);
     let summary = std::fs::read_to_string(a.join("summary.md")).unwrap();
-    assert!(summary.contains("| none |") && summary.contains("| rule |") && summary.contains("With traffic participants"));
+    assert!(
+        summary.contains("| none |") && summary.contains("| rule |") && summary.contains("With traffic participants")
+    );
 }
 
 #[test]
@@ -149,13 +159,28 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
     assert!(bench(&p("full"), &[]).status.success());
     assert!(bench(&p("s0"), &["--shard", "0/2"]).status.success());
     assert!(bench(&p("s1"), &["--shard", "1/2"]).status.success());
-    let o = colmin(&["merge", p("s0").to_str().unwrap(), p("s1").to_str().unwrap(), "--out", p("merged").to_str().unwrap()]);
+    let o = colmin(&[
+        "merge",
+        p("s0").to_str().unwrap(),
+        p("s1").to_str().unwrap(),
+        "--out",
+        p("merged").to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(std::fs::read(p("full").join("results.jsonl")).unwrap(), std::fs::read(p("merged").join("results.jsonl")).unwrap());
+    assert_eq!(
+        std::fs::read(p("full").join("results.jsonl")).unwrap(),
+        std::fs::read(p("merged").join("results.jsonl")).unwrap()
+    );
     let cfg = p("c.toml");
     std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
     assert!(bench(&p("other"), &["--shard", "1/2", "--config", cfg.to_str().unwrap()]).status.success());
-    let o = colmin(&["merge", p("s0").to_str().unwrap(), p("other").to_str().unwrap(), "--out", p("bad").to_str().unwrap()]);
+    let o = colmin(&[
+        "merge",
+        p("s0").to_str().unwrap(),
+        p("other").to_str().unwrap(),
+        "--out",
+        p("bad").to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("different configurations; refusing to merge"), "{}", stderr(&o));
     let o = bench(&p("x"), &["--shard", "2/2"]);

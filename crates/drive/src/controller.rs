@@ -120,7 +120,17 @@ impl Controller {
     /// `clear_ahead` is false while something stands right in front of the vehicle in its path:
     /// the anti-deadlock push is held back then (it breaks standoffs, it does not ram).
     #[allow(clippy::too_many_arguments)]
-    pub fn control(&mut self, route: &Route, s: f64, pos: Vec2, heading: f64, speed: f64, plan: &Plan, step_s: f64, clear_ahead: bool) -> ControlOutput {
+    pub fn control(
+        &mut self,
+        route: &Route,
+        s: f64,
+        pos: Vec2,
+        heading: f64,
+        speed: f64,
+        plan: &Plan,
+        step_s: f64,
+        clear_ahead: bool,
+    ) -> ControlOutput {
         let p = &self.params;
         // Steering: angle to the route point `lookahead_m` ahead.
         let len = route.length();
@@ -211,7 +221,8 @@ mod tests {
         let mut c = Controller::new(ControllerParams::default());
         let standing = PlannerInput { s: 0.0, speed: 0.0, d_min: 50.0, n_objects: 1 };
         let stop = plan(&r, &standing, SpeedIntent::Stop, &pp);
-        let pushes: Vec<bool> = (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing).collect();
+        let pushes: Vec<bool> =
+            (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing).collect();
         assert!(!pushes[..99].iter().any(|&p| p));
         assert!(pushes[99..111].iter().all(|&p| p));
         assert!(!pushes[111]);

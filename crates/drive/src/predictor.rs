@@ -79,7 +79,12 @@ pub struct Ego {
 }
 
 /// The nearest object ahead in the path that this vehicle must follow or stop for.
-pub fn path_obstacle(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &PredictorParams) -> Option<PathObstacle> {
+pub fn path_obstacle(
+    route: &Route,
+    ego: &Ego,
+    objects: &[ObservedObject],
+    p: &PredictorParams,
+) -> Option<PathObstacle> {
     let lookahead = 12.0 + ego.speed * 3.0;
     let mut best: Option<PathObstacle> = None;
     let path = &route.path;
@@ -171,7 +176,8 @@ pub fn predict(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &Predict
             n += 1;
         }
     }
-    let planner = PlannerInput { s: ego.s, speed: v, d_min: if d_min.is_finite() { d_min } else { 50.0 }, n_objects: n };
+    let planner =
+        PlannerInput { s: ego.s, speed: v, d_min: if d_min.is_finite() { d_min } else { 50.0 }, n_objects: n };
     Prediction { intent: Intent { speed, direction }, obstacle, planner }
 }
 
@@ -182,7 +188,16 @@ mod tests {
     use colmin_sim::ActorId;
 
     fn obj(id: u32, kind: ActorKind, x: f64, y: f64, heading: f64, speed: f64) -> ObservedObject {
-        ObservedObject { id: ActorId(id), kind, pos: Vec2::new(x, y), heading, speed, length: 4.9, width: 2.1, range: 0.0 }
+        ObservedObject {
+            id: ActorId(id),
+            kind,
+            pos: Vec2::new(x, y),
+            heading,
+            speed,
+            length: 4.9,
+            width: 2.1,
+            range: 0.0,
+        }
     }
 
     fn setup() -> (Route, Ego) {

@@ -184,8 +184,14 @@ mod tests {
             plan: p,
             observation: &[],
         };
-        let (r1, r2, p1, p2) = (Box::leak(Box::new(r1)), Box::leak(Box::new(r2)), Box::leak(Box::new(p1)), Box::leak(Box::new(p2)));
-        let req = NegotiationRequest { time: 0.0, members: vec![member(0, "cav1", r1, p1), member(1, "cav2", r2, p2)], edges: vec![edge], planner: &pp };
+        let (r1, r2, p1, p2) =
+            (Box::leak(Box::new(r1)), Box::leak(Box::new(r2)), Box::leak(Box::new(p1)), Box::leak(Box::new(p2)));
+        let req = NegotiationRequest {
+            time: 0.0,
+            members: vec![member(0, "cav1", r1, p1), member(1, "cav2", r2, p2)],
+            edges: vec![edge],
+            planner: &pp,
+        };
         let out = NearestGoesFirst.coordinate(&req).unwrap();
         assert_eq!(out.plan.get(ActorId(0)), Some(SpeedIntent::Faster));
         assert_eq!(out.plan.get(ActorId(1)), Some(SpeedIntent::Stop));

@@ -54,7 +54,11 @@ impl Control {
     /// Clamped into the legal ranges; NaN becomes 0 (a controller bug must not poison the world).
     pub fn sanitized(self) -> Control {
         let c = |v: f64, lo: f64, hi: f64| if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
-        Control { throttle: c(self.throttle, 0.0, 1.0), brake: c(self.brake, 0.0, 1.0), steer: c(self.steer, -1.0, 1.0) }
+        Control {
+            throttle: c(self.throttle, 0.0, 1.0),
+            brake: c(self.brake, 0.0, 1.0),
+            steer: c(self.steer, -1.0, 1.0),
+        }
     }
 }
 

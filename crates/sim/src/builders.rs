@@ -127,9 +127,8 @@ fn junction(builder: &str, p: &JunctionParams, arms: &[Arm]) -> Result<Map, MapE
         let samples = (p.arm_length / step).ceil() as usize;
         for i in 0..n {
             let off = r * lane_offset(i);
-            let inbound: Vec<Vec2> = (0..=samples)
-                .map(|k| u * (h + p.arm_length * (1.0 - k as f64 / samples as f64)) + off)
-                .collect();
+            let inbound: Vec<Vec2> =
+                (0..=samples).map(|k| u * (h + p.arm_length * (1.0 - k as f64 / samples as f64)) + off).collect();
             let outbound: Vec<Vec2> =
                 (0..=samples).map(|k| u * (h + p.arm_length * k as f64 / samples as f64) - off).collect();
             let side = |j: Option<usize>, dir: &str| j.map(|j| format!("{}_{dir}_{j}", a.name));
@@ -216,7 +215,9 @@ fn junction(builder: &str, p: &JunctionParams, arms: &[Arm]) -> Result<Map, MapE
             }
         }
     }
-    Map::from_specs(builder, specs, crosswalks, cycles, reckless)
+    let mut map = Map::from_specs(builder, specs, crosswalks, cycles, reckless)?;
+    map.junctions.push((Vec2::new(-h, -h), Vec2::new(h, h)));
+    Ok(map)
 }
 
 fn poly(pts: Vec<Vec2>) -> crate::geometry::Polyline {
@@ -248,10 +249,8 @@ pub fn highway(p: &HighwayParams) -> Result<Map, MapError> {
             connector: None,
         });
     }
-    let cycles = vec![WalkPath {
-        path: poly(straight_lane(0.0, p.length, -p.lane_width / 2.0 + 0.6)),
-        crossing: false,
-    }];
+    let cycles =
+        vec![WalkPath { path: poly(straight_lane(0.0, p.length, -p.lane_width / 2.0 + 0.6)), crossing: false }];
     let top = (p.lanes as f64 - 0.5) * p.lane_width + 1.5;
     let reckless = (1..8)
         .map(|k| {

@@ -93,6 +93,9 @@ pub struct Map {
     pub cycle_paths: Vec<WalkPath>,
     /// Where reckless pedestrians may cross anywhere: carriageway segments (start, end) across the road.
     pub reckless_crossings: Vec<(Vec2, Vec2)>,
+    /// Junction areas as axis-aligned boxes (min, max): where connector lanes run. As in CARLA's
+    /// leaderboard, driving outside the route's lanes is not checked inside a junction.
+    pub junctions: Vec<(Vec2, Vec2)>,
     index: LaneIndex,
 }
 
@@ -101,6 +104,9 @@ pub struct Map {
 const CONFLICT_CENTER_DIST: f64 = 2.6;
 /// Padding of a conflict zone along each lane: half a car length.
 const CONFLICT_PAD: f64 = 2.5;
+
+/// The widest margin [`Map::lanes_within`] answers for (the index's padding).
+pub const MAX_LANE_MARGIN: f64 = 1.5;
 
 /// A lane under construction, before ids are resolved.
 #[derive(Debug, Clone)]
@@ -189,6 +195,7 @@ impl Map {
             crosswalks,
             cycle_paths,
             reckless_crossings,
+            junctions: Vec::new(),
             index,
         })
     }
@@ -213,12 +220,18 @@ impl Map {
     /// The lanes whose area (within half the width of the centre line) contains `p`, with the
     /// projection of `p` on each.
     pub fn lanes_at(&self, p: Vec2) -> impl Iterator<Item = (LaneId, Projection)> + '_ {
+        self.lanes_within(p, 0.0)
+    }
+    /// As [`lanes_at`](Self::lanes_at), with each lane's area grown by `margin` metres on both
+    /// sides (at most [`MAX_LANE_MARGIN`]).
+    pub fn lanes_within(&self, p: Vec2, margin: f64) -> impl Iterator<Item = (LaneId, Projection)> + '_ {
+        let margin = margin.clamp(0.0, MAX_LANE_MARGIN);
         self.index.candidates(p).filter_map(move |(lane, from, to)| {
             let l = &self.lanes[lane as usize];
             let pr = l.center.project_window(p, from, to);
             let foot = l.center.point_at(pr.s);
-            // Inside: within half the width of the foot point (not past the lane's ends).
-            (foot.dist(p) <= l.width / 2.0 + 1e-9).then_some((LaneId(lane), pr))
+            // Inside: within half the width (plus margin) of the foot point, not past the ends.
+            (foot.dist(p) <= l.width / 2.0 + margin + 1e-9).then_some((LaneId(lane), pr))
         })
     }
     /// The lane nearest to `p` among those within `radius` of it, preferring one whose direction
@@ -241,6 +254,10 @@ impl Map {
         }
         best.map(|(_, id, pr)| (id, pr))
     }
+    /// Whether `p` lies inside a junction area.
+    pub fn in_junction(&self, p: Vec2) -> bool {
+        self.junctions.iter().any(|(a, b)| p.x >= a.x && p.x <= b.x && p.y >= a.y && p.y <= b.y)
+    }
     /// Axis-aligned bounds of all lanes: (min, max).
     pub fn bounds(&self) -> (Vec2, Vec2) {
         (self.index.min, self.index.max)
@@ -252,14 +269,20 @@ fn find_conflict_zones(lanes: &[Lane]) -> Vec<ConflictZone> {
     let samples: Vec<Vec<(f64, Vec2)>> = lanes
         .iter()
         .map(|l| {
-            if l.connector.is_none() && !lanes.iter().any(|o| o.connector == Some(Turn::Merge) && o.successors.iter().any(|s| l.successors.contains(s))) {
+            if l.connector.is_none()
+                && !lanes
+                    .iter()
+                    .any(|o| o.connector == Some(Turn::Merge) && o.successors.iter().any(|s| l.successors.contains(s)))
+            {
                 return Vec::new();
             }
             let n = (l.length() / step).ceil().max(1.0) as usize;
-            (0..=n).map(|k| {
-                let s = l.length() * k as f64 / n as f64;
-                (s, l.center.point_at(s))
-            }).collect()
+            (0..=n)
+                .map(|k| {
+                    let s = l.length() * k as f64 / n as f64;
+                    (s, l.center.point_at(s))
+                })
+                .collect()
         })
         .collect();
     let mut zones = Vec::new();
@@ -331,8 +354,9 @@ impl LaneIndex {
         let mut max = Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
         for l in lanes {
             for p in l.center.points() {
-                min = Vec2::new(min.x.min(p.x - l.width), min.y.min(p.y - l.width));
-                max = Vec2::new(max.x.max(p.x + l.width), max.y.max(p.y + l.width));
+                let r = l.width + MAX_LANE_MARGIN;
+                min = Vec2::new(min.x.min(p.x - r), min.y.min(p.y - r));
+                max = Vec2::new(max.x.max(p.x + r), max.y.max(p.y + r));
             }
         }
         if !min.is_finite() {
@@ -346,7 +370,7 @@ impl LaneIndex {
         let mut buckets: Vec<Vec<(u32, usize, usize)>> = vec![Vec::new(); nx * ny];
         for (li, l) in lanes.iter().enumerate() {
             let pts = l.center.points();
-            let r = l.width / 2.0;
+            let r = l.width / 2.0 + MAX_LANE_MARGIN;
             for (si, w) in pts.windows(2).enumerate() {
                 let x0 = ((w[0].x.min(w[1].x) - r - min.x) / cell).floor().max(0.0) as usize;
                 let x1 = (((w[0].x.max(w[1].x) + r - min.x) / cell).floor() as usize).min(nx - 1);

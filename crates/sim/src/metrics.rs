@@ -205,9 +205,9 @@ impl Infraction {
             Infraction::RedLight { .. } => p.penalty_red_light,
             Infraction::StopSign { .. } => p.penalty_stop_sign,
             Infraction::OutsideRouteLanes { pct } => 1.0 - clamp_pct(*pct) / 100.0,
-            Infraction::RouteTimeout { .. }
-            | Infraction::AgentBlocked { .. }
-            | Infraction::RouteDeviation { .. } => 1.0,
+            Infraction::RouteTimeout { .. } | Infraction::AgentBlocked { .. } | Infraction::RouteDeviation { .. } => {
+                1.0
+            }
         }
     }
 }
@@ -352,22 +352,12 @@ impl RouteMonitor {
             self.below_speed_s = 0.0;
         }
 
-        if self.max_progress_m > p.completion_fraction * len
-            && s.distance_to_target_m <= p.completion_radius_m
-        {
+        if self.max_progress_m > p.completion_fraction * len && s.distance_to_target_m <= p.completion_radius_m {
             self.end(RouteStatus::Completed, s.time_s, None);
         } else if s.distance_to_route_m > p.off_route_m {
-            self.end(
-                RouteStatus::OffRoute,
-                s.time_s,
-                Some(Infraction::RouteDeviation { time_s: s.time_s }),
-            );
+            self.end(RouteStatus::OffRoute, s.time_s, Some(Infraction::RouteDeviation { time_s: s.time_s }));
         } else if self.below_speed_s + BLOCKED_TIME_SLACK_S >= p.blocked_time_s {
-            self.end(
-                RouteStatus::Blocked,
-                s.time_s,
-                Some(Infraction::AgentBlocked { time_s: s.time_s }),
-            );
+            self.end(RouteStatus::Blocked, s.time_s, Some(Infraction::AgentBlocked { time_s: s.time_s }));
         }
         self.status
     }
@@ -401,13 +391,7 @@ impl RouteMonitor {
         }
         self.last_collision_xy = Some((x, y));
         self.last_collision_time_by_actor.insert(other_id, time_s);
-        self.infractions.push(Infraction::Collision {
-            time_s,
-            other_id,
-            target,
-            x,
-            y,
-        });
+        self.infractions.push(Infraction::Collision { time_s, other_id, target, x, y });
         true
     }
 
@@ -429,11 +413,7 @@ impl RouteMonitor {
     /// nothing otherwise).
     pub fn timeout(&mut self, time_s: f64) {
         if self.status == RouteStatus::Running {
-            self.end(
-                RouteStatus::Timeout,
-                time_s,
-                Some(Infraction::RouteTimeout { time_s }),
-            );
+            self.end(RouteStatus::Timeout, time_s, Some(Infraction::RouteTimeout { time_s }));
         }
     }
 
@@ -540,26 +520,12 @@ pub struct RouteScore {
 /// success when DS > `success_ds`. No CAVs -> RC 0, IS 1, DS 0, not a success.
 pub fn route_score(cavs: &[CavOutcome], p: &LeaderboardParams) -> RouteScore {
     if cavs.is_empty() {
-        return RouteScore {
-            rc: 0.0,
-            is: 1.0,
-            ds: 0.0,
-            success: false,
-        };
+        return RouteScore { rc: 0.0, is: 1.0, ds: 0.0, success: false };
     }
-    let rc = cavs
-        .iter()
-        .map(|c| clamp_pct(c.route_completion))
-        .sum::<f64>()
-        / cavs.len() as f64;
+    let rc = cavs.iter().map(|c| clamp_pct(c.route_completion)).sum::<f64>() / cavs.len() as f64;
     let is: f64 = cavs.iter().map(|c| c.penalty(p)).product();
     let ds = rc * is;
-    RouteScore {
-        rc,
-        is,
-        ds,
-        success: ds > p.success_ds,
-    }
+    RouteScore { rc, is, ds, success: ds > p.success_ds }
 }
 
 /// The figures the paper reports for a category (or the total) of routes.
@@ -656,22 +622,11 @@ mod tests {
     }
 
     fn vehicle_hit() -> Infraction {
-        Infraction::Collision {
-            time_s: 1.0,
-            other_id: 1,
-            target: CollisionTarget::Vehicle,
-            x: 0.0,
-            y: 0.0,
-        }
+        Infraction::Collision { time_s: 1.0, other_id: 1, target: CollisionTarget::Vehicle, x: 0.0, y: 0.0 }
     }
 
     fn score(rc: f64, is: f64, success: bool) -> RouteScore {
-        RouteScore {
-            rc,
-            is,
-            ds: rc * is,
-            success,
-        }
+        RouteScore { rc, is, ds: rc * is, success }
     }
 
     #[test]
@@ -716,10 +671,7 @@ mod tests {
         m.timeout(90.0);
         assert_eq!(cruise(&mut m, 90.1, 80.0), RouteStatus::Timeout);
         let o = m.outcome();
-        assert_eq!(
-            o.infractions,
-            vec![Infraction::RouteTimeout { time_s: 88.0 }]
-        );
+        assert_eq!(o.infractions, vec![Infraction::RouteTimeout { time_s: 88.0 }]);
         assert!(close(o.route_completion, 40.0));
         assert!(close(o.penalty(&p()), 1.0));
     }
@@ -729,21 +681,14 @@ mod tests {
         let mut m = RouteMonitor::new(100.0);
         // 299 steps of 0.1 s at 0.4 m/s: 29.9 s below the threshold, still running.
         for k in 1..=299 {
-            assert_eq!(
-                crawl(&mut m, k as f64 * 0.1),
-                RouteStatus::Running,
-                "step {k}"
-            );
+            assert_eq!(crawl(&mut m, k as f64 * 0.1), RouteStatus::Running, "step {k}");
         }
         // The 300th step makes 30.0 s: blocked.
         assert_eq!(crawl(&mut m, 30.0), RouteStatus::Blocked);
         assert_eq!(m.end_time_s(), Some(30.0));
         let o = m.outcome();
         assert_eq!(o.status, RouteStatus::Blocked);
-        assert_eq!(
-            o.infractions,
-            vec![Infraction::AgentBlocked { time_s: 30.0 }]
-        );
+        assert_eq!(o.infractions, vec![Infraction::AgentBlocked { time_s: 30.0 }]);
         assert!(close(o.penalty(&p()), 1.0));
         // 10 m of 100 m.
         assert!(close(o.route_completion, 10.0));
@@ -775,24 +720,12 @@ mod tests {
     fn off_route_beyond_30_m() {
         let mut m = RouteMonitor::new(100.0);
         // 29.9 m and exactly 30 m from the route: not "more than 30 m".
-        assert_eq!(
-            m.step(&p(), 1.0, 0.1, 20.0, 29.9, 80.0, 5.0, 0.5, false),
-            RouteStatus::Running
-        );
-        assert_eq!(
-            m.step(&p(), 1.1, 0.1, 20.0, 30.0, 80.0, 5.0, 0.5, false),
-            RouteStatus::Running
-        );
+        assert_eq!(m.step(&p(), 1.0, 0.1, 20.0, 29.9, 80.0, 5.0, 0.5, false), RouteStatus::Running);
+        assert_eq!(m.step(&p(), 1.1, 0.1, 20.0, 30.0, 80.0, 5.0, 0.5, false), RouteStatus::Running);
         // 30.1 m: off route.
-        assert_eq!(
-            m.step(&p(), 1.2, 0.1, 20.0, 30.1, 80.0, 5.0, 0.5, false),
-            RouteStatus::OffRoute
-        );
+        assert_eq!(m.step(&p(), 1.2, 0.1, 20.0, 30.1, 80.0, 5.0, 0.5, false), RouteStatus::OffRoute);
         assert_eq!(m.end_time_s(), Some(1.2));
-        assert_eq!(
-            m.infractions(),
-            &[Infraction::RouteDeviation { time_s: 1.2 }]
-        );
+        assert_eq!(m.infractions(), &[Infraction::RouteDeviation { time_s: 1.2 }]);
         assert!(close(m.outcome().route_completion, 20.0));
     }
 
@@ -800,16 +733,10 @@ mod tests {
     fn completion_needs_more_than_99_pct_and_within_10_m() {
         // 99.5 % done but 12 m from the target: not completed.
         let mut m = RouteMonitor::new(100.0);
-        assert_eq!(
-            m.step(&p(), 1.0, 0.1, 99.5, 12.0, 12.0, 5.0, 0.5, true),
-            RouteStatus::Running
-        );
+        assert_eq!(m.step(&p(), 1.0, 0.1, 99.5, 12.0, 12.0, 5.0, 0.5, true), RouteStatus::Running);
         assert!(close(m.route_completion(), 99.5));
         // Same progress, now 9 m from the target: completed, RC 100.
-        assert_eq!(
-            m.step(&p(), 1.1, 0.1, 99.5, 9.0, 9.0, 5.0, 0.5, true),
-            RouteStatus::Completed
-        );
+        assert_eq!(m.step(&p(), 1.1, 0.1, 99.5, 9.0, 9.0, 5.0, 0.5, true), RouteStatus::Completed);
         let o = m.outcome();
         assert!(close(o.route_completion, 100.0));
         assert_eq!(o.end_time_s, Some(1.1));
@@ -817,18 +744,12 @@ mod tests {
 
         // 98 % done, 5 m from the target: not completed.
         let mut m = RouteMonitor::new(100.0);
-        assert_eq!(
-            m.step(&p(), 1.0, 0.1, 98.0, 0.5, 5.0, 5.0, 0.5, true),
-            RouteStatus::Running
-        );
+        assert_eq!(m.step(&p(), 1.0, 0.1, 98.0, 0.5, 5.0, 5.0, 0.5, true), RouteStatus::Running);
         assert!(close(m.route_completion(), 98.0));
 
         // Exactly 99 % is not "more than 99 %".
         let mut m = RouteMonitor::new(100.0);
-        assert_eq!(
-            m.step(&p(), 1.0, 0.1, 99.0, 0.5, 1.0, 5.0, 0.5, true),
-            RouteStatus::Running
-        );
+        assert_eq!(m.step(&p(), 1.0, 0.1, 99.0, 0.5, 1.0, 5.0, 0.5, true), RouteStatus::Running);
     }
 
     #[test]
@@ -905,40 +826,16 @@ mod tests {
     #[test]
     fn each_infraction_has_its_penalty() {
         let p = p();
-        let hit = |target| Infraction::Collision {
-            time_s: 0.0,
-            other_id: 1,
-            target,
-            x: 0.0,
-            y: 0.0,
-        };
+        let hit = |target| Infraction::Collision { time_s: 0.0, other_id: 1, target, x: 0.0, y: 0.0 };
         assert!(close(hit(CollisionTarget::Pedestrian).penalty(&p), 0.50));
         assert!(close(hit(CollisionTarget::Vehicle).penalty(&p), 0.60));
         assert!(close(hit(CollisionTarget::Static).penalty(&p), 0.65));
-        assert!(close(
-            Infraction::RedLight { time_s: 0.0 }.penalty(&p),
-            0.70
-        ));
-        assert!(close(
-            Infraction::StopSign { time_s: 0.0 }.penalty(&p),
-            0.80
-        ));
-        assert!(close(
-            Infraction::RouteTimeout { time_s: 0.0 }.penalty(&p),
-            1.0
-        ));
-        assert!(close(
-            Infraction::AgentBlocked { time_s: 0.0 }.penalty(&p),
-            1.0
-        ));
-        assert!(close(
-            Infraction::RouteDeviation { time_s: 0.0 }.penalty(&p),
-            1.0
-        ));
-        assert!(close(
-            Infraction::OutsideRouteLanes { pct: 25.0 }.penalty(&p),
-            0.75
-        ));
+        assert!(close(Infraction::RedLight { time_s: 0.0 }.penalty(&p), 0.70));
+        assert!(close(Infraction::StopSign { time_s: 0.0 }.penalty(&p), 0.80));
+        assert!(close(Infraction::RouteTimeout { time_s: 0.0 }.penalty(&p), 1.0));
+        assert!(close(Infraction::AgentBlocked { time_s: 0.0 }.penalty(&p), 1.0));
+        assert!(close(Infraction::RouteDeviation { time_s: 0.0 }.penalty(&p), 1.0));
+        assert!(close(Infraction::OutsideRouteLanes { pct: 25.0 }.penalty(&p), 0.75));
     }
 
     #[test]
@@ -958,31 +855,11 @@ mod tests {
         // 10 m (10 steps of 1 m) outside the lanes on a 100 m route: 10 %, penalty 0.9.
         let mut m = RouteMonitor::new(100.0);
         for k in 1..=10 {
-            m.step(
-                &p(),
-                k as f64 * 0.1,
-                0.1,
-                k as f64,
-                2.0,
-                90.0,
-                10.0,
-                1.0,
-                false,
-            );
+            m.step(&p(), k as f64 * 0.1, 0.1, k as f64, 2.0, 90.0, 10.0, 1.0, false);
         }
         // 5 m inside the lanes do not count.
         for k in 11..=15 {
-            m.step(
-                &p(),
-                k as f64 * 0.1,
-                0.1,
-                k as f64,
-                0.5,
-                85.0,
-                10.0,
-                1.0,
-                true,
-            );
+            m.step(&p(), k as f64 * 0.1, 0.1, k as f64, 0.5, 85.0, 10.0, 1.0, true);
         }
         assert!(close(m.outside_lanes_pct(), 10.0));
         let o = m.outcome();
@@ -993,18 +870,9 @@ mod tests {
         }
         assert!(close(o.penalty(&p()), 0.9));
         // Clamped to 0..=100: 150 % -> factor 0, -5 % -> factor 1, NaN -> factor 1.
-        assert!(close(
-            Infraction::OutsideRouteLanes { pct: 150.0 }.penalty(&p()),
-            0.0
-        ));
-        assert!(close(
-            Infraction::OutsideRouteLanes { pct: -5.0 }.penalty(&p()),
-            1.0
-        ));
-        assert!(close(
-            Infraction::OutsideRouteLanes { pct: f64::NAN }.penalty(&p()),
-            1.0
-        ));
+        assert!(close(Infraction::OutsideRouteLanes { pct: 150.0 }.penalty(&p()), 0.0));
+        assert!(close(Infraction::OutsideRouteLanes { pct: -5.0 }.penalty(&p()), 1.0));
+        assert!(close(Infraction::OutsideRouteLanes { pct: f64::NAN }.penalty(&p()), 1.0));
         // Never outside: no OutsideRouteLanes infraction.
         let mut m = RouteMonitor::new(100.0);
         cruise(&mut m, 0.1, 1.0);
@@ -1014,13 +882,7 @@ mod tests {
     #[test]
     fn route_score_of_two_cavs() {
         // RC 100 and 50, one vehicle collision each: RC 75, IS 0.6 × 0.6 = 0.36, DS 27.
-        let s = route_score(
-            &[
-                outcome(100.0, vec![vehicle_hit()]),
-                outcome(50.0, vec![vehicle_hit()]),
-            ],
-            &p(),
-        );
+        let s = route_score(&[outcome(100.0, vec![vehicle_hit()]), outcome(50.0, vec![vehicle_hit()])], &p());
         assert!(close(s.rc, 75.0));
         assert!(close(s.is, 0.36));
         assert!(close(s.ds, 27.0));
@@ -1044,11 +906,7 @@ mod tests {
     #[test]
     fn category_figures_are_means_over_routes() {
         // A: RC 100, IS 0.5, DS 50. B: RC 50, IS 1, DS 50. C: RC 100, IS 1, DS 100 (success).
-        let f = category_figures(&[
-            score(100.0, 0.5, false),
-            score(50.0, 1.0, false),
-            score(100.0, 1.0, true),
-        ]);
+        let f = category_figures(&[score(100.0, 0.5, false), score(50.0, 1.0, false), score(100.0, 1.0, true)]);
         assert_eq!(f.n, 3);
         assert!(close(f.ds, 200.0 / 3.0)); // 66.667
         assert!(close(f.rc, 250.0 / 3.0)); // 83.333
@@ -1061,26 +919,9 @@ mod tests {
     #[test]
     fn empty_inputs_give_zeros_not_nan() {
         let s = route_score(&[], &p());
-        assert_eq!(
-            s,
-            RouteScore {
-                rc: 0.0,
-                is: 1.0,
-                ds: 0.0,
-                success: false
-            }
-        );
+        assert_eq!(s, RouteScore { rc: 0.0, is: 1.0, ds: 0.0, success: false });
         let f = category_figures(&[]);
-        assert_eq!(
-            f,
-            CategoryFigures {
-                n: 0,
-                ds: 0.0,
-                rc: 0.0,
-                is: 0.0,
-                sr: 0.0
-            }
-        );
+        assert_eq!(f, CategoryFigures { n: 0, ds: 0.0, rc: 0.0, is: 0.0, sr: 0.0 });
     }
 
     #[test]
@@ -1090,17 +931,11 @@ mod tests {
         assert!(close(o.route_completion, 0.0));
         assert_eq!(o.route_length_m, 0.0);
         // No progress yet: not completed even at the target.
-        assert_eq!(
-            m.step(&p(), 0.1, 0.1, 0.0, 0.0, 0.0, 5.0, 0.5, false),
-            RouteStatus::Running
-        );
+        assert_eq!(m.step(&p(), 0.1, 0.1, 0.0, 0.0, 0.0, 5.0, 0.5, false), RouteStatus::Running);
         // Outside-lanes share clamps to 100 %, penalty 0, still finite.
         assert!(close(m.outside_lanes_pct(), 100.0));
         // Any progress completes it when within 10 m of the target.
-        assert_eq!(
-            m.step(&p(), 0.2, 0.1, 1.0, 0.0, 0.0, 5.0, 0.5, true),
-            RouteStatus::Completed
-        );
+        assert_eq!(m.step(&p(), 0.2, 0.1, 1.0, 0.0, 0.0, 5.0, 0.5, true), RouteStatus::Completed);
         let s = route_score(&[m.outcome()], &p());
         assert!(s.rc.is_finite() && s.is.is_finite() && s.ds.is_finite());
         assert!(close(s.rc, 100.0));
@@ -1111,17 +946,7 @@ mod tests {
     fn non_finite_step_inputs_are_ignored() {
         let mut m = RouteMonitor::new(100.0);
         cruise(&mut m, 0.1, 30.0);
-        let status = m.step(
-            &p(),
-            0.2,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-            f64::NAN,
-            f64::INFINITY,
-            false,
-        );
+        let status = m.step(&p(), 0.2, f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::NAN, f64::INFINITY, false);
         assert_eq!(status, RouteStatus::Running);
         assert!(close(m.route_completion(), 30.0));
         assert!(close(m.outside_lanes_pct(), 0.0));
@@ -1143,10 +968,7 @@ mod tests {
             in_route_lanes: true,
         };
         assert_eq!(a.observe(&p(), &s), RouteStatus::Completed);
-        assert_eq!(
-            b.step(&p(), 4.0, 0.1, 49.9, 0.1, 0.2, 3.0, 0.3, true),
-            RouteStatus::Completed
-        );
+        assert_eq!(b.step(&p(), 4.0, 0.1, 49.9, 0.1, 0.2, 3.0, 0.3, true), RouteStatus::Completed);
         assert_eq!(a.outcome(), b.outcome());
     }
 }

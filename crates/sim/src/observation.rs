@@ -128,7 +128,8 @@ pub fn observe(world: &mut World, cav: ActorId, p: &SensorParams, out: &mut Vec<
         if d > p.range {
             continue;
         }
-        let (kind, pos, heading, speed, length, width, id) = (a.kind, a.pos, a.heading, a.speed, a.length, a.width, a.id);
+        let (kind, pos, heading, speed, length, width, id) =
+            (a.kind, a.pos, a.heading, a.speed, a.length, a.width, a.id);
         let rng = world.rng();
         if rng.chance(p.dropout) {
             continue;
@@ -136,6 +137,15 @@ pub fn observe(world: &mut World, cav: ActorId, p: &SensorParams, out: &mut Vec<
         let noisy_pos = pos + Vec2::new(rng.normal(), rng.normal()) * p.pos_noise;
         let noisy_heading = wrap_angle(heading + rng.normal() * p.heading_noise);
         let noisy_speed = (speed + rng.normal() * p.speed_noise).max(0.0);
-        out.push(ObservedObject { id, kind, pos: noisy_pos, heading: noisy_heading, speed: noisy_speed, length, width, range: d });
+        out.push(ObservedObject {
+            id,
+            kind,
+            pos: noisy_pos,
+            heading: noisy_heading,
+            speed: noisy_speed,
+            length,
+            width,
+            range: d,
+        });
     }
 }

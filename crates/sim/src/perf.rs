@@ -80,7 +80,12 @@ pub fn measure(steps: u64, episode_steps: u64) -> PerfReport {
         done += n;
         world = initial.clone();
     }
-    PerfReport { steps, vehicle_steps, seconds: elapsed, mean_moving_actors: vehicle_steps as f64 / steps.max(1) as f64 }
+    PerfReport {
+        steps,
+        vehicle_steps,
+        seconds: elapsed,
+        mean_moving_actors: vehicle_steps as f64 / steps.max(1) as f64,
+    }
 }
 
 #[cfg(test)]

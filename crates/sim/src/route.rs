@@ -7,6 +7,10 @@ use crate::geometry::{Polyline, Vec2};
 use crate::map::{LaneId, Map, Turn};
 use serde::{Deserialize, Serialize};
 
+/// How far beyond a lane's edge a vehicle's centre may be before it counts as outside the
+/// route's lanes: 1.3 m, CARLA scenario runner's `ALLOWED_OUT_DISTANCE`.
+pub const ALLOWED_OUT_DISTANCE: f64 = 1.3;
+
 /// Side of a lane change.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -78,7 +82,9 @@ pub enum RouteError {
     NoSuchTurn { lane: String, turn: &'static str, available: String },
     #[error("lane `{lane}` has no neighbour on the {side} for a lane change")]
     NoNeighbour { lane: String, side: &'static str },
-    #[error("lane change at {at} m (+{length} m) does not fit on lane `{lane}` (from {from:.1} to {to:.1} m of the route)")]
+    #[error(
+        "lane change at {at} m (+{length} m) does not fit on lane `{lane}` (from {from:.1} to {to:.1} m of the route)"
+    )]
     ChangeDoesNotFit { lane: String, at: f64, length: f64, from: f64, to: f64 },
     #[error("lane `{to}` does not follow lane `{from}` (successors: {successors})")]
     Disconnected { from: String, to: String, successors: String },
@@ -94,7 +100,13 @@ enum Piece {
 impl Route {
     /// Builds a route starting `offset` metres along `lane`, following `commands`, then every
     /// unique successor; truncated to `max_length` metres when given.
-    pub fn build(map: &Map, lane: &str, offset: f64, commands: &[RouteCommand], max_length: Option<f64>) -> Result<Route, RouteError> {
+    pub fn build(
+        map: &Map,
+        lane: &str,
+        offset: f64,
+        commands: &[RouteCommand],
+        max_length: Option<f64>,
+    ) -> Result<Route, RouteError> {
         let start = map.lane_by_name(lane).ok_or_else(|| RouteError::UnknownLane(lane.to_string()))?;
         if !(offset.is_finite() && offset >= 0.0 && offset < start.length()) {
             return Err(RouteError::OffsetOutside { lane: lane.to_string(), offset, length: start.length() });
@@ -142,7 +154,12 @@ impl Route {
                     })?;
                     let c0 = s + (at - route_s);
                     let c1 = c0 + length;
-                    if !(at.is_finite() && length.is_finite() && *length > 0.0 && c0 >= s && c1 <= l.length().min(map.lane(to).length())) {
+                    if !(at.is_finite()
+                        && length.is_finite()
+                        && *length > 0.0
+                        && c0 >= s
+                        && c1 <= l.length().min(map.lane(to).length()))
+                    {
                         return Err(RouteError::ChangeDoesNotFit {
                             lane: l.name.clone(),
                             at: *at,
@@ -227,13 +244,17 @@ impl Route {
                         let s = s0 + (s1 - s0) * t;
                         a.point_at(s).lerp(b.point_at(s), w)
                     }));
-                    let side = if map.lane(from).left == Some(to) { ManeuverKind::ChangeLeft } else { ManeuverKind::ChangeRight };
+                    let side = if map.lane(from).left == Some(to) {
+                        ManeuverKind::ChangeLeft
+                    } else {
+                        ManeuverKind::ChangeRight
+                    };
                     maneuvers.push(Maneuver { s0: acc, s1: acc + (s1 - s0), kind: side });
                     acc += s1 - s0;
                 }
             }
         }
-        let mut path = Polyline::new(pts).ok_or_else(|| RouteError::BadLength(0.0))?;
+        let mut path = Polyline::new(pts).ok_or(RouteError::BadLength(0.0))?;
         if let Some(max) = max_length {
             if max < path.length() {
                 let n = (max / 1.0).ceil().max(1.0) as usize;
@@ -264,9 +285,11 @@ impl Route {
     pub fn maneuver_near(&self, s: f64, lookahead: f64) -> Option<ManeuverKind> {
         self.maneuvers.iter().find(|m| m.s1 >= s && m.s0 <= s + lookahead).map(|m| m.kind)
     }
-    /// Whether `p` lies inside one of the route's lanes.
+    /// Whether `p` is where the route may be driven: within one of its lanes (their half width
+    /// plus [`ALLOWED_OUT_DISTANCE`]), or inside a junction, which CARLA's outside-lanes test
+    /// does not check either.
     pub fn contains(&self, map: &Map, p: Vec2) -> bool {
-        map.lanes_at(p).any(|(id, _)| self.lanes.contains(&id))
+        map.in_junction(p) || map.lanes_within(p, ALLOWED_OUT_DISTANCE).any(|(id, _)| self.lanes.contains(&id))
     }
 }
 
@@ -328,6 +351,8 @@ mod tests {
         assert!((r.path.point_at(90.0).y - 3.8).abs() < 1e-9);
         assert_eq!(r.maneuver_near(45.0, 10.0), Some(ManeuverKind::ChangeLeft));
         assert!(r.contains(&m, Vec2::new(150.0, 3.8)));
+        // h_2 is not a route lane; within 1.9 + 1.3 m of h_1's centre still counts as h_1.
+        assert!(r.contains(&m, Vec2::new(150.0, 6.9)));
         assert!(!r.contains(&m, Vec2::new(150.0, 7.6)));
     }
 
@@ -338,9 +363,17 @@ mod tests {
         assert_eq!(e.to_string(), "lane `s_in_0` has no left turn (it has: right, straight)");
         let e = Route::build(&m, "x_in_0", 10.0, &[], None).unwrap_err();
         assert!(e.to_string().contains("unknown lane `x_in_0`"));
-        let e = Route::build(&m, "s_in_0", 10.0, &[RouteCommand::Lanes { lanes: vec!["e_out_0".into()] }], None).unwrap_err();
+        let e = Route::build(&m, "s_in_0", 10.0, &[RouteCommand::Lanes { lanes: vec!["e_out_0".into()] }], None)
+            .unwrap_err();
         assert!(e.to_string().contains("does not follow"));
-        let e = Route::build(&m, "s_in_0", 10.0, &[RouteCommand::Change { change: Side::Right, at: 5.0, length: 20.0 }], None).unwrap_err();
+        let e = Route::build(
+            &m,
+            "s_in_0",
+            10.0,
+            &[RouteCommand::Change { change: Side::Right, at: 5.0, length: 20.0 }],
+            None,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("no neighbour on the right"));
         let e = Route::build(&m, "s_in_0", 500.0, &[], None).unwrap_err();
         assert!(e.to_string().contains("outside lane"));

@@ -370,7 +370,11 @@ impl Scenario {
 
     /// Parses and validates scenario text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
-        let e = |field: &str, message: String| ScenarioError { origin: origin.to_string(), field: field.to_string(), message };
+        let e = |field: &str, message: String| ScenarioError {
+            origin: origin.to_string(),
+            field: field.to_string(),
+            message,
+        };
         let file: ScenarioFile = toml::from_str(text).map_err(|t| {
             let msg = t.message().trim().to_string();
             match t.span() {
@@ -398,9 +402,13 @@ impl Scenario {
             if !(c.speed.is_finite() && (0.0..=20.0).contains(&c.speed)) {
                 return Err(e(&format!("cav[{i}].speed"), format!("{} m/s: must be between 0 and 20", c.speed)));
             }
-            let r = Route::build(&map, &c.lane, c.offset, &c.route, c.length).map_err(|r| e(&format!("cav[{i}].route"), r.to_string()))?;
+            let r = Route::build(&map, &c.lane, c.offset, &c.route, c.length)
+                .map_err(|r| e(&format!("cav[{i}].route"), r.to_string()))?;
             if r.length() < 5.0 {
-                return Err(e(&format!("cav[{i}].route"), format!("only {:.1} m long: a route needs at least 5 m", r.length())));
+                return Err(e(
+                    &format!("cav[{i}].route"),
+                    format!("only {:.1} m long: a route needs at least 5 m", r.length()),
+                ));
             }
             routes.push(r);
         }
@@ -412,9 +420,14 @@ impl Scenario {
             }
         }
         for (i, s) in file.statics.iter().enumerate() {
-            let l = map.lane_by_name(&s.lane).ok_or_else(|| e(&format!("static[{i}].lane"), format!("unknown lane `{}`", s.lane)))?;
+            let l = map
+                .lane_by_name(&s.lane)
+                .ok_or_else(|| e(&format!("static[{i}].lane"), format!("unknown lane `{}`", s.lane)))?;
             if !(s.offset.is_finite() && (0.0..=l.length()).contains(&s.offset)) {
-                return Err(e(&format!("static[{i}].offset"), format!("{} is outside lane `{}` (0 to {:.1} m)", s.offset, s.lane, l.length())));
+                return Err(e(
+                    &format!("static[{i}].offset"),
+                    format!("{} is outside lane `{}` (0 to {:.1} m)", s.offset, s.lane, l.length()),
+                ));
             }
             if !(s.length > 0.0 && s.width > 0.0 && s.length < 50.0 && s.width < 20.0 && s.lateral.is_finite()) {
                 return Err(e(&format!("static[{i}]"), "length and width must be positive and sensible".into()));
@@ -428,7 +441,8 @@ impl Scenario {
             return Err(e("participants.reckless_share", format!("{}: must be between 0 and 1", p.reckless_share)));
         }
         let t = &file.timeout;
-        if !(t.seconds_per_metre.is_finite() && t.seconds_per_metre > 0.0 && t.extra_s.is_finite() && t.extra_s >= 0.0) {
+        if !(t.seconds_per_metre.is_finite() && t.seconds_per_metre > 0.0 && t.extra_s.is_finite() && t.extra_s >= 0.0)
+        {
             return Err(e("timeout", "seconds_per_metre must be positive and extra_s non-negative".into()));
         }
         Ok(Scenario { file, origin: origin.to_string(), map: Arc::new(map), routes })
@@ -459,7 +473,14 @@ impl Scenario {
         for (i, (spec, route)) in self.file.cav.iter().zip(&self.routes).enumerate() {
             let pos = route.path.start();
             let heading = route.path.heading_at(0.0);
-            let id = world.spawn(ActorKind::Cav, pos, heading, spec.speed, (VEHICLE_LENGTH, VEHICLE_WIDTH), Behavior::Controlled(Control::default()));
+            let id = world.spawn(
+                ActorKind::Cav,
+                pos,
+                heading,
+                spec.speed,
+                (VEHICLE_LENGTH, VEHICLE_WIDTH),
+                Behavior::Controlled(Control::default()),
+            );
             cavs.push(CavSlot { actor: id, name: format!("cav{}", i + 1), route: route.clone() });
         }
         for s in &self.file.statics {
@@ -512,7 +533,8 @@ fn place_participants(world: &mut World, spec: &ParticipantsSpec, cavs: &[CavSlo
     let map = world.map.clone();
     // Lanes vehicles enter on: road lanes (not connectors); where a map has lanes leading into a
     // junction, only those, so the traffic really crosses the CAVs' paths.
-    let mut entry: Vec<LaneId> = map.lanes().iter().filter(|l| l.connector.is_none() && !l.successors.is_empty()).map(|l| l.id).collect();
+    let mut entry: Vec<LaneId> =
+        map.lanes().iter().filter(|l| l.connector.is_none() && !l.successors.is_empty()).map(|l| l.id).collect();
     if entry.is_empty() {
         entry = map.lanes().iter().filter(|l| l.connector.is_none()).map(|l| l.id).collect();
     }
@@ -627,14 +649,20 @@ route = [{ turn = "straight" }]
 
     #[test]
     fn errors_name_the_file_the_field_and_the_problem() {
-        let bad_field = OK.replace("offset = 40.0\nspeed = 6.0\nroute = [{ turn = \"straight\" }]\n[[cav]]", "ofset = 40.0\nspeed = 6.0\n[[cav]]");
+        let bad_field = OK.replace(
+            "offset = 40.0\nspeed = 6.0\nroute = [{ turn = \"straight\" }]\n[[cav]]",
+            "ofset = 40.0\nspeed = 6.0\n[[cav]]",
+        );
         let e = Scenario::from_toml_str(&bad_field, "a.toml").unwrap_err().to_string();
         assert!(e.starts_with("scenario a.toml: line "), "{e}");
         assert!(e.contains("ofset"), "{e}");
         let bad_lane = OK.replace("lane = \"e_in_0\"", "lane = \"q_in_0\"");
         let e = Scenario::from_toml_str(&bad_lane, "b.toml").unwrap_err().to_string();
         assert_eq!(e, "scenario b.toml: cav[1].route: unknown lane `q_in_0`");
-        let bad_turn = OK.replace("lane = \"e_in_0\"\noffset = 40.0\nspeed = 6.0\nroute = [{ turn = \"straight\" }]", "lane = \"e_in_0\"\noffset = 40.0\nspeed = 6.0\nroute = [{ turn = \"left\" }]");
+        let bad_turn = OK.replace(
+            "lane = \"e_in_0\"\noffset = 40.0\nspeed = 6.0\nroute = [{ turn = \"straight\" }]",
+            "lane = \"e_in_0\"\noffset = 40.0\nspeed = 6.0\nroute = [{ turn = \"left\" }]",
+        );
         let e = Scenario::from_toml_str(&bad_turn, "c.toml").unwrap_err().to_string();
         assert!(e.contains("cav[1].route: lane `e_in_0` has no left turn"), "{e}");
         let bad_kind = OK.replace("straight_straight", "zigzag");
@@ -647,7 +675,15 @@ route = [{ turn = "straight" }]
     #[test]
     fn same_seed_same_participants_other_seed_other_placement() {
         let s = Scenario::from_toml_str(OK, "ok.toml").unwrap();
-        let pos = |seed| s.instantiate(Traffic::Participants, seed).unwrap().world.actors().iter().map(|a| (a.pos.x, a.pos.y)).collect::<Vec<_>>();
+        let pos = |seed| {
+            s.instantiate(Traffic::Participants, seed)
+                .unwrap()
+                .world
+                .actors()
+                .iter()
+                .map(|a| (a.pos.x, a.pos.y))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(pos(3), pos(3));
         assert_ne!(pos(3), pos(4));
     }

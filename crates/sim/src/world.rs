@@ -147,9 +147,28 @@ impl World {
     }
 
     /// Adds an actor; its id is its index.
-    pub fn spawn(&mut self, kind: ActorKind, pos: Vec2, heading: f64, speed: f64, size: (f64, f64), behavior: Behavior) -> ActorId {
+    pub fn spawn(
+        &mut self,
+        kind: ActorKind,
+        pos: Vec2,
+        heading: f64,
+        speed: f64,
+        size: (f64, f64),
+        behavior: Behavior,
+    ) -> ActorId {
         let id = ActorId(self.actors.len() as u32);
-        self.actors.push(Actor { id, kind, pos, heading, speed, accel: 0.0, length: size.0, width: size.1, behavior, active: true });
+        self.actors.push(Actor {
+            id,
+            kind,
+            pos,
+            heading,
+            speed,
+            accel: 0.0,
+            length: size.0,
+            width: size.1,
+            behavior,
+            active: true,
+        });
         self.accel_buf.push(0.0);
         self.order_buf.push(id.0);
         self.vel_buf.push(Vec2::default());
@@ -224,7 +243,10 @@ impl World {
                 continue;
             }
             let ahead = a.pos + Vec2::from_angle(a.heading) * 1.0;
-            let blocked = self.actors.iter().any(|o| o.active && o.kind.is_vehicle() && o.pos.dist_sq(a.pos) < 16.0 && o.obb().contains(ahead));
+            let blocked = self
+                .actors
+                .iter()
+                .any(|o| o.active && o.kind.is_vehicle() && o.pos.dist_sq(a.pos) < 16.0 && o.obb().contains(ahead));
             if blocked {
                 self.blocked_walkers.push(i as u32);
             }
@@ -305,10 +327,7 @@ impl World {
         }
         // Careful pedestrians at a kerb wait while a vehicle is near.
         for i in 0..self.actors.len() {
-            let gap_needed = match &self.actors[i].behavior {
-                Behavior::Walk(w) if !w.reckless && self.actors[i].active && self.at_kerb(w) => true,
-                _ => false,
-            };
+            let gap_needed = matches!(&self.actors[i].behavior, Behavior::Walk(w) if !w.reckless && self.actors[i].active && self.at_kerb(w));
             if gap_needed && self.vehicle_near(self.actors[i].pos, 25.0) {
                 if let Behavior::Walk(w) = &mut self.actors[i].behavior {
                     w.wait = w.wait.max(0.5);
@@ -327,7 +346,11 @@ impl World {
 
     fn vehicle_near(&self, p: Vec2, r: f64) -> bool {
         self.actors.iter().any(|o| {
-            o.active && o.kind.is_vehicle() && o.speed > 0.5 && o.pos.dist_sq(p) < r * r && o.velocity().dot(p - o.pos) > 0.0
+            o.active
+                && o.kind.is_vehicle()
+                && o.speed > 0.5
+                && o.pos.dist_sq(p) < r * r
+                && o.velocity().dot(p - o.pos) > 0.0
         })
     }
 
@@ -410,11 +433,8 @@ impl World {
                 let (o_entry, o_exit) = if z.a == lane { z.b_s } else { z.a_s };
                 let zone_center = if z.a == lane { z.b_center } else { z.a_center };
                 // From standstill, the time to reach the zone accelerating comfortably.
-                let my_eta = if me.speed < 1.0 {
-                    (2.0 * dist / self.params.idm.comfort_accel).sqrt()
-                } else {
-                    dist / me.speed
-                };
+                let my_eta =
+                    if me.speed < 1.0 { (2.0 * dist / self.params.idm.comfort_accel).sqrt() } else { dist / me.speed };
                 let zone_radius = 0.5 * (o_exit - o_entry) + 1.0;
                 for (j, o) in self.actors.iter().enumerate() {
                     if j == i || !o.active || !(o.kind.is_vehicle() || o.kind == ActorKind::Cyclist) {
