@@ -261,7 +261,7 @@ pub struct Obb {
 impl Obb {
     /// Radius of the circle around the box, for the broad phase.
     pub fn bounding_radius(&self) -> f64 {
-        self.half_length.hypot(self.half_width)
+        (self.half_length * self.half_length + self.half_width * self.half_width).sqrt()
     }
     /// The box's corners, counter-clockwise from front-left.
     pub fn corners(&self) -> [Vec2; 4] {

@@ -483,7 +483,7 @@ impl World {
             if !a.active {
                 continue;
             }
-            let ra = a.length.hypot(a.width) / 2.0;
+            let ra = 0.5 * (a.length * a.length + a.width * a.width).sqrt();
             let oa = a.obb();
             for &jb in &order[k + 1..] {
                 let b = &actors[jb as usize];

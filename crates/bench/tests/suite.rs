@@ -1,0 +1,57 @@
+//! The InterDrive suite in the closed loop: every route of every type really makes its CAVs'
+//! planned paths conflict when they keep their own intents, and the rule baseline has clearly
+//! fewer collisions than no coordination.
+
+use colmin_bench::config::Config;
+use colmin_bench::episode::{run_episode, EpisodeResult};
+use colmin_sim::scenario::ScenarioKind;
+use colmin_sim::{Scenario, Traffic};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn suite() -> Vec<Scenario> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
+    colmin_bench::suite::load_dir(&dir).expect("the suite loads")
+}
+
+fn run(s: &Scenario, method: &str, traffic: Traffic) -> EpisodeResult {
+    let mut c = colmin_negotiate::coordinator(method).unwrap();
+    run_episode(s, traffic, c.as_mut(), 0, &Config::default()).unwrap()
+}
+
+#[test]
+fn every_route_has_conflicting_plans_without_coordination_and_rule_collides_far_less() {
+    let all = suite();
+    assert_eq!(all.len(), 46);
+    let mut per_kind: BTreeMap<ScenarioKind, (usize, usize, usize)> = BTreeMap::new();
+    let (mut none_collisions, mut rule_collisions) = (0, 0);
+    for s in &all {
+        let none = run(s, "none", Traffic::None);
+        // The conflict detector (pairwise safety < 0.75 on the planning bank) fires: the CAVs'
+        // planned paths conflict, as the route's type promises.
+        assert!(none.conflict_steps > 0, "{}: the CAVs' planned paths never conflict", s.name());
+        let rule = run(s, "rule", Traffic::None);
+        assert!(rule.negotiations > 0, "{}: rule never coordinated", s.name());
+        let e = per_kind.entry(s.kind()).or_default();
+        e.0 += 1;
+        e.1 += none.collisions;
+        e.2 += rule.collisions;
+        none_collisions += none.collisions;
+        rule_collisions += rule.collisions;
+    }
+    assert_eq!(per_kind.len(), 10, "all ten types are in the suite");
+    // Uncoordinated CAVs collide in every type of the benchmark.
+    for (kind, (_, none_c, _)) in &per_kind {
+        assert!(*none_c > 0, "{kind:?}: no collision without coordination");
+    }
+    assert!(rule_collisions * 5 < none_collisions, "rule {rule_collisions} vs none {none_collisions}");
+}
+
+#[test]
+fn the_same_seed_gives_the_same_episode_with_participants() {
+    let all = suite();
+    let s = all.iter().find(|s| s.kind() == ScenarioKind::Chaos).unwrap();
+    let a = serde_json::to_string(&run(s, "rule", Traffic::Participants)).unwrap();
+    let b = serde_json::to_string(&run(s, "rule", Traffic::Participants)).unwrap();
+    assert_eq!(a, b);
+}
