@@ -8,6 +8,7 @@
 use crate::intent::{Direction, Intent, SpeedIntent};
 use crate::planner::PlannerInput;
 use colmin_sim::observation::ObservedObject;
+use colmin_sim::route::ManeuverKind;
 use colmin_sim::{ActorKind, Route, Vec2};
 use serde::{Deserialize, Serialize};
 
@@ -19,6 +20,8 @@ pub struct PredictorParams {
     pub cruise_speed: f64,
     /// Speed through junction turns, m/s.
     pub turn_speed: f64,
+    /// Deceleration planned for slowing down to the turn speed, m/s^2.
+    pub turn_brake: f64,
     /// Time gap kept to a leader, seconds.
     pub time_gap: f64,
     /// Standstill distance kept to a leader or obstacle (bumper to bumper), metres.
@@ -37,6 +40,7 @@ impl Default for PredictorParams {
         Self {
             cruise_speed: 8.0,
             turn_speed: 5.0,
+            turn_brake: 0.9,
             time_gap: 1.0,
             standstill_gap: 2.5,
             comfort_brake: 5.0,
@@ -133,14 +137,26 @@ pub fn path_obstacle(
     best
 }
 
+/// Distance along the route to the next left or right junction turn (negative while in it).
+fn next_turn(route: &Route, s: f64) -> Option<f64> {
+    route
+        .maneuvers
+        .iter()
+        .find(|m| m.s1 > s && matches!(m.kind, ManeuverKind::TurnLeft | ManeuverKind::TurnRight))
+        .map(|m| m.s0 - s)
+}
+
 /// The initial intent of a CAV from its observation.
 pub fn predict(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &PredictorParams) -> Prediction {
     let obstacle = path_obstacle(route, ego, objects, p);
     let maneuver = route.maneuver_near(ego.s, 15.0);
     let direction = Direction::from_maneuver(maneuver);
-    let target = match direction {
-        Direction::TurnLeft | Direction::TurnRight => p.turn_speed,
-        _ => p.cruise_speed,
+    // Slow down ahead of a junction turn so as to enter it at the turn speed, braking at
+    // `turn_brake` (SLOWER's gentlest deceleration on an empty road is 1 m/s^2).
+    let target = match next_turn(route, ego.s) {
+        Some(d) if d <= 0.0 => p.turn_speed,
+        Some(d) => p.cruise_speed.min((p.turn_speed * p.turn_speed + 2.0 * p.turn_brake * d).sqrt()),
+        None => p.cruise_speed,
     };
     let v = ego.speed;
     let speed = match obstacle {
