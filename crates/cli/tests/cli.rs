@@ -186,3 +186,40 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
     let o = bench(&p("x"), &["--shard", "2/2"]);
     assert!(!o.status.success() && stderr(&o).contains("need 0 <= I < N"));
 }
+
+#[test]
+fn every_scenario_type_of_the_suite_lists_and_renders_as_text() {
+    let suite = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
+    let o = colmin(&["list", "--scenarios", suite.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let listing = stdout(&o);
+    assert!(listing.contains("46 scenarios in"), "{listing}");
+    let kinds = [
+        "straight_straight",
+        "straight_left",
+        "opposite_lane",
+        "chaos",
+        "neighbour_lane",
+        "straight_right",
+        "left_right",
+        "highway_merge",
+        "change_right_straight",
+        "highway_lane_change",
+    ];
+    for kind in kinds {
+        let name = listing
+            .lines()
+            .find(|l| l.split_whitespace().nth(1) == Some(kind))
+            .and_then(|l| l.split_whitespace().next())
+            .unwrap_or_else(|| panic!("no {kind} in the listing"));
+        let o = colmin(&["run", name, "--scenarios", suite.to_str().unwrap(), "--method", "none"]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let out = stdout(&o);
+        assert!(out.contains(&format!("scenario {name} ({kind}")), "{out}");
+        assert!(
+            out.contains("legend:") && out.contains('A') && out.contains('B'),
+            "{name}: the map and spawns are drawn"
+        );
+        assert!(out.contains("route: DS"), "{out}");
+    }
+}
