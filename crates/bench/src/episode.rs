@@ -139,7 +139,7 @@ pub fn run_episode(
             }
             break;
         }
-        if world.frame() % period == 0 {
+        if world.frame().is_multiple_of(period) {
             active_ids.clear();
             active_ids.extend(active.iter().map(|&k| agents[k].actor));
             perception.update(&mut world, &active_ids, &config.sensor);

@@ -23,9 +23,9 @@ fn step(c: &mut Criterion) {
 }
 
 fn collision(c: &mut Criterion) {
-    let a = Obb { center: Vec2::new(0.0, 0.0), heading: 0.3, half_length: 2.45, half_width: 1.05 };
-    let near = Obb { center: Vec2::new(3.0, 1.5), heading: 1.2, half_length: 2.45, half_width: 1.05 };
-    let far = Obb { center: Vec2::new(30.0, 1.5), heading: 1.2, half_length: 2.45, half_width: 1.05 };
+    let a = Obb::new(Vec2::new(0.0, 0.0), 0.3, 4.9, 2.1);
+    let near = Obb::new(Vec2::new(3.0, 1.5), 1.2, 4.9, 2.1);
+    let far = Obb::new(Vec2::new(30.0, 1.5), 1.2, 4.9, 2.1);
     c.bench_function("obb_sat_near_pair", |b| b.iter(|| black_box(&a).intersects(black_box(&near))));
     c.bench_function("obb_sat_far_pair_broad_phase", |b| b.iter(|| black_box(&a).intersects(black_box(&far))));
 }

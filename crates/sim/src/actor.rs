@@ -70,6 +70,8 @@ pub struct LaneFollower {
     pub index: usize,
     /// Arc length on the current lane.
     pub s: f64,
+    /// Arc length travelled along the whole lane sequence (from the start of `lanes[0]`).
+    pub progress: f64,
     /// Lateral offset from the centre line (cyclists keep to the right).
     pub lateral: f64,
     /// Desired speed, m/s.
@@ -112,7 +114,10 @@ pub struct Actor {
     pub id: ActorId,
     pub kind: ActorKind,
     pub pos: Vec2,
+    /// Heading, radians; [`dir`](Self::dir) is its unit vector (set both, or use
+    /// [`set_heading`](Self::set_heading)).
     pub heading: f64,
+    pub dir: Vec2,
     pub speed: f64,
     /// Longitudinal acceleration of the last step, m/s^2.
     pub accel: f64,
@@ -126,10 +131,21 @@ pub struct Actor {
 impl Actor {
     /// The actor's footprint.
     pub fn obb(&self) -> Obb {
-        Obb { center: self.pos, heading: self.heading, half_length: self.length / 2.0, half_width: self.width / 2.0 }
+        Obb {
+            center: self.pos,
+            heading: self.heading,
+            axis: self.dir,
+            half_length: self.length / 2.0,
+            half_width: self.width / 2.0,
+        }
     }
     /// Velocity vector.
     pub fn velocity(&self) -> Vec2 {
-        Vec2::from_angle(self.heading) * self.speed
+        self.dir * self.speed
+    }
+    /// Sets the heading and its unit vector.
+    pub fn set_heading(&mut self, heading: f64) {
+        self.heading = heading;
+        self.dir = Vec2::from_angle(heading);
     }
 }

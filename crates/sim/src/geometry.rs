@@ -249,23 +249,30 @@ pub fn cubic_bezier(p0: Vec2, p1: Vec2, p2: Vec2, p3: Vec2, n: usize) -> Vec<Vec
         .collect()
 }
 
-/// An oriented box: centre, heading, half extents along and across the heading.
+/// An oriented box: centre, heading (with its unit vector), half extents along and across the
+/// heading.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Obb {
     pub center: Vec2,
     pub heading: f64,
+    /// Unit vector along `heading`.
+    pub axis: Vec2,
     pub half_length: f64,
     pub half_width: f64,
 }
 
 impl Obb {
+    /// A box from its centre, heading and full length and width.
+    pub fn new(center: Vec2, heading: f64, length: f64, width: f64) -> Obb {
+        Obb { center, heading, axis: Vec2::from_angle(heading), half_length: length / 2.0, half_width: width / 2.0 }
+    }
     /// Radius of the circle around the box, for the broad phase.
     pub fn bounding_radius(&self) -> f64 {
         (self.half_length * self.half_length + self.half_width * self.half_width).sqrt()
     }
     /// The box's corners, counter-clockwise from front-left.
     pub fn corners(&self) -> [Vec2; 4] {
-        let f = Vec2::from_angle(self.heading);
+        let f = self.axis;
         let l = f.perp();
         let (a, b) = (f * self.half_length, l * self.half_width);
         let c = self.center;
@@ -278,7 +285,7 @@ impl Obb {
         if d.norm_sq() > r * r {
             return false;
         }
-        let (fa, fb) = (Vec2::from_angle(self.heading), Vec2::from_angle(o.heading));
+        let (fa, fb) = (self.axis, o.axis);
         let axes = [fa, fa.perp(), fb, fb.perp()];
         let (ea, la) = (fa * self.half_length, fa.perp() * self.half_width);
         let (eb, lb) = (fb * o.half_length, fb.perp() * o.half_width);
@@ -293,7 +300,7 @@ impl Obb {
     }
     /// Whether a point lies inside the box.
     pub fn contains(&self, p: Vec2) -> bool {
-        let f = Vec2::from_angle(self.heading);
+        let f = self.axis;
         let d = p - self.center;
         d.dot(f).abs() <= self.half_length && d.dot(f.perp()).abs() <= self.half_width
     }
@@ -304,7 +311,7 @@ mod tests {
     use super::*;
 
     fn boxed(x: f64, y: f64, h: f64) -> Obb {
-        Obb { center: Vec2::new(x, y), heading: h, half_length: 2.45, half_width: 1.05 }
+        Obb::new(Vec2::new(x, y), h, 4.9, 2.1)
     }
 
     #[test]

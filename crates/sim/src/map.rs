@@ -49,6 +49,8 @@ pub struct Lane {
     pub right: Option<LaneId>,
     /// `Some` for a junction connector lane (or a ramp's merging section).
     pub connector: Option<Turn>,
+    /// The centre line is one straight line (lets the simulator skip path look-ups).
+    pub straight: bool,
 }
 
 impl Lane {
@@ -158,6 +160,8 @@ impl Map {
         let mut lanes = Vec::with_capacity(specs.len());
         for (i, s) in specs.iter().enumerate() {
             let center = Polyline::new(s.points.clone()).ok_or_else(|| MapError::DegenerateLane(s.name.clone()))?;
+            let d0 = center.direction_at(0.0);
+            let straight = center.points().windows(2).all(|w| (w[1] - w[0]).normalized().cross(d0).abs() < 1e-9);
             let successors = s.successors.iter().map(|o| resolve(&s.name, o)).collect::<Result<Vec<_>, _>>()?;
             let left = s.left.as_deref().map(|o| resolve(&s.name, o)).transpose()?;
             let right = s.right.as_deref().map(|o| resolve(&s.name, o)).transpose()?;
@@ -171,6 +175,7 @@ impl Map {
                 left,
                 right,
                 connector: s.connector,
+                straight,
             });
         }
         for i in 0..lanes.len() {

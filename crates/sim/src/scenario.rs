@@ -556,7 +556,8 @@ fn place_participants(world: &mut World, spec: &ParticipantsSpec, cavs: &[CavSlo
             }
             let lanes = random_lane_sequence(&map, lane, world.rng());
             let desired = world.rng().range(5.0, 9.0);
-            let f = LaneFollower { lanes, index: 0, s, lateral: 0.0, desired_speed: desired, reckless: false };
+            let f =
+                LaneFollower { lanes, index: 0, s, progress: s, lateral: 0.0, desired_speed: desired, reckless: false };
             world.spawn(ActorKind::Vehicle, pos, h, 0.8 * desired, (VEHICLE_LENGTH, VEHICLE_WIDTH), Behavior::Lane(f));
             break;
         }
@@ -581,7 +582,7 @@ fn place_participants(world: &mut World, spec: &ParticipantsSpec, cavs: &[CavSlo
             let reckless = world.rng().chance(spec.reckless_share);
             let lanes = random_lane_sequence(&map, lane, world.rng());
             let desired = world.rng().range(3.5, 5.5);
-            let f = LaneFollower { lanes, index: 0, s, lateral, desired_speed: desired, reckless };
+            let f = LaneFollower { lanes, index: 0, s, progress: s, lateral, desired_speed: desired, reckless };
             world.spawn(ActorKind::Cyclist, pos, h, desired, CYCLIST_SIZE, Behavior::Lane(f));
             break;
         }

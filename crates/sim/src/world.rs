@@ -87,6 +87,9 @@ pub struct World {
     order_buf: Vec<u32>,
     /// Velocity vectors at the start of the step.
     vel_buf: Vec<Vec2>,
+    /// Per lane follower, where along its lane sequence (`progress`) it must stop to yield,
+    /// decided at the control rate (5 Hz, a driver's reaction) and used every step.
+    yield_buf: Vec<Option<f64>>,
     /// Walkers with a vehicle right in front of them this step (nobody walks into a car).
     blocked_walkers: Vec<u32>,
 }
@@ -112,6 +115,7 @@ impl World {
             accel_buf: Vec::new(),
             order_buf: Vec::new(),
             vel_buf: Vec::new(),
+            yield_buf: Vec::new(),
             blocked_walkers: Vec::new(),
         }
     }
@@ -162,6 +166,7 @@ impl World {
             kind,
             pos,
             heading,
+            dir: Vec2::from_angle(heading),
             speed,
             accel: 0.0,
             length: size.0,
@@ -172,6 +177,7 @@ impl World {
         self.accel_buf.push(0.0);
         self.order_buf.push(id.0);
         self.vel_buf.push(Vec2::default());
+        self.yield_buf.push(None);
         id
     }
 
@@ -216,17 +222,23 @@ impl World {
         None
     }
 
-    /// Pose of a lane follower from its lane and arc length.
-    fn lane_pose(map: &Map, f: &LaneFollower) -> (Vec2, f64) {
-        map.lane(f.lanes[f.index]).center.pose_at(f.s, f.lateral)
-    }
-
     /// Advances the world by one step of `params.dt`.
     pub fn step(&mut self) {
         let dt = self.params.dt;
         // 1. Accelerations of lane followers, from the state before the step.
         for (v, a) in self.vel_buf.iter_mut().zip(&self.actors) {
             *v = a.velocity();
+        }
+        if self.frame.is_multiple_of(u64::from(self.params.control_period.max(1))) {
+            for i in 0..self.actors.len() {
+                let y = match &self.actors[i].behavior {
+                    Behavior::Lane(f) if self.actors[i].active && !f.reckless => {
+                        self.yield_gap(i, f).map(|g| f.progress + g)
+                    }
+                    _ => None,
+                };
+                self.yield_buf[i] = y;
+            }
         }
         for i in 0..self.actors.len() {
             let acc = match &self.actors[i].behavior {
@@ -242,7 +254,7 @@ impl World {
             if !(a.active && matches!(a.behavior, Behavior::Walk(_))) {
                 continue;
             }
-            let ahead = a.pos + Vec2::from_angle(a.heading) * 1.0;
+            let ahead = a.pos + a.dir;
             let blocked = self
                 .actors
                 .iter()
@@ -269,7 +281,9 @@ impl World {
                     let beta = (0.5 * delta.tan()).atan();
                     let vm = 0.5 * (v + v_new);
                     a.pos = a.pos + Vec2::from_angle(a.heading + beta) * (vm * dt);
-                    a.heading = wrap_angle(a.heading + vm / (0.5 * crate::actor::VEHICLE_WHEELBASE) * beta.sin() * dt);
+                    a.set_heading(wrap_angle(
+                        a.heading + vm / (0.5 * crate::actor::VEHICLE_WHEELBASE) * beta.sin() * dt,
+                    ));
                     a.speed = v_new;
                 }
                 Behavior::Lane(f) => {
@@ -278,6 +292,7 @@ impl World {
                     a.accel = (v_new - v) / dt;
                     a.speed = v_new;
                     f.s += 0.5 * (v + v_new) * dt;
+                    f.progress += 0.5 * (v + v_new) * dt;
                     // Move on to the next lanes; leave the map at the end of the last one.
                     loop {
                         let len = self.map.lane(f.lanes[f.index]).length();
@@ -293,9 +308,11 @@ impl World {
                         }
                     }
                     if a.active {
-                        let (pos, h) = Self::lane_pose(&self.map, f);
+                        let c = &self.map.lane(f.lanes[f.index]).center;
+                        let (pos, h) = c.pose_at(f.s, f.lateral);
                         a.pos = pos;
                         a.heading = h;
+                        a.dir = c.direction_at(f.s);
                     }
                 }
                 Behavior::Walk(w) => {
@@ -318,9 +335,15 @@ impl World {
                         w.forward = !w.forward;
                         w.wait = 1.0 + 4.0 * self.rng.uniform();
                     }
-                    let h = path.heading_at(w.s);
+                    let (h, d) = (path.heading_at(w.s), path.direction_at(w.s));
                     a.pos = path.point_at(w.s);
-                    a.heading = if w.forward { h } else { wrap_angle(h + std::f64::consts::PI) };
+                    if w.forward {
+                        a.heading = h;
+                        a.dir = d;
+                    } else {
+                        a.heading = wrap_angle(h + std::f64::consts::PI);
+                        a.dir = -d;
+                    }
                 }
                 Behavior::Parked => {}
             }
@@ -358,13 +381,17 @@ impl World {
     /// in its path, and stopping before a conflict zone where it has to yield.
     fn lane_accel(&self, i: usize, f: &LaneFollower) -> f64 {
         let me = &self.actors[i];
-        let fwd = Vec2::from_angle(me.heading);
+        let fwd = me.dir;
         let mut leader: Option<(f64, f64)> = None;
         let mut consider = |gap: f64, v: f64| {
             if leader.is_none_or(|(g, _)| gap < g) {
                 leader = Some((gap, v));
             }
         };
+        // How far ahead the path is the straight line through the follower along its heading.
+        let lane = self.map.lane(f.lanes[f.index]);
+        let straight_reach = if lane.straight { lane.length() - f.s } else { 0.0 };
+        let half_widths = |o: &Actor| (me.width + o.width) / 2.0 + 0.3;
         for (j, o) in self.actors.iter().enumerate() {
             if j == i || !o.active {
                 continue;
@@ -378,7 +405,7 @@ impl World {
             // length. One elsewhere is only checked by geometry when close (merging, crossing).
             if let Behavior::Lane(g) = &o.behavior {
                 if let Some(ahead) = Self::arc_ahead(&self.map, f, g) {
-                    if ahead > 0.0 && (g.lateral - f.lateral).abs() < (me.width + o.width) / 2.0 + 0.3 {
+                    if ahead > 0.0 && (g.lateral - f.lateral).abs() < half_widths(o) {
                         consider(ahead, o.speed);
                     }
                     continue;
@@ -386,6 +413,13 @@ impl World {
                 if dsq > 10.0 * 10.0 {
                     continue;
                 }
+            }
+            let long = d.dot(fwd);
+            if long <= straight_reach {
+                if d.cross(fwd).abs() <= half_widths(o) {
+                    consider(long, self.vel_buf[j].dot(fwd).max(0.0));
+                }
+                continue;
             }
             // Where along its own path (lanes ahead, turns included) the other actor is: start
             // from the chord length, refine once along the path's tangent.
@@ -396,7 +430,7 @@ impl World {
                 continue;
             }
             let Some((p, dir)) = Self::path_pose(&self.map, f, ds) else { continue };
-            if o.pos.dist(p) > (me.width + o.width) / 2.0 + 0.3 {
+            if o.pos.dist(p) > half_widths(o) {
                 continue;
             }
             // IDM's gap is centre to centre here, as in highway-env, whose jam distance (10 m)
@@ -404,10 +438,8 @@ impl World {
             let v_along = self.vel_buf[j].dot(dir).max(0.0);
             consider(ds, v_along);
         }
-        if !f.reckless {
-            if let Some(gap) = self.yield_gap(i, f) {
-                consider(gap, 0.0);
-            }
+        if let Some(stop) = self.yield_buf[i] {
+            consider(stop - f.progress, 0.0);
         }
         self.params.idm.accel(me.speed, f.desired_speed, leader)
     }
