@@ -28,6 +28,17 @@ pub struct Config {
     pub sensor: SensorParams,
     pub drive: DriveParams,
     pub leaderboard: LeaderboardParams,
+    /// Negotiation parameters (tau, R_max, k, K, weights, ESRM thresholds).
+    pub negotiation: colmin_negotiate::NegotiationParams,
+    /// The embedded rule-based model's behaviour.
+    pub embedded: colmin_negotiate::EmbeddedParams,
+}
+
+impl Config {
+    /// What the coordination methods are configured with.
+    pub fn methods(&self) -> colmin_negotiate::MethodConfig {
+        colmin_negotiate::MethodConfig { negotiation: self.negotiation.clone(), embedded: self.embedded.clone() }
+    }
 }
 
 /// A configuration file that could not be used.
@@ -64,6 +75,13 @@ impl Config {
         }
         if !(0.0..=1.0).contains(&self.sensor.dropout) {
             return Err(format!("sensor.dropout = {}: must be in [0, 1]", self.sensor.dropout));
+        }
+        self.negotiation.validate()?;
+        if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
+            return Err(format!(
+                "embedded.self_priority_bias = {}: must be in [0, 1]",
+                self.embedded.self_priority_bias
+            ));
         }
         Ok(())
     }

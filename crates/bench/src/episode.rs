@@ -58,6 +58,9 @@ pub struct EpisodeResult {
     /// Control steps at which at least one conflict group was detected.
     pub conflict_steps: usize,
     pub negotiations: usize,
+    /// Process figures of the model-driven negotiations (absent for the other methods).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub process: Option<colmin_negotiate::NegotiationStats>,
     pub sim_time_s: f64,
     pub timeout_s: f64,
     #[serde(skip)]
@@ -121,6 +124,7 @@ pub fn run_episode(
     let mut cooldown: BTreeMap<Vec<usize>, f64> = BTreeMap::new();
     let mut records = Vec::new();
     let mut conflict_steps = 0;
+    let mut process: Option<colmin_negotiate::NegotiationStats> = None;
     let mut active: Vec<usize> = Vec::with_capacity(agents.len());
     let mut active_ids: Vec<ActorId> = Vec::with_capacity(agents.len());
     let period = config.sim.control_period.max(1) as u64;
@@ -236,6 +240,9 @@ pub fn run_episode(
                     coordinator.coordinate(&request)
                 };
                 let Some(c) = coordination else { continue };
+                if let Some(st) = &c.stats {
+                    process.get_or_insert_with(Default::default).add(st);
+                }
                 cooldown.insert(members.clone(), t);
                 let mut initial = BTreeMap::new();
                 let mut executed = BTreeMap::new();
@@ -331,6 +338,7 @@ pub fn run_episode(
         collisions,
         conflict_steps,
         negotiations: records.len(),
+        process,
         sim_time_s: round3(world.time()),
         timeout_s: round3(timeout_s),
         records,

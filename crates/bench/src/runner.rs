@@ -159,7 +159,7 @@ pub fn run_bench(
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
         let scenario = by_name(&key.scenario)
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
-        let mut coord = colmin_negotiate::coordinator(&key.method)?;
+        let mut coord = colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed)?;
         let result = run_episode(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config)
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
         let line = ResultLine { result, config: spec.config.clone() };

@@ -58,7 +58,7 @@ enum Command {
         scenario: String,
         #[arg(long, value_enum, default_value = "none")]
         traffic: TrafficArg,
-        /// Coordination method: none, rule.
+        /// Coordination method: none, rule, single, lmin, lmin+esrm, colmin, search.
         #[arg(long, default_value = "rule")]
         method: String,
         #[arg(long, default_value_t = 0)]
@@ -289,7 +289,7 @@ fn real_main() -> Result<()> {
                 TrafficArg::Participants => Traffic::Participants,
                 TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
             };
-            let mut coord = colmin_negotiate::coordinator(&method)?;
+            let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed)?;
             let s = suite::find(&scenario_dir(scenarios, ""), &scenario)?;
             if let Some(dir) = &out {
                 std::fs::create_dir_all(dir)

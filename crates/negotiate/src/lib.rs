@@ -5,16 +5,36 @@
 //! states, initial intents, routes, plans and observations, and the conflict edges among them)
 //! and answers with a [`Coordination`]: a [`JointPlan`] and a transcript of how it came about.
 //!
-//! Methods so far (the negotiation methods of CoLMIN plug in here next):
+//! Methods:
 //! - `none`: no coordination; every CAV keeps its own intent.
 //! - `rule`: CoLMDriver's rule-based baseline: in each group the CAV nearest the conflict point
 //!   gets FASTER, the others STOP.
+//! - `single`, `lmin`, `lmin+esrm`, `colmin`: the model-driven negotiation ([`lmin`]), from
+//!   CoLMDriver's single-intent negotiation to the full CoLMIN (LMin + ESRM + LDRM);
+//! - `search`: enumeration of joint intents under the evaluator ([`search`]).
+//!
+//! The model-driven methods talk to a [`colmin_llm::ChatModel`] per role; the default is the
+//! embedded rule-based model ([`embedded`]), which is not a language model.
 //!
 //! ```
 //! let m = colmin_negotiate::coordinator("rule").unwrap();
 //! assert_eq!(m.name(), "rule");
 //! assert!(colmin_negotiate::coordinator("telepathy").is_err());
 //! ```
+
+pub mod context;
+pub mod embedded;
+pub mod evaluator;
+pub mod lmin;
+pub mod params;
+pub mod parse;
+pub mod prompts;
+pub mod protocol;
+pub mod search;
+
+pub use embedded::{EmbeddedModel, EmbeddedParams};
+pub use lmin::{ModelNegotiation, RoleModels, Variant};
+pub use params::NegotiationParams;
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};
@@ -68,6 +88,43 @@ pub struct Coordination {
     pub plan: JointPlan,
     /// How the plan came about (method-specific, recorded in the results).
     pub transcript: serde_json::Value,
+    /// Process figures of a model-driven negotiation.
+    pub stats: Option<NegotiationStats>,
+}
+
+/// Process figures of one negotiation (summed over an episode's negotiations in its results).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, serde::Deserialize)]
+pub struct NegotiationStats {
+    pub negotiations: u64,
+    pub rounds: u64,
+    /// Negotiations whose best-so-far reached tau.
+    pub converged: u64,
+    /// Vehicles that kept their decision although the last feedback said to change it.
+    pub overconfident: u64,
+    pub prompt_tokens: u64,
+    pub completion_tokens: u64,
+    pub calls: u64,
+    /// Fallbacks by role.
+    pub fallbacks: std::collections::BTreeMap<String, u64>,
+    /// Repairs (fixed answers, not fallbacks).
+    pub repairs: u64,
+}
+
+impl NegotiationStats {
+    /// Adds another negotiation's figures.
+    pub fn add(&mut self, o: &NegotiationStats) {
+        self.negotiations += o.negotiations;
+        self.rounds += o.rounds;
+        self.converged += o.converged;
+        self.overconfident += o.overconfident;
+        self.prompt_tokens += o.prompt_tokens;
+        self.completion_tokens += o.completion_tokens;
+        self.calls += o.calls;
+        self.repairs += o.repairs;
+        for (k, v) in &o.fallbacks {
+            *self.fallbacks.entry(k.clone()).or_default() += v;
+        }
+    }
 }
 
 /// A coordination method: a group goes in, a joint plan (or nothing: keep own intents) comes out.
@@ -121,12 +178,20 @@ impl Coordinator for NearestGoesFirst {
             "distances": request.members.iter().zip(&dists).map(|(m, d)| serde_json::json!({"vehicle": m.name, "distance_m": (d * 100.0).round() / 100.0})).collect::<Vec<_>>(),
             "first": request.members[first].name,
         });
-        Some(Coordination { plan, transcript })
+        Some(Coordination { plan, transcript, stats: None })
     }
 }
 
 /// The methods known to this build.
-pub const METHODS: &[&str] = &["none", "rule"];
+pub const METHODS: &[&str] = &["none", "rule", "single", "lmin", "lmin+esrm", "colmin", "search"];
+
+/// What the methods are configured with.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MethodConfig {
+    pub negotiation: NegotiationParams,
+    pub embedded: EmbeddedParams,
+}
 
 /// Why a method name was refused.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -140,13 +205,32 @@ impl std::fmt::Display for UnknownMethod {
 
 impl std::error::Error for UnknownMethod {}
 
-/// A coordinator by method name.
+/// A coordinator by method name, with default parameters.
 pub fn coordinator(method: &str) -> Result<Box<dyn Coordinator>, UnknownMethod> {
-    match method {
-        "none" => Ok(Box::new(NoCoordination)),
-        "rule" => Ok(Box::new(NearestGoesFirst)),
-        other => Err(UnknownMethod(other.to_string())),
-    }
+    coordinator_with(method, &MethodConfig::default(), 0)
+}
+
+/// A coordinator by method name; `seed` seeds the models' draws (the episode's seed).
+pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Result<Box<dyn Coordinator>, UnknownMethod> {
+    let variant = match method {
+        "none" => return Ok(Box::new(NoCoordination)),
+        "rule" => return Ok(Box::new(NearestGoesFirst)),
+        "search" => return Ok(Box::new(search::Search { params: config.negotiation.clone() })),
+        "single" => Variant::Single,
+        "lmin" => Variant::Lmin,
+        "lmin+esrm" => Variant::LminEsrm,
+        "colmin" => Variant::Colmin,
+        other => return Err(UnknownMethod(other.to_string())),
+    };
+    let model: std::sync::Arc<dyn colmin_llm::ChatModel> =
+        std::sync::Arc::new(EmbeddedModel::new(config.embedded.clone()));
+    Ok(Box::new(ModelNegotiation {
+        variant,
+        params: config.negotiation.clone(),
+        models: RoleModels::all(model),
+        sampling: colmin_llm::SamplingParams::default(),
+        seed,
+    }))
 }
 
 #[cfg(test)]

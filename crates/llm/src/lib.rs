@@ -1,0 +1,50 @@
+//! # colmin-llm
+//!
+//! The language-model layer of colmin's negotiation:
+//! - [`chat`]: the model interface every backend implements ([`ChatModel`]: a [`ChatRequest`]
+//!   for a negotiation [`Role`] in, a [`ChatResponse`] with text and [`Usage`] out), and the
+//!   errors a backend may give ([`ChatError`]);
+//! - [`tokens`]: token accounting, with a deterministic estimate for backends that report none;
+//! - [`extract`]: tolerant extraction of the JSON a model meant from the text it wrote (code
+//!   fences, surrounding prose, trailing commas, comments, truncation), reporting each repair;
+//! - [`scripted`]: [`ScriptedModel`], a model for tests that answers from canned replies and
+//!   records the prompts it was sent.
+//!
+//! HTTP (OpenAI-compatible servers) and embedded inference backends will come later; they
+//! implement the same [`ChatModel`] trait.
+//!
+//! ```
+//! use colmin_llm::{extract_json, repair, ChatModel, ChatRequest, Message, Role, ScriptedModel, UsageSource};
+//!
+//! let model = ScriptedModel::new("scripted")
+//!     .with_reply(Role::Negotiator, "Sure! Here is my plan:\n```json\n{\"cav1\": \"STOP\", \"cav2\": \"FASTER\",}\n```");
+//! let request = ChatRequest::new(
+//!     Role::Negotiator,
+//!     vec![Message::system("You negotiate right of way."), Message::user("cav1 and cav2 conflict at the junction.")],
+//! );
+//! let response = model.chat(&request)?;
+//! assert_eq!(response.usage_source, UsageSource::Estimated);
+//! assert!(response.usage.prompt_tokens > 0);
+//!
+//! let plan = extract_json(&response.text)?;
+//! assert_eq!(plan.value["cav2"], "FASTER");
+//! assert!(plan.has_repair(repair::CODE_FENCE));
+//! assert!(plan.has_repair(repair::TRAILING_COMMA));
+//!
+//! // The model kept the prompt it was sent.
+//! assert_eq!(model.requests()[0].last_user_text(), Some("cav1 and cav2 conflict at the junction."));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod chat;
+pub mod extract;
+pub mod scripted;
+pub mod tokens;
+
+pub use chat::{
+    ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, Speaker, UnknownRole, Usage,
+    UsageSource,
+};
+pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
+pub use scripted::ScriptedModel;
+pub use tokens::{estimate_prompt_tokens, estimate_tokens};

@@ -1,0 +1,237 @@
+//! A deterministic estimate of BPE token counts, for backends that report no usage.
+//!
+//! The estimate imitates the GPT-style pre-tokenisers (the regular expressions that split text
+//! before byte-pair merges) and then charges each piece what a vocabulary of about 100k entries
+//! typically charges for it:
+//!
+//! | piece | tokens |
+//! |---|---|
+//! | a run of letters of length *n* (one space before it is absorbed) | 1 if *n* ≤ 8, else ⌈*n*/4⌉ − 1 |
+//! | an English contraction (`'s`, `'t`, `'re`, `'ve`, `'m`, `'ll`, `'d`), wherever it occurs | 1 |
+//! | a run of ASCII digits of length *n* | ⌈*n*/3⌉ (digits are merged in groups of up to 3) |
+//! | a run of other ASCII symbols/punctuation of length *n* | ⌈*n*/2⌉ |
+//! | a CJK, kana or hangul character (U+3000 and above), an emoji or other non-ASCII symbol | 1 each |
+//! | a run of whitespace, less the one space absorbed by the next piece | 1 if anything is left |
+//!
+//! Non-ASCII letters below U+3000 (accented Latin, Greek, Cyrillic, ...) are part of letter runs
+//! and count double towards *n*, since they take two UTF-8 bytes and merge less often.
+//!
+//! It is an estimate: typical English prose and JSON land within about ±20% of `cl100k`
+//! counts. It never depends on anything but the text, so runs are reproducible.
+
+use crate::chat::Message;
+
+/// Tokens the chat template adds around each message (role markers, separators).
+pub const TOKENS_PER_MESSAGE: u64 = 4;
+
+/// Tokens the chat template adds to prime the assistant's reply, once per prompt.
+pub const REPLY_PRIMING_TOKENS: u64 = 3;
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Class {
+    Space,
+    Letter,
+    Digit,
+    Symbol,
+    /// Counted one token per character, never merged.
+    Single,
+}
+
+fn class(c: char) -> Class {
+    if c.is_whitespace() {
+        Class::Space
+    } else if c.is_ascii_digit() {
+        Class::Digit
+    } else if c.is_ascii() {
+        if c.is_ascii_alphabetic() {
+            Class::Letter
+        } else {
+            Class::Symbol
+        }
+    } else if c.is_alphabetic() && (c as u32) < 0x3000 {
+        Class::Letter
+    } else {
+        Class::Single
+    }
+}
+
+fn letter_tokens(units: u64) -> u64 {
+    if units <= 8 {
+        1
+    } else {
+        units.div_ceil(4) - 1
+    }
+}
+
+const CONTRACTIONS: [&str; 7] = ["'ll", "'re", "'ve", "'s", "'t", "'m", "'d"];
+
+/// A deterministic estimate of how many BPE tokens `text` is (see the [module docs](self) for
+/// the method). The empty string is 0 tokens.
+///
+/// ```
+/// use colmin_llm::estimate_tokens;
+/// assert_eq!(estimate_tokens(""), 0);
+/// assert_eq!(estimate_tokens("STOP"), 1);
+/// assert_eq!(estimate_tokens("Hello, world!"), 4);
+/// ```
+pub fn estimate_tokens(text: &str) -> u64 {
+    let chars: Vec<char> = text.chars().collect();
+    let mut tokens = 0u64;
+    let mut i = 0;
+    while i < chars.len() {
+        let c = chars[i];
+        match class(c) {
+            Class::Space => {
+                let start = i;
+                while i < chars.len() && class(chars[i]) == Class::Space {
+                    i += 1;
+                }
+                let mut len = i - start;
+                // A single space before the next piece belongs to that piece.
+                if i < chars.len() && chars[i - 1] == ' ' {
+                    len -= 1;
+                }
+                if len > 0 {
+                    tokens += 1;
+                }
+            }
+            Class::Letter => {
+                let mut units = 0u64;
+                while i < chars.len() && class(chars[i]) == Class::Letter {
+                    units += if chars[i].is_ascii() { 1 } else { 2 };
+                    i += 1;
+                }
+                tokens += letter_tokens(units);
+            }
+            Class::Digit => {
+                let start = i;
+                while i < chars.len() && class(chars[i]) == Class::Digit {
+                    i += 1;
+                }
+                tokens += ((i - start) as u64).div_ceil(3);
+            }
+            Class::Symbol => {
+                if c == '\'' {
+                    let rest: String = chars[i..chars.len().min(i + 3)].iter().collect::<String>().to_ascii_lowercase();
+                    if let Some(contraction) = CONTRACTIONS.iter().find(|k| rest.starts_with(**k)) {
+                        tokens += 1;
+                        i += contraction.len();
+                        continue;
+                    }
+                }
+                let start = i;
+                while i < chars.len() && class(chars[i]) == Class::Symbol {
+                    i += 1;
+                }
+                tokens += ((i - start) as u64).div_ceil(2);
+            }
+            Class::Single => {
+                tokens += 1;
+                i += 1;
+            }
+        }
+    }
+    tokens
+}
+
+/// A deterministic estimate of the prompt tokens of a chat: each message's content
+/// ([`estimate_tokens`]) plus [`TOKENS_PER_MESSAGE`] (4) for its template markers, plus
+/// [`REPLY_PRIMING_TOKENS`] (3) once for the assistant's reply header. No messages: 0.
+///
+/// ```
+/// use colmin_llm::{estimate_prompt_tokens, Message};
+/// assert_eq!(estimate_prompt_tokens(&[]), 0);
+/// assert_eq!(estimate_prompt_tokens(&[Message::user("STOP")]), 1 + 4 + 3);
+/// ```
+pub fn estimate_prompt_tokens(messages: &[Message]) -> u64 {
+    if messages.is_empty() {
+        return 0;
+    }
+    messages.iter().map(|m| estimate_tokens(&m.content) + TOKENS_PER_MESSAGE).sum::<u64>() + REPLY_PRIMING_TOKENS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_and_single_words() {
+        assert_eq!(estimate_tokens(""), 0);
+        assert_eq!(estimate_tokens("STOP"), 1);
+        assert_eq!(estimate_tokens("FASTER"), 1);
+        assert_eq!(estimate_tokens("   "), 1);
+    }
+
+    #[test]
+    fn long_words_split() {
+        // 8 letters: one token; 9..=12: 2; 13..=16: 3.
+        assert_eq!(estimate_tokens("yielding"), 1);
+        assert_eq!(estimate_tokens("negotiate"), 2);
+        assert_eq!(estimate_tokens("intersection"), 2);
+        assert_eq!(estimate_tokens("intersections"), 3);
+        // 34 letters: ceil(34/4) - 1 = 8.
+        assert_eq!(estimate_tokens("supercalifragilisticexpialidocious"), 8);
+    }
+
+    #[test]
+    fn sentence_hand_counted() {
+        // The | ego | vehicle | yields | at | the | intersection (2) | . => 9
+        assert_eq!(estimate_tokens("The ego vehicle yields at the intersection."), 9);
+        // Hello | , | world | ! => 4
+        assert_eq!(estimate_tokens("Hello, world!"), 4);
+        // It | 's | cav | 2 | 's | turn | . => 7
+        assert_eq!(estimate_tokens("It's cav2's turn."), 7);
+        // don | 't => 2 ; it | 's | x => 3 (contractions split anywhere, as in GPT-2's regex)
+        assert_eq!(estimate_tokens("don't"), 2);
+        assert_eq!(estimate_tokens("it'sx"), 3);
+    }
+
+    #[test]
+    fn numbers_and_json() {
+        assert_eq!(estimate_tokens("7"), 1);
+        assert_eq!(estimate_tokens("123456"), 2);
+        assert_eq!(estimate_tokens("1234567"), 3);
+        // 3 | . | 5 => 3
+        assert_eq!(estimate_tokens("3.5"), 3);
+        // {" | speed | ": | 12 | } => 5
+        assert_eq!(estimate_tokens(r#"{"speed": 12}"#), 5);
+    }
+
+    #[test]
+    fn whitespace_and_newlines() {
+        // a | b: the single space is absorbed.
+        assert_eq!(estimate_tokens("a b"), 2);
+        // a | "  " (two of three spaces) | b
+        assert_eq!(estimate_tokens("a   b"), 3);
+        // a | \n | b
+        assert_eq!(estimate_tokens("a\nb"), 3);
+        // trailing space stands alone
+        assert_eq!(estimate_tokens("a "), 2);
+    }
+
+    #[test]
+    fn non_ascii() {
+        // Each CJK character is a token.
+        assert_eq!(estimate_tokens("你好世界"), 4);
+        // café: 3 ASCII + é (2 units) = 5 units -> 1
+        assert_eq!(estimate_tokens("café"), 1);
+        // Emoji: one each.
+        assert_eq!(estimate_tokens("ok 🚗🚕"), 3);
+    }
+
+    #[test]
+    fn deterministic_and_monotone_under_concatenation() {
+        let a = "cav1 proposes: STOP, then FASTER after cav2 clears zone 3.";
+        assert_eq!(estimate_tokens(a), estimate_tokens(a));
+        let doubled = format!("{a}\n{a}");
+        assert!(estimate_tokens(&doubled) >= 2 * estimate_tokens(a));
+    }
+
+    #[test]
+    fn prompt_overhead() {
+        assert_eq!(estimate_prompt_tokens(&[]), 0);
+        let messages = [Message::system("STOP"), Message::user("Hello, world!")];
+        assert_eq!(estimate_prompt_tokens(&messages), (1 + 4) + (4 + 4) + 3);
+        assert_eq!(estimate_prompt_tokens(&[Message::assistant("")]), 4 + 3);
+    }
+}

@@ -1,0 +1,66 @@
+//! The typed context attached to every model request, beside its text prompt. A text model
+//! ignores it; the embedded rule-based model answers from it alone. Its fields carry the same
+//! information the prompt spells out.
+
+use crate::protocol::{Candidate, NamedPlan, PairSafety, Proposal, SelfView, VehicleView};
+use serde::{Deserialize, Serialize};
+
+/// A round as remembered in later prompts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoundSummary {
+    pub index: usize,
+    pub proposals: Vec<Proposal>,
+    pub candidates: Vec<Candidate>,
+    pub best: usize,
+    pub feedback: Vec<String>,
+}
+
+/// The context of a request, by role.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "role", rename_all = "snake_case")]
+pub enum RoleContext {
+    Negotiator {
+        me: SelfView,
+        others: Vec<VehicleView>,
+        /// Pairs of members whose plans conflict.
+        conflicts: Vec<(String, String)>,
+        round: usize,
+        round_messages: Vec<Proposal>,
+        history: Vec<RoundSummary>,
+        feedback: Vec<String>,
+        rule: Option<String>,
+        k: usize,
+        /// A seed for anything the model draws (the embedded model's stubbornness).
+        seed: u64,
+    },
+    Candidates {
+        members: Vec<SelfView>,
+        conflicts: Vec<(String, String)>,
+        round_messages: Vec<Proposal>,
+        feedback: Vec<String>,
+        rule: Option<String>,
+        k: usize,
+    },
+    Consensus {
+        plan: NamedPlan,
+        round_messages: Vec<Proposal>,
+        safety: f64,
+        efficiency: f64,
+    },
+    ShallowReflection {
+        plan: NamedPlan,
+        safety: f64,
+        efficiency: f64,
+        consensus: f64,
+        total: f64,
+        pairwise: Vec<PairSafety>,
+        pair_threshold: f64,
+        efficiency_threshold: f64,
+    },
+    DeepReflection {
+        members: Vec<SelfView>,
+        conflicts: Vec<(String, String)>,
+        history: Vec<RoundSummary>,
+        max_chars: usize,
+    },
+}

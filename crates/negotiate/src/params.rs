@@ -1,0 +1,107 @@
+//! Every number of the negotiation in one documented struct, with the paper's defaults
+//! (REFERENCE section 1). Settable from the config file (`[negotiation]`) and the command line.
+
+use serde::{Deserialize, Serialize};
+
+/// How ESRM's feedback is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeedbackMode {
+    /// From the scores by the rules of REFERENCE section 1 (the default).
+    Rules,
+    /// By the shallow-reflection model from the intents and scores, as the paper describes.
+    Model,
+}
+
+/// Negotiation parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NegotiationParams {
+    /// Stop when the best-so-far score reaches tau: 0.85 (paper; the code's 8.5 / 10).
+    pub tau: f64,
+    /// Maximum rounds R_max: 3 (paper; the public code uses 4).
+    pub max_rounds: usize,
+    /// Deep reflection (LDRM) once the negotiation goes beyond k rounds: k = 2.
+    pub deep_after: usize,
+    /// Candidate strategies per vehicle and joint plans per round, K: 4.
+    pub candidates: usize,
+    /// Weight of safety in the score: 0.5.
+    pub w_safety: f64,
+    /// Weight of efficiency: 0.2.
+    pub w_efficiency: f64,
+    /// Weight of consensus: 0.3.
+    pub w_consensus: f64,
+    /// ESRM: a pair with pairwise safety below this gets "one should yield" feedback: 0.7.
+    pub esrm_pair_threshold: f64,
+    /// ESRM: efficiency below this gets "some vehicles can go faster": 0.4.
+    pub esrm_efficiency_threshold: f64,
+    /// Longest deep-reflection rule kept, characters: 300.
+    pub rule_max_chars: usize,
+    /// Speed that makes efficiency 1 (path length / horizon / 8 m/s, capped at 1).
+    pub efficiency_speed: f64,
+    pub feedback: FeedbackMode,
+}
+
+impl Default for NegotiationParams {
+    fn default() -> Self {
+        Self {
+            tau: 0.85,
+            max_rounds: 3,
+            deep_after: 2,
+            candidates: 4,
+            w_safety: 0.5,
+            w_efficiency: 0.2,
+            w_consensus: 0.3,
+            esrm_pair_threshold: 0.7,
+            esrm_efficiency_threshold: 0.4,
+            rule_max_chars: 300,
+            efficiency_speed: 8.0,
+            feedback: FeedbackMode::Rules,
+        }
+    }
+}
+
+impl NegotiationParams {
+    /// The total score S_score = wS S + wE E + wC C.
+    pub fn total(&self, safety: f64, efficiency: f64, consensus: f64) -> f64 {
+        self.w_safety * safety + self.w_efficiency * efficiency + self.w_consensus * consensus
+    }
+
+    /// Checks the values; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.tau.is_finite() && (0.0..=1.0).contains(&self.tau)) {
+            return Err(format!("negotiation.tau = {}: must be in [0, 1]", self.tau));
+        }
+        if self.max_rounds == 0 || self.max_rounds > 20 {
+            return Err(format!("negotiation.max_rounds = {}: must be 1 to 20", self.max_rounds));
+        }
+        if self.candidates == 0 || self.candidates > 8 {
+            return Err(format!("negotiation.candidates = {}: must be 1 to 8", self.candidates));
+        }
+        for (n, w) in
+            [("w_safety", self.w_safety), ("w_efficiency", self.w_efficiency), ("w_consensus", self.w_consensus)]
+        {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(format!("negotiation.{n} = {w}: must be >= 0"));
+            }
+        }
+        if self.w_safety + self.w_efficiency + self.w_consensus <= 0.0 {
+            return Err("negotiation: the weights must not all be zero".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_and_the_total_weighs_them() {
+        let p = NegotiationParams::default();
+        assert_eq!((p.tau, p.max_rounds, p.deep_after, p.candidates), (0.85, 3, 2, 4));
+        assert!((p.total(1.0, 0.5, 0.5) - (0.5 + 0.1 + 0.15)).abs() < 1e-12);
+        assert!(NegotiationParams { tau: 1.5, ..p.clone() }.validate().unwrap_err().contains("tau"));
+        assert!(NegotiationParams { candidates: 0, ..p }.validate().unwrap_err().contains("candidates"));
+    }
+}
