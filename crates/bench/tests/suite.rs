@@ -55,3 +55,25 @@ fn the_same_seed_gives_the_same_episode_with_participants() {
     let b = serde_json::to_string(&run(s, "rule", Traffic::Participants)).unwrap();
     assert_eq!(a, b);
 }
+
+#[test]
+fn colmin_with_the_embedded_model_does_not_collide_where_none_does() {
+    let all = suite();
+    let mut firsts: Vec<&Scenario> = Vec::new();
+    for s in &all {
+        if !firsts.iter().any(|f| f.kind() == s.kind()) {
+            firsts.push(s);
+        }
+    }
+    assert_eq!(firsts.len(), 10);
+    let mut none_collided = 0;
+    for s in firsts {
+        let none = run(s, "none", Traffic::None);
+        let colmin = run(s, "colmin", Traffic::None);
+        none_collided += usize::from(none.collisions > 0);
+        assert_eq!(colmin.collisions, 0, "{}: colmin collided", s.name());
+        assert!(colmin.negotiations > 0 && colmin.process.as_ref().is_some_and(|p| p.rounds >= p.negotiations));
+        assert!(colmin.score.rc > 99.0, "{}: RC {}", s.name(), colmin.score.rc);
+    }
+    assert!(none_collided >= 8, "none collided on only {none_collided} of the 10");
+}

@@ -63,7 +63,13 @@ fn unknown_scenario_and_unknown_method_are_refused() {
     assert!(stderr(&o).contains("unknown scenario `no_such_route`"), "{}", stderr(&o));
     let o = colmin(&["run", &fixture("cross.toml"), "--method", "telepathy"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("unknown method `telepathy` (known methods: none, rule, single, lmin, lmin+esrm, colmin, search)"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(
+            "unknown method `telepathy` (known methods: none, rule, single, lmin, lmin+esrm, colmin, search)"
+        ),
+        "{}",
+        stderr(&o)
+    );
     let dir = tempfile::tempdir().unwrap();
     let o = bench(&dir.path().join("r"), &["--method", "telepathy"]);
     assert!(!o.status.success());

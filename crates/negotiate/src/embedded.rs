@@ -11,7 +11,8 @@
 //! - **Stance.** A vehicle that has priority over all its conflict partners wants to go; one that
 //!   has not wants to yield, except that with probability `self_priority_bias` it claims
 //!   priority anyway and keeps doing so round after round (a stubborn, overconfident vehicle:
-//!   the behaviour LDRM exists to correct). A deep-reflection rule of the form
+//!   the behaviour LDRM exists to correct). When the last feedback (ESRM) names it, it gives in
+//!   with probability `feedback_compliance` each round. A deep-reflection rule of the form
 //!   "cavX must yield to cavY" overrides the stance of both.
 //! - **Strategies**: aggressive (me FASTER, partners STOP), safe (me STOP, partners FASTER),
 //!   compromise (the side that yields only slows), alternative (the rule-priority plan), listed
@@ -43,6 +44,9 @@ pub struct EmbeddedParams {
     /// Probability that a vehicle without priority claims it anyway, for the whole negotiation
     /// (until a deep-reflection rule tells it to yield). 0 makes every vehicle follow the rules.
     pub self_priority_bias: f64,
+    /// Probability that such a stubborn vehicle gives in, each round, when the last feedback
+    /// (ESRM) names it; the others stay overconfident until a deep-reflection rule.
+    pub feedback_compliance: f64,
     /// Seconds of ETA that a manoeuvre class is worth when ordering vehicles: turning right,
     /// changing lane, turning left.
     pub right_turn_penalty_s: f64,
@@ -54,6 +58,7 @@ impl Default for EmbeddedParams {
     fn default() -> Self {
         Self {
             self_priority_bias: 0.3,
+            feedback_compliance: 0.5,
             right_turn_penalty_s: 1.0,
             lane_change_penalty_s: 1.5,
             left_turn_penalty_s: 2.0,
@@ -109,7 +114,9 @@ impl EmbeddedModel {
     }
 
     fn negotiator(&self, ctx: &RoleContext) -> serde_json::Value {
-        let RoleContext::Negotiator { me, others, conflicts, rule, k, seed, .. } = ctx else { return json!({}) };
+        let RoleContext::Negotiator { me, others, conflicts, rule, k, seed, feedback, round, .. } = ctx else {
+            return json!({});
+        };
         let mut members: Vec<(String, Direction, f64)> = vec![(me.id.clone(), me.direction, me.eta_s)];
         members.extend(others.iter().map(|o| (o.id.clone(), o.direction, o.eta_s)));
         let order = self.priority(&members, rule.as_deref());
@@ -118,7 +125,9 @@ impl EmbeddedModel {
         let my_rank = order.iter().position(|i| *i == me.id).unwrap_or(0);
         let first = partners.iter().all(|p| order.iter().position(|i| i == *p).unwrap_or(usize::MAX) > my_rank);
         let ruled = yield_rules(rule.as_deref()).iter().any(|(x, y)| *x == me.id || *y == me.id);
-        let stubborn = !first && !ruled && unit(*seed, &me.id) < self.params.self_priority_bias;
+        let named = feedback.iter().any(|f| f.split(|c: char| !c.is_alphanumeric()).any(|w| w == me.id));
+        let gives_in = named && unit(seed.wrapping_add(1 + *round as u64), &me.id) < self.params.feedback_compliance;
+        let stubborn = !first && !ruled && !gives_in && unit(*seed, &me.id) < self.params.self_priority_bias;
         let go = first || stubborn;
         let asks = |i: SpeedIntent| -> serde_json::Value {
             partners.iter().map(|p| ((*p).clone(), json!(i.as_str()))).collect::<serde_json::Map<_, _>>().into()

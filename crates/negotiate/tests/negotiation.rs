@@ -1,0 +1,264 @@
+//! The negotiation core on hand-built conflict groups: termination, speaking order, the
+//! evaluator's formulas, ESRM, LDRM, candidates, repairs and fallbacks, what each prompt
+//! carries, and determinism.
+
+use colmin_drive::conflict::{closest_approach, pairwise_safety, ConflictEdge};
+use colmin_drive::planner::{plan, Plan, PlannerInput, PlannerParams};
+use colmin_drive::{Direction, Intent, SpeedIntent};
+use colmin_llm::{ChatError, ChatModel, Role, SamplingParams, ScriptedModel};
+use colmin_negotiate::evaluator::Evaluator;
+use colmin_negotiate::lmin::rule_feedback;
+use colmin_negotiate::protocol::{PairSafety, Scores, Transcript};
+use colmin_negotiate::{
+    EmbeddedModel, Member, ModelNegotiation, NegotiationParams, NegotiationRequest, RoleModels, Variant,
+};
+use colmin_sim::builders::{four_way, JunctionParams};
+use colmin_sim::map::Turn;
+use colmin_sim::route::RouteCommand;
+use colmin_sim::{ActorId, Route};
+use std::sync::Arc;
+
+/// Three CAVs: cav1 from the south and cav2 from the east meet at the crossing (5.25, 5.25)
+/// 30 m ahead of both; cav3 follows far behind cav1.
+fn group() -> NegotiationRequest<'static> {
+    let m = four_way(&JunctionParams::default()).unwrap();
+    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
+    let routes: Vec<&'static Route> = [("s_in_0", 65.25), ("e_in_0", 54.75), ("s_in_0", 20.0)]
+        .iter()
+        .map(|(l, o)| &*Box::leak(Box::new(Route::build(&m, l, *o, &straight, None).unwrap())))
+        .collect();
+    let pp: &'static PlannerParams = Box::leak(Box::new(PlannerParams::default()));
+    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 2 };
+    let plans: Vec<&'static Plan> =
+        routes.iter().map(|r| &*Box::leak(Box::new(plan(r, &input, SpeedIntent::Keep, pp)))).collect();
+    let names = ["cav1", "cav2", "cav3"];
+    let members: Vec<Member<'static>> = (0..3)
+        .map(|k| Member {
+            vehicle: ActorId(k as u32),
+            name: names[k],
+            pos: routes[k].path.start(),
+            heading: routes[k].path.heading_at(0.0),
+            speed: 8.0,
+            intent: Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight },
+            route: routes[k],
+            planner: input,
+            plan: plans[k],
+            observation: &[],
+        })
+        .collect();
+    let ap = closest_approach(plans[0], plans[1]).unwrap();
+    let edges = vec![ConflictEdge { i: 0, j: 1, safety: pairwise_safety(ap.d_min), approach: ap }];
+    NegotiationRequest { time: 3.0, members, edges, planner: pp }
+}
+
+fn scripted_negotiation(model: Arc<ScriptedModel>, variant: Variant) -> ModelNegotiation {
+    let m: Arc<dyn ChatModel> = model;
+    ModelNegotiation {
+        variant,
+        params: NegotiationParams::default(),
+        models: RoleModels::all(m),
+        sampling: SamplingParams::default(),
+        seed: 1,
+    }
+}
+
+fn embedded(variant: Variant, bias: f64) -> ModelNegotiation {
+    let params = colmin_negotiate::EmbeddedParams { self_priority_bias: bias, ..Default::default() };
+    let m: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(params));
+    ModelNegotiation {
+        variant,
+        params: NegotiationParams::default(),
+        models: RoleModels::all(m),
+        sampling: SamplingParams::default(),
+        seed: 1,
+    }
+}
+
+const PROPOSAL: &str = r#"{"messages": [{"strategy": "safe", "my_intent": "STOP", "text": "after you"}]}"#;
+const CANDIDATES: &str = r#"{"candidates": [{"plan": {"cav1": "FASTER", "cav2": "STOP", "cav3": "KEEP"}}, {"plan": {"cav1": "STOP", "cav2": "FASTER", "cav3": "KEEP"}}]}"#;
+
+/// A scripted model that answers every role with the same texts, consensus `score`.
+fn fixed(score: u32) -> Arc<ScriptedModel> {
+    let consensus = format!(r#"{{"analysis": "ok", "score": {score}}}"#);
+    Arc::new(ScriptedModel::from_fn("fixed", move |r| {
+        Ok(match r.role {
+            Role::Negotiator => PROPOSAL.to_string(),
+            Role::Candidates => CANDIDATES.to_string(),
+            Role::Consensus => consensus.clone(),
+            Role::ShallowReflection => r#"{"feedback": ["cav1 and cav2 may conflict"]}"#.to_string(),
+            Role::DeepReflection => {
+                r#"{"mistake": "cav2 insisted", "new_rule": "cav2 must yield to cav1.", "trend_analysis": "flat"}"#
+                    .to_string()
+            }
+        })
+    }))
+}
+
+#[test]
+fn stops_at_tau_in_the_first_round_and_runs_r_max_rounds_otherwise() {
+    let req = group();
+    let t = scripted_negotiation(fixed(100), Variant::Colmin).negotiate(&req);
+    assert_eq!(t.rounds.len(), 1);
+    assert!(t.converged);
+    let t = scripted_negotiation(fixed(0), Variant::Colmin).negotiate(&req);
+    assert_eq!(t.rounds.len(), 3, "R_max = 3");
+    assert!(!t.converged);
+    // Without consensus the best plan so far is executed: the highest total over all rounds.
+    let best = t.rounds.iter().flat_map(|r| &r.candidates).map(|c| c.scores.total).fold(f64::MIN, f64::max);
+    assert_eq!(t.chosen_scores.total, best);
+    // Both are 30 m from the crossing: the safe plans are the ones where one of them stops.
+    assert!(t.chosen_scores.safety > 0.9, "{:?}", t.chosen_scores);
+}
+
+#[test]
+fn vehicles_speak_in_order_of_their_distance_sum_and_hear_the_earlier_speakers() {
+    let req = group();
+    let model = fixed(0);
+    let t = scripted_negotiation(model.clone(), Variant::Lmin).negotiate(&req);
+    // Distance sums: cav1 42.4 + 45.3 = 87.7, cav2 42.4 + 81.0 = 123.4, cav3 45.3 + 81.0 = 126.3.
+    assert_eq!(t.rounds[0].order, vec!["cav1", "cav2", "cav3"]);
+    let asked: Vec<String> = model
+        .requests_for(Role::Negotiator)
+        .iter()
+        .take(3)
+        .map(|r| r.last_user_text().unwrap_or("").to_string())
+        .collect();
+    assert!(asked[0].starts_with("You are cav1"));
+    assert!(asked[0].contains("Messages so far this round:\n(none yet)"));
+    assert!(asked[1].starts_with("You are cav2") && asked[1].contains("- cav1 [safe]: STOP: \"after you\""));
+    assert!(asked[2].contains("- cav2 [safe]"));
+}
+
+#[test]
+fn safety_and_efficiency_are_computed_from_the_planned_waypoints() {
+    let req = group();
+    let mut ev = Evaluator::new(&req);
+    let p = NegotiationParams::default();
+    let stop_2: colmin_negotiate::protocol::NamedPlan =
+        [("cav1", SpeedIntent::Keep), ("cav2", SpeedIntent::Stop), ("cav3", SpeedIntent::Keep)]
+            .iter()
+            .map(|(k, v)| (k.to_string(), *v))
+            .collect();
+    let e = ev.evaluate(&stop_2, &p);
+    // By hand: cav1 and cav3 keep 8 m/s (32 m in 4 s, efficiency 1); cav2 stops from 8 m/s at
+    // -10 m/s^2: 6, 4, 2, 0 -> 0.2 (7 + 5 + 3 + 1) = 3.2 m, efficiency 3.2 / 4 / 8 = 0.1.
+    assert!((e.efficiency - (1.0 + 0.1 + 1.0) / 3.0).abs() < 1e-9, "{}", e.efficiency);
+    // Pairwise safety from the minimum same-index distance, by the logistic formula.
+    let d12 =
+        (0..20).map(|k| ev.member_plan(0).points[k].dist(ev.member_plan(1).points[k])).fold(f64::INFINITY, f64::min);
+    let s12 = e.pairwise.iter().find(|x| x.a == "cav1" && x.b == "cav2").unwrap().safety;
+    assert!((s12 - 1.0 / (1.0 + (-2.0 * (d12 - 3.0)).exp())).abs() < 1e-4);
+    assert!((e.safety - e.pairwise.iter().map(|x| x.safety).fold(1.0, f64::min)).abs() < 1e-4);
+    // Both keeping their speed meet at the crossing: unsafe.
+    let keep: colmin_negotiate::protocol::NamedPlan =
+        ["cav1", "cav2", "cav3"].iter().map(|k| (k.to_string(), SpeedIntent::Keep)).collect();
+    assert!(ev.evaluate(&keep, &p).safety < 0.1);
+}
+
+#[test]
+fn esrm_names_conflicting_pairs_and_slow_plans() {
+    let p = NegotiationParams::default();
+    let scores = Scores {
+        safety: 0.4,
+        efficiency: 0.3,
+        consensus: 0.5,
+        total: 0.0,
+        pairwise: vec![
+            PairSafety { a: "cav1".into(), b: "cav2".into(), safety: 0.4 },
+            PairSafety { a: "cav1".into(), b: "cav3".into(), safety: 0.71 },
+        ],
+    };
+    assert_eq!(
+        rule_feedback(&scores, &p),
+        vec![
+            "vehicles cav1 and cav2 may conflict: one should yield, the other pass faster",
+            "some vehicles can go faster"
+        ]
+    );
+    let fine = Scores { safety: 0.9, efficiency: 0.5, pairwise: vec![], ..scores };
+    assert!(rule_feedback(&fine, &p).is_empty());
+}
+
+#[test]
+fn deep_reflection_runs_exactly_after_k_rounds_and_its_rule_reaches_the_next_prompts() {
+    let req = group();
+    let model = fixed(0);
+    let mut n = scripted_negotiation(model.clone(), Variant::Colmin);
+    n.params.feedback = colmin_negotiate::params::FeedbackMode::Model;
+    let t = n.negotiate(&req);
+    assert_eq!(model.requests_for(Role::DeepReflection).len(), 1, "R_max 3, k 2: once, before round 3");
+    assert!(t.rounds[0].guidance.is_none() && t.rounds[1].guidance.is_none());
+    assert_eq!(t.rounds[2].guidance.as_ref().unwrap().new_rule, "cav2 must yield to cav1.");
+    let prompts = model.requests_for(Role::Negotiator);
+    assert_eq!(prompts.len(), 9);
+    for (n, r) in prompts.iter().enumerate() {
+        let text = r.last_user_text().unwrap_or("");
+        assert_eq!(text.contains("cav2 must yield to cav1."), n >= 6, "prompt {n}");
+        // The feedback of the round before reaches rounds 2 and 3.
+        assert_eq!(text.contains("- cav1 and cav2 may conflict"), n >= 3, "prompt {n}");
+    }
+    // The deep reflection sees the whole history.
+    let deep = &model.requests_for(Role::DeepReflection)[0];
+    let text = deep.last_user_text().unwrap_or("");
+    assert!(text.contains("Round 1:") && text.contains("Round 2:"));
+    // lmin+esrm never reflects deeply; lmin gives no feedback at all.
+    let model = fixed(0);
+    let t = scripted_negotiation(model.clone(), Variant::LminEsrm).negotiate(&req);
+    assert!(model.requests_for(Role::DeepReflection).is_empty() && t.rounds.iter().all(|r| r.guidance.is_none()));
+    let t = scripted_negotiation(fixed(0), Variant::Lmin).negotiate(&req);
+    assert!(t.rounds.iter().all(|r| r.feedback.is_empty()));
+}
+
+#[test]
+fn the_embedded_model_gives_k_distinct_candidates_and_a_safe_converged_plan() {
+    let req = group();
+    let t = embedded(Variant::Colmin, 0.0).negotiate(&req);
+    let c = &t.rounds[0].candidates;
+    assert_eq!(c.len(), 4);
+    for i in 0..c.len() {
+        for j in i + 1..c.len() {
+            assert_ne!(c[i].plan, c[j].plan);
+        }
+    }
+    assert!(t.converged, "{:?}", t.chosen_scores);
+    assert!(t.chosen_scores.safety > 0.9);
+    // Both straight, same arrival: the tie goes to the lower id.
+    assert_eq!(t.chosen.get("cav1"), Some(&SpeedIntent::Faster), "{:?}", t.chosen);
+    assert_eq!(t.chosen.get("cav2").map(|i| *i <= SpeedIntent::Slower), Some(true), "{:?}", t.chosen);
+    assert!(t.repairs.is_empty(), "{:?}", t.repairs);
+    assert!(t.accounting.prompt_tokens > 0 && t.accounting.completion_tokens > 0);
+    // Single: one message per vehicle, one candidate per round.
+    let t = embedded(Variant::Single, 0.0).negotiate(&req);
+    assert!(t.rounds.iter().all(|r| r.candidates.len() == 1 && r.proposals.len() == 3));
+}
+
+#[test]
+fn garbage_answers_are_repaired_or_replaced_by_recorded_fallbacks() {
+    let req = group();
+    let model = Arc::new(ScriptedModel::from_fn("garbage", |r| match r.role {
+        Role::Negotiator => Ok("I refuse to answer in JSON.".to_string()),
+        Role::Candidates => {
+            Ok("```json\n{\"candidates\": [{\"plan\": {\"cav1\": \"FASTER\", \"cav7\": \"STOP\",}}]}\n```".to_string())
+        }
+        Role::Consensus => Err(ChatError::Timeout("no answer in 30 s".into())),
+        _ => Ok("{}".to_string()),
+    }));
+    let t = scripted_negotiation(model, Variant::LminEsrm).negotiate(&req);
+    let fallbacks: Vec<&str> = t.repairs.iter().filter(|r| r.fallback).map(|r| r.role.as_str()).collect();
+    assert!(fallbacks.contains(&"negotiator") && fallbacks.contains(&"consensus"), "{fallbacks:?}");
+    let repairs: Vec<&str> = t.repairs.iter().filter(|r| !r.fallback).map(|r| r.reason.as_str()).collect();
+    assert!(repairs.iter().any(|r| r.contains("unknown vehicle `cav7`")), "{repairs:?}");
+    assert!(repairs.iter().any(|r| r.contains("cav2 missing, given KEEP")), "{repairs:?}");
+    assert!(t.rounds[0].proposals.iter().all(|p| p.text.contains("fallback")));
+    assert_eq!(t.accounting.fallbacks.get("negotiator"), Some(&9));
+    // Still a plan for everyone.
+    assert_eq!(t.chosen.len(), 3);
+}
+
+#[test]
+fn the_same_request_gives_the_same_transcript() {
+    let req = group();
+    let a: Transcript = embedded(Variant::Colmin, 0.5).negotiate(&req);
+    let b: Transcript = embedded(Variant::Colmin, 0.5).negotiate(&req);
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+}
