@@ -65,6 +65,10 @@ pub struct EpisodeResult {
     pub timeout_s: f64,
     #[serde(skip)]
     pub records: Vec<NegotiationRecord>,
+    /// Wall time spent coordinating (not serialised with the results, which stay
+    /// byte-identical across runs; the runner writes it to `timings.jsonl`).
+    #[serde(skip)]
+    pub negotiation_wall_s: f64,
 }
 
 /// The anti-deadlock push is held back while something stands closer than this in the path.
@@ -125,6 +129,7 @@ pub fn run_episode(
     let mut records = Vec::new();
     let mut conflict_steps = 0;
     let mut process: Option<colmin_negotiate::NegotiationStats> = None;
+    let mut negotiation_wall_s = 0.0;
     let mut active: Vec<usize> = Vec::with_capacity(agents.len());
     let mut active_ids: Vec<ActorId> = Vec::with_capacity(agents.len());
     let period = config.sim.control_period.max(1) as u64;
@@ -237,7 +242,10 @@ pub fn run_episode(
                         edges,
                         planner: &dp.planner,
                     };
-                    coordinator.coordinate(&request)
+                    let t0 = std::time::Instant::now();
+                    let c = coordinator.coordinate(&request);
+                    negotiation_wall_s += t0.elapsed().as_secs_f64();
+                    c
                 };
                 let Some(c) = coordination else { continue };
                 if let Some(st) = &c.stats {
@@ -342,6 +350,7 @@ pub fn run_episode(
         sim_time_s: round3(world.time()),
         timeout_s: round3(timeout_s),
         records,
+        negotiation_wall_s,
     })
 }
 

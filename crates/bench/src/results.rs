@@ -55,6 +55,14 @@ pub struct TranscriptLine {
     pub negotiations: Vec<NegotiationRecord>,
 }
 
+/// One line of `timings.jsonl`: wall-clock figures, kept apart from the deterministic results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TimingLine {
+    #[serde(flatten)]
+    pub key: TestKey,
+    pub negotiation_wall_s: f64,
+}
+
 /// The manifest of a results directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {

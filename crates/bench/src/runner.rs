@@ -5,7 +5,7 @@
 
 use crate::config::Config;
 use crate::episode::{run_episode, EpisodeResult};
-use crate::results::{self, Manifest, ResultLine, ResultsError, TestKey, TranscriptLine};
+use crate::results::{self, Manifest, ResultLine, ResultsError, TestKey, TimingLine, TranscriptLine};
 use crate::summary;
 use colmin_sim::{Scenario, Traffic};
 use rayon::prelude::*;
@@ -96,6 +96,11 @@ fn manifest(spec: &BenchSpec) -> Manifest {
 }
 
 /// Paths of a results directory.
+pub fn timings_path(dir: &Path) -> PathBuf {
+    dir.join("timings.jsonl")
+}
+
+/// Paths of a results directory: results, transcripts, manifest, summary.
 pub fn paths(dir: &Path) -> (PathBuf, PathBuf, PathBuf, PathBuf) {
     (dir.join("results.jsonl"), dir.join("transcripts.jsonl"), dir.join("run.json"), dir.join("summary.md"))
 }
@@ -143,6 +148,8 @@ pub fn run_bench(
         }
         let tr: results::Read<TranscriptLine> = results::read_jsonl(&tr_path, true)?;
         repaired |= tr.torn;
+        let tm: results::Read<TimingLine> = results::read_jsonl(&timings_path(dir), true)?;
+        repaired |= tm.torn;
     }
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
 
@@ -150,7 +157,13 @@ pub fn run_bench(
     let pending: Vec<&TestKey> = tests.iter().filter(|t| !done.contains(t)).collect();
     let skipped = tests.len() - pending.len();
     let total = tests.len();
-    let writer = Mutex::new((results::open_append(&res_path)?, results::open_append(&tr_path)?, skipped));
+    let tm_path = timings_path(dir);
+    let writer = Mutex::new((
+        results::open_append(&res_path)?,
+        results::open_append(&tr_path)?,
+        skipped,
+        results::open_append(&tm_path)?,
+    ));
     let by_name = |n: &str| spec.scenarios.iter().find(|s| s.name() == n);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(spec.jobs)
@@ -167,6 +180,8 @@ pub fn run_bench(
         let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
         results::append_jsonl(&mut w.0, &res_path, &line)?;
         results::append_jsonl(&mut w.1, &tr_path, &tl)?;
+        let timing = TimingLine { key: (*key).clone(), negotiation_wall_s: line.result.negotiation_wall_s };
+        results::append_jsonl(&mut w.3, &tm_path, &timing)?;
         w.2 += 1;
         progress(w.2, total, &line.result);
         Ok(())
@@ -191,7 +206,23 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
     tr.sort_by(|a, b| a.key.cmp(&b.key));
     tr.dedup_by(|a, b| a.key == b.key);
     results::write_atomic(&tr_path, &results::to_jsonl(&tr))?;
-    let results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
+    let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
+    // Wall times, where this directory has them (merged shards keep theirs).
+    if let Ok(t) = results::read_jsonl::<TimingLine>(&timings_path(dir), true) {
+        let mut tm = t.lines;
+        tm.sort_by(|a, b| a.key.cmp(&b.key));
+        tm.dedup_by(|a, b| a.key == b.key);
+        results::write_atomic(&timings_path(dir), &results::to_jsonl(&tm))?;
+        let by_key: std::collections::BTreeMap<TestKey, f64> =
+            tm.into_iter().map(|l| (l.key, l.negotiation_wall_s)).collect();
+        for r in &mut results {
+            let key =
+                TestKey { scenario: r.scenario.clone(), traffic: r.traffic, method: r.method.clone(), seed: r.seed };
+            if let Some(w) = by_key.get(&key) {
+                r.negotiation_wall_s = *w;
+            }
+        }
+    }
     let header = format!(
         "colmin {} · methods: {} · seeds: {} · {} results · configuration in run.json",
         man.colmin_version,
@@ -230,11 +261,15 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
     }
     let mut all: Vec<ResultLine> = Vec::new();
     let mut transcripts: Vec<TranscriptLine> = Vec::new();
+    let mut timings: Vec<TimingLine> = Vec::new();
     for d in dirs {
         let (res, tr, _, _) = paths(d);
         all.extend(results::read_jsonl::<ResultLine>(&res, false)?.lines);
         transcripts.extend(results::read_jsonl::<TranscriptLine>(&tr, false)?.lines);
+        timings.extend(results::read_jsonl::<TimingLine>(&timings_path(d), false)?.lines);
     }
+    timings.sort_by(|a, b| a.key.cmp(&b.key));
+    timings.dedup_by(|a, b| a.key == b.key);
     all.sort_by_key(|l| l.key());
     for w in all.windows(2) {
         if w[0].key() == w[1].key() && w[0] != w[1] {
@@ -260,6 +295,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
     man.methods = methods.clone();
     results::write_atomic(&res_path, &results::to_jsonl(&all))?;
     results::write_atomic(&tr_path, &results::to_jsonl(&transcripts))?;
+    results::write_atomic(&timings_path(out), &results::to_jsonl(&timings))?;
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
     finalize(out, &methods, &man)
 }

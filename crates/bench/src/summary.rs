@@ -109,7 +109,112 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
                 r.method, r.collisions, r.routes_with_collision, r.total.n, r.timeouts, r.blocked, r.negotiations
             );
         }
+        process_table(&mut out, results, traffic, methods);
+        ablation_table(&mut out, &rs);
+        candidate_table(&mut out, &rs, results, traffic);
         let _ = writeln!(out);
     }
     out
+}
+
+/// Process-level figures of the model-driven methods, per negotiation.
+fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, methods: &[String]) {
+    let mut rows = Vec::new();
+    for m in methods {
+        let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && &r.method == m).collect();
+        let mut st = colmin_negotiate::NegotiationStats::default();
+        let mut any = false;
+        let mut wall = 0.0;
+        for r in &rs {
+            if let Some(p) = &r.process {
+                st.add(p);
+                any = true;
+            }
+            wall += r.negotiation_wall_s;
+        }
+        if any && st.negotiations > 0 {
+            rows.push((m.clone(), st, wall));
+        }
+    }
+    if rows.is_empty() {
+        return;
+    }
+    let _ = writeln!(out, "\nProcess level, per negotiation (tokens are estimated for the embedded model):\n");
+    let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|");
+    for (m, st, wall) in rows {
+        let n = st.negotiations as f64;
+        let fb = if st.fallbacks.is_empty() {
+            "0".to_string()
+        } else {
+            st.fallbacks.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+        };
+        let _ = writeln!(
+            out,
+            "| {m} | {} | {:.2} | {:.1} % | {:.2} | {:.0} | {:.1} | {:.2} | {fb} | {} |",
+            st.negotiations,
+            st.rounds as f64 / n,
+            100.0 * st.converged as f64 / n,
+            st.overconfident as f64 / n,
+            (st.prompt_tokens + st.completion_tokens) as f64 / n,
+            st.calls as f64 / n,
+            1000.0 * wall / n,
+            st.repairs
+        );
+    }
+}
+
+/// The candidate-count ablation: methods run as `NAME/k=K`.
+fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResult], traffic: Traffic) {
+    let ks: Vec<(&MethodRow, &str, usize)> = rows
+        .iter()
+        .filter_map(|r| match colmin_negotiate::split_method(&r.method) {
+            (base, Some(k)) => Some((r, base, k)),
+            _ => None,
+        })
+        .collect();
+    if ks.is_empty() {
+        return;
+    }
+    let _ = writeln!(out, "\nCandidate count (Total):\n");
+    let _ = writeln!(out, "| Method | K | DS | RC | IS | SR | rounds per negotiation | tokens per negotiation |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (r, base, k) in ks {
+        let mut st = colmin_negotiate::NegotiationStats::default();
+        for e in results.iter().filter(|e| e.traffic == traffic && e.method == r.method) {
+            if let Some(p) = &e.process {
+                st.add(p);
+            }
+        }
+        let n = st.negotiations.max(1) as f64;
+        let _ = writeln!(
+            out,
+            "| {base} | {k} |{} {:.2} | {:.0} |",
+            cells(&r.total),
+            st.rounds as f64 / n,
+            (st.prompt_tokens + st.completion_tokens) as f64 / n
+        );
+    }
+}
+
+/// The paper's ablation layout, when its methods were run.
+fn ablation_table(out: &mut String, rows: &[MethodRow]) {
+    let steps = [
+        ("none", "no negotiation"),
+        ("single", "single-intent negotiation"),
+        ("lmin", "+ multi-intent (LMin)"),
+        ("lmin+esrm", "+ ESRM"),
+        ("colmin", "+ LDRM (CoLMIN)"),
+    ];
+    let present: Vec<(&str, &MethodRow)> =
+        steps.iter().filter_map(|(m, label)| rows.iter().find(|r| r.method == *m).map(|r| (*label, r))).collect();
+    if present.len() < 3 {
+        return;
+    }
+    let _ = writeln!(out, "\nAblation (Total):\n");
+    let _ = writeln!(out, "| Configuration | DS | RC | IS | SR |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|");
+    for (label, r) in present {
+        let _ = writeln!(out, "| {label} |{}", cells(&r.total));
+    }
 }

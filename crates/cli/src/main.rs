@@ -2,6 +2,7 @@
 //! measure the simulator.
 
 mod ascii;
+mod transcript;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -44,6 +45,52 @@ impl TrafficArg {
     }
 }
 
+/// Negotiation settings that override the configuration file.
+#[derive(clap::Args, Clone, Default)]
+struct NegotiationArgs {
+    /// Consensus threshold tau (default 0.85).
+    #[arg(long)]
+    tau: Option<f64>,
+    /// Maximum rounds R_max (default 3).
+    #[arg(long)]
+    rounds: Option<usize>,
+    /// Deep reflection once a negotiation goes beyond this many rounds, k (default 2).
+    #[arg(long)]
+    deep_after: Option<usize>,
+    /// Shallow-reflection feedback written by the rules (default) or by the model.
+    #[arg(long, value_parser = ["rules", "model"])]
+    feedback: Option<String>,
+    /// Embedded model: probability that a vehicle without priority claims it (default 0.3).
+    #[arg(long)]
+    bias: Option<f64>,
+}
+
+impl NegotiationArgs {
+    fn apply(&self, c: &mut Config) -> Result<()> {
+        let n = &mut c.negotiation;
+        if let Some(v) = self.tau {
+            n.tau = v;
+        }
+        if let Some(v) = self.rounds {
+            n.max_rounds = v;
+        }
+        if let Some(v) = self.deep_after {
+            n.deep_after = v;
+        }
+        if let Some(v) = &self.feedback {
+            n.feedback = if v == "model" {
+                colmin_negotiate::params::FeedbackMode::Model
+            } else {
+                colmin_negotiate::params::FeedbackMode::Rules
+            };
+        }
+        if let Some(v) = self.bias {
+            c.embedded.self_priority_bias = v;
+        }
+        c.validate().map_err(|e| anyhow::anyhow!("{e}"))
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// List the scenarios.
@@ -74,6 +121,14 @@ enum Command {
         /// Do not draw the scenario.
         #[arg(long)]
         no_map: bool,
+        /// Print every negotiation's transcript, round by round.
+        #[arg(long)]
+        transcript: bool,
+        /// Candidate strategies per vehicle and joint plans per round, K (default 4).
+        #[arg(long)]
+        candidates: Option<usize>,
+        #[command(flatten)]
+        negotiation: NegotiationArgs,
     },
     /// Run the benchmark: every route of the suite, per method, traffic setting and seed.
     Bench {
@@ -108,6 +163,12 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Candidate-count ablation: run each model-driven method (colmin if none is given) with
+        /// each of these K, e.g. 1,2,3,4.
+        #[arg(long, value_delimiter = ',')]
+        candidates: Vec<usize>,
+        #[command(flatten)]
+        negotiation: NegotiationArgs,
     },
     /// Merge shard directories into one results file and summary.
     Merge {
@@ -282,8 +343,24 @@ fn real_main() -> Result<()> {
             }
             println!("{} scenarios in {}", all.len(), dir.display());
         }
-        Command::Run { scenario, traffic, method, seed, out, config, scenarios, no_map } => {
-            let config = load_config(config.as_deref())?;
+        Command::Run {
+            scenario,
+            traffic,
+            method,
+            seed,
+            out,
+            config,
+            scenarios,
+            no_map,
+            transcript,
+            candidates,
+            negotiation,
+        } => {
+            let mut config = load_config(config.as_deref())?;
+            if let Some(k) = candidates {
+                config.negotiation.candidates = k;
+            }
+            negotiation.apply(&mut config)?;
             let traffic = match traffic {
                 TrafficArg::None => Traffic::None,
                 TrafficArg::Participants => Traffic::Participants,
@@ -308,7 +385,12 @@ fn real_main() -> Result<()> {
             let r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
             let wall = t0.elapsed().as_secs_f64();
             print_result(&r);
-            println!("wall time {:.3} s", wall);
+            if transcript {
+                for n in &r.records {
+                    print!("{}", transcript::render(n));
+                }
+            }
+            println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
             if let Some(dir) = out {
                 let key = TestKey { scenario: r.scenario.clone(), traffic, method: r.method.clone(), seed };
                 let tl = TranscriptLine { key, negotiations: r.records.clone() };
@@ -322,9 +404,48 @@ fn real_main() -> Result<()> {
                 );
             }
         }
-        Command::Bench { methods, traffic, seeds, jobs, out, resume, shard, filter, config, scenarios, quiet } => {
-            let config = load_config(config.as_deref())?;
-            let methods = if methods.is_empty() { vec!["none".to_string(), "rule".to_string()] } else { methods };
+        Command::Bench {
+            methods,
+            traffic,
+            seeds,
+            jobs,
+            out,
+            resume,
+            shard,
+            filter,
+            config,
+            scenarios,
+            quiet,
+            candidates,
+            negotiation,
+        } => {
+            let mut config = load_config(config.as_deref())?;
+            negotiation.apply(&mut config)?;
+            let mut methods = if methods.is_empty() {
+                if candidates.is_empty() {
+                    vec!["none".to_string(), "rule".to_string()]
+                } else {
+                    vec!["colmin".to_string()]
+                }
+            } else {
+                methods
+            };
+            if !candidates.is_empty() {
+                let model_driven = |m: &str| matches!(m, "single" | "lmin" | "lmin+esrm" | "colmin");
+                if !methods.iter().any(|m| model_driven(m)) {
+                    methods.push("colmin".into());
+                }
+                methods = methods
+                    .into_iter()
+                    .flat_map(|m| {
+                        if model_driven(&m) {
+                            candidates.iter().map(|k| format!("{m}/k={k}")).collect::<Vec<_>>()
+                        } else {
+                            vec![m]
+                        }
+                    })
+                    .collect();
+            }
             for m in &methods {
                 colmin_negotiate::coordinator(m)?;
             }

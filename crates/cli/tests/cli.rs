@@ -65,7 +65,7 @@ fn unknown_scenario_and_unknown_method_are_refused() {
     assert!(!o.status.success());
     assert!(
         stderr(&o).contains(
-            "unknown method `telepathy` (known methods: none, rule, single, lmin, lmin+esrm, colmin, search)"
+            "unknown method `telepathy` (known methods: none, rule, single, lmin, lmin+esrm, colmin, search; model-driven ones also as NAME/k=1..8)"
         ),
         "{}",
         stderr(&o)

@@ -19,8 +19,8 @@
 //!   with the stance's preferred one first.
 //! - **Candidates**: the plan everyone prefers, the rule-priority plan (greedy over the priority
 //!   order: FASTER unless in conflict with a vehicle already given FASTER, else STOP), its gentler
-//!   form (SLOWER instead of STOP), each vehicle's aggressive proposal, the reversed priority plan;
-//!   the first K distinct.
+//!   form (SLOWER instead of STOP), each vehicle's aggressive proposal, the reversed priority plan,
+//!   each vehicle's compromise, everyone slower; the first K distinct.
 //! - **Consensus** by rubric: each vehicle scores 1 when the plan gives it its first-choice
 //!   intent, 1 - 0.25 i for its i-th alternative, 0.1 otherwise; the mean x 100.
 //! - **Reflections** name vehicles and actions: pairs in conflict, and for deep reflection the
@@ -184,6 +184,16 @@ impl EmbeddedModel {
         }
         let reversed: Vec<String> = order.iter().rev().cloned().collect();
         pool.push((Self::greedy(&reversed, conflicts, SpeedIntent::Stop), "reversed order".into()));
+        for p in round_messages.iter().filter(|p| p.strategy == Strategy::Compromise) {
+            let mut plan: NamedPlan = members.iter().map(|s| (s.id.clone(), SpeedIntent::Keep)).collect();
+            plan.extend(p.others.clone());
+            plan.insert(p.vehicle.clone(), p.my_intent);
+            pool.push((plan, format!("{}'s compromise", p.vehicle)));
+        }
+        pool.push((
+            members.iter().map(|s| (s.id.clone(), SpeedIntent::Slower)).collect(),
+            "everyone slows down".into(),
+        ));
         let mut out: Vec<serde_json::Value> = Vec::new();
         let mut seen: Vec<NamedPlan> = Vec::new();
         for (plan, reason) in pool {

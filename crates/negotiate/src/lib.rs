@@ -199,7 +199,12 @@ pub struct UnknownMethod(pub String);
 
 impl std::fmt::Display for UnknownMethod {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "unknown method `{}` (known methods: {})", self.0, METHODS.join(", "))
+        write!(
+            f,
+            "unknown method `{}` (known methods: {}; model-driven ones also as NAME/k=1..8)",
+            self.0,
+            METHODS.join(", ")
+        )
     }
 }
 
@@ -210,9 +215,29 @@ pub fn coordinator(method: &str) -> Result<Box<dyn Coordinator>, UnknownMethod> 
     coordinator_with(method, &MethodConfig::default(), 0)
 }
 
-/// A coordinator by method name; `seed` seeds the models' draws (the episode's seed).
+/// Splits a method name with a candidate-count suffix, `colmin/k=2`, into the method and K.
+pub fn split_method(method: &str) -> (&str, Option<usize>) {
+    match method.split_once("/k=") {
+        Some((m, k)) => match k.parse::<usize>() {
+            Ok(k) if (1..=8).contains(&k) => (m, Some(k)),
+            _ => (method, None),
+        },
+        None => (method, None),
+    }
+}
+
+/// A coordinator by method name; `seed` seeds the models' draws (the episode's seed). A
+/// model-driven method may carry a candidate count, `colmin/k=2` (the candidate ablation).
 pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Result<Box<dyn Coordinator>, UnknownMethod> {
-    let variant = match method {
+    let (base, k) = split_method(method);
+    let mut config = config.clone();
+    if let Some(k) = k {
+        if !matches!(base, "single" | "lmin" | "lmin+esrm" | "colmin") {
+            return Err(UnknownMethod(method.to_string()));
+        }
+        config.negotiation.candidates = k;
+    }
+    let variant = match base {
         "none" => return Ok(Box::new(NoCoordination)),
         "rule" => return Ok(Box::new(NearestGoesFirst)),
         "search" => return Ok(Box::new(search::Search { params: config.negotiation.clone() })),
@@ -226,6 +251,7 @@ pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Resul
         std::sync::Arc::new(EmbeddedModel::new(config.embedded.clone()));
     Ok(Box::new(ModelNegotiation {
         variant,
+        name: method.to_string(),
         params: config.negotiation.clone(),
         models: RoleModels::all(model),
         sampling: colmin_llm::SamplingParams::default(),

@@ -79,6 +79,8 @@ impl RoleModels {
 /// A model-driven negotiation method.
 pub struct ModelNegotiation {
     pub variant: Variant,
+    /// The method's name in results (the variant's, or with a candidate suffix, `colmin/k=2`).
+    pub name: String,
     pub params: NegotiationParams,
     pub models: RoleModels,
     pub sampling: SamplingParams,
@@ -586,7 +588,7 @@ fn negotiator_prompt(
 
 impl Coordinator for ModelNegotiation {
     fn name(&self) -> &str {
-        self.variant.name()
+        &self.name
     }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
         let t = self.negotiate(request);

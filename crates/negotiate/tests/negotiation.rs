@@ -55,6 +55,7 @@ fn scripted_negotiation(model: Arc<ScriptedModel>, variant: Variant) -> ModelNeg
     let m: Arc<dyn ChatModel> = model;
     ModelNegotiation {
         variant,
+        name: variant.name().into(),
         params: NegotiationParams::default(),
         models: RoleModels::all(m),
         sampling: SamplingParams::default(),
@@ -67,6 +68,7 @@ fn embedded(variant: Variant, bias: f64) -> ModelNegotiation {
     let m: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(params));
     ModelNegotiation {
         variant,
+        name: variant.name().into(),
         params: NegotiationParams::default(),
         models: RoleModels::all(m),
         sampling: SamplingParams::default(),

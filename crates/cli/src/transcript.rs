@@ -1,0 +1,85 @@
+//! A negotiation transcript as readable text, round by round: who spoke in which order and what
+//! they proposed, the candidate joint plans with S, E, C and total, the feedback, the deep
+//! reflection's rule, and the plan executed.
+
+use colmin_bench::episode::NegotiationRecord;
+use colmin_negotiate::protocol::{NamedPlan, Transcript};
+use std::fmt::Write;
+
+fn plan(p: &NamedPlan) -> String {
+    p.iter().map(|(k, v)| format!("{k} {}", v.as_str())).collect::<Vec<_>>().join(", ")
+}
+
+/// The text of one negotiation record.
+pub fn render(n: &NegotiationRecord) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "\n=== negotiation at {:.1} s: {} ===", n.time_s, n.members.join(", "));
+    let Ok(t) = serde_json::from_value::<Transcript>(n.transcript.clone()) else {
+        // Not a model-driven method: show its own record.
+        let _ = writeln!(out, "{}", serde_json::to_string_pretty(&n.transcript).unwrap_or_default());
+        return out;
+    };
+    for r in &t.rounds {
+        let _ = writeln!(out, "-- round {} (speaking order {})", r.index + 1, r.order.join(", "));
+        if let Some(g) = &r.guidance {
+            let _ = writeln!(out, "   deep reflection: mistake: {}", g.mistake);
+            let _ = writeln!(out, "   rule: {}", g.new_rule);
+            let _ = writeln!(out, "   trend: {}", g.trend_analysis);
+        }
+        for p in &r.proposals {
+            let asks = if p.others.is_empty() { String::new() } else { format!(" (asks {})", plan(&p.others)) };
+            let _ = writeln!(
+                out,
+                "   {} [{}] {}{}: \"{}\"",
+                p.vehicle.to_uppercase(),
+                p.strategy.as_str(),
+                p.my_intent.as_str(),
+                asks,
+                p.text
+            );
+        }
+        for (i, c) in r.candidates.iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "   plan {}{}: {}  S {:.2} E {:.2} C {:.2} total {:.3}  ({})",
+                i + 1,
+                if i == r.best { "*" } else { " " },
+                plan(&c.plan),
+                c.scores.safety,
+                c.scores.efficiency,
+                c.scores.consensus,
+                c.scores.total,
+                c.reason
+            );
+        }
+        for f in &r.feedback {
+            let _ = writeln!(out, "   feedback: {f}");
+        }
+    }
+    let _ = writeln!(
+        out,
+        "-> executed: {} (total {:.3}, {}); {} model calls, {} + {} tokens ({})",
+        plan(&t.chosen),
+        t.chosen_scores.total,
+        if t.converged { "converged" } else { "best so far, no consensus" },
+        t.accounting.calls.values().sum::<u64>(),
+        t.accounting.prompt_tokens,
+        t.accounting.completion_tokens,
+        t.accounting.usage_source
+    );
+    if !t.overconfident.is_empty() {
+        let _ = writeln!(out, "   overconfident: {}", t.overconfident.join(", "));
+    }
+    for r in &t.repairs {
+        let _ = writeln!(
+            out,
+            "   {} in round {} ({}{}): {}",
+            if r.fallback { "fallback" } else { "repair" },
+            r.round + 1,
+            r.role,
+            r.vehicle.as_deref().map(|v| format!(", {v}")).unwrap_or_default(),
+            r.reason
+        );
+    }
+    out
+}
