@@ -176,11 +176,21 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Measure the simulator alone (no driving stack) on one thread.
+    /// Measure the simulator alone (no driving stack) on one thread, or with --negotiation the
+    /// negotiation's own overhead (embedded model, a group of four, K candidates).
     Perf {
         /// Simulation steps to time.
         #[arg(long, default_value_t = 400_000)]
         steps: u64,
+        /// Time negotiations instead of the simulator.
+        #[arg(long)]
+        negotiation: bool,
+        /// Negotiations to time (with --negotiation).
+        #[arg(long, default_value_t = 2000)]
+        iterations: u64,
+        /// Candidates per round (with --negotiation).
+        #[arg(long, default_value_t = 4)]
+        candidates: usize,
     },
 }
 
@@ -510,7 +520,21 @@ fn real_main() -> Result<()> {
             println!("{summary}");
             eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
         }
-        Command::Perf { steps } => {
+        Command::Perf { negotiation: true, iterations, candidates, .. } => {
+            if !(1..=8).contains(&candidates) {
+                bail!("--candidates must be 1 to 8");
+            }
+            let r = colmin_negotiate::perf::measure(iterations.max(1), candidates);
+            println!(
+                "workload: colmin (LMin + ESRM + LDRM) with the embedded model, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach), one thread",
+                r.vehicles,
+                r.candidates,
+                r.rounds / r.negotiations.max(1)
+            );
+            println!("negotiations={} rounds={} seconds={:.3}", r.negotiations, r.rounds, r.seconds);
+            println!("negotiation_round_us={:.1}", r.us_per_round());
+        }
+        Command::Perf { steps, .. } => {
             let r = colmin_sim::perf::measure(steps, 600);
             println!(
                 "workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread",

@@ -162,12 +162,44 @@ pub struct ChatRequest {
     /// Typed data behind the prompt, for backends that answer from data rather than text.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub context: Option<serde_json::Value>,
+    /// The same data as an in-process value, shared without copying or serialising (what the
+    /// embedded model reads on the hot path); never serialised.
+    #[serde(skip)]
+    pub typed: Option<TypedContext>,
+}
+
+/// Typed data attached to a request in-process: any `Send + Sync` value, shared by reference
+/// count. Two are equal when they are the same allocation.
+#[derive(Clone)]
+pub struct TypedContext(pub std::sync::Arc<dyn std::any::Any + Send + Sync>);
+
+impl TypedContext {
+    /// Wraps a value.
+    pub fn new<T: std::any::Any + Send + Sync>(value: T) -> Self {
+        TypedContext(std::sync::Arc::new(value))
+    }
+    /// The value, if it is a `T`.
+    pub fn get<T: std::any::Any>(&self) -> Option<&T> {
+        self.0.downcast_ref::<T>()
+    }
+}
+
+impl std::fmt::Debug for TypedContext {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TypedContext(..)")
+    }
+}
+
+impl PartialEq for TypedContext {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
 }
 
 impl ChatRequest {
     /// A request for `role` with default sampling and no context.
     pub fn new(role: Role, messages: Vec<Message>) -> Self {
-        ChatRequest { role, messages, sampling: SamplingParams::default(), context: None }
+        ChatRequest { role, messages, sampling: SamplingParams::default(), context: None, typed: None }
     }
 
     /// The same request with `sampling`.

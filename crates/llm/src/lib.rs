@@ -42,8 +42,8 @@ pub mod scripted;
 pub mod tokens;
 
 pub use chat::{
-    ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, Speaker, UnknownRole, Usage,
-    UsageSource,
+    ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, Speaker, TypedContext, UnknownRole,
+    Usage, UsageSource,
 };
 pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
 pub use scripted::ScriptedModel;

@@ -55,6 +55,26 @@ fn class(c: char) -> Class {
     }
 }
 
+/// [`class`] of every ASCII byte, looked up on the fast path.
+const ASCII_CLASS: [Class; 128] = {
+    let mut t = [Class::Symbol; 128];
+    let mut i = 0;
+    while i < 128 {
+        let c = i as u8;
+        t[i] = if matches!(c, b' ' | 9..=13) {
+            Class::Space
+        } else if c.is_ascii_digit() {
+            Class::Digit
+        } else if c.is_ascii_alphabetic() {
+            Class::Letter
+        } else {
+            Class::Symbol
+        };
+        i += 1;
+    }
+    t
+};
+
 fn letter_tokens(units: u64) -> u64 {
     if units <= 8 {
         1
@@ -75,6 +95,78 @@ const CONTRACTIONS: [&str; 7] = ["'ll", "'re", "'ve", "'s", "'t", "'m", "'d"];
 /// assert_eq!(estimate_tokens("Hello, world!"), 4);
 /// ```
 pub fn estimate_tokens(text: &str) -> u64 {
+    if text.is_ascii() {
+        estimate_ascii(text.as_bytes())
+    } else {
+        estimate_chars(text)
+    }
+}
+
+/// The same count on ASCII bytes, without decoding (prompts are mostly ASCII; this is the hot
+/// path of token accounting).
+fn estimate_ascii(b: &[u8]) -> u64 {
+    let cls = |c: u8| ASCII_CLASS[(c & 0x7f) as usize];
+    let mut tokens = 0u64;
+    let mut i = 0;
+    while i < b.len() {
+        match cls(b[i]) {
+            Class::Space => {
+                let start = i;
+                while i < b.len() && cls(b[i]) == Class::Space {
+                    i += 1;
+                }
+                let mut len = i - start;
+                if i < b.len() && b[i - 1] == b' ' {
+                    len -= 1;
+                }
+                if len > 0 {
+                    tokens += 1;
+                }
+            }
+            Class::Letter => {
+                let start = i;
+                while i < b.len() && cls(b[i]) == Class::Letter {
+                    i += 1;
+                }
+                tokens += letter_tokens((i - start) as u64);
+            }
+            Class::Digit => {
+                let start = i;
+                while i < b.len() && cls(b[i]) == Class::Digit {
+                    i += 1;
+                }
+                tokens += ((i - start) as u64).div_ceil(3);
+            }
+            Class::Symbol => {
+                if b[i] == b'\'' {
+                    let end = b.len().min(i + 3);
+                    let rest = &b[i..end];
+                    let hit = CONTRACTIONS.iter().find(|k| {
+                        let k = k.as_bytes();
+                        rest.len() >= k.len() && rest[..k.len()].eq_ignore_ascii_case(k)
+                    });
+                    if let Some(contraction) = hit {
+                        tokens += 1;
+                        i += contraction.len();
+                        continue;
+                    }
+                }
+                let start = i;
+                while i < b.len() && cls(b[i]) == Class::Symbol {
+                    i += 1;
+                }
+                tokens += ((i - start) as u64).div_ceil(2);
+            }
+            Class::Single => {
+                tokens += 1;
+                i += 1;
+            }
+        }
+    }
+    tokens
+}
+
+fn estimate_chars(text: &str) -> u64 {
     let chars: Vec<char> = text.chars().collect();
     let mut tokens = 0u64;
     let mut i = 0;
@@ -153,6 +245,25 @@ pub fn estimate_prompt_tokens(messages: &[Message]) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_ascii_fast_path_counts_like_the_general_one() {
+        let samples = [
+            "",
+            "STOP",
+            "Hello, world!",
+            "I'll go first; you're next, aren't you? It's 12345 m away...",
+            "{\"messages\": [{\"strategy\": \"aggressive\", \"my_intent\": \"FASTER\"}]}\n\n  end",
+            "  leading and trailing  ",
+            "'S 'LL x'd 'q",
+        ];
+        for s in samples {
+            assert_eq!(estimate_ascii(s.as_bytes()), estimate_chars(s), "{s:?}");
+        }
+        for c in 0u8..128 {
+            assert!(ASCII_CLASS[c as usize] == class(c as char), "byte {c}");
+        }
+    }
 
     #[test]
     fn empty_and_single_words() {

@@ -4,6 +4,7 @@
 
 use crate::protocol::{Candidate, NamedPlan, PairSafety, Proposal, SelfView, VehicleView};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// A round as remembered in later prompts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -26,7 +27,7 @@ pub enum RoleContext {
         conflicts: Vec<(String, String)>,
         round: usize,
         round_messages: Vec<Proposal>,
-        history: Vec<RoundSummary>,
+        history: Arc<Vec<RoundSummary>>,
         feedback: Vec<String>,
         rule: Option<String>,
         k: usize,
@@ -60,7 +61,7 @@ pub enum RoleContext {
     DeepReflection {
         members: Vec<SelfView>,
         conflicts: Vec<(String, String)>,
-        history: Vec<RoundSummary>,
+        history: Arc<Vec<RoundSummary>>,
         max_chars: usize,
     },
 }

@@ -374,19 +374,30 @@ impl ChatModel for EmbeddedModel {
         "embedded-rules"
     }
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
-        let ctx: RoleContext = request
-            .context
-            .clone()
-            .ok_or_else(|| ChatError::Refused("the embedded model needs the typed context of the request".into()))
-            .and_then(|c| {
-                serde_json::from_value(c).map_err(|e| ChatError::BadResponse(format!("unreadable context: {e}")))
-            })?;
-        let value = match &ctx {
-            RoleContext::Negotiator { .. } => self.negotiator(&ctx),
-            RoleContext::Candidates { .. } => self.candidates(&ctx),
-            RoleContext::Consensus { .. } => Self::consensus(&ctx),
-            RoleContext::ShallowReflection { .. } => Self::shallow(&ctx),
-            RoleContext::DeepReflection { .. } => self.deep(&ctx),
+        // The in-process value when there is one; else the JSON form (a recorded request).
+        let owned: RoleContext;
+        let ctx: &RoleContext = match request.typed.as_ref().and_then(|t| t.get::<RoleContext>()) {
+            Some(c) => c,
+            None => {
+                owned = request
+                    .context
+                    .clone()
+                    .ok_or_else(|| {
+                        ChatError::Refused("the embedded model needs the typed context of the request".into())
+                    })
+                    .and_then(|c| {
+                        serde_json::from_value(c)
+                            .map_err(|e| ChatError::BadResponse(format!("unreadable context: {e}")))
+                    })?;
+                &owned
+            }
+        };
+        let value = match ctx {
+            RoleContext::Negotiator { .. } => self.negotiator(ctx),
+            RoleContext::Candidates { .. } => self.candidates(ctx),
+            RoleContext::Consensus { .. } => Self::consensus(ctx),
+            RoleContext::ShallowReflection { .. } => Self::shallow(ctx),
+            RoleContext::DeepReflection { .. } => self.deep(ctx),
         };
         let text = value.to_string();
         let usage = Usage {

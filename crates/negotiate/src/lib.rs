@@ -28,6 +28,7 @@ pub mod evaluator;
 pub mod lmin;
 pub mod params;
 pub mod parse;
+pub mod perf;
 pub mod prompts;
 pub mod protocol;
 pub mod search;

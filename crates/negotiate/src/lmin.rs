@@ -22,7 +22,7 @@ use crate::protocol::{
 };
 use crate::{Coordination, Coordinator, NegotiationRequest};
 use colmin_drive::{JointPlan, SpeedIntent};
-use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams, UsageSource};
+use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams, TypedContext, UsageSource};
 use std::sync::Arc;
 
 /// Which modules run.
@@ -97,7 +97,7 @@ struct Run<'m> {
 
 impl Run<'_> {
     /// One model call; `None` (recorded) when the model fails.
-    fn call(&mut self, role: Role, prompt: String, ctx: &RoleContext, vehicle: Option<&str>) -> Option<String> {
+    fn call(&mut self, role: Role, prompt: String, ctx: RoleContext, vehicle: Option<&str>) -> Option<String> {
         let req = ChatRequest {
             role,
             messages: vec![
@@ -105,7 +105,8 @@ impl Run<'_> {
                 Message::user(prompt),
             ],
             sampling: self.m.sampling.clone(),
-            context: serde_json::to_value(ctx).ok(),
+            context: None,
+            typed: Some(TypedContext::new(ctx)),
         };
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
         match self.m.models.get(role).chat(&req) {
@@ -253,7 +254,7 @@ impl ModelNegotiation {
         let mut run = Run { m: self, acc: Accounting::default(), repairs: Vec::new(), round: 0 };
         let mut evaluator = Evaluator::new(request);
         let mut rounds: Vec<Round> = Vec::new();
-        let mut history: Vec<RoundSummary> = Vec::new();
+        let mut history: Arc<Vec<RoundSummary>> = Arc::new(Vec::new());
         let mut best: Option<Candidate> = None;
         let mut feedback: Vec<String> = Vec::new();
         let mut rule: Option<String> = None;
@@ -263,6 +264,7 @@ impl ModelNegotiation {
             run.round = r;
             // LDRM: once the negotiation goes beyond k rounds, one call per round.
             let mut guidance: Option<Guidance> = None;
+            let history_txt = history_text(&history);
             if self.variant == Variant::Colmin && r >= p.deep_after && !history.is_empty() {
                 let ctx = RoleContext::DeepReflection {
                     members: selves.clone(),
@@ -272,9 +274,9 @@ impl ModelNegotiation {
                 };
                 let prompt = render(
                     template(Role::DeepReflection),
-                    &[("ids", ids.join(", ")), ("rounds", r.to_string()), ("history", history_text(&history))],
+                    &[("ids", ids.join(", ")), ("rounds", r.to_string()), ("history", history_txt.clone())],
                 );
-                if let Some(text) = run.call(Role::DeepReflection, prompt, &ctx, None) {
+                if let Some(text) = run.call(Role::DeepReflection, prompt, ctx, None) {
                     match parse::guidance(&text, p.rule_max_chars) {
                         Ok(g) => {
                             run.repaired(Role::DeepReflection, None, g.repairs);
@@ -304,9 +306,9 @@ impl ModelNegotiation {
                     seed,
                 };
                 let prompt =
-                    negotiator_prompt(me, &others[i], &proposals, &history, &feedback, rule.as_deref(), k, &ids);
+                    negotiator_prompt(me, &others[i], &proposals, &history_txt, &feedback, rule.as_deref(), k, &ids);
                 let parsed = run
-                    .call(Role::Negotiator, prompt, &ctx, Some(&me.id))
+                    .call(Role::Negotiator, prompt, ctx, Some(&me.id))
                     .map(|t| parse::proposals(&t, &me.id, &ids, k));
                 match parsed {
                     Some(Ok(ps)) => {
@@ -359,7 +361,7 @@ impl ModelNegotiation {
                 ],
             );
             let plans: Vec<(NamedPlan, String)> = match run
-                .call(Role::Candidates, prompt, &ctx, None)
+                .call(Role::Candidates, prompt, ctx, None)
                 .map(|t| parse::candidates(&t, &ids, k))
             {
                 Some(Ok(c)) => {
@@ -395,7 +397,7 @@ impl ModelNegotiation {
                     ],
                 );
                 let (consensus, analysis) =
-                    match run.call(Role::Consensus, prompt, &ctx, None).map(|t| parse::consensus(&t)) {
+                    match run.call(Role::Consensus, prompt, ctx, None).map(|t| parse::consensus(&t)) {
                         Some(Ok(c)) => {
                             run.repaired(Role::Consensus, None, c.repairs);
                             c.value
@@ -444,7 +446,7 @@ impl ModelNegotiation {
                 feedback: new_feedback.clone(),
                 guidance,
             });
-            history.push(RoundSummary {
+            Arc::make_mut(&mut history).push(RoundSummary {
                 index: r,
                 proposals,
                 candidates,
@@ -510,7 +512,7 @@ impl ModelNegotiation {
                         ("pairwise", pairwise),
                     ],
                 );
-                match run.call(Role::ShallowReflection, prompt, &ctx, None).map(|t| parse::feedback(&t)) {
+                match run.call(Role::ShallowReflection, prompt, ctx, None).map(|t| parse::feedback(&t)) {
                     Some(Ok(f)) => {
                         run.repaired(Role::ShallowReflection, None, f.repairs);
                         f.value
@@ -545,7 +547,7 @@ fn negotiator_prompt(
     me: &SelfView,
     others: &[crate::protocol::VehicleView],
     round: &[Proposal],
-    history: &[RoundSummary],
+    history: &str,
     feedback: &[String],
     rule: Option<&str>,
     k: usize,
@@ -577,7 +579,7 @@ fn negotiator_prompt(
             ("direction", format!("{}, {:.1} m to the conflict point", me.direction.as_str(), me.distance_to_conflict)),
             ("others", others_text),
             ("round_messages", proposals_text(round)),
-            ("history", history_text(history)),
+            ("history", history.to_string()),
             ("feedback", lines_or(feedback, "(none)")),
             ("rule", rule.unwrap_or("(none)").to_string()),
             ("k", k.to_string()),

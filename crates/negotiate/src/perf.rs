@@ -1,0 +1,100 @@
+//! The negotiation's own overhead, without a language model: prompt building, the embedded
+//! model's answers, parsing, planning and scoring every candidate. `colmin perf --negotiation`
+//! reports it for a group of four CAVs meeting at a four-way junction, K = 4.
+
+use crate::lmin::{ModelNegotiation, RoleModels, Variant};
+use crate::params::NegotiationParams;
+use crate::{EmbeddedModel, Member, NegotiationRequest};
+use colmin_drive::conflict::{closest_approach, pairwise_safety, ConflictEdge};
+use colmin_drive::planner::{plan, PlannerInput, PlannerParams};
+use colmin_drive::{Direction, Intent, SpeedIntent};
+use colmin_sim::builders::{four_way, JunctionParams};
+use colmin_sim::map::Turn;
+use colmin_sim::route::RouteCommand;
+use colmin_sim::{ActorId, Route};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// What a measurement found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NegotiationPerf {
+    pub negotiations: u64,
+    pub rounds: u64,
+    pub seconds: f64,
+    pub vehicles: usize,
+    pub candidates: usize,
+}
+
+impl NegotiationPerf {
+    pub fn us_per_round(&self) -> f64 {
+        1e6 * self.seconds / self.rounds.max(1) as f64
+    }
+}
+
+/// Runs `iterations` negotiations of the `colmin` method (all three modules) for four CAVs that
+/// reach the junction's centre together from the four approaches, and times them.
+pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
+    let m = four_way(&JunctionParams::default()).expect("default four-way junction builds");
+    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
+    let routes: Vec<Route> = ["s_in_0", "e_in_0", "n_in_0", "w_in_0"]
+        .iter()
+        .map(|l| Route::build(&m, l, 60.0, &straight, None).expect("straight routes exist on the default junction"))
+        .collect();
+    let pp = PlannerParams::default();
+    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3 };
+    let plans: Vec<_> = routes.iter().map(|r| plan(r, &input, SpeedIntent::Keep, &pp)).collect();
+    let names = ["cav1", "cav2", "cav3", "cav4"];
+    let members: Vec<Member> = (0..4)
+        .map(|k| Member {
+            vehicle: ActorId(k as u32),
+            name: names[k],
+            pos: routes[k].path.start(),
+            heading: routes[k].path.heading_at(0.0),
+            speed: 8.0,
+            intent: Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight },
+            route: &routes[k],
+            planner: input,
+            plan: &plans[k],
+            observation: &[],
+        })
+        .collect();
+    let mut edges = Vec::new();
+    for i in 0..4 {
+        for j in i + 1..4 {
+            if let Some(ap) = closest_approach(&plans[i], &plans[j]) {
+                let safety = pairwise_safety(ap.d_min);
+                if safety < 0.75 {
+                    edges.push(ConflictEdge { i, j, safety, approach: ap });
+                }
+            }
+        }
+    }
+    let request = NegotiationRequest { time: 1.0, members, edges, planner: &pp };
+    let mut params = NegotiationParams { candidates, ..Default::default() };
+    // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
+    params.tau = 1.01;
+    let model: Arc<dyn colmin_llm::ChatModel> = Arc::new(EmbeddedModel::default());
+    let n = ModelNegotiation {
+        variant: Variant::Colmin,
+        name: "colmin".into(),
+        params,
+        models: RoleModels::all(model),
+        sampling: colmin_llm::SamplingParams::default(),
+        seed: 1,
+    };
+    let mut rounds = 0;
+    let t0 = Instant::now();
+    for _ in 0..iterations {
+        rounds += n.negotiate(&request).rounds.len() as u64;
+    }
+    NegotiationPerf { negotiations: iterations, rounds, seconds: t0.elapsed().as_secs_f64(), vehicles: 4, candidates }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_workload_runs_r_max_rounds() {
+        let p = super::measure(2, 4);
+        assert_eq!(p.rounds, 6);
+    }
+}
