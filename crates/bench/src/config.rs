@@ -11,6 +11,13 @@
 //! speed_cap = 8.0
 //! [leaderboard]
 //! penalty_vehicle = 0.6
+//! [negotiation]
+//! tau = 0.85
+//! candidates = 4
+//! [embedded]
+//! self_priority_bias = 0.3
+//! [models]
+//! deep_reflection = "embedded"
 //! ```
 
 use colmin_drive::DriveParams;
@@ -32,12 +39,18 @@ pub struct Config {
     pub negotiation: colmin_negotiate::NegotiationParams,
     /// The embedded rule-based model's behaviour.
     pub embedded: colmin_negotiate::EmbeddedParams,
+    /// The model of each negotiation role.
+    pub models: colmin_negotiate::ModelsConfig,
 }
 
 impl Config {
     /// What the coordination methods are configured with.
     pub fn methods(&self) -> colmin_negotiate::MethodConfig {
-        colmin_negotiate::MethodConfig { negotiation: self.negotiation.clone(), embedded: self.embedded.clone() }
+        colmin_negotiate::MethodConfig {
+            negotiation: self.negotiation.clone(),
+            embedded: self.embedded.clone(),
+            models: self.models.clone(),
+        }
     }
 }
 
@@ -77,6 +90,7 @@ impl Config {
             return Err(format!("sensor.dropout = {}: must be in [0, 1]", self.sensor.dropout));
         }
         self.negotiation.validate()?;
+        self.models.validate()?;
         if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
             return Err(format!(
                 "embedded.self_priority_bias = {}: must be in [0, 1]",
@@ -84,5 +98,27 @@ impl Config {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_partial_file_keeps_defaults_and_bad_values_name_their_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "[negotiation]\ntau = 0.9\n[models]\nnegotiator = \"embedded\"\n").unwrap();
+        let c = Config::load(&p).unwrap();
+        assert_eq!(c.negotiation.tau, 0.9);
+        assert_eq!(c.negotiation.max_rounds, 3);
+        std::fs::write(&p, "[models]\ndeep_reflection = \"gpt-9\"\n").unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("models.deep_reflection = `gpt-9`: unknown model (this build has: embedded)"), "{e}");
+        std::fs::write(&p, "[negotiation]\ncandidates = 0\n").unwrap();
+        assert!(Config::load(&p).unwrap_err().to_string().contains("negotiation.candidates"));
+        std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
+        assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
     }
 }

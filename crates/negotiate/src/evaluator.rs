@@ -2,8 +2,8 @@
 //! waypoints for every group member by the driving stack's planner, so safety and efficiency
 //! come from trajectories, not from text.
 //! - pairwise safety s_ij = 1 / (1 + exp(-2 (d_min - 3))), d_min the minimum distance between
-//!   same-index waypoints; members are also checked against the obstacles the group perceives
-//!   (at constant velocity); S = the minimum;
+//!   same-index waypoints; members are also checked against the objects the group perceives
+//!   (at constant velocity), where a plan passes one closer than 3 m; S = the minimum;
 //! - efficiency E = mean over members of (path length / horizon) / 8 m/s, capped at 1.
 //!
 //! A member executes the more careful of its planned and its own intent (see the episode loop),
@@ -85,8 +85,10 @@ impl<'r, 'a> Evaluator<'r, 'a> {
                     .enumerate()
                     .map(|(k, w)| w.dist(p + v * (step * (k + 1) as f64)))
                     .fold(f64::INFINITY, f64::min);
+                // Only near misses with non-members count (d < 3 m, s < 0.5): they are not part
+                // of the negotiation, and passing them a lane apart is normal traffic.
                 let s = pairwise_safety(d);
-                if s < 0.99 {
+                if d < OBSTACLE_NEAR_MISS_M {
                     safety = safety.min(s);
                     pairwise.push(PairSafety {
                         a: r.members[i].name.to_string(),
@@ -104,6 +106,10 @@ impl<'r, 'a> Evaluator<'r, 'a> {
         &self.plans[k]
     }
 }
+
+/// Distance below which a member's plan passing a perceived non-member object counts against
+/// the plan's safety.
+pub const OBSTACLE_NEAR_MISS_M: f64 = 3.0;
 
 fn round4(x: f64) -> f64 {
     (x * 1e4).round() / 1e4

@@ -192,6 +192,54 @@ pub const METHODS: &[&str] = &["none", "rule", "single", "lmin", "lmin+esrm", "c
 pub struct MethodConfig {
     pub negotiation: NegotiationParams,
     pub embedded: EmbeddedParams,
+    pub models: ModelsConfig,
+}
+
+/// The model of each role (`[models]` in the configuration file). This build knows `embedded`,
+/// the rule-based default; OpenAI-compatible servers and local GGUF files plug in here next.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelsConfig {
+    pub negotiator: String,
+    pub candidates: String,
+    pub consensus: String,
+    pub shallow_reflection: String,
+    pub deep_reflection: String,
+}
+
+impl Default for ModelsConfig {
+    fn default() -> Self {
+        let e = || "embedded".to_string();
+        Self { negotiator: e(), candidates: e(), consensus: e(), shallow_reflection: e(), deep_reflection: e() }
+    }
+}
+
+/// Model specifications this build can instantiate.
+pub const KNOWN_MODELS: &[&str] = &["embedded"];
+
+impl ModelsConfig {
+    /// (role, spec) pairs.
+    pub fn roles(&self) -> [(&'static str, &str); 5] {
+        [
+            ("negotiator", &self.negotiator),
+            ("candidates", &self.candidates),
+            ("consensus", &self.consensus),
+            ("shallow_reflection", &self.shallow_reflection),
+            ("deep_reflection", &self.deep_reflection),
+        ]
+    }
+    /// Checks every role names a known model; the message names the role.
+    pub fn validate(&self) -> Result<(), String> {
+        for (role, spec) in self.roles() {
+            if !KNOWN_MODELS.contains(&spec) {
+                return Err(format!(
+                    "models.{role} = `{spec}`: unknown model (this build has: {})",
+                    KNOWN_MODELS.join(", ")
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Why a method name was refused.
