@@ -132,7 +132,7 @@ enum Command {
     },
     /// Run the benchmark: every route of the suite, per method, traffic setting and seed.
     Bench {
-        /// Coordination methods to compare (repeatable; default: none and rule).
+        /// Coordination methods to compare (repeatable; default: all of them).
         #[arg(long = "method")]
         methods: Vec<String>,
         #[arg(long, value_enum, default_value = "both")]
@@ -433,7 +433,7 @@ fn real_main() -> Result<()> {
             negotiation.apply(&mut config)?;
             let mut methods = if methods.is_empty() {
                 if candidates.is_empty() {
-                    vec!["none".to_string(), "rule".to_string()]
+                    colmin_negotiate::METHODS.iter().map(|m| m.to_string()).collect()
                 } else {
                     vec!["colmin".to_string()]
                 }

@@ -28,7 +28,22 @@ fn stdout(o: &Output) -> String {
 fn bench(out: &Path, extra: &[&str]) -> Output {
     let fx = fixtures().display().to_string();
     let out = out.display().to_string();
-    let mut args = vec!["bench", "--scenarios", fx.as_str(), "--out", out.as_str(), "--quiet", "--seeds", "2"];
+    let mut args = vec![
+        "bench",
+        "--scenarios",
+        fx.as_str(),
+        "--out",
+        out.as_str(),
+        "--quiet",
+        "--seeds",
+        "2",
+        "--method",
+        "none",
+        "--method",
+        "rule",
+        "--method",
+        "colmin",
+    ];
     args.extend_from_slice(extra);
     colmin(&args)
 }
@@ -123,8 +138,8 @@ fn same_seed_gives_identical_results_whatever_the_thread_count() {
         std::fs::read(a.join("transcripts.jsonl")).unwrap(),
         std::fs::read(b.join("transcripts.jsonl")).unwrap()
     );
-    // 2 scenarios x 2 traffic x 2 methods x 2 seeds.
-    assert_eq!(String::from_utf8(ra).unwrap().lines().count(), 16);
+    // 2 scenarios x 2 traffic x 3 methods x 2 seeds.
+    assert_eq!(String::from_utf8(ra).unwrap().lines().count(), 24);
     let summary = std::fs::read_to_string(a.join("summary.md")).unwrap();
     assert!(
         summary.contains("| none |") && summary.contains("| rule |") && summary.contains("With traffic participants")
@@ -148,7 +163,7 @@ fn an_interrupted_run_resumes_to_the_same_results_and_a_torn_line_is_repaired() 
     assert!(stderr(&o).contains("pass --resume"), "{}", stderr(&o));
     let o = bench(&cut, &["--resume"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("11 episodes run, 5 already done, a torn last line was repaired"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("19 episodes run, 5 already done, a torn last line was repaired"), "{}", stderr(&o));
     assert_eq!(std::fs::read(full.join("results.jsonl")).unwrap(), std::fs::read(cut.join("results.jsonl")).unwrap());
     // A different configuration cannot resume into it.
     let cfg = dir.path().join("c.toml");
@@ -228,4 +243,38 @@ fn every_scenario_type_of_the_suite_lists_and_renders_as_text() {
         );
         assert!(out.contains("route: DS"), "{out}");
     }
+}
+
+#[test]
+fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablation() {
+    let o = colmin(&["run", &fixture("cross.toml"), "--method", "colmin", "--transcript", "--no-map"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for needle in
+        ["=== negotiation at", "-- round 1 (speaking order", "[aggressive] FASTER", "plan 1", "S 1.00", "-> executed:"]
+    {
+        assert!(out.contains(needle), "{needle} missing in\n{out}");
+    }
+    assert!(out.contains("route: DS 100.00"), "{out}");
+    let dir = tempfile::tempdir().unwrap();
+    let fx = fixtures().display().to_string();
+    let d = dir.path().join("k");
+    let o = colmin(&[
+        "bench",
+        "--scenarios",
+        &fx,
+        "--out",
+        d.to_str().unwrap(),
+        "--quiet",
+        "--traffic",
+        "none",
+        "--candidates",
+        "1,2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let results = std::fs::read_to_string(d.join("results.jsonl")).unwrap();
+    assert!(results.contains("\"method\":\"colmin/k=1\"") && results.contains("\"method\":\"colmin/k=2\""));
+    assert!(std::fs::read_to_string(d.join("summary.md")).unwrap().contains("Candidate count"));
+    let o = colmin(&["run", &fixture("cross.toml"), "--method", "colmin", "--tau", "1.5"]);
+    assert!(!o.status.success() && stderr(&o).contains("negotiation.tau = 1.5"), "{}", stderr(&o));
 }
