@@ -63,6 +63,42 @@ struct NegotiationArgs {
     /// Embedded model: probability that a vehicle without priority claims it (default 0.3).
     #[arg(long)]
     bias: Option<f64>,
+    /// Any configuration value, as SECTION.KEY=VALUE (e.g. negotiation.w_safety=0.6,
+    /// drive.planner.speed_cap=10, negotiation.feedback="model"); repeatable, applied last.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+}
+
+/// Applies `a.b.c=value` settings to a configuration (values are TOML literals; anything that
+/// does not parse as one is taken as a string).
+fn apply_sets(config: &Config, sets: &[String]) -> Result<Config> {
+    if sets.is_empty() {
+        return Ok(config.clone());
+    }
+    let mut root = toml::Value::try_from(config).context("configuration to TOML")?;
+    for s in sets {
+        let (path, raw) = s.split_once('=').with_context(|| format!("--set {s}: expected KEY=VALUE"))?;
+        let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        let keys: Vec<&str> = path.trim().split('.').collect();
+        let (last, sections) = keys.split_last().with_context(|| format!("--set {s}: empty key"))?;
+        let mut node: &mut toml::Value = &mut root;
+        for (i, k) in sections.iter().enumerate() {
+            let next = if let toml::Value::Table(t) = node { t.get_mut(*k) } else { None };
+            node = next.with_context(|| format!("--set {s}: unknown section `{}`", keys[..=i].join(".")))?;
+        }
+        match node {
+            toml::Value::Table(t) if t.contains_key(*last) => {
+                t.insert(last.to_string(), value);
+            }
+            _ => bail!("--set {s}: unknown key `{path}`"),
+        }
+    }
+    let c: Config = root.try_into().map_err(|e| anyhow::anyhow!("--set: {e}"))?;
+    c.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(c)
 }
 
 impl NegotiationArgs {
@@ -87,6 +123,7 @@ impl NegotiationArgs {
         if let Some(v) = self.bias {
             c.embedded.self_priority_bias = v;
         }
+        *c = apply_sets(c, &self.sets)?;
         c.validate().map_err(|e| anyhow::anyhow!("{e}"))
     }
 }

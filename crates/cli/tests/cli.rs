@@ -277,4 +277,26 @@ fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablati
     assert!(std::fs::read_to_string(d.join("summary.md")).unwrap().contains("Candidate count"));
     let o = colmin(&["run", &fixture("cross.toml"), "--method", "colmin", "--tau", "1.5"]);
     assert!(!o.status.success() && stderr(&o).contains("negotiation.tau = 1.5"), "{}", stderr(&o));
+    // Any value by --set; the results line records it.
+    let d = dir.path().join("set");
+    let o = colmin(&[
+        "run",
+        &fixture("cross.toml"),
+        "--method",
+        "colmin",
+        "--no-map",
+        "--set",
+        "negotiation.w_safety=0.6",
+        "--set",
+        "negotiation.feedback=\"model\"",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let line: serde_json::Value =
+        serde_json::from_str(std::fs::read_to_string(d.join("results.jsonl")).unwrap().trim()).unwrap();
+    assert_eq!(line["config"]["negotiation"]["w_safety"], 0.6);
+    assert_eq!(line["config"]["negotiation"]["feedback"], "model");
+    let o = colmin(&["run", &fixture("cross.toml"), "--set", "negotiation.tua=1"]);
+    assert!(!o.status.success() && stderr(&o).contains("unknown key `negotiation.tua`"), "{}", stderr(&o));
 }

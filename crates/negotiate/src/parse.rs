@@ -122,6 +122,8 @@ pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<(Na
     if out.len() > k {
         repairs.push(format!("{} candidates, kept the first {k}", out.len()));
         out.truncate(k);
+    } else if out.len() < k {
+        repairs.push(format!("only {} distinct candidates of the {k} asked for", out.len()));
     }
     Ok(Parsed { value: out, repairs })
 }

@@ -196,8 +196,10 @@ fn deep_reflection_runs_exactly_after_k_rounds_and_its_rule_reaches_the_next_pro
     for (n, r) in prompts.iter().enumerate() {
         let text = r.last_user_text().unwrap_or("");
         assert_eq!(text.contains("cav2 must yield to cav1."), n >= 6, "prompt {n}");
-        // The feedback of the round before reaches rounds 2 and 3.
+        // The feedback of the round before reaches rounds 2 and 3, and so does the history.
         assert_eq!(text.contains("- cav1 and cav2 may conflict"), n >= 3, "prompt {n}");
+        assert_eq!(text.contains("Round 1:\n- cav1 [safe]: STOP"), n >= 3, "prompt {n}");
+        assert_eq!(text.contains("Round 2:"), n >= 6, "prompt {n}");
     }
     // The deep reflection sees the whole history.
     let deep = &model.requests_for(Role::DeepReflection)[0];
@@ -251,6 +253,7 @@ fn garbage_answers_are_repaired_or_replaced_by_recorded_fallbacks() {
     let repairs: Vec<&str> = t.repairs.iter().filter(|r| !r.fallback).map(|r| r.reason.as_str()).collect();
     assert!(repairs.iter().any(|r| r.contains("unknown vehicle `cav7`")), "{repairs:?}");
     assert!(repairs.iter().any(|r| r.contains("cav2 missing, given KEEP")), "{repairs:?}");
+    assert!(repairs.iter().any(|r| r.contains("only 1 distinct candidates of the 4")), "{repairs:?}");
     assert!(t.rounds[0].proposals.iter().all(|p| p.text.contains("fallback")));
     assert_eq!(t.accounting.fallbacks.get("negotiator"), Some(&9));
     // Still a plan for everyone.
