@@ -30,6 +30,7 @@
 
 pub mod actor;
 pub mod builders;
+pub mod design;
 pub mod geometry;
 pub mod idm;
 pub mod map;

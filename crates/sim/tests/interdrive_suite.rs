@@ -4,127 +4,17 @@
 //! geometry, and the timing that makes each route a coordination problem: some conflicting pair
 //! of CAVs reaches its conflict point at nearly the same time when each keeps its own intent.
 
-use colmin_sim::geometry::{wrap_angle, Polyline};
 use colmin_sim::route::{ManeuverKind, Route};
 use colmin_sim::scenario::{Category, Scenario, ScenarioKind};
 use colmin_sim::{LaneId, Traffic, Vec2};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
-// The kinematic estimate and the conflict point, as in crates/sim/examples/gen_interdrive.rs.
+// The kinematic estimate and the conflict point the generator used: colmin_sim::design.
+use colmin_sim::design::{arrival_time, first_conflict, Mode};
 
-const CRUISE: f64 = 8.0;
-const TURN_SPEED: f64 = 5.0;
-const TURN_LOOKAHEAD: f64 = 15.0;
-const ACCEL: f64 = 3.0;
-const CONFLICT_DIST: f64 = 1.5;
-const CROSSING_ANGLE_DEG: f64 = 30.0;
-/// Largest estimated arrival-time gap of the best-timed conflicting pair of a route, seconds.
+/// An acceptable estimated arrival-time gap for a route's conflicting pair, seconds.
 const MAX_ARRIVAL_GAP: f64 = 1.0;
-
-fn speed_limit(route: &Route, s: f64) -> f64 {
-    let turning = route.maneuvers.iter().any(|m| {
-        matches!(m.kind, ManeuverKind::TurnLeft | ManeuverKind::TurnRight) && s >= m.s0 - TURN_LOOKAHEAD && s <= m.s1
-    });
-    if turning {
-        TURN_SPEED
-    } else {
-        CRUISE
-    }
-}
-
-/// Time to reach arc length `s_target`: from `v0` at 3 m/s^2 towards 8 m/s (5 m/s from 15 m
-/// before a junction turn to its end).
-fn arrival_time(route: &Route, v0: f64, s_target: f64) -> f64 {
-    let dt = 0.005;
-    let (mut s, mut v, mut t) = (0.0_f64, v0, 0.0_f64);
-    while s < s_target && t < 600.0 {
-        let lim = speed_limit(route, s);
-        let v1 = if v < lim { (v + ACCEL * dt).min(lim) } else { (v - ACCEL * dt).max(lim) };
-        let ds = 0.5 * (v + v1) * dt;
-        if s + ds >= s_target {
-            return t + (s_target - s) / (0.5 * (v + v1)).max(1e-6);
-        }
-        s += ds;
-        v = v1;
-        t += dt;
-    }
-    t
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Mode {
-    Crossing,
-    Approach,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Conflict {
-    s_a: f64,
-    s_b: f64,
-    point: Vec2,
-}
-
-fn distance_to(path: &Polyline, p: Vec2) -> (f64, f64) {
-    let pr = path.project(p);
-    (path.point_at(pr.s).dist(p), pr.s)
-}
-
-/// The first conflict of route `a` with route `b`, scanning `a` from its start; none where one
-/// route starts on the other's path (a follower behind its leader).
-fn first_conflict(a: &Polyline, b: &Polyline, mode: Mode) -> Option<Conflict> {
-    if distance_to(b, a.start()).0 < CONFLICT_DIST || distance_to(a, b.start()).0 < CONFLICT_DIST {
-        return None;
-    }
-    let angle_ok = |sa: f64, sb: f64| {
-        mode == Mode::Approach
-            || wrap_angle(a.heading_at(sa) - b.heading_at(sb)).abs().to_degrees() > CROSSING_ANGLE_DEG
-    };
-    let len = a.length();
-    let (mut s, mut prev) = (0.0_f64, 0.0_f64);
-    while s <= len {
-        let p = a.point_at(s);
-        let (d, sb) = distance_to(b, p);
-        if d < CONFLICT_DIST && angle_ok(s, sb) {
-            return Some(match mode {
-                Mode::Approach => {
-                    let (mut lo, mut hi) = (prev, s);
-                    for _ in 0..40 {
-                        let mid = 0.5 * (lo + hi);
-                        if distance_to(b, a.point_at(mid)).0 < CONFLICT_DIST {
-                            hi = mid;
-                        } else {
-                            lo = mid;
-                        }
-                    }
-                    let q = a.point_at(hi);
-                    Conflict { s_a: hi, s_b: distance_to(b, q).1, point: q }
-                }
-                Mode::Crossing => {
-                    let mut best = (d, s, sb);
-                    let mut t = s;
-                    loop {
-                        t += 0.05;
-                        if t > len {
-                            break;
-                        }
-                        let (d2, sb2) = distance_to(b, a.point_at(t));
-                        if !(d2 < CONFLICT_DIST && angle_ok(t, sb2)) {
-                            break;
-                        }
-                        if d2 < best.0 {
-                            best = (d2, t, sb2);
-                        }
-                    }
-                    Conflict { s_a: best.1, s_b: best.2, point: a.point_at(best.1) }
-                }
-            });
-        }
-        prev = s;
-        s += if d > CONFLICT_DIST { (d - CONFLICT_DIST).max(0.1) } else { 0.1 };
-    }
-    None
-}
 
 // ---------------------------------------------------------------------------------------------
 
