@@ -64,6 +64,32 @@ pub struct Member<'a> {
     pub observation: &'a [ObservedObject],
 }
 
+impl<'a> Member<'a> {
+    /// A member standing at the start of its route with the planner's speed and no observation
+    /// (for tests and benchmarks of the negotiation on hand-built groups).
+    pub fn at_route_start(
+        vehicle: ActorId,
+        name: &'a str,
+        route: &'a Route,
+        plan: &'a Plan,
+        planner: PlannerInput,
+        intent: Intent,
+    ) -> Self {
+        Member {
+            vehicle,
+            name,
+            pos: route.path.start(),
+            heading: route.path.heading_at(0.0),
+            speed: planner.speed,
+            intent,
+            route,
+            planner,
+            plan,
+            observation: &[],
+        }
+    }
+}
+
 /// A conflict group to coordinate.
 #[derive(Debug, Clone)]
 pub struct NegotiationRequest<'a> {

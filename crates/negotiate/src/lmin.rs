@@ -238,6 +238,19 @@ fn mix(seed: u64, t: f64, ids: &[String]) -> u64 {
 }
 
 impl ModelNegotiation {
+    /// A negotiation of `variant` with these models and parameters, default sampling, named
+    /// after the variant.
+    pub fn new(variant: Variant, models: RoleModels, params: NegotiationParams, seed: u64) -> Self {
+        ModelNegotiation {
+            variant,
+            name: variant.name().to_string(),
+            params,
+            models,
+            sampling: SamplingParams::default(),
+            seed,
+        }
+    }
+
     /// Runs the negotiation for a group and returns its transcript.
     pub fn negotiate(&self, request: &NegotiationRequest) -> Transcript {
         let p = &self.params;

@@ -44,19 +44,9 @@ pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
     let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3 };
     let plans: Vec<_> = routes.iter().map(|r| plan(r, &input, SpeedIntent::Keep, &pp)).collect();
     let names = ["cav1", "cav2", "cav3", "cav4"];
+    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
     let members: Vec<Member> = (0..4)
-        .map(|k| Member {
-            vehicle: ActorId(k as u32),
-            name: names[k],
-            pos: routes[k].path.start(),
-            heading: routes[k].path.heading_at(0.0),
-            speed: 8.0,
-            intent: Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight },
-            route: &routes[k],
-            planner: input,
-            plan: &plans[k],
-            observation: &[],
-        })
+        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], &routes[k], &plans[k], input, intent))
         .collect();
     let mut edges = Vec::new();
     for i in 0..4 {
@@ -74,14 +64,7 @@ pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
     params.tau = 1.01;
     let model: Arc<dyn colmin_llm::ChatModel> = Arc::new(EmbeddedModel::default());
-    let n = ModelNegotiation {
-        variant: Variant::Colmin,
-        name: "colmin".into(),
-        params,
-        models: RoleModels::all(model),
-        sampling: colmin_llm::SamplingParams::default(),
-        seed: 1,
-    };
+    let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1);
     let mut rounds = 0;
     let t0 = Instant::now();
     for _ in 0..iterations {

@@ -5,7 +5,7 @@
 use colmin_drive::conflict::{closest_approach, pairwise_safety, ConflictEdge};
 use colmin_drive::planner::{plan, Plan, PlannerInput, PlannerParams};
 use colmin_drive::{Direction, Intent, SpeedIntent};
-use colmin_llm::{ChatError, ChatModel, Role, SamplingParams, ScriptedModel};
+use colmin_llm::{ChatError, ChatModel, Role, ScriptedModel};
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::lmin::rule_feedback;
 use colmin_negotiate::protocol::{PairSafety, Scores, Transcript};
@@ -32,19 +32,9 @@ fn group() -> NegotiationRequest<'static> {
     let plans: Vec<&'static Plan> =
         routes.iter().map(|r| &*Box::leak(Box::new(plan(r, &input, SpeedIntent::Keep, pp)))).collect();
     let names = ["cav1", "cav2", "cav3"];
+    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
     let members: Vec<Member<'static>> = (0..3)
-        .map(|k| Member {
-            vehicle: ActorId(k as u32),
-            name: names[k],
-            pos: routes[k].path.start(),
-            heading: routes[k].path.heading_at(0.0),
-            speed: 8.0,
-            intent: Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight },
-            route: routes[k],
-            planner: input,
-            plan: plans[k],
-            observation: &[],
-        })
+        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], routes[k], plans[k], input, intent))
         .collect();
     let ap = closest_approach(plans[0], plans[1]).unwrap();
     let edges = vec![ConflictEdge { i: 0, j: 1, safety: pairwise_safety(ap.d_min), approach: ap }];
@@ -53,27 +43,13 @@ fn group() -> NegotiationRequest<'static> {
 
 fn scripted_negotiation(model: Arc<ScriptedModel>, variant: Variant) -> ModelNegotiation {
     let m: Arc<dyn ChatModel> = model;
-    ModelNegotiation {
-        variant,
-        name: variant.name().into(),
-        params: NegotiationParams::default(),
-        models: RoleModels::all(m),
-        sampling: SamplingParams::default(),
-        seed: 1,
-    }
+    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::default(), 1)
 }
 
 fn embedded(variant: Variant, bias: f64) -> ModelNegotiation {
     let params = colmin_negotiate::EmbeddedParams { self_priority_bias: bias, ..Default::default() };
     let m: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(params));
-    ModelNegotiation {
-        variant,
-        name: variant.name().into(),
-        params: NegotiationParams::default(),
-        models: RoleModels::all(m),
-        sampling: SamplingParams::default(),
-        seed: 1,
-    }
+    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::default(), 1)
 }
 
 const PROPOSAL: &str = r#"{"messages": [{"strategy": "safe", "my_intent": "STOP", "text": "after you"}]}"#;
