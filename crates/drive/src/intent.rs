@@ -57,15 +57,17 @@ pub enum Direction {
 }
 
 impl Direction {
-    /// From the route's manoeuvre near the vehicle (a merge is followed as the lane).
+    /// From the route's manoeuvre near the vehicle. A ramp merge joins the lane to its left, so
+    /// it is the CARLA command for it, a change to the left lane (and merging yields to straight
+    /// traffic under the rules given to the negotiators).
     pub fn from_maneuver(m: Option<ManeuverKind>) -> Direction {
         match m {
             Some(ManeuverKind::TurnLeft) => Direction::TurnLeft,
             Some(ManeuverKind::TurnRight) => Direction::TurnRight,
             Some(ManeuverKind::GoStraight) => Direction::GoStraight,
-            Some(ManeuverKind::ChangeLeft) => Direction::ChangeLaneLeft,
+            Some(ManeuverKind::ChangeLeft) | Some(ManeuverKind::Merge) => Direction::ChangeLaneLeft,
             Some(ManeuverKind::ChangeRight) => Direction::ChangeLaneRight,
-            Some(ManeuverKind::Merge) | None => Direction::FollowLane,
+            None => Direction::FollowLane,
         }
     }
     pub fn as_str(self) -> &'static str {
@@ -106,5 +108,7 @@ mod tests {
         assert!(SpeedIntent::Stop < SpeedIntent::Slower && SpeedIntent::Keep < SpeedIntent::Faster);
         assert_eq!(SpeedIntent::parse(" faster "), Some(SpeedIntent::Faster));
         assert_eq!(SpeedIntent::parse("REVERSE"), None);
+        assert_eq!(Direction::from_maneuver(Some(ManeuverKind::Merge)), Direction::ChangeLaneLeft);
+        assert_eq!(Direction::from_maneuver(None), Direction::FollowLane);
     }
 }
