@@ -166,6 +166,10 @@ pub struct ChatRequest {
     /// embedded model reads on the hot path); never serialised.
     #[serde(skip)]
     pub typed: Option<TypedContext>,
+    /// The JSON schema the answer must follow, for servers that constrain their output to one
+    /// (`response_format` with a JSON schema); the prompt asks for the same format in words.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub response_schema: Option<serde_json::Value>,
 }
 
 /// Typed data attached to a request in-process: any `Send + Sync` value, shared by reference
@@ -199,7 +203,14 @@ impl PartialEq for TypedContext {
 impl ChatRequest {
     /// A request for `role` with default sampling and no context.
     pub fn new(role: Role, messages: Vec<Message>) -> Self {
-        ChatRequest { role, messages, sampling: SamplingParams::default(), context: None, typed: None }
+        ChatRequest {
+            role,
+            messages,
+            sampling: SamplingParams::default(),
+            context: None,
+            typed: None,
+            response_schema: None,
+        }
     }
 
     /// The same request with `sampling`.
@@ -266,6 +277,19 @@ pub enum UsageSource {
     Server,
     /// Computed with [`crate::tokens::estimate_tokens`] (deterministic, approximate).
     Estimated,
+    /// Counted with a real BPE tokenizer on the client (the server reported none).
+    Counted,
+}
+
+impl UsageSource {
+    /// The name used in results: `server`, `estimated` or `counted`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            UsageSource::Server => "server",
+            UsageSource::Estimated => "estimated",
+            UsageSource::Counted => "counted",
+        }
+    }
 }
 
 /// A model's answer.

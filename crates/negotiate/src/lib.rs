@@ -31,6 +31,7 @@ pub mod parse;
 pub mod perf;
 pub mod prompts;
 pub mod protocol;
+pub mod schemas;
 pub mod search;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};

@@ -22,7 +22,7 @@ use crate::protocol::{
 };
 use crate::{Coordination, Coordinator, NegotiationRequest};
 use colmin_drive::{JointPlan, SpeedIntent};
-use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams, TypedContext, UsageSource};
+use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams, TypedContext};
 use std::sync::Arc;
 
 /// Which modules run.
@@ -107,16 +107,14 @@ impl Run<'_> {
             sampling: self.m.sampling.clone(),
             context: None,
             typed: Some(TypedContext::new(ctx)),
+            response_schema: Some(crate::schemas::schema(role)),
         };
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
         match self.m.models.get(role).chat(&req) {
             Ok(r) => {
                 self.acc.prompt_tokens += r.usage.prompt_tokens;
                 self.acc.completion_tokens += r.usage.completion_tokens;
-                let src = match r.usage_source {
-                    UsageSource::Server => "server",
-                    UsageSource::Estimated => "estimated",
-                };
+                let src = r.usage_source.as_str();
                 if self.acc.usage_source.is_empty() {
                     self.acc.usage_source = src.to_string();
                 } else if self.acc.usage_source != src {
