@@ -323,16 +323,26 @@ pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Resul
         "colmin" => Variant::Colmin,
         other => return Err(UnknownMethod(other.to_string())),
     };
-    let model: std::sync::Arc<dyn colmin_llm::ChatModel> =
+    // Every role's model; validated with the configuration (only `embedded` in this build).
+    let embedded: std::sync::Arc<dyn colmin_llm::ChatModel> =
         std::sync::Arc::new(EmbeddedModel::new(config.embedded.clone()));
-    Ok(Box::new(ModelNegotiation {
-        variant,
-        name: method.to_string(),
-        params: config.negotiation.clone(),
-        models: RoleModels::all(model),
-        sampling: colmin_llm::SamplingParams::default(),
-        seed,
-    }))
+    let pick = |spec: &str| -> Result<std::sync::Arc<dyn colmin_llm::ChatModel>, UnknownMethod> {
+        match spec {
+            "embedded" => Ok(embedded.clone()),
+            other => Err(UnknownMethod(format!("{method} (model `{other}` is not in this build)"))),
+        }
+    };
+    let m = &config.models;
+    let models = RoleModels {
+        negotiator: pick(&m.negotiator)?,
+        candidates: pick(&m.candidates)?,
+        consensus: pick(&m.consensus)?,
+        shallow: pick(&m.shallow_reflection)?,
+        deep: pick(&m.deep_reflection)?,
+    };
+    let mut n = ModelNegotiation::new(variant, models, config.negotiation.clone(), seed);
+    n.name = method.to_string();
+    Ok(Box::new(n))
 }
 
 #[cfg(test)]

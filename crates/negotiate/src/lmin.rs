@@ -22,7 +22,7 @@ use crate::protocol::{
 };
 use crate::{Coordination, Coordinator, NegotiationRequest};
 use colmin_drive::{JointPlan, SpeedIntent};
-use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams, TypedContext};
+use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, TypedContext};
 use std::sync::Arc;
 
 /// Which modules run.
@@ -86,6 +86,9 @@ pub struct ModelNegotiation {
     pub sampling: SamplingParams,
     /// Seed for the models' draws, mixed with the time and members of each negotiation.
     pub seed: u64,
+    /// Send the K consensus calls of a round at once (for server models, so that the server
+    /// batches them); answers are taken in candidate order either way.
+    pub parallel_consensus: bool,
 }
 
 struct Run<'m> {
@@ -97,8 +100,8 @@ struct Run<'m> {
 
 impl Run<'_> {
     /// One model call; `None` (recorded) when the model fails.
-    fn call(&mut self, role: Role, prompt: String, ctx: RoleContext, vehicle: Option<&str>) -> Option<String> {
-        let req = ChatRequest {
+    fn request(&self, role: Role, prompt: String, ctx: RoleContext) -> ChatRequest {
+        ChatRequest {
             role,
             messages: vec![
                 Message::system("You negotiate for connected autonomous vehicles. Answer with JSON only."),
@@ -108,9 +111,12 @@ impl Run<'_> {
             context: None,
             typed: Some(TypedContext::new(ctx)),
             response_schema: Some(crate::schemas::schema(role)),
-        };
+        }
+    }
+    /// Accounts for one answer; `None` (recorded) when the model failed.
+    fn absorb(&mut self, role: Role, answer: Result<ChatResponse, ChatError>, vehicle: Option<&str>) -> Option<String> {
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
-        match self.m.models.get(role).chat(&req) {
+        match answer {
             Ok(r) => {
                 self.acc.prompt_tokens += r.usage.prompt_tokens;
                 self.acc.completion_tokens += r.usage.completion_tokens;
@@ -127,6 +133,12 @@ impl Run<'_> {
                 None
             }
         }
+    }
+    /// One model call; `None` (recorded) when the model fails.
+    fn call(&mut self, role: Role, prompt: String, ctx: RoleContext, vehicle: Option<&str>) -> Option<String> {
+        let req = self.request(role, prompt, ctx);
+        let answer = self.m.models.get(role).chat(&req);
+        self.absorb(role, answer, vehicle)
     }
     fn fallback(&mut self, role: Role, vehicle: Option<&str>, reason: String) {
         *self.acc.fallbacks.entry(role.as_str().to_string()).or_default() += 1;
@@ -246,6 +258,7 @@ impl ModelNegotiation {
             models,
             sampling: SamplingParams::default(),
             seed,
+            parallel_consensus: false,
         }
     }
 
@@ -387,28 +400,51 @@ impl ModelNegotiation {
                     vec![(ids.iter().map(|i| (i.clone(), SpeedIntent::Keep)).collect(), "fallback: all KEEP".into())]
                 }
             };
-            // Scores: planned safety and efficiency, then consensus.
+            // Scores: planned safety and efficiency, then consensus. The consensus calls of the
+            // K candidates do not depend on each other: with a server model they go out together.
+            let evals: Vec<_> = plans.iter().map(|(plan, _)| evaluator.evaluate(plan, p)).collect();
+            let requests: Vec<ChatRequest> = plans
+                .iter()
+                .zip(&evals)
+                .map(|((plan, _), ev)| {
+                    let ctx = RoleContext::Consensus {
+                        plan: plan.clone(),
+                        round_messages: proposals.clone(),
+                        safety: ev.safety,
+                        efficiency: ev.efficiency,
+                    };
+                    let prompt = render(
+                        template(Role::Consensus),
+                        &[
+                            ("ids", ids.join(", ")),
+                            ("round_messages", proposals_text(&proposals)),
+                            ("plan", plan_text(plan)),
+                            ("safety", format!("{:.2}", ev.safety)),
+                            ("efficiency", format!("{:.2}", ev.efficiency)),
+                        ],
+                    );
+                    run.request(Role::Consensus, prompt, ctx)
+                })
+                .collect();
+            let model = self.models.get(Role::Consensus);
+            let answers: Vec<Result<ChatResponse, ChatError>> = if self.parallel_consensus && requests.len() > 1 {
+                std::thread::scope(|scope| {
+                    let handles: Vec<_> = requests.iter().map(|r| scope.spawn(move || model.chat(r))).collect();
+                    handles
+                        .into_iter()
+                        .map(|h| {
+                            h.join()
+                                .unwrap_or_else(|_| Err(ChatError::BadResponse("the consensus call panicked".into())))
+                        })
+                        .collect()
+                })
+            } else {
+                requests.iter().map(|r| model.chat(r)).collect()
+            };
             let mut candidates: Vec<Candidate> = Vec::with_capacity(plans.len());
-            for (plan, reason) in plans {
-                let ev = evaluator.evaluate(&plan, p);
-                let ctx = RoleContext::Consensus {
-                    plan: plan.clone(),
-                    round_messages: proposals.clone(),
-                    safety: ev.safety,
-                    efficiency: ev.efficiency,
-                };
-                let prompt = render(
-                    template(Role::Consensus),
-                    &[
-                        ("ids", ids.join(", ")),
-                        ("round_messages", proposals_text(&proposals)),
-                        ("plan", plan_text(&plan)),
-                        ("safety", format!("{:.2}", ev.safety)),
-                        ("efficiency", format!("{:.2}", ev.efficiency)),
-                    ],
-                );
+            for (((plan, reason), ev), answer) in plans.into_iter().zip(evals).zip(answers) {
                 let (consensus, analysis) =
-                    match run.call(Role::Consensus, prompt, ctx, None).map(|t| parse::consensus(&t)) {
+                    match run.absorb(Role::Consensus, answer, None).map(|t| parse::consensus(&t)) {
                         Some(Ok(c)) => {
                             run.repaired(Role::Consensus, None, c.repairs);
                             c.value

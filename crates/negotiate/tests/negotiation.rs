@@ -243,3 +243,38 @@ fn the_same_request_gives_the_same_transcript() {
     let b: Transcript = embedded(Variant::Colmin, 0.5).negotiate(&req);
     assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
 }
+
+#[test]
+fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_transcript() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let req = group();
+    let make = || {
+        let now = Arc::new(AtomicUsize::new(0));
+        let peak = Arc::new(AtomicUsize::new(0));
+        let (n2, p2) = (now.clone(), peak.clone());
+        let model = Arc::new(ScriptedModel::from_fn("slow", move |r| {
+            Ok(match r.role {
+                Role::Negotiator => PROPOSAL.to_string(),
+                Role::Candidates => CANDIDATES.to_string(),
+                Role::Consensus => {
+                    let c = n2.fetch_add(1, Ordering::SeqCst) + 1;
+                    p2.fetch_max(c, Ordering::SeqCst);
+                    std::thread::sleep(std::time::Duration::from_millis(100));
+                    n2.fetch_sub(1, Ordering::SeqCst);
+                    r#"{"analysis": "ok", "score": 95}"#.to_string()
+                }
+                _ => "{}".to_string(),
+            })
+        }));
+        (model, peak)
+    };
+    let (m1, peak1) = make();
+    let sequential = scripted_negotiation(m1, Variant::Lmin).negotiate(&req);
+    assert_eq!(peak1.load(Ordering::SeqCst), 1);
+    let (m2, peak2) = make();
+    let mut n = scripted_negotiation(m2, Variant::Lmin);
+    n.parallel_consensus = true;
+    let parallel = n.negotiate(&req);
+    assert_eq!(peak2.load(Ordering::SeqCst), 2, "both candidates' consensus calls at once");
+    assert_eq!(serde_json::to_string(&sequential).unwrap(), serde_json::to_string(&parallel).unwrap());
+}
