@@ -41,6 +41,45 @@ pub struct Config {
     pub embedded: colmin_negotiate::EmbeddedParams,
     /// The model of each negotiation role.
     pub models: colmin_negotiate::ModelsConfig,
+    /// How long negotiations take in simulated time.
+    pub latency: LatencyParams,
+}
+
+/// Negotiation latency in simulated time. The throughput profile is an assumption, not a
+/// measurement: a 3B model served by vLLM on one A100, chosen so that the paper's ~5,000 tokens
+/// per negotiation (about 4,000 prompt and 1,000 completion) take about its measured 9.5 s:
+/// 4,000 / 20,000 + 1,000 / 120 + 15 calls x 0.05 s = 9.3 s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LatencyParams {
+    /// `ideal` (no time passes), `realtime` (measured wall time) or `modelled` (from tokens).
+    pub mode: colmin_negotiate::LatencyMode,
+    /// Prompt tokens processed per second (prefill).
+    pub prefill_tokens_per_s: f64,
+    /// Completion tokens generated per second (decode, one sequence).
+    pub decode_tokens_per_s: f64,
+    /// Fixed cost of one model call (scheduling, network), seconds.
+    pub per_call_s: f64,
+}
+
+impl Default for LatencyParams {
+    fn default() -> Self {
+        Self {
+            mode: colmin_negotiate::LatencyMode::Ideal,
+            prefill_tokens_per_s: 20_000.0,
+            decode_tokens_per_s: 120.0,
+            per_call_s: 0.05,
+        }
+    }
+}
+
+impl LatencyParams {
+    /// Modelled seconds for a negotiation's critical path.
+    pub fn modelled_s(&self, st: &colmin_negotiate::NegotiationStats) -> f64 {
+        st.critical_prompt_tokens as f64 / self.prefill_tokens_per_s.max(1e-9)
+            + st.critical_completion_tokens as f64 / self.decode_tokens_per_s.max(1e-9)
+            + st.critical_calls as f64 * self.per_call_s
+    }
 }
 
 impl Config {
@@ -91,6 +130,14 @@ impl Config {
         }
         self.negotiation.validate()?;
         self.models.validate()?;
+        let l = &self.latency;
+        if !(l.prefill_tokens_per_s > 0.0
+            && l.decode_tokens_per_s > 0.0
+            && l.per_call_s >= 0.0
+            && l.per_call_s.is_finite())
+        {
+            return Err("latency: token rates must be positive and per_call_s non-negative".into());
+        }
         if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
             return Err(format!(
                 "embedded.self_priority_bias = {}: must be in [0, 1]",

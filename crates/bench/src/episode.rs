@@ -38,7 +38,22 @@ pub struct NegotiationRecord {
     /// The joint plan executed.
     pub plan: BTreeMap<String, SpeedIntent>,
     pub min_safety: f64,
+    /// Simulated seconds the negotiation took (0 in the ideal mode); its plan applied then.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_s: f64,
     pub transcript: serde_json::Value,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// A negotiated plan waiting for its negotiation to finish in simulated time.
+struct Pending {
+    apply_at: f64,
+    members: Vec<usize>,
+    plan: colmin_drive::JointPlan,
+    hold_for: f64,
 }
 
 /// Everything an episode produced.
@@ -135,6 +150,8 @@ pub fn run_episode(
     let period = config.sim.control_period.max(1) as u64;
     let control_dt = config.sim.dt * period as f64;
     let debug = std::env::var_os("COLMIN_DEBUG").is_some();
+    let latency_mode = colmin_negotiate::split_latency(coordinator.name()).1.unwrap_or(config.latency.mode);
+    let mut pending: Vec<Pending> = Vec::new();
     loop {
         let t = world.time();
         active.clear();
@@ -152,6 +169,18 @@ pub fn run_episode(
             active_ids.clear();
             active_ids.extend(active.iter().map(|&k| agents[k].actor));
             perception.update(&mut world, &active_ids, &config.sensor);
+            // Negotiations that have finished in simulated time now take effect.
+            pending.retain(|p| {
+                if p.apply_at > t + 1e-9 {
+                    return true;
+                }
+                for &k in &p.members {
+                    if let Some(i) = p.plan.get(agents[k].actor) {
+                        agents[k].hold = Some(Hold { intent: i, until: t + p.hold_for });
+                    }
+                }
+                false
+            });
             // Initial intents and plans.
             for (slot, &k) in active.iter().enumerate() {
                 let a = world.actor(agents[k].actor);
@@ -196,7 +225,9 @@ pub fn run_episode(
                 let members: Vec<usize> = g.members.iter().map(|&slot| active[slot]).collect();
                 let worst = g.worst_edge().map_or(0, |e| e.approach.index);
                 let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
-                if cooldown.get(&members).is_some_and(|&t0| t - t0 < dp.conflict.cooldown_s - 1e-9) {
+                if cooldown.get(&members).is_some_and(|&t0| t - t0 < dp.conflict.cooldown_s - 1e-9)
+                    || pending.iter().any(|p| p.members.iter().any(|m| members.contains(m)))
+                {
                     // Negotiated moments ago: keep the plan while the conflict persists.
                     for &k in &members {
                         if let Some(h) = agents[k].hold.as_mut() {
@@ -244,14 +275,43 @@ pub fn run_episode(
                     };
                     let t0 = std::time::Instant::now();
                     let c = coordinator.coordinate(&request);
-                    negotiation_wall_s += t0.elapsed().as_secs_f64();
-                    c
+                    let wall = t0.elapsed().as_secs_f64();
+                    negotiation_wall_s += wall;
+                    c.map(|c| (c, wall))
                 };
-                let Some(c) = coordination else { continue };
+                let Some((c, wall)) = coordination else { continue };
                 if let Some(st) = &c.stats {
                     process.get_or_insert_with(Default::default).add(st);
                 }
-                cooldown.insert(members.clone(), t);
+                let latency = match latency_mode {
+                    colmin_negotiate::LatencyMode::Ideal => 0.0,
+                    colmin_negotiate::LatencyMode::Realtime => wall,
+                    colmin_negotiate::LatencyMode::Modelled => {
+                        c.stats.as_ref().map_or(0.0, |st| config.latency.modelled_s(st))
+                    }
+                };
+                // Not renegotiated before its plan has applied and the cool-down has passed.
+                cooldown.insert(members.clone(), t + latency);
+                if latency > 0.0 {
+                    let mut initial = BTreeMap::new();
+                    let mut executed = BTreeMap::new();
+                    for &k in &members {
+                        let own = agents[k].prediction.map_or(SpeedIntent::Keep, |p| p.intent.speed);
+                        initial.insert(cavs[k].name.clone(), own);
+                        executed.insert(cavs[k].name.clone(), c.plan.get(agents[k].actor).unwrap_or(own));
+                    }
+                    records.push(NegotiationRecord {
+                        time_s: round3(t),
+                        members: members.iter().map(|&k| cavs[k].name.clone()).collect(),
+                        initial,
+                        plan: executed,
+                        min_safety,
+                        latency_s: round3(latency),
+                        transcript: c.transcript,
+                    });
+                    pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
+                    continue;
+                }
                 let mut initial = BTreeMap::new();
                 let mut executed = BTreeMap::new();
                 for &k in &members {
@@ -270,6 +330,7 @@ pub fn run_episode(
                     initial,
                     plan: executed,
                     min_safety,
+                    latency_s: 0.0,
                     transcript: c.transcript,
                 });
             }

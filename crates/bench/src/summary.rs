@@ -112,6 +112,7 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
         process_table(&mut out, results, traffic, methods);
         ablation_table(&mut out, &rs);
         candidate_table(&mut out, &rs, results, traffic);
+        latency_table(&mut out, &rs);
         let _ = writeln!(out);
     }
     out
@@ -194,6 +195,39 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
             st.rounds as f64 / n,
             (st.prompt_tokens + st.completion_tokens) as f64 / n
         );
+    }
+}
+
+/// Ideal vs with-latency runs of the same methods (`NAME@MODE`).
+fn latency_table(out: &mut String, rows: &[MethodRow]) {
+    let mut bases: Vec<&str> = Vec::new();
+    let mut modes: Vec<colmin_negotiate::LatencyMode> = Vec::new();
+    for r in rows {
+        if let (b, Some(m)) = colmin_negotiate::split_latency(&r.method) {
+            if !bases.contains(&b) {
+                bases.push(b);
+            }
+            if !modes.contains(&m) {
+                modes.push(m);
+            }
+        }
+    }
+    if bases.is_empty() || modes.len() < 2 {
+        return;
+    }
+    let _ = writeln!(out, "\nNegotiation latency in simulated time (Total DS / collisions):\n");
+    let _ = writeln!(out, "| Method | {} |", modes.iter().map(|m| m.as_str()).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(modes.len()));
+    for b in bases {
+        let cells: Vec<String> = modes
+            .iter()
+            .map(|m| {
+                rows.iter()
+                    .find(|r| colmin_negotiate::split_latency(&r.method) == (b, Some(*m)))
+                    .map_or("–".to_string(), |r| format!("{:.2} / {}", r.total.ds, r.collisions))
+            })
+            .collect();
+        let _ = writeln!(out, "| {b} | {} |", cells.join(" | "));
     }
 }
 

@@ -77,3 +77,22 @@ fn colmin_with_the_embedded_model_does_not_collide_where_none_does() {
     }
     assert!(none_collided >= 8, "none collided on only {none_collided} of the 10");
 }
+
+#[test]
+fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
+    let all = suite();
+    let s = all.iter().find(|s| s.name() == "ic_straight_straight_01").unwrap();
+    let ideal = run(s, "colmin", Traffic::None);
+    let same = run(s, "colmin@ideal", Traffic::None);
+    assert_eq!(ideal.score, same.score);
+    assert!(ideal.records.iter().all(|r| r.latency_s == 0.0));
+    let mut c = colmin_negotiate::coordinator_with("colmin@modelled", &Config::default().methods(), 0).unwrap();
+    let slow = run_episode(s, Traffic::None, c.as_mut(), 0, &Config::default()).unwrap();
+    let first = &slow.records[0];
+    // The latency is the modelled time of the negotiation's critical path.
+    let st = slow.process.as_ref().unwrap();
+    assert!(first.latency_s > 1.0, "{}", first.latency_s);
+    assert!(st.critical_completion_tokens > 0 && st.critical_calls > 0);
+    // While it runs the CAVs keep their own intents: on this route they meet and collide.
+    assert!(slow.collisions > ideal.collisions, "{} vs {}", slow.collisions, ideal.collisions);
+}

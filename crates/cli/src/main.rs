@@ -63,6 +63,10 @@ struct NegotiationArgs {
     /// Embedded model: probability that a vehicle without priority claims it (default 0.3).
     #[arg(long)]
     bias: Option<f64>,
+    /// Simulated negotiation time: ideal, realtime or modelled (bench: a comma list runs each
+    /// method under each mode, as METHOD@MODE).
+    #[arg(long, value_delimiter = ',')]
+    latency: Vec<String>,
     /// Any configuration value, as SECTION.KEY=VALUE (e.g. negotiation.w_safety=0.6,
     /// drive.planner.speed_cap=10, negotiation.feedback="model"); repeatable, applied last.
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -122,6 +126,14 @@ impl NegotiationArgs {
         }
         if let Some(v) = self.bias {
             c.embedded.self_priority_bias = v;
+        }
+        for l in &self.latency {
+            if colmin_negotiate::LatencyMode::parse(l).is_none() {
+                bail!("--latency {l}: expected ideal, realtime or modelled");
+            }
+        }
+        if let [one] = self.latency.as_slice() {
+            c.latency.mode = colmin_negotiate::LatencyMode::parse(one).unwrap_or_default();
         }
         *c = apply_sets(c, &self.sets)?;
         c.validate().map_err(|e| anyhow::anyhow!("{e}"))
@@ -477,6 +489,12 @@ fn real_main() -> Result<()> {
             } else {
                 methods
             };
+            if negotiation.latency.len() > 1 {
+                methods = methods
+                    .into_iter()
+                    .flat_map(|m| negotiation.latency.iter().map(move |l| format!("{m}@{l}")).collect::<Vec<_>>())
+                    .collect();
+            }
             if !candidates.is_empty() {
                 let model_driven = |m: &str| matches!(m, "single" | "lmin" | "lmin+esrm" | "colmin");
                 if !methods.iter().any(|m| model_driven(m)) {

@@ -132,6 +132,13 @@ pub struct NegotiationStats {
     pub prompt_tokens: u64,
     pub completion_tokens: u64,
     pub calls: u64,
+    /// Tokens and calls on the critical path (concurrent calls counted once, as their longest).
+    #[serde(default)]
+    pub critical_prompt_tokens: u64,
+    #[serde(default)]
+    pub critical_completion_tokens: u64,
+    #[serde(default)]
+    pub critical_calls: u64,
     /// Fallbacks by role.
     pub fallbacks: std::collections::BTreeMap<String, u64>,
     /// Repairs (fixed answers, not fallbacks).
@@ -148,6 +155,9 @@ impl NegotiationStats {
         self.prompt_tokens += o.prompt_tokens;
         self.completion_tokens += o.completion_tokens;
         self.calls += o.calls;
+        self.critical_prompt_tokens += o.critical_prompt_tokens;
+        self.critical_completion_tokens += o.critical_completion_tokens;
+        self.critical_calls += o.critical_calls;
         self.repairs += o.repairs;
         for (k, v) in &o.fallbacks {
             *self.fallbacks.entry(k.clone()).or_default() += v;
@@ -164,12 +174,21 @@ pub trait Coordinator: Send {
 }
 
 /// Every CAV keeps its own intent.
-#[derive(Debug, Default)]
-pub struct NoCoordination;
+#[derive(Debug)]
+pub struct NoCoordination {
+    /// The name in results (`none`, or with a latency suffix).
+    pub name: String,
+}
+
+impl Default for NoCoordination {
+    fn default() -> Self {
+        NoCoordination { name: "none".into() }
+    }
+}
 
 impl Coordinator for NoCoordination {
     fn name(&self) -> &str {
-        "none"
+        &self.name
     }
     fn coordinate(&mut self, _request: &NegotiationRequest) -> Option<Coordination> {
         None
@@ -178,8 +197,17 @@ impl Coordinator for NoCoordination {
 
 /// CoLMDriver's rule-based baseline (REFERENCE section 2): the CAV nearest the conflict point
 /// gets FASTER, the others STOP.
-#[derive(Debug, Default)]
-pub struct NearestGoesFirst;
+#[derive(Debug)]
+pub struct NearestGoesFirst {
+    /// The name in results (`rule`, or with a latency suffix).
+    pub name: String,
+}
+
+impl Default for NearestGoesFirst {
+    fn default() -> Self {
+        NearestGoesFirst { name: "rule".into() }
+    }
+}
 
 /// Distance along a member's route from where it is to the point of its route nearest `p`
 /// (zero once past it).
@@ -189,7 +217,7 @@ pub fn distance_to_point(m: &Member, p: Vec2) -> f64 {
 
 impl Coordinator for NearestGoesFirst {
     fn name(&self) -> &str {
-        "rule"
+        &self.name
     }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
         let edge = request.worst_edge()?;
@@ -291,6 +319,44 @@ pub fn coordinator(method: &str) -> Result<Box<dyn Coordinator>, UnknownMethod> 
     coordinator_with(method, &MethodConfig::default(), 0)
 }
 
+/// How long a negotiation takes in simulated time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LatencyMode {
+    /// No simulated time passes (the paper's default).
+    #[default]
+    Ideal,
+    /// The negotiation's measured wall time passes while the vehicles keep their previous plans
+    /// (not reproducible run to run).
+    Realtime,
+    /// Time from the negotiation's token counts and a throughput profile.
+    Modelled,
+}
+
+impl LatencyMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LatencyMode::Ideal => "ideal",
+            LatencyMode::Realtime => "realtime",
+            LatencyMode::Modelled => "modelled",
+        }
+    }
+    pub fn parse(s: &str) -> Option<LatencyMode> {
+        [LatencyMode::Ideal, LatencyMode::Realtime, LatencyMode::Modelled].into_iter().find(|m| m.as_str() == s)
+    }
+}
+
+/// Splits a latency suffix off a method name: `colmin@modelled` -> (`colmin`, Some(Modelled)).
+pub fn split_latency(method: &str) -> (&str, Option<LatencyMode>) {
+    match method.rsplit_once('@') {
+        Some((m, l)) => match LatencyMode::parse(l) {
+            Some(mode) => (m, Some(mode)),
+            None => (method, None),
+        },
+        None => (method, None),
+    }
+}
+
 /// Splits a method name with a candidate-count suffix, `colmin/k=2`, into the method and K.
 pub fn split_method(method: &str) -> (&str, Option<usize>) {
     match method.split_once("/k=") {
@@ -305,7 +371,8 @@ pub fn split_method(method: &str) -> (&str, Option<usize>) {
 /// A coordinator by method name; `seed` seeds the models' draws (the episode's seed). A
 /// model-driven method may carry a candidate count, `colmin/k=2` (the candidate ablation).
 pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Result<Box<dyn Coordinator>, UnknownMethod> {
-    let (base, k) = split_method(method);
+    let (without_latency, _) = split_latency(method);
+    let (base, k) = split_method(without_latency);
     let mut config = config.clone();
     if let Some(k) = k {
         if !matches!(base, "single" | "lmin" | "lmin+esrm" | "colmin") {
@@ -314,9 +381,11 @@ pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Resul
         config.negotiation.candidates = k;
     }
     let variant = match base {
-        "none" => return Ok(Box::new(NoCoordination)),
-        "rule" => return Ok(Box::new(NearestGoesFirst)),
-        "search" => return Ok(Box::new(search::Search { params: config.negotiation.clone() })),
+        "none" => return Ok(Box::new(NoCoordination { name: method.to_string() })),
+        "rule" => return Ok(Box::new(NearestGoesFirst { name: method.to_string() })),
+        "search" => {
+            return Ok(Box::new(search::Search { params: config.negotiation.clone(), name: method.to_string() }))
+        }
         "single" => Variant::Single,
         "lmin" => Variant::Lmin,
         "lmin+esrm" => Variant::LminEsrm,
@@ -388,10 +457,10 @@ mod tests {
             edges: vec![edge],
             planner: &pp,
         };
-        let out = NearestGoesFirst.coordinate(&req).unwrap();
+        let out = NearestGoesFirst::default().coordinate(&req).unwrap();
         assert_eq!(out.plan.get(ActorId(0)), Some(SpeedIntent::Faster));
         assert_eq!(out.plan.get(ActorId(1)), Some(SpeedIntent::Stop));
         assert_eq!(out.transcript["first"], "cav1");
-        assert!(NoCoordination.coordinate(&req).is_none());
+        assert!(NoCoordination::default().coordinate(&req).is_none());
     }
 }

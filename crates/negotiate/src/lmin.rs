@@ -115,11 +115,29 @@ impl Run<'_> {
     }
     /// Accounts for one answer; `None` (recorded) when the model failed.
     fn absorb(&mut self, role: Role, answer: Result<ChatResponse, ChatError>, vehicle: Option<&str>) -> Option<String> {
+        self.absorb_on(role, answer, vehicle, true)
+    }
+    /// As `absorb`; `critical` is false for a call that ran concurrently with others (its
+    /// batch's critical path is added by the caller).
+    fn absorb_on(
+        &mut self,
+        role: Role,
+        answer: Result<ChatResponse, ChatError>,
+        vehicle: Option<&str>,
+        critical: bool,
+    ) -> Option<String> {
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
+        if critical {
+            self.acc.critical_calls += 1;
+        }
         match answer {
             Ok(r) => {
                 self.acc.prompt_tokens += r.usage.prompt_tokens;
                 self.acc.completion_tokens += r.usage.completion_tokens;
+                if critical {
+                    self.acc.critical_prompt_tokens += r.usage.prompt_tokens;
+                    self.acc.critical_completion_tokens += r.usage.completion_tokens;
+                }
                 let src = r.usage_source.as_str();
                 if self.acc.usage_source.is_empty() {
                     self.acc.usage_source = src.to_string();
@@ -655,6 +673,9 @@ impl Coordinator for ModelNegotiation {
             prompt_tokens: t.accounting.prompt_tokens,
             completion_tokens: t.accounting.completion_tokens,
             calls: t.accounting.calls.values().sum(),
+            critical_prompt_tokens: t.accounting.critical_prompt_tokens,
+            critical_completion_tokens: t.accounting.critical_completion_tokens,
+            critical_calls: t.accounting.critical_calls,
             fallbacks: t.accounting.fallbacks.clone(),
             repairs: t.repairs.iter().filter(|r| !r.fallback).count() as u64,
         };

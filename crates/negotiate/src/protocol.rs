@@ -165,8 +165,16 @@ pub struct Accounting {
     pub prompt_tokens: u64,
     pub completion_tokens: u64,
     pub fallbacks: BTreeMap<String, u64>,
-    /// How token counts were obtained (`server` or `estimated`).
+    /// How token counts were obtained (`server`, `counted` or `estimated`).
     pub usage_source: String,
+    /// Tokens and calls on the critical path: what a sequential client waits for, with a batch
+    /// of concurrent calls counted as its longest call (for modelled latency).
+    #[serde(default)]
+    pub critical_prompt_tokens: u64,
+    #[serde(default)]
+    pub critical_completion_tokens: u64,
+    #[serde(default)]
+    pub critical_calls: u64,
 }
 
 /// The transcript of a whole negotiation.

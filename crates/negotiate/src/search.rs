@@ -13,9 +13,11 @@ use colmin_drive::{JointPlan, SpeedIntent};
 use serde_json::json;
 
 /// The search method.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Search {
     pub params: NegotiationParams,
+    /// The name in results (`search`, or with a latency suffix).
+    pub name: String,
 }
 
 fn choices(own: SpeedIntent, n: usize) -> Vec<SpeedIntent> {
@@ -31,7 +33,7 @@ fn choices(own: SpeedIntent, n: usize) -> Vec<SpeedIntent> {
 
 impl Coordinator for Search {
     fn name(&self) -> &str {
-        "search"
+        &self.name
     }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
         let (selves, _) = views(request);
