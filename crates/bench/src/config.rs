@@ -162,7 +162,10 @@ mod tests {
         assert_eq!(c.negotiation.max_rounds, 3);
         std::fs::write(&p, "[models]\ndeep_reflection = \"gpt-9\"\n").unwrap();
         let e = Config::load(&p).unwrap_err().to_string();
-        assert!(e.contains("models.deep_reflection = `gpt-9`: unknown model (this build has: embedded)"), "{e}");
+        assert!(
+            e.contains("models.deep_reflection = `gpt-9`: unknown model (use \"embedded\" or a server table"),
+            "{e}"
+        );
         std::fs::write(&p, "[negotiation]\ncandidates = 0\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("negotiation.candidates"));
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();

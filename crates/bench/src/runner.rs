@@ -27,6 +27,8 @@ pub struct BenchSpec {
     pub shard: Option<(usize, usize)>,
     pub out: PathBuf,
     pub resume: bool,
+    /// The models, built once for the whole run.
+    pub backends: colmin_negotiate::Backends,
 }
 
 /// A benchmark problem.
@@ -172,7 +174,8 @@ pub fn run_bench(
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
         let scenario = by_name(&key.scenario)
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
-        let mut coord = colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed)?;
+        let mut coord =
+            colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, &spec.backends)?;
         let result = run_episode(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config)
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
         let line = ResultLine { result, config: spec.config.clone() };

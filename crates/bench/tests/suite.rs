@@ -86,7 +86,9 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     let same = run(s, "colmin@ideal", Traffic::None);
     assert_eq!(ideal.score, same.score);
     assert!(ideal.records.iter().all(|r| r.latency_s == 0.0));
-    let mut c = colmin_negotiate::coordinator_with("colmin@modelled", &Config::default().methods(), 0).unwrap();
+    let cfg = Config::default();
+    let backends = colmin_negotiate::Backends::embedded(&cfg.embedded);
+    let mut c = colmin_negotiate::coordinator_with("colmin@modelled", &cfg.methods(), 0, &backends).unwrap();
     let slow = run_episode(s, Traffic::None, c.as_mut(), 0, &Config::default()).unwrap();
     let first = &slow.records[0];
     // The latency is the modelled time of the negotiation's critical path.

@@ -140,6 +140,72 @@ impl NegotiationArgs {
     }
 }
 
+/// Which language models answer, and whether their answers are recorded or replayed.
+#[derive(clap::Args, Clone, Default)]
+struct ModelArgs {
+    /// An OpenAI-compatible server's base URL for every role, e.g. http://127.0.0.1:8000/v1
+    /// (vLLM, SGLang, llama.cpp's server, Ollama, a hosted API). Per role: [models] in --config.
+    #[arg(long)]
+    llm: Option<String>,
+    /// The model id on that server, e.g. Qwen/Qwen2.5-3B-Instruct.
+    #[arg(long)]
+    model: Option<String>,
+    /// Name of the environment variable that holds the API key (default OPENAI_API_KEY).
+    #[arg(long)]
+    api_key_env: Option<String>,
+    /// Record every model request and answer into this directory (and answer from it when present).
+    #[arg(long, conflicts_with = "replay")]
+    cache: Option<PathBuf>,
+    /// Answer model requests only from this recorded directory; a miss is an error.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// With --llm: per-request timeout, seconds (default 60).
+    #[arg(long)]
+    llm_timeout: Option<f64>,
+    /// With --llm: retries on 429, 5xx and connection errors (default 4).
+    #[arg(long)]
+    llm_retries: Option<u32>,
+}
+
+impl ModelArgs {
+    /// Applies --llm/--model (every role on that server) to the configuration.
+    fn apply(&self, c: &mut Config) -> Result<()> {
+        match (&self.llm, &self.model) {
+            (Some(url), Some(model)) => {
+                let mut sc = colmin_llm::ServerConfig::new(url, model);
+                if let Some(k) = &self.api_key_env {
+                    sc.api_key_env = k.clone();
+                }
+                if let Some(t) = self.llm_timeout {
+                    sc.timeout_s = t;
+                }
+                if let Some(r) = self.llm_retries {
+                    sc.max_retries = r;
+                    sc.backoff_initial_s = sc.backoff_initial_s.min(0.2);
+                }
+                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Server(sc));
+            }
+            (Some(_), None) => {
+                bail!("--llm needs --model NAME (see `colmin doctor --llm URL` for the server's models)")
+            }
+            (None, Some(_)) => bail!("--model needs --llm URL"),
+            (None, None) => {}
+        }
+        Ok(())
+    }
+
+    /// Builds the run's models from the configuration, recording or replaying as asked.
+    fn backends(&self, c: &mut Config) -> Result<colmin_negotiate::Backends> {
+        c.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let recording = match (&self.cache, &self.replay) {
+            (Some(d), _) => colmin_negotiate::Recording::Record(d.clone()),
+            (_, Some(d)) => colmin_negotiate::Recording::Replay(d.clone()),
+            _ => colmin_negotiate::Recording::None,
+        };
+        colmin_negotiate::Backends::build(&c.methods(), &recording).map_err(|e| anyhow::anyhow!("{e}"))
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// List the scenarios.
@@ -178,6 +244,8 @@ enum Command {
         candidates: Option<usize>,
         #[command(flatten)]
         negotiation: NegotiationArgs,
+        #[command(flatten)]
+        models: ModelArgs,
     },
     /// Run the benchmark: every route of the suite, per method, traffic setting and seed.
     Bench {
@@ -218,6 +286,24 @@ enum Command {
         candidates: Vec<usize>,
         #[command(flatten)]
         negotiation: NegotiationArgs,
+        #[command(flatten)]
+        models: ModelArgs,
+    },
+    /// Check an OpenAI-compatible server: its models, a probe per role, JSON-mode support,
+    /// latency and tokens, and one line saying what is wrong when something is.
+    Doctor {
+        /// The server's base URL, e.g. http://127.0.0.1:8000/v1.
+        #[arg(long)]
+        llm: String,
+        /// The model id to probe (default: the first the server lists).
+        #[arg(long)]
+        model: Option<String>,
+        /// Name of the environment variable that holds the API key (default OPENAI_API_KEY).
+        #[arg(long)]
+        api_key_env: Option<String>,
+        /// Per-request timeout, seconds.
+        #[arg(long, default_value_t = 20.0)]
+        timeout: f64,
     },
     /// Merge shard directories into one results file and summary.
     Merge {
@@ -414,18 +500,21 @@ fn real_main() -> Result<()> {
             transcript,
             candidates,
             negotiation,
+            models,
         } => {
             let mut config = load_config(config.as_deref())?;
             if let Some(k) = candidates {
                 config.negotiation.candidates = k;
             }
+            models.apply(&mut config)?;
             negotiation.apply(&mut config)?;
+            let backends = models.backends(&mut config)?;
             let traffic = match traffic {
                 TrafficArg::None => Traffic::None,
                 TrafficArg::Participants => Traffic::Participants,
                 TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
             };
-            let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed)?;
+            let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed, &backends)?;
             let s = suite::find(&scenario_dir(scenarios, ""), &scenario)?;
             if let Some(dir) = &out {
                 std::fs::create_dir_all(dir)
@@ -477,9 +566,12 @@ fn real_main() -> Result<()> {
             quiet,
             candidates,
             negotiation,
+            models,
         } => {
             let mut config = load_config(config.as_deref())?;
+            models.apply(&mut config)?;
             negotiation.apply(&mut config)?;
+            let backends = models.backends(&mut config)?;
             let mut methods = if methods.is_empty() {
                 if candidates.is_empty() {
                     colmin_negotiate::METHODS.iter().map(|m| m.to_string()).collect()
@@ -537,6 +629,7 @@ fn real_main() -> Result<()> {
                 shard,
                 out: out.clone(),
                 resume,
+                backends,
             };
             let total = runner::shard_tests(&spec).len();
             eprintln!(
@@ -569,6 +662,33 @@ fn real_main() -> Result<()> {
                 t0.elapsed().as_secs_f64(),
                 out.display()
             );
+        }
+        Command::Doctor { llm, model, api_key_env, timeout } => {
+            let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
+            if let Some(k) = api_key_env {
+                sc.api_key_env = k;
+            }
+            sc.timeout_s = timeout;
+            if model.is_none() {
+                // Probe the first model the server lists.
+                let probe = colmin_llm::ServerConfig { model: "probe".into(), ..sc.clone() };
+                if let Ok(m) = colmin_llm::ServerModel::new(probe) {
+                    if let Ok(list) = m.list_models() {
+                        if let Some(first) = list.first() {
+                            sc.model = first.clone();
+                        }
+                    }
+                }
+                if sc.model.is_empty() {
+                    sc.model = "unknown".into();
+                }
+            }
+            let report = colmin_llm::doctor(&sc);
+            print!("{report}");
+            if let Some(p) = report.problem() {
+                bail!("{p}");
+            }
+            println!("ok: {} at {} answers every role", sc.model, sc.base_url);
         }
         Command::Merge { dirs, out } => {
             let (results, summary) = runner::merge(&dirs, &out)?;

@@ -4,14 +4,26 @@
 //! - [`chat`]: the model interface every backend implements ([`ChatModel`]: a [`ChatRequest`]
 //!   for a negotiation [`Role`] in, a [`ChatResponse`] with text and [`Usage`] out), and the
 //!   errors a backend may give ([`ChatError`]);
-//! - [`tokens`]: token accounting, with a deterministic estimate for backends that report none;
+//! - [`tokens`]: token accounting: a deterministic estimate ([`estimate_tokens`]) and exact
+//!   `cl100k_base` BPE counts ([`count_tokens`], vocabulary bundled, no network);
 //! - [`extract`]: tolerant extraction of the JSON a model meant from the text it wrote (code
 //!   fences, surrounding prose, trailing commas, comments, truncation), reporting each repair;
 //! - [`scripted`]: [`ScriptedModel`], a model for tests that answers from canned replies and
-//!   records the prompts it was sent.
+//!   records the prompts it was sent;
+//! - [`openai`]: [`ServerModel`], a blocking client of OpenAI-compatible chat-completions
+//!   servers (vLLM, llama.cpp, Ollama, ...) configured by a [`ServerConfig`]: JSON-schema
+//!   output when the server supports it, tolerant reading of answers, server-reported or
+//!   client-counted usage, retries with deterministic backoff and `Retry-After`, a bound on
+//!   requests in flight, and an API key read from an environment variable and never kept;
+//! - [`cache`]: [`CachedModel`], which records a model's answers to files keyed by
+//!   [`request_key`] and replays them with no model behind it (reproducible runs without a
+//!   server);
+//! - [`doctor`](mod@doctor): [`doctor()`](doctor()), which lists a server's models, probes every role and
+//!   says in one line what is wrong ([`DoctorReport::problem`]);
+//! - [`testserver`]: [`FakeServer`](testserver::FakeServer), a scripted HTTP server on the
+//!   loopback interface for testing HTTP backends without a model (std only).
 //!
-//! HTTP (OpenAI-compatible servers) and embedded inference backends will come later; they
-//! implement the same [`ChatModel`] trait.
+//! Embedded inference backends will come later; they implement the same [`ChatModel`] trait.
 //!
 //! ```
 //! use colmin_llm::{extract_json, repair, ChatModel, ChatRequest, Message, Role, ScriptedModel, UsageSource};
@@ -36,15 +48,25 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+#![warn(missing_docs)]
+
+pub mod cache;
 pub mod chat;
+pub mod doctor;
 pub mod extract;
+pub mod openai;
 pub mod scripted;
+pub mod testserver;
 pub mod tokens;
+
+pub use cache::{request_key, CacheEntry, CacheMode, CachedModel, RecordedRequest};
 
 pub use chat::{
     ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, Speaker, TypedContext, UnknownRole,
     Usage, UsageSource,
 };
+pub use doctor::{doctor, DoctorReport, Probe, ProbeAnswer};
 pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
+pub use openai::{JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, MAX_RESPONSE_BYTES};
 pub use scripted::ScriptedModel;
-pub use tokens::{estimate_prompt_tokens, estimate_tokens};
+pub use tokens::{count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens};

@@ -18,6 +18,15 @@
 //!
 //! It is an estimate: typical English prose and JSON land within about ±20% of `cl100k`
 //! counts. It never depends on anything but the text, so runs are reproducible.
+//!
+//! For exact counts of a real BPE vocabulary, [`count_tokens`] and [`count_prompt_tokens`]
+//! use OpenAI's `cl100k_base` encoding (the `tiktoken-rs` crate, whose vocabulary is compiled
+//! into the binary: no download, no network). The HTTP backend uses them when a server reports
+//! no usage ([`UsageSource::Counted`](crate::UsageSource::Counted)). They count `cl100k_base`
+//! tokens, not the serving model's own vocabulary, so for other model families they are close
+//! but not exact.
+
+use std::sync::OnceLock;
 
 use crate::chat::Message;
 
@@ -242,6 +251,41 @@ pub fn estimate_prompt_tokens(messages: &[Message]) -> u64 {
     messages.iter().map(|m| estimate_tokens(&m.content) + TOKENS_PER_MESSAGE).sum::<u64>() + REPLY_PRIMING_TOKENS
 }
 
+/// The `cl100k_base` tokenizer, built once on first use (`None` if it could not be built,
+/// which does not happen with the vocabulary bundled in the binary).
+fn cl100k() -> Option<&'static tiktoken_rs::CoreBPE> {
+    static BPE: OnceLock<Option<tiktoken_rs::CoreBPE>> = OnceLock::new();
+    BPE.get_or_init(|| tiktoken_rs::cl100k_base().ok()).as_ref()
+}
+
+/// The exact number of `cl100k_base` BPE tokens of `text` (special tokens are not
+/// recognised: `<|endoftext|>` counts as the plain text it is), or `None` if the tokenizer is
+/// not available. The first call builds the tokenizer (a fraction of a second).
+///
+/// ```
+/// use colmin_llm::count_tokens;
+/// assert_eq!(count_tokens(""), Some(0));
+/// assert_eq!(count_tokens("Hello, world!"), Some(4));
+/// ```
+pub fn count_tokens(text: &str) -> Option<u64> {
+    let bpe = cl100k()?;
+    Some(bpe.encode_ordinary(text).len() as u64)
+}
+
+/// The prompt tokens of a chat counted with [`count_tokens`], with the same per-message
+/// template overhead as [`estimate_prompt_tokens`] ([`TOKENS_PER_MESSAGE`] per message,
+/// [`REPLY_PRIMING_TOKENS`] once); no messages: 0. `None` if the tokenizer is not available.
+pub fn count_prompt_tokens(messages: &[Message]) -> Option<u64> {
+    if messages.is_empty() {
+        return Some(0);
+    }
+    let mut total = REPLY_PRIMING_TOKENS;
+    for m in messages {
+        total += count_tokens(&m.content)? + TOKENS_PER_MESSAGE;
+    }
+    Some(total)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -344,5 +388,19 @@ mod tests {
         let messages = [Message::system("STOP"), Message::user("Hello, world!")];
         assert_eq!(estimate_prompt_tokens(&messages), (1 + 4) + (4 + 4) + 3);
         assert_eq!(estimate_prompt_tokens(&[Message::assistant("")]), 4 + 3);
+    }
+
+    #[test]
+    fn bpe_counts_are_exact_cl100k() {
+        // Known cl100k_base counts.
+        assert_eq!(count_tokens("Hello, world!"), Some(4));
+        assert_eq!(count_tokens("hello world"), Some(2));
+        assert_eq!(count_tokens(""), Some(0));
+        assert_eq!(count_prompt_tokens(&[]), Some(0));
+        assert_eq!(count_prompt_tokens(&[Message::user("hello world")]), Some(2 + 4 + 3));
+        // The estimate is in the same range on prose.
+        let text = "The ego vehicle yields at the intersection while cav2 turns left.";
+        let (counted, estimated) = (count_tokens(text).unwrap_or(0), estimate_tokens(text));
+        assert!(counted.abs_diff(estimated) * 5 <= counted, "{counted} vs {estimated}");
     }
 }

@@ -250,31 +250,55 @@ pub struct MethodConfig {
     pub models: ModelsConfig,
 }
 
-/// The model of each role (`[models]` in the configuration file). This build knows `embedded`,
-/// the rule-based default; OpenAI-compatible servers and local GGUF files plug in here next.
+/// One role's model: `"embedded"` (the rule-based default) or an OpenAI-compatible server
+/// (a table with `base_url`, `model` and the client settings of `colmin_llm::ServerConfig`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ModelsConfig {
-    pub negotiator: String,
-    pub candidates: String,
-    pub consensus: String,
-    pub shallow_reflection: String,
-    pub deep_reflection: String,
+#[serde(untagged)]
+pub enum ModelSpec {
+    Named(String),
+    Server(colmin_llm::ServerConfig),
 }
 
-impl Default for ModelsConfig {
+impl Default for ModelSpec {
     fn default() -> Self {
-        let e = || "embedded".to_string();
-        Self { negotiator: e(), candidates: e(), consensus: e(), shallow_reflection: e(), deep_reflection: e() }
+        ModelSpec::Named("embedded".into())
     }
 }
 
-/// Model specifications this build can instantiate.
-pub const KNOWN_MODELS: &[&str] = &["embedded"];
+impl ModelSpec {
+    /// A short description for messages and summaries (never a key).
+    pub fn describe(&self) -> String {
+        match self {
+            ModelSpec::Named(n) => n.clone(),
+            ModelSpec::Server(c) => format!("{} at {}", c.model, c.base_url),
+        }
+    }
+}
+
+/// The model of each role (`[models]` in the configuration file).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelsConfig {
+    pub negotiator: ModelSpec,
+    pub candidates: ModelSpec,
+    pub consensus: ModelSpec,
+    pub shallow_reflection: ModelSpec,
+    pub deep_reflection: ModelSpec,
+}
 
 impl ModelsConfig {
+    /// The same model for every role.
+    pub fn all(spec: ModelSpec) -> ModelsConfig {
+        ModelsConfig {
+            negotiator: spec.clone(),
+            candidates: spec.clone(),
+            consensus: spec.clone(),
+            shallow_reflection: spec.clone(),
+            deep_reflection: spec,
+        }
+    }
     /// (role, spec) pairs.
-    pub fn roles(&self) -> [(&'static str, &str); 5] {
+    pub fn roles(&self) -> [(&'static str, &ModelSpec); 5] {
         [
             ("negotiator", &self.negotiator),
             ("candidates", &self.candidates),
@@ -283,17 +307,98 @@ impl ModelsConfig {
             ("deep_reflection", &self.deep_reflection),
         ]
     }
-    /// Checks every role names a known model; the message names the role.
+    /// Checks every role's model; the message names the role.
     pub fn validate(&self) -> Result<(), String> {
         for (role, spec) in self.roles() {
-            if !KNOWN_MODELS.contains(&spec) {
-                return Err(format!(
-                    "models.{role} = `{spec}`: unknown model (this build has: {})",
-                    KNOWN_MODELS.join(", ")
-                ));
+            match spec {
+                ModelSpec::Named(n) if n == "embedded" => {}
+                ModelSpec::Named(n) => return Err(format!(
+                    "models.{role} = `{n}`: unknown model (use \"embedded\" or a server table with base_url and model)"
+                )),
+                ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
             }
         }
         Ok(())
+    }
+}
+
+/// The models of a run, built once and shared by every episode (so a server's bound on
+/// requests in flight, and what it was found to support, hold across the whole benchmark).
+#[derive(Clone)]
+pub struct Backends {
+    pub models: RoleModels,
+    /// Whether the consensus model is a server (its K calls of a round then go out together).
+    pub parallel_consensus: bool,
+}
+
+impl std::fmt::Debug for Backends {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Backends {{ negotiator: {}, candidates: {}, consensus: {}, shallow: {}, deep: {}, parallel_consensus: {} }}",
+            self.models.negotiator.name(),
+            self.models.candidates.name(),
+            self.models.consensus.name(),
+            self.models.shallow.name(),
+            self.models.deep.name(),
+            self.parallel_consensus
+        )
+    }
+}
+
+/// Recording or replaying model answers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Recording {
+    None,
+    /// Record every server answer into this directory (answer from the cache when present).
+    Record(std::path::PathBuf),
+    /// Answer server requests only from this directory.
+    Replay(std::path::PathBuf),
+}
+
+impl Backends {
+    /// The embedded model for every role.
+    pub fn embedded(params: &EmbeddedParams) -> Backends {
+        let m: std::sync::Arc<dyn colmin_llm::ChatModel> = std::sync::Arc::new(EmbeddedModel::new(params.clone()));
+        Backends { models: RoleModels::all(m), parallel_consensus: false }
+    }
+
+    /// Builds every role's model; servers with the same settings share one client.
+    pub fn build(config: &MethodConfig, recording: &Recording) -> Result<Backends, String> {
+        use std::sync::Arc;
+        config.models.validate()?;
+        let embedded: Arc<dyn colmin_llm::ChatModel> = Arc::new(EmbeddedModel::new(config.embedded.clone()));
+        let mut servers: Vec<(colmin_llm::ServerConfig, Arc<dyn colmin_llm::ChatModel>)> = Vec::new();
+        let mut pick = |role: &str, spec: &ModelSpec| -> Result<Arc<dyn colmin_llm::ChatModel>, String> {
+            let ModelSpec::Server(c) = spec else { return Ok(embedded.clone()) };
+            if let Some((_, m)) = servers.iter().find(|(k, _)| k == c) {
+                return Ok(m.clone());
+            }
+            let m: Arc<dyn colmin_llm::ChatModel> = match recording {
+                Recording::Replay(dir) => {
+                    Arc::new(colmin_llm::CachedModel::replay(&c.model, dir).map_err(|e| format!("models.{role}: {e}"))?)
+                }
+                Recording::Record(dir) => {
+                    let inner: Arc<dyn colmin_llm::ChatModel> =
+                        Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| format!("models.{role}: {e}"))?);
+                    Arc::new(colmin_llm::CachedModel::record(inner, dir).map_err(|e| format!("models.{role}: {e}"))?)
+                }
+                Recording::None => {
+                    Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| format!("models.{role}: {e}"))?)
+                }
+            };
+            servers.push((c.clone(), m.clone()));
+            Ok(m)
+        };
+        let m = &config.models;
+        let models = RoleModels {
+            negotiator: pick("negotiator", &m.negotiator)?,
+            candidates: pick("candidates", &m.candidates)?,
+            consensus: pick("consensus", &m.consensus)?,
+            shallow: pick("shallow_reflection", &m.shallow_reflection)?,
+            deep: pick("deep_reflection", &m.deep_reflection)?,
+        };
+        Ok(Backends { models, parallel_consensus: matches!(m.consensus, ModelSpec::Server(_)) })
     }
 }
 
@@ -314,9 +419,10 @@ impl std::fmt::Display for UnknownMethod {
 
 impl std::error::Error for UnknownMethod {}
 
-/// A coordinator by method name, with default parameters.
+/// A coordinator by method name, with default parameters and the embedded model.
 pub fn coordinator(method: &str) -> Result<Box<dyn Coordinator>, UnknownMethod> {
-    coordinator_with(method, &MethodConfig::default(), 0)
+    let config = MethodConfig::default();
+    coordinator_with(method, &config, 0, &Backends::embedded(&config.embedded))
 }
 
 /// How long a negotiation takes in simulated time.
@@ -370,7 +476,12 @@ pub fn split_method(method: &str) -> (&str, Option<usize>) {
 
 /// A coordinator by method name; `seed` seeds the models' draws (the episode's seed). A
 /// model-driven method may carry a candidate count, `colmin/k=2` (the candidate ablation).
-pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Result<Box<dyn Coordinator>, UnknownMethod> {
+pub fn coordinator_with(
+    method: &str,
+    config: &MethodConfig,
+    seed: u64,
+    backends: &Backends,
+) -> Result<Box<dyn Coordinator>, UnknownMethod> {
     let (without_latency, _) = split_latency(method);
     let (base, k) = split_method(without_latency);
     let mut config = config.clone();
@@ -392,25 +503,9 @@ pub fn coordinator_with(method: &str, config: &MethodConfig, seed: u64) -> Resul
         "colmin" => Variant::Colmin,
         other => return Err(UnknownMethod(other.to_string())),
     };
-    // Every role's model; validated with the configuration (only `embedded` in this build).
-    let embedded: std::sync::Arc<dyn colmin_llm::ChatModel> =
-        std::sync::Arc::new(EmbeddedModel::new(config.embedded.clone()));
-    let pick = |spec: &str| -> Result<std::sync::Arc<dyn colmin_llm::ChatModel>, UnknownMethod> {
-        match spec {
-            "embedded" => Ok(embedded.clone()),
-            other => Err(UnknownMethod(format!("{method} (model `{other}` is not in this build)"))),
-        }
-    };
-    let m = &config.models;
-    let models = RoleModels {
-        negotiator: pick(&m.negotiator)?,
-        candidates: pick(&m.candidates)?,
-        consensus: pick(&m.consensus)?,
-        shallow: pick(&m.shallow_reflection)?,
-        deep: pick(&m.deep_reflection)?,
-    };
-    let mut n = ModelNegotiation::new(variant, models, config.negotiation.clone(), seed);
+    let mut n = ModelNegotiation::new(variant, backends.models.clone(), config.negotiation.clone(), seed);
     n.name = method.to_string();
+    n.parallel_consensus = backends.parallel_consensus;
     Ok(Box::new(n))
 }
 

@@ -1,0 +1,680 @@
+//! The HTTP backend, the doctor and the cache against a real HTTP server on loopback
+//! ([`FakeServer`]). Every test is bounded: short timeouts, few retries, tiny backoffs.
+
+use std::net::TcpListener;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use colmin_llm::testserver::{FakeReply, FakeRequest, FakeServer};
+use colmin_llm::{
+    count_prompt_tokens, count_tokens, doctor, request_key, CacheEntry, CachedModel, ChatError, ChatModel, ChatRequest,
+    JsonMode, Message, Role, SamplingParams, ScriptedModel, ServerConfig, ServerErrorKind, ServerModel, UsageSource,
+};
+use serde_json::{json, Value};
+
+const MODEL: &str = "test-model";
+
+/// A configuration for `url` with no API key, quick timeouts and tiny backoffs.
+fn config_for(url: &str) -> ServerConfig {
+    let mut c = ServerConfig::new(url, MODEL);
+    c.api_key_env = "COLMIN_TEST_KEY_THAT_IS_NEVER_SET".into();
+    c.timeout_s = 5.0;
+    c.max_retries = 2;
+    c.backoff_initial_s = 0.01;
+    c.backoff_max_s = 0.02;
+    c
+}
+
+fn model_for(server: &FakeServer) -> ServerModel {
+    ServerModel::new(config_for(&server.url())).unwrap()
+}
+
+fn request() -> ChatRequest {
+    ChatRequest::new(Role::Negotiator, vec![Message::system("You negotiate."), Message::user("cav1 and cav2 meet.")])
+}
+
+fn schema_request() -> ChatRequest {
+    let mut r = request();
+    r.response_schema = Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}));
+    r
+}
+
+/// A port nothing listens on.
+fn dead_url() -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    drop(listener);
+    format!("http://127.0.0.1:{port}/v1")
+}
+
+fn chat_requests(server: &FakeServer) -> Vec<FakeRequest> {
+    server.requests().into_iter().filter(|r| r.path == "/v1/chat/completions").collect()
+}
+
+#[test]
+fn good_answer_with_server_usage() {
+    let server = FakeServer::start(|_| FakeReply::chat("{\"go\": true}"));
+    let model = model_for(&server);
+    assert_eq!(model.name(), MODEL);
+    let mut req = request();
+    req.sampling = SamplingParams { temperature: 0.3, top_p: 0.9, max_tokens: 99, seed: Some(5) };
+    let r = model.chat(&req).unwrap();
+    assert_eq!(r.text, "{\"go\": true}");
+    assert_eq!((r.usage.prompt_tokens, r.usage.completion_tokens), (11, 7));
+    assert_eq!(r.usage_source, UsageSource::Server);
+    assert_eq!(r.model, "fake-server");
+    let seen = server.requests();
+    assert_eq!(seen.len(), 1);
+    let sent = &seen[0];
+    assert_eq!((sent.method.as_str(), sent.path.as_str()), ("POST", "/v1/chat/completions"));
+    assert_eq!(sent.header("content-type"), Some("application/json"));
+    assert_eq!(sent.header("authorization"), None);
+    assert_eq!(
+        sent.body,
+        json!({
+            "model": MODEL,
+            "messages": [{"role": "system", "content": "You negotiate."}, {"role": "user", "content": "cav1 and cav2 meet."}],
+            "temperature": 0.3, "top_p": 0.9, "max_tokens": 99, "seed": 5, "stream": false
+        })
+    );
+}
+
+#[test]
+fn trailing_slash_and_config_overrides() {
+    let server = FakeServer::start(|_| FakeReply::chat("x"));
+    let mut c = config_for(&format!("{}/", server.url()));
+    c.temperature = Some(1.0);
+    c.max_tokens = Some(7);
+    c.seed = Some(42);
+    let model = ServerModel::new(c).unwrap();
+    model.chat(&request()).unwrap();
+    let body = &server.requests()[0].body;
+    assert_eq!(server.requests()[0].path, "/v1/chat/completions");
+    assert_eq!((&body["temperature"], &body["max_tokens"], &body["seed"]), (&json!(1.0), &json!(7), &json!(42)));
+    assert_eq!(body["top_p"], json!(1.0));
+}
+
+#[test]
+fn answer_without_usage_is_counted_with_bpe() {
+    let server = FakeServer::start(|_| FakeReply::chat_no_usage("{\"go\": false, \"why\": \"cav2 has priority\"}"));
+    let r = model_for(&server).chat(&request()).unwrap();
+    assert_eq!(r.usage_source, UsageSource::Counted);
+    assert_eq!(Some(r.usage.completion_tokens), count_tokens(&r.text));
+    assert_eq!(Some(r.usage.prompt_tokens), count_prompt_tokens(&request().messages));
+    // No `model` in the answer: the configured one.
+    assert_eq!(r.model, MODEL);
+}
+
+#[test]
+fn tolerant_reading_of_odd_answers() {
+    let bodies = [
+        (json!({"choices": [{"message": {"role": "assistant", "content": null}, "finish_reason": ""}]}), ""),
+        (json!({"choices": [{"message": {"role": "assistant"}}], "extra": {"x": 1}}), ""),
+        (json!({"choices": [{"message": {"content": ""}, "finish_reason": null}], "usage": null}), ""),
+        (
+            json!({"choices": [{"message": {"content": [{"type": "text", "text": "a"}, {"type": "text", "text": "b"}]}}]}),
+            "ab",
+        ),
+        (json!({"choices": [{"text": "legacy"}]}), "legacy"),
+        (
+            json!({"choices": [{"message": {"content": "z"}}], "usage": {"prompt_tokens": 0, "completion_tokens": 0}}),
+            "z",
+        ),
+    ];
+    let index = Arc::new(AtomicUsize::new(0));
+    let served = bodies.clone();
+    let counter = Arc::clone(&index);
+    let server = FakeServer::start(move |_| FakeReply::json(served[counter.fetch_add(1, Ordering::SeqCst)].0.clone()));
+    let model = model_for(&server);
+    for (body, text) in &bodies {
+        let r = model.chat(&request()).unwrap_or_else(|e| panic!("{body}: {e}"));
+        assert_eq!(r.text, *text, "{body}");
+        assert_eq!(r.usage_source, UsageSource::Counted, "{body}");
+    }
+}
+
+#[test]
+fn json_schema_is_sent_and_acceptance_remembered() {
+    let server = FakeServer::start(|_| FakeReply::chat("{\"go\": true}"));
+    let model = model_for(&server);
+    assert_eq!(model.json_mode_supported(), None);
+    model.chat(&request()).unwrap();
+    assert_eq!(model.json_mode_supported(), None, "no schema, nothing learnt");
+    model.chat(&schema_request()).unwrap();
+    assert_eq!(model.json_mode_supported(), Some(true));
+    let seen = server.requests();
+    assert!(seen[0].body.get("response_format").is_none());
+    assert_eq!(
+        seen[1].body["response_format"],
+        json!({"type": "json_schema", "json_schema": {"name": "negotiator", "schema": schema_request().response_schema, "strict": true}})
+    );
+}
+
+fn rejecting_server(message: &'static str, status: u16) -> FakeServer {
+    FakeServer::start(move |req| {
+        if req.body.get("response_format").is_some() {
+            FakeReply::status(status, message)
+        } else {
+            FakeReply::chat("{\"go\": true}")
+        }
+    })
+}
+
+#[test]
+fn rejected_json_schema_is_remembered_and_dropped() {
+    let server = rejecting_server("response_format json_schema is not supported by this server", 400);
+    let model = model_for(&server);
+    let r = model.chat(&schema_request()).unwrap();
+    assert_eq!(r.text, "{\"go\": true}");
+    assert_eq!(model.json_mode_supported(), Some(false));
+    model.chat(&schema_request()).unwrap();
+    let seen = chat_requests(&server);
+    let with_format: Vec<bool> = seen.iter().map(|r| r.body.get("response_format").is_some()).collect();
+    assert_eq!(with_format, [true, false, false], "retried at once without it, then never sent again");
+}
+
+#[test]
+fn a_400_without_a_reason_is_blamed_on_the_schema_once_the_plain_request_works() {
+    let server = rejecting_server("bad request", 422);
+    let model = model_for(&server);
+    model.chat(&schema_request()).unwrap();
+    assert_eq!(model.json_mode_supported(), Some(false));
+    // A 400 that is not about the schema: the schema is not blamed.
+    let server = FakeServer::start(|_| FakeReply::status(400, "context length exceeded"));
+    let model = model_for(&server);
+    let e = model.chat(&schema_request()).unwrap_err();
+    assert!(matches!(&e, ChatError::Refused(m) if m.contains("context length exceeded")), "{e}");
+    assert_eq!(model.json_mode_supported(), None);
+    assert_eq!(server.requests().len(), 2);
+}
+
+#[test]
+fn required_json_mode_fails_clearly() {
+    let server = rejecting_server("unknown field response_format", 400);
+    let mut c = config_for(&server.url());
+    c.json_mode = JsonMode::Required;
+    let model = ServerModel::new(c).unwrap();
+    let e = model.chat(&schema_request()).unwrap_err();
+    let ChatError::Refused(message) = &e else { panic!("{e:?}") };
+    assert!(message.contains("required") && message.contains("response_format"), "{message}");
+    assert!(message.contains("unknown field response_format"), "{message}");
+    assert_eq!(server.requests().len(), 1, "not retried");
+    assert_eq!(model.json_mode_supported(), Some(false));
+    // Without a schema there is nothing to require.
+    assert!(model.chat(&request()).is_ok());
+}
+
+#[test]
+fn json_mode_off_never_sends_it() {
+    let server = FakeServer::start(|_| FakeReply::chat("{}"));
+    let mut c = config_for(&server.url());
+    c.json_mode = JsonMode::Off;
+    let model = ServerModel::new(c).unwrap();
+    model.chat(&schema_request()).unwrap();
+    assert!(server.requests()[0].body.get("response_format").is_none());
+    assert_eq!(model.json_mode_supported(), None);
+}
+
+#[test]
+fn server_errors_are_retried_with_backoff() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&calls);
+    let server = FakeServer::start(move |_| match counter.fetch_add(1, Ordering::SeqCst) {
+        0 => FakeReply::status(500, "overloaded"),
+        1 => FakeReply::status(503, "loading"),
+        _ => FakeReply::chat("ok"),
+    });
+    let delays = Arc::new(Mutex::new(Vec::new()));
+    let record = Arc::clone(&delays);
+    let mut c = config_for(&server.url());
+    c.backoff_initial_s = 0.5;
+    c.backoff_max_s = 8.0;
+    let model = ServerModel::new(c).unwrap().with_sleep(move |d| record.lock().unwrap().push(d));
+    assert_eq!(model.chat(&request()).unwrap().text, "ok");
+    assert_eq!(*delays.lock().unwrap(), [Duration::from_millis(500), Duration::from_secs(1)]);
+    assert_eq!(server.requests().len(), 3);
+}
+
+#[test]
+fn retries_give_up_with_the_last_error() {
+    let server = FakeServer::start(|_| FakeReply::status(502, "upstream down"));
+    let model = model_for(&server);
+    let e = model.chat(&request()).unwrap_err();
+    assert!(e.is_retryable());
+    let ChatError::Unavailable(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("502") && m.contains("upstream down") && m.contains("after 3 attempts"), "{m}");
+    assert_eq!(server.requests().len(), 3);
+}
+
+#[test]
+fn too_many_requests_waits_for_retry_after() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&calls);
+    let server = FakeServer::start(move |_| {
+        if counter.fetch_add(1, Ordering::SeqCst) == 0 {
+            FakeReply::status(429, "slow down").with_header("Retry-After", "1")
+        } else {
+            FakeReply::chat("ok")
+        }
+    });
+    let model = model_for(&server);
+    let start = Instant::now();
+    assert_eq!(model.chat(&request()).unwrap().text, "ok");
+    let waited = start.elapsed();
+    assert!(waited >= Duration::from_millis(950) && waited < Duration::from_secs(3), "{waited:?}");
+}
+
+#[test]
+fn retry_after_is_capped() {
+    let server = FakeServer::start(|_| FakeReply::status(429, "later").with_header("Retry-After", "3600"));
+    let delays = Arc::new(Mutex::new(Vec::new()));
+    let record = Arc::clone(&delays);
+    let mut c = config_for(&server.url());
+    c.max_retries = 1;
+    c.retry_after_max_s = 2.0;
+    let model = ServerModel::new(c).unwrap().with_sleep(move |d| record.lock().unwrap().push(d));
+    let e = model.chat(&request()).unwrap_err();
+    assert!(matches!(&e, ChatError::Unavailable(m) if m.contains("429")), "{e}");
+    assert_eq!(*delays.lock().unwrap(), [Duration::from_secs(2)]);
+}
+
+#[test]
+fn a_hanging_server_times_out_after_retries() {
+    let server = FakeServer::start(|_| FakeReply::Hang);
+    let mut c = config_for(&server.url());
+    c.timeout_s = 1.0;
+    c.max_retries = 1;
+    let model = ServerModel::new(c).unwrap();
+    let start = Instant::now();
+    let e = model.chat(&request()).unwrap_err();
+    let took = start.elapsed();
+    let ChatError::Timeout(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("1 s") && m.contains("after 2 attempts"), "{m}");
+    assert!(took >= Duration::from_millis(1900) && took < Duration::from_secs(5), "{took:?}");
+    assert_eq!(server.requests().len(), 2);
+}
+
+#[test]
+fn a_slow_answer_within_the_timeout_succeeds() {
+    let server = FakeServer::start(|_| FakeReply::chat("late but fine").with_delay(Duration::from_millis(400)));
+    let mut c = config_for(&server.url());
+    c.timeout_s = 3.0;
+    let start = Instant::now();
+    let r = ServerModel::new(c).unwrap().chat(&request()).unwrap();
+    assert_eq!(r.text, "late but fine");
+    assert!(start.elapsed() >= Duration::from_millis(400));
+    assert_eq!(server.requests().len(), 1);
+}
+
+#[test]
+fn connection_refused_is_unavailable() {
+    let mut c = config_for(&dead_url());
+    c.max_retries = 1;
+    let e = ServerModel::new(c).unwrap().chat(&request()).unwrap_err();
+    assert!(e.is_retryable());
+    let ChatError::Unavailable(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("refused") && m.contains("127.0.0.1"), "{m}");
+}
+
+#[test]
+fn a_closed_connection_is_unavailable_and_retried() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&calls);
+    let server = FakeServer::start(move |_| {
+        if counter.fetch_add(1, Ordering::SeqCst) == 0 {
+            FakeReply::Close
+        } else {
+            FakeReply::chat("second time")
+        }
+    });
+    assert_eq!(model_for(&server).chat(&request()).unwrap().text, "second time");
+    let server = FakeServer::start(|_| FakeReply::Close);
+    let e = model_for(&server).chat(&request()).unwrap_err();
+    assert!(matches!(e, ChatError::Unavailable(_)), "{e:?}");
+}
+
+#[test]
+fn client_errors_are_refused_without_retry() {
+    let server = FakeServer::start(|req| match req.body["model"].as_str() {
+        Some("missing") => FakeReply::status(404, "The model `missing` does not exist."),
+        _ => FakeReply::Raw {
+            status: 413,
+            body: format!("request too big {}", "x".repeat(2000)),
+            headers: vec![],
+            delay: Duration::ZERO,
+        },
+    });
+    let mut c = config_for(&server.url());
+    c.model = "missing".into();
+    let e = ServerModel::new(c).unwrap().chat(&request()).unwrap_err();
+    let ChatError::Refused(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("404") && m.contains("unknown model `missing`") && m.contains("base URL"), "{m}");
+    assert!(m.contains("does not exist"), "{m}");
+    let e = model_for(&server).chat(&request()).unwrap_err();
+    let ChatError::Refused(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("413") && m.contains("request too big"), "{m}");
+    assert!(m.len() < 500, "the body is cut: {} bytes", m.len());
+    assert_eq!(server.requests().len(), 2);
+}
+
+#[test]
+fn redirects_are_reported_not_followed() {
+    let server = FakeServer::start(|_| {
+        FakeReply::status(308, "moved").with_header("Location", "https://elsewhere.invalid/v1/chat/completions")
+    });
+    let e = model_for(&server).chat(&request()).unwrap_err();
+    assert!(
+        matches!(&e, ChatError::Refused(m) if m.contains("308 Permanent Redirect") && m.contains("https://elsewhere.invalid")),
+        "{e:?}"
+    );
+    assert_eq!(server.requests().len(), 1);
+}
+
+#[test]
+fn unreadable_answers_are_bad_responses() {
+    let server = FakeServer::start(|req| match req.body["messages"][0]["content"].as_str() {
+        Some("html") => {
+            FakeReply::Raw { status: 200, body: "<html>hi</html>".into(), headers: vec![], delay: Duration::ZERO }
+        }
+        Some("error") => FakeReply::json(json!({"error": {"message": "model crashed"}})),
+        Some("big") => FakeReply::Raw {
+            status: 200,
+            body: format!("{{\"choices\": [{{\"message\": {{\"content\": \"{}\"}}}}]}}", "a".repeat(5 << 20)),
+            headers: vec![],
+            delay: Duration::ZERO,
+        },
+        _ => FakeReply::json(json!({"choices": []})),
+    });
+    let model = model_for(&server);
+    let ask = |what: &str| model.chat(&ChatRequest::new(Role::Consensus, vec![Message::user(what)])).unwrap_err();
+    for (what, needle) in
+        [("html", "not JSON"), ("error", "model crashed"), ("big", "too large"), ("none", "no choices")]
+    {
+        let e = ask(what);
+        assert!(matches!(&e, ChatError::BadResponse(m) if m.contains(needle)), "{what}: {e:?}");
+    }
+    assert_eq!(server.requests().len(), 4, "bad responses are not retried");
+}
+
+#[test]
+fn requests_in_flight_are_bounded() {
+    let current = Arc::new(AtomicUsize::new(0));
+    let peak = Arc::new(AtomicUsize::new(0));
+    let (c2, p2) = (Arc::clone(&current), Arc::clone(&peak));
+    let server = FakeServer::start(move |_| {
+        let now = c2.fetch_add(1, Ordering::SeqCst) + 1;
+        p2.fetch_max(now, Ordering::SeqCst);
+        std::thread::sleep(Duration::from_millis(60));
+        c2.fetch_sub(1, Ordering::SeqCst);
+        FakeReply::chat("done")
+    });
+    let mut c = config_for(&server.url());
+    c.max_in_flight = 2;
+    let model = Arc::new(ServerModel::new(c).unwrap());
+    let threads: Vec<_> = (0..8)
+        .map(|_| {
+            let model = Arc::clone(&model);
+            std::thread::spawn(move || model.chat(&request()).map(|r| r.text))
+        })
+        .collect();
+    for t in threads {
+        assert_eq!(t.join().unwrap().unwrap(), "done");
+    }
+    assert_eq!(server.requests().len(), 8);
+    let peak = peak.load(Ordering::SeqCst);
+    assert!((1..=2).contains(&peak), "peak {peak}");
+}
+
+#[test]
+fn list_models() {
+    let server = FakeServer::start(|req| match (req.method.as_str(), req.path.as_str()) {
+        ("GET", "/v1/models") => FakeReply::models(&["qwen-3b", "llama-8b"]),
+        _ => FakeReply::status(404, "no"),
+    });
+    assert_eq!(model_for(&server).list_models().unwrap(), ["qwen-3b", "llama-8b"]);
+    let wrong = ServerModel::new(config_for(&format!("{}/api", server.url()))).unwrap();
+    let e = wrong.list_models().unwrap_err();
+    assert!(matches!(&e, ChatError::Refused(m) if m.contains("404") && m.contains("base URL")), "{e:?}");
+}
+
+// ---- doctor ----
+
+fn openai_like(models: &'static [&'static str], text: &'static str) -> FakeServer {
+    FakeServer::start(move |req| {
+        if req.path == "/v1/models" {
+            return FakeReply::models(models);
+        }
+        match req.body["model"].as_str() {
+            Some(m) if models.contains(&m) => FakeReply::chat(text),
+            Some(m) => FakeReply::status(404, &format!("The model `{m}` does not exist.")),
+            None => FakeReply::status(400, "no model"),
+        }
+    })
+}
+
+#[test]
+fn doctor_on_a_good_server() {
+    let server = openai_like(&["a", MODEL], "{\"ok\": true}");
+    let report = doctor(&config_for(&server.url()));
+    assert_eq!(report.problem(), None, "{report}");
+    assert_eq!(report.listed(), Some(&["a".to_string(), MODEL.to_string()][..]));
+    assert_eq!(report.probes.len(), Role::ALL.len());
+    for (probe, role) in report.probes.iter().zip(Role::ALL) {
+        assert_eq!(probe.role, role);
+        let answer = probe.outcome.as_ref().unwrap();
+        assert!(answer.parsed_json);
+        assert_eq!(answer.usage_source, UsageSource::Server);
+        assert_eq!(probe.json_mode, Some(true));
+        assert!(probe.latency_ms >= 0.0);
+    }
+    let text = report.to_string();
+    assert!(text.contains("2 listed") && text.contains("shallow_reflection") && text.contains("every role"), "{text}");
+    // Probes carry the schema.
+    let probes = chat_requests(&server);
+    assert_eq!(probes.len(), 5);
+    assert!(probes.iter().all(|r| r.body.get("response_format").is_some()));
+}
+
+#[test]
+fn doctor_on_a_server_that_wants_a_key() {
+    let server = FakeServer::start(|_| FakeReply::status(401, "Invalid API key"));
+    let report = doctor(&config_for(&server.url()));
+    let problem = report.problem().unwrap();
+    assert!(problem.contains("401") && problem.contains("$COLMIN_TEST_KEY_THAT_IS_NEVER_SET"), "{problem}");
+    assert!(problem.contains("not set"), "{problem}");
+    assert!(report.probes.is_empty(), "probes are skipped");
+    assert_eq!(server.requests().len(), 1);
+    assert!(report.to_string().contains("skipped"));
+}
+
+#[test]
+fn doctor_on_an_unknown_model() {
+    let server = openai_like(&["m1", "m2", "m3", "m4", "m5", "m6", "m7"], "{\"ok\": true}");
+    let report = doctor(&config_for(&server.url()));
+    let problem = report.problem().unwrap();
+    assert!(problem.contains("unknown model `test-model`"), "{problem}");
+    assert!(problem.contains("m1, m2, m3, m4, m5 (and 2 more)"), "{problem}");
+    assert!(report.probes.iter().all(|p| matches!(&p.outcome, Err(e) if e.kind == ServerErrorKind::NotFound)));
+}
+
+#[test]
+fn doctor_on_a_dead_url() {
+    let url = dead_url();
+    let start = Instant::now();
+    let report = doctor(&config_for(&url));
+    assert!(start.elapsed() < Duration::from_secs(3));
+    let problem = report.problem().unwrap();
+    assert!(problem.contains("cannot reach") && problem.contains(url.as_str()), "{problem}");
+    assert!(report.probes.is_empty());
+}
+
+#[test]
+fn doctor_on_a_model_that_does_not_write_json() {
+    let server = openai_like(&[MODEL], "Sure! I would be glad to help with that.");
+    let report = doctor(&config_for(&server.url()));
+    let problem = report.problem().unwrap();
+    assert!(problem.contains("not JSON") && problem.contains("glad to help"), "{problem}");
+}
+
+#[test]
+fn doctor_without_json_mode_support() {
+    let server = FakeServer::start(|req| {
+        if req.path == "/v1/models" {
+            FakeReply::models(&[MODEL])
+        } else if req.body.get("response_format").is_some() {
+            FakeReply::status(400, "response_format is not supported")
+        } else {
+            FakeReply::chat_no_usage("{\"ok\": true}")
+        }
+    });
+    let report = doctor(&config_for(&server.url()));
+    assert_eq!(report.problem(), None, "{report}");
+    assert!(report.probes.iter().all(|p| p.json_mode == Some(false)));
+    assert!(report.to_string().contains("not supported"));
+    assert_eq!(chat_requests(&server).len(), 6, "only the first probe tried the schema");
+}
+
+// ---- cache ----
+
+#[test]
+fn record_then_replay_without_the_server() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut server = FakeServer::start(|req| {
+        let last = req.body["messages"].as_array().and_then(|m| m.last()).cloned().unwrap_or(Value::Null);
+        FakeReply::chat(&format!("answer to {}", last["content"].as_str().unwrap_or("?")))
+    });
+    let live: Arc<dyn ChatModel> = Arc::new(model_for(&server));
+    let requests: Vec<ChatRequest> = (0..3)
+        .map(|i| ChatRequest::new(Role::ALL[i], vec![Message::system("s"), Message::user(format!("question {i}"))]))
+        .collect();
+    let recorder = CachedModel::record(live, dir.path()).unwrap();
+    assert_eq!(recorder.name(), MODEL);
+    let recorded: Vec<_> = requests.iter().map(|r| recorder.chat(r).unwrap()).collect();
+    // A second identical request is a hit: the server is not asked again.
+    assert_eq!(recorder.chat(&requests[0]).unwrap(), recorded[0]);
+    assert_eq!((recorder.hits(), recorder.misses()), (1, 3));
+    assert_eq!(server.requests().len(), 3);
+    server.stop();
+
+    let replayer = CachedModel::replay(MODEL, dir.path()).unwrap();
+    for (request, answer) in requests.iter().zip(&recorded) {
+        assert_eq!(&replayer.chat(request).unwrap(), answer);
+    }
+    let file = replayer.path_for(&requests[1]);
+    let key = request_key(MODEL, &requests[1]);
+    assert_eq!(file, dir.path().join(&key[..2]).join(format!("{key}.json")));
+    let entry = CacheEntry::read(&file).unwrap().unwrap();
+    assert_eq!((entry.key.as_str(), entry.model.as_str(), entry.role), (key.as_str(), MODEL, Role::Candidates));
+    assert_eq!(entry.request.messages, requests[1].messages);
+    assert_eq!(entry.response.text, "answer to question 1");
+    let raw: Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+    let mut fields: Vec<&str> = raw.as_object().unwrap().keys().map(String::as_str).collect();
+    fields.sort_unstable();
+    assert_eq!(fields, ["key", "model", "request", "response", "role"]);
+}
+
+#[test]
+fn replay_miss_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let replayer = CachedModel::replay("some-model", dir.path()).unwrap();
+    let e = replayer.chat(&request()).unwrap_err();
+    let ChatError::Refused(m) = &e else { panic!("{e:?}") };
+    let key = request_key("some-model", &request());
+    assert!(m.starts_with("replay: no recorded answer for") && m.contains(&key), "{m}");
+    assert!(m.contains("negotiator") && m.contains("some-model"), "{m}");
+    assert!(!e.is_retryable());
+    let missing = dir.path().join("nope");
+    assert!(matches!(CachedModel::replay("m", &missing), Err(ChatError::Refused(m)) if m.contains("does not exist")));
+}
+
+#[test]
+fn keys_depend_on_what_reaches_the_model_only() {
+    let base = schema_request();
+    let key = request_key(MODEL, &base);
+    let mut same = base.clone().with_context(json!({"speed": 3}));
+    same.typed = Some(colmin_llm::TypedContext::new(5u32));
+    assert_eq!(request_key(MODEL, &same), key, "contexts are not part of the key");
+    assert_eq!(request_key(MODEL, &base.clone()), key);
+
+    let mut variants = vec![request_key("other-model", &base)];
+    let mut r = base.clone();
+    r.messages.push(Message::user("more"));
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.messages[1].content.push('!');
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.role = Role::Consensus;
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.sampling.temperature = 0.5;
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.sampling.seed = Some(1);
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.sampling.max_tokens = 64;
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.response_schema = None;
+    variants.push(request_key(MODEL, &r));
+    let mut r = base.clone();
+    r.response_schema = Some(json!({"type": "array"}));
+    variants.push(request_key(MODEL, &r));
+    let mut all = variants.clone();
+    all.push(key.clone());
+    all.sort();
+    all.dedup();
+    assert_eq!(all.len(), variants.len() + 1, "every variant has its own key");
+}
+
+#[test]
+fn a_corrupt_cache_file_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let inner: Arc<dyn ChatModel> = Arc::new(ScriptedModel::from_fn("m", |_| Ok("fresh".into())));
+    let recorder = CachedModel::record(inner, dir.path()).unwrap();
+    let file = recorder.path_for(&request());
+    std::fs::create_dir_all(file.parent().unwrap()).unwrap();
+    std::fs::write(&file, "{\"key\": \"trunc").unwrap();
+    for model in [recorder, CachedModel::replay("m", dir.path()).unwrap()] {
+        let e = model.chat(&request()).unwrap_err();
+        let ChatError::BadResponse(m) = &e else { panic!("{e:?}") };
+        assert!(m.contains("corrupt") && m.contains(&file.display().to_string()), "{m}");
+    }
+    // A valid entry under the wrong key is corrupt too.
+    let other = ChatRequest::new(Role::Consensus, vec![Message::user("other")]);
+    let inner: Arc<dyn ChatModel> = Arc::new(ScriptedModel::from_fn("m", |_| Ok("x".into())));
+    let recorder = CachedModel::record(inner, dir.path()).unwrap();
+    recorder.chat(&other).unwrap();
+    std::fs::copy(recorder.path_for(&other), &file).unwrap();
+    let e = recorder.chat(&request()).unwrap_err();
+    assert!(matches!(&e, ChatError::BadResponse(m) if m.contains("holds key")), "{e:?}");
+}
+
+#[test]
+fn concurrent_recorders_of_one_key_are_safe() {
+    let dir = tempfile::tempdir().unwrap();
+    let inner: Arc<dyn ChatModel> = Arc::new(ScriptedModel::from_fn("m", |_| Ok("same".into())));
+    let recorder = Arc::new(CachedModel::record(inner, dir.path()).unwrap());
+    let threads: Vec<_> = (0..6)
+        .map(|_| {
+            let recorder = Arc::clone(&recorder);
+            std::thread::spawn(move || {
+                (0..5).map(|_| recorder.chat(&request()).map(|r| r.text)).collect::<Result<Vec<_>, _>>()
+            })
+        })
+        .collect();
+    for t in threads {
+        assert!(t.join().unwrap().unwrap().iter().all(|t| t == "same"));
+    }
+    let file = recorder.path_for(&request());
+    let folder: Vec<_> = std::fs::read_dir(file.parent().unwrap()).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(folder, std::slice::from_ref(&file), "one file, no temporary files left");
+    assert_eq!(CacheEntry::read(&file).unwrap().unwrap().response.text, "same");
+    // Errors are not recorded.
+    let failing: Arc<dyn ChatModel> = Arc::new(ScriptedModel::from_fn("f", |_| Err(ChatError::Timeout("slow".into()))));
+    let recorder = CachedModel::record(failing, dir.path()).unwrap();
+    assert!(matches!(recorder.chat(&request()), Err(ChatError::Timeout(_))));
+    assert!(!recorder.path_for(&request()).exists());
+}
