@@ -142,7 +142,7 @@ fn broken_answers_and_server_errors_are_repaired_or_recorded_fallbacks_and_the_e
         let k = n2.fetch_add(1, Ordering::SeqCst);
         match role(r) {
             // Prose around the JSON, a code fence, trailing commas, a wrong id, an illegal intent.
-            "negotiator" if k % 3 == 0 => FakeReply::chat("Sure! ```json\n{\"messages\": [{\"strategy\": \"safe\", \"my_intent\": \"STOP\", \"others\": {\"cav9\": \"FLY\",},},]}\n``` Hope it helps."),
+            "negotiator" if k.is_multiple_of(3) => FakeReply::chat("Sure! ```json\n{\"messages\": [{\"strategy\": \"safe\", \"my_intent\": \"STOP\", \"others\": {\"cav9\": \"FLY\",},},]}\n``` Hope it helps."),
             "negotiator" if k % 3 == 1 => FakeReply::chat("I'd rather not answer in JSON."),
             "negotiator" => FakeReply::chat(""),
             "candidates" => FakeReply::chat("{\"candidates\": [{\"plan\": {\"cav1\": \"FASTER\"}}, {\"plan\": {\"cav1\": \"FASTER\", \"cav2\": \"TELEPORT\"}}]}"),

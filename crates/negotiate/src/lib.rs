@@ -312,9 +312,11 @@ impl ModelsConfig {
         for (role, spec) in self.roles() {
             match spec {
                 ModelSpec::Named(n) if n == "embedded" => {}
-                ModelSpec::Named(n) => return Err(format!(
+                ModelSpec::Named(n) => {
+                    return Err(format!(
                     "models.{role} = `{n}`: unknown model (use \"embedded\" or a server table with base_url and model)"
-                )),
+                ))
+                }
                 ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
             }
         }
