@@ -140,7 +140,15 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
     if rows.is_empty() {
         return;
     }
-    let _ = writeln!(out, "\nProcess level, per negotiation (tokens are estimated for the embedded model):\n");
+    let _ = writeln!(out, "\nProcess level, per negotiation (token counts: {}):\n", {
+        let mut all: std::collections::BTreeMap<String, u64> = Default::default();
+        for (_, st, _) in &rows {
+            for (k, v) in &st.usage_sources {
+                *all.entry(k.clone()).or_default() += v;
+            }
+        }
+        all.iter().map(|(k, v)| format!("{k} in {v} negotiations")).collect::<Vec<_>>().join(", ")
+    });
     let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|");
     for (m, st, wall) in rows {

@@ -274,3 +274,19 @@ fn doctor_reports_a_good_server_and_names_the_problem_of_a_bad_one() {
     assert!(!o.status.success());
     assert!(text(&o).1.contains("unreachable") || text(&o).1.contains("127.0.0.1:9"), "{}", text(&o).1);
 }
+
+#[test]
+fn a_server_that_dies_mid_run_leaves_a_complete_episode_with_recorded_fallbacks() {
+    let n = Arc::new(AtomicUsize::new(0));
+    let n2 = n.clone();
+    let server =
+        FakeServer::start(move |r| if n2.fetch_add(1, Ordering::SeqCst) < 3 { good(r) } else { FakeReply::Close });
+    let dir = tempfile::tempdir().unwrap();
+    let o = run_colmin(&server, dir.path(), &[], &[]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let line = read_line(dir.path());
+    let p = &line["process"];
+    assert!(p["calls"].as_u64().unwrap() > 3);
+    assert!(p["fallbacks"].as_object().is_some_and(|f| !f.is_empty()), "{p}");
+    assert!(p["usage_sources"]["server"].as_u64().is_some(), "{p}");
+}

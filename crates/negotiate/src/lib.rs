@@ -143,6 +143,9 @@ pub struct NegotiationStats {
     pub fallbacks: std::collections::BTreeMap<String, u64>,
     /// Repairs (fixed answers, not fallbacks).
     pub repairs: u64,
+    /// Negotiations by how their token counts were obtained (`server`, `counted`, `estimated`).
+    #[serde(default)]
+    pub usage_sources: std::collections::BTreeMap<String, u64>,
 }
 
 impl NegotiationStats {
@@ -161,6 +164,9 @@ impl NegotiationStats {
         self.repairs += o.repairs;
         for (k, v) in &o.fallbacks {
             *self.fallbacks.entry(k.clone()).or_default() += v;
+        }
+        for (k, v) in &o.usage_sources {
+            *self.usage_sources.entry(k.clone()).or_default() += v;
         }
     }
 }

@@ -678,6 +678,11 @@ impl Coordinator for ModelNegotiation {
             critical_calls: t.accounting.critical_calls,
             fallbacks: t.accounting.fallbacks.clone(),
             repairs: t.repairs.iter().filter(|r| !r.fallback).count() as u64,
+            usage_sources: if t.accounting.usage_source.is_empty() {
+                Default::default()
+            } else {
+                [(t.accounting.usage_source.clone(), 1)].into_iter().collect()
+            },
         };
         let transcript = serde_json::to_value(&t).unwrap_or(serde_json::Value::Null);
         Some(Coordination { plan, transcript, stats: Some(stats) })
