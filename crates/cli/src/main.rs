@@ -357,6 +357,22 @@ fn parse_shard(s: &str) -> Result<(usize, usize)> {
     Ok((i, n))
 }
 
+/// What marks a call the replay cache could not answer (colmin_llm's cache error).
+const REPLAY_MISS: &str = "replay: no recorded answer";
+
+/// Fails a replayed run that needed answers its cache does not have (after its results are
+/// written, so nothing is lost).
+fn check_replay(replaying: bool, transcripts: &str) -> Result<()> {
+    if !replaying {
+        return Ok(());
+    }
+    let misses = transcripts.matches(REPLAY_MISS).count();
+    if misses > 0 {
+        bail!("{misses} model call(s) were not in the replay cache (their fallbacks are in the transcripts): the replay is not faithful; record them with --cache");
+    }
+    Ok(())
+}
+
 fn utc_stamp() -> String {
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let (days, rem) = (secs / 86_400, secs % 86_400);
@@ -539,6 +555,7 @@ fn real_main() -> Result<()> {
                 }
             }
             println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
+            let all_transcripts: String = r.records.iter().map(|n| n.transcript.to_string()).collect();
             if let Some(dir) = out {
                 let key = TestKey { scenario: r.scenario.clone(), traffic, method: r.method.clone(), seed };
                 let tl = TranscriptLine { key, negotiations: r.records.clone() };
@@ -662,6 +679,8 @@ fn real_main() -> Result<()> {
                 t0.elapsed().as_secs_f64(),
                 out.display()
             );
+            let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
+            check_replay(models.replay.is_some(), &transcripts)?;
         }
         Command::Doctor { llm, model, api_key_env, timeout } => {
             let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));

@@ -290,3 +290,29 @@ fn a_server_that_dies_mid_run_leaves_a_complete_episode_with_recorded_fallbacks(
     assert!(p["fallbacks"].as_object().is_some_and(|f| !f.is_empty()), "{p}");
     assert!(p["usage_sources"]["server"].as_u64().is_some(), "{p}");
 }
+
+#[test]
+fn rate_limits_hangs_and_slow_answers_are_waited_out_retried_or_fallen_back_from() {
+    let n = Arc::new(AtomicUsize::new(0));
+    let n2 = n.clone();
+    let server = FakeServer::start(move |r| {
+        let k = n2.fetch_add(1, Ordering::SeqCst);
+        match k {
+            // The first call is rate-limited once, the next hangs past the timeout (then is
+            // retried), another is slow but in time.
+            0 => FakeReply::status(429, "slow down").with_header("Retry-After", "1"),
+            2 => FakeReply::Hang,
+            4 => good(r).with_delay(std::time::Duration::from_millis(300)),
+            _ => good(r),
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let t0 = std::time::Instant::now();
+    let o = run_colmin(&server, dir.path(), &[], &[]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(t0.elapsed().as_secs_f64() >= 2.0, "the Retry-After and the timeout were waited for");
+    let (out, _) = text(&o);
+    assert!(out.contains("route: DS 100.00"), "{out}");
+    // Every call got an answer in the end: no fallbacks.
+    assert_eq!(read_line(dir.path())["process"]["fallbacks"], json!({}));
+}
