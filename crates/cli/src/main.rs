@@ -568,6 +568,7 @@ fn real_main() -> Result<()> {
                     dir.join("transcripts.jsonl").display()
                 );
             }
+            check_replay(models.replay.is_some(), &all_transcripts)?;
         }
         Command::Bench {
             methods,

@@ -252,7 +252,9 @@ fn a_run_recorded_with_cache_replays_identically_with_the_server_stopped_and_the
         &["--replay", empty.to_str().unwrap(), "--set", "negotiation.max_rounds=1"],
         &[],
     );
-    assert!(o.status.success());
+    assert!(!o.status.success(), "a replay that misses fails");
+    assert!(text(&o).1.contains("were not in the replay cache"), "{}", text(&o).1);
+    // ... after writing its results and transcripts, with the misses recorded.
     assert!(transcripts(&dir.path().join("c")).contains("replay: no recorded answer"));
 }
 
