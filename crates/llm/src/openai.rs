@@ -367,7 +367,14 @@ pub struct ServerModel {
     gate: Gate,
     json_support: AtomicU8,
     sleep: Arc<Sleep>,
+    /// Calls in a row that ended with the server unreachable (see [`FAIL_FAST_AFTER`]).
+    unreachable_streak: std::sync::atomic::AtomicU32,
 }
+
+/// After this many calls in a row found the server unreachable, later calls try once without
+/// retrying until one gets through: a dead server costs one connection attempt per call, not
+/// the whole backoff, so a long benchmark against it ends in minutes with recorded fallbacks.
+pub const FAIL_FAST_AFTER: u32 = 3;
 
 impl fmt::Debug for ServerModel {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -419,6 +426,7 @@ impl ServerModel {
             gate: Gate::new(config.max_in_flight),
             json_support: AtomicU8::new(JSON_UNKNOWN),
             sleep: Arc::new(std::thread::sleep),
+            unreachable_streak: std::sync::atomic::AtomicU32::new(0),
             config,
         })
     }
@@ -765,15 +773,28 @@ impl ServerModel {
     /// Runs `attempt` until it succeeds, fails for good, or the retries are spent.
     fn retry<T>(&self, mut attempt: impl FnMut() -> Result<T, ServerError>) -> Result<T, ServerError> {
         let mut attempts = 0u32;
+        let dead = self.unreachable_streak.load(Ordering::SeqCst) >= FAIL_FAST_AFTER;
+        let max_retries = if dead { 0 } else { self.config.max_retries };
         loop {
             attempts += 1;
             match attempt() {
-                Ok(value) => return Ok(value),
-                Err(e) if e.is_retryable() && attempts <= self.config.max_retries => {
+                Ok(value) => {
+                    self.unreachable_streak.store(0, Ordering::SeqCst);
+                    return Ok(value);
+                }
+                Err(e) if e.is_retryable() && attempts <= max_retries => {
                     let delay = e.retry_after.unwrap_or_else(|| self.backoff(attempts - 1));
                     (self.sleep)(delay);
                 }
                 Err(mut e) => {
+                    if e.kind == ServerErrorKind::Unreachable {
+                        self.unreachable_streak.fetch_add(1, Ordering::SeqCst);
+                        if dead {
+                            e.message.push_str(" (not retried: the server has been unreachable for several calls)");
+                        }
+                    } else {
+                        self.unreachable_streak.store(0, Ordering::SeqCst);
+                    }
                     if attempts > 1 {
                         e.message.push_str(&format!(" (gave up after {attempts} attempts)"));
                     }

@@ -678,3 +678,38 @@ fn concurrent_recorders_of_one_key_are_safe() {
     assert!(matches!(recorder.chat(&request()), Err(ChatError::Timeout(_))));
     assert!(!recorder.path_for(&request()).exists());
 }
+
+#[test]
+fn after_three_unreachable_calls_a_dead_server_is_tried_once_per_call_without_backoff() {
+    let sleeps = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&sleeps);
+    let mut c = config_for(&dead_url());
+    c.max_retries = 3;
+    let m = ServerModel::new(c).unwrap().with_sleep(move |_| {
+        counter.fetch_add(1, Ordering::SeqCst);
+    });
+    for _ in 0..3 {
+        assert!(m.chat(&request()).is_err());
+    }
+    assert_eq!(sleeps.load(Ordering::SeqCst), 9, "three calls, three retries each");
+    let e = m.chat(&request()).unwrap_err();
+    assert_eq!(sleeps.load(Ordering::SeqCst), 9, "the fourth is not retried");
+    assert!(e.to_string().contains("not retried"), "{e}");
+    // A server that comes back is noticed by the next call (each call still tries once).
+    let calls = Arc::new(AtomicUsize::new(0));
+    let seen = Arc::clone(&calls);
+    let server = FakeServer::start(move |_| {
+        if seen.fetch_add(1, Ordering::SeqCst) < 3 {
+            FakeReply::Close
+        } else {
+            FakeReply::chat("back")
+        }
+    });
+    let mut c = config_for(&server.url());
+    c.max_retries = 0;
+    let m = ServerModel::new(c).unwrap();
+    for _ in 0..3 {
+        assert!(m.chat(&request()).is_err());
+    }
+    assert_eq!(m.chat(&request()).unwrap().text, "back");
+}
