@@ -149,6 +149,7 @@ pub fn run_episode(
     let mut active_ids: Vec<ActorId> = Vec::with_capacity(agents.len());
     let period = config.sim.control_period.max(1) as u64;
     let control_dt = config.sim.dt * period as f64;
+    // COLMIN_DEBUG=1 traces every CAV's intent and path obstacle at each control step (stderr).
     let debug = std::env::var_os("COLMIN_DEBUG").is_some();
     let latency_mode = colmin_negotiate::split_latency(coordinator.name()).1.unwrap_or(config.latency.mode);
     let mut pending: Vec<Pending> = Vec::new();

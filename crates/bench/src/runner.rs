@@ -118,7 +118,7 @@ pub fn run_bench(
     let dir = &spec.out;
     let unwritable = |e: std::io::Error| BenchError::Unwritable(dir.display().to_string(), e);
     std::fs::create_dir_all(dir).map_err(unwritable)?;
-    let (res_path, tr_path, man_path, sum_path) = paths(dir);
+    let (res_path, tr_path, man_path, _) = paths(dir);
     let probe = dir.join(".colmin-write-probe");
     std::fs::write(&probe, b"").map_err(unwritable)?;
     let _ = std::fs::remove_file(&probe);
@@ -194,7 +194,6 @@ pub fn run_bench(
     outcome?;
     let ran = pending.len();
     let (results, summary) = finalize(dir, &spec.methods, &man)?;
-    let _ = sum_path;
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
 }
 
