@@ -293,26 +293,6 @@ pub fn run_episode(
                 };
                 // Not renegotiated before its plan has applied and the cool-down has passed.
                 cooldown.insert(members.clone(), t + latency);
-                if latency > 0.0 {
-                    let mut initial = BTreeMap::new();
-                    let mut executed = BTreeMap::new();
-                    for &k in &members {
-                        let own = agents[k].prediction.map_or(SpeedIntent::Keep, |p| p.intent.speed);
-                        initial.insert(cavs[k].name.clone(), own);
-                        executed.insert(cavs[k].name.clone(), c.plan.get(agents[k].actor).unwrap_or(own));
-                    }
-                    records.push(NegotiationRecord {
-                        time_s: round3(t),
-                        members: members.iter().map(|&k| cavs[k].name.clone()).collect(),
-                        initial,
-                        plan: executed,
-                        min_safety,
-                        latency_s: round3(latency),
-                        transcript: c.transcript,
-                    });
-                    pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
-                    continue;
-                }
                 let mut initial = BTreeMap::new();
                 let mut executed = BTreeMap::new();
                 for &k in &members {
@@ -321,9 +301,12 @@ pub fn run_episode(
                     let negotiated = c.plan.get(agents[k].actor).unwrap_or(own);
                     initial.insert(cavs[k].name.clone(), own);
                     executed.insert(cavs[k].name.clone(), negotiated);
-                    let ag = &mut agents[k];
-                    ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
-                    plan_into(&cavs[k].route, &pred.planner, negotiated.min(own), &dp.planner, &mut ag.plan);
+                    if latency <= 0.0 {
+                        // Ideal: the plan applies at once.
+                        let ag = &mut agents[k];
+                        ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
+                        plan_into(&cavs[k].route, &pred.planner, negotiated.min(own), &dp.planner, &mut ag.plan);
+                    }
                 }
                 records.push(NegotiationRecord {
                     time_s: round3(t),
@@ -331,9 +314,13 @@ pub fn run_episode(
                     initial,
                     plan: executed,
                     min_safety,
-                    latency_s: 0.0,
+                    latency_s: round3(latency),
                     transcript: c.transcript,
                 });
+                if latency > 0.0 {
+                    // Until it has run its time, the vehicles keep their previous plans.
+                    pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
+                }
             }
             // Control.
             for &k in &active {
