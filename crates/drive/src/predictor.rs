@@ -92,6 +92,10 @@ pub fn path_obstacle(
     let lookahead = 12.0 + ego.speed * 3.0;
     let mut best: Option<PathObstacle> = None;
     let path = &route.path;
+    // Only the stretch from just behind the ego to past the look-ahead matters: project there.
+    // A point beyond it projects onto the window's ends, behind the ego or past the look-ahead,
+    // and is passed over like any other point out of range.
+    let (from, to) = path.segments_between(ego.s - 5.0, ego.s + lookahead + 10.0);
     for o in objects {
         if o.pos.dist_sq(ego.pos) > (lookahead + 10.0) * (lookahead + 10.0) {
             continue;
@@ -103,7 +107,7 @@ pub fn path_obstacle(
         let vel = Vec2::from_angle(o.heading) * o.speed;
         for &tp in &PROBE_TIMES[..n_probes] {
             let q = o.pos + vel * tp;
-            let pr = path.project(q);
+            let pr = path.project_window(q, from, to);
             let ahead = pr.s - ego.s;
             if ahead <= 0.0 || ahead > lookahead || pr.s >= path.length() + 2.0 {
                 continue;

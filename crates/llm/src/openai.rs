@@ -902,9 +902,13 @@ fn parse_retry_after(value: &str, now: SystemTime, cap_s: f64) -> Option<Duratio
     Some(when.duration_since(now).unwrap_or(Duration::ZERO).min(cap))
 }
 
-/// The standard reason phrase of an HTTP status.
-fn reason(status: u16) -> &'static str {
+/// The standard reason phrase of an HTTP status ("" for one not listed); the test server's
+/// status lines use it too.
+pub(crate) fn reason(status: u16) -> &'static str {
     match status {
+        200 => "OK",
+        201 => "Created",
+        204 => "No Content",
         301 => "Moved Permanently",
         302 => "Found",
         303 => "See Other",

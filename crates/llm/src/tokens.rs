@@ -111,85 +111,70 @@ pub fn estimate_tokens(text: &str) -> u64 {
     }
 }
 
-/// The same count on ASCII bytes, without decoding (prompts are mostly ASCII; this is the hot
-/// path of token accounting).
-fn estimate_ascii(b: &[u8]) -> u64 {
-    let cls = |c: u8| ASCII_CLASS[(c & 0x7f) as usize];
-    let mut tokens = 0u64;
-    let mut i = 0;
-    while i < b.len() {
-        match cls(b[i]) {
-            Class::Space => {
-                let start = i;
-                while i < b.len() && cls(b[i]) == Class::Space {
-                    i += 1;
-                }
-                let mut len = i - start;
-                if i < b.len() && b[i - 1] == b' ' {
-                    len -= 1;
-                }
-                if len > 0 {
-                    tokens += 1;
-                }
-            }
-            Class::Letter => {
-                let start = i;
-                while i < b.len() && cls(b[i]) == Class::Letter {
-                    i += 1;
-                }
-                tokens += letter_tokens((i - start) as u64);
-            }
-            Class::Digit => {
-                let start = i;
-                while i < b.len() && cls(b[i]) == Class::Digit {
-                    i += 1;
-                }
-                tokens += ((i - start) as u64).div_ceil(3);
-            }
-            Class::Symbol => {
-                if b[i] == b'\'' {
-                    let end = b.len().min(i + 3);
-                    let rest = &b[i..end];
-                    let hit = CONTRACTIONS.iter().find(|k| {
-                        let k = k.as_bytes();
-                        rest.len() >= k.len() && rest[..k.len()].eq_ignore_ascii_case(k)
-                    });
-                    if let Some(contraction) = hit {
-                        tokens += 1;
-                        i += contraction.len();
-                        continue;
-                    }
-                }
-                let start = i;
-                while i < b.len() && cls(b[i]) == Class::Symbol {
-                    i += 1;
-                }
-                tokens += ((i - start) as u64).div_ceil(2);
-            }
-            Class::Single => {
-                tokens += 1;
-                i += 1;
-            }
-        }
-    }
-    tokens
+/// A unit of text the estimate walks over: an ASCII byte (the fast path: prompts are mostly
+/// ASCII and need no decoding) or a `char`.
+trait Unit: Copy {
+    fn class(self) -> Class;
+    /// How much a unit counts towards a letter run (non-ASCII letters count double).
+    fn letter_units(self) -> u64;
+    /// Equality with an ASCII byte, ignoring case.
+    fn eq_ascii_ignore_case(self, b: u8) -> bool;
 }
 
+impl Unit for u8 {
+    fn class(self) -> Class {
+        ASCII_CLASS[(self & 0x7f) as usize]
+    }
+    fn letter_units(self) -> u64 {
+        1
+    }
+    fn eq_ascii_ignore_case(self, b: u8) -> bool {
+        self.eq_ignore_ascii_case(&b)
+    }
+}
+
+impl Unit for char {
+    fn class(self) -> Class {
+        class(self)
+    }
+    fn letter_units(self) -> u64 {
+        if self.is_ascii() {
+            1
+        } else {
+            2
+        }
+    }
+    fn eq_ascii_ignore_case(self, b: u8) -> bool {
+        self.eq_ignore_ascii_case(&(b as char))
+    }
+}
+
+/// The count over ASCII bytes.
+fn estimate_ascii(b: &[u8]) -> u64 {
+    estimate_units(b)
+}
+
+/// The count over decoded characters.
 fn estimate_chars(text: &str) -> u64 {
-    let chars: Vec<char> = text.chars().collect();
+    estimate_units(&text.chars().collect::<Vec<char>>())
+}
+
+fn estimate_units<U: Unit>(u: &[U]) -> u64 {
     let mut tokens = 0u64;
     let mut i = 0;
-    while i < chars.len() {
-        let c = chars[i];
-        match class(c) {
+    let run = |i: &mut usize, c: Class| {
+        let start = *i;
+        while *i < u.len() && u[*i].class() == c {
+            *i += 1;
+        }
+        *i - start
+    };
+    while i < u.len() {
+        match u[i].class() {
             Class::Space => {
-                let start = i;
-                while i < chars.len() && class(chars[i]) == Class::Space {
-                    i += 1;
-                }
-                let mut len = i - start;
+                let mut len = run(&mut i, Class::Space);
                 // A single space before the next piece belongs to that piece.
-                if i < chars.len() && chars[i - 1] == ' ' {
+                if i < u.len() && u[i - 1].eq_ascii_ignore_case(b' ') {
                     len -= 1;
                 }
                 if len > 0 {
@@ -198,33 +183,27 @@ fn estimate_chars(text: &str) -> u64 {
             }
             Class::Letter => {
                 let mut units = 0u64;
-                while i < chars.len() && class(chars[i]) == Class::Letter {
-                    units += if chars[i].is_ascii() { 1 } else { 2 };
+                while i < u.len() && u[i].class() == Class::Letter {
+                    units += u[i].letter_units();
                     i += 1;
                 }
                 tokens += letter_tokens(units);
             }
-            Class::Digit => {
-                let start = i;
-                while i < chars.len() && class(chars[i]) == Class::Digit {
-                    i += 1;
-                }
-                tokens += ((i - start) as u64).div_ceil(3);
-            }
+            Class::Digit => tokens += (run(&mut i, Class::Digit) as u64).div_ceil(3),
             Class::Symbol => {
-                if c == '\'' {
-                    let rest: String = chars[i..chars.len().min(i + 3)].iter().collect::<String>().to_ascii_lowercase();
-                    if let Some(contraction) = CONTRACTIONS.iter().find(|k| rest.starts_with(**k)) {
+                if u[i].eq_ascii_ignore_case(b'\'') {
+                    let rest = &u[i..u.len().min(i + 3)];
+                    let hit = CONTRACTIONS.iter().find(|k| {
+                        let k = k.as_bytes();
+                        rest.len() >= k.len() && rest.iter().zip(k).all(|(x, &y)| x.eq_ascii_ignore_case(y))
+                    });
+                    if let Some(contraction) = hit {
                         tokens += 1;
                         i += contraction.len();
                         continue;
                     }
                 }
-                let start = i;
-                while i < chars.len() && class(chars[i]) == Class::Symbol {
-                    i += 1;
-                }
-                tokens += ((i - start) as u64).div_ceil(2);
+                tokens += (run(&mut i, Class::Symbol) as u64).div_ceil(2);
             }
             Class::Single => {
                 tokens += 1;

@@ -228,7 +228,8 @@ impl EmbeddedModel {
             }
             total += s;
         }
-        let score = if plan.is_empty() { 0.0 } else { (100.0 * total / plan.len() as f64).round() };
+        // An integer 0..=100, as the schema asks.
+        let score: i64 = if plan.is_empty() { 0 } else { (100.0 * total / plan.len() as f64).round() as i64 };
         let analysis =
             if notes.is_empty() { "every vehicle proposed or accepted its part".to_string() } else { notes.join("; ") };
         json!({"analysis": analysis, "score": score})

@@ -381,7 +381,7 @@ impl ModelNegotiation {
                 .iter()
                 .map(|s| {
                     format!(
-                        "- {}: {:.1} m/s, {} , {}, {:.1} m to the conflict point",
+                        "- {}: {:.1} m/s, {}, {}, {:.1} m to the conflict point",
                         s.id,
                         s.speed,
                         s.intent.as_str(),

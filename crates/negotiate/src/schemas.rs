@@ -75,7 +75,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_embedded_models_answers_fit_their_schemas_shape() {
+    fn every_schema_requires_the_key_its_parser_reads_and_allows_no_others() {
         // Each schema's required top-level key is the one the parser reads.
         for (role, key) in [
             (Role::Negotiator, "messages"),

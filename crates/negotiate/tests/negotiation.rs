@@ -278,3 +278,100 @@ fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_t
     assert_eq!(peak2.load(Ordering::SeqCst), 2, "both candidates' consensus calls at once");
     assert_eq!(serde_json::to_string(&sequential).unwrap(), serde_json::to_string(&parallel).unwrap());
 }
+
+/// A minimal JSON-schema check (the subset the role schemas use).
+fn conforms(v: &serde_json::Value, s: &serde_json::Value, path: &str) -> Result<(), String> {
+    use serde_json::Value;
+    if let Some(e) = s.get("enum").and_then(Value::as_array) {
+        if !e.contains(v) {
+            return Err(format!("{path}: {v} not in {e:?}"));
+        }
+    }
+    match s.get("type").and_then(Value::as_str) {
+        Some("object") => {
+            let o = v.as_object().ok_or(format!("{path}: not an object"))?;
+            for k in s.get("required").and_then(Value::as_array).into_iter().flatten() {
+                let k = k.as_str().unwrap_or("");
+                if !o.contains_key(k) {
+                    return Err(format!("{path}: missing `{k}`"));
+                }
+            }
+            let props = s.get("properties").and_then(Value::as_object);
+            for (k, x) in o {
+                match props.and_then(|p| p.get(k)) {
+                    Some(ps) => conforms(x, ps, &format!("{path}.{k}"))?,
+                    None => match s.get("additionalProperties") {
+                        Some(Value::Bool(false)) => return Err(format!("{path}: unexpected `{k}`")),
+                        Some(extra @ Value::Object(_)) => conforms(x, extra, &format!("{path}.{k}"))?,
+                        _ => {}
+                    },
+                }
+            }
+        }
+        Some("array") => {
+            for (i, x) in v.as_array().ok_or(format!("{path}: not an array"))?.iter().enumerate() {
+                conforms(x, &s["items"], &format!("{path}[{i}]"))?;
+            }
+        }
+        Some("string") => {
+            let t = v.as_str().ok_or(format!("{path}: not a string"))?;
+            if s.get("maxLength").and_then(Value::as_u64).is_some_and(|m| t.chars().count() as u64 > m) {
+                return Err(format!("{path}: too long"));
+            }
+        }
+        Some("integer") => {
+            let n = v.as_i64().ok_or(format!("{path}: not an integer"))?;
+            let lo = s.get("minimum").and_then(Value::as_i64).unwrap_or(i64::MIN);
+            let hi = s.get("maximum").and_then(Value::as_i64).unwrap_or(i64::MAX);
+            if n < lo || n > hi {
+                return Err(format!("{path}: {n} out of range"));
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// The embedded model behind a check of every answer against the schema its request carries.
+struct Checked {
+    inner: EmbeddedModel,
+    roles: std::sync::Mutex<Vec<Role>>,
+}
+
+impl ChatModel for Checked {
+    fn name(&self) -> &str {
+        "checked-embedded"
+    }
+    fn chat(&self, r: &colmin_llm::ChatRequest) -> Result<colmin_llm::ChatResponse, ChatError> {
+        let answer = self.inner.chat(r)?;
+        let v: serde_json::Value =
+            serde_json::from_str(&answer.text).map_err(|e| ChatError::BadResponse(e.to_string()))?;
+        let schema = r.response_schema.as_ref().ok_or(ChatError::Refused("no schema on the request".into()))?;
+        conforms(&v, schema, "$").map_err(|e| ChatError::BadResponse(format!("{:?}: {e}", r.role)))?;
+        self.roles.lock().unwrap().push(r.role);
+        Ok(answer)
+    }
+}
+
+#[test]
+fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request() {
+    let req = group();
+    let checked = Arc::new(Checked {
+        inner: EmbeddedModel::new(colmin_negotiate::EmbeddedParams { self_priority_bias: 0.9, ..Default::default() }),
+        roles: Default::default(),
+    });
+    let m: Arc<dyn ChatModel> = checked.clone();
+    let mut params = NegotiationParams { tau: 1.01, ..Default::default() };
+    params.feedback = colmin_negotiate::params::FeedbackMode::Model;
+    let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&req);
+    // A failed check would be a recorded fallback.
+    assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
+    let roles = checked.roles.lock().unwrap().clone();
+    for role in Role::ALL {
+        assert!(roles.contains(&role), "{role:?} was never asked");
+    }
+    // The checker itself rejects what does not fit.
+    let s = colmin_negotiate::schemas::schema(Role::Consensus);
+    assert!(conforms(&serde_json::json!({"analysis": "x", "score": 101}), &s, "$").is_err());
+    assert!(conforms(&serde_json::json!({"analysis": "x", "score": 50, "extra": 1}), &s, "$").is_err());
+}

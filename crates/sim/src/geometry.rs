@@ -210,6 +210,10 @@ impl Polyline {
         let proj = Projection { s: self.s[i] + t * (self.s[i + 1] - self.s[i]), lateral, segment: i };
         (d_sq, proj)
     }
+    /// The segment window `[from, to)` covering arc lengths `s0..=s1`, for [`project_window`](Self::project_window).
+    pub fn segments_between(&self, s0: f64, s1: f64) -> (usize, usize) {
+        (self.segment_at(s0), self.segment_at(s1) + 1)
+    }
     /// The nearest point of the whole polyline to `p`.
     pub fn project(&self, p: Vec2) -> Projection {
         self.project_window(p, 0, self.points.len())
