@@ -170,6 +170,11 @@ pub struct ChatRequest {
     /// (`response_format` with a JSON schema); the prompt asks for the same format in words.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub response_schema: Option<serde_json::Value>,
+    /// The tightest schema of this request's answer (the group's own vehicle ids, the round's
+    /// number of candidates), for backends that compile a schema per request (the embedded
+    /// GGUF backend); derived from the prompt's data, so never serialised.
+    #[serde(skip)]
+    pub constraint_schema: Option<serde_json::Value>,
 }
 
 /// Typed data attached to a request in-process: any `Send + Sync` value, shared by reference
@@ -210,6 +215,7 @@ impl ChatRequest {
             context: None,
             typed: None,
             response_schema: None,
+            constraint_schema: None,
         }
     }
 

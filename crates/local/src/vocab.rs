@@ -1,0 +1,214 @@
+//! The tokenizer of a GGUF model: built from the file's own metadata (byte-level BPE, the
+//! `gpt2` tokenizer model of Qwen2/2.5/3, SmolLM and Llama 3), or read from a `tokenizer.json`
+//! beside the file (any Hugging Face tokenizer), plus the bytes of every token that the
+//! constrained decoder's token trie needs.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use candle_core::quantized::gguf_file;
+use serde_json::{json, Value};
+
+use crate::LocalError;
+
+/// A model's vocabulary: the tokenizer, every token's bytes, and its special tokens.
+pub struct Vocab {
+    pub tokenizer: Arc<tokenizers::Tokenizer>,
+    /// Bytes of every token id (special tokens as `0xFF` followed by their text, the
+    /// convention of `toktrie`), as many as the model has logits.
+    pub token_bytes: Vec<Vec<u8>>,
+    /// Special tokens by their text (`<|im_start|>` -> 1).
+    pub specials: HashMap<String, u32>,
+    pub eos: u32,
+    pub bos: Option<u32>,
+    /// The chat template the file carries (Jinja text), to recognise its family.
+    pub chat_template: Option<String>,
+    /// Where the tokenizer came from, for messages: `gguf metadata` or a file path.
+    pub source: String,
+}
+
+/// The pre-tokenizer regular expressions of the byte-level BPE families, by the
+/// `tokenizer.ggml.pre` name llama.cpp's converter writes.
+const QWEN2_SPLIT: &str =
+    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*|\s*[\r\n]+|\s+(?!\S)|\s+";
+const LLAMA3_SPLIT: &str = r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}{1,3}| ?[^\s\p{L}\p{N}]+[\r\n]*|\s*[\r\n]+|\s+(?!\S)|\s+";
+
+fn pre_tokenizer(pre: &str) -> Value {
+    let byte_level = |use_regex: bool| json!({"type": "ByteLevel", "add_prefix_space": false, "trim_offsets": false, "use_regex": use_regex});
+    let split = |pattern: &str| json!({"type": "Split", "pattern": {"Regex": pattern}, "behavior": "Isolated", "invert": false});
+    match pre {
+        "qwen2" | "deepseek-r1-qwen" => {
+            json!({"type": "Sequence", "pretokenizers": [split(QWEN2_SPLIT), byte_level(false)]})
+        }
+        "llama3" | "llama-bpe" | "smaug-bpe" => {
+            json!({"type": "Sequence", "pretokenizers": [split(LLAMA3_SPLIT), byte_level(false)]})
+        }
+        "smollm" | "starcoder" | "refact" => json!({"type": "Sequence", "pretokenizers": [
+            {"type": "Digits", "individual_digits": true}, byte_level(true)
+        ]}),
+        // gpt2 and anything else: GPT-2's own regex.
+        _ => byte_level(true),
+    }
+}
+
+fn strings(ct: &gguf_file::Content, key: &str) -> Result<Vec<String>, String> {
+    let v = ct.metadata.get(key).ok_or_else(|| format!("metadata key `{key}` is missing"))?;
+    let items = v.to_vec().map_err(|e| format!("metadata key `{key}`: {e}"))?;
+    items.iter().map(|x| x.to_string().cloned().map_err(|e| format!("metadata key `{key}`: {e}"))).collect()
+}
+
+fn token_id(ct: &gguf_file::Content, key: &str) -> Option<u32> {
+    ct.metadata.get(key).and_then(|v| v.to_u32().ok().or_else(|| v.to_u64().ok().map(|x| x as u32)))
+}
+
+/// A Hugging Face `tokenizer.json` document equivalent to the byte-level BPE vocabulary in a
+/// GGUF's metadata.
+fn tokenizer_json_from_gguf(ct: &gguf_file::Content) -> Result<Value, String> {
+    let model = ct.metadata.get("tokenizer.ggml.model").and_then(|v| v.to_string().ok()).cloned().unwrap_or_default();
+    if model != "gpt2" {
+        return Err(format!(
+            "tokenizer model `{model}` in the metadata (only byte-level BPE, `gpt2`, is built from GGUF metadata; put the model's tokenizer.json beside the file)"
+        ));
+    }
+    let tokens = strings(ct, "tokenizer.ggml.tokens")?;
+    let merges = strings(ct, "tokenizer.ggml.merges")?;
+    let types: Vec<i64> = match ct.metadata.get("tokenizer.ggml.token_type").map(|v| v.to_vec()) {
+        Some(Ok(items)) => items.iter().map(|x| x.to_i32().map(i64::from).unwrap_or(1)).collect(),
+        _ => vec![1; tokens.len()],
+    };
+    let pre = ct.metadata.get("tokenizer.ggml.pre").and_then(|v| v.to_string().ok()).cloned().unwrap_or_default();
+    let mut vocab = serde_json::Map::new();
+    let mut added = Vec::new();
+    for (id, tok) in tokens.iter().enumerate() {
+        // 3: control, 4: user defined (llama.cpp's token types): added tokens, matched whole.
+        if matches!(types.get(id), Some(3) | Some(4)) {
+            added.push(json!({"id": id, "content": tok, "single_word": false, "lstrip": false, "rstrip": false, "normalized": false, "special": true}));
+        }
+        vocab.entry(tok.clone()).or_insert(json!(id));
+    }
+    Ok(json!({
+        "version": "1.0",
+        "truncation": null,
+        "padding": null,
+        "added_tokens": added,
+        "normalizer": null,
+        "pre_tokenizer": pre_tokenizer(&pre),
+        "post_processor": null,
+        "decoder": {"type": "ByteLevel", "add_prefix_space": false, "trim_offsets": false, "use_regex": false},
+        "model": {
+            "type": "BPE", "dropout": null, "unk_token": null, "continuing_subword_prefix": null,
+            "end_of_word_suffix": null, "fuse_unk": false, "byte_fallback": false, "ignore_merges": false,
+            "vocab": vocab, "merges": merges
+        }
+    }))
+}
+
+fn unusable(id: usize) -> Vec<u8> {
+    [&[toktrie::TokTrie::SPECIAL_TOKEN_MARKER][..], format!("<[unused {id}]>").as_bytes()].concat()
+}
+
+impl Vocab {
+    /// The vocabulary of the GGUF at `path`: from `tokenizer` (a tokenizer.json) when given, else
+    /// from a `tokenizer.json` beside the file, else from the file's metadata. `n_logits` is the
+    /// model's output width (token ids past the tokenizer's are padded as unusable specials).
+    pub fn load(
+        ct: &gguf_file::Content,
+        path: &Path,
+        tokenizer: Option<&Path>,
+        n_logits: usize,
+    ) -> Result<Vocab, LocalError> {
+        let beside = path.parent().map(|d| d.join("tokenizer.json")).filter(|p| p.is_file());
+        let (doc, source) = match tokenizer.map(Path::to_path_buf).or(beside) {
+            Some(file) => {
+                let text =
+                    std::fs::read_to_string(&file).map_err(|e| LocalError::Io { path: file.clone(), source: e })?;
+                let doc: Value = serde_json::from_str(&text)
+                    .map_err(|e| LocalError::format(&file, format!("not a tokenizer.json: {e}")))?;
+                (doc, file.display().to_string())
+            }
+            None => {
+                (tokenizer_json_from_gguf(ct).map_err(|e| LocalError::format(path, e))?, "gguf metadata".to_string())
+            }
+        };
+        let bad = |e: String| LocalError::format(Path::new(&source), e);
+        let tok = tokenizers::Tokenizer::from_bytes(doc.to_string().as_bytes())
+            .map_err(|e| bad(format!("tokenizer does not load: {e}")))?;
+        let doc_for_bytes = doc.clone();
+        let bytes = std::panic::catch_unwind(move || llguidance::token_bytes_from_tokenizer_json(&doc_for_bytes))
+            .map_err(|_| bad("tokenizer has a token whose bytes cannot be read".into()))?
+            .map_err(|e| bad(format!("token bytes: {e}")))?;
+        let mut token_bytes = bytes;
+        if token_bytes.len() > n_logits {
+            return Err(bad(format!(
+                "tokenizer has {} tokens but the model only {n_logits} logits",
+                token_bytes.len()
+            )));
+        }
+        // Ids the tokenizer lacks (padding rows of the embedding) become specials no grammar
+        // allows.
+        token_bytes.resize(n_logits, Vec::new());
+        for (id, b) in token_bytes.iter_mut().enumerate() {
+            if b.is_empty() {
+                *b = unusable(id);
+            }
+        }
+        let mut specials = HashMap::new();
+        if let Some(added) = doc["added_tokens"].as_array() {
+            for a in added {
+                if let (Some(id), Some(content)) = (a["id"].as_u64(), a["content"].as_str()) {
+                    specials.insert(content.to_string(), id as u32);
+                }
+            }
+        }
+        let chat_template = ct.metadata.get("tokenizer.chat_template").and_then(|v| v.to_string().ok()).cloned();
+        let by_name = |names: &[&str]| names.iter().find_map(|n| specials.get(*n).copied());
+        let eos = token_id(ct, "tokenizer.ggml.eos_token_id")
+            .filter(|&id| (id as usize) < n_logits)
+            .or_else(|| by_name(&["<|im_end|>", "<|eot_id|>", "<end_of_turn>", "<|endoftext|>", "</s>"]))
+            .ok_or_else(|| bad("no end-of-sequence token (tokenizer.ggml.eos_token_id)".into()))?;
+        let bos = token_id(ct, "tokenizer.ggml.bos_token_id").filter(|&id| (id as usize) < n_logits);
+        Ok(Vocab { tokenizer: Arc::new(tok), token_bytes, specials, eos, bos, chat_template, source })
+    }
+
+    /// Token ids of plain text (special-token names in it are read as text, never as specials).
+    pub fn encode(&self, text: &str) -> Result<Vec<u32>, String> {
+        let text = self.defuse(text);
+        let enc = self.tokenizer.encode(text.as_ref(), false).map_err(|e| format!("tokenizer: {e}"))?;
+        Ok(enc.get_ids().to_vec())
+    }
+
+    /// `text` with every special token's name broken by a space after its first character, so
+    /// that text a model wrote cannot open or close a turn when it is read back in a prompt.
+    fn defuse<'a>(&self, text: &'a str) -> std::borrow::Cow<'a, str> {
+        if !self.specials.keys().any(|s| !s.is_empty() && text.contains(s.as_str())) {
+            return std::borrow::Cow::Borrowed(text);
+        }
+        let mut out = text.to_string();
+        for s in self.specials.keys().filter(|s| s.chars().count() > 1) {
+            if out.contains(s.as_str()) {
+                let mut chars = s.chars();
+                let first = chars.next().map(String::from).unwrap_or_default();
+                out = out.replace(s.as_str(), &format!("{first} {}", chars.as_str()));
+            }
+        }
+        std::borrow::Cow::Owned(out)
+    }
+
+    /// The text of `tokens` (specials as their names).
+    pub fn decode(&self, tokens: &[u32]) -> String {
+        let mut bytes = Vec::new();
+        for &t in tokens {
+            if let Some(b) = self.token_bytes.get(t as usize) {
+                let b = b.strip_prefix(&[toktrie::TokTrie::SPECIAL_TOKEN_MARKER][..]).unwrap_or(b);
+                bytes.extend_from_slice(b);
+            }
+        }
+        String::from_utf8_lossy(&bytes).into_owned()
+    }
+
+    /// The id of special token `name`.
+    pub fn special(&self, name: &str) -> Option<u32> {
+        self.specials.get(name).copied()
+    }
+}

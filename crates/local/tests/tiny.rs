@@ -1,0 +1,162 @@
+//! The GGUF loaders, tokenizer, template, KV-cache reuse and constrained decoder on tiny
+//! random-weight models written by the test (no download).
+
+use candle_core::quantized::gguf_file;
+use candle_core::{Device, Tensor};
+use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams};
+use colmin_local::testing::{write_tiny_gguf, TinySpec};
+use colmin_local::{Arch, LocalConfig, LocalError, LocalModel, Template};
+use serde_json::json;
+
+fn tiny(arch: Arch, dir: &tempfile::TempDir) -> std::path::PathBuf {
+    let path = dir.path().join(format!("tiny-{}.gguf", arch.as_str()));
+    write_tiny_gguf(&path, TinySpec::new(arch)).expect("write tiny gguf");
+    path
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+fn oracle_logits(path: &std::path::Path, arch: Arch, tokens: &[u32], next: u32) -> (Vec<f32>, Vec<f32>) {
+    let mut file = std::fs::File::open(path).expect("open");
+    let ct = gguf_file::Content::read(&mut file).expect("read");
+    let input = Tensor::new(tokens, &Device::Cpu).and_then(|t| t.unsqueeze(0)).expect("input");
+    let step = Tensor::new(&[next], &Device::Cpu).and_then(|t| t.unsqueeze(0)).expect("step");
+    let to_vec = |t: Tensor| t.squeeze(0).and_then(|t| t.to_vec1::<f32>()).expect("logits");
+    match arch {
+        Arch::Qwen2 => {
+            let mut m =
+                candle_transformers::models::quantized_qwen2::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
+                    .expect("oracle load");
+            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
+            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
+            (a, b)
+        }
+        Arch::Llama => {
+            let mut m =
+                candle_transformers::models::quantized_llama::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
+                    .expect("oracle load");
+            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
+            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
+            (a, b)
+        }
+        Arch::Qwen3 => {
+            let mut m =
+                candle_transformers::models::quantized_qwen3::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
+                    .expect("oracle load");
+            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
+            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
+            (a, b)
+        }
+    }
+}
+
+#[test]
+fn each_family_matches_candle_transformers_and_reuses_its_cache() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for arch in [Arch::Qwen2, Arch::Llama, Arch::Qwen3] {
+        let path = tiny(arch, &dir);
+        let model = LocalModel::load(&LocalConfig::new(&path)).expect("load tiny model");
+        assert_eq!(model.transformer().config.arch, arch);
+        assert_eq!(model.template(), Template::ChatMl);
+        let tokens = model.prompt_tokens(&[Message::system("Be brief."), Message::user("cav1 STOP?")]).expect("tokens");
+        assert!(tokens.len() > 10);
+        let t = model.transformer();
+        let mut s = t.session();
+        let ours = t.forward(&mut s, &tokens).expect("forward");
+        let ours_step = t.forward(&mut s, &[5]).expect("step");
+        let (theirs, theirs_step) = oracle_logits(&path, arch, &tokens, 5);
+        assert!(max_diff(&ours, &theirs) < 1e-3, "{arch:?} prefill differs by {}", max_diff(&ours, &theirs));
+        assert!(max_diff(&ours_step, &theirs_step) < 1e-3, "{arch:?} step differs");
+
+        // Cut back to a prefix and read the rest again: the same logits as reading it whole.
+        s.truncate(7).expect("truncate");
+        assert_eq!(s.tokens.len(), 7);
+        let mut again = t.forward(&mut s, &tokens[7..]).expect("rest");
+        assert!(max_diff(&again, &ours) < 1e-4, "{arch:?} cache reuse differs");
+        // In two chunks as well.
+        let mut s2 = t.session();
+        t.forward(&mut s2, &tokens[..3]).expect("chunk 1");
+        again = t.forward(&mut s2, &tokens[3..]).expect("chunk 2");
+        assert!(max_diff(&again, &ours) < 1e-4, "{arch:?} chunked prefill differs");
+    }
+}
+
+#[test]
+fn answers_parse_under_their_schema_and_greedy_is_deterministic() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = tiny(Arch::Qwen2, &dir);
+    let model = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+    let schema = json!({
+        "type": "object",
+        "properties": {
+            "plan": {"type": "object", "properties": {"cav1": {"enum": ["STOP", "KEEP"]}, "cav2": {"enum": ["STOP", "KEEP"]}},
+                     "required": ["cav1", "cav2"], "additionalProperties": false},
+            "score": {"type": "integer", "minimum": 0, "maximum": 100},
+            "why": {"type": "string", "maxLength": 20}
+        },
+        "required": ["plan", "score", "why"],
+        "additionalProperties": false
+    });
+    let mut request = ChatRequest::new(Role::Consensus, vec![Message::system("s"), Message::user("u")]);
+    request.response_schema = Some(schema);
+    let a = model.chat(&request).expect("answer");
+    let v: serde_json::Value = serde_json::from_str(&a.text).expect("answer parses");
+    assert!(["STOP", "KEEP"].contains(&v["plan"]["cav1"].as_str().unwrap_or("")), "{}", a.text);
+    let score = v["score"].as_i64().expect("integer score");
+    assert!((0..=100).contains(&score));
+    assert!(v["why"].as_str().map(|w| w.chars().count() <= 20).unwrap_or(false));
+    assert!(a.usage.completion_tokens > 0 && a.usage.prompt_tokens > 5);
+    let b = model.chat(&request).expect("again");
+    assert_eq!(a.text, b.text, "greedy decoding is deterministic");
+    // The second call found its whole prompt but the last token in the cache.
+    let st = model.stats();
+    assert_eq!(st.calls, 2);
+    assert_eq!(st.reused_tokens as usize, a.usage.prompt_tokens as usize - 1);
+
+    // Sampling with a seed: the same seed, the same answer; still valid JSON.
+    request.sampling = SamplingParams { temperature: 1.0, seed: Some(3), ..SamplingParams::default() };
+    let c = model.chat(&request).expect("sampled");
+    let d = model.chat(&request).expect("sampled again");
+    assert_eq!(c.text, d.text);
+    assert!(serde_json::from_str::<serde_json::Value>(&c.text).is_ok(), "{}", c.text);
+}
+
+#[test]
+fn bad_files_get_errors_naming_the_file_and_what_was_found() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("nope.gguf");
+    let e = LocalModel::load(&LocalConfig::new(&missing)).expect_err("missing");
+    assert!(matches!(e, LocalError::Io { .. }) && e.to_string().contains("nope.gguf"), "{e}");
+
+    let junk = dir.path().join("junk.gguf");
+    std::fs::write(&junk, b"this is not a gguf file at all").expect("write");
+    let e = LocalModel::load(&LocalConfig::new(&junk)).expect_err("junk");
+    assert!(e.to_string().contains("junk.gguf") && e.to_string().contains("not a readable GGUF"), "{e}");
+
+    // A well-formed GGUF of an architecture this build does not run.
+    let other = dir.path().join("mamba.gguf");
+    let arch = gguf_file::Value::String("mamba".into());
+    let mut f = std::fs::File::create(&other).expect("create");
+    gguf_file::write(&mut f, &[("general.architecture", &arch)], &[]).expect("write");
+    drop(f);
+    let e = LocalModel::load(&LocalConfig::new(&other)).expect_err("mamba");
+    assert!(matches!(e, LocalError::Unsupported { .. }), "{e}");
+    assert!(e.to_string().contains("mamba.gguf") && e.to_string().contains("architecture `mamba`"), "{e}");
+
+    // A truncated model file.
+    let good = tiny(Arch::Llama, &dir);
+    let bytes = std::fs::read(&good).expect("read");
+    let cut = dir.path().join("cut.gguf");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("write");
+    let e = LocalModel::load(&LocalConfig::new(&cut)).expect_err("cut");
+    assert!(e.to_string().contains("cut.gguf"), "{e}");
+
+    // An unknown template name.
+    let mut c = LocalConfig::new(&good);
+    c.template = Some("alpaca".into());
+    let e = LocalModel::load(&c).expect_err("template");
+    assert!(e.to_string().contains("alpaca"), "{e}");
+}
