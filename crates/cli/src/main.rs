@@ -143,8 +143,10 @@ impl NegotiationArgs {
 /// Which language models answer, and whether their answers are recorded or replayed.
 #[derive(clap::Args, Clone, Default)]
 struct ModelArgs {
-    /// An OpenAI-compatible server's base URL for every role, e.g. http://127.0.0.1:8000/v1
-    /// (vLLM, SGLang, llama.cpp's server, Ollama, a hosted API). Per role: [models] in --config.
+    /// The model of every role: an OpenAI-compatible server's base URL, e.g.
+    /// http://127.0.0.1:8000/v1 (vLLM, SGLang, llama.cpp's server, Ollama, a hosted API), with
+    /// --model; or local:PATH.gguf, a GGUF model run in this process on the CPU, every answer
+    /// decoded under its JSON schema. Per role: [models] in --config.
     #[arg(long)]
     llm: Option<String>,
     /// The model id on that server, e.g. Qwen/Qwen2.5-3B-Instruct.
@@ -171,6 +173,18 @@ impl ModelArgs {
     /// Applies --llm/--model (every role on that server) to the configuration.
     fn apply(&self, c: &mut Config) -> Result<()> {
         match (&self.llm, &self.model) {
+            (Some(spec), model) if spec.starts_with("local:") => {
+                if model.is_some() {
+                    bail!("--model is for servers; a local GGUF model is named by its path (--llm local:PATH.gguf)")
+                }
+                let path = &spec["local:".len()..];
+                if path.is_empty() {
+                    bail!("--llm local: needs a path, e.g. --llm local:SmolLM2-135M-Instruct.Q4_1.gguf")
+                }
+                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Local(
+                    colmin_local::LocalConfig::new(path),
+                ));
+            }
             (Some(url), Some(model)) => {
                 let mut sc = colmin_llm::ServerConfig::new(url, model);
                 if let Some(k) = &self.api_key_env {
@@ -186,7 +200,7 @@ impl ModelArgs {
                 c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Server(sc));
             }
             (Some(_), None) => {
-                bail!("--llm needs --model NAME (see `colmin doctor --llm URL` for the server's models)")
+                bail!("--llm URL needs --model NAME (see `colmin doctor --llm URL` for the server's models), or use --llm local:PATH.gguf")
             }
             (None, Some(_)) => bail!("--model needs --llm URL"),
             (None, None) => {}

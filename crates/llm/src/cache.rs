@@ -296,6 +296,11 @@ impl ChatModel for CachedModel {
         &self.name
     }
 
+    /// What the recorded model does (a replay gets the schema it would have been sent).
+    fn constrains_output(&self) -> bool {
+        self.inner.as_ref().is_none_or(|m| m.constrains_output())
+    }
+
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         let key = request_key(&self.name, request);
         if let Some(response) = self.lookup(&key)? {

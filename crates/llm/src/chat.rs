@@ -342,6 +342,12 @@ pub trait ChatModel: Send + Sync {
 
     /// Answers one request.
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError>;
+
+    /// Whether this model compiles each request's [`ChatRequest::constraint_schema`] (callers
+    /// only build one for a model that does).
+    fn constrains_output(&self) -> bool {
+        false
+    }
 }
 
 impl<T: ChatModel + ?Sized> ChatModel for &T {
@@ -351,6 +357,10 @@ impl<T: ChatModel + ?Sized> ChatModel for &T {
 
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         (**self).chat(request)
+    }
+
+    fn constrains_output(&self) -> bool {
+        (**self).constrains_output()
     }
 }
 
@@ -362,6 +372,10 @@ impl<T: ChatModel + ?Sized> ChatModel for Box<T> {
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         (**self).chat(request)
     }
+
+    fn constrains_output(&self) -> bool {
+        (**self).constrains_output()
+    }
 }
 
 impl<T: ChatModel + ?Sized> ChatModel for Arc<T> {
@@ -371,6 +385,10 @@ impl<T: ChatModel + ?Sized> ChatModel for Arc<T> {
 
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         (**self).chat(request)
+    }
+
+    fn constrains_output(&self) -> bool {
+        (**self).constrains_output()
     }
 }
 

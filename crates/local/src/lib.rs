@@ -236,9 +236,8 @@ impl LocalModel {
         };
         template.check(&vocab).map_err(|e| LocalError::format(path, e))?;
         let constrainer = Constrainer::new(&vocab).map_err(|e| LocalError::format(path, e))?;
-        let name = format!("local:{}", path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default());
         Ok(LocalModel {
-            name,
+            name: LocalModel::name_for(config),
             config: config.clone(),
             model: Arc::new(model),
             vocab: Arc::new(vocab),
@@ -247,6 +246,12 @@ impl LocalModel {
             sessions: Mutex::new(Vec::new()),
             stats: Mutex::new(LocalStats::default()),
         })
+    }
+
+    /// The name a model loaded with `config` answers under (`local:FILE.gguf`), which recorded
+    /// answers are filed by.
+    pub fn name_for(config: &LocalConfig) -> String {
+        format!("local:{}", config.gguf.file_name().map(|n| n.to_string_lossy()).unwrap_or_default())
     }
 
     /// The transformer (architecture and sizes).
@@ -362,6 +367,10 @@ impl LocalModel {
 impl ChatModel for LocalModel {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn constrains_output(&self) -> bool {
+        true
     }
 
     /// Answers under the request's tightest schema (`constraint_schema`, else

@@ -256,13 +256,16 @@ pub struct MethodConfig {
     pub models: ModelsConfig,
 }
 
-/// One role's model: `"embedded"` (the rule-based default) or an OpenAI-compatible server
-/// (a table with `base_url`, `model` and the client settings of `colmin_llm::ServerConfig`).
+/// One role's model: `"embedded"` (the rule-based default), `"local:PATH.gguf"` (a GGUF model
+/// run in-process), an OpenAI-compatible server (a table with `base_url`, `model` and the
+/// client settings of `colmin_llm::ServerConfig`), or a GGUF model with settings (a table with
+/// `gguf` and the settings of `colmin_local::LocalConfig`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(untagged)]
 pub enum ModelSpec {
     Named(String),
     Server(colmin_llm::ServerConfig),
+    Local(colmin_local::LocalConfig),
 }
 
 impl Default for ModelSpec {
@@ -277,6 +280,16 @@ impl ModelSpec {
         match self {
             ModelSpec::Named(n) => n.clone(),
             ModelSpec::Server(c) => format!("{} at {}", c.model, c.base_url),
+            ModelSpec::Local(c) => format!("local:{}", c.gguf.display()),
+        }
+    }
+
+    /// The settings of a GGUF model, written either way (`"local:PATH"` or a `gguf` table).
+    pub fn local(&self) -> Option<colmin_local::LocalConfig> {
+        match self {
+            ModelSpec::Named(n) => n.strip_prefix("local:").map(colmin_local::LocalConfig::new),
+            ModelSpec::Local(c) => Some(c.clone()),
+            ModelSpec::Server(_) => None,
         }
     }
 }
@@ -318,12 +331,18 @@ impl ModelsConfig {
         for (role, spec) in self.roles() {
             match spec {
                 ModelSpec::Named(n) if n == "embedded" => {}
+                ModelSpec::Named(n) if n.starts_with("local:") => {
+                    spec.local().unwrap_or_else(|| colmin_local::LocalConfig::new(""))
+                        .validate()
+                        .map_err(|e| format!("models.{role} = `{n}`: {e}"))?
+                }
                 ModelSpec::Named(n) => {
                     return Err(format!(
-                    "models.{role} = `{n}`: unknown model (use \"embedded\" or a server table with base_url and model)"
+                    "models.{role} = `{n}`: unknown model (use \"embedded\", \"local:PATH.gguf\", a server table with base_url and model, or a table with gguf)"
                 ))
                 }
                 ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
+                ModelSpec::Local(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
             }
         }
         Ok(())
@@ -371,31 +390,46 @@ impl Backends {
         Backends { models: RoleModels::all(m), parallel_consensus: false }
     }
 
-    /// Builds every role's model; servers with the same settings share one client.
+    /// Builds every role's model; servers with the same settings share one client, and roles
+    /// with the same GGUF model share one loaded copy.
     pub fn build(config: &MethodConfig, recording: &Recording) -> Result<Backends, String> {
+        use colmin_llm::ChatModel;
         use std::sync::Arc;
         config.models.validate()?;
-        let embedded: Arc<dyn colmin_llm::ChatModel> = Arc::new(EmbeddedModel::new(config.embedded.clone()));
-        let mut servers: Vec<(colmin_llm::ServerConfig, Arc<dyn colmin_llm::ChatModel>)> = Vec::new();
-        let mut pick = |role: &str, spec: &ModelSpec| -> Result<Arc<dyn colmin_llm::ChatModel>, String> {
-            let ModelSpec::Server(c) = spec else { return Ok(embedded.clone()) };
-            if let Some((_, m)) = servers.iter().find(|(k, _)| k == c) {
+        let embedded: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(config.embedded.clone()));
+        let mut built: Vec<(ModelSpec, Arc<dyn ChatModel>)> = Vec::new();
+        let mut pick = |role: &str, spec: &ModelSpec| -> Result<Arc<dyn ChatModel>, String> {
+            let local = spec.local();
+            let key = match (&local, spec) {
+                (Some(c), _) => ModelSpec::Local(c.clone()),
+                (None, ModelSpec::Server(_)) => spec.clone(),
+                _ => return Ok(embedded.clone()),
+            };
+            if let Some((_, m)) = built.iter().find(|(k, _)| *k == key) {
                 return Ok(m.clone());
             }
-            let m: Arc<dyn colmin_llm::ChatModel> = match recording {
-                Recording::Replay(dir) => {
-                    Arc::new(colmin_llm::CachedModel::replay(&c.model, dir).map_err(|e| format!("models.{role}: {e}"))?)
-                }
-                Recording::Record(dir) => {
-                    let inner: Arc<dyn colmin_llm::ChatModel> =
-                        Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| format!("models.{role}: {e}"))?);
-                    Arc::new(colmin_llm::CachedModel::record(inner, dir).map_err(|e| format!("models.{role}: {e}"))?)
-                }
-                Recording::None => {
-                    Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| format!("models.{role}: {e}"))?)
+            let err = |e: &dyn std::fmt::Display| format!("models.{role}: {e}");
+            let load = || -> Result<Arc<dyn ChatModel>, String> {
+                match &key {
+                    ModelSpec::Local(c) => Ok(Arc::new(colmin_local::LocalModel::load(c).map_err(|e| err(&e))?)),
+                    ModelSpec::Server(c) => Ok(Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| err(&e))?)),
+                    ModelSpec::Named(_) => Ok(embedded.clone()),
                 }
             };
-            servers.push((c.clone(), m.clone()));
+            let m: Arc<dyn ChatModel> = match recording {
+                Recording::Replay(dir) => {
+                    let name = match &key {
+                        ModelSpec::Server(c) => c.model.clone(),
+                        _ => colmin_local::LocalModel::name_for(
+                            &local.unwrap_or_else(|| colmin_local::LocalConfig::new("")),
+                        ),
+                    };
+                    Arc::new(colmin_llm::CachedModel::replay(&name, dir).map_err(|e| err(&e))?)
+                }
+                Recording::Record(dir) => Arc::new(colmin_llm::CachedModel::record(load()?, dir).map_err(|e| err(&e))?),
+                Recording::None => load()?,
+            };
+            built.push((key, m.clone()));
             Ok(m)
         };
         let m = &config.models;

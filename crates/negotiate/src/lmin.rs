@@ -101,6 +101,8 @@ struct Run<'m> {
 impl Run<'_> {
     /// One model call; `None` (recorded) when the model fails.
     fn request(&self, role: Role, prompt: String, ctx: RoleContext) -> ChatRequest {
+        let constraint_schema =
+            if self.m.models.get(role).constrains_output() { Some(crate::schemas::constrained(&ctx)) } else { None };
         ChatRequest {
             role,
             messages: vec![
@@ -111,6 +113,7 @@ impl Run<'_> {
             context: None,
             typed: Some(TypedContext::new(ctx)),
             response_schema: Some(crate::schemas::schema(role)),
+            constraint_schema,
         }
     }
     /// Accounts for one answer; `None` (recorded) when the model failed.

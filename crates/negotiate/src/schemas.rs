@@ -70,6 +70,80 @@ pub fn schema(role: Role) -> Value {
     }
 }
 
+/// The most characters of a free-text field in a [`constrained`] answer (a vehicle's message,
+/// a reason, an analysis, one feedback item).
+pub const TEXT_CHARS: usize = 120;
+
+fn text(max: usize) -> Value {
+    json!({"type": "string", "maxLength": max})
+}
+
+/// A plan over exactly `ids` (each one's intent, all required, no other key).
+fn plan_over(ids: &[&str]) -> Value {
+    let props: serde_json::Map<String, Value> = ids.iter().map(|id| (id.to_string(), intent())).collect();
+    json!({"type": "object", "properties": props, "required": ids, "additionalProperties": false})
+}
+
+fn strict(properties: Value, required: &[&str]) -> Value {
+    json!({"type": "object", "properties": properties, "required": required, "additionalProperties": false})
+}
+
+/// The tightest schema of the answer to a request with context `ctx`, for backends that compile
+/// one per request (the embedded GGUF backend decodes under it): the group's own vehicle ids as
+/// the only keys of every plan, every member's intent required, exactly K messages or
+/// candidates (a negotiator's messages in the order of the strategies the prompt asks for, one
+/// each),
+/// and bounded free text, so that a small model's answer always parses, always names the right
+/// vehicles and always ends.
+pub fn constrained(ctx: &crate::context::RoleContext) -> Value {
+    use crate::context::RoleContext as C;
+    use crate::protocol::Strategy;
+    match ctx {
+        C::Negotiator { me, others, k, .. } => {
+            let ids: Vec<&str> = others.iter().map(|o| o.id.as_str()).filter(|id| *id != me.id).collect();
+            let message = |strategy: Value| {
+                strict(
+                    json!({"strategy": strategy, "my_intent": intent(), "others": plan_over(&ids), "text": text(TEXT_CHARS)}),
+                    &["strategy", "my_intent", "others", "text"],
+                )
+            };
+            // One message per strategy, so at most four whatever K is.
+            let n = (*k).clamp(1, Strategy::ALL.len());
+            let prefix: Vec<Value> =
+                Strategy::ALL.iter().take(n).map(|s| message(json!({"type": "string", "const": s.as_str()}))).collect();
+            strict(
+                json!({"messages": {"type": "array", "prefixItems": prefix, "items": false, "minItems": n, "maxItems": n}}),
+                &["messages"],
+            )
+        }
+        C::Candidates { members, k, .. } => {
+            let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
+            let k = (*k).max(1);
+            let item = strict(json!({"plan": plan_over(&ids), "reason": text(TEXT_CHARS)}), &["plan", "reason"]);
+            strict(
+                json!({"candidates": {"type": "array", "items": item, "minItems": k, "maxItems": k}}),
+                &["candidates"],
+            )
+        }
+        C::Consensus { .. } => strict(
+            json!({"analysis": text(TEXT_CHARS), "score": {"type": "integer", "minimum": 0, "maximum": 100}}),
+            &["analysis", "score"],
+        ),
+        C::ShallowReflection { .. } => strict(
+            json!({"feedback": {"type": "array", "items": text(TEXT_CHARS), "minItems": 1, "maxItems": 3}}),
+            &["feedback"],
+        ),
+        C::DeepReflection { max_chars, .. } => strict(
+            json!({
+                "mistake": text(TEXT_CHARS),
+                "new_rule": text((*max_chars).clamp(20, 300)),
+                "trend_analysis": text(TEXT_CHARS)
+            }),
+            &["mistake", "new_rule", "trend_analysis"],
+        ),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
