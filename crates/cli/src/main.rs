@@ -340,6 +340,13 @@ enum Command {
         /// Candidates per round (with --negotiation).
         #[arg(long, default_value_t = 4)]
         candidates: usize,
+        /// CAVs in the group, 2 to 4 (with --negotiation).
+        #[arg(long, default_value_t = 4)]
+        vehicles: usize,
+        /// With --negotiation: a GGUF model in every role instead of the embedded rule-based
+        /// one (local:PATH.gguf); reports its prompt and answer speeds too.
+        #[arg(long)]
+        llm: Option<String>,
     },
 }
 
@@ -729,19 +736,49 @@ fn real_main() -> Result<()> {
             println!("{summary}");
             eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
         }
-        Command::Perf { negotiation: true, iterations, candidates, .. } => {
+        Command::Perf { negotiation: true, iterations, candidates, vehicles, llm, .. } => {
             if !(1..=8).contains(&candidates) {
                 bail!("--candidates must be 1 to 8");
             }
-            let r = colmin_negotiate::perf::measure(iterations.max(1), candidates);
+            if !(2..=4).contains(&vehicles) {
+                bail!("--vehicles must be 2 to 4");
+            }
+            let local = match llm.as_deref() {
+                None => None,
+                Some(spec) => {
+                    let Some(path) = spec.strip_prefix("local:").filter(|p| !p.is_empty()) else {
+                        bail!("perf --llm takes local:PATH.gguf (time a server with `colmin bench --latency realtime`)")
+                    };
+                    let t = std::time::Instant::now();
+                    let m = colmin_local::LocalModel::load(&colmin_local::LocalConfig::new(path))?;
+                    println!("loaded {} ({:?}) in {:.2} s", path, m, t.elapsed().as_secs_f64());
+                    Some(std::sync::Arc::new(m))
+                }
+            };
+            let model: std::sync::Arc<dyn colmin_llm::ChatModel> = match &local {
+                Some(m) => m.clone(),
+                None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
+            };
+            let r = colmin_negotiate::perf::measure_with(model, iterations.max(1), candidates, vehicles);
             println!(
-                "workload: colmin (LMin + ESRM + LDRM) with the embedded model, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach), one thread",
+                "workload: colmin (LMin + ESRM + LDRM) with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
+                local.as_ref().map(|m| colmin_llm::ChatModel::name(m.as_ref()).to_string()).unwrap_or_else(|| "the embedded rule-based model, one thread".into()),
                 r.vehicles,
                 r.candidates,
                 r.rounds / r.negotiations.max(1)
             );
             println!("negotiations={} rounds={} seconds={:.3}", r.negotiations, r.rounds, r.seconds);
             println!("negotiation_round_us={:.1}", r.us_per_round());
+            if let Some(m) = &local {
+                let st = m.stats();
+                println!("negotiation_s={:.2}", r.seconds / r.negotiations.max(1) as f64);
+                println!(
+                    "calls={} prompt_tokens={} reused_tokens={} prefill_tokens={} prefill_s={:.2} answer_tokens={} forced_tokens={} decode_s={:.2} truncated={}",
+                    st.calls, st.prompt_tokens, st.reused_tokens, st.prefill_tokens, st.prefill_secs, st.decode_tokens, st.forced_tokens, st.decode_secs, st.truncated
+                );
+                println!("prefill_tokens_per_s={:.1}", st.prefill_rate());
+                println!("decode_tokens_per_s={:.1}", st.decode_rate());
+            }
         }
         Command::Perf { steps, .. } => {
             let r = colmin_sim::perf::measure(steps, 600);

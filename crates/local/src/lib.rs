@@ -78,6 +78,10 @@ fn default_cache_tokens() -> usize {
     32_768
 }
 
+fn default_dense_prefill_mb() -> usize {
+    2048
+}
+
 /// A local model's settings (`[models]` tables with `gguf = "..."`, or `--llm local:PATH`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -106,6 +110,10 @@ pub struct LocalConfig {
     /// The most tokens all kept caches may hold together.
     #[serde(default = "default_cache_tokens")]
     pub cache_tokens: usize,
+    /// Megabytes a dense f32 copy of the weights may take to read prompts about 6 times
+    /// faster (0: never); models bigger than this read prompts with their quantized weights.
+    #[serde(default = "default_dense_prefill_mb")]
+    pub dense_prefill_mb: usize,
 }
 
 impl LocalConfig {
@@ -120,6 +128,7 @@ impl LocalConfig {
             seed: None,
             cache_slots: default_cache_slots(),
             cache_tokens: default_cache_tokens(),
+            dense_prefill_mb: default_dense_prefill_mb(),
         }
     }
 
@@ -187,7 +196,7 @@ pub struct Generation {
 }
 
 /// The most prompt tokens read in one pass (bounds the attention matrix).
-const PREFILL_CHUNK: usize = 256;
+const PREFILL_CHUNK: usize = 512;
 
 /// A GGUF model on the CPU, answering under each request's JSON schema.
 pub struct LocalModel {
@@ -224,7 +233,7 @@ impl LocalModel {
         let mut file = std::fs::File::open(path).map_err(|e| LocalError::Io { path: path.clone(), source: e })?;
         let ct = candle_core::quantized::gguf_file::Content::read(&mut file)
             .map_err(|e| LocalError::format(path, format!("not a readable GGUF file: {e}")))?;
-        let model = transformer::load_transformer(&ct, &mut file, path)?;
+        let model = transformer::load_transformer(&ct, &mut file, path, config.dense_prefill_mb.saturating_mul(1 << 20))?;
         let vocab = Vocab::load(&ct, path, config.tokenizer.as_deref(), model.vocab_size())?;
         let template = match &config.template {
             Some(name) => Template::from_name(name)

@@ -10,7 +10,7 @@
 
 use std::io::{Read, Seek};
 
-use candle_core::quantized::{gguf_file, QMatMul, QTensor};
+use candle_core::quantized::{gguf_file, GgmlDType, QMatMul, QTensor};
 use candle_core::{DType, Device, Module, Tensor};
 
 use crate::LocalError;
@@ -108,21 +108,45 @@ impl Config {
     }
 }
 
+/// A weight matrix: quantized, and optionally also dense for reading prompts.
+///
+/// candle multiplies quantized matrices one dot product at a time (14 GFLOP/s for Q8_0 on two
+/// cores, measured by `examples/mm.rs`), while its f32 GEMM reaches 82 GFLOP/s; one token at a
+/// time (decoding) is bound by memory instead, where the quantized copy is 4 times smaller. So
+/// a model small enough keeps both and reads prompts with the dense copy.
+struct Linear {
+    q: QMatMul,
+    /// `(in, out)`: the transposed f32 weights.
+    dense_t: Option<Tensor>,
+}
+
+/// Tokens of a pass from which the dense copy is used.
+const DENSE_FROM_TOKENS: usize = 8;
+
+impl Linear {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        match &self.dense_t {
+            Some(w) if x.dims().get(1).is_some_and(|&t| t >= DENSE_FROM_TOKENS) => x.broadcast_matmul(w),
+            _ => self.q.forward(x),
+        }
+    }
+}
+
 struct Layer {
     attn_norm: Tensor,
-    wq: QMatMul,
-    wk: QMatMul,
-    wv: QMatMul,
+    wq: Linear,
+    wk: Linear,
+    wv: Linear,
     bq: Option<Tensor>,
     bk: Option<Tensor>,
     bv: Option<Tensor>,
     q_norm: Option<Tensor>,
     k_norm: Option<Tensor>,
-    wo: QMatMul,
+    wo: Linear,
     ffn_norm: Tensor,
-    gate: QMatMul,
-    up: QMatMul,
-    down: QMatMul,
+    gate: Linear,
+    up: Linear,
+    down: Linear,
 }
 
 /// A loaded model: weights only (the cache lives in each [`Session`]), shared between threads.
@@ -181,7 +205,46 @@ fn dense<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, name: &str) -> Resu
 }
 
 fn matmul<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, name: &str) -> Result<QMatMul, String> {
-    QMatMul::from_qtensor(tensor(ct, r, name)?).map_err(|e| format!("tensor `{name}`: {e}"))
+    let t = fast_kind(tensor(ct, r, name)?).map_err(|e| format!("tensor `{name}`: {e}"))?;
+    QMatMul::from_qtensor(t).map_err(|e| format!("tensor `{name}`: {e}"))
+}
+
+fn linear<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, name: &str, dense: bool) -> Result<Linear, String> {
+    let t = fast_kind(tensor(ct, r, name)?).map_err(|e| format!("tensor `{name}`: {e}"))?;
+    let dense_t = if dense {
+        Some(t.dequantize(&Device::Cpu).and_then(|w| w.t()).map_err(|e| format!("tensor `{name}`: {e}"))?)
+    } else {
+        None
+    };
+    let q = QMatMul::from_qtensor(t).map_err(|e| format!("tensor `{name}`: {e}"))?;
+    Ok(Linear { q, dense_t })
+}
+
+/// Elements of the per-layer weight matrices (what a dense copy would hold).
+fn layer_weight_elements(ct: &gguf_file::Content) -> usize {
+    ct.tensor_infos
+        .iter()
+        .filter(|(name, _)| name.starts_with("blk.") && name.ends_with(".weight") && !name.contains("norm"))
+        .map(|(_, info)| info.shape.elem_count())
+        .sum()
+}
+
+/// The quantizations candle multiplies with SIMD kernels on x86 and ARM.
+fn has_simd_kernel(dtype: GgmlDType) -> bool {
+    use GgmlDType::*;
+    matches!(dtype, Q4_0 | Q8_0 | Q2K | Q3K | Q4K | Q5K | Q6K | Q8K | F32 | F16 | BF16)
+}
+
+/// `t` in a quantization with a SIMD kernel: the others (Q4_1, Q5_0, Q5_1, Q8_1), which candle
+/// multiplies with scalar code (measured: SmolLM2-135M Q4_1 read 16 tokens a second on two
+/// cores), are converted to Q8_0 once at load time, which keeps their values to within Q8_0's
+/// rounding (8 bits per weight per block of 32) at 1.06 bytes a weight.
+fn fast_kind(t: QTensor) -> candle_core::Result<QTensor> {
+    let cols = t.shape().dims().last().copied().unwrap_or(0);
+    if has_simd_kernel(t.dtype()) || cols % 32 != 0 {
+        return Ok(t);
+    }
+    QTensor::quantize(&t.dequantize(&Device::Cpu)?, GgmlDType::Q8_0)
 }
 
 /// Rotary tables: `(positions, head_dim / 2)` cosines and sines.
@@ -211,7 +274,15 @@ fn repeat_kv(x: Tensor, n_rep: usize) -> candle_core::Result<Tensor> {
 
 impl Transformer {
     /// Loads the weights of `config.arch` from an opened GGUF.
-    pub fn load<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, config: Config) -> Result<Transformer, String> {
+    /// `dense_budget`: the most bytes a dense f32 copy of the layers' weights may take (for fast
+    /// prompt reading); a bigger model keeps only its quantized weights.
+    pub fn load<R: Read + Seek>(
+        ct: &gguf_file::Content,
+        r: &mut R,
+        config: Config,
+        dense_budget: usize,
+    ) -> Result<Transformer, String> {
+        let keep_dense = layer_weight_elements(ct).saturating_mul(4) <= dense_budget;
         let embed_q = tensor(ct, r, "token_embd.weight")?;
         let dims = embed_q.shape().dims().to_vec();
         let [vocab, hidden] = dims[..] else {
@@ -227,26 +298,27 @@ impl Transformer {
         let output = if ct.tensor_infos.contains_key("output.weight") {
             matmul(ct, r, "output.weight")?
         } else {
-            QMatMul::from_qtensor(embed_q).map_err(|e| format!("tied output: {e}"))?
+            let t = fast_kind(embed_q).map_err(|e| format!("tied output: {e}"))?;
+            QMatMul::from_qtensor(t).map_err(|e| format!("tied output: {e}"))?
         };
         let mut layers = Vec::with_capacity(config.n_layer);
         for i in 0..config.n_layer {
             let p = format!("blk.{i}");
             layers.push(Layer {
                 attn_norm: dense(ct, r, &format!("{p}.attn_norm.weight"))?,
-                wq: matmul(ct, r, &format!("{p}.attn_q.weight"))?,
-                wk: matmul(ct, r, &format!("{p}.attn_k.weight"))?,
-                wv: matmul(ct, r, &format!("{p}.attn_v.weight"))?,
+                wq: linear(ct, r, &format!("{p}.attn_q.weight"), keep_dense)?,
+                wk: linear(ct, r, &format!("{p}.attn_k.weight"), keep_dense)?,
+                wv: linear(ct, r, &format!("{p}.attn_v.weight"), keep_dense)?,
                 bq: optional(ct, r, &format!("{p}.attn_q.bias"))?,
                 bk: optional(ct, r, &format!("{p}.attn_k.bias"))?,
                 bv: optional(ct, r, &format!("{p}.attn_v.bias"))?,
                 q_norm: optional(ct, r, &format!("{p}.attn_q_norm.weight"))?,
                 k_norm: optional(ct, r, &format!("{p}.attn_k_norm.weight"))?,
-                wo: matmul(ct, r, &format!("{p}.attn_output.weight"))?,
+                wo: linear(ct, r, &format!("{p}.attn_output.weight"), keep_dense)?,
                 ffn_norm: dense(ct, r, &format!("{p}.ffn_norm.weight"))?,
-                gate: matmul(ct, r, &format!("{p}.ffn_gate.weight"))?,
-                up: matmul(ct, r, &format!("{p}.ffn_up.weight"))?,
-                down: matmul(ct, r, &format!("{p}.ffn_down.weight"))?,
+                gate: linear(ct, r, &format!("{p}.ffn_gate.weight"), keep_dense)?,
+                up: linear(ct, r, &format!("{p}.ffn_up.weight"), keep_dense)?,
+                down: linear(ct, r, &format!("{p}.ffn_down.weight"), keep_dense)?,
             });
         }
         let norm = dense(ct, r, "output_norm.weight")?;
@@ -369,6 +441,7 @@ pub fn load_transformer<R: Read + Seek>(
     ct: &gguf_file::Content,
     r: &mut R,
     path: &std::path::Path,
+    dense_budget: usize,
 ) -> Result<Transformer, LocalError> {
     let name = architecture(ct).ok_or_else(|| LocalError::format(path, "no `general.architecture` in its metadata"))?;
     let arch = Arch::from_name(&name).ok_or_else(|| LocalError::Unsupported {
@@ -376,7 +449,7 @@ pub fn load_transformer<R: Read + Seek>(
         what: format!("architecture `{name}` (this build runs llama, qwen2 and qwen3)"),
     })?;
     let config = Config::from_gguf(ct, arch).map_err(|e| LocalError::format(path, e))?;
-    Transformer::load(ct, r, config).map_err(|e| LocalError::format(path, e))
+    Transformer::load(ct, r, config, dense_budget).map_err(|e| LocalError::format(path, e))
 }
 
 /// Softmax-free helper for tests: the index of the largest value.

@@ -34,9 +34,21 @@ impl NegotiationPerf {
 /// Runs `iterations` negotiations of the `colmin` method (all three modules) for four CAVs that
 /// reach the junction's centre together from the four approaches, and times them.
 pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
+    measure_with(Arc::new(EmbeddedModel::default()), iterations, candidates, 4)
+}
+
+/// As [`measure`], with `model` in every role and the first `vehicles` (2 to 4) of the four CAVs
+/// (two: from the south and the east).
+pub fn measure_with(
+    model: Arc<dyn colmin_llm::ChatModel>,
+    iterations: u64,
+    candidates: usize,
+    vehicles: usize,
+) -> NegotiationPerf {
+    let vehicles = vehicles.clamp(2, 4);
     let m = four_way(&JunctionParams::default()).expect("default four-way junction builds");
     let straight = [RouteCommand::Turn { turn: Turn::Straight }];
-    let routes: Vec<Route> = ["s_in_0", "e_in_0", "n_in_0", "w_in_0"]
+    let routes: Vec<Route> = ["s_in_0", "e_in_0", "n_in_0", "w_in_0"][..vehicles]
         .iter()
         .map(|l| Route::build(&m, l, 60.0, &straight, None).expect("straight routes exist on the default junction"))
         .collect();
@@ -45,12 +57,12 @@ pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
     let plans: Vec<_> = routes.iter().map(|r| plan(r, &input, SpeedIntent::Keep, &pp)).collect();
     let names = ["cav1", "cav2", "cav3", "cav4"];
     let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
-    let members: Vec<Member> = (0..4)
+    let members: Vec<Member> = (0..vehicles)
         .map(|k| Member::at_route_start(ActorId(k as u32), names[k], &routes[k], &plans[k], input, intent))
         .collect();
     let mut edges = Vec::new();
-    for i in 0..4 {
-        for j in i + 1..4 {
+    for i in 0..vehicles {
+        for j in i + 1..vehicles {
             if let Some(ap) = closest_approach(&plans[i], &plans[j]) {
                 let safety = pairwise_safety(ap.d_min);
                 if safety < 0.75 {
@@ -63,14 +75,13 @@ pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
     let mut params = NegotiationParams { candidates, ..Default::default() };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
     params.tau = 1.01;
-    let model: Arc<dyn colmin_llm::ChatModel> = Arc::new(EmbeddedModel::default());
     let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1);
     let mut rounds = 0;
     let t0 = Instant::now();
     for _ in 0..iterations {
         rounds += n.negotiate(&request).rounds.len() as u64;
     }
-    NegotiationPerf { negotiations: iterations, rounds, seconds: t0.elapsed().as_secs_f64(), vehicles: 4, candidates }
+    NegotiationPerf { negotiations: iterations, rounds, seconds: t0.elapsed().as_secs_f64(), vehicles, candidates }
 }
 
 #[cfg(test)]
