@@ -773,8 +773,8 @@ fn real_main() -> Result<()> {
                 let st = m.stats();
                 println!("negotiation_s={:.2}", r.seconds / r.negotiations.max(1) as f64);
                 println!(
-                    "calls={} prompt_tokens={} reused_tokens={} prefill_tokens={} prefill_s={:.2} answer_tokens={} forced_tokens={} decode_s={:.2} truncated={}",
-                    st.calls, st.prompt_tokens, st.reused_tokens, st.prefill_tokens, st.prefill_secs, st.decode_tokens, st.forced_tokens, st.decode_secs, st.truncated
+                    "calls={} prompt_tokens={} reused_tokens={} prefill_tokens={} prefill_s={:.2} answer_tokens={} forced_tokens={} decode_s={:.2} grammar_s={:.2} truncated={}",
+                    st.calls, st.prompt_tokens, st.reused_tokens, st.prefill_tokens, st.prefill_secs, st.decode_tokens, st.forced_tokens, st.decode_secs, st.grammar_secs, st.truncated
                 );
                 println!("prefill_tokens_per_s={:.1}", st.prefill_rate());
                 println!("decode_tokens_per_s={:.1}", st.decode_rate());

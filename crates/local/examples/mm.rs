@@ -15,7 +15,9 @@ fn main() {
     ] {
         f();
         let t = Instant::now();
-        for _ in 0..10 { f(); }
+        for _ in 0..10 {
+            f();
+        }
         let dt = t.elapsed().as_secs_f64() / 10.0;
         println!("{name}: {:.2} ms, {:.1} GFLOP/s", dt * 1e3, 2.0 * (m * k * n) as f64 / dt / 1e9);
     }

@@ -18,7 +18,12 @@ fn main() {
             tr.forward(&mut s, c).expect("forward");
         }
         let dt = t.elapsed().as_secs_f64();
-        println!("prefill {} tokens in chunks of {chunk}: {:.2} s, {:.0} tok/s", tokens.len(), dt, tokens.len() as f64 / dt);
+        println!(
+            "prefill {} tokens in chunks of {chunk}: {:.2} s, {:.0} tok/s",
+            tokens.len(),
+            dt,
+            tokens.len() as f64 / dt
+        );
     }
     let mut s = tr.session();
     tr.forward(&mut s, tokens).expect("forward");
@@ -28,4 +33,14 @@ fn main() {
     }
     let dt = t.elapsed().as_secs_f64();
     println!("decode 50 tokens after {}: {:.2} s, {:.1} tok/s", tokens.len(), dt, 50.0 / dt);
+    for m in [1usize, 2, 3, 4, 6, 8, 12] {
+        let base = s.tokens.len();
+        let t = Instant::now();
+        for _ in 0..5 {
+            let step: Vec<u32> = (0..m as u32).map(|i| 200 + i).collect();
+            tr.forward(&mut s, &step).expect("pass");
+            s.truncate(base).expect("truncate");
+        }
+        println!("pass of {m} tokens: {:.1} ms", t.elapsed().as_secs_f64() * 1e3 / 5.0);
+    }
 }

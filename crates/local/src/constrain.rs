@@ -166,6 +166,8 @@ pub struct Decoded {
     pub stop: Stop,
     /// Tokens the grammar forced (no choice; read by the model in one pass).
     pub forced: usize,
+    /// Seconds spent in the grammar (masks, forced tokens, consuming), the rest being the model.
+    pub grammar_secs: f64,
 }
 
 /// Decodes under `matcher`: `logits` are the model's after the prompt, `advance` feeds tokens
@@ -181,12 +183,17 @@ pub fn decode(
     let mut out = Vec::new();
     let mut forced = 0;
     let mut allowed = Vec::new();
+    let mut grammar = std::time::Duration::ZERO;
     loop {
+        let g0 = std::time::Instant::now();
+        let done = |tokens, stop, forced, grammar: std::time::Duration| {
+            Ok(Decoded { tokens, stop, forced, grammar_secs: grammar.as_secs_f64() })
+        };
         if matcher.is_stopped() {
-            return Ok(Decoded { tokens: out, stop: Stop::Complete, forced });
+            return done(out, Stop::Complete, forced, grammar);
         }
         if out.len() >= max_tokens {
-            return Ok(Decoded { tokens: out, stop: Stop::MaxTokens, forced });
+            return done(out, Stop::MaxTokens, forced, grammar);
         }
         let mut ff = matcher.compute_ff_tokens();
         ff.truncate(max_tokens - out.len());
@@ -201,16 +208,28 @@ pub fn decode(
             let only_eos = allowed.iter().all(|&t| t == eos);
             if allowed.is_empty() || only_eos {
                 if matcher.is_accepting().unwrap_or(false) || only_eos {
-                    return Ok(Decoded { tokens: out, stop: Stop::Complete, forced });
+                    return done(out, Stop::Complete, forced, grammar + g0.elapsed());
                 }
                 return Err(matcher.get_error().unwrap_or_else(|| "constrained decoder: no token allowed".into()));
             }
             allowed.retain(|&t| t != eos);
             let t = sampler.pick(&logits, &allowed);
             matcher.consume_token(t).map_err(|e| format!("constrained decoder: {e}"))?;
-            vec![t]
+            // The tokens the grammar forces after this one go to the model in the same pass.
+            let mut step = vec![t];
+            if !matcher.is_stopped() {
+                let mut ff = matcher.compute_ff_tokens();
+                ff.truncate(max_tokens.saturating_sub(out.len() + 1));
+                if !ff.is_empty() {
+                    matcher.consume_tokens(&ff).map_err(|e| format!("constrained decoder: {e}"))?;
+                    forced += ff.len();
+                    step.extend(ff);
+                }
+            }
+            step
         };
         out.extend_from_slice(&step);
+        grammar += g0.elapsed();
         if matcher.is_stopped() || out.len() >= max_tokens {
             continue;
         }

@@ -170,6 +170,8 @@ pub struct LocalStats {
     pub decode_secs: f64,
     /// Answer tokens the grammar forced.
     pub forced_tokens: u64,
+    /// Of `decode_secs`, the seconds spent in the grammar.
+    pub grammar_secs: f64,
     /// Answers cut off by the token budget.
     pub truncated: u64,
 }
@@ -233,7 +235,8 @@ impl LocalModel {
         let mut file = std::fs::File::open(path).map_err(|e| LocalError::Io { path: path.clone(), source: e })?;
         let ct = candle_core::quantized::gguf_file::Content::read(&mut file)
             .map_err(|e| LocalError::format(path, format!("not a readable GGUF file: {e}")))?;
-        let model = transformer::load_transformer(&ct, &mut file, path, config.dense_prefill_mb.saturating_mul(1 << 20))?;
+        let model =
+            transformer::load_transformer(&ct, &mut file, path, config.dense_prefill_mb.saturating_mul(1 << 20))?;
         let vocab = Vocab::load(&ct, path, config.tokenizer.as_deref(), model.vocab_size())?;
         let template = match &config.template {
             Some(name) => Template::from_name(name)
@@ -362,6 +365,7 @@ impl LocalModel {
         st.decode_tokens += decoded.tokens.len() as u64;
         st.decode_secs += (done - prefilled).as_secs_f64();
         st.forced_tokens += decoded.forced as u64;
+        st.grammar_secs += decoded.grammar_secs;
         st.truncated += u64::from(decoded.stop == Stop::MaxTokens);
         Ok(Generation {
             text: self.vocab.decode(&decoded.tokens),

@@ -120,8 +120,10 @@ struct Linear {
     dense_t: Option<Tensor>,
 }
 
-/// Tokens of a pass from which the dense copy is used.
-const DENSE_FROM_TOKENS: usize = 8;
+/// Tokens of a pass from which the dense copy is used (measured on SmolLM2-135M, two cores, by
+/// `examples/speed.rs`: quantized passes cost about 14 ms plus 22 ms a token, dense ones about
+/// 100 ms plus 6 ms a token).
+const DENSE_FROM_TOKENS: usize = 6;
 
 impl Linear {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {

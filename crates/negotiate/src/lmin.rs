@@ -103,11 +103,14 @@ impl Run<'_> {
     fn request(&self, role: Role, prompt: String, ctx: RoleContext) -> ChatRequest {
         let constraint_schema =
             if self.m.models.get(role).constrains_output() { Some(crate::schemas::constrained(&ctx)) } else { None };
+        let (instructions, state) = crate::prompts::split(&prompt);
         ChatRequest {
             role,
             messages: vec![
-                Message::system("You negotiate for connected autonomous vehicles. Answer with JSON only."),
-                Message::user(prompt),
+                Message::system(format!(
+                    "You negotiate for connected autonomous vehicles. Answer with JSON only.\n\n{instructions}"
+                )),
+                Message::user(state),
             ],
             sampling: self.m.sampling.clone(),
             context: None,

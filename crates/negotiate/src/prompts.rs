@@ -15,6 +15,16 @@ pub fn template(role: Role) -> &'static str {
     }
 }
 
+/// The line of a template between the role's instructions (the system message: the same in
+/// every request of the role, so that a model server's or the GGUF backend's prefix cache
+/// reads them once) and the state of the negotiation (the user message).
+pub const STATE_MARKER: &str = "\n[state]\n";
+
+/// A rendered prompt's instructions and state (all state when it has no marker).
+pub fn split(prompt: &str) -> (&str, &str) {
+    prompt.split_once(STATE_MARKER).unwrap_or(("", prompt))
+}
+
 /// Fills `{{key}}` placeholders; a placeholder without a value is left visible (a template bug
 /// shows in the prompt rather than silently disappearing).
 pub fn render(template: &str, vars: &[(&str, String)]) -> String {
@@ -56,6 +66,12 @@ mod tests {
             let t = template(role);
             assert!(t.contains("Answer with JSON only"), "{role:?}");
             assert!(t.contains("{{ids}}"), "{role:?} names the vehicles");
+            // The instructions are the same for every group and round: only the state varies.
+            let (instructions, state) = split(t);
+            assert!(!instructions.is_empty() && !state.is_empty(), "{role:?}");
+            let fixed = render(instructions, &[("k", "4".into())]);
+            assert!(!fixed.contains("{{"), "{role:?} instructions depend on the round: {fixed}");
+            assert!(instructions.contains("Answer with JSON only"), "{role:?}");
         }
         assert_eq!(render("a {{x}} b {{y}} {{z", &[("x", "1".into()), ("y", "2".into())]), "a 1 b 2 {{z");
         assert_eq!(render("{{missing}}", &[]), "{{missing}}");
