@@ -214,7 +214,12 @@ fn matmul<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, name: &str) -> Res
 fn linear<R: Read + Seek>(ct: &gguf_file::Content, r: &mut R, name: &str, dense: bool) -> Result<Linear, String> {
     let t = fast_kind(tensor(ct, r, name)?).map_err(|e| format!("tensor `{name}`: {e}"))?;
     let dense_t = if dense {
-        Some(t.dequantize(&Device::Cpu).and_then(|w| w.t()).map_err(|e| format!("tensor `{name}`: {e}"))?)
+        // Contiguous `(in, out)`: measured twice as fast as a transposed view for a few tokens.
+        Some(
+            t.dequantize(&Device::Cpu)
+                .and_then(|w| w.t()?.contiguous())
+                .map_err(|e| format!("tensor `{name}`: {e}"))?,
+        )
     } else {
         None
     };
