@@ -12,6 +12,10 @@ fn main() {
     let wth = wtc.to_dtype(DType::F16).unwrap();
     for m in [1usize, 3, 6, 256] {
         let x = Tensor::randn(0f32, 1.0, (1, m, k), &Device::Cpu).unwrap();
+        let a = x.broadcast_matmul(&wt).unwrap();
+        let b = x.broadcast_matmul(&wtc).unwrap();
+        let diff = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        println!("m={m} view vs contiguous max diff {diff}");
         let xh = x.to_dtype(DType::F16).unwrap();
         for (name, f) in [
             ("q8_0", Box::new(|| q.forward(&x).unwrap()) as Box<dyn Fn() -> Tensor>),

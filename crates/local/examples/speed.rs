@@ -1,5 +1,5 @@
 //! Prefill and decode speed of a GGUF model: `cargo run --release -p colmin-local --example speed -- MODEL.gguf`
-use colmin_local::{LocalConfig, LocalModel};
+use colmin_local::{LocalConfig, LocalModel, Pass};
 use std::time::Instant;
 
 fn main() {
@@ -15,7 +15,7 @@ fn main() {
         let mut s = tr.session();
         let t = Instant::now();
         for c in tokens.chunks(chunk) {
-            tr.forward(&mut s, c).expect("forward");
+            tr.forward(&mut s, c, Pass::Prompt).expect("forward");
         }
         let dt = t.elapsed().as_secs_f64();
         println!(
@@ -26,10 +26,10 @@ fn main() {
         );
     }
     let mut s = tr.session();
-    tr.forward(&mut s, tokens).expect("forward");
+    tr.forward(&mut s, tokens, Pass::Prompt).expect("forward");
     let t = Instant::now();
     for i in 0..50u32 {
-        tr.forward(&mut s, &[100 + i]).expect("step");
+        tr.forward(&mut s, &[100 + i], Pass::Answer).expect("step");
     }
     let dt = t.elapsed().as_secs_f64();
     println!("decode 50 tokens after {}: {:.2} s, {:.1} tok/s", tokens.len(), dt, 50.0 / dt);
@@ -38,7 +38,7 @@ fn main() {
         let t = Instant::now();
         for _ in 0..5 {
             let step: Vec<u32> = (0..m as u32).map(|i| 200 + i).collect();
-            tr.forward(&mut s, &step).expect("pass");
+            tr.forward(&mut s, &step, Pass::Answer).expect("pass");
             s.truncate(base).expect("truncate");
         }
         println!("pass of {m} tokens: {:.1} ms", t.elapsed().as_secs_f64() * 1e3 / 5.0);

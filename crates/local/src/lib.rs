@@ -43,7 +43,7 @@ use serde::{Deserialize, Serialize};
 
 pub use constrain::{Constrainer, Sampler, Stop};
 pub use template::Template;
-pub use transformer::{Arch, Session, Transformer};
+pub use transformer::{Arch, Pass, Session, Transformer};
 pub use vocab::Vocab;
 
 /// Why a local model could not be loaded.
@@ -208,7 +208,8 @@ pub struct LocalModel {
     vocab: Arc<Vocab>,
     template: Template,
     constrainer: Constrainer,
-    sessions: Mutex<Vec<Session>>,
+    /// Kept conversations and how many of their tokens were prompt, oldest first.
+    sessions: Mutex<Vec<(Session, usize)>>,
     stats: Mutex<LocalStats>,
 }
 
@@ -292,26 +293,28 @@ impl LocalModel {
     }
 
     /// A session holding the longest cached prefix of `prompt` (at most all but its last token,
-    /// whose logits are needed), or a new one.
-    fn checkout(&self, prompt: &[u32]) -> Session {
+    /// whose logits are needed), or a new one. Only prompt tokens are reused: an answer's tokens
+    /// were computed as answer tokens ([`Pass`]), so reusing them would make this prompt's
+    /// answer depend on what was asked before it.
+    fn checkout(&self, prompt: &[u32]) -> (Session, usize) {
         let mut sessions = lock(&self.sessions);
-        let best = sessions
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (i, common_prefix(&s.tokens, prompt)))
-            .max_by_key(|&(i, n)| (n, std::cmp::Reverse(i)));
+        let reusable = |s: &(Session, usize)| common_prefix(&s.0.tokens[..s.1.min(s.0.tokens.len())], prompt);
+        let best =
+            sessions.iter().enumerate().map(|(i, s)| (i, reusable(s))).max_by_key(|&(i, n)| (n, std::cmp::Reverse(i)));
         match best {
-            Some((i, n)) if n > 0 => sessions.remove(i),
-            _ => self.model.session(),
+            Some((i, n)) if n > 0 => (sessions.remove(i).0, n),
+            _ => (self.model.session(), 0),
         }
     }
 
-    /// Keeps `session` for later prompts, dropping the oldest beyond the configured bounds.
-    fn checkin(&self, session: Session) {
+    /// Keeps `session`, whose first `prompt_len` tokens were a prompt, for later prompts,
+    /// dropping the oldest beyond the configured bounds.
+    fn checkin(&self, session: Session, prompt_len: usize) {
         let mut sessions = lock(&self.sessions);
-        sessions.push(session);
+        sessions.push((session, prompt_len));
         while sessions.len() > self.config.cache_slots.max(1)
-            || (sessions.len() > 1 && sessions.iter().map(|s| s.tokens.len()).sum::<usize>() > self.config.cache_tokens)
+            || (sessions.len() > 1
+                && sessions.iter().map(|s| s.0.tokens.len()).sum::<usize>() > self.config.cache_tokens)
         {
             sessions.remove(0);
         }
@@ -340,21 +343,26 @@ impl LocalModel {
         let infer = |e: candle_core::Error| ChatError::BadResponse(format!("inference failed: {e}"));
 
         let started = Instant::now();
-        let mut session = self.checkout(&prompt);
-        let reused = common_prefix(&session.tokens, &prompt).min(prompt.len() - 1);
+        let (mut session, cached) = self.checkout(&prompt);
+        let reused = cached.min(prompt.len() - 1);
         session.truncate(reused).map_err(infer)?;
         let mut logits = Vec::new();
-        for chunk in prompt[reused..].chunks(PREFILL_CHUNK) {
-            logits = self.model.forward(&mut session, chunk).map_err(infer)?;
+        // Chunks end at multiples of PREFILL_CHUNK (or the prompt's end) wherever reading
+        // starts, so each token's keys and values come out the same either way.
+        let mut at = reused;
+        while at < prompt.len() {
+            let end = ((at / PREFILL_CHUNK + 1) * PREFILL_CHUNK).min(prompt.len());
+            logits = self.model.forward(&mut session, &prompt[at..end], Pass::Prompt).map_err(infer)?;
+            at = end;
         }
         let prefilled = Instant::now();
         let model = &self.model;
         let decoded = constrain::decode(&mut matcher, logits, &mut sampler, max_tokens, self.vocab.eos, |step| {
-            model.forward(&mut session, step).map_err(|e| format!("inference failed: {e}"))
+            model.forward(&mut session, step, Pass::Answer).map_err(|e| format!("inference failed: {e}"))
         })
         .map_err(ChatError::BadResponse)?;
         let done = Instant::now();
-        self.checkin(session);
+        self.checkin(session, prompt.len());
 
         let mut st = lock(&self.stats);
         st.calls += 1;

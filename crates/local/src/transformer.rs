@@ -125,10 +125,24 @@ struct Linear {
 /// 100 ms plus 6 ms a token).
 const DENSE_FROM_TOKENS: usize = 6;
 
+/// Which weights a pass multiplies with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pass {
+    /// Prompt tokens: always the dense copy when there is one, so that a token's keys and
+    /// values are the same whether its prompt was read whole or resumed from a cached prefix
+    /// (the two kinds of weights give slightly different numbers, enough to change a greedy
+    /// answer).
+    Prompt,
+    /// Answer tokens: the quantized weights for a few tokens, the dense copy from
+    /// [`DENSE_FROM_TOKENS`].
+    Answer,
+}
+
 impl Linear {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    fn forward(&self, x: &Tensor, pass: Pass) -> candle_core::Result<Tensor> {
+        let tokens = x.dims().get(1).copied().unwrap_or(1);
         match &self.dense_t {
-            Some(w) if x.dims().get(1).is_some_and(|&t| t >= DENSE_FROM_TOKENS) => x.broadcast_matmul(w),
+            Some(w) if pass == Pass::Prompt || tokens >= DENSE_FROM_TOKENS => x.broadcast_matmul(w),
             _ => self.q.forward(x),
         }
     }
@@ -355,7 +369,7 @@ impl Transformer {
 
     /// Reads `tokens` after what `session` holds and returns the logits that follow the last of
     /// them (`vocab_size` values).
-    pub fn forward(&self, session: &mut Session, tokens: &[u32]) -> candle_core::Result<Vec<f32>> {
+    pub fn forward(&self, session: &mut Session, tokens: &[u32], pass: Pass) -> candle_core::Result<Vec<f32>> {
         let past = session.tokens.len();
         let seq = tokens.len();
         if seq == 0 {
@@ -380,9 +394,9 @@ impl Transformer {
         let neox = c.arch != Arch::Llama;
         for (layer, cache) in self.layers.iter().zip(session.kv.iter_mut()) {
             let x = candle_nn::ops::rms_norm(&h, &layer.attn_norm, eps)?;
-            let mut q = layer.wq.forward(&x)?;
-            let mut k = layer.wk.forward(&x)?;
-            let mut v = layer.wv.forward(&x)?;
+            let mut q = layer.wq.forward(&x, pass)?;
+            let mut k = layer.wk.forward(&x, pass)?;
+            let mut v = layer.wv.forward(&x, pass)?;
             if let Some(b) = &layer.bq {
                 q = q.broadcast_add(b)?;
             }
@@ -425,10 +439,10 @@ impl Transformer {
             };
             let att = candle_nn::ops::softmax_last_dim(&att)?;
             let y = att.matmul(&v)?.transpose(1, 2)?.reshape((1, seq, c.n_head * c.head_dim))?;
-            h = (layer.wo.forward(&y)? + h)?;
+            h = (layer.wo.forward(&y, pass)? + h)?;
             let x = candle_nn::ops::rms_norm(&h, &layer.ffn_norm, eps)?;
-            let ff = (candle_nn::ops::silu(&layer.gate.forward(&x)?)? * layer.up.forward(&x)?)?;
-            h = (layer.down.forward(&ff)? + h)?;
+            let ff = (candle_nn::ops::silu(&layer.gate.forward(&x, pass)?)? * layer.up.forward(&x, pass)?)?;
+            h = (layer.down.forward(&ff, pass)? + h)?;
         }
         let last = h.narrow(1, seq - 1, 1)?;
         let last = candle_nn::ops::rms_norm(&last, &self.norm, eps)?;

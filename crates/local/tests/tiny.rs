@@ -5,7 +5,7 @@ use candle_core::quantized::gguf_file;
 use candle_core::{Device, Tensor};
 use colmin_llm::{ChatModel, ChatRequest, Message, Role, SamplingParams};
 use colmin_local::testing::{write_tiny_gguf, TinySpec};
-use colmin_local::{Arch, LocalConfig, LocalError, LocalModel, Template};
+use colmin_local::{Arch, LocalConfig, LocalError, LocalModel, Pass, Template};
 use serde_json::json;
 
 fn tiny(arch: Arch, dir: &tempfile::TempDir) -> std::path::PathBuf {
@@ -58,29 +58,42 @@ fn each_family_matches_candle_transformers_and_reuses_its_cache() {
     let dir = tempfile::tempdir().expect("tempdir");
     for arch in [Arch::Qwen2, Arch::Llama, Arch::Qwen3] {
         let path = tiny(arch, &dir);
-        let model = LocalModel::load(&LocalConfig::new(&path)).expect("load tiny model");
-        assert_eq!(model.transformer().config.arch, arch);
-        assert_eq!(model.template(), Template::ChatMl);
-        let tokens = model.prompt_tokens(&[Message::system("Be brief."), Message::user("cav1 STOP?")]).expect("tokens");
+        // Quantized weights only: the same arithmetic as candle-transformers' models.
+        let quantized =
+            LocalModel::load(&LocalConfig { dense_prefill_mb: 0, ..LocalConfig::new(&path) }).expect("load");
+        assert_eq!(quantized.transformer().config.arch, arch);
+        assert_eq!(quantized.template(), Template::ChatMl);
+        let tokens =
+            quantized.prompt_tokens(&[Message::system("Be brief."), Message::user("cav1 STOP?")]).expect("tokens");
         assert!(tokens.len() > 10);
-        let t = model.transformer();
-        let mut s = t.session();
-        let ours = t.forward(&mut s, &tokens).expect("forward");
-        let ours_step = t.forward(&mut s, &[5]).expect("step");
         let (theirs, theirs_step) = oracle_logits(&path, arch, &tokens, 5);
+        let t = quantized.transformer();
+        let mut s = t.session();
+        let ours = t.forward(&mut s, &tokens, Pass::Prompt).expect("forward");
+        let ours_step = t.forward(&mut s, &[5], Pass::Answer).expect("step");
         assert!(max_diff(&ours, &theirs) < 1e-3, "{arch:?} prefill differs by {}", max_diff(&ours, &theirs));
         assert!(max_diff(&ours_step, &theirs_step) < 1e-3, "{arch:?} step differs");
 
+        // With the dense copy for prompts (the default for small models): the same model, but
+        // activations are not rounded to 8 bits, so close rather than equal.
+        let dense = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+        let t = dense.transformer();
+        let mut s = t.session();
+        let full = t.forward(&mut s, &tokens, Pass::Prompt).expect("forward");
+        let scale = theirs.iter().fold(0f32, |m, x| m.max(x.abs()));
+        assert!(max_diff(&full, &theirs) < 0.05 * scale, "{arch:?} dense differs by {}", max_diff(&full, &theirs));
+
         // Cut back to a prefix and read the rest again: the same logits as reading it whole.
+        t.forward(&mut s, &[5, 6], Pass::Answer).expect("answer tokens");
         s.truncate(7).expect("truncate");
         assert_eq!(s.tokens.len(), 7);
-        let mut again = t.forward(&mut s, &tokens[7..]).expect("rest");
-        assert!(max_diff(&again, &ours) < 1e-4, "{arch:?} cache reuse differs");
+        let again = t.forward(&mut s, &tokens[7..], Pass::Prompt).expect("rest");
+        assert!(max_diff(&again, &full) < 1e-5, "{arch:?} cache reuse differs by {}", max_diff(&again, &full));
         // In two chunks as well.
         let mut s2 = t.session();
-        t.forward(&mut s2, &tokens[..3]).expect("chunk 1");
-        again = t.forward(&mut s2, &tokens[3..]).expect("chunk 2");
-        assert!(max_diff(&again, &ours) < 1e-4, "{arch:?} chunked prefill differs");
+        t.forward(&mut s2, &tokens[..3], Pass::Prompt).expect("chunk 1");
+        let chunked = t.forward(&mut s2, &tokens[3..], Pass::Prompt).expect("chunk 2");
+        assert!(max_diff(&chunked, &full) < 1e-5, "{arch:?} chunked prefill differs");
     }
 }
 
@@ -115,6 +128,18 @@ fn answers_parse_under_their_schema_and_greedy_is_deterministic() {
     let st = model.stats();
     assert_eq!(st.calls, 2);
     assert_eq!(st.reused_tokens as usize, a.usage.prompt_tokens as usize - 1);
+
+    // The answer does not depend on what was asked before: a fresh model, and one whose cache
+    // holds another conversation with the same system prompt and a longer user message, answer
+    // alike.
+    let other = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+    let mut detour = request.clone();
+    detour.messages[1] = Message::user("u and then a much longer question about cav1 and cav2");
+    other.chat(&detour).expect("detour");
+    assert!(other.stats().reused_tokens == 0);
+    let c = other.chat(&request).expect("after a detour");
+    assert!(other.stats().reused_tokens > 0, "the shared prefix was reused");
+    assert_eq!(c.text, a.text, "the cache changed the answer");
 
     // Sampling with a seed: the same seed, the same answer; still valid JSON.
     request.sampling = SamplingParams { temperature: 1.0, seed: Some(3), ..SamplingParams::default() };
