@@ -31,25 +31,30 @@ fn prompt(r: &FakeRequest) -> String {
     r.body["messages"].as_array().and_then(|m| m.last()).and_then(|m| m["content"].as_str()).unwrap_or("").to_string()
 }
 
-/// Which role a request is for, from its prompt's first words.
+/// The system message: the role's instructions.
+fn instructions(r: &FakeRequest) -> String {
+    r.body["messages"].as_array().and_then(|m| m.first()).and_then(|m| m["content"].as_str()).unwrap_or("").to_string()
+}
+
+/// Which role a request is for, from its instructions.
 fn role(r: &FakeRequest) -> &'static str {
-    let p = prompt(r);
-    if p.starts_with("You are cav") {
+    let p = instructions(r);
+    if p.contains("You are a connected autonomous vehicle negotiating") {
         "negotiator"
-    } else if p.starts_with("You are the evaluator") {
+    } else if p.contains("You are the evaluator") {
         "candidates"
-    } else if p.starts_with("You judge") {
+    } else if p.contains("You judge") {
         "consensus"
-    } else if p.starts_with("You give feedback") {
+    } else if p.contains("You give feedback") {
         "shallow"
     } else {
         "deep"
     }
 }
 
-/// The vehicle a negotiator prompt is for.
+/// The speaking vehicle of a negotiator request (its state opens with `You are cav1.`).
 fn vehicle(r: &FakeRequest) -> String {
-    prompt(r).trim_start_matches("You are ").split(',').next().unwrap_or("cav1").to_string()
+    prompt(r).trim_start_matches("You are ").split('.').next().unwrap_or("cav1").to_string()
 }
 
 /// A competent model: cav1 goes first.

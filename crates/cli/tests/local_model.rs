@@ -69,13 +69,17 @@ fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
         out.path().to_str().expect("utf-8 path"),
         "--llm",
         &llm,
+        // Two candidates a round instead of four, to keep the suite's time down; all three
+        // modules (LMin, ESRM, LDRM) still run.
+        "--candidates",
+        "2",
     ]);
     assert!(o.status.success(), "bench failed: {}", String::from_utf8_lossy(&o.stderr));
 
     let results = lines(&out.path().join("results.jsonl"));
     assert_eq!(results.len(), 1, "one episode");
     let r = &results[0];
-    assert_eq!(r["method"], "colmin");
+    assert_eq!(r["method"], "colmin/k=2");
     assert!(r["ds"].as_f64().is_some() && r["rc"].as_f64().is_some(), "the episode was scored: {r}");
     assert!(r["negotiations"].as_u64().unwrap_or(0) >= 1, "the two CAVs negotiated: {r}");
     let p = &r["process"];

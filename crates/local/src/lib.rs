@@ -338,7 +338,12 @@ impl LocalModel {
         }
         let mut matcher = self.constrainer.matcher(schema).map_err(ChatError::Refused)?;
         let temperature = self.config.temperature.unwrap_or(sampling.temperature);
-        let seed = self.config.seed.or(sampling.seed).unwrap_or(0);
+        // The configured seed mixed with the prompt: every request draws its own stream, the
+        // same request the same one.
+        let seed =
+            prompt.iter().fold(self.config.seed.or(sampling.seed).unwrap_or(0) ^ 0xCBF2_9CE4_8422_2325, |h, &t| {
+                (h ^ u64::from(t)).wrapping_mul(0x0000_0100_0000_01B3)
+            });
         let mut sampler = Sampler::new(temperature, sampling.top_p, seed);
         let infer = |e: candle_core::Error| ChatError::BadResponse(format!("inference failed: {e}"));
 
