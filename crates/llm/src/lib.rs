@@ -23,7 +23,8 @@
 //! - [`testserver`]: [`FakeServer`](testserver::FakeServer), a scripted HTTP server on the
 //!   loopback interface for testing HTTP backends without a model (std only).
 //!
-//! Embedded inference backends will come later; they implement the same [`ChatModel`] trait.
+//! In-process GGUF inference lives in the `colmin-local` crate and implements the same
+//! [`ChatModel`] trait.
 //!
 //! ```
 //! use colmin_llm::{extract_json, repair, ChatModel, ChatRequest, Message, Role, ScriptedModel, UsageSource};

@@ -25,31 +25,18 @@ fn oracle_logits(path: &std::path::Path, arch: Arch, tokens: &[u32], next: u32) 
     let input = Tensor::new(tokens, &Device::Cpu).and_then(|t| t.unsqueeze(0)).expect("input");
     let step = Tensor::new(&[next], &Device::Cpu).and_then(|t| t.unsqueeze(0)).expect("step");
     let to_vec = |t: Tensor| t.squeeze(0).and_then(|t| t.to_vec1::<f32>()).expect("logits");
+    // Prefill then one step with candle-transformers' own model of `arch`.
+    macro_rules! run {
+        ($model:path) => {{
+            let mut m = <$model>::from_gguf(ct, &mut file, &Device::Cpu).expect("oracle load");
+            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
+            (a, to_vec(m.forward(&step, tokens.len()).expect("oracle step")))
+        }};
+    }
     match arch {
-        Arch::Qwen2 => {
-            let mut m =
-                candle_transformers::models::quantized_qwen2::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
-                    .expect("oracle load");
-            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
-            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
-            (a, b)
-        }
-        Arch::Llama => {
-            let mut m =
-                candle_transformers::models::quantized_llama::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
-                    .expect("oracle load");
-            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
-            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
-            (a, b)
-        }
-        Arch::Qwen3 => {
-            let mut m =
-                candle_transformers::models::quantized_qwen3::ModelWeights::from_gguf(ct, &mut file, &Device::Cpu)
-                    .expect("oracle load");
-            let a = to_vec(m.forward(&input, 0).expect("oracle forward"));
-            let b = to_vec(m.forward(&step, tokens.len()).expect("oracle step"));
-            (a, b)
-        }
+        Arch::Qwen2 => run!(candle_transformers::models::quantized_qwen2::ModelWeights),
+        Arch::Llama => run!(candle_transformers::models::quantized_llama::ModelWeights),
+        Arch::Qwen3 => run!(candle_transformers::models::quantized_qwen3::ModelWeights),
     }
 }
 
