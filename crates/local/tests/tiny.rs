@@ -172,3 +172,26 @@ fn bad_files_get_errors_naming_the_file_and_what_was_found() {
     let e = LocalModel::load(&c).expect_err("template");
     assert!(e.to_string().contains("alpaca"), "{e}");
 }
+
+#[test]
+fn a_tokenizer_json_beside_the_file_is_used_and_a_broken_one_is_a_clear_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = tiny(Arch::Qwen2, &dir);
+    let from_gguf = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+    assert_eq!(from_gguf.vocab().source, "gguf metadata");
+    let text = "cav1 said \"STOP\": cav2 goes first, in order.";
+    let expected = from_gguf.vocab().encode(text).expect("encode");
+
+    // The same vocabulary as a Hugging Face tokenizer.json beside the model.
+    let json = from_gguf.vocab().tokenizer.to_string(false).expect("serialise");
+    std::fs::write(dir.path().join("tokenizer.json"), json).expect("write");
+    let beside = LocalModel::load(&LocalConfig::new(&path)).expect("load with tokenizer.json");
+    assert!(beside.vocab().source.ends_with("tokenizer.json"), "{}", beside.vocab().source);
+    assert_eq!(beside.vocab().encode(text).expect("encode"), expected);
+    assert_eq!(beside.vocab().token_bytes, from_gguf.vocab().token_bytes);
+
+    // A broken one names itself.
+    std::fs::write(dir.path().join("tokenizer.json"), "{\"model\": 3").expect("write");
+    let e = LocalModel::load(&LocalConfig::new(&path)).expect_err("broken tokenizer.json");
+    assert!(e.to_string().contains("tokenizer.json") && e.to_string().contains("not a tokenizer.json"), "{e}");
+}
