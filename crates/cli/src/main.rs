@@ -169,6 +169,14 @@ struct ModelArgs {
     llm_retries: Option<u32>,
 }
 
+/// The settings of `--llm local:PATH.gguf` (`spec` starts with `local:`).
+fn local_arg(spec: &str) -> Result<colmin_local::LocalConfig> {
+    match spec.strip_prefix("local:") {
+        Some(path) if !path.is_empty() => Ok(colmin_local::LocalConfig::new(path)),
+        _ => bail!("--llm local: needs a path, e.g. --llm local:SmolLM2-135M-Instruct.Q4_1.gguf"),
+    }
+}
+
 impl ModelArgs {
     /// Applies --llm/--model (every role on that server) to the configuration.
     fn apply(&self, c: &mut Config) -> Result<()> {
@@ -177,13 +185,7 @@ impl ModelArgs {
                 if model.is_some() {
                     bail!("--model is for servers; a local GGUF model is named by its path (--llm local:PATH.gguf)")
                 }
-                let path = &spec["local:".len()..];
-                if path.is_empty() {
-                    bail!("--llm local: needs a path, e.g. --llm local:SmolLM2-135M-Instruct.Q4_1.gguf")
-                }
-                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Local(
-                    colmin_local::LocalConfig::new(path),
-                ));
+                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Local(local_arg(spec)?));
             }
             (Some(url), Some(model)) => {
                 let mut sc = colmin_llm::ServerConfig::new(url, model);
@@ -746,12 +748,13 @@ fn real_main() -> Result<()> {
             let local = match llm.as_deref() {
                 None => None,
                 Some(spec) => {
-                    let Some(path) = spec.strip_prefix("local:").filter(|p| !p.is_empty()) else {
+                    if !spec.starts_with("local:") {
                         bail!("perf --llm takes local:PATH.gguf (time a server with `colmin bench --latency realtime`)")
-                    };
+                    }
+                    let config = local_arg(spec)?;
                     let t = std::time::Instant::now();
-                    let m = colmin_local::LocalModel::load(&colmin_local::LocalConfig::new(path))?;
-                    println!("loaded {} ({:?}) in {:.2} s", path, m, t.elapsed().as_secs_f64());
+                    let m = colmin_local::LocalModel::load(&config)?;
+                    println!("loaded {} ({:?}) in {:.2} s", config.gguf.display(), m, t.elapsed().as_secs_f64());
                     Some(std::sync::Arc::new(m))
                 }
             };

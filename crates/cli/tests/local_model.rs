@@ -16,28 +16,6 @@ fn scenarios() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive")
 }
 
-/// The test model, or `None` (after saying so) when it has not been fetched.
-fn smollm2() -> Option<PathBuf> {
-    let path = match std::env::var_os("COLMIN_TEST_GGUF") {
-        Some(p) => PathBuf::from(p),
-        None => {
-            let dir = std::env::var_os("COLMIN_MODELS").map(PathBuf::from).unwrap_or_else(|| {
-                PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/colmin/models")
-            });
-            dir.join("SmolLM2-135M-Instruct.Q4_1.gguf")
-        }
-    };
-    if path.is_file() {
-        Some(path)
-    } else {
-        eprintln!(
-            "SKIPPED: no test model at {} (run scripts/fetch-smollm2.sh, or set COLMIN_TEST_GGUF)",
-            path.display()
-        );
-        None
-    }
-}
-
 fn lines(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -48,7 +26,7 @@ fn lines(path: &Path) -> Vec<serde_json::Value> {
 
 #[test]
 fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
-    let Some(model) = smollm2() else { return };
+    let Some(model) = colmin_local::testing::test_model() else { return };
     let out = tempfile::tempdir().expect("tempdir");
     let dir = scenarios();
     let llm = format!("local:{}", model.display());

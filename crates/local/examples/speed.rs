@@ -2,6 +2,14 @@
 use colmin_local::{LocalConfig, LocalModel, Pass};
 use std::time::Instant;
 
+/// Times `f`, a prefill of `n` tokens, and prints its rate under `label`.
+fn prefill_rate(label: &str, n: usize, f: impl FnOnce()) {
+    let t = Instant::now();
+    f();
+    let dt = t.elapsed().as_secs_f64();
+    println!("prefill {n} tokens, {label}: {dt:.2} s, {:.0} tok/s", n as f64 / dt);
+}
+
 fn main() {
     let path = std::env::args().nth(1).expect("usage: speed MODEL.gguf");
     let t = Instant::now();
@@ -13,17 +21,34 @@ fn main() {
     let tokens = &tokens[..tokens.len().min(512)];
     for chunk in [512usize, 128, 32] {
         let mut s = tr.session();
-        let t = Instant::now();
-        for c in tokens.chunks(chunk) {
-            tr.forward(&mut s, c, Pass::Prompt).expect("forward");
-        }
-        let dt = t.elapsed().as_secs_f64();
-        println!(
-            "prefill {} tokens in chunks of {chunk}: {:.2} s, {:.0} tok/s",
-            tokens.len(),
-            dt,
-            tokens.len() as f64 / dt
-        );
+        prefill_rate(&format!("in chunks of {chunk}"), tokens.len(), || {
+            for c in tokens.chunks(chunk) {
+                tr.forward(&mut s, c, Pass::Prompt).expect("forward");
+            }
+        });
+    }
+    // The two baselines the README compares with: Q8_0 weights only (no dense copy), and the
+    // file as shipped (Q4_1) in candle-transformers' own llama model.
+    let quantized = LocalModel::load(&LocalConfig { dense_prefill_mb: 0, ..LocalConfig::new(&path) }).expect("load");
+    let qt = quantized.transformer();
+    let mut qs = qt.session();
+    prefill_rate("quantized weights only", tokens.len(), || {
+        qt.forward(&mut qs, tokens, Pass::Prompt).expect("forward");
+    });
+    if tr.config.arch == colmin_local::Arch::Llama {
+        let mut file = std::fs::File::open(&path).expect("open");
+        let ct = candle_core::quantized::gguf_file::Content::read(&mut file).expect("read");
+        let mut m = candle_transformers::models::quantized_llama::ModelWeights::from_gguf(
+            ct,
+            &mut file,
+            &candle_core::Device::Cpu,
+        )
+        .expect("candle-transformers llama");
+        let input =
+            candle_core::Tensor::new(tokens, &candle_core::Device::Cpu).and_then(|x| x.unsqueeze(0)).expect("input");
+        prefill_rate("candle-transformers llama on the file as shipped", tokens.len(), || {
+            m.forward(&input, 0).expect("forward");
+        });
     }
     let mut s = tr.session();
     tr.forward(&mut s, tokens, Pass::Prompt).expect("forward");

@@ -31,6 +31,10 @@ impl TokenizerEnv for Env {
     }
 }
 
+fn trie(token_bytes: &[Vec<u8>], eos: u32) -> TokTrie {
+    TokTrie::from(&TokRxInfo::new(token_bytes.len() as u32, eos), token_bytes)
+}
+
 /// Compiles schemas into matchers for one vocabulary (built once per model).
 pub struct Constrainer {
     factory: ParserFactory,
@@ -40,19 +44,17 @@ pub struct Constrainer {
 impl Constrainer {
     /// The constrainer of `vocab` (its end-of-sequence token ends every answer).
     pub fn new(vocab: &Vocab) -> Result<Constrainer, String> {
-        let info = TokRxInfo::new(vocab.token_bytes.len() as u32, vocab.eos);
-        let trie = TokTrie::from(&info, &vocab.token_bytes);
-        let env: TokEnv = Arc::new(Env { trie, tokenizer: vocab.tokenizer.clone() });
-        let mut factory = ParserFactory::new_simple(&env).map_err(|e| format!("constrained decoder: {e}"))?;
-        factory.quiet();
-        Ok(Constrainer { factory, eos: vocab.eos })
+        let trie = trie(&vocab.token_bytes, vocab.eos);
+        Constrainer::with_env(Arc::new(Env { trie, tokenizer: vocab.tokenizer.clone() }), vocab.eos)
     }
 
     /// A constrainer over a bare list of token bytes (tests, and vocabularies without a
     /// tokenizer): tokenisation is the trie's greedy one.
     pub fn from_token_bytes(token_bytes: &[Vec<u8>], eos: u32) -> Result<Constrainer, String> {
-        let info = TokRxInfo::new(token_bytes.len() as u32, eos);
-        let env: TokEnv = Arc::new(toktrie::ApproximateTokEnv::new(TokTrie::from(&info, token_bytes)));
+        Constrainer::with_env(Arc::new(toktrie::ApproximateTokEnv::new(trie(token_bytes, eos))), eos)
+    }
+
+    fn with_env(env: TokEnv, eos: u32) -> Result<Constrainer, String> {
         let mut factory = ParserFactory::new_simple(&env).map_err(|e| format!("constrained decoder: {e}"))?;
         factory.quiet();
         Ok(Constrainer { factory, eos })
@@ -195,13 +197,18 @@ pub fn decode(
         if out.len() >= max_tokens {
             return done(out, Stop::MaxTokens, forced, grammar);
         }
-        let mut ff = matcher.compute_ff_tokens();
-        ff.truncate(max_tokens - out.len());
-        let step: Vec<u32> = if !ff.is_empty() {
+        // The tokens the grammar forces, up to the budget, consumed (none if it has stopped).
+        let take_forced = |matcher: &mut Matcher, budget: usize| -> Result<Vec<u32>, String> {
+            if matcher.is_stopped() {
+                return Ok(Vec::new());
+            }
+            let mut ff = matcher.compute_ff_tokens();
+            ff.truncate(budget);
             matcher.consume_tokens(&ff).map_err(|e| format!("constrained decoder: {e}"))?;
-            forced += ff.len();
-            ff
-        } else {
+            Ok(ff)
+        };
+        let mut step = take_forced(matcher, max_tokens - out.len())?;
+        if step.is_empty() {
             let mask = matcher.compute_mask().map_err(|e| format!("constrained decoder: {e}"))?;
             allowed.clear();
             mask.iter_set_entries(|t| allowed.push(t as u32));
@@ -216,18 +223,12 @@ pub fn decode(
             let t = sampler.pick(&logits, &allowed);
             matcher.consume_token(t).map_err(|e| format!("constrained decoder: {e}"))?;
             // The tokens the grammar forces after this one go to the model in the same pass.
-            let mut step = vec![t];
-            if !matcher.is_stopped() {
-                let mut ff = matcher.compute_ff_tokens();
-                ff.truncate(max_tokens.saturating_sub(out.len() + 1));
-                if !ff.is_empty() {
-                    matcher.consume_tokens(&ff).map_err(|e| format!("constrained decoder: {e}"))?;
-                    forced += ff.len();
-                    step.extend(ff);
-                }
-            }
-            step
-        };
+            let after = take_forced(matcher, max_tokens.saturating_sub(out.len() + 1))?;
+            forced += after.len();
+            step = std::iter::once(t).chain(after).collect();
+        } else {
+            forced += step.len();
+        }
         out.extend_from_slice(&step);
         grammar += g0.elapsed();
         if matcher.is_stopped() || out.len() >= max_tokens {

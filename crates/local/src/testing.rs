@@ -4,7 +4,7 @@
 //! The vocabulary is a real byte-level BPE one: the 256 byte tokens, a few merges, and the
 //! ChatML special tokens; the weights are seeded random numbers, quantized to Q8_0.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use candle_core::quantized::{gguf_file, GgmlDType, QTensor};
 use candle_core::{Device, Tensor};
@@ -162,4 +162,27 @@ pub fn write_tiny_gguf(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
     let t_refs: Vec<(&str, &QTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
     let mut file = std::fs::File::create(path)?;
     gguf_file::write(&mut file, &md_refs, &t_refs)
+}
+
+/// The real test model, SmolLM2-135M-Instruct (Q4_1), where `scripts/fetch-smollm2.sh` puts it
+/// (`$COLMIN_MODELS`, else `~/.cache/colmin/models`), or the file `$COLMIN_TEST_GGUF` names.
+/// `None`, after printing `SKIPPED` and why, when the file is not there: tests that need it
+/// return early then.
+pub fn test_model() -> Option<PathBuf> {
+    let path = match std::env::var_os("COLMIN_TEST_GGUF") {
+        Some(p) => PathBuf::from(p),
+        None => std::env::var_os("COLMIN_MODELS")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/colmin/models"))
+            .join("SmolLM2-135M-Instruct.Q4_1.gguf"),
+    };
+    if path.is_file() {
+        Some(path)
+    } else {
+        eprintln!(
+            "SKIPPED: no test model at {} (run scripts/fetch-smollm2.sh, or set COLMIN_TEST_GGUF)",
+            path.display()
+        );
+        None
+    }
 }

@@ -101,11 +101,6 @@ impl Config {
         }
         Ok(Config { arch, n_layer, n_head, n_kv_head, head_dim, hidden, rms_eps, rope_base, context })
     }
-
-    /// Bytes of KV cache one token takes (f32 keys and values of every layer).
-    pub fn kv_bytes_per_token(&self) -> usize {
-        self.n_layer * 2 * self.n_kv_head * self.head_dim * 4
-    }
 }
 
 /// A weight matrix: quantized, and optionally also dense for reading prompts.
@@ -482,11 +477,4 @@ pub fn argmax(xs: &[f32]) -> usize {
         }
     }
     best
-}
-
-#[allow(dead_code)]
-fn _assert_send_sync() {
-    fn f<T: Send + Sync>() {}
-    f::<Transformer>();
-    f::<Session>();
 }

@@ -134,10 +134,12 @@ impl Vocab {
         let bad = |e: String| LocalError::format(Path::new(&source), e);
         let tok = tokenizers::Tokenizer::from_bytes(doc.to_string().as_bytes())
             .map_err(|e| bad(format!("tokenizer does not load: {e}")))?;
-        let doc_for_bytes = doc.clone();
-        let bytes = std::panic::catch_unwind(move || llguidance::token_bytes_from_tokenizer_json(&doc_for_bytes))
-            .map_err(|_| bad("tokenizer has a token whose bytes cannot be read".into()))?
-            .map_err(|e| bad(format!("token bytes: {e}")))?;
+        // llguidance asserts on some malformed vocabularies: a panic there is a load error.
+        let bytes = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            llguidance::token_bytes_from_tokenizer_json(&doc)
+        }))
+        .map_err(|_| bad("tokenizer has a token whose bytes cannot be read".into()))?
+        .map_err(|e| bad(format!("token bytes: {e}")))?;
         let mut token_bytes = bytes;
         if token_bytes.len() > n_logits {
             return Err(bad(format!(

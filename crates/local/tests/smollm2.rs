@@ -7,27 +7,10 @@ use candle_core::quantized::gguf_file;
 use candle_core::{Device, Tensor};
 use colmin_llm::{ChatModel, ChatRequest, Message, Role};
 use colmin_local::{Arch, LocalConfig, LocalModel, Pass, Template};
-use std::path::PathBuf;
-
-fn smollm2() -> Option<PathBuf> {
-    let path = match std::env::var_os("COLMIN_TEST_GGUF") {
-        Some(p) => PathBuf::from(p),
-        None => std::env::var_os("COLMIN_MODELS")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/colmin/models"))
-            .join("SmolLM2-135M-Instruct.Q4_1.gguf"),
-    };
-    if path.is_file() {
-        Some(path)
-    } else {
-        eprintln!("SKIPPED: no test model at {} (run scripts/fetch-smollm2.sh)", path.display());
-        None
-    }
-}
 
 #[test]
 fn the_vocabulary_from_gguf_metadata_round_trips_and_keeps_specials_out_of_text() {
-    let Some(path) = smollm2() else { return };
+    let Some(path) = colmin_local::testing::test_model() else { return };
     let m = LocalModel::load(&LocalConfig { dense_prefill_mb: 0, ..LocalConfig::new(&path) }).expect("load");
     assert_eq!(m.transformer().config.arch, Arch::Llama);
     assert_eq!(m.template(), Template::ChatMl);
@@ -54,7 +37,7 @@ fn the_vocabulary_from_gguf_metadata_round_trips_and_keeps_specials_out_of_text(
 
 #[test]
 fn logits_match_candle_transformers_llama_on_the_real_model() {
-    let Some(path) = smollm2() else { return };
+    let Some(path) = colmin_local::testing::test_model() else { return };
     let m = LocalModel::load(&LocalConfig { dense_prefill_mb: 0, ..LocalConfig::new(&path) }).expect("load");
     let tokens = m
         .prompt_tokens(&[Message::system("You negotiate."), Message::user("cav1 goes straight, cav2 turns left.")])
@@ -79,7 +62,7 @@ fn logits_match_candle_transformers_llama_on_the_real_model() {
 
 #[test]
 fn a_constrained_answer_of_the_real_model_parses_and_uses_only_the_allowed_values() {
-    let Some(path) = smollm2() else { return };
+    let Some(path) = colmin_local::testing::test_model() else { return };
     let m = LocalModel::load(&LocalConfig::new(&path)).expect("load");
     let mut request = ChatRequest::new(
         Role::Consensus,

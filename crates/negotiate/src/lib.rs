@@ -329,20 +329,19 @@ impl ModelsConfig {
     /// Checks every role's model; the message names the role.
     pub fn validate(&self) -> Result<(), String> {
         for (role, spec) in self.roles() {
+            if let Some(c) = spec.local() {
+                c.validate().map_err(|e| format!("models.{role} = `{}`: {e}", spec.describe()))?;
+                continue;
+            }
             match spec {
                 ModelSpec::Named(n) if n == "embedded" => {}
-                ModelSpec::Named(n) if n.starts_with("local:") => {
-                    spec.local().unwrap_or_else(|| colmin_local::LocalConfig::new(""))
-                        .validate()
-                        .map_err(|e| format!("models.{role} = `{n}`: {e}"))?
-                }
                 ModelSpec::Named(n) => {
                     return Err(format!(
                     "models.{role} = `{n}`: unknown model (use \"embedded\", \"local:PATH.gguf\", a server table with base_url and model, or a table with gguf)"
                 ))
                 }
                 ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
-                ModelSpec::Local(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
+                ModelSpec::Local(_) => {}
             }
         }
         Ok(())
@@ -399,9 +398,9 @@ impl Backends {
         let embedded: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(config.embedded.clone()));
         let mut built: Vec<(ModelSpec, Arc<dyn ChatModel>)> = Vec::new();
         let mut pick = |role: &str, spec: &ModelSpec| -> Result<Arc<dyn ChatModel>, String> {
-            let local = spec.local();
-            let key = match (&local, spec) {
-                (Some(c), _) => ModelSpec::Local(c.clone()),
+            // One key per model, whichever way a local one was written.
+            let key = match (spec.local(), spec) {
+                (Some(c), _) => ModelSpec::Local(c),
                 (None, ModelSpec::Server(_)) => spec.clone(),
                 _ => return Ok(embedded.clone()),
             };
@@ -420,9 +419,8 @@ impl Backends {
                 Recording::Replay(dir) => {
                     let name = match &key {
                         ModelSpec::Server(c) => c.model.clone(),
-                        _ => colmin_local::LocalModel::name_for(
-                            &local.unwrap_or_else(|| colmin_local::LocalConfig::new("")),
-                        ),
+                        ModelSpec::Local(c) => colmin_local::LocalModel::name_for(c),
+                        ModelSpec::Named(n) => n.clone(),
                     };
                     Arc::new(colmin_llm::CachedModel::replay(&name, dir).map_err(|e| err(&e))?)
                 }
