@@ -5,6 +5,7 @@
 //! observation allows.
 
 use crate::config::Config;
+use crate::trace::{CavState, ConflictLink, Trace};
 use colmin_drive::conflict::{detect_groups, ConflictEdge};
 use colmin_drive::controller::Controller;
 use colmin_drive::planner::{plan_into, Plan};
@@ -122,6 +123,19 @@ pub fn run_episode(
     seed: u64,
     config: &Config,
 ) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
+    run_episode_traced(scenario, traffic, coordinator, seed, config, None)
+}
+
+/// [`run_episode`], recording every control step into `trace` when one is given (the result is
+/// the same either way).
+pub fn run_episode_traced(
+    scenario: &Scenario,
+    traffic: Traffic,
+    coordinator: &mut dyn Coordinator,
+    seed: u64,
+    config: &Config,
+    mut trace: Option<&mut Trace>,
+) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
     let Episode { mut world, cavs, timeout_s } = scenario.instantiate_with(traffic, seed, config.sim.clone())?;
     let lb = &config.leaderboard;
     let dp = &config.drive;
@@ -153,6 +167,10 @@ pub fn run_episode(
     let debug = std::env::var_os("COLMIN_DEBUG").is_some();
     let latency_mode = colmin_negotiate::split_latency(coordinator.name()).1.unwrap_or(config.latency.mode);
     let mut pending: Vec<Pending> = Vec::new();
+    let cav_names: Vec<(ActorId, &str)> = cavs.iter().map(|c| (c.actor, c.name.as_str())).collect();
+    if let Some(tr) = trace.as_deref_mut() {
+        *tr = Trace { dt: control_dt, ..Trace::default() };
+    }
     loop {
         let t = world.time();
         active.clear();
@@ -170,6 +188,9 @@ pub fn run_episode(
             active_ids.clear();
             active_ids.extend(active.iter().map(|&k| agents[k].actor));
             perception.update(&mut world, &active_ids, &config.sensor);
+            if let Some(tr) = trace.as_deref_mut() {
+                tr.begin_frame(&world, &cav_names);
+            }
             // Negotiations that have finished in simulated time now take effect.
             pending.retain(|p| {
                 if p.apply_at > t + 1e-9 {
@@ -219,6 +240,14 @@ pub fn run_episode(
             let bank: Vec<Option<&Plan>> = active.iter().map(|&k| Some(&agents[k].plan)).collect();
             let groups = detect_groups(&bank, &dp.conflict);
             drop(bank);
+            if let Some(f) = trace.as_deref_mut().and_then(Trace::current) {
+                for g in &groups {
+                    for e in &g.edges {
+                        let (a, b) = (active[e.i].min(active[e.j]), active[e.i].max(active[e.j]));
+                        f.links.push(ConflictLink { a, b, safety: e.safety });
+                    }
+                }
+            }
             if !groups.is_empty() {
                 conflict_steps += 1;
             }
@@ -322,6 +351,20 @@ pub fn run_episode(
                     pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
                 }
             }
+            if let Some(f) = trace.as_deref_mut().and_then(Trace::current) {
+                for &k in &active {
+                    let ag = &agents[k];
+                    let own = ag.prediction.map_or(SpeedIntent::Stop, |p| p.intent.speed);
+                    let held = ag.hold.as_ref().map(|h| h.intent);
+                    f.cavs.push(CavState {
+                        cav: k,
+                        intent: held.map_or(own, |h| h.min(own)),
+                        own,
+                        negotiated: held.is_some(),
+                        plan: ag.plan.points.clone(),
+                    });
+                }
+            }
             // Control.
             for &k in &active {
                 let ag = &mut agents[k];
@@ -369,6 +412,9 @@ pub fn run_episode(
                 world.remove(agents[k].actor);
             }
         }
+    }
+    if let Some(tr) = trace {
+        tr.begin_frame(&world, &cav_names);
     }
     let outcomes: Vec<CavOutcome> = agents.iter().map(|a| a.monitor.outcome()).collect();
     let score = route_score(&outcomes, lb);

@@ -20,3 +20,4 @@ pub mod results;
 pub mod runner;
 pub mod suite;
 pub mod summary;
+pub mod trace;

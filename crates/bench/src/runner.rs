@@ -4,9 +4,10 @@
 //! in canonical order (so the file does not depend on the thread count) and summarised.
 
 use crate::config::Config;
-use crate::episode::{run_episode, EpisodeResult};
+use crate::episode::{run_episode_traced, EpisodeResult};
 use crate::results::{self, Manifest, ResultLine, ResultsError, TestKey, TimingLine, TranscriptLine};
 use crate::summary;
+use crate::trace::Trace;
 use colmin_sim::{Scenario, Traffic};
 use rayon::prelude::*;
 use std::collections::BTreeSet;
@@ -29,6 +30,23 @@ pub struct BenchSpec {
     pub resume: bool,
     /// The models, built once for the whole run.
     pub backends: colmin_negotiate::Backends,
+    /// Called with every episode's trace after its result is saved (episodes run with their
+    /// traces recorded only when this is set); for the replays of failed routes.
+    pub on_trace: Option<TraceHook>,
+}
+
+/// What [`BenchSpec::on_trace`] calls: the test, its scenario, its result and its trace. An
+/// error stops the run (the episode's result is already saved).
+pub type TraceFn = dyn Fn(&TestKey, &Scenario, &EpisodeResult, &Trace) -> Result<(), String> + Send + Sync;
+
+/// A shared [`TraceFn`].
+#[derive(Clone)]
+pub struct TraceHook(pub std::sync::Arc<TraceFn>);
+
+impl std::fmt::Debug for TraceHook {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TraceHook")
+    }
 }
 
 /// A benchmark problem.
@@ -176,7 +194,8 @@ pub fn run_bench(
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
         let mut coord =
             colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, &spec.backends)?;
-        let result = run_episode(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config)
+        let mut trace = spec.on_trace.as_ref().map(|_| Trace::default());
+        let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config, trace.as_mut())
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
         let line = ResultLine { result, config: spec.config.clone() };
         let tl = TranscriptLine { key: (*key).clone(), negotiations: line.result.records.clone() };
@@ -187,6 +206,11 @@ pub fn run_bench(
         results::append_jsonl(&mut w.3, &tm_path, &timing)?;
         w.2 += 1;
         progress(w.2, total, &line.result);
+        drop(w);
+        if let (Some(hook), Some(trace)) = (&spec.on_trace, &trace) {
+            (hook.0)(key, scenario, &line.result, trace)
+                .map_err(|message| BenchError::Episode { key: key.to_string(), message })?;
+        }
         Ok(())
     };
     let outcome: Result<Vec<()>, BenchError> = pool.install(|| pending.par_iter().map(run_one).collect());

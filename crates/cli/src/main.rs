@@ -2,6 +2,7 @@
 //! measure the simulator.
 
 mod ascii;
+mod render;
 mod transcript;
 
 use anyhow::{bail, Context, Result};
@@ -26,6 +27,14 @@ use std::time::Instant;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ReplaysArg {
+    /// Routes with a collision, or a CAV that did not complete (timeout, blocked, off route).
+    Failed,
+    All,
+    None,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -300,11 +309,17 @@ enum Command {
         /// each of these K, e.g. 1,2,3,4.
         #[arg(long, value_delimiter = ',')]
         candidates: Vec<usize>,
+        /// Which episodes get a replay page in OUT/replays/ (linked from report.html).
+        #[arg(long, value_enum, default_value = "failed")]
+        replays: ReplaysArg,
         #[command(flatten)]
         negotiation: NegotiationArgs,
         #[command(flatten)]
         models: ModelArgs,
     },
+    /// Write report.html (tables, plots, links to the replays of failed routes) for a benchmark
+    /// directory; `colmin bench` and `colmin merge` write it themselves.
+    Report { dir: PathBuf },
     /// Check an OpenAI-compatible server: its models, a probe per role, JSON-mode support,
     /// latency and tokens, and one line saying what is wrong when something is.
     Doctor {
@@ -320,6 +335,70 @@ enum Command {
         /// Per-request timeout, seconds.
         #[arg(long, default_value_t = 20.0)]
         timeout: f64,
+    },
+    /// Write an episode's replay (one HTML file for the browser), pictures (SVG, PNG at a time)
+    /// and animation (GIF). The episode is run again with its trace recorded: by scenario,
+    /// method and seed, or from a results line (--results DIR, with that line's configuration;
+    /// SCENARIO, --traffic, --method and --seed then select the line).
+    Render {
+        /// Scenario name (see `colmin list`) or path to a .toml file; with --results, a filter.
+        scenario: Option<String>,
+        /// none or participants (default none; with --results, a filter).
+        #[arg(long, value_enum)]
+        traffic: Option<TrafficArg>,
+        /// Coordination method (default colmin; with --results, a filter).
+        #[arg(long)]
+        method: Option<String>,
+        /// Seed (default 0; with --results, a filter).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// A benchmark directory or results.jsonl to take the episode from.
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// With --results: the N-th result line (from 1).
+        #[arg(long)]
+        line: Option<usize>,
+        /// The replay page (default replay.html when no picture is asked for).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// An SVG picture of the moment --at.
+        #[arg(long)]
+        svg: Option<PathBuf>,
+        /// A PNG picture of the moment --at.
+        #[arg(long)]
+        png: Option<PathBuf>,
+        /// The moment of --svg and --png, seconds (default: the first negotiation, else the middle).
+        #[arg(long)]
+        at: Option<f64>,
+        /// An animated GIF of the episode.
+        #[arg(long)]
+        gif: Option<PathBuf>,
+        /// Width of the pictures, pixels.
+        #[arg(long, default_value_t = 900)]
+        width: u32,
+        /// GIF frames per second.
+        #[arg(long, default_value_t = 10.0)]
+        fps: f64,
+        /// Simulated seconds per second of the GIF.
+        #[arg(long, default_value_t = 2.0)]
+        gif_speed: f64,
+        /// GIF from this time, seconds.
+        #[arg(long)]
+        from: Option<f64>,
+        /// GIF up to this time, seconds.
+        #[arg(long)]
+        to: Option<f64>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        scenarios: Option<PathBuf>,
+        /// Candidate strategies per vehicle and joint plans per round, K (default 4).
+        #[arg(long)]
+        candidates: Option<usize>,
+        #[command(flatten)]
+        negotiation: NegotiationArgs,
+        #[command(flatten)]
+        models: ModelArgs,
     },
     /// Merge shard directories into one results file and summary.
     Merge {
@@ -361,6 +440,25 @@ fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
         return local;
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(sub)
+}
+
+/// Writes `dir/report.html` and its plots, and says where.
+fn write_report(dir: &Path) -> Result<()> {
+    bail!("report for {}: not written yet", dir.display())
+}
+
+/// Writes the replays `which` asks for into `dir/replays/` as episodes finish.
+fn replay_hook(which: ReplaysArg, dir: &Path) -> Option<runner::TraceHook> {
+    if which == ReplaysArg::None {
+        return None;
+    }
+    let dir = dir.to_path_buf();
+    Some(runner::TraceHook(std::sync::Arc::new(move |key, scenario, result, trace| {
+        if which == ReplaysArg::All || colmin_viz::replay::failed(result) {
+            colmin_viz::replay::write_replay(&dir, key, scenario, result, trace).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    })))
 }
 
 fn load_config(path: Option<&Path>) -> Result<Config> {
@@ -606,6 +704,7 @@ fn real_main() -> Result<()> {
             scenarios,
             quiet,
             candidates,
+            replays,
             negotiation,
             models,
         } => {
@@ -671,6 +770,7 @@ fn real_main() -> Result<()> {
                 out: out.clone(),
                 resume,
                 backends,
+                on_trace: replay_hook(replays, &out),
             };
             let total = runner::shard_tests(&spec).len();
             eprintln!(
@@ -732,6 +832,91 @@ fn real_main() -> Result<()> {
                 bail!("{p}");
             }
             println!("ok: {} at {} answers every role", sc.model, sc.base_url);
+        }
+        Command::Render {
+            scenario,
+            traffic,
+            method,
+            seed,
+            results: results_path,
+            line,
+            out,
+            svg,
+            png,
+            at,
+            gif,
+            width,
+            fps,
+            gif_speed,
+            from,
+            to,
+            config,
+            scenarios,
+            candidates,
+            negotiation,
+            models,
+        } => {
+            let traffic = match traffic {
+                None => None,
+                Some(TrafficArg::None) => Some(Traffic::None),
+                Some(TrafficArg::Participants) => Some(Traffic::Participants),
+                Some(TrafficArg::Both) => bail!("`colmin render` shows one episode: --traffic none or participants"),
+            };
+            let args = render::RenderArgs {
+                scenario,
+                traffic,
+                method,
+                seed,
+                results: results_path,
+                line,
+                out,
+                svg,
+                png,
+                gif,
+                at,
+                width,
+                fps,
+                gif_speed,
+                from,
+                to,
+            };
+            let dir = scenario_dir(scenarios, "");
+            let (data, note) = if let Some(path) = &args.results {
+                if config.is_some() || candidates.is_some() {
+                    bail!("--results takes the configuration of its line; --config and --candidates do not apply")
+                }
+                let picked = render::select_line(path, &args)?;
+                let mut config = picked.config.clone();
+                models.apply(&mut config)?;
+                negotiation.apply(&mut config)?;
+                let backends = models.backends(&mut config)?;
+                let s = suite::find(&dir, &picked.result.scenario)?;
+                let r = &picked.result;
+                eprintln!("rendering {} from {}", picked.key(), path.display());
+                render::rerun(&s, r.traffic, &r.method, r.seed, &config, &backends, Some(r))?
+            } else {
+                let name = args.scenario.clone().context("name a scenario (see `colmin list`), or --results DIR")?;
+                let mut config = load_config(config.as_deref())?;
+                if let Some(k) = candidates {
+                    config.negotiation.candidates = k;
+                }
+                models.apply(&mut config)?;
+                negotiation.apply(&mut config)?;
+                let backends = models.backends(&mut config)?;
+                let s = suite::find(&dir, &name)?;
+                let method = args.method.clone().unwrap_or_else(|| "colmin".into());
+                let t = args.traffic.unwrap_or(Traffic::None);
+                render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?
+            };
+            if let Some(n) = &note {
+                eprintln!("warning: {n}");
+            }
+            for p in render::write_outputs(&data, &args)? {
+                println!("wrote {}", p.display());
+            }
+        }
+        Command::Report { dir } => {
+            write_report(&dir)?;
         }
         Command::Merge { dirs, out } => {
             let (results, summary) = runner::merge(&dirs, &out)?;

@@ -1,0 +1,171 @@
+//! `colmin render`: an episode's replay page, pictures and animation. The episode is run again
+//! with its trace recorded, by scenario, method and seed, or from a line of a results file (with
+//! that line's configuration, and checked against it: a re-run that differs is said, on the
+//! terminal and in the replay).
+
+use anyhow::{bail, Context, Result};
+use colmin_bench::config::Config;
+use colmin_bench::episode::{run_episode_traced, EpisodeResult};
+use colmin_bench::results::{self, ResultLine};
+use colmin_bench::trace::Trace;
+use colmin_sim::{Scenario, Traffic};
+use colmin_viz::replay::{self, ReplayData};
+use colmin_viz::scene::{self, GifOptions, SceneOptions};
+use std::path::{Path, PathBuf};
+
+/// Which episode, and what to write.
+pub struct RenderArgs {
+    pub scenario: Option<String>,
+    pub traffic: Option<Traffic>,
+    pub method: Option<String>,
+    pub seed: Option<u64>,
+    pub results: Option<PathBuf>,
+    pub line: Option<usize>,
+    pub out: Option<PathBuf>,
+    pub svg: Option<PathBuf>,
+    pub png: Option<PathBuf>,
+    pub gif: Option<PathBuf>,
+    pub at: Option<f64>,
+    pub width: u32,
+    pub fps: f64,
+    pub gif_speed: f64,
+    pub from: Option<f64>,
+    pub to: Option<f64>,
+}
+
+/// The results line `args` select from a results file (or a directory holding results.jsonl).
+pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
+    let file = if path.is_dir() { path.join("results.jsonl") } else { path.to_path_buf() };
+    let read = results::read_jsonl::<ResultLine>(&file, false)?;
+    if let Some(n) = args.line {
+        if n == 0 || n > read.lines.len() {
+            bail!("--line {n}: {} has {} results (lines are numbered from 1)", file.display(), read.lines.len());
+        }
+        return Ok(read.lines[n - 1].clone());
+    }
+    let matching: Vec<&ResultLine> = read
+        .lines
+        .iter()
+        .filter(|l| args.scenario.as_ref().is_none_or(|s| &l.result.scenario == s))
+        .filter(|l| args.traffic.is_none_or(|t| l.result.traffic == t))
+        .filter(|l| args.method.as_ref().is_none_or(|m| &l.result.method == m))
+        .filter(|l| args.seed.is_none_or(|s| l.result.seed == s))
+        .collect();
+    match matching.as_slice() {
+        [one] => Ok((*one).clone()),
+        [] => bail!(
+            "no result in {} matches{} (see its lines, or pick one with --line N)",
+            file.display(),
+            describe_filter(args)
+        ),
+        many => {
+            let shown: Vec<String> = many.iter().take(5).map(|l| format!("  {}", l.key())).collect();
+            bail!(
+                "{} results in {} match{}; narrow it with --scenario/--traffic/--method/--seed or --line N:\n{}{}",
+                many.len(),
+                file.display(),
+                describe_filter(args),
+                shown.join("\n"),
+                if many.len() > 5 { "\n  ..." } else { "" }
+            )
+        }
+    }
+}
+
+fn describe_filter(args: &RenderArgs) -> String {
+    let mut parts = Vec::new();
+    if let Some(s) = &args.scenario {
+        parts.push(format!("scenario {s}"));
+    }
+    if let Some(t) = args.traffic {
+        parts.push(format!("traffic {}", t.as_str()));
+    }
+    if let Some(m) = &args.method {
+        parts.push(format!("method {m}"));
+    }
+    if let Some(s) = args.seed {
+        parts.push(format!("seed {s}"));
+    }
+    if parts.is_empty() {
+        String::new()
+    } else {
+        format!(" {}", parts.join(", "))
+    }
+}
+
+/// Runs the episode again with its trace, and says how the re-run compares to `recorded`.
+pub fn rerun(
+    scenario: &Scenario,
+    traffic: Traffic,
+    method: &str,
+    seed: u64,
+    config: &Config,
+    backends: &colmin_negotiate::Backends,
+    recorded: Option<&EpisodeResult>,
+) -> Result<(ReplayData, Option<String>)> {
+    let mut coord = colmin_negotiate::coordinator_with(method, &config.methods(), seed, backends)?;
+    let mut trace = Trace::default();
+    let r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
+    let note = recorded.and_then(|rec| {
+        let same = serde_json::to_value(rec).ok() == serde_json::to_value(&r).ok();
+        (!same).then(|| {
+            format!(
+                "This re-run differs from the results line (DS {:.2} recorded, {:.2} now): the models answered \
+                 differently (a live server, sampling, or a changed model). The replay shows the re-run.",
+                rec.score.ds, r.score.ds
+            )
+        })
+    });
+    let mut data = ReplayData::new(scenario, &r, &trace);
+    data.note = note.clone();
+    Ok((data, note))
+}
+
+/// Writes what `args` ask for; returns the paths written.
+pub fn write_outputs(data: &ReplayData, args: &RenderArgs) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    let write = |path: &Path, bytes: &[u8], written: &mut Vec<PathBuf>| -> Result<()> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        results::write_atomic(path, bytes)?;
+        written.push(path.to_path_buf());
+        Ok(())
+    };
+    let at = match args.at {
+        Some(t) if !(t.is_finite() && t >= 0.0) => bail!("--at {t}: expected a time in seconds, 0 or more"),
+        Some(t) => t.min(data.duration()),
+        // The first negotiation is what people want to see; else the middle of the episode.
+        None => data.negotiations.first().map_or(data.duration() / 2.0, |n| n.time_s),
+    };
+    let opts = SceneOptions { width: args.width, ..SceneOptions::default() };
+    let none_asked = args.svg.is_none() && args.png.is_none() && args.gif.is_none();
+    let out = args.out.clone().or_else(|| none_asked.then(|| PathBuf::from("replay.html")));
+    if let Some(p) = &out {
+        write(p, replay::html(data).as_bytes(), &mut written)?;
+    }
+    if let Some(p) = &args.svg {
+        write(p, scene::svg(data, at, &opts).as_bytes(), &mut written)?;
+    }
+    if let Some(p) = &args.png {
+        write(p, &scene::png(data, at, &opts)?, &mut written)?;
+    }
+    if let Some(p) = &args.gif {
+        if !(args.fps.is_finite() && args.fps > 0.0 && args.fps <= 50.0) {
+            bail!("--fps {}: expected 0 < fps <= 50", args.fps);
+        }
+        if !(args.gif_speed.is_finite() && args.gif_speed > 0.0) {
+            bail!("--gif-speed {}: expected a positive factor", args.gif_speed);
+        }
+        let o = GifOptions {
+            scene: SceneOptions { width: args.width.min(1200), ..SceneOptions::default() },
+            fps: args.fps,
+            speed: args.gif_speed,
+            from: args.from,
+            to: args.to,
+            ..GifOptions::default()
+        };
+        write(p, &scene::gif(data, &o)?, &mut written)?;
+    }
+    Ok(written)
+}

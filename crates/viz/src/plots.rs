@@ -1,0 +1,1 @@
+//! Benchmark plots (being written).

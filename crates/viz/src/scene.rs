@@ -1,0 +1,440 @@
+//! Still and moving pictures of an episode, for papers and slides: the frame at a time as an SVG
+//! document ([`svg`]), as PNG ([`png`]), and the episode as an animated GIF ([`gif`]). They draw
+//! from the replay's own data ([`ReplayData`]) and interpolate it as the replay page does
+//! ([`state_at`]), with the same colours ([`crate::palette`]).
+
+use crate::palette;
+use crate::raster::{self, GifWriter, RasterError};
+use crate::replay::{intent_of, ReplayData};
+use colmin_sim::ActorKind;
+use std::fmt::Write;
+
+/// An actor's interpolated pose, metres and radians.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub id: u32,
+    pub x: f64,
+    pub y: f64,
+    pub heading: f64,
+    pub speed: f64,
+}
+
+/// A CAV's decision as recorded at the last control step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CavView {
+    pub cav: usize,
+    pub intent: colmin_drive::SpeedIntent,
+    pub own: colmin_drive::SpeedIntent,
+    pub negotiated: bool,
+    /// Planned waypoints, metres.
+    pub plan: Vec<(f64, f64)>,
+}
+
+/// The scene at a time.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SceneState {
+    /// Index of the recorded frame at or before the time (None: no frames).
+    pub frame: Option<usize>,
+    pub actors: Vec<Pose>,
+    pub cavs: Vec<CavView>,
+    /// Conflict links: CAV indices and pair safety.
+    pub links: Vec<(usize, usize, f64)>,
+}
+
+fn wrap(mut a: f64) -> f64 {
+    while a > std::f64::consts::PI {
+        a -= 2.0 * std::f64::consts::PI;
+    }
+    while a < -std::f64::consts::PI {
+        a += 2.0 * std::f64::consts::PI;
+    }
+    a
+}
+
+/// The scene at `t` seconds: actors interpolated between the recorded frames around `t`, the
+/// CAVs' decisions and conflict links as recorded at the earlier one (the replay page's rule).
+pub fn state_at(data: &ReplayData, t: f64) -> SceneState {
+    let frames = &data.frames;
+    if frames.is_empty() {
+        return SceneState::default();
+    }
+    let ms = t * 1000.0;
+    let i = frames.partition_point(|f| (f.t as f64) <= ms + 1e-6).saturating_sub(1);
+    let (f0, f1) = (&frames[i], &frames[(i + 1).min(frames.len() - 1)]);
+    let u = if f1.t > f0.t { ((ms - f0.t as f64) / (f1.t - f0.t) as f64).clamp(0.0, 1.0) } else { 0.0 };
+    let decode = |a: &[i32]| Pose {
+        id: a[0] as u32,
+        x: a[1] as f64 / 100.0,
+        y: a[2] as f64 / 100.0,
+        heading: a[3] as f64 / 1000.0,
+        speed: a[4] as f64 / 100.0,
+    };
+    let next: Vec<Pose> = f1.a.chunks_exact(5).map(decode).collect();
+    let actors =
+        f0.a.chunks_exact(5)
+            .map(|c| {
+                let p = decode(c);
+                match next.iter().find(|n| n.id == p.id) {
+                    Some(n) if u > 0.0 => Pose {
+                        id: p.id,
+                        x: p.x + (n.x - p.x) * u,
+                        y: p.y + (n.y - p.y) * u,
+                        heading: p.heading + wrap(n.heading - p.heading) * u,
+                        speed: p.speed + (n.speed - p.speed) * u,
+                    },
+                    _ => p,
+                }
+            })
+            .collect();
+    let cavs =
+        f0.c.chunks_exact(4)
+            .enumerate()
+            .map(|(j, c)| CavView {
+                cav: c[0].max(0) as usize,
+                intent: intent_of(c[1]),
+                own: intent_of(c[2]),
+                negotiated: c[3] == 1,
+                plan: f0
+                    .p
+                    .get(j)
+                    .map(|p| p.chunks_exact(2).map(|q| (q[0] as f64 / 10.0, q[1] as f64 / 10.0)).collect())
+                    .unwrap_or_default(),
+            })
+            .collect();
+    let links =
+        f0.l.chunks_exact(3).map(|l| (l[0].max(0) as usize, l[1].max(0) as usize, l[2] as f64 / 1000.0)).collect();
+    SceneState { frame: Some(i), actors, cavs, links }
+}
+
+/// What a picture shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneOptions {
+    /// Width of the picture, pixels (its height follows the view's shape).
+    pub width: u32,
+    /// The world area shown, metres (min x, min y, max x, max y); None: around the CAVs' routes.
+    pub view: Option<[f64; 4]>,
+    /// A title line (episode, time) above the map.
+    pub title: bool,
+    /// A legend of the colours below it.
+    pub legend: bool,
+}
+
+impl Default for SceneOptions {
+    fn default() -> Self {
+        SceneOptions { width: 900, view: None, title: true, legend: true }
+    }
+}
+
+const TITLE_H: f64 = 28.0;
+const LEGEND_H: f64 = 24.0;
+
+struct Frame {
+    x0: f64,
+    y1: f64,
+    scale: f64,
+    top: f64,
+}
+
+impl Frame {
+    fn x(&self, x: f64) -> f64 {
+        (x - self.x0) * self.scale
+    }
+    fn y(&self, y: f64) -> f64 {
+        self.top + (self.y1 - y) * self.scale
+    }
+}
+
+fn points(out: &mut String, f: &Frame, flat: &[i32], div: f64) {
+    for (k, q) in flat.chunks_exact(2).enumerate() {
+        let _ =
+            write!(out, "{}{:.1},{:.1}", if k == 0 { "" } else { " " }, f.x(q[0] as f64 / div), f.y(q[1] as f64 / div));
+    }
+}
+
+/// Pixel size of a picture with these options.
+pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
+    let v = opts.view.unwrap_or_else(|| data.map.focus.map(|c| c as f64 / 100.0));
+    let (bw, bh) = ((v[2] - v[0]).max(1.0), (v[3] - v[1]).max(1.0));
+    let w = opts.width.clamp(64, raster::MAX_SIDE);
+    let map_h = (w as f64 * bh / bw).round().clamp(64.0, raster::MAX_SIDE as f64 - 60.0);
+    let h = map_h + if opts.title { TITLE_H } else { 0.0 } + if opts.legend { LEGEND_H } else { 0.0 };
+    (w, h as u32, v)
+}
+
+/// The frame at `t` seconds as an SVG document.
+pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
+    let (w, h, v) = size(data, opts);
+    let top = if opts.title { TITLE_H } else { 0.0 };
+    let map_h = h as f64 - top - if opts.legend { LEGEND_H } else { 0.0 };
+    let scale = (w as f64 / (v[2] - v[0]).max(1.0)).min(map_h / (v[3] - v[1]).max(1.0));
+    // Centre the view in the map area.
+    let cx = (v[0] + v[2]) / 2.0;
+    let cy = (v[1] + v[3]) / 2.0;
+    let f = Frame { x0: cx - w as f64 / 2.0 / scale, y1: cy + map_h / 2.0 / scale, scale, top };
+    let st = state_at(data, t);
+    let mut s = String::with_capacity(64 * 1024);
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, sans-serif">"#
+    );
+    let _ = write!(s, r##"<rect width="{w}" height="{h}" fill="#ffffff"/>"##);
+    let _ = write!(
+        s,
+        r#"<defs><clipPath id="map"><rect x="0" y="{top}" width="{w}" height="{map_h:.1}"/></clipPath></defs>"#
+    );
+    let _ = write!(
+        s,
+        r#"<g clip-path="url(#map)"><rect x="0" y="{top}" width="{w}" height="{map_h:.1}" fill="{}"/>"#,
+        palette::BACKGROUND
+    );
+    for j in &data.map.junctions {
+        let (x0, y0, x1, y1) =
+            (f.x(j[0] as f64 / 100.0), f.y(j[3] as f64 / 100.0), f.x(j[2] as f64 / 100.0), f.y(j[1] as f64 / 100.0));
+        let _ = write!(
+            s,
+            r#"<rect x="{x0:.1}" y="{y0:.1}" width="{:.1}" height="{:.1}" fill="{}"/>"#,
+            x1 - x0,
+            y1 - y0,
+            palette::JUNCTION
+        );
+    }
+    for l in &data.map.lanes {
+        let _ = write!(
+            s,
+            r#"<polyline fill="none" stroke="{}" stroke-width="{:.1}" stroke-linejoin="round" points=""#,
+            palette::ROAD,
+            (l.w as f64 / 100.0 * scale).max(1.0)
+        );
+        points(&mut s, &f, &l.p, 100.0);
+        s.push_str(r#""/>"#);
+    }
+    for p in &data.map.cycle_paths {
+        let _ = write!(
+            s,
+            r#"<polyline fill="none" stroke="{}" stroke-width="{:.1}" points=""#,
+            palette::CYCLE_PATH,
+            (1.5 * scale).max(1.0)
+        );
+        points(&mut s, &f, p, 100.0);
+        s.push_str(r#""/>"#);
+    }
+    for p in &data.map.crosswalks {
+        let d = 0.5 * scale;
+        let _ = write!(
+            s,
+            r#"<polyline fill="none" stroke="{}" stroke-width="{:.1}" stroke-dasharray="{d:.1} {d:.1}" points=""#,
+            palette::CROSSWALK,
+            (3.0 * scale).max(1.0)
+        );
+        points(&mut s, &f, p, 100.0);
+        s.push_str(r#""/>"#);
+    }
+    for l in &data.map.lanes {
+        let dash = if l.j { r#" stroke-dasharray="4 4""# } else { "" };
+        let _ = write!(s, r#"<polyline fill="none" stroke="{}" stroke-width="1"{dash} points=""#, palette::LANE_LINE);
+        points(&mut s, &f, &l.p, 100.0);
+        s.push_str(r#""/>"#);
+    }
+    for r in &data.map.routes {
+        s.push_str(r##"<polyline fill="none" stroke="#000000" stroke-opacity="0.35" stroke-width="1.5" stroke-dasharray="2 4" points=""##);
+        points(&mut s, &f, r, 10.0);
+        s.push_str(r#""/>"#);
+    }
+    // Planned waypoints.
+    for c in &st.cavs {
+        let col = palette::intent(c.intent);
+        let _ = write!(s, r#"<polyline fill="none" stroke="{col}" stroke-width="2" points=""#);
+        for (k, (x, y)) in c.plan.iter().enumerate() {
+            let _ = write!(s, "{}{:.1},{:.1}", if k == 0 { "" } else { " " }, f.x(*x), f.y(*y));
+        }
+        s.push_str(r#""/>"#);
+        for (x, y) in &c.plan {
+            let _ = write!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{col}"/>"#, f.x(*x), f.y(*y));
+        }
+    }
+    let cav_pose = |k: usize| -> Option<&Pose> {
+        let name = data.meta.cavs.get(k)?.name.as_str();
+        let a = data.actors.iter().find(|a| a.kind == ActorKind::Cav && a.name == name)?;
+        st.actors.iter().find(|p| p.id == a.id)
+    };
+    for &(a, b, safety) in &st.links {
+        if let (Some(pa), Some(pb)) = (cav_pose(a), cav_pose(b)) {
+            let _ = write!(
+                s,
+                r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{c}" stroke-width="2" stroke-dasharray="6 4"/><text x="{:.1}" y="{:.1}" font-size="11" fill="{c}">S {safety:.2}</text>"#,
+                f.x(pa.x),
+                f.y(pa.y),
+                f.x(pb.x),
+                f.y(pb.y),
+                (f.x(pa.x) + f.x(pb.x)) / 2.0 + 4.0,
+                (f.y(pa.y) + f.y(pb.y)) / 2.0 - 4.0,
+                c = palette::CONFLICT
+            );
+        }
+    }
+    // Actors.
+    for p in &st.actors {
+        let Some(a) = data.actors.iter().find(|a| a.id == p.id) else { continue };
+        let (x, y) = (f.x(p.x), f.y(p.y));
+        if a.kind == ActorKind::Pedestrian {
+            let _ = write!(
+                s,
+                r#"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="{}"/>"#,
+                (0.4 * scale).max(3.0),
+                palette::PEDESTRIAN
+            );
+            continue;
+        }
+        let cav = (a.kind == ActorKind::Cav)
+            .then(|| data.meta.cavs.iter().position(|c| c.name == a.name))
+            .flatten()
+            .and_then(|k| st.cavs.iter().find(|c| c.cav == k));
+        let fill = match a.kind {
+            ActorKind::Cav => palette::intent(cav.map_or(colmin_drive::SpeedIntent::Stop, |c| c.intent)),
+            ActorKind::Cyclist => palette::CYCLIST,
+            ActorKind::Static => palette::STATIC,
+            _ => palette::VEHICLE,
+        };
+        let (l, wd) = ((a.l as f64 / 100.0 * scale).max(3.0), (a.w as f64 / 100.0 * scale).max(2.0));
+        let front = l / 2.0 - (l / 4.0).min(4.0);
+        let _ = write!(
+            s,
+            r##"<g transform="translate({x:.1} {y:.1}) rotate({:.1})"><rect x="{:.1}" y="{:.1}" width="{l:.1}" height="{wd:.1}" fill="{fill}" stroke="#111111" stroke-width="1"/><line x1="{front:.1}" y1="{:.1}" x2="{front:.1}" y2="{:.1}" stroke="#111111" stroke-width="1"/></g>"##,
+            -p.heading.to_degrees(),
+            -l / 2.0,
+            -wd / 2.0,
+            -wd / 2.0,
+            wd / 2.0
+        );
+        if a.kind == ActorKind::Cav {
+            let mark = if cav.is_some_and(|c| c.negotiated) { " \u{21c4}" } else { "" };
+            let _ = write!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" font-size="12" font-weight="bold" fill="{}">{}{mark}</text>"#,
+                x + 8.0,
+                y - 8.0,
+                palette::TEXT,
+                crate::replay::escape(&a.name)
+            );
+        }
+    }
+    for c in data.collisions.iter().filter(|c| c.t <= t + 1e-9) {
+        let (x, y) = (f.x(c.x), f.y(c.y));
+        let r = (1.5 * scale).max(7.0) * if t - c.t < 1.0 { 1.6 } else { 1.0 };
+        let q = r * 0.5;
+        let _ = write!(
+            s,
+            r##"<circle cx="{x:.1}" cy="{y:.1}" r="{r:.1}" fill="{}" stroke="#000000" stroke-width="2"/><path d="M{:.1} {:.1}L{:.1} {:.1}M{:.1} {:.1}L{:.1} {:.1}" stroke="#000000" stroke-width="2"/>"##,
+            palette::COLLISION,
+            x - q,
+            y - q,
+            x + q,
+            y + q,
+            x + q,
+            y - q,
+            x - q,
+            y + q
+        );
+    }
+    s.push_str("</g>");
+    if opts.title {
+        let m = &data.meta;
+        let _ = write!(
+            s,
+            r#"<text x="8" y="19" font-size="14" fill="{}"><tspan font-weight="bold">{}</tspan> · t = {t:.1} s · DS {:.1} · {} collision(s)</text>"#,
+            palette::TEXT,
+            crate::replay::escape(&data.title()),
+            m.ds,
+            m.collisions
+        );
+    }
+    if opts.legend {
+        let y = h as f64 - LEGEND_H + 7.0;
+        let mut x = 8.0;
+        let mut item = |s: &mut String, colour: &str, label: &str| {
+            let _ = write!(
+                s,
+                r##"<rect x="{x:.1}" y="{y:.1}" width="11" height="11" fill="{colour}" stroke="#333333"/><text x="{:.1}" y="{:.1}" font-size="11" fill="{}">{label}</text>"##,
+                x + 15.0,
+                y + 10.0,
+                palette::TEXT
+            );
+            x += 26.0 + 7.5 * label.len() as f64;
+        };
+        for i in colmin_drive::SpeedIntent::ALL {
+            item(&mut s, palette::intent(i), i.as_str());
+        }
+        for (c, l) in [
+            (palette::VEHICLE, "vehicle"),
+            (palette::PEDESTRIAN, "pedestrian"),
+            (palette::CYCLIST, "cyclist"),
+            (palette::CONFLICT, "conflict"),
+            (palette::COLLISION, "collision"),
+        ] {
+            item(&mut s, c, l);
+        }
+    }
+    s.push_str("</svg>");
+    s
+}
+
+/// The frame at `t` as PNG bytes.
+pub fn png(data: &ReplayData, t: f64, opts: &SceneOptions) -> Result<Vec<u8>, RasterError> {
+    raster::svg_to_png(&svg(data, t, opts), 1.0)
+}
+
+/// What an animation shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GifOptions {
+    pub scene: SceneOptions,
+    /// Frames per second of the file.
+    pub fps: f64,
+    /// Simulated seconds per second of the file.
+    pub speed: f64,
+    /// The part of the episode, seconds (None: all of it).
+    pub from: Option<f64>,
+    pub to: Option<f64>,
+    /// At most this many frames: a longer animation is sampled more sparsely.
+    pub max_frames: usize,
+}
+
+impl Default for GifOptions {
+    fn default() -> Self {
+        GifOptions {
+            scene: SceneOptions { width: 640, ..SceneOptions::default() },
+            fps: 10.0,
+            speed: 2.0,
+            from: None,
+            to: None,
+            max_frames: 600,
+        }
+    }
+}
+
+/// The times a GIF's frames show.
+pub fn gif_times(data: &ReplayData, o: &GifOptions) -> Vec<f64> {
+    let (a, b) = (o.from.unwrap_or(0.0).max(0.0), o.to.unwrap_or(f64::INFINITY).min(data.duration()));
+    if b < a || b.is_nan() || !o.fps.is_finite() || o.fps <= 0.0 || !o.speed.is_finite() || o.speed <= 0.0 {
+        return vec![a.min(data.duration())];
+    }
+    let mut step = o.speed / o.fps;
+    let n = ((b - a) / step).floor() as usize + 1;
+    if n > o.max_frames.max(1) {
+        step = (b - a) / (o.max_frames.max(2) - 1) as f64;
+    }
+    let n = (((b - a) / step).floor() as usize + 1).min(o.max_frames.max(1));
+    (0..n).map(|k| a + k as f64 * step).collect()
+}
+
+/// The episode as an animated GIF.
+pub fn gif(data: &ReplayData, o: &GifOptions) -> Result<Vec<u8>, RasterError> {
+    let times = gif_times(data, o);
+    let (w, h, _) = size(data, &o.scene);
+    let delay =
+        if times.len() > 1 { ((times[1] - times[0]) / o.speed * 100.0).round().clamp(2.0, 65535.0) } else { 100.0 };
+    let mut out = GifWriter::new(w, h, delay as u16)?;
+    for t in times {
+        out.push(&raster::svg_to_pixmap(&svg(data, t, &o.scene), 1.0)?)?;
+    }
+    out.finish()
+}
