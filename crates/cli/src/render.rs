@@ -107,7 +107,9 @@ pub fn rerun(
     let mut trace = Trace::default();
     let r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
     let note = recorded.and_then(|rec| {
-        let same = serde_json::to_value(rec).ok() == serde_json::to_value(&r).ok();
+        // As the results file holds it: written, then read back (floats as parsed from text).
+        let as_read = serde_json::to_string(&r).ok().and_then(|t| serde_json::from_str::<EpisodeResult>(&t).ok());
+        let same = as_read.is_some_and(|a| serde_json::to_value(a).ok() == serde_json::to_value(rec).ok());
         (!same).then(|| {
             format!(
                 "This re-run differs from the results line (DS {:.2} recorded, {:.2} now): the models answered \
