@@ -444,7 +444,16 @@ fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
 
 /// Writes `dir/report.html` and its plots, and says where.
 fn write_report(dir: &Path) -> Result<()> {
-    bail!("report for {}: not written yet", dir.display())
+    let r = colmin_viz::report::write(dir)?;
+    eprintln!(
+        "report: {} ({} figures, {} failed routes of {}, {} with a replay)",
+        r.html.display(),
+        r.figures.len(),
+        r.failures,
+        r.results,
+        r.failures_with_replay
+    );
+    Ok(())
 }
 
 /// Writes the replays `which` asks for into `dir/replays/` as episodes finish.
@@ -803,6 +812,7 @@ fn real_main() -> Result<()> {
                 t0.elapsed().as_secs_f64(),
                 out.display()
             );
+            write_report(&out)?;
             let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
             check_replay(models.replay.is_some(), &transcripts)?;
         }
@@ -922,6 +932,7 @@ fn real_main() -> Result<()> {
             let (results, summary) = runner::merge(&dirs, &out)?;
             println!("{summary}");
             eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
+            write_report(&out)?;
         }
         Command::Perf { negotiation: true, iterations, candidates, vehicles, llm, .. } => {
             if !(1..=8).contains(&candidates) {
