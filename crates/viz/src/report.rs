@@ -282,6 +282,7 @@ figcaption { font-size: 0.9em; color: #333; max-width: 1000px; }
 .absent, .empty, .note { background: #fff8e1; border-left: 4px solid #e0b000; padding: 6px 10px; }
 code { font-family: "DejaVu Sans Mono", monospace; font-size: 0.92em; background: #f3f3f3; padding: 1px 3px; }
 td code { white-space: nowrap; }
+a.replay-link { white-space: nowrap; }
 "#;
 
 fn cells(f: &CategoryFigures) -> [String; 4] {

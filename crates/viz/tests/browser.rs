@@ -263,3 +263,87 @@ fn a_large_episode_draws_fast() {
     assert!(ms < 25.0, "{ms:.2} ms per frame");
     assert_eq!(page.errors(), Vec::<String>::new());
 }
+
+/// A small benchmark directory with replays of its failed routes and its report.
+fn bench_dir(out: &Path) -> Vec<colmin_bench::episode::EpisodeResult> {
+    use colmin_bench::runner::{run_bench, BenchSpec, TraceHook};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
+    let wanted = ["ic_chaos_01", "ic_straight_straight_01"];
+    let scenarios: Vec<_> =
+        colmin_bench::suite::load_dir(&dir).unwrap().into_iter().filter(|s| wanted.contains(&s.name())).collect();
+    let config = Config::default();
+    let out_dir = out.to_path_buf();
+    let spec = BenchSpec {
+        scenarios,
+        methods: ["none", "single", "colmin"].map(String::from).to_vec(),
+        traffic: vec![Traffic::None, Traffic::Participants],
+        seeds: vec![0],
+        backends: colmin_negotiate::Backends::embedded(&config.embedded),
+        config,
+        jobs: 0,
+        shard: None,
+        out: out.to_path_buf(),
+        resume: false,
+        on_trace: Some(TraceHook(std::sync::Arc::new(move |key, s, r, t| {
+            if replay::failed(r) {
+                replay::write_replay(&out_dir, key, s, r, t).map_err(|e| e.to_string())?;
+            }
+            Ok(())
+        }))),
+    };
+    let results = run_bench(&spec, &|_, _, _| {}).expect("the benchmark runs").results;
+    colmin_viz::report::write(out).expect("the report");
+    results
+}
+
+#[test]
+fn the_report_shows_its_plots_and_links_into_the_failed_routes_replays() {
+    let Some(browser) = browser_or_skip("the_report_shows_its_plots_and_links_into_the_failed_routes_replays") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let results = bench_dir(dir.path());
+    let failed = results.iter().filter(|r| replay::failed(r)).count();
+    assert!(failed > 0);
+    let page = browser.new_page().expect("page");
+    page.goto(&file_url(&dir.path().join("report.html"))).expect("report loads");
+    assert_eq!(page.errors(), Vec::<String>::new(), "console errors");
+    // Every figure is drawn: an inline SVG with bars or boxes, of a real size.
+    let figures = page
+        .eval(
+            "[...document.querySelectorAll('#plots figure.plot')].map(f => { const s = f.querySelector('svg');
+               const r = s.getBoundingClientRect(); return [f.id, r.width, r.height, s.querySelectorAll('rect').length]; })",
+        )
+        .unwrap();
+    let figures = figures.as_array().unwrap();
+    let ids: Vec<&str> = figures.iter().map(|f| f[0].as_str().unwrap()).collect();
+    for want in ["plot-metrics_none", "plot-metrics_participants", "plot-rounds_none", "plot-rounds_participants"] {
+        assert!(ids.contains(&want), "{want} in {ids:?}");
+    }
+    for f in figures {
+        assert!(f[1].as_f64().unwrap() > 300.0 && f[2].as_f64().unwrap() > 200.0, "{f} has a size");
+        assert!(f[3].as_u64().unwrap() > 5, "{f} has bars or boxes");
+    }
+    // The tables hold the methods.
+    let tables = page.eval("document.querySelector('#tables').textContent").unwrap();
+    for m in ["none", "single", "colmin"] {
+        assert!(tables.as_str().unwrap().contains(m));
+    }
+    // One link per failed route, each to a replay that exists.
+    let links = page.eval("[...document.querySelectorAll('#failures a.replay-link')].map(a => a.href)").unwrap();
+    let links: Vec<String> = links.as_array().unwrap().iter().map(|l| l.as_str().unwrap().to_string()).collect();
+    assert_eq!(links.len(), failed);
+    for l in &links {
+        let path = l.trim_start_matches("file://").split('#').next().unwrap().replace("%20", " ");
+        assert!(Path::new(&path).is_file(), "{l}");
+        assert!(l.contains("#t="), "{l} opens at the failure");
+    }
+    keep_screenshot("report.png", &page.screenshot().unwrap());
+    // Following a link opens the replay at the moment it names.
+    page.click_selector("#failures a.replay-link").expect("click the first replay link");
+    page.wait_for("document.body && document.body.dataset.ready === '1'", Duration::from_secs(20)).expect("replay");
+    let want: f64 = links[0].split("#t=").nth(1).unwrap().parse().unwrap();
+    let t = num(&page, "colminReplay.time");
+    assert!((t - want).abs() < 0.01, "opened at {t}, link says {want}");
+    assert_eq!(page.errors(), Vec::<String>::new(), "console errors in the replay");
+}
