@@ -128,6 +128,32 @@ impl Default for SceneOptions {
 const TITLE_H: f64 = 28.0;
 const LEGEND_H: f64 = 24.0;
 
+/// The legend's items (x, colour, label) in rows that fit `width` pixels.
+fn legend_layout(width: u32) -> Vec<Vec<(f64, &'static str, &'static str)>> {
+    let items = colmin_drive::SpeedIntent::ALL.map(|i| (palette::intent(i), i.as_str())).into_iter().chain([
+        (palette::VEHICLE, "vehicle"),
+        (palette::PEDESTRIAN, "pedestrian"),
+        (palette::CYCLIST, "cyclist"),
+        (palette::CONFLICT, "conflict"),
+        (palette::COLLISION, "collision"),
+    ]);
+    let mut rows: Vec<Vec<(f64, &str, &str)>> = vec![Vec::new()];
+    let mut x = 8.0;
+    for (colour, label) in items {
+        // DejaVu Sans at 11 px: about 7.5 px a character for these words.
+        let item_w = 26.0 + 7.5 * label.len() as f64;
+        if x + item_w > width as f64 && x > 8.0 {
+            rows.push(Vec::new());
+            x = 8.0;
+        }
+        if let Some(row) = rows.last_mut() {
+            row.push((x, colour, label));
+        }
+        x += item_w;
+    }
+    rows
+}
+
 struct Frame {
     x0: f64,
     y1: f64,
@@ -157,7 +183,8 @@ pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
     let (bw, bh) = ((v[2] - v[0]).max(1.0), (v[3] - v[1]).max(1.0));
     let w = opts.width.clamp(64, raster::MAX_SIDE);
     let map_h = (w as f64 * bh / bw).round().clamp(64.0, raster::MAX_SIDE as f64 - 60.0);
-    let h = map_h + if opts.title { TITLE_H } else { 0.0 } + if opts.legend { LEGEND_H } else { 0.0 };
+    let legend_h = if opts.legend { LEGEND_H * legend_layout(w).len() as f64 } else { 0.0 };
+    let h = map_h + if opts.title { TITLE_H } else { 0.0 } + legend_h;
     (w, h as u32, v)
 }
 
@@ -165,7 +192,7 @@ pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
 pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
     let (w, h, v) = size(data, opts);
     let top = if opts.title { TITLE_H } else { 0.0 };
-    let map_h = h as f64 - top - if opts.legend { LEGEND_H } else { 0.0 };
+    let map_h = h as f64 - top - if opts.legend { LEGEND_H * legend_layout(w).len() as f64 } else { 0.0 };
     let scale = (w as f64 / (v[2] - v[0]).max(1.0)).min(map_h / (v[3] - v[1]).max(1.0));
     // Centre the view in the map area.
     let cx = (v[0] + v[2]) / 2.0;
@@ -339,39 +366,33 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
     s.push_str("</g>");
     if opts.title {
         let m = &data.meta;
+        let rest = format!(" · t = {t:.1} s · DS {:.1} · {} collision(s)", m.ds, m.collisions);
+        // Smaller type where the line would not fit (about 0.62 em a character).
+        let chars = (data.title().chars().count() + rest.chars().count()) as f64;
+        let size = (w as f64 - 16.0) / (0.62 * chars.max(1.0));
         let _ = write!(
             s,
-            r#"<text x="8" y="19" font-size="14" fill="{}"><tspan font-weight="bold">{}</tspan> · t = {t:.1} s · DS {:.1} · {} collision(s)</text>"#,
+            r#"<text x="8" y="19" font-size="{:.1}" fill="{}"><tspan font-weight="bold">{}</tspan>{}</text>"#,
+            size.clamp(8.0, 14.0),
             palette::TEXT,
             crate::replay::escape(&data.title()),
-            m.ds,
-            m.collisions
+            crate::replay::escape(&rest)
         );
     }
     if opts.legend {
-        let y = h as f64 - LEGEND_H + 7.0;
-        let mut x = 8.0;
-        let mut item = |s: &mut String, colour: &str, label: &str| {
-            let _ = write!(
-                s,
-                r##"<rect x="{x:.1}" y="{y:.1}" width="11" height="11" fill="{colour}" stroke="#333333"/><text x="{:.1}" y="{:.1}" font-size="11" fill="{}">{label}</text>"##,
-                x + 15.0,
-                y + 10.0,
-                palette::TEXT
-            );
-            x += 26.0 + 7.5 * label.len() as f64;
-        };
-        for i in colmin_drive::SpeedIntent::ALL {
-            item(&mut s, palette::intent(i), i.as_str());
-        }
-        for (c, l) in [
-            (palette::VEHICLE, "vehicle"),
-            (palette::PEDESTRIAN, "pedestrian"),
-            (palette::CYCLIST, "cyclist"),
-            (palette::CONFLICT, "conflict"),
-            (palette::COLLISION, "collision"),
-        ] {
-            item(&mut s, c, l);
+        let rows = legend_layout(w);
+        let y0 = h as f64 - LEGEND_H * rows.len() as f64 + 7.0;
+        for (r, row) in rows.iter().enumerate() {
+            let y = y0 + r as f64 * LEGEND_H;
+            for &(x, colour, label) in row {
+                let _ = write!(
+                    s,
+                    r##"<rect x="{x:.1}" y="{y:.1}" width="11" height="11" fill="{colour}" stroke="#333333"/><text x="{:.1}" y="{:.1}" font-size="11" fill="{}">{label}</text>"##,
+                    x + 15.0,
+                    y + 10.0,
+                    palette::TEXT
+                );
+            }
         }
     }
     s.push_str("</svg>");

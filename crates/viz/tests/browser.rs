@@ -42,7 +42,8 @@ fn write(dir: &Path, data: &ReplayData) -> PathBuf {
 pub fn keep_screenshot(name: &str, png: &[u8]) {
     let mut dirs = vec![PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("screenshots")];
     if let Some(d) = std::env::var_os("COLMIN_SCREENSHOTS") {
-        dirs.push(PathBuf::from(d));
+        // Relative to the workspace's root (tests run in the crate's directory).
+        dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(d));
     }
     for d in dirs {
         std::fs::create_dir_all(&d).expect("screenshot directory");
