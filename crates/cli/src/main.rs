@@ -442,6 +442,30 @@ fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(sub)
 }
 
+/// Copies the shards' replay pages into the merged directory (a page already there is kept).
+fn merge_replays(dirs: &[PathBuf], out: &Path) -> Result<usize> {
+    let target = colmin_viz::replay::replays_dir(out);
+    let mut copied = 0;
+    for d in dirs {
+        let Ok(entries) = std::fs::read_dir(colmin_viz::replay::replays_dir(d)) else { continue };
+        for e in entries {
+            let e = e?;
+            let name = e.file_name();
+            if !name.to_string_lossy().ends_with(".html") || !e.file_type()?.is_file() {
+                continue;
+            }
+            std::fs::create_dir_all(&target).with_context(|| format!("cannot create {}", target.display()))?;
+            let dest = target.join(&name);
+            if !dest.exists() {
+                std::fs::copy(e.path(), &dest)
+                    .with_context(|| format!("cannot copy {} to {}", e.path().display(), dest.display()))?;
+                copied += 1;
+            }
+        }
+    }
+    Ok(copied)
+}
+
 /// Writes `dir/report.html` and its plots, and says where.
 fn write_report(dir: &Path) -> Result<()> {
     let r = colmin_viz::report::write(dir)?;
@@ -932,6 +956,10 @@ fn real_main() -> Result<()> {
             let (results, summary) = runner::merge(&dirs, &out)?;
             println!("{summary}");
             eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
+            let copied = merge_replays(&dirs, &out)?;
+            if copied > 0 {
+                eprintln!("copied {copied} replays into {}", colmin_viz::replay::replays_dir(&out).display());
+            }
             write_report(&out)?;
         }
         Command::Perf { negotiation: true, iterations, candidates, vehicles, llm, .. } => {

@@ -192,6 +192,22 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
         std::fs::read(p("full").join("results.jsonl")).unwrap(),
         std::fs::read(p("merged").join("results.jsonl")).unwrap()
     );
+    // The shards' replays come along, and the merged report links them as the whole run's does.
+    let pages = |d: &str| -> Vec<(std::ffi::OsString, Vec<u8>)> {
+        let mut v: Vec<_> = std::fs::read_dir(p(d).join("replays"))
+            .unwrap()
+            .map(|e| e.unwrap())
+            .map(|e| (e.file_name(), std::fs::read(e.path()).unwrap()))
+            .collect();
+        v.sort();
+        v
+    };
+    assert!(!pages("full").is_empty());
+    assert!(pages("full") == pages("merged"), "the merged replays are the whole run's");
+    let links =
+        |d: &str| std::fs::read_to_string(p(d).join("report.html")).unwrap().matches("class=\"replay-link\"").count();
+    assert_eq!(links("merged"), links("full"));
+    assert_eq!(links("full"), pages("full").len());
     let cfg = p("c.toml");
     std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
     assert!(bench(&p("other"), &["--shard", "1/2", "--config", cfg.to_str().unwrap()]).status.success());
