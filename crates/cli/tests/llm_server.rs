@@ -248,6 +248,30 @@ fn a_run_recorded_with_cache_replays_identically_with_the_server_stopped_and_the
         assert!(!String::from_utf8_lossy(&bytes).contains(key), "the key leaked into {}", f.display());
     }
     assert!(!text(&o).0.contains(key) && !text(&o).1.contains(key));
+    // The results line renders from the recorded answers, the server still stopped, and the
+    // re-run is the line.
+    let page = dir.path().join("replay.html");
+    let fx = Path::new(&fixture_path()).parent().unwrap().display().to_string();
+    let o = colmin(
+        &[
+            "render",
+            "--results",
+            a.to_str().unwrap(),
+            "--scenarios",
+            &fx,
+            "--replay",
+            cache.to_str().unwrap(),
+            "--out",
+            page.to_str().unwrap(),
+        ],
+        &envs,
+    );
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(!text(&o).1.contains("differs"), "{}", text(&o).1);
+    let html = std::fs::read_to_string(&page).unwrap();
+    let data = colmin_viz::replay::data_of_html(&html).expect("replay data");
+    assert_eq!(data.negotiations.len() as u64, read_line(&a)["negotiations"].as_u64().unwrap());
+    assert!(data.note.is_none());
     // A replay that misses fails clearly.
     let empty = dir.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
