@@ -47,10 +47,15 @@ fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
         out.path().to_str().expect("utf-8 path"),
         "--llm",
         &llm,
-        // Two candidates a round instead of four, to keep the suite's time down; all three
-        // modules (LMin, ESRM, LDRM) still run.
+        // Two candidates a round instead of four and two rounds instead of three, deep
+        // reflection after the first, to keep the suite's time down; all three modules (LMin,
+        // ESRM, LDRM) still run.
         "--candidates",
         "2",
+        "--rounds",
+        "2",
+        "--deep-after",
+        "1",
     ]);
     assert!(o.status.success(), "bench failed: {}", String::from_utf8_lossy(&o.stderr));
 
@@ -75,6 +80,10 @@ fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
     // The transcript names the local model and holds no fallback.
     let transcripts = std::fs::read_to_string(out.path().join("transcripts.jsonl")).expect("transcripts");
     assert!(!transcripts.contains("\"fallback\":true"), "a fallback in the transcript");
+    // SmolLM2 does not reach tau in round 1, so the deep reflection ran before round 2.
+    assert!(transcripts.contains("\"deep_reflection\":"), "LDRM was asked");
+    // The report is written beside the results.
+    assert!(out.path().join("report.html").is_file());
     let manifest = std::fs::read_to_string(out.path().join("run.json")).expect("manifest");
     assert!(manifest.contains("SmolLM2-135M-Instruct.Q4_1.gguf"), "the manifest names the model");
 }
