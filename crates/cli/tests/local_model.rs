@@ -56,6 +56,9 @@ fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
         "2",
         "--deep-after",
         "1",
+        // One negotiation: the pair is not renegotiated within the episode.
+        "--set",
+        "drive.conflict.cooldown_s=60",
     ]);
     assert!(o.status.success(), "bench failed: {}", String::from_utf8_lossy(&o.stderr));
 
@@ -64,7 +67,7 @@ fn smollm2_negotiates_a_closed_loop_colmin_episode_with_every_answer_parsed() {
     let r = &results[0];
     assert_eq!(r["method"], "colmin/k=2");
     assert!(r["ds"].as_f64().is_some() && r["rc"].as_f64().is_some(), "the episode was scored: {r}");
-    assert!(r["negotiations"].as_u64().unwrap_or(0) >= 1, "the two CAVs negotiated: {r}");
+    assert_eq!(r["negotiations"].as_u64(), Some(1), "the two CAVs negotiated once: {r}");
     let p = &r["process"];
     // Every role's answer parsed: no fallback anywhere.
     assert!(p["fallbacks"].as_object().is_some_and(|f| f.is_empty()), "fallbacks: {}", p["fallbacks"]);
