@@ -198,19 +198,21 @@ pub fn run_bench(
         let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config, trace.as_mut())
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
         let line = ResultLine { result, config: spec.config.clone() };
-        let tl = TranscriptLine { key: (*key).clone(), negotiations: line.result.records.clone() };
-        let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
-        results::append_jsonl(&mut w.0, &res_path, &line)?;
-        results::append_jsonl(&mut w.1, &tr_path, &tl)?;
-        let timing = TimingLine { key: (*key).clone(), negotiation_wall_s: line.result.negotiation_wall_s };
-        results::append_jsonl(&mut w.3, &tm_path, &timing)?;
-        w.2 += 1;
-        progress(w.2, total, &line.result);
-        drop(w);
+        // The results line is the episode's commit record, written last: a run killed before it
+        // reruns the episode on resume, and what it wrote before (a replay, a transcript, a
+        // timing) is written again and the later copy kept (see `finalize`).
         if let (Some(hook), Some(trace)) = (&spec.on_trace, &trace) {
             (hook.0)(key, scenario, &line.result, trace)
                 .map_err(|message| BenchError::Episode { key: key.to_string(), message })?;
         }
+        let tl = TranscriptLine { key: (*key).clone(), negotiations: line.result.records.clone() };
+        let timing = TimingLine { key: (*key).clone(), negotiation_wall_s: line.result.negotiation_wall_s };
+        let mut w = writer.lock().unwrap_or_else(|p| p.into_inner());
+        results::append_jsonl(&mut w.1, &tr_path, &tl)?;
+        results::append_jsonl(&mut w.3, &tm_path, &timing)?;
+        results::append_jsonl(&mut w.0, &res_path, &line)?;
+        w.2 += 1;
+        progress(w.2, total, &line.result);
         Ok(())
     };
     let outcome: Result<Vec<()>, BenchError> = pool.install(|| pending.par_iter().map(run_one).collect());
@@ -221,6 +223,18 @@ pub fn run_bench(
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
 }
 
+/// The lines of finished tests, one per test, in canonical order: of several lines of a test (a
+/// run killed after writing it and before its results line, then resumed) the last one
+/// appended; lines of tests without a results line (killed before it) are dropped.
+fn latest_of_done<T>(mut lines: Vec<T>, done: &BTreeSet<TestKey>, key: impl Fn(&T) -> &TestKey) -> Vec<T> {
+    lines.reverse();
+    // Stable: among lines of one test, the last appended comes first, and is kept.
+    lines.sort_by(|a, b| key(a).cmp(key(b)));
+    lines.dedup_by(|a, b| key(a) == key(b));
+    lines.retain(|l| done.contains(key(l)));
+    lines
+}
+
 /// Rewrites a directory's results and transcripts in canonical order and writes its summary.
 pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<EpisodeResult>, String), BenchError> {
     let (res_path, tr_path, _, sum_path) = paths(dir);
@@ -228,16 +242,13 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
     lines.sort_by_key(|l| l.key());
     lines.dedup_by_key(|l| l.key());
     results::write_atomic(&res_path, &results::to_jsonl(&lines))?;
-    let mut tr: Vec<TranscriptLine> = results::read_jsonl(&tr_path, true)?.lines;
-    tr.sort_by(|a, b| a.key.cmp(&b.key));
-    tr.dedup_by(|a, b| a.key == b.key);
+    let done: BTreeSet<TestKey> = lines.iter().map(|l| l.key()).collect();
+    let tr = latest_of_done(results::read_jsonl::<TranscriptLine>(&tr_path, true)?.lines, &done, |l| &l.key);
     results::write_atomic(&tr_path, &results::to_jsonl(&tr))?;
     let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
     // Wall times, where this directory has them (merged shards keep theirs).
     if let Ok(t) = results::read_jsonl::<TimingLine>(&timings_path(dir), true) {
-        let mut tm = t.lines;
-        tm.sort_by(|a, b| a.key.cmp(&b.key));
-        tm.dedup_by(|a, b| a.key == b.key);
+        let tm = latest_of_done(t.lines, &done, |l| &l.key);
         results::write_atomic(&timings_path(dir), &results::to_jsonl(&tm))?;
         let by_key: std::collections::BTreeMap<TestKey, f64> =
             tm.into_iter().map(|l| (l.key, l.negotiation_wall_s)).collect();

@@ -341,53 +341,8 @@ enum Command {
     /// method and seed, or from a results line (--results DIR, with that line's configuration;
     /// SCENARIO, --traffic, --method and --seed then select the line).
     Render {
-        /// Scenario name (see `colmin list`) or path to a .toml file; with --results, a filter.
-        scenario: Option<String>,
-        /// none or participants (default none; with --results, a filter).
-        #[arg(long, value_enum)]
-        traffic: Option<TrafficArg>,
-        /// Coordination method (default colmin; with --results, a filter).
-        #[arg(long)]
-        method: Option<String>,
-        /// Seed (default 0; with --results, a filter).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// A benchmark directory or results.jsonl to take the episode from.
-        #[arg(long)]
-        results: Option<PathBuf>,
-        /// With --results: the N-th result line (from 1).
-        #[arg(long)]
-        line: Option<usize>,
-        /// The replay page (default replay.html when no picture is asked for).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// An SVG picture of the moment --at.
-        #[arg(long)]
-        svg: Option<PathBuf>,
-        /// A PNG picture of the moment --at.
-        #[arg(long)]
-        png: Option<PathBuf>,
-        /// The moment of --svg and --png, seconds (default: the first negotiation, else the middle).
-        #[arg(long)]
-        at: Option<f64>,
-        /// An animated GIF of the episode.
-        #[arg(long)]
-        gif: Option<PathBuf>,
-        /// Width of the pictures, pixels.
-        #[arg(long, default_value_t = 900)]
-        width: u32,
-        /// GIF frames per second.
-        #[arg(long, default_value_t = 10.0)]
-        fps: f64,
-        /// Simulated seconds per second of the GIF.
-        #[arg(long, default_value_t = 2.0)]
-        gif_speed: f64,
-        /// GIF from this time, seconds.
-        #[arg(long)]
-        from: Option<f64>,
-        /// GIF up to this time, seconds.
-        #[arg(long)]
-        to: Option<f64>,
+        #[command(flatten)]
+        args: render::RenderArgs,
         #[arg(long)]
         config: Option<PathBuf>,
         #[arg(long)]
@@ -867,53 +822,7 @@ fn real_main() -> Result<()> {
             }
             println!("ok: {} at {} answers every role", sc.model, sc.base_url);
         }
-        Command::Render {
-            scenario,
-            traffic,
-            method,
-            seed,
-            results: results_path,
-            line,
-            out,
-            svg,
-            png,
-            at,
-            gif,
-            width,
-            fps,
-            gif_speed,
-            from,
-            to,
-            config,
-            scenarios,
-            candidates,
-            negotiation,
-            models,
-        } => {
-            let traffic = match traffic {
-                None => None,
-                Some(TrafficArg::None) => Some(Traffic::None),
-                Some(TrafficArg::Participants) => Some(Traffic::Participants),
-                Some(TrafficArg::Both) => bail!("`colmin render` shows one episode: --traffic none or participants"),
-            };
-            let args = render::RenderArgs {
-                scenario,
-                traffic,
-                method,
-                seed,
-                results: results_path,
-                line,
-                out,
-                svg,
-                png,
-                gif,
-                at,
-                width,
-                fps,
-                gif_speed,
-                from,
-                to,
-            };
+        Command::Render { args, config, scenarios, candidates, negotiation, models } => {
             let dir = scenario_dir(scenarios, "");
             let (data, note) = if let Some(path) = &args.results {
                 if config.is_some() || candidates.is_some() {
@@ -939,7 +848,7 @@ fn real_main() -> Result<()> {
                 let backends = models.backends(&mut config)?;
                 let s = suite::find(&dir, &name)?;
                 let method = args.method.clone().unwrap_or_else(|| "colmin".into());
-                let t = args.traffic.unwrap_or(Traffic::None);
+                let t = args.traffic().unwrap_or(Traffic::None);
                 render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?
             };
             if let Some(n) = &note {

@@ -13,24 +13,72 @@ use colmin_viz::replay::{self, ReplayData};
 use colmin_viz::scene::{self, GifOptions, SceneOptions};
 use std::path::{Path, PathBuf};
 
-/// Which episode, and what to write.
+/// Which episode, and what to write (`colmin render`'s arguments).
+#[derive(clap::Args)]
 pub struct RenderArgs {
+    /// Scenario name (see `colmin list`) or path to a .toml file; with --results, a filter.
     pub scenario: Option<String>,
-    pub traffic: Option<Traffic>,
+    /// none or participants (default none; with --results, a filter).
+    #[arg(long, value_enum)]
+    pub traffic: Option<OneTraffic>,
+    /// Coordination method (default colmin; with --results, a filter).
+    #[arg(long)]
     pub method: Option<String>,
+    /// Seed (default 0; with --results, a filter).
+    #[arg(long)]
     pub seed: Option<u64>,
+    /// A benchmark directory or results.jsonl to take the episode from.
+    #[arg(long)]
     pub results: Option<PathBuf>,
+    /// With --results: the N-th result line (from 1).
+    #[arg(long)]
     pub line: Option<usize>,
+    /// The replay page (default replay.html when no picture is asked for).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+    /// An SVG picture of the moment --at.
+    #[arg(long)]
     pub svg: Option<PathBuf>,
+    /// A PNG picture of the moment --at.
+    #[arg(long)]
     pub png: Option<PathBuf>,
-    pub gif: Option<PathBuf>,
+    /// The moment of --svg and --png, seconds (default: the first negotiation, else the middle).
+    #[arg(long)]
     pub at: Option<f64>,
+    /// An animated GIF of the episode.
+    #[arg(long)]
+    pub gif: Option<PathBuf>,
+    /// Width of the pictures, pixels.
+    #[arg(long, default_value_t = 900)]
     pub width: u32,
+    /// GIF frames per second.
+    #[arg(long, default_value_t = 10.0)]
     pub fps: f64,
+    /// Simulated seconds per second of the GIF.
+    #[arg(long, default_value_t = 2.0)]
     pub gif_speed: f64,
+    /// GIF from this time, seconds.
+    #[arg(long)]
     pub from: Option<f64>,
+    /// GIF up to this time, seconds.
+    #[arg(long)]
     pub to: Option<f64>,
+}
+
+/// A traffic setting: render shows one episode.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OneTraffic {
+    None,
+    Participants,
+}
+
+impl RenderArgs {
+    pub fn traffic(&self) -> Option<Traffic> {
+        self.traffic.map(|t| match t {
+            OneTraffic::None => Traffic::None,
+            OneTraffic::Participants => Traffic::Participants,
+        })
+    }
 }
 
 /// The results line `args` select from a results file (or a directory holding results.jsonl).
@@ -47,7 +95,7 @@ pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
         .lines
         .iter()
         .filter(|l| args.scenario.as_ref().is_none_or(|s| &l.result.scenario == s))
-        .filter(|l| args.traffic.is_none_or(|t| l.result.traffic == t))
+        .filter(|l| args.traffic().is_none_or(|t| l.result.traffic == t))
         .filter(|l| args.method.as_ref().is_none_or(|m| &l.result.method == m))
         .filter(|l| args.seed.is_none_or(|s| l.result.seed == s))
         .collect();
@@ -77,7 +125,7 @@ fn describe_filter(args: &RenderArgs) -> String {
     if let Some(s) = &args.scenario {
         parts.push(format!("scenario {s}"));
     }
-    if let Some(t) = args.traffic {
+    if let Some(t) = args.traffic() {
         parts.push(format!("traffic {}", t.as_str()));
     }
     if let Some(m) = &args.method {

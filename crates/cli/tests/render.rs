@@ -120,7 +120,7 @@ fn render_from_a_results_line_reproduces_it_and_bad_selections_are_refused() {
     let o = colmin(&["render", "--results", &dir_s, "--line", "99", "--out", &out]);
     assert!(!o.status.success() && stderr(&o).contains("has 8 results"), "{}", stderr(&o));
     let o = colmin(&["render", "fixture_cross", "--scenarios", &fx, "--traffic", "both"]);
-    assert!(!o.status.success() && stderr(&o).contains("one episode"), "{}", stderr(&o));
+    assert!(!o.status.success() && stderr(&o).contains("invalid value 'both'"), "{}", stderr(&o));
     let o = colmin(&["render", "fixture_cross", "--scenarios", &fx, "--at=-1", "--png", &out]);
     assert!(!o.status.success() && stderr(&o).contains("--at -1"), "{}", stderr(&o));
 }
