@@ -101,10 +101,17 @@ pub struct ConfigError {
     pub message: String,
 }
 
+/// Largest configuration file read, bytes: anything bigger is not a hand-written configuration.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 impl Config {
     /// Reads a TOML configuration file; missing fields keep their defaults, unknown ones are errors.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let err = |message: String| ConfigError { path: path.display().to_string(), message };
+        let meta = std::fs::metadata(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        if meta.len() > MAX_CONFIG_BYTES {
+            return Err(err(format!("{} bytes is larger than the {MAX_CONFIG_BYTES} byte limit", meta.len())));
+        }
         let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
         let c: Config = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
         c.validate().map_err(err)?;
@@ -170,5 +177,19 @@ mod tests {
         assert!(Config::load(&p).unwrap_err().to_string().contains("negotiation.candidates"));
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
+    }
+
+    #[test]
+    fn an_oversized_file_is_refused_before_it_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("big.toml");
+        // A valid file, padded with a comment past the limit.
+        let mut text = String::from("[negotiation]\ntau = 0.9\n# ");
+        text.push_str(&"x".repeat(MAX_CONFIG_BYTES as usize));
+        std::fs::write(&p, text).unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("big.toml") && e.contains("larger than the 1048576 byte limit"), "{e}");
+        let e = Config::load(&dir.path().join("missing.toml")).unwrap_err().to_string();
+        assert!(e.contains("missing.toml: cannot read"), "{e}");
     }
 }
