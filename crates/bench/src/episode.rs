@@ -101,6 +101,8 @@ struct Agent {
     monitor: RouteMonitor,
     controller: Controller,
     plan: Plan,
+    /// The speed intent `plan` was made for (its own, capped by a negotiated plan it holds).
+    intent: SpeedIntent,
     prediction: Option<Prediction>,
     hold: Option<Hold>,
     last_pos: Vec2,
@@ -147,6 +149,7 @@ pub fn run_episode_traced(
             monitor: RouteMonitor::new(c.route.length()),
             controller: Controller::new(dp.controller.clone()),
             plan: Plan::default(),
+            intent: SpeedIntent::Stop,
             prediction: None,
             hold: None,
             last_pos: world.actor(c.actor).pos,
@@ -234,6 +237,7 @@ pub fn run_episode_traced(
                     }
                 }
                 plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
+                ag.intent = intent;
                 ag.prediction = Some(pred);
             }
             // Conflicts on the planning bank.
@@ -334,7 +338,8 @@ pub fn run_episode_traced(
                         // Ideal: the plan applies at once.
                         let ag = &mut agents[k];
                         ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
-                        plan_into(&cavs[k].route, &pred.planner, negotiated.min(own), &dp.planner, &mut ag.plan);
+                        ag.intent = negotiated.min(own);
+                        plan_into(&cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
                     }
                 }
                 records.push(NegotiationRecord {
@@ -354,13 +359,11 @@ pub fn run_episode_traced(
             if let Some(f) = trace.as_deref_mut().and_then(Trace::current) {
                 for &k in &active {
                     let ag = &agents[k];
-                    let own = ag.prediction.map_or(SpeedIntent::Stop, |p| p.intent.speed);
-                    let held = ag.hold.as_ref().map(|h| h.intent);
                     f.cavs.push(CavState {
                         cav: k,
-                        intent: held.map_or(own, |h| h.min(own)),
-                        own,
-                        negotiated: held.is_some(),
+                        intent: ag.intent,
+                        own: ag.prediction.map_or(SpeedIntent::Stop, |p| p.intent.speed),
+                        negotiated: ag.hold.is_some(),
                         plan: ag.plan.points.clone(),
                     });
                 }

@@ -38,12 +38,14 @@ pub struct ResultLine {
 
 impl ResultLine {
     pub fn key(&self) -> TestKey {
-        TestKey {
-            scenario: self.result.scenario.clone(),
-            traffic: self.result.traffic,
-            method: self.result.method.clone(),
-            seed: self.result.seed,
-        }
+        self.result.key()
+    }
+}
+
+impl EpisodeResult {
+    /// The test this is the result of.
+    pub fn key(&self) -> TestKey {
+        TestKey { scenario: self.scenario.clone(), traffic: self.traffic, method: self.method.clone(), seed: self.seed }
     }
 }
 

@@ -30,13 +30,13 @@ pub struct BenchSpec {
     pub resume: bool,
     /// The models, built once for the whole run.
     pub backends: colmin_negotiate::Backends,
-    /// Called with every episode's trace after its result is saved (episodes run with their
-    /// traces recorded only when this is set); for the replays of failed routes.
+    /// Called with every episode's trace before its results line is written (episodes run with
+    /// their traces recorded only when this is set); for the replays of failed routes.
     pub on_trace: Option<TraceHook>,
 }
 
 /// What [`BenchSpec::on_trace`] calls: the test, its scenario, its result and its trace. An
-/// error stops the run (the episode's result is already saved).
+/// error stops the run before the episode's results line is written (a resume runs it again).
 pub type TraceFn = dyn Fn(&TestKey, &Scenario, &EpisodeResult, &Trace) -> Result<(), String> + Send + Sync;
 
 /// A shared [`TraceFn`].
@@ -253,9 +253,7 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
         let by_key: std::collections::BTreeMap<TestKey, f64> =
             tm.into_iter().map(|l| (l.key, l.negotiation_wall_s)).collect();
         for r in &mut results {
-            let key =
-                TestKey { scenario: r.scenario.clone(), traffic: r.traffic, method: r.method.clone(), seed: r.seed };
-            if let Some(w) = by_key.get(&key) {
+            if let Some(w) = by_key.get(&r.key()) {
                 r.negotiation_wall_s = *w;
             }
         }

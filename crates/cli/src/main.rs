@@ -397,30 +397,6 @@ fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(sub)
 }
 
-/// Copies the shards' replay pages into the merged directory (a page already there is kept).
-fn merge_replays(dirs: &[PathBuf], out: &Path) -> Result<usize> {
-    let target = colmin_viz::replay::replays_dir(out);
-    let mut copied = 0;
-    for d in dirs {
-        let Ok(entries) = std::fs::read_dir(colmin_viz::replay::replays_dir(d)) else { continue };
-        for e in entries {
-            let e = e?;
-            let name = e.file_name();
-            if !name.to_string_lossy().ends_with(".html") || !e.file_type()?.is_file() {
-                continue;
-            }
-            std::fs::create_dir_all(&target).with_context(|| format!("cannot create {}", target.display()))?;
-            let dest = target.join(&name);
-            if !dest.exists() {
-                std::fs::copy(e.path(), &dest)
-                    .with_context(|| format!("cannot copy {} to {}", e.path().display(), dest.display()))?;
-                copied += 1;
-            }
-        }
-    }
-    Ok(copied)
-}
-
 /// Writes `dir/report.html` and its plots, and says where.
 fn write_report(dir: &Path) -> Result<()> {
     let r = colmin_viz::report::write(dir)?;
@@ -447,6 +423,23 @@ fn replay_hook(which: ReplaysArg, dir: &Path) -> Option<runner::TraceHook> {
         }
         Ok(())
     })))
+}
+
+/// A run's configuration (`config`, then --candidates, the model flags and the negotiation
+/// flags, in that order) and the models it names, built once.
+fn configure(
+    mut config: Config,
+    candidates: Option<usize>,
+    negotiation: &NegotiationArgs,
+    models: &ModelArgs,
+) -> Result<(Config, colmin_negotiate::Backends)> {
+    if let Some(k) = candidates {
+        config.negotiation.candidates = k;
+    }
+    models.apply(&mut config)?;
+    negotiation.apply(&mut config)?;
+    let backends = models.backends(&mut config)?;
+    Ok((config, backends))
 }
 
 fn load_config(path: Option<&Path>) -> Result<Config> {
@@ -627,13 +620,7 @@ fn real_main() -> Result<()> {
             negotiation,
             models,
         } => {
-            let mut config = load_config(config.as_deref())?;
-            if let Some(k) = candidates {
-                config.negotiation.candidates = k;
-            }
-            models.apply(&mut config)?;
-            negotiation.apply(&mut config)?;
-            let backends = models.backends(&mut config)?;
+            let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
             let traffic = match traffic {
                 TrafficArg::None => Traffic::None,
                 TrafficArg::Participants => Traffic::Participants,
@@ -696,10 +683,7 @@ fn real_main() -> Result<()> {
             negotiation,
             models,
         } => {
-            let mut config = load_config(config.as_deref())?;
-            models.apply(&mut config)?;
-            negotiation.apply(&mut config)?;
-            let backends = models.backends(&mut config)?;
+            let (config, backends) = configure(load_config(config.as_deref())?, None, &negotiation, &models)?;
             let mut methods = if methods.is_empty() {
                 if candidates.is_empty() {
                     colmin_negotiate::METHODS.iter().map(|m| m.to_string()).collect()
@@ -824,34 +808,25 @@ fn real_main() -> Result<()> {
         }
         Command::Render { args, config, scenarios, candidates, negotiation, models } => {
             let dir = scenario_dir(scenarios, "");
-            let (data, note) = if let Some(path) = &args.results {
+            let data = if let Some(path) = &args.results {
                 if config.is_some() || candidates.is_some() {
                     bail!("--results takes the configuration of its line; --config and --candidates do not apply")
                 }
                 let picked = render::select_line(path, &args)?;
-                let mut config = picked.config.clone();
-                models.apply(&mut config)?;
-                negotiation.apply(&mut config)?;
-                let backends = models.backends(&mut config)?;
+                let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
                 let s = suite::find(&dir, &picked.result.scenario)?;
                 let r = &picked.result;
                 eprintln!("rendering {} from {}", picked.key(), path.display());
                 render::rerun(&s, r.traffic, &r.method, r.seed, &config, &backends, Some(r))?
             } else {
                 let name = args.scenario.clone().context("name a scenario (see `colmin list`), or --results DIR")?;
-                let mut config = load_config(config.as_deref())?;
-                if let Some(k) = candidates {
-                    config.negotiation.candidates = k;
-                }
-                models.apply(&mut config)?;
-                negotiation.apply(&mut config)?;
-                let backends = models.backends(&mut config)?;
+                let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
                 let s = suite::find(&dir, &name)?;
                 let method = args.method.clone().unwrap_or_else(|| "colmin".into());
                 let t = args.traffic().unwrap_or(Traffic::None);
                 render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?
             };
-            if let Some(n) = &note {
+            if let Some(n) = &data.note {
                 eprintln!("warning: {n}");
             }
             for p in render::write_outputs(&data, &args)? {
@@ -865,7 +840,8 @@ fn real_main() -> Result<()> {
             let (results, summary) = runner::merge(&dirs, &out)?;
             println!("{summary}");
             eprintln!("merged {} results from {} directories into {}", results.len(), dirs.len(), out.display());
-            let copied = merge_replays(&dirs, &out)?;
+            let copied = colmin_viz::replay::copy_replays(&dirs, &out)
+                .with_context(|| format!("copying the shards' replays into {}", out.display()))?;
             if copied > 0 {
                 eprintln!("copied {copied} replays into {}", colmin_viz::replay::replays_dir(&out).display());
             }

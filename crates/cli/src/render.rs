@@ -109,7 +109,7 @@ pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
         many => {
             let shown: Vec<String> = many.iter().take(5).map(|l| format!("  {}", l.key())).collect();
             bail!(
-                "{} results in {} match{}; narrow it with --scenario/--traffic/--method/--seed or --line N:\n{}{}",
+                "{} results in {} match{}; narrow it with SCENARIO, --traffic, --method, --seed or --line N:\n{}{}",
                 many.len(),
                 file.display(),
                 describe_filter(args),
@@ -141,7 +141,8 @@ fn describe_filter(args: &RenderArgs) -> String {
     }
 }
 
-/// Runs the episode again with its trace, and says how the re-run compares to `recorded`.
+/// Runs the episode again with its trace; where it differs from `recorded`, the replay's note
+/// says so.
 pub fn rerun(
     scenario: &Scenario,
     traffic: Traffic,
@@ -150,14 +151,14 @@ pub fn rerun(
     config: &Config,
     backends: &colmin_negotiate::Backends,
     recorded: Option<&EpisodeResult>,
-) -> Result<(ReplayData, Option<String>)> {
+) -> Result<ReplayData> {
     let mut coord = colmin_negotiate::coordinator_with(method, &config.methods(), seed, backends)?;
     let mut trace = Trace::default();
     let r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
     let note = recorded.and_then(|rec| {
-        // As the results file holds it: written, then read back (floats as parsed from text).
-        let as_read = serde_json::to_string(&r).ok().and_then(|t| serde_json::from_str::<EpisodeResult>(&t).ok());
-        let same = as_read.is_some_and(|a| serde_json::to_value(a).ok() == serde_json::to_value(rec).ok());
+        // Floats are read back exactly (serde_json's float_roundtrip), so a line and a re-run
+        // that reproduces it serialise alike.
+        let same = serde_json::to_value(&r).ok() == serde_json::to_value(rec).ok();
         (!same).then(|| {
             format!(
                 "This re-run differs from the results line (DS {:.2} recorded, {:.2} now): the models answered \
@@ -167,11 +168,12 @@ pub fn rerun(
         })
     });
     let mut data = ReplayData::new(scenario, &r, &trace);
-    data.note = note.clone();
-    Ok((data, note))
+    data.note = note;
+    Ok(data)
 }
 
-/// Writes what `args` ask for; returns the paths written.
+/// Writes what `args` ask for (nothing when an argument is out of range); returns the paths
+/// written.
 pub fn write_outputs(data: &ReplayData, args: &RenderArgs) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let write = |path: &Path, bytes: &[u8], written: &mut Vec<PathBuf>| -> Result<()> {
@@ -188,6 +190,14 @@ pub fn write_outputs(data: &ReplayData, args: &RenderArgs) -> Result<Vec<PathBuf
         // The first negotiation is what people want to see; else the middle of the episode.
         None => data.negotiations.first().map_or(data.duration() / 2.0, |n| n.time_s),
     };
+    if args.gif.is_some() {
+        if !(args.fps.is_finite() && args.fps > 0.0 && args.fps <= 50.0) {
+            bail!("--fps {}: expected 0 < fps <= 50", args.fps);
+        }
+        if !(args.gif_speed.is_finite() && args.gif_speed > 0.0) {
+            bail!("--gif-speed {}: expected a positive factor", args.gif_speed);
+        }
+    }
     let opts = SceneOptions { width: args.width, ..SceneOptions::default() };
     let none_asked = args.svg.is_none() && args.png.is_none() && args.gif.is_none();
     let out = args.out.clone().or_else(|| none_asked.then(|| PathBuf::from("replay.html")));
@@ -201,12 +211,6 @@ pub fn write_outputs(data: &ReplayData, args: &RenderArgs) -> Result<Vec<PathBuf
         write(p, &scene::png(data, at, &opts)?, &mut written)?;
     }
     if let Some(p) = &args.gif {
-        if !(args.fps.is_finite() && args.fps > 0.0 && args.fps <= 50.0) {
-            bail!("--fps {}: expected 0 < fps <= 50", args.fps);
-        }
-        if !(args.gif_speed.is_finite() && args.gif_speed > 0.0) {
-            bail!("--gif-speed {}: expected a positive factor", args.gif_speed);
-        }
         let o = GifOptions {
             scene: SceneOptions { width: args.width.min(1200), ..SceneOptions::default() },
             fps: args.fps,

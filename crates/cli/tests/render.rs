@@ -121,6 +121,23 @@ fn render_from_a_results_line_reproduces_it_and_bad_selections_are_refused() {
     assert!(!o.status.success() && stderr(&o).contains("has 8 results"), "{}", stderr(&o));
     let o = colmin(&["render", "fixture_cross", "--scenarios", &fx, "--traffic", "both"]);
     assert!(!o.status.success() && stderr(&o).contains("invalid value 'both'"), "{}", stderr(&o));
+    // A bad argument writes nothing, not even the outputs before it.
+    let fresh = d.path().join("fresh.html");
+    let gif = d.path().join("a.gif").display().to_string();
+    let o = colmin(&[
+        "render",
+        "fixture_cross",
+        "--scenarios",
+        &fx,
+        "--out",
+        fresh.to_str().unwrap(),
+        "--gif",
+        &gif,
+        "--fps",
+        "0",
+    ]);
+    assert!(!o.status.success() && stderr(&o).contains("--fps 0"), "{}", stderr(&o));
+    assert!(!fresh.exists());
     let o = colmin(&["render", "fixture_cross", "--scenarios", &fx, "--at=-1", "--png", &out]);
     assert!(!o.status.success() && stderr(&o).contains("--at -1"), "{}", stderr(&o));
 }

@@ -14,6 +14,7 @@
 //!
 //! [`figures`] makes every figure a directory supports; the same data gives the same bytes.
 
+use crate::replay::escape as esc;
 use colmin_bench::episode::EpisodeResult;
 use colmin_bench::results::TranscriptLine;
 use colmin_bench::summary::{self, MethodRow};
@@ -345,11 +346,6 @@ fn num(x: f64) -> String {
     } else {
         s.to_string()
     }
-}
-
-/// Text for SVG (XML-escaped).
-fn esc(s: &str) -> String {
-    crate::replay::escape(s)
 }
 
 /// Roughly how wide DejaVu Sans sets `s` at `size` (it is a wide face).

@@ -371,6 +371,26 @@ pub fn failed(r: &EpisodeResult) -> bool {
     r.collisions > 0 || r.cavs.iter().any(|c| c.outcome.status != RouteStatus::Completed)
 }
 
+/// Copies the replay pages of `from` (benchmark directories, e.g. shards) into `to`'s; a page
+/// already there is kept. Returns how many were copied.
+pub fn copy_replays(from: &[std::path::PathBuf], to: &std::path::Path) -> std::io::Result<usize> {
+    let target = replays_dir(to);
+    let mut copied = 0;
+    for d in from {
+        let Ok(entries) = std::fs::read_dir(replays_dir(d)) else { continue };
+        std::fs::create_dir_all(&target)?;
+        for e in entries {
+            let e = e?;
+            let dest = target.join(e.file_name());
+            if e.file_name().to_string_lossy().ends_with(".html") && e.file_type()?.is_file() && !dest.exists() {
+                std::fs::copy(e.path(), &dest)?;
+                copied += 1;
+            }
+        }
+    }
+    Ok(copied)
+}
+
 /// The directory of a benchmark directory's replays.
 pub fn replays_dir(bench_dir: &std::path::Path) -> std::path::PathBuf {
     bench_dir.join("replays")

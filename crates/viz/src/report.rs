@@ -162,6 +162,9 @@ pub const BEFORE_END_S: f64 = 5.0;
 /// The failure of one result, if it failed: any collision, or a CAV whose route ended other than
 /// completed (timeout, blocked, off route) or that was still running when the episode stopped.
 pub fn failure_of(r: &EpisodeResult) -> Option<Failure> {
+    if !crate::replay::failed(r) {
+        return None;
+    }
     // (when, what), told in time order.
     let mut events: Vec<(f64, String)> = Vec::new();
     let mut first = f64::INFINITY;
@@ -199,13 +202,9 @@ pub fn failure_of(r: &EpisodeResult) -> Option<Failure> {
         events.push((0.0, format!("{} collisions", r.collisions)));
         first = first.min(0.0);
     }
-    if events.is_empty() {
-        return None;
-    }
     events.sort_by(|a, b| a.0.total_cmp(&b.0));
     let events = events.into_iter().map(|(_, e)| e).collect();
-    let key = TestKey { scenario: r.scenario.clone(), traffic: r.traffic, method: r.method.clone(), seed: r.seed };
-    Some(Failure { key, ds: r.score.ds, events, at_s: if first.is_finite() { first.max(0.0) } else { 0.0 } })
+    Some(Failure { key: r.key(), ds: r.score.ds, events, at_s: if first.is_finite() { first.max(0.0) } else { 0.0 } })
 }
 
 /// Every failed route, grouped by method (in `methods` order, then any other), each group in
@@ -630,7 +629,7 @@ pub fn write(dir: &Path) -> Result<ReportSummary, ReportError> {
         }
     }
     let fails = failures(&d.results, &d.methods);
-    let replays = dir.join("replays");
+    let replays = crate::replay::replays_dir(dir);
     let with_replay: Vec<bool> =
         fails.iter().map(|f| replays.join(crate::replay::file_name(&f.key)).is_file()).collect();
     let page = html(&d, &figures, &fails, &with_replay);

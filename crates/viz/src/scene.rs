@@ -177,22 +177,38 @@ fn points(out: &mut String, f: &Frame, flat: &[i32], div: f64) {
     }
 }
 
-/// Pixel size of a picture with these options.
-pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
-    let v = opts.view.unwrap_or_else(|| data.map.focus.map(|c| c as f64 / 100.0));
-    let (bw, bh) = ((v[2] - v[0]).max(1.0), (v[3] - v[1]).max(1.0));
+/// Where a picture's parts go.
+struct Layout {
+    w: u32,
+    h: u32,
+    /// The world area shown, metres.
+    view: [f64; 4],
+    /// Top of the map area and its height, pixels.
+    top: f64,
+    map_h: f64,
+    legend: Vec<Vec<(f64, &'static str, &'static str)>>,
+}
+
+fn layout(data: &ReplayData, opts: &SceneOptions) -> Layout {
+    let view = opts.view.unwrap_or_else(|| data.map.focus.map(|c| c as f64 / 100.0));
+    let (bw, bh) = ((view[2] - view[0]).max(1.0), (view[3] - view[1]).max(1.0));
     let w = opts.width.clamp(64, raster::MAX_SIDE);
     let map_h = (w as f64 * bh / bw).round().clamp(64.0, raster::MAX_SIDE as f64 - 60.0);
-    let legend_h = if opts.legend { LEGEND_H * legend_layout(w).len() as f64 } else { 0.0 };
-    let h = map_h + if opts.title { TITLE_H } else { 0.0 } + legend_h;
-    (w, h as u32, v)
+    let legend = if opts.legend { legend_layout(w) } else { Vec::new() };
+    let top = if opts.title { TITLE_H } else { 0.0 };
+    let h = (top + map_h + LEGEND_H * legend.len() as f64) as u32;
+    Layout { w, h, view, top, map_h, legend }
+}
+
+/// Pixel size of a picture with these options, and the world area it shows (metres).
+pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
+    let l = layout(data, opts);
+    (l.w, l.h, l.view)
 }
 
 /// The frame at `t` seconds as an SVG document.
 pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
-    let (w, h, v) = size(data, opts);
-    let top = if opts.title { TITLE_H } else { 0.0 };
-    let map_h = h as f64 - top - if opts.legend { LEGEND_H * legend_layout(w).len() as f64 } else { 0.0 };
+    let Layout { w, h, view: v, top, map_h, legend } = layout(data, opts);
     let scale = (w as f64 / (v[2] - v[0]).max(1.0)).min(map_h / (v[3] - v[1]).max(1.0));
     // Centre the view in the map area.
     let cx = (v[0] + v[2]) / 2.0;
@@ -379,10 +395,9 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             crate::replay::escape(&rest)
         );
     }
-    if opts.legend {
-        let rows = legend_layout(w);
-        let y0 = h as f64 - LEGEND_H * rows.len() as f64 + 7.0;
-        for (r, row) in rows.iter().enumerate() {
+    if !legend.is_empty() {
+        let y0 = h as f64 - LEGEND_H * legend.len() as f64 + 7.0;
+        for (r, row) in legend.iter().enumerate() {
             let y = y0 + r as f64 * LEGEND_H;
             for &(x, colour, label) in row {
                 let _ = write!(
