@@ -43,6 +43,62 @@ pub struct Config {
     pub models: colmin_negotiate::ModelsConfig,
     /// How long negotiations take in simulated time.
     pub latency: LatencyParams,
+    /// V2X message loss and delay (a perfect link by default).
+    pub v2x: colmin_sim::observation::V2xParams,
+    /// A CAV that does not play by the rules (none by default).
+    pub adversary: AdversaryParams,
+}
+
+/// How the adversarial CAV misbehaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AdversaryMode {
+    /// Every CAV cooperates.
+    #[default]
+    None,
+    /// Takes part truthfully, then drives its own intent whatever the negotiated plan says.
+    IgnorePlan,
+    /// Claims FASTER (right of way) in every conflict check and negotiation, and drives its own
+    /// intent whatever the plan says.
+    ClaimPriority,
+    /// Reports STOP (pretends to give way) in every conflict check and negotiation, and drives
+    /// its own intent whatever the plan says.
+    FalseIntent,
+}
+
+impl AdversaryMode {
+    pub const ALL: [AdversaryMode; 4] =
+        [AdversaryMode::None, AdversaryMode::IgnorePlan, AdversaryMode::ClaimPriority, AdversaryMode::FalseIntent];
+    /// From its name (`none`, `ignore_plan`, `claim_priority`, `false_intent`).
+    pub fn parse(s: &str) -> Option<AdversaryMode> {
+        AdversaryMode::ALL.into_iter().find(|m| m.as_str() == s.trim())
+    }
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AdversaryMode::None => "none",
+            AdversaryMode::IgnorePlan => "ignore_plan",
+            AdversaryMode::ClaimPriority => "claim_priority",
+            AdversaryMode::FalseIntent => "false_intent",
+        }
+    }
+    /// The speed intent it claims instead of its own, if it lies about it.
+    pub fn claimed(self) -> Option<colmin_drive::SpeedIntent> {
+        match self {
+            AdversaryMode::ClaimPriority => Some(colmin_drive::SpeedIntent::Faster),
+            AdversaryMode::FalseIntent => Some(colmin_drive::SpeedIntent::Stop),
+            AdversaryMode::None | AdversaryMode::IgnorePlan => None,
+        }
+    }
+}
+
+/// The adversarial CAV of every episode.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdversaryParams {
+    pub mode: AdversaryMode,
+    /// Which CAV misbehaves: its index in the scenario's list of CAVs (0 = the first). A
+    /// scenario with fewer CAVs has no adversary.
+    pub cav: usize,
 }
 
 /// Negotiation latency in simulated time. The throughput profile is an assumption, not a
@@ -144,6 +200,21 @@ impl Config {
             && l.per_call_s.is_finite())
         {
             return Err("latency: token rates must be positive and per_call_s non-negative".into());
+        }
+        self.v2x.validate()?;
+        let b = &self.drive.aeb;
+        if !(b.brake_decel.is_finite()
+            && b.brake_decel > 0.0
+            && b.reaction_s.is_finite()
+            && b.reaction_s >= 0.0
+            && b.margin_m.is_finite()
+            && b.margin_m >= 0.0
+            && b.horizon_s.is_finite()
+            && b.horizon_s >= 0.0)
+        {
+            return Err(
+                "drive.aeb: brake_decel must be positive, reaction_s, margin_m and horizon_s non-negative".into()
+            );
         }
         if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
             return Err(format!(

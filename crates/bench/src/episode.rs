@@ -4,16 +4,17 @@
 //! time: it can make a CAV more careful than its own rule, never bolder than what its own
 //! observation allows.
 
-use crate::config::Config;
+use crate::config::{AdversaryMode, Config};
 use crate::trace::{CavState, ConflictLink, Trace};
 use colmin_drive::conflict::{detect_groups, ConflictEdge};
 use colmin_drive::controller::Controller;
 use colmin_drive::planner::{plan_into, Plan};
 use colmin_drive::predictor::{predict, Ego, Prediction};
+use colmin_drive::safety::{emergency_brake, EgoPose};
 use colmin_drive::SpeedIntent;
 use colmin_negotiate::{Coordinator, Member, NegotiationRequest};
 use colmin_sim::metrics::{route_score, CavOutcome, CollisionTarget, RouteMonitor, RouteScore, RouteStatus};
-use colmin_sim::observation::Perception;
+use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::route::RouteTracker;
 use colmin_sim::scenario::{Category, Episode, ScenarioKind};
 use colmin_sim::{ActorId, ActorKind, Scenario, Traffic, Vec2};
@@ -34,7 +35,8 @@ pub struct CavResult {
 pub struct NegotiationRecord {
     pub time_s: f64,
     pub members: Vec<String>,
-    /// Initial speed intent of each member.
+    /// Initial speed intent of each member, as the negotiation was told it (an adversary's
+    /// claim where it lies).
     pub initial: BTreeMap<String, SpeedIntent>,
     /// The joint plan executed.
     pub plan: BTreeMap<String, SpeedIntent>,
@@ -42,11 +44,19 @@ pub struct NegotiationRecord {
     /// Simulated seconds the negotiation took (0 in the ideal mode); its plan applied then.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub latency_s: f64,
+    /// Members of the conflict group whose messages did not reach the negotiation (V2X loss):
+    /// the others negotiated without them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub silent: Vec<String>,
     pub transcript: serde_json::Value,
 }
 
 fn is_zero(x: &f64) -> bool {
     *x == 0.0
+}
+
+fn is_zero_count(x: &usize) -> bool {
+    *x == 0
 }
 
 /// A negotiated plan waiting for its negotiation to finish in simulated time.
@@ -74,6 +84,12 @@ pub struct EpisodeResult {
     /// Control steps at which at least one conflict group was detected.
     pub conflict_steps: usize,
     pub negotiations: usize,
+    /// CAV control steps at which the emergency-braking layer braked.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub emergency_brakes: usize,
+    /// Times a CAV dropped out of a negotiation because its messages were lost (V2X loss).
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub v2x_dropouts: usize,
     /// Process figures of the model-driven negotiations (absent for the other methods).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub process: Option<colmin_negotiate::NegotiationStats>,
@@ -107,6 +123,13 @@ struct Agent {
     hold: Option<Hold>,
     last_pos: Vec2,
     s: f64,
+    /// Whether this is the adversarial CAV (it never holds a negotiated plan).
+    adversary: bool,
+    /// The plan the adversary claims (for its claimed intent) in place of `plan`.
+    claimed: Option<Plan>,
+    /// CAVs this one could not negotiate with (V2X loss), treated as traffic participants
+    /// (obstacles it predicts and keeps clear of) until the time given.
+    untrusted: Vec<(ActorId, f64)>,
 }
 
 fn collision_target(kind: ActorKind) -> CollisionTarget {
@@ -154,8 +177,21 @@ pub fn run_episode_traced(
             hold: None,
             last_pos: world.actor(c.actor).pos,
             s: 0.0,
+            adversary: false,
+            claimed: None,
+            untrusted: Vec::new(),
         })
         .collect();
+    let adversary = config.adversary.mode;
+    if adversary != AdversaryMode::None {
+        if let Some(a) = agents.get_mut(config.adversary.cav) {
+            a.adversary = true;
+        }
+    }
+    let mut link = V2xLink::new(config.v2x.clone(), seed, config.sim.dt * config.sim.control_period.max(1) as f64);
+    let mut emergency_brakes = 0;
+    let mut v2x_dropouts = 0;
+    let mut relabelled: Vec<colmin_sim::observation::ObservedObject> = Vec::new();
     let mut perception = Perception::default();
     let mut cooldown: BTreeMap<Vec<usize>, f64> = BTreeMap::new();
     let mut records = Vec::new();
@@ -190,7 +226,7 @@ pub fn run_episode_traced(
         if world.frame().is_multiple_of(period) {
             active_ids.clear();
             active_ids.extend(active.iter().map(|&k| agents[k].actor));
-            perception.update(&mut world, &active_ids, &config.sensor);
+            perception.update_over(&mut world, &active_ids, &config.sensor, &mut link, t);
             if let Some(tr) = trace.as_deref_mut() {
                 tr.begin_frame(&world, &cav_names);
             }
@@ -200,7 +236,7 @@ pub fn run_episode_traced(
                     return true;
                 }
                 for &k in &p.members {
-                    if let Some(i) = p.plan.get(agents[k].actor) {
+                    if let Some(i) = p.plan.get(agents[k].actor).filter(|_| !agents[k].adversary) {
                         agents[k].hold = Some(Hold { intent: i, until: t + p.hold_for });
                     }
                 }
@@ -217,7 +253,22 @@ pub fn run_episode_traced(
                     width: a.width,
                     s: agents[k].s,
                 };
-                let pred = predict(&cavs[k].route, &ego, perception.merged(slot), &dp.predictor);
+                agents[k].untrusted.retain(|&(_, until)| until > t);
+                let seen = if agents[k].untrusted.is_empty() {
+                    perception.merged(slot)
+                } else {
+                    // Partners it could not negotiate with count as traffic participants.
+                    relabelled.clear();
+                    relabelled.extend(perception.merged(slot).iter().map(|o| {
+                        let mut o = *o;
+                        if o.kind == ActorKind::Cav && agents[k].untrusted.iter().any(|&(id, _)| id == o.id) {
+                            o.kind = ActorKind::Vehicle;
+                        }
+                        o
+                    }));
+                    &relabelled
+                };
+                let pred = predict(&cavs[k].route, &ego, seen, &dp.predictor);
                 let ag = &mut agents[k];
                 if ag.hold.as_ref().is_some_and(|h| h.until <= t) {
                     ag.hold = None;
@@ -239,9 +290,15 @@ pub fn run_episode_traced(
                 plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
                 ag.intent = intent;
                 ag.prediction = Some(pred);
+                if let Some(claim) = adversary.claimed().filter(|_| ag.adversary) {
+                    let mut p = ag.claimed.take().unwrap_or_default();
+                    plan_into(&cavs[k].route, &pred.planner, claim, &dp.planner, &mut p);
+                    ag.claimed = Some(p);
+                }
             }
-            // Conflicts on the planning bank.
-            let bank: Vec<Option<&Plan>> = active.iter().map(|&k| Some(&agents[k].plan)).collect();
+            // Conflicts on the planning bank (with what the adversary claims, not what it does).
+            let bank: Vec<Option<&Plan>> =
+                active.iter().map(|&k| Some(agents[k].claimed.as_ref().unwrap_or(&agents[k].plan))).collect();
             let groups = detect_groups(&bank, &dp.conflict);
             drop(bank);
             if let Some(f) = trace.as_deref_mut().and_then(Trace::current) {
@@ -262,21 +319,60 @@ pub fn run_episode_traced(
                 if cooldown.get(&members).is_some_and(|&t0| t - t0 < dp.conflict.cooldown_s - 1e-9)
                     || pending.iter().any(|p| p.members.iter().any(|m| members.contains(m)))
                 {
-                    // Negotiated moments ago: keep the plan while the conflict persists.
+                    // Negotiated moments ago: keep the plan while the conflict persists, and keep
+                    // clear of partners that could not be reached.
+                    let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
                     for &k in &members {
                         if let Some(h) = agents[k].hold.as_mut() {
                             h.until = h.until.max(t + hold_for);
                         }
+                        for (id, until) in agents[k].untrusted.iter_mut() {
+                            if ids.contains(id) {
+                                *until = until.max(t + hold_for);
+                            }
+                        }
                     }
                     continue;
+                }
+                // V2X loss: members whose messages do not get through drop out of the
+                // negotiation. Each side then treats the other as a traffic participant for the
+                // plan's hold time; those that did answer negotiate among themselves.
+                let all_members = members.clone();
+                let mut members = members;
+                let mut silent: Vec<usize> = Vec::new();
+                if link.params().negotiation_loss > 0.0 && coordinator.negotiates() {
+                    let lost: Vec<bool> = members.iter().map(|_| link.negotiation_lost()).collect();
+                    let mut it = lost.iter();
+                    members.retain(|_| it.next().is_some_and(|&l| !l));
+                    silent = all_members.iter().copied().filter(|k| !members.contains(k)).collect();
+                }
+                if !silent.is_empty() {
+                    v2x_dropouts += silent.len();
+                    cooldown.insert(all_members.clone(), t);
+                    for &a in &all_members {
+                        for &b in &all_members {
+                            let cut = a != b && (silent.contains(&a) || silent.contains(&b));
+                            if cut {
+                                let id = agents[b].actor;
+                                agents[a].untrusted.retain(|&(x, _)| x != id);
+                                agents[a].untrusted.push((id, t + hold_for));
+                            }
+                        }
+                    }
+                    let pairs =
+                        g.edges.iter().any(|e| members.contains(&active[e.i]) && members.contains(&active[e.j]));
+                    if members.len() < 2 || !pairs {
+                        continue;
+                    }
                 }
                 let slot_of = |k: usize| members.iter().position(|&m| m == k).unwrap_or(0);
                 let edges: Vec<ConflictEdge> = g
                     .edges
                     .iter()
+                    .filter(|e| members.contains(&active[e.i]) && members.contains(&active[e.j]))
                     .map(|e| ConflictEdge { i: slot_of(active[e.i]), j: slot_of(active[e.j]), ..*e })
                     .collect();
-                let min_safety = g.edges.iter().map(|e| e.safety).fold(1.0, f64::min);
+                let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
                 let coordination = {
                     let request = NegotiationRequest {
                         time: t,
@@ -284,11 +380,15 @@ pub fn run_episode_traced(
                             .iter()
                             .map(|&k| {
                                 let a = world.actor(agents[k].actor);
-                                let pred = agents[k]
+                                let mut pred = agents[k]
                                     .prediction
                                     .as_ref()
                                     .copied()
                                     .unwrap_or_else(|| unreachable_prediction(a.speed));
+                                let claimed = adversary.claimed().filter(|_| agents[k].adversary);
+                                if let Some(claim) = claimed {
+                                    pred.intent.speed = claim;
+                                }
                                 let slot = active.iter().position(|&x| x == k).unwrap_or(0);
                                 Member {
                                     vehicle: a.id,
@@ -299,7 +399,7 @@ pub fn run_episode_traced(
                                     intent: pred.intent,
                                     route: &cavs[k].route,
                                     planner: pred.planner,
-                                    plan: &agents[k].plan,
+                                    plan: agents[k].claimed.as_ref().unwrap_or(&agents[k].plan),
                                     observation: perception.merged(slot),
                                 }
                             })
@@ -317,24 +417,32 @@ pub fn run_episode_traced(
                 if let Some(st) = &c.stats {
                     process.get_or_insert_with(Default::default).add(st);
                 }
-                let latency = match latency_mode {
+                let mut latency = match latency_mode {
                     colmin_negotiate::LatencyMode::Ideal => 0.0,
                     colmin_negotiate::LatencyMode::Realtime => wall,
                     colmin_negotiate::LatencyMode::Modelled => {
                         c.stats.as_ref().map_or(0.0, |st| config.latency.modelled_s(st))
                     }
                 };
+                // V2X delay: each round's messages go there and back.
+                let delay = link.params().negotiation_delay_s;
+                if delay > 0.0 {
+                    let rounds = c.stats.as_ref().map_or(1, |st| st.rounds.max(1));
+                    latency += 2.0 * delay * rounds as f64;
+                }
                 // Not renegotiated before its plan has applied and the cool-down has passed.
-                cooldown.insert(members.clone(), t + latency);
+                cooldown.insert(all_members.clone(), t + latency);
                 let mut initial = BTreeMap::new();
                 let mut executed = BTreeMap::new();
                 for &k in &members {
                     let Some(pred) = agents[k].prediction else { continue };
                     let own = pred.intent.speed;
                     let negotiated = c.plan.get(agents[k].actor).unwrap_or(own);
-                    initial.insert(cavs[k].name.clone(), own);
+                    // What the negotiation was told: an adversary's claim, not its own intent.
+                    let told = adversary.claimed().filter(|_| agents[k].adversary).unwrap_or(own);
+                    initial.insert(cavs[k].name.clone(), told);
                     executed.insert(cavs[k].name.clone(), negotiated);
-                    if latency <= 0.0 {
+                    if latency <= 0.0 && !agents[k].adversary {
                         // Ideal: the plan applies at once.
                         let ag = &mut agents[k];
                         ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
@@ -349,6 +457,7 @@ pub fn run_episode_traced(
                     plan: executed,
                     min_safety,
                     latency_s: round3(latency),
+                    silent: silent.iter().map(|&k| cavs[k].name.clone()).collect(),
                     transcript: c.transcript,
                 });
                 if latency > 0.0 {
@@ -368,8 +477,8 @@ pub fn run_episode_traced(
                     });
                 }
             }
-            // Control.
-            for &k in &active {
+            // Control, under the emergency-braking layer (own sensor only).
+            for (slot, &k) in active.iter().enumerate() {
                 let ag = &mut agents[k];
                 let a = world.actor(ag.actor);
                 let clear = ag.prediction.and_then(|p| p.obstacle).is_none_or(|o| o.gap > PUSH_CLEARANCE_M);
@@ -383,7 +492,26 @@ pub fn run_episode_traced(
                     control_dt.min(dp.planner.step_s),
                     clear,
                 );
-                world.set_control(ag.actor, out.control);
+                let mut control = out.control;
+                if dp.aeb.enabled {
+                    let ego =
+                        EgoPose { pos: a.pos, heading: a.heading, speed: a.speed, length: a.length, width: a.width };
+                    if let Some(tr) = emergency_brake(&ego, &ag.plan, dp.planner.step_s, perception.own(slot), &dp.aeb)
+                    {
+                        if debug {
+                            eprintln!(
+                                "t={:.1} {} emergency brake for #{} (contact in {:.2} s)",
+                                world.time(),
+                                cavs[k].name,
+                                tr.id.0,
+                                tr.ttc
+                            );
+                        }
+                        control = colmin_sim::Control { throttle: 0.0, brake: 1.0, steer: control.steer };
+                        emergency_brakes += 1;
+                    }
+                }
+                world.set_control(ag.actor, control);
             }
         }
         world.step();
@@ -444,6 +572,8 @@ pub fn run_episode_traced(
         collisions,
         conflict_steps,
         negotiations: records.len(),
+        emergency_brakes,
+        v2x_dropouts,
         process,
         sim_time_s: round3(world.time()),
         timeout_s: round3(timeout_s),

@@ -3,6 +3,7 @@
 
 mod ascii;
 mod render;
+mod robustness;
 mod transcript;
 
 use anyhow::{bail, Context, Result};
@@ -317,6 +318,9 @@ enum Command {
         #[command(flatten)]
         models: ModelArgs,
     },
+    /// The benchmark under an uncooperative or lying CAV and under V2X loss, with emergency
+    /// braking off and on: one run per condition and a table of DS and collisions per method.
+    Robustness(robustness::RobustnessArgs),
     /// Write report.html (tables, plots, links to the replays of failed routes) for a benchmark
     /// directory; `colmin bench` and `colmin merge` write it themselves.
     Report { dir: PathBuf },
@@ -779,6 +783,7 @@ fn real_main() -> Result<()> {
             let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
             check_replay(models.replay.is_some(), &transcripts)?;
         }
+        Command::Robustness(args) => robustness::run(args)?,
         Command::Doctor { llm, model, api_key_env, timeout } => {
             let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
             if let Some(k) = api_key_env {

@@ -26,6 +26,7 @@ pub mod controller;
 pub mod intent;
 pub mod planner;
 pub mod predictor;
+pub mod safety;
 
 pub use intent::{Direction, Intent, JointPlan, SpeedIntent};
 
@@ -39,4 +40,6 @@ pub struct DriveParams {
     pub predictor: predictor::PredictorParams,
     pub controller: controller::ControllerParams,
     pub conflict: conflict::ConflictParams,
+    /// The emergency-braking layer.
+    pub aeb: safety::AebParams,
 }

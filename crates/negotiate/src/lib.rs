@@ -177,6 +177,11 @@ pub trait Coordinator: Send {
     fn name(&self) -> &str;
     /// Coordinates a group; `None` leaves every member with its own intent.
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination>;
+    /// Whether the method exchanges messages at all (false for no coordination, whose groups
+    /// are neither negotiated nor subject to V2X loss).
+    fn negotiates(&self) -> bool {
+        true
+    }
 }
 
 /// Every CAV keeps its own intent.
@@ -198,6 +203,9 @@ impl Coordinator for NoCoordination {
     }
     fn coordinate(&mut self, _request: &NegotiationRequest) -> Option<Coordination> {
         None
+    }
+    fn negotiates(&self) -> bool {
+        false
     }
 }
 

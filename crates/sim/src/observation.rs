@@ -32,6 +32,111 @@ impl Default for SensorParams {
     }
 }
 
+/// V2X link imperfections. The defaults are a perfect link (nothing lost, no delay), under
+/// which the shared observations are exactly those of [`Perception::update`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct V2xParams {
+    /// Probability that one shared-observation message (one CAV's state and sensor objects, to
+    /// one receiver, at one control step) is lost.
+    pub observation_loss: f64,
+    /// One-way delay of shared observations, seconds (rounded to whole control steps).
+    pub observation_delay_s: f64,
+    /// A shared observation older than this is no longer used, seconds.
+    pub max_age_s: f64,
+    /// Probability that a CAV's messages do not reach a negotiation in time (the CAV drops out
+    /// of it; see the episode's rule for a partner that does not answer).
+    pub negotiation_loss: f64,
+    /// One-way delay of a negotiation message, seconds: each round costs one there and back.
+    pub negotiation_delay_s: f64,
+}
+
+impl Default for V2xParams {
+    fn default() -> Self {
+        Self {
+            observation_loss: 0.0,
+            observation_delay_s: 0.0,
+            max_age_s: 1.0,
+            negotiation_loss: 0.0,
+            negotiation_delay_s: 0.0,
+        }
+    }
+}
+
+impl V2xParams {
+    /// Whether shared observations arrive exactly as sent, at once.
+    pub fn observations_perfect(&self) -> bool {
+        self.observation_loss <= 0.0 && self.observation_delay_s <= 0.0
+    }
+    /// Checks the ranges, naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, p) in [("observation_loss", self.observation_loss), ("negotiation_loss", self.negotiation_loss)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("v2x.{name} = {p}: must be in [0, 1]"));
+            }
+        }
+        for (name, d) in [
+            ("observation_delay_s", self.observation_delay_s),
+            ("negotiation_delay_s", self.negotiation_delay_s),
+            ("max_age_s", self.max_age_s),
+        ] {
+            if !(d.is_finite() && (0.0..=60.0).contains(&d)) {
+                return Err(format!("v2x.{name} = {d}: must be in [0, 60] seconds"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A shared observation as sent: the sender's own state and its sensor's objects.
+#[derive(Debug, Clone)]
+struct Sent {
+    time: f64,
+    state: ObservedObject,
+    objects: Vec<ObservedObject>,
+}
+
+/// The V2X channel of an episode with loss and delay: what each CAV has sent recently, and the
+/// latest message each receiver got from each sender. Its draws come from its own generator, so
+/// the world's draws (traffic, sensor noise) are the same with or without it.
+#[derive(Debug, Clone)]
+pub struct V2xLink {
+    params: V2xParams,
+    rng: crate::rng::Rng,
+    delay_steps: usize,
+    sent: std::collections::BTreeMap<ActorId, std::collections::VecDeque<Sent>>,
+    received: std::collections::BTreeMap<(ActorId, ActorId), Sent>,
+}
+
+impl V2xLink {
+    /// A link for an episode with `seed`, whose control step is `control_dt` seconds.
+    pub fn new(params: V2xParams, seed: u64, control_dt: f64) -> V2xLink {
+        let delay_steps = if control_dt > 0.0 { (params.observation_delay_s / control_dt).round() as usize } else { 0 };
+        V2xLink {
+            params,
+            rng: crate::rng::Rng::derived(seed, "v2x"),
+            delay_steps,
+            sent: Default::default(),
+            received: Default::default(),
+        }
+    }
+    pub fn params(&self) -> &V2xParams {
+        &self.params
+    }
+    /// Draws whether one negotiation message of a CAV is lost.
+    pub fn negotiation_lost(&mut self) -> bool {
+        self.params.negotiation_loss > 0.0 && self.rng.chance(self.params.negotiation_loss)
+    }
+}
+
+/// Moves an object on at its reported velocity for `age` seconds.
+fn extrapolated(mut o: ObservedObject, age: f64) -> ObservedObject {
+    if age > 0.0 && o.kind != ActorKind::Static {
+        o.pos = o.pos + Vec2::from_angle(o.heading) * (o.speed * age);
+    }
+    o
+}
+
 /// One perceived object.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ObservedObject {
@@ -91,6 +196,94 @@ impl Perception {
                 for o in &self.own[m] {
                     if o.id != cavs[k] && o.pos.dist(me) < 2.0 * params.range {
                         upsert(out, *o);
+                    }
+                }
+            }
+            out.sort_unstable_by_key(|o| o.id);
+        }
+    }
+    /// [`update`](Self::update) over an imperfect V2X `link` at time `now`: each receiver gets
+    /// each sender's message of `delay` ago unless it is lost, and otherwise uses the last one it
+    /// got while that is younger than `max_age_s`, moved on at its reported velocities. A fresh
+    /// message (no delay) merges as on a perfect link; a stale one only fills in objects the
+    /// receiver's own sensor does not see, never replacing them. A perfect link gives exactly
+    /// `update`.
+    pub fn update_over(
+        &mut self,
+        world: &mut World,
+        cavs: &[ActorId],
+        params: &SensorParams,
+        link: &mut V2xLink,
+        now: f64,
+    ) {
+        if !params.v2x || link.params.observations_perfect() {
+            self.update(world, cavs, params);
+            return;
+        }
+        self.own.resize_with(cavs.len(), Vec::new);
+        self.merged.resize_with(cavs.len(), Vec::new);
+        for (k, &cav) in cavs.iter().enumerate() {
+            let mut buf = std::mem::take(&mut self.own[k]);
+            observe(world, cav, params, &mut buf);
+            self.own[k] = buf;
+        }
+        // What each CAV sends now; what arrives now is what was sent `delay_steps` ago.
+        for (m, &sender) in cavs.iter().enumerate() {
+            let a = world.actor(sender);
+            let state = ObservedObject {
+                id: a.id,
+                kind: a.kind,
+                pos: a.pos,
+                heading: a.heading,
+                speed: a.speed,
+                length: a.length,
+                width: a.width,
+                range: 0.0,
+            };
+            let q = link.sent.entry(sender).or_default();
+            q.push_back(Sent { time: now, state, objects: self.own[m].clone() });
+            while q.len() > link.delay_steps + 1 {
+                q.pop_front();
+            }
+        }
+        let loss = link.params.observation_loss;
+        for (k, &receiver) in cavs.iter().enumerate() {
+            for &sender in cavs {
+                if sender == receiver {
+                    continue;
+                }
+                let arriving = link.sent.get(&sender).filter(|q| q.len() > link.delay_steps).and_then(|q| q.front());
+                if let Some(msg) = arriving {
+                    if !(loss > 0.0 && link.rng.chance(loss)) {
+                        link.received.insert((receiver, sender), msg.clone());
+                    }
+                }
+            }
+            let out = &mut self.merged[k];
+            out.clear();
+            out.extend_from_slice(&self.own[k]);
+            let me = world.actor(receiver).pos;
+            for &sender in cavs {
+                if sender == receiver || !world.actor(sender).active {
+                    continue;
+                }
+                let Some(msg) = link.received.get(&(receiver, sender)) else { continue };
+                let age = now - msg.time;
+                if age > link.params.max_age_s + 1e-9 {
+                    continue;
+                }
+                let fresh = age <= 1e-9;
+                let mut merge = |o: ObservedObject| {
+                    if fresh {
+                        upsert(out, o);
+                    } else if !out.iter().any(|x| x.id == o.id) {
+                        out.push(extrapolated(o, age));
+                    }
+                };
+                merge(msg.state);
+                for o in &msg.objects {
+                    if o.id != receiver && o.pos.dist(me) < 2.0 * params.range {
+                        merge(*o);
                     }
                 }
             }

@@ -985,6 +985,7 @@ mod tests {
                     plan: Default::default(),
                     min_safety: 1.0,
                     latency_s: 0.0,
+                    silent: vec![],
                     transcript: t,
                 })
                 .collect(),
