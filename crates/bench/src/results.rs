@@ -154,6 +154,85 @@ pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Re
     Ok(Read { lines, torn })
 }
 
+/// [`read_jsonl`] one line at a time, in constant memory: `f(value, offset, len)` gets each
+/// line's value with its byte range (without the newline). Returns whether a torn last line was
+/// found (and, with `repair`, cut off). The same rules as `read_jsonl`.
+pub fn for_each_jsonl<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    repair: bool,
+    mut f: impl FnMut(T, u64, usize) -> Result<(), ResultsError>,
+) -> Result<bool, ResultsError> {
+    use std::io::BufRead;
+    let file = match File::open(path) {
+        Ok(file) => file,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(io(path)(e)),
+    };
+    let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
+    let mut buf = Vec::new();
+    let (mut offset, mut good_len, mut lineno) = (0u64, 0u64, 0usize);
+    let mut torn = false;
+    loop {
+        buf.clear();
+        let n = reader.read_until(b'\n', &mut buf).map_err(io(path))?;
+        if n == 0 {
+            break;
+        }
+        lineno += 1;
+        let terminated = buf.last() == Some(&b'\n');
+        let line = if terminated { &buf[..n - 1] } else { &buf[..] };
+        let next = offset + n as u64;
+        if line.iter().all(|b| b.is_ascii_whitespace()) {
+            if terminated {
+                good_len = next;
+            }
+            offset = next;
+            continue;
+        }
+        if !terminated {
+            torn = true;
+            break;
+        }
+        let value = serde_json::from_slice::<T>(line).map_err(|e| ResultsError::Corrupt {
+            path: path.display().to_string(),
+            line: lineno,
+            message: e.to_string(),
+        })?;
+        f(value, offset, line.len())?;
+        good_len = next;
+        offset = next;
+    }
+    if torn && repair {
+        let f = OpenOptions::new().write(true).open(path).map_err(io(path))?;
+        f.set_len(good_len).map_err(io(path))?;
+        f.sync_all().map_err(io(path))?;
+    }
+    Ok(torn)
+}
+
+/// Replaces `path` atomically with the lines at `ranges` (offset, length without the newline)
+/// of its current content, in that order, each ending with a newline; reads one line at a time.
+pub fn keep_lines_atomic(path: &Path, ranges: &[(u64, usize)]) -> Result<(), ResultsError> {
+    use std::io::{Read as _, Seek, SeekFrom};
+    let tmp: PathBuf = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    {
+        let mut src = File::open(path).map_err(io(path))?;
+        let out = File::create(&tmp).map_err(io(&tmp))?;
+        let mut w = std::io::BufWriter::new(out);
+        let mut buf = Vec::new();
+        for &(offset, len) in ranges {
+            buf.resize(len, 0);
+            src.seek(SeekFrom::Start(offset)).map_err(io(path))?;
+            src.read_exact(&mut buf).map_err(io(path))?;
+            w.write_all(&buf).map_err(io(&tmp))?;
+            w.write_all(b"\n").map_err(io(&tmp))?;
+        }
+        let f = w.into_inner().map_err(|e| io(&tmp)(e.into_error()))?;
+        f.sync_all().map_err(io(&tmp))?;
+    }
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
 /// Appends one JSON line (a single write, then flushed).
 pub fn append_jsonl<T: Serialize>(file: &mut File, path: &Path, value: &T) -> Result<(), ResultsError> {
     let mut line = serde_json::to_vec(value)
@@ -220,6 +299,34 @@ mod tests {
         std::fs::write(&p, "{\"a\":1}\nnot json\n{\"a\":3}\n").unwrap();
         let e = read_jsonl::<Row>(&p, true).unwrap_err().to_string();
         assert!(e.contains("line 2 is not a result"), "{e}");
+    }
+
+    #[test]
+    fn streaming_reads_the_same_lines_and_ranges_and_keeps_lines_atomically() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.jsonl");
+        std::fs::write(&p, "{\"a\":1}\n\n{\"a\":22, \"b\": [1, 2]}\n{\"a\":3}\n{\"a\":").unwrap();
+        let mut seen = Vec::new();
+        let torn = for_each_jsonl::<Row>(&p, false, |r, off, len| {
+            seen.push((r.a, off, len));
+            Ok(())
+        })
+        .unwrap();
+        assert!(torn);
+        assert_eq!(seen, vec![(1, 0, 7), (22, 9, 21), (3, 31, 7)]);
+        let all: Read<Row> = read_jsonl(&p, false).unwrap();
+        assert_eq!(all.lines.iter().map(|r| r.a).collect::<Vec<_>>(), vec![1, 22, 3]);
+        // Repair cuts the torn line off, as read_jsonl does.
+        assert!(for_each_jsonl::<Row>(&p, true, |_, _, _| Ok(())).unwrap());
+        assert!(std::fs::read_to_string(&p).unwrap().ends_with("{\"a\":3}\n"));
+        keep_lines_atomic(&p, &[(31, 7), (0, 7)]).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "{\"a\":3}\n{\"a\":1}\n");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
+        // A bad middle line is an error naming it; a missing file is empty.
+        std::fs::write(&p, "{\"a\":1}\nnot json\n").unwrap();
+        let e = for_each_jsonl::<Row>(&p, false, |_, _, _| Ok(())).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
+        assert!(!for_each_jsonl::<Row>(&dir.path().join("none.jsonl"), false, |_, _, _| Ok(())).unwrap());
     }
 
     #[test]

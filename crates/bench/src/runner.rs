@@ -243,8 +243,19 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
     lines.dedup_by_key(|l| l.key());
     results::write_atomic(&res_path, &results::to_jsonl(&lines))?;
     let done: BTreeSet<TestKey> = lines.iter().map(|l| l.key()).collect();
-    let tr = latest_of_done(results::read_jsonl::<TranscriptLine>(&tr_path, true)?.lines, &done, |l| &l.key);
-    results::write_atomic(&tr_path, &results::to_jsonl(&tr))?;
+    // Transcripts are the bulk of a run: they are indexed by key and copied line by line, never
+    // all held in memory.
+    let mut index: Vec<(TestKey, u64, usize)> = Vec::new();
+    results::for_each_jsonl::<TestKey>(&tr_path, true, |k, offset, len| {
+        index.push((k, offset, len));
+        Ok(())
+    })?;
+    if tr_path.exists() {
+        let keep = latest_of_done(index, &done, |l| &l.0);
+        results::keep_lines_atomic(&tr_path, &keep.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
+    } else {
+        results::write_atomic(&tr_path, b"")?;
+    }
     let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
     // Wall times, where this directory has them (merged shards keep theirs).
     if let Ok(t) = results::read_jsonl::<TimingLine>(&timings_path(dir), true) {

@@ -165,32 +165,55 @@ pub struct MethodRounds {
     pub rounds: Vec<Option<BoxStats>>,
 }
 
+/// The best score of each round of every protocol transcript, by traffic setting and method,
+/// gathered one transcripts line at a time (so a long run's transcripts need not be held in
+/// memory).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RoundData {
+    by: std::collections::BTreeMap<(Traffic, String), MethodRoundScores>,
+}
+
+/// Negotiations with a protocol transcript, and per round the best scores.
+type MethodRoundScores = (usize, Vec<Vec<f64>>);
+
+impl RoundData {
+    /// Adds one transcripts line.
+    pub fn add(&mut self, line: &TranscriptLine) {
+        for rec in &line.negotiations {
+            let Ok(t) = Transcript::deserialize(&rec.transcript) else { continue };
+            let (negotiations, per_round) = self.by.entry((line.key.traffic, line.key.method.clone())).or_default();
+            *negotiations += 1;
+            for (r, s) in round_best_scores(&t).into_iter().enumerate() {
+                if per_round.len() <= r {
+                    per_round.resize(r + 1, Vec::new());
+                }
+                if let Some(s) = s {
+                    per_round[r].push(s);
+                }
+            }
+        }
+    }
+    /// From lines in memory.
+    pub fn from_lines(lines: &[TranscriptLine]) -> RoundData {
+        let mut d = RoundData::default();
+        for l in lines {
+            d.add(l);
+        }
+        d
+    }
+}
+
 /// The round scores of every method (in `methods` order) whose negotiations under `traffic`
 /// have transcripts of the protocol ([`Transcript`]); other methods (none, rule, search) are left
 /// out.
-pub fn round_scores(transcripts: &[TranscriptLine], traffic: Traffic, methods: &[String]) -> Vec<MethodRounds> {
+pub fn round_scores(data: &RoundData, traffic: Traffic, methods: &[String]) -> Vec<MethodRounds> {
     methods
         .iter()
         .filter_map(|m| {
-            let mut per_round: Vec<Vec<f64>> = Vec::new();
-            let mut negotiations = 0;
-            for line in transcripts.iter().filter(|l| l.key.traffic == traffic && &l.key.method == m) {
-                for rec in &line.negotiations {
-                    let Ok(t) = Transcript::deserialize(&rec.transcript) else { continue };
-                    negotiations += 1;
-                    for (r, s) in round_best_scores(&t).into_iter().enumerate() {
-                        if per_round.len() <= r {
-                            per_round.resize(r + 1, Vec::new());
-                        }
-                        if let Some(s) = s {
-                            per_round[r].push(s);
-                        }
-                    }
-                }
-            }
-            (negotiations > 0).then(|| MethodRounds {
+            let (negotiations, per_round) = data.by.get(&(traffic, m.clone()))?;
+            (*negotiations > 0).then(|| MethodRounds {
                 method: m.clone(),
-                negotiations,
+                negotiations: *negotiations,
                 rounds: per_round.iter().map(|v| box_stats(v)).collect(),
             })
         })
@@ -712,7 +735,7 @@ fn method_colours<'a>(methods: &[String], names: impl Iterator<Item = &'a str>) 
 /// with).
 pub fn figures(
     results: &[EpisodeResult],
-    transcripts: &[TranscriptLine],
+    rounds: &RoundData,
     methods: &[String],
     default_latency: LatencyMode,
 ) -> Vec<Figure> {
@@ -735,7 +758,7 @@ pub fn figures(
         });
     }
     for (t, _) in &rows {
-        let rs = round_scores(transcripts, *t, methods);
+        let rs = round_scores(rounds, *t, methods);
         if rs.is_empty() {
             continue;
         }
@@ -817,7 +840,7 @@ pub fn figures(
 /// Every figure of a results directory ([`crate::report::BenchData::load`], then [`figures`]).
 pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, crate::report::ReportError> {
     let d = crate::report::BenchData::load(dir)?;
-    Ok(figures(&d.results, &d.transcripts, &d.methods, d.default_latency))
+    Ok(figures(&d.results, &d.rounds, &d.methods, d.default_latency))
 }
 
 #[cfg(test)]
@@ -1009,7 +1032,7 @@ mod tests {
             line("rule", Traffic::None, vec![serde_json::json!({"method": "rule", "first": "cav1"})]),
         ];
         let methods: Vec<String> = ["none", "rule", "colmin"].map(String::from).to_vec();
-        let rs = round_scores(&lines, Traffic::None, &methods);
+        let rs = round_scores(&RoundData::from_lines(&lines), Traffic::None, &methods);
         assert_eq!(rs.len(), 1, "only methods with transcripts of the protocol");
         assert_eq!((rs[0].method.as_str(), rs[0].negotiations, rs[0].rounds.len()), ("colmin", 3, 3));
         let r1 = rs[0].rounds[0].unwrap();
@@ -1049,7 +1072,7 @@ mod tests {
             Traffic::None,
             vec![transcript(&[(1, &[0.1, 0.4]), (0, &[0.6])]), transcript(&[(0, &[0.9, 0.2])])],
         )];
-        let rs = round_scores(&lines, Traffic::None, &["single".into(), "colmin".into()]);
+        let rs = round_scores(&RoundData::from_lines(&lines), Traffic::None, &["single".into(), "colmin".into()]);
         assert_draws(&round_scores_svg(&rs, Traffic::None, &crate::palette::SERIES));
     }
 

@@ -47,7 +47,8 @@ pub struct BenchData {
     /// `run.json`, when there is one.
     pub manifest: Option<Manifest>,
     pub results: Vec<EpisodeResult>,
-    pub transcripts: Vec<TranscriptLine>,
+    /// The best score of each negotiation round, from `transcripts.jsonl`.
+    pub rounds: crate::plots::RoundData,
     /// The manifest's methods in order, then any other method of the results.
     pub methods: Vec<String>,
     /// The latency mode a method without `@MODE` ran with (the run's configuration).
@@ -79,8 +80,13 @@ impl BenchData {
         if read.torn {
             torn.push(res_path.clone());
         }
-        let tr: results::Read<TranscriptLine> = results::read_jsonl(&tr_path, false)?;
-        if tr.torn {
+        // Only the per-round scores are kept from the transcripts, read one line at a time.
+        let mut rounds = crate::plots::RoundData::default();
+        let tr_torn = results::for_each_jsonl::<TranscriptLine>(&tr_path, false, |line, _, _| {
+            rounds.add(&line);
+            Ok(())
+        })?;
+        if tr_torn {
             torn.push(tr_path.clone());
         }
         let manifest =
@@ -101,15 +107,7 @@ impl BenchData {
                 methods.push(r.method.clone());
             }
         }
-        Ok(BenchData {
-            dir: dir.to_path_buf(),
-            manifest,
-            results,
-            transcripts: tr.lines,
-            methods,
-            default_latency,
-            torn,
-        })
+        Ok(BenchData { dir: dir.to_path_buf(), manifest, results, rounds, methods, default_latency, torn })
     }
 }
 
@@ -612,7 +610,7 @@ pub fn html(d: &BenchData, figures: &[Figure], fails: &[Failure], with_replay: &
 /// Writes `dir/plots/NAME.svg` and `NAME.png` (scale 2) for every figure and `dir/report.html`.
 pub fn write(dir: &Path) -> Result<ReportSummary, ReportError> {
     let d = BenchData::load(dir)?;
-    let figures = plots::figures(&d.results, &d.transcripts, &d.methods, d.default_latency);
+    let figures = plots::figures(&d.results, &d.rounds, &d.methods, d.default_latency);
     let mut files = Vec::new();
     if !figures.is_empty() {
         let plots_dir = dir.join("plots");
@@ -743,7 +741,7 @@ mod tests {
             dir: PathBuf::from("d"),
             manifest: None,
             results,
-            transcripts: Vec::new(),
+            rounds: Default::default(),
             methods: methods.clone(),
             default_latency: LatencyMode::Ideal,
             torn: Vec::new(),
