@@ -510,17 +510,20 @@ impl World {
                 m -= 1;
             }
         }
+        let half_diagonal = |a: &Actor| 0.5 * (a.length * a.length + a.width * a.width).sqrt();
+        // The largest half-diagonal of an active actor: a vehicle's 2.69 m, or a scenario's
+        // obstacle, which may be up to 50 m long.
+        let r_max = actors.iter().filter(|a| a.active).map(half_diagonal).fold(0.0, f64::max);
         for k in 0..order.len() {
             let a = &actors[order[k] as usize];
             if !a.active {
                 continue;
             }
-            let ra = 0.5 * (a.length * a.length + a.width * a.width).sqrt();
+            let ra = half_diagonal(a);
             let oa = a.obb();
             for &jb in &order[k + 1..] {
                 let b = &actors[jb as usize];
-                // Max half-diagonal in the world is a vehicle's (2.69 m).
-                if b.pos.x - a.pos.x > ra + 2.7 {
+                if b.pos.x - a.pos.x > ra + r_max {
                     break;
                 }
                 if !b.active || (a.kind == ActorKind::Static && b.kind == ActorKind::Static) {
