@@ -386,30 +386,74 @@ fn check_score_bounds(outcomes: &[CavOutcome], p: &LeaderboardParams) -> Result<
     prop_assert!((0.0..=100.0).contains(&s.ds), "DS {}", s.ds);
     prop_assert!((s.ds - s.rc * s.is).abs() < 1e-9);
     // IS is 0 only when some CAV drove its whole route length (or more) outside its lanes
-    // (factor 1 - 100/100); otherwise it is in (0, 1] (every other factor is at least 0.5 and
+    // (factor 1 - 100/100; a non-finite percentage counts as 0); otherwise it is in (0, 1] (every other factor is at least 0.5 and
     // these tests record at most a few hundred).
     let zero_factor = outcomes
         .iter()
         .flat_map(|o| &o.infractions)
-        .any(|i| matches!(i, Infraction::OutsideRouteLanes { pct } if *pct >= 100.0));
+        .any(|i| matches!(i, Infraction::OutsideRouteLanes { pct } if pct.is_finite() && *pct >= 100.0));
     prop_assert_eq!(s.is == 0.0, zero_factor, "IS {}", s.is);
     // Success is DS > 99.95 exactly; it needs no penalising infraction at all (the mildest
     // factor short of outside-lanes is 0.8) and a mean RC over 99.95.
     prop_assert_eq!(s.success, s.ds > p.success_ds);
     if s.success {
-        let costly =
-            |i: &Infraction| penalising(i) && !matches!(i, Infraction::OutsideRouteLanes { pct } if *pct < 0.05);
+        // (Outside the lanes for under 0.05 % of the route, or a non-finite percentage, which
+        // counts as 0, costs less than the 0.05 points a success may lose.)
+        let costly = |i: &Infraction| match i {
+            Infraction::OutsideRouteLanes { pct } => pct.is_finite() && *pct >= 0.05,
+            other => penalising(other),
+        };
         let clean = outcomes.iter().all(|o| !o.infractions.iter().any(costly));
         prop_assert!(clean, "a success with a penalising infraction: {:?}", outcomes);
         prop_assert!(s.rc > p.success_ds);
     }
-    // Every CAV completed with no penalising infraction: DS 100, a success.
+    // Every CAV at 100 % (what a Completed status reports) with no penalising infraction:
+    // DS 100, a success.
     if !outcomes.is_empty()
-        && outcomes.iter().all(|o| o.status == RouteStatus::Completed && !o.infractions.iter().any(penalising))
+        && outcomes.iter().all(|o| o.route_completion == 100.0 && !o.infractions.iter().any(penalising))
     {
         prop_assert!(s.success && (s.ds - 100.0).abs() < 1e-9, "{s:?}");
     }
     Ok(())
+}
+
+/// A CAV outcome as a results file may hold one: mostly plausible (often a clean completion),
+/// sometimes with out-of-range or NaN completion and outside-lanes percentages.
+fn cav_outcome() -> impl Strategy<Value = CavOutcome> {
+    let infraction = prop_oneof![
+        (target(), 0..4u32).prop_map(|(target, other_id)| Infraction::Collision {
+            time_s: 1.0,
+            other_id,
+            target,
+            x: 0.0,
+            y: 0.0
+        }),
+        Just(Infraction::RedLight { time_s: 1.0 }),
+        Just(Infraction::StopSign { time_s: 1.0 }),
+        Just(Infraction::RouteTimeout { time_s: 1.0 }),
+        Just(Infraction::AgentBlocked { time_s: 1.0 }),
+        Just(Infraction::RouteDeviation { time_s: 1.0 }),
+        prop_oneof![0.0..0.05f64, 0.0..100.0f64, Just(100.0), loose(100.0, 1e6)]
+            .prop_map(|pct| Infraction::OutsideRouteLanes { pct }),
+    ];
+    (
+        prop_oneof![3 => Just(100.0), 2 => 99.9..=100.0f64, 2 => 0.0..=100.0f64, 1 => loose(-50.0, 200.0)],
+        prop_oneof![
+            Just(RouteStatus::Completed),
+            Just(RouteStatus::Running),
+            Just(RouteStatus::Timeout),
+            Just(RouteStatus::Blocked),
+            Just(RouteStatus::OffRoute)
+        ],
+        prop_oneof![2 => Just(Vec::new()), 1 => prop::collection::vec(infraction, 0..4)],
+    )
+        .prop_map(|(route_completion, status, infractions)| CavOutcome {
+            route_length_m: 100.0,
+            route_completion,
+            status,
+            end_time_s: None,
+            infractions,
+        })
 }
 
 proptest! {
@@ -437,6 +481,12 @@ proptest! {
             let a = run_monitor(&p, *length, steps, false, *timeout_after)?;
             let b = run_monitor(&p, *length, steps, true, *timeout_after)?;
             let (oa, ob) = (a.outcome(), b.outcome());
+            // A completed route reports 100 %.
+            for o in [&oa, &ob] {
+                if o.status == RouteStatus::Completed {
+                    prop_assert_eq!(o.route_completion, 100.0);
+                }
+            }
             prop_assert!(ob.route_completion >= oa.route_completion,
                 "more progress lowered RC: {} -> {}", oa.route_completion, ob.route_completion);
             prop_assert!(ob.penalty(&p) >= oa.penalty(&p), "more progress lowered the penalty factor");
@@ -450,39 +500,21 @@ proptest! {
         prop_assert!(sb.rc >= sa.rc - 1e-9 && sb.ds >= sa.ds - 1e-9, "{sa:?} -> {sb:?}");
     }
 
-    /// Category figures over random route scores: n is the number of routes; DS, RC, IS are
-    /// the means (so within the routes' bounds: DS, RC in [0, 100], IS in [0, 1]); SR is the
-    /// share of successful routes, in [0, 1].
+    /// The route score of any CAV outcomes (as a results file may hold them: RC and
+    /// outside-lanes percentages out of range, negative or NaN), and the category figures over
+    /// such routes: RC in [0, 100], IS in [0, 1], DS = RC x IS in [0, 100], success exactly when
+    /// DS > 99.95 (every CAV completed without a penalising infraction is one; a success has no
+    /// penalising infraction); category n = routes, DS, RC, IS the means (within the same
+    /// bounds, DS at most the best route's), SR the share of successful routes, in [0, 1].
     #[test]
-    fn category_figures_are_means_within_bounds_and_sr_counts_successes(
-        routes in prop::collection::vec(
-            prop::collection::vec((0.0..=100.0f64, prop::collection::vec((target(), any::<bool>()), 0..3)), 1..5),
-            0..20),
+    fn route_scores_and_category_figures_stay_in_bounds_and_sr_is_the_share_of_successes(
+        routes in prop::collection::vec(prop::collection::vec(cav_outcome(), 0..5), 0..20),
     ) {
         let p = LeaderboardParams::default();
-        let scores: Vec<_> = routes
-            .iter()
-            .map(|cavs| {
-                let outcomes: Vec<CavOutcome> = cavs
-                    .iter()
-                    .map(|(rc, hits)| CavOutcome {
-                        route_length_m: 100.0,
-                        route_completion: *rc,
-                        status: if *rc == 100.0 { RouteStatus::Completed } else { RouteStatus::Timeout },
-                        end_time_s: Some(1.0),
-                        infractions: hits
-                            .iter()
-                            .map(|(target, red)| if *red {
-                                Infraction::RedLight { time_s: 1.0 }
-                            } else {
-                                Infraction::Collision { time_s: 1.0, other_id: 1, target: *target, x: 0.0, y: 0.0 }
-                            })
-                            .collect(),
-                    })
-                    .collect();
-                route_score(&outcomes, &p)
-            })
-            .collect();
+        for cavs in &routes {
+            check_score_bounds(cavs, &p)?;
+        }
+        let scores: Vec<_> = routes.iter().map(|cavs| route_score(cavs, &p)).collect();
         let f = category_figures(&scores);
         prop_assert_eq!(f.n, scores.len());
         prop_assert!((0.0..=100.0).contains(&f.ds) && (0.0..=100.0).contains(&f.rc), "{f:?}");
@@ -491,9 +523,38 @@ proptest! {
         if scores.is_empty() {
             prop_assert_eq!(f.sr, 0.0);
         } else {
-            prop_assert!((f.sr - successes as f64 / scores.len() as f64).abs() < 1e-12);
+            prop_assert!((f.sr - successes as f64 / scores.len() as f64).abs() < 1e-12, "{f:?}");
+            let mean = |g: fn(&colmin_sim::metrics::RouteScore) -> f64| {
+                scores.iter().map(g).sum::<f64>() / scores.len() as f64
+            };
+            prop_assert!((f.ds - mean(|s| s.ds)).abs() < 1e-9 && (f.rc - mean(|s| s.rc)).abs() < 1e-9);
+            prop_assert!((f.is - mean(|s| s.is)).abs() < 1e-12);
             let max_ds = scores.iter().map(|s| s.ds).fold(0.0, f64::max);
             prop_assert!(f.ds <= max_ds + 1e-9);
         }
     }
+}
+
+/// The case the world property found: an obstacle longer than a vehicle (a scenario's
+/// `[[static]]` may be up to 50 m long) touched near its far end by a vehicle whose centre is
+/// more than two vehicle half-diagonals away from the obstacle's centre. The contact broad phase
+/// assumed no actor is larger than a vehicle and missed it.
+#[test]
+fn a_vehicle_touching_the_end_of_a_long_obstacle_is_in_contact_with_it() {
+    let map = colmin_sim::builders::highway(&colmin_sim::builders::HighwayParams::default()).expect("highway");
+    let mut world =
+        colmin_sim::World::new(std::sync::Arc::new(map), Default::default(), colmin_sim::Rng::derived(0, "t"));
+    let cav = world.spawn(
+        ActorKind::Cav,
+        Vec2::new(0.0, 0.0),
+        0.0,
+        0.0,
+        (4.9, 2.1),
+        Behavior::Controlled(Control::default()),
+    );
+    // A 40 m barrier from x = -3 to x = 37: its rear 2.45 m overlap the CAV's front half.
+    let wall = world.spawn(ActorKind::Static, Vec2::new(17.0, 0.0), 0.0, 0.0, (40.0, 0.5), Behavior::Parked);
+    world.step();
+    assert!(world.actor(cav).obb().intersects(&world.actor(wall).obb()));
+    assert_eq!(world.contacts(), &[colmin_sim::world::Contact { a: cav, b: wall }]);
 }
