@@ -132,6 +132,11 @@ impl Config {
         {
             return Err("drive.planner: waypoints must be >= 1 and step_s > 0".into());
         }
+        // The planner clips speeds to [0, speed_cap]: NaN or a negative cap would panic there.
+        let cap = self.drive.planner.speed_cap;
+        if !(cap.is_finite() && cap > 0.0) {
+            return Err(format!("drive.planner.speed_cap = {cap}: must be a positive number of m/s"));
+        }
         if !(0.0..=1.0).contains(&self.sensor.dropout) {
             return Err(format!("sensor.dropout = {}: must be in [0, 1]", self.sensor.dropout));
         }
@@ -175,6 +180,11 @@ mod tests {
         );
         std::fs::write(&p, "[negotiation]\ncandidates = 0\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("negotiation.candidates"));
+        for cap in ["-1.0", "0.0", "nan", "inf"] {
+            std::fs::write(&p, format!("[drive.planner]\nspeed_cap = {cap}\n")).unwrap();
+            let e = Config::load(&p).unwrap_err().to_string();
+            assert!(e.contains("drive.planner.speed_cap"), "{cap}: {e}");
+        }
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
     }
