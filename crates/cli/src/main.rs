@@ -2,6 +2,7 @@
 //! measure the simulator.
 
 mod ascii;
+mod fake_server;
 mod render;
 mod transcript;
 
@@ -384,6 +385,10 @@ enum Command {
         #[arg(long)]
         llm: Option<String>,
     },
+    /// Serve the chat-completions protocol on loopback with competent answers for every role,
+    /// failing a fraction of the calls in every way the client handles (reproducibly): for
+    /// reliability runs without a model. Prints its base URL; stops when stdin closes.
+    FakeServer(fake_server::FakeServerArgs),
 }
 
 fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
@@ -901,6 +906,7 @@ fn real_main() -> Result<()> {
             println!("steps={} vehicle_steps={} seconds={:.3}", r.steps, r.vehicle_steps, r.seconds);
             println!("vehicle_steps_per_s={:.0}", r.vehicle_steps_per_s());
         }
+        Command::FakeServer(args) => fake_server::run(args)?,
     }
     Ok(())
 }

@@ -68,6 +68,6 @@ pub use chat::{
 };
 pub use doctor::{doctor, DoctorReport, Probe, ProbeAnswer};
 pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
-pub use openai::{JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, MAX_RESPONSE_BYTES};
+pub use openai::{JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, MAX_RESPONSE_BYTES, RETRY_HEADER};
 pub use scripted::ScriptedModel;
 pub use tokens::{count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens};

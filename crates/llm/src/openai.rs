@@ -17,6 +17,9 @@
 //! not support it and stops sending it ([`ServerModel::json_mode_supported`]). In
 //! [`JsonMode::Required`] the rejection is an error.
 //!
+//! Every attempt carries [`RETRY_HEADER`] (`x-colmin-retry: N`, the number of attempts of the
+//! same call before it), so that a retry is told apart from another call with the same body.
+//!
 //! # The answer
 //! Read tolerantly: the text is `choices[0].message.content` (a `null` or missing content is
 //! the empty string, which is an answer; an array of content parts is joined); extra fields and
@@ -26,7 +29,8 @@
 //! ([`count_tokens`], [`UsageSource::Counted`]), falling back to
 //! [`estimate_tokens`] ([`UsageSource::Estimated`]) if that tokenizer
 //! were ever unavailable. [`ChatResponse::model`] is the answer's `model`, or the configured
-//! model. Bodies over [`MAX_RESPONSE_BYTES`] (4 MiB) are not read.
+//! model. Bodies over [`MAX_RESPONSE_BYTES`] (4 MiB) are not read: one whose `Content-Length`
+//! says so is refused before its first byte, one without is cut off at the limit.
 //!
 //! # Errors and retries
 //! | what happened | error | retried |
@@ -371,6 +375,13 @@ pub struct ServerModel {
     unreachable_streak: std::sync::atomic::AtomicU32,
 }
 
+/// The request header that says how many attempts of the same call came before this one (`0`
+/// on the first): a retry is the same body again, and this tells a server (or a proxy's log)
+/// that it is a retry and not another call that happens to ask the same thing. The test
+/// server of `colmin fake-server` draws its faults from it, so that identical requests of
+/// episodes running at the same time get the same faults in any order.
+pub const RETRY_HEADER: &str = "x-colmin-retry";
+
 /// After this many calls in a row found the server unreachable, later calls try once without
 /// retrying until one gets through: a dead server costs one connection attempt per call, not
 /// the whole backoff, so a long benchmark against it ends in minutes with recorded fallbacks.
@@ -463,10 +474,10 @@ impl ServerModel {
     pub fn list_models_detailed(&self) -> Result<Vec<String>, ServerError> {
         let key = self.api_key_checked()?;
         let url = format!("{}/models", self.base);
-        let result = self.retry(|| {
+        let result = self.retry(|retry| {
             let answer = {
                 let _permit = self.gate.acquire();
-                self.exchange(&url, None, key.as_deref())?
+                self.exchange(&url, None, key.as_deref(), retry)?
             };
             if !(200..300).contains(&answer.status) {
                 return Err(self.status_error(&answer, &url, Endpoint::Models));
@@ -490,14 +501,14 @@ impl ServerModel {
         // A 400/422 that did not name the schema: it is the schema's fault only if the request
         // then succeeds without it.
         let mut suspect_schema = false;
-        let result = self.retry(|| loop {
+        let result = self.retry(|retry| loop {
             let body = self.request_body(request, use_schema);
             let bytes = serde_json::to_vec(&body).map_err(|e| {
                 ServerError::new(ServerErrorKind::InvalidConfig, None, format!("unencodable request: {e}"))
             })?;
             let answer = {
                 let _permit = self.gate.acquire();
-                self.exchange(&url, Some(&bytes), key.as_deref())?
+                self.exchange(&url, Some(&bytes), key.as_deref(), retry)?
             };
             if (200..300).contains(&answer.status) {
                 let response = self.parse_completion(&answer.body, request)?;
@@ -585,12 +596,21 @@ impl ServerModel {
         body
     }
 
-    /// One HTTP exchange: GET when `body` is `None`, else POST of JSON.
-    fn exchange(&self, url: &str, body: Option<&[u8]>, key: Option<&str>) -> Result<HttpAnswer, ServerError> {
+    /// One HTTP exchange: GET when `body` is `None`, else POST of JSON; `retry` is how many
+    /// attempts of the same call came before (sent as [`RETRY_HEADER`]).
+    fn exchange(
+        &self,
+        url: &str,
+        body: Option<&[u8]>,
+        key: Option<&str>,
+        retry: u32,
+    ) -> Result<HttpAnswer, ServerError> {
         let auth = key.map(|k| format!("Bearer {k}"));
+        let retry = retry.to_string();
         let sent = match body {
             None => {
-                let mut req = self.agent.get(url).header("accept", "application/json");
+                let mut req =
+                    self.agent.get(url).header("accept", "application/json").header(RETRY_HEADER, retry.as_str());
                 if let Some(auth) = &auth {
                     req = req.header("authorization", auth);
                 }
@@ -601,7 +621,8 @@ impl ServerModel {
                     .agent
                     .post(url)
                     .header("accept", "application/json")
-                    .header("content-type", "application/json");
+                    .header("content-type", "application/json")
+                    .header(RETRY_HEADER, retry.as_str());
                 if let Some(auth) = &auth {
                     req = req.header("authorization", auth);
                 }
@@ -613,6 +634,11 @@ impl ServerModel {
         let header =
             |name: &str| response.headers().get(name).and_then(|v| v.to_str().ok()).map(|v| v.trim().to_string());
         let (retry_after, location) = (header("retry-after"), header("location"));
+        // A body announced over the limit is refused before it is read: at once, and the same
+        // way however fast it would have come (reading it could race with the timeout).
+        if header("content-length").and_then(|v| v.parse::<u64>().ok()).is_some_and(|n| n > MAX_RESPONSE_BYTES) {
+            return Err(too_large(url));
+        }
         let bytes = response
             .body_mut()
             .with_config()
@@ -630,11 +656,7 @@ impl ServerModel {
             ureq::Error::Timeout(_) => {
                 ServerError::new(Timeout, None, format!("no answer from {url} within {timeout} s"))
             }
-            ureq::Error::BodyExceedsLimit(_) => ServerError::new(
-                BadResponse,
-                None,
-                format!("the answer from {url} is too large (over {} MiB)", MAX_RESPONSE_BYTES / (1024 * 1024)),
-            ),
+            ureq::Error::BodyExceedsLimit(_) => too_large(url),
             ureq::Error::HostNotFound => {
                 ServerError::new(Unreachable, None, format!("cannot resolve the host of {url}"))
             }
@@ -770,14 +792,15 @@ impl ServerModel {
         Duration::try_from_secs_f64(secs).unwrap_or(Duration::ZERO)
     }
 
-    /// Runs `attempt` until it succeeds, fails for good, or the retries are spent.
-    fn retry<T>(&self, mut attempt: impl FnMut() -> Result<T, ServerError>) -> Result<T, ServerError> {
+    /// Runs `attempt` (given the number of attempts before it) until it succeeds, fails for
+    /// good, or the retries are spent.
+    fn retry<T>(&self, mut attempt: impl FnMut(u32) -> Result<T, ServerError>) -> Result<T, ServerError> {
         let mut attempts = 0u32;
         let dead = self.unreachable_streak.load(Ordering::SeqCst) >= FAIL_FAST_AFTER;
         let max_retries = if dead { 0 } else { self.config.max_retries };
         loop {
             attempts += 1;
-            match attempt() {
+            match attempt(attempts - 1) {
                 Ok(value) => {
                     self.unreachable_streak.store(0, Ordering::SeqCst);
                     return Ok(value);
@@ -837,6 +860,15 @@ fn parse_model_list(body: &str) -> Result<Vec<String>, ServerError> {
         .filter_map(|m| m.as_str().or_else(|| m.get("id").or_else(|| m.get("name")).and_then(Value::as_str)))
         .map(str::to_string)
         .collect())
+}
+
+/// The error of an answer over [`MAX_RESPONSE_BYTES`] (announced, or found reading it).
+fn too_large(url: &str) -> ServerError {
+    ServerError::new(
+        ServerErrorKind::BadResponse,
+        None,
+        format!("the answer from {url} is too large (over {} MiB)", MAX_RESPONSE_BYTES / (1024 * 1024)),
+    )
 }
 
 /// Whether a 4xx answer to a request with `response_format` may be the server rejecting it.

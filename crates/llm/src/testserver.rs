@@ -4,12 +4,14 @@
 //! It binds `127.0.0.1:0` (a free port), accepts connections on its own thread and answers
 //! each request on a thread of its own with whatever the handler, a closure of the
 //! [`FakeRequest`], returns as a [`FakeReply`]: JSON or raw text with any status, headers and
-//! delay, a connection that hangs until the server stops, or one closed without an answer. It
+//! delay, a connection that hangs until the server stops (or until the client gives up), one
+//! closed without an answer, or an answer cut off after part of its body. It
 //! speaks just enough HTTP for an OpenAI-style API: request bodies with `Content-Length`, one
 //! request per connection (every answer says `Connection: close`). It uses only `std` (and
 //! `serde_json` for the bodies).
 //!
-//! Every request is recorded ([`FakeServer::requests`]). [`FakeServer::stop`] (or dropping the
+//! Every request is recorded ([`FakeServer::requests`]) unless [`FakeServerOptions`] says not
+//! to, which also names the port to listen on. [`FakeServer::stop`] (or dropping the
 //! server) closes the listening socket, so later connections are refused, wakes hanging
 //! connections and waits for the connection threads. Reads time out after
 //! [`READ_TIMEOUT`], so a client that stalls cannot hold a thread for ever.
@@ -99,8 +101,20 @@ pub enum FakeReply {
     },
     /// Keep the connection open and never answer, until the server stops.
     Hang,
+    /// Keep the connection open and never answer, until the client closes it (gives up) or the
+    /// server stops: a hang whose thread ends with the client's patience, for servers that
+    /// hang many times in a long run.
+    Stall,
     /// Close the connection without answering.
     Close,
+    /// Send a `200` head announcing all of `body` (`Content-Length`), then only its first
+    /// `sent` bytes, then close: an answer cut off mid-way.
+    Truncated {
+        /// The whole body the head announces.
+        body: String,
+        /// How many of its bytes are sent (at most its length).
+        sent: usize,
+    },
 }
 
 impl FakeReply {
@@ -148,7 +162,8 @@ impl FakeReply {
         }
     }
 
-    /// The same reply with an extra header (no effect on `Hang` and `Close`).
+    /// The same reply with an extra header (no effect on `Hang`, `Stall`, `Close` and
+    /// `Truncated`).
     pub fn with_header(mut self, name: &str, value: &str) -> FakeReply {
         if let FakeReply::Json { headers, .. } | FakeReply::Raw { headers, .. } = &mut self {
             headers.push((name.to_string(), value.to_string()));
@@ -156,7 +171,8 @@ impl FakeReply {
         self
     }
 
-    /// The same reply sent after `delay` (no effect on `Hang` and `Close`).
+    /// The same reply sent after `delay` (no effect on `Hang`, `Stall`, `Close` and
+    /// `Truncated`).
     pub fn with_delay(mut self, wait: Duration) -> FakeReply {
         if let FakeReply::Json { delay, .. } | FakeReply::Raw { delay, .. } = &mut self {
             *delay = wait;
@@ -167,6 +183,22 @@ impl FakeReply {
 
 type Handler = dyn Fn(&FakeRequest) -> FakeReply + Send + Sync;
 
+/// How a [`FakeServer`] listens and what it keeps ([`FakeServer::try_start_with`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FakeServerOptions {
+    /// The loopback port to listen on; 0 (the default) picks a free one.
+    pub port: u16,
+    /// Whether every request is kept for [`FakeServer::requests`] (default `true`; a
+    /// long-running server turns it off so that its memory stays flat).
+    pub record_requests: bool,
+}
+
+impl Default for FakeServerOptions {
+    fn default() -> Self {
+        FakeServerOptions { port: 0, record_requests: true }
+    }
+}
+
 struct Shared {
     handler: Box<Handler>,
     stopping: AtomicBool,
@@ -174,6 +206,7 @@ struct Shared {
     stop_lock: Mutex<()>,
     stop_signal: Condvar,
     requests: Mutex<Vec<FakeRequest>>,
+    record_requests: bool,
     /// Open connections (clones), shut down on stop so blocked reads return.
     connections: Mutex<Vec<(u64, TcpStream)>>,
     next_connection: std::sync::atomic::AtomicU64,
@@ -249,7 +282,16 @@ impl FakeServer {
     where
         F: Fn(&FakeRequest) -> FakeReply + Send + Sync + 'static,
     {
-        let listener = TcpListener::bind(("127.0.0.1", 0))?;
+        FakeServer::try_start_with(FakeServerOptions::default(), handler)
+    }
+
+    /// [`FakeServer::try_start`] on the port `options` names (0: a free one), keeping the
+    /// requests or not.
+    pub fn try_start_with<F>(options: FakeServerOptions, handler: F) -> io::Result<FakeServer>
+    where
+        F: Fn(&FakeRequest) -> FakeReply + Send + Sync + 'static,
+    {
+        let listener = TcpListener::bind(("127.0.0.1", options.port))?;
         let addr = listener.local_addr()?;
         let shared = Arc::new(Shared {
             handler: Box::new(handler),
@@ -257,6 +299,7 @@ impl FakeServer {
             stop_lock: Mutex::new(()),
             stop_signal: Condvar::new(),
             requests: Mutex::new(Vec::new()),
+            record_requests: options.record_requests,
             connections: Mutex::new(Vec::new()),
             next_connection: std::sync::atomic::AtomicU64::new(0),
             workers: Mutex::new(Vec::new()),
@@ -278,7 +321,13 @@ impl FakeServer {
         self.addr
     }
 
-    /// Every request received so far, oldest first.
+    /// How many connections are open now (being read, answered, delayed or hanging).
+    pub fn open_connections(&self) -> usize {
+        lock(&self.shared.connections).len()
+    }
+
+    /// Every request received so far, oldest first (none when started with
+    /// [`FakeServerOptions::record_requests`] off).
     pub fn requests(&self) -> Vec<FakeRequest> {
         lock(&self.shared.requests).clone()
     }
@@ -349,7 +398,9 @@ fn serve(stream: TcpStream, shared: &Shared) {
     if shared.stopping() {
         return;
     }
-    lock(&shared.requests).push(request.clone());
+    if shared.record_requests {
+        lock(&shared.requests).push(request.clone());
+    }
     let reply = catch_unwind(AssertUnwindSafe(|| (shared.handler)(&request))).unwrap_or_else(|_| FakeReply::Raw {
         status: 500,
         body: "the FakeServer handler panicked".into(),
@@ -362,7 +413,23 @@ fn serve(stream: TcpStream, shared: &Shared) {
             let _ = stream.shutdown(Shutdown::Both);
             return;
         }
+        FakeReply::Stall => {
+            stall(&stream, shared);
+            let _ = stream.shutdown(Shutdown::Both);
+            return;
+        }
         FakeReply::Close => {
+            let _ = stream.shutdown(Shutdown::Both);
+            return;
+        }
+        FakeReply::Truncated { body, sent } => {
+            let head = format!(
+                "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+                body.len()
+            );
+            let part = &body.as_bytes()[..sent.min(body.len())];
+            let mut out = &stream;
+            let _ = out.write_all(head.as_bytes()).and_then(|_| out.write_all(part)).and_then(|_| out.flush());
             let _ = stream.shutdown(Shutdown::Both);
             return;
         }
@@ -393,6 +460,26 @@ fn serve(stream: TcpStream, shared: &Shared) {
     while let Ok(n) = reader.read(&mut sink) {
         if n == 0 {
             break;
+        }
+    }
+}
+
+/// Waits without answering until the client closes the connection (a read sees its end or an
+/// error) or the server stops.
+fn stall(stream: &TcpStream, shared: &Shared) {
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(100)));
+    let mut sink = [0u8; 1024];
+    let mut reader = stream;
+    while !shared.stopping() {
+        match reader.read(&mut sink) {
+            Ok(0) => return,
+            Ok(_) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+                ) => {}
+            Err(_) => return,
         }
     }
 }
@@ -517,6 +604,51 @@ mod tests {
         assert!(t0.elapsed() < Duration::from_secs(4));
         assert!(TcpStream::connect(addr).is_err());
         server.stop();
+    }
+
+    #[test]
+    fn a_stall_ends_when_the_client_gives_up_and_a_truncated_answer_is_cut() {
+        let server = FakeServer::start(|req| {
+            if req.path == "/stall" {
+                FakeReply::Stall
+            } else {
+                FakeReply::Truncated { body: "{\"choices\": []}".into(), sent: 5 }
+            }
+        });
+        let mut stream = TcpStream::connect(server.addr()).unwrap();
+        stream.write_all(b"GET /stall HTTP/1.1\r\n\r\n").unwrap();
+        let t0 = Instant::now();
+        while server.requests().is_empty() && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        assert_eq!(server.open_connections(), 1);
+        // Nothing comes back while the client waits...
+        stream.set_read_timeout(Some(Duration::from_millis(300))).unwrap();
+        let mut buf = [0u8; 16];
+        assert!(stream.read(&mut buf).is_err(), "a stall answers nothing");
+        // ... and the server's side goes once the client hangs up, the server still running.
+        drop(stream);
+        let t0 = Instant::now();
+        while server.open_connections() > 0 && t0.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert_eq!(server.open_connections(), 0);
+        let answer = raw_exchange(server.addr(), "GET /cut HTTP/1.1\r\n\r\n");
+        assert!(answer.starts_with("HTTP/1.1 200 OK\r\n"), "{answer}");
+        assert!(answer.contains("Content-Length: 15\r\n"), "{answer}");
+        assert!(answer.ends_with("\r\n\r\n{\"cho"), "{answer}");
+    }
+
+    #[test]
+    fn a_chosen_port_and_no_recording() {
+        let first = FakeServer::start(|_| FakeReply::json(json!({})));
+        let port = first.addr().port();
+        drop(first);
+        let options = FakeServerOptions { port, record_requests: false };
+        let server = FakeServer::try_start_with(options, |_| FakeReply::json(json!({"n": 1}))).unwrap();
+        assert_eq!(server.addr().port(), port);
+        assert!(raw_exchange(server.addr(), "GET / HTTP/1.1\r\n\r\n").ends_with("{\"n\":1}"));
+        assert!(server.requests().is_empty());
     }
 
     #[test]

@@ -335,6 +335,71 @@ fn a_closed_connection_is_unavailable_and_retried() {
 }
 
 #[test]
+fn every_attempt_says_how_many_came_before_it() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&calls);
+    let server = FakeServer::start(move |_| match counter.fetch_add(1, Ordering::SeqCst) {
+        0 => FakeReply::status(500, "overloaded"),
+        1 => FakeReply::Close,
+        _ => FakeReply::chat("ok"),
+    });
+    let model = model_for(&server);
+    assert_eq!(model.chat(&request()).unwrap().text, "ok");
+    assert_eq!(model.chat(&request()).unwrap().text, "ok");
+    let retries: Vec<Option<String>> =
+        chat_requests(&server).iter().map(|r| r.header(colmin_llm::RETRY_HEADER).map(str::to_string)).collect();
+    let expected: Vec<Option<String>> = ["0", "1", "2", "0"].iter().map(|s| Some(s.to_string())).collect();
+    assert_eq!(retries, expected);
+    // The same body each time: the header is what tells a retry from another call.
+    let bodies: Vec<String> = chat_requests(&server).iter().map(|r| r.raw_body.clone()).collect();
+    assert!(bodies.windows(2).all(|w| w[0] == w[1]));
+}
+
+#[test]
+fn an_answer_cut_off_mid_body_is_unavailable_and_retried_and_a_stall_times_out() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let counter = Arc::clone(&calls);
+    let whole = json!({"choices": [{"message": {"role": "assistant", "content": "complete"}}]}).to_string();
+    let server = FakeServer::start(move |_| {
+        if counter.fetch_add(1, Ordering::SeqCst) == 0 {
+            FakeReply::Truncated { body: whole.clone(), sent: whole.len() / 2 }
+        } else {
+            FakeReply::chat("second time")
+        }
+    });
+    assert_eq!(model_for(&server).chat(&request()).unwrap().text, "second time");
+    let cut = FakeServer::start(|_| FakeReply::Truncated { body: "{\"choices\": []}".into(), sent: 3 });
+    let e = model_for(&cut).chat(&request()).unwrap_err();
+    assert!(matches!(e, ChatError::Unavailable(_)), "{e:?}");
+    let stall = FakeServer::start(|_| FakeReply::Stall);
+    let mut c = config_for(&stall.url());
+    c.timeout_s = 0.5;
+    c.max_retries = 0;
+    let e = ServerModel::new(c).unwrap().chat(&request()).unwrap_err();
+    assert!(matches!(e, ChatError::Timeout(_)), "{e:?}");
+    // The client gave up and hung up: the server's side of the stall ends with it.
+    let t0 = Instant::now();
+    while stall.open_connections() > 0 && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(stall.open_connections(), 0);
+}
+
+#[test]
+fn a_body_announced_over_the_limit_is_refused_at_once_without_reading_it() {
+    // The head says 5 MiB; a few bytes come, then nothing until the client gives up.
+    let server = FakeServer::start(|_| FakeReply::Truncated { body: "x".repeat(5 << 20), sent: 100 });
+    let mut c = config_for(&server.url());
+    c.timeout_s = 2.0;
+    let start = Instant::now();
+    let e = ServerModel::new(c).unwrap().chat(&request()).unwrap_err();
+    let ChatError::BadResponse(m) = &e else { panic!("{e:?}") };
+    assert!(m.contains("too large (over 4 MiB)"), "{m}");
+    assert_eq!(server.requests().len(), 1, "not retried");
+    assert!(start.elapsed() < Duration::from_secs(2), "refused before the timeout");
+}
+
+#[test]
 fn client_errors_are_refused_without_retry() {
     let server = FakeServer::start(|req| match req.body["model"].as_str() {
         Some("missing") => FakeReply::status(404, "The model `missing` does not exist."),
