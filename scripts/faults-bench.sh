@@ -71,9 +71,13 @@ EOF
   wait "$server_pid"
 done
 
-python3 - "$out" <<'PY'
+python3 - "$out" "$retries" <<'PY'
 import json, sys, collections
-out = sys.argv[1]
+out, retries = sys.argv[1], int(sys.argv[2])
+effects = {"retried": ["http_500", "http_503", "http_429_retry_after_0", "http_429_retry_after_1",
+                       "connection_closed", "body_cut_off", "hang"],
+           "model_error": ["huge_body", "not_openai"],
+           "unusable": ["prose", "truncated_json", "empty_answer", "oversized_answer"]}
 def lines(p):
     with open(p) as f:
         return [json.loads(l) for l in f if l.strip()]
@@ -99,6 +103,12 @@ for run in "ab":
                     reasons[rep["reason"].split(" (")[0].split(":")[0]] += 1
     log = lines(f"{out}/server-{run}.jsonl")
     summary = [l["summary"] for l in log if "summary" in l][0]
+    faults = [l for l in log if "summary" not in l]
+    # What the faults predict: one "unusable answer" fallback per spoilt answer, one "model
+    # error" per unreadable body and per call whose last allowed attempt failed too.
+    unusable = sum(1 for f in faults if f["kind"] in effects["unusable"])
+    model_error = sum(1 for f in faults if f["kind"] in effects["model_error"]) + sum(
+        1 for f in faults if f["kind"] in effects["retried"] and f["retry"] == retries)
     report.append(f"run {run}: {end - start:.1f} s wall, {len(results)} of {grid} episodes, "
                   f"{negotiations} negotiations, {calls} model calls")
     report.append(f"  server: {summary['chat_calls']} chat calls, {summary['faults']} faults "
@@ -106,7 +116,9 @@ for run in "ab":
     report.append("  faults by kind: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["by_kind"].items())))
     report.append("  fallbacks by role: " + ", ".join(f"{k} {v}" for k, v in sorted(fallbacks.items()))
                   + f" (total {sum(fallbacks.values())}); repairs {repairs}")
-    report.append("  fallback reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())))
+    report.append("  fallback reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items()))
+                  + f"; predicted by the server's log: model error {model_error}, unusable answer {unusable}"
+                  + f"; client retries: {summary['chat_calls'] - calls}")
 same = all(open(f"{out}/a/{f}", "rb").read() == open(f"{out}/b/{f}", "rb").read()
            for f in ["results.jsonl", "transcripts.jsonl"])
 report.append("results.jsonl and transcripts.jsonl of the two runs: " + ("identical" if same else "DIFFERENT"))

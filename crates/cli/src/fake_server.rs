@@ -464,7 +464,7 @@ fn negotiator(system: &str, user: &str) -> Value {
 
 fn candidates(system: &str, user: &str) -> Value {
     let ids = ids_after(user, "The vehicles: ");
-    let k = count_between(system, "produce ", " distinct joint plans").unwrap_or(4).max(1);
+    let k = count_between(system, "produce ", " distinct joint plans").unwrap_or(4).clamp(1, 64);
     let mut distance = HashMap::new();
     for line in section(user, "Situation:") {
         if let (Some(id), Some(d)) = (line_id(line), number_before(line, " m to the conflict point")) {
@@ -570,8 +570,16 @@ fn shallow(user: &str) -> Value {
             feedback.push(format!("vehicles {a} and {b} may conflict: one should yield, the other pass faster"));
         }
     }
-    if feedback.is_empty() {
-        feedback.push("no pair of vehicles is in conflict: keep the plan".to_string());
+    // As ESRM's rules: "some vehicles can go faster" below efficiency 0.4, and nothing to say
+    // when no pair is in conflict (an empty list ends CoLMDriver's single-intent negotiation).
+    let efficiency = user
+        .lines()
+        .find(|l| l.starts_with("Scores: "))
+        .and_then(|l| l.split_once("efficiency "))
+        .and_then(|(_, rest)| rest.split(',').next())
+        .and_then(|v| v.trim().parse::<f64>().ok());
+    if efficiency.is_some_and(|e| e < 0.4) {
+        feedback.push("some vehicles can go faster".to_string());
     }
     json!({"feedback": feedback})
 }
@@ -1136,6 +1144,18 @@ mod tests {
                     ids[0], ids[1]
                 )]
             );
+            for (efficiency, pair, expected) in [("0.30", "0.90", 1), ("0.90", "0.90", 0)] {
+                let (_, user) = prompt(
+                    Role::ShallowReflection,
+                    &[
+                        ("ids", list.clone()),
+                        ("efficiency", efficiency.into()),
+                        ("pairwise", format!("- {} and {}: {pair}", ids[0], ids[1])),
+                    ],
+                );
+                let f = parse::feedback(&answer(PromptRole::ShallowReflection, "", &user).to_string()).unwrap();
+                assert_eq!(f.value.len(), expected, "{:?}", f.value);
+            }
             let (_, user) = prompt(Role::DeepReflection, &[("ids", list.clone()), ("rounds", "2".into())]);
             let g = parse::guidance(&answer(PromptRole::DeepReflection, "", &user).to_string(), 300).unwrap();
             assert!(g.repairs.is_empty());

@@ -99,7 +99,7 @@ fn config(root: &Path, name: &str, url: &str) -> PathBuf {
     let mut toml = String::new();
     for role in ["negotiator", "candidates", "consensus", "shallow_reflection", "deep_reflection"] {
         toml.push_str(&format!(
-            "[models.{role}]\nbase_url = \"{url}\"\nmodel = \"fake-model\"\ntimeout_s = 0.5\nmax_retries = {MAX_RETRIES}\n\
+            "[models.{role}]\nbase_url = \"{url}\"\nmodel = \"fake-model\"\ntimeout_s = 1.0\nmax_retries = {MAX_RETRIES}\n\
              backoff_initial_s = 0.01\nbackoff_max_s = 0.02\n\n"
         ));
     }
