@@ -158,13 +158,14 @@ pub fn run_bench(
                 return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "shard" });
             }
         }
-        let read: results::Read<ResultLine> = results::read_jsonl(&res_path, true)?;
-        repaired = read.torn;
-        for l in &read.lines {
-            if l.config != spec.config {
-                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
-            }
+        let mut mismatch = false;
+        repaired = results::for_each_jsonl::<ResultLine>(&res_path, true, |l, _, _| {
+            mismatch |= l.config != spec.config;
             done.insert(l.key());
+            Ok(())
+        })?;
+        if mismatch {
+            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
         }
         let tr: results::Read<TranscriptLine> = results::read_jsonl(&tr_path, true)?;
         repaired |= tr.torn;
@@ -238,11 +239,22 @@ fn latest_of_done<T>(mut lines: Vec<T>, done: &BTreeSet<TestKey>, key: impl Fn(&
 /// Rewrites a directory's results and transcripts in canonical order and writes its summary.
 pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<EpisodeResult>, String), BenchError> {
     let (res_path, tr_path, _, sum_path) = paths(dir);
-    let mut lines: Vec<ResultLine> = results::read_jsonl(&res_path, true)?.lines;
-    lines.sort_by_key(|l| l.key());
-    lines.dedup_by_key(|l| l.key());
-    results::write_atomic(&res_path, &results::to_jsonl(&lines))?;
-    let done: BTreeSet<TestKey> = lines.iter().map(|l| l.key()).collect();
+    // Read one line at a time, each result without its configuration (checked on resume), and
+    // rewritten by copying the lines: memory grows with the results, not with the files.
+    let mut lines: Vec<(EpisodeResult, u64, usize)> = Vec::new();
+    results::for_each_jsonl::<EpisodeResult>(&res_path, true, |r, offset, len| {
+        lines.push((r, offset, len));
+        Ok(())
+    })?;
+    // Stable: of several lines of one test, the first appended is kept.
+    lines.sort_by_key(|l| l.0.key());
+    lines.dedup_by_key(|l| l.0.key());
+    if res_path.exists() {
+        results::keep_lines_atomic(&res_path, &lines.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
+    } else {
+        results::write_atomic(&res_path, b"")?;
+    }
+    let done: BTreeSet<TestKey> = lines.iter().map(|l| l.0.key()).collect();
     // Transcripts are the bulk of a run: they are indexed by key and copied line by line, never
     // all held in memory.
     let mut index: Vec<(TestKey, u64, usize)> = Vec::new();
@@ -256,7 +268,7 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
     } else {
         results::write_atomic(&tr_path, b"")?;
     }
-    let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.result).collect();
+    let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.0).collect();
     // Wall times, where this directory has them (merged shards keep theirs).
     if let Ok(t) = results::read_jsonl::<TimingLine>(&timings_path(dir), true) {
         let tm = latest_of_done(t.lines, &done, |l| &l.key);

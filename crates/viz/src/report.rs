@@ -76,8 +76,17 @@ impl BenchData {
             Err(e) => return Err(io(&res_path)(e)),
         }
         let mut torn = Vec::new();
-        let read: results::Read<ResultLine> = results::read_jsonl(&res_path, false)?;
-        if read.torn {
+        // One line at a time, keeping the results and the first line's configuration only.
+        let mut results: Vec<EpisodeResult> = Vec::new();
+        let mut first_config: Option<Config> = None;
+        let res_torn = results::for_each_jsonl::<ResultLine>(&res_path, false, |l, _, _| {
+            if first_config.is_none() {
+                first_config = Some(l.config);
+            }
+            results.push(l.result);
+            Ok(())
+        })?;
+        if res_torn {
             torn.push(res_path.clone());
         }
         // Only the per-round scores are kept from the transcripts, read one line at a time.
@@ -98,9 +107,8 @@ impl BenchData {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
                 Err(e) => return Err(io(&man_path)(e)),
             };
-        let config: Option<&Config> = manifest.as_ref().map(|m| &m.config).or(read.lines.first().map(|l| &l.config));
+        let config: Option<&Config> = manifest.as_ref().map(|m| &m.config).or(first_config.as_ref());
         let default_latency = config.map_or(LatencyMode::Ideal, |c| c.latency.mode);
-        let results: Vec<EpisodeResult> = read.lines.into_iter().map(|l| l.result).collect();
         let mut methods: Vec<String> = manifest.as_ref().map(|m| m.methods.clone()).unwrap_or_default();
         for r in &results {
             if !methods.contains(&r.method) {
