@@ -565,7 +565,7 @@ fn embedded(bias: f64) -> Arc<dyn ChatModel> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(64), failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(128), failure_persistence: None, ..ProptestConfig::default() })]
 
     /// With the embedded model: the executed joint plan is the best candidate some round
     /// evaluated, every member gets a valid intent, the best-so-far total never decreases, the

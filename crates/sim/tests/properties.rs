@@ -225,7 +225,7 @@ fn check_contacts(world: &colmin_sim::World) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: cases(48), max_shrink_iters: 256, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(64), max_shrink_iters: 256, failure_persistence: None, ..ProptestConfig::default() })]
 
     /// World invariants under random suite scenarios, traffic, seeds, obstacles and controls
     /// (NaN and infinite ones included): after every step every actor's position, heading and
