@@ -113,8 +113,14 @@ impl Config {
             return Err(err(format!("{} bytes is larger than the {MAX_CONFIG_BYTES} byte limit", meta.len())));
         }
         let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
-        let c: Config = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
-        c.validate().map_err(err)?;
+        Config::from_toml_str(&text).map_err(err)
+    }
+
+    /// Parses and validates configuration text ([`load`](Self::load) without the file): missing
+    /// fields keep their defaults, unknown ones are errors.
+    pub fn from_toml_str(text: &str) -> Result<Config, String> {
+        let c: Config = toml::from_str(text).map_err(|e| e.to_string())?;
+        c.validate()?;
         Ok(c)
     }
 
@@ -151,7 +157,30 @@ impl Config {
                 self.embedded.self_priority_bias
             ));
         }
-        Ok(())
+        self.check_finite()
+    }
+
+    /// Every number is finite: `run.json` and every results line store the configuration as
+    /// JSON, which has no NaN or infinity (serde_json writes them as `null`, which does not read
+    /// back: the run could not be resumed, merged, reported or rendered).
+    fn check_finite(&self) -> Result<(), String> {
+        fn walk(path: &mut Vec<String>, v: &toml::Value) -> Result<(), String> {
+            match v {
+                toml::Value::Float(f) if !f.is_finite() => {
+                    Err(format!("{} = {f}: must be a finite number", path.join(".")))
+                }
+                toml::Value::Table(t) => t.iter().try_for_each(|(k, v)| {
+                    path.push(k.clone());
+                    let r = walk(path, v);
+                    path.pop();
+                    r
+                }),
+                toml::Value::Array(a) => a.iter().try_for_each(|v| walk(path, v)),
+                _ => Ok(()),
+            }
+        }
+        let value = toml::Value::try_from(self).map_err(|e| format!("configuration: {e}"))?;
+        walk(&mut Vec::new(), &value)
     }
 }
 
@@ -177,6 +206,25 @@ mod tests {
         assert!(Config::load(&p).unwrap_err().to_string().contains("negotiation.candidates"));
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
+    }
+
+    /// Found by the `config` fuzz target (fuzz/regressions/config/): `nan` or `inf` in a field
+    /// that `validate` did not look at loaded, was written to run.json and every results line as
+    /// `null`, and the run then failed reading its own results ("line 1 is not a result").
+    #[test]
+    fn non_finite_numbers_are_refused_with_their_field() {
+        let e = Config::from_toml_str("[leaderboard]\ncollision_dedup_radius_m = nan\n").unwrap_err();
+        assert_eq!(e, "leaderboard.collision_dedup_radius_m = NaN: must be a finite number");
+        let e = Config::from_toml_str("[latency]\nprefill_tokens_per_s = inf\n").unwrap_err();
+        assert_eq!(e, "latency.prefill_tokens_per_s = inf: must be a finite number");
+        let e = Config::from_toml_str("[sim.idm]\ntime_gap = -inf\n").unwrap_err();
+        assert_eq!(e, "sim.idm.time_gap = -inf: must be a finite number");
+        // The checks that name a range keep their own message.
+        assert!(Config::from_toml_str("[sim]\ndt = nan\n").unwrap_err().starts_with("sim.dt = NaN: must be in"));
+        // What is accepted comes back from JSON as it was.
+        let c = Config::from_toml_str("[leaderboard]\ncollision_dedup_radius_m = 2.5\n").unwrap();
+        let back: Config = serde_json::from_slice(&serde_json::to_vec(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
     }
 
     #[test]

@@ -107,6 +107,27 @@ pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Re
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Read { lines: Vec::new(), torn: false }),
         Err(e) => return Err(io(path)(e)),
     };
+    let Jsonl { read, good_len } = parse_jsonl(&bytes, path)?;
+    if read.torn && repair {
+        let f = OpenOptions::new().write(true).open(path).map_err(io(path))?;
+        f.set_len(good_len as u64).map_err(io(path))?;
+        f.sync_all().map_err(io(path))?;
+    }
+    Ok(read)
+}
+
+/// What [`parse_jsonl`] read from the bytes of a JSON-lines file.
+#[derive(Debug)]
+pub struct Jsonl<T> {
+    pub read: Read<T>,
+    /// How many leading bytes hold the complete lines: what repairing a torn file keeps.
+    pub good_len: usize,
+}
+
+/// Reads the bytes of a JSON-lines file of `T` (`path` only names it in errors): [`read_jsonl`]
+/// without the file system. Blank lines are skipped; an unterminated last line is torn (dropped,
+/// and left out of `good_len`); any other line that is not a `T` is an error with its number.
+pub fn parse_jsonl<T: for<'de> Deserialize<'de>>(bytes: &[u8], path: &Path) -> Result<Jsonl<T>, ResultsError> {
     let mut lines = Vec::new();
     let mut good_len = 0usize;
     let mut torn = false;
@@ -146,12 +167,7 @@ pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Re
         }
         start = next;
     }
-    if torn && repair {
-        let f = OpenOptions::new().write(true).open(path).map_err(io(path))?;
-        f.set_len(good_len as u64).map_err(io(path))?;
-        f.sync_all().map_err(io(path))?;
-    }
-    Ok(Read { lines, torn })
+    Ok(Jsonl { read: Read { lines, torn }, good_len })
 }
 
 /// Appends one JSON line (a single write, then flushed).
@@ -220,6 +236,17 @@ mod tests {
         std::fs::write(&p, "{\"a\":1}\nnot json\n{\"a\":3}\n").unwrap();
         let e = read_jsonl::<Row>(&p, true).unwrap_err().to_string();
         assert!(e.contains("line 2 is not a result"), "{e}");
+    }
+
+    #[test]
+    fn parse_jsonl_reads_bytes_as_read_jsonl_reads_the_file() {
+        let p = Path::new("r.jsonl");
+        let j: Jsonl<Row> = parse_jsonl(b"{\"a\":1}\n\n{\"a\":2}\n{\"a\":", p).unwrap();
+        assert_eq!((j.read.lines, j.read.torn, j.good_len), (vec![Row { a: 1 }, Row { a: 2 }], true, 17));
+        let j: Jsonl<Row> = parse_jsonl(b"{\"a\":1}\n  ", p).unwrap();
+        assert_eq!((j.read.lines.len(), j.read.torn, j.good_len), (1, false, 8));
+        let e = parse_jsonl::<Row>(b"{\"a\":1}\n{\"b\":1}\n", p).unwrap_err().to_string();
+        assert!(e.starts_with("r.jsonl: line 2 is not a result: missing field `a`"), "{e}");
     }
 
     #[test]

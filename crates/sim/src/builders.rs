@@ -89,9 +89,20 @@ fn check_lanes(n: usize, max: usize) -> Result<(), MapError> {
     Ok(())
 }
 
-fn check_positive(name: &'static str, v: f64) -> Result<(), MapError> {
-    if !(v.is_finite() && v > 0.0) {
-        return Err(MapError::BadParameter(name, format!("must be a positive number, got {v}")));
+/// The largest lane width, metres: the benchmark's lanes are 3.5 and 3.8 m.
+pub const MAX_LANE_WIDTH: f64 = 10.0;
+/// The longest junction arm, metres (the benchmark's are 80 m).
+pub const MAX_ARM_LENGTH: f64 = 2_000.0;
+/// The widest corner margin of a junction, metres (the benchmark's is 3 m).
+pub const MAX_CORNER_MARGIN: f64 = 100.0;
+/// The longest highway, metres (the benchmark's are 520 and 220 m).
+pub const MAX_ROAD_LENGTH: f64 = 10_000.0;
+
+/// `v` is a positive number of metres up to `max`. Lanes are sampled every metre or two, so an
+/// unbounded size would build a map of unbounded memory (a scenario's `length = 1e12`).
+fn check_positive(name: &'static str, v: f64, max: f64) -> Result<(), MapError> {
+    if !(v.is_finite() && v > 0.0 && v <= max) {
+        return Err(MapError::BadParameter(name, format!("must be a positive number up to {max} m, got {v}")));
     }
     Ok(())
 }
@@ -108,10 +119,10 @@ pub fn t_junction(p: &JunctionParams) -> Result<Map, MapError> {
 
 fn junction(builder: &str, p: &JunctionParams, arms: &[Arm]) -> Result<Map, MapError> {
     check_lanes(p.lanes, 3)?;
-    check_positive("lane_width", p.lane_width)?;
-    check_positive("arm_length", p.arm_length)?;
-    if !(p.corner_margin.is_finite() && p.corner_margin >= 0.0) {
-        return Err(MapError::BadParameter("corner_margin", "must be >= 0".into()));
+    check_positive("lane_width", p.lane_width, MAX_LANE_WIDTH)?;
+    check_positive("arm_length", p.arm_length, MAX_ARM_LENGTH)?;
+    if !(p.corner_margin.is_finite() && (0.0..=MAX_CORNER_MARGIN).contains(&p.corner_margin)) {
+        return Err(MapError::BadParameter("corner_margin", format!("must be 0 to {MAX_CORNER_MARGIN} m")));
     }
     let (n, w) = (p.lanes, p.lane_width);
     let h = n as f64 * w + p.corner_margin; // half size of the junction box
@@ -235,8 +246,8 @@ fn straight_lane(x0: f64, x1: f64, y: f64) -> Vec<Vec2> {
 /// A straight multi-lane highway heading east, lanes `h_0` (rightmost, y = 0) to `h_{n-1}`.
 pub fn highway(p: &HighwayParams) -> Result<Map, MapError> {
     check_lanes(p.lanes, 8)?;
-    check_positive("lane_width", p.lane_width)?;
-    check_positive("length", p.length)?;
+    check_positive("lane_width", p.lane_width, MAX_LANE_WIDTH)?;
+    check_positive("length", p.length, MAX_ROAD_LENGTH)?;
     let mut specs = Vec::new();
     for i in 0..p.lanes {
         specs.push(LaneSpec {
@@ -264,10 +275,10 @@ pub fn highway(p: &HighwayParams) -> Result<Map, MapError> {
 /// A highway heading east whose rightmost lane is joined by an on-ramp from the right.
 pub fn highway_on_ramp(p: &OnRampParams) -> Result<Map, MapError> {
     check_lanes(p.lanes, 6)?;
-    check_positive("lane_width", p.lane_width)?;
-    check_positive("length", p.length)?;
-    check_positive("merge_length", p.merge_length)?;
-    check_positive("ramp_offset", p.ramp_offset)?;
+    check_positive("lane_width", p.lane_width, MAX_LANE_WIDTH)?;
+    check_positive("length", p.length, MAX_ROAD_LENGTH)?;
+    check_positive("merge_length", p.merge_length, MAX_ROAD_LENGTH)?;
+    check_positive("ramp_offset", p.ramp_offset, MAX_ROAD_LENGTH)?;
     if !(p.merge_x > p.merge_length + 10.0 && p.merge_x < p.length - 10.0) {
         return Err(MapError::BadParameter(
             "merge_x",
@@ -381,5 +392,31 @@ mod tests {
         assert!(e.to_string().contains("lanes"));
         let e = highway(&HighwayParams { length: -1.0, ..Default::default() }).unwrap_err();
         assert!(e.to_string().contains("length"));
+    }
+
+    /// Seen while writing the `scenario` fuzz target, and confirmed with it (out of memory):
+    /// `length = 1e9` in a scenario file sampled 500 million points; a huge lane width or corner
+    /// margin did the same to a junction's straight connectors. Sizes are bounded, and the
+    /// bounds themselves build.
+    #[test]
+    fn oversized_maps_are_refused_before_they_are_built() {
+        let e = highway(&HighwayParams { length: 1e9, ..Default::default() }).unwrap_err().to_string();
+        assert_eq!(e, "map parameter `length`: must be a positive number up to 10000 m, got 1000000000");
+        let e = four_way(&JunctionParams { lane_width: 1e300, ..Default::default() }).unwrap_err().to_string();
+        assert!(e.contains("`lane_width`: must be a positive number up to 10 m"), "{e}");
+        let e = t_junction(&JunctionParams { arm_length: 1e7, ..Default::default() }).unwrap_err().to_string();
+        assert!(e.contains("`arm_length`"), "{e}");
+        let e = four_way(&JunctionParams { corner_margin: 1e12, ..Default::default() }).unwrap_err().to_string();
+        assert!(e.contains("`corner_margin`: must be 0 to 100 m"), "{e}");
+        let on_ramp = OnRampParams { length: 1e15, merge_x: 1e14, ..Default::default() };
+        assert!(highway_on_ramp(&on_ramp).unwrap_err().to_string().contains("`length`"));
+        assert!(highway(&HighwayParams { length: MAX_ROAD_LENGTH, lane_width: MAX_LANE_WIDTH, lanes: 8 }).is_ok());
+        let widest = JunctionParams {
+            lanes: 3,
+            lane_width: MAX_LANE_WIDTH,
+            arm_length: MAX_ARM_LENGTH,
+            corner_margin: MAX_CORNER_MARGIN,
+        };
+        assert!(four_way(&widest).is_ok());
     }
 }
