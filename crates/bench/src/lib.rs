@@ -16,6 +16,8 @@
 
 pub mod config;
 pub mod episode;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod results;
 pub mod runner;
 pub mod suite;

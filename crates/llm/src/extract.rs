@@ -508,5 +508,8 @@ fn copy_string(s: &[u8], mut i: usize, kind: Quote, out: &mut Vec<u8>) -> Option
     }
 }
 
+#[doc(hidden)]
+pub mod fuzzing;
+
 #[cfg(test)]
 mod tests;

@@ -178,6 +178,9 @@ pub fn guidance(text: &str, max_chars: usize) -> Result<Parsed<Guidance>, String
     Ok(Parsed { value: Guidance { mistake: s("mistake"), new_rule, trend_analysis: s("trend_analysis") }, repairs })
 }
 
+#[doc(hidden)]
+pub mod fuzzing;
+
 #[cfg(test)]
 mod tests {
     use super::*;

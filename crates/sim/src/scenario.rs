@@ -613,6 +613,9 @@ fn place_participants(world: &mut World, spec: &ParticipantsSpec, cavs: &[CavSlo
     }
 }
 
+#[doc(hidden)]
+pub mod fuzzing;
+
 #[cfg(test)]
 mod tests {
     use super::*;
