@@ -102,73 +102,54 @@ pub struct Read<T> {
 /// Reads a JSON-lines file of `T`. A missing file is empty. An unterminated last line is torn:
 /// dropped (and, if `repair`, truncated away). Any other bad line is an error.
 pub fn read_jsonl<T: for<'de> Deserialize<'de>>(path: &Path, repair: bool) -> Result<Read<T>, ResultsError> {
-    let bytes = match std::fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Read { lines: Vec::new(), torn: false }),
-        Err(e) => return Err(io(path)(e)),
-    };
     let mut lines = Vec::new();
-    let mut good_len = 0usize;
-    let mut torn = false;
-    let mut start = 0usize;
-    let mut lineno = 0usize;
-    while start < bytes.len() {
-        lineno += 1;
-        let end = bytes[start..].iter().position(|&b| b == b'\n').map(|p| start + p);
-        let (line, next, terminated) = match end {
-            Some(e) => (&bytes[start..e], e + 1, true),
-            None => (&bytes[start..], bytes.len(), false),
-        };
-        if line.iter().all(|b| b.is_ascii_whitespace()) {
-            start = next;
-            if terminated {
-                good_len = next;
-            }
-            continue;
-        }
-        if !terminated {
-            // A write cut short: every line is written with its newline in one write.
-            torn = true;
-            break;
-        }
-        match serde_json::from_slice::<T>(line) {
-            Ok(v) => {
-                lines.push(v);
-                good_len = next;
-            }
-            Err(e) => {
-                return Err(ResultsError::Corrupt {
-                    path: path.display().to_string(),
-                    line: lineno,
-                    message: e.to_string(),
-                });
-            }
-        }
-        start = next;
-    }
-    if torn && repair {
-        let f = OpenOptions::new().write(true).open(path).map_err(io(path))?;
-        f.set_len(good_len as u64).map_err(io(path))?;
-        f.sync_all().map_err(io(path))?;
-    }
+    let torn = for_each_jsonl(path, repair, |v, _, _| {
+        lines.push(v);
+        Ok(())
+    })?;
     Ok(Read { lines, torn })
 }
 
-/// [`read_jsonl`] one line at a time, in constant memory: `f(value, offset, len)` gets each
-/// line's value with its byte range (without the newline). Returns whether a torn last line was
-/// found (and, with `repair`, cut off). The same rules as `read_jsonl`.
-pub fn for_each_jsonl<T: for<'de> Deserialize<'de>>(
+/// What [`parse_jsonl`] read from the bytes of a JSON-lines file.
+#[derive(Debug)]
+pub struct Jsonl<T> {
+    pub read: Read<T>,
+    /// How many leading bytes hold the complete lines: what repairing a torn file keeps.
+    pub good_len: usize,
+}
+
+/// Reads the bytes of a JSON-lines file of `T` (`path` only names it in errors): [`read_jsonl`]
+/// without the file system, through the same [`scan_jsonl`].
+pub fn parse_jsonl<T: for<'de> Deserialize<'de>>(bytes: &[u8], path: &Path) -> Result<Jsonl<T>, ResultsError> {
+    let mut lines = Vec::new();
+    let scan = scan_jsonl(bytes, path, |v, _, _| {
+        lines.push(v);
+        Ok(())
+    })?;
+    // The bytes are in memory, so their length fits a usize.
+    let good_len = usize::try_from(scan.good_len).unwrap_or(bytes.len());
+    Ok(Jsonl { read: Read { lines, torn: scan.torn }, good_len })
+}
+
+/// What [`scan_jsonl`] found besides the lines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Scan {
+    /// An unterminated last line that is not blank was found (and not read).
+    pub torn: bool,
+    /// How many leading bytes hold the complete lines: what repairing a torn file keeps.
+    pub good_len: u64,
+}
+
+/// The rules of every JSON-lines reader here, over any buffered source, one line at a time:
+/// blank lines are skipped; an unterminated last line is torn (a write cut short: every line is
+/// written with its newline in one write), not read, and left out of `good_len`; any other line
+/// that is not a `T` is an error with its number. `f(value, offset, len)` gets each line's value
+/// with its byte range (without the newline). `path` only names the source in errors.
+pub fn scan_jsonl<T: for<'de> Deserialize<'de>, R: std::io::BufRead>(
+    mut reader: R,
     path: &Path,
-    repair: bool,
     mut f: impl FnMut(T, u64, usize) -> Result<(), ResultsError>,
-) -> Result<bool, ResultsError> {
-    use std::io::BufRead;
-    let file = match File::open(path) {
-        Ok(file) => file,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
-        Err(e) => return Err(io(path)(e)),
-    };
-    let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
+) -> Result<Scan, ResultsError> {
     let mut buf = Vec::new();
     let (mut offset, mut good_len, mut lineno) = (0u64, 0u64, 0usize);
     let mut torn = false;
@@ -202,12 +183,28 @@ pub fn for_each_jsonl<T: for<'de> Deserialize<'de>>(
         good_len = next;
         offset = next;
     }
-    if torn && repair {
+    Ok(Scan { torn, good_len })
+}
+
+/// [`read_jsonl`] one line at a time, in constant memory: [`scan_jsonl`] over the file. Returns
+/// whether a torn last line was found (and, with `repair`, cut off).
+pub fn for_each_jsonl<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    repair: bool,
+    f: impl FnMut(T, u64, usize) -> Result<(), ResultsError>,
+) -> Result<bool, ResultsError> {
+    let file = match File::open(path) {
+        Ok(file) => file,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(io(path)(e)),
+    };
+    let scan = scan_jsonl(std::io::BufReader::with_capacity(1 << 16, file), path, f)?;
+    if scan.torn && repair {
         let f = OpenOptions::new().write(true).open(path).map_err(io(path))?;
-        f.set_len(good_len).map_err(io(path))?;
+        f.set_len(scan.good_len).map_err(io(path))?;
         f.sync_all().map_err(io(path))?;
     }
-    Ok(torn)
+    Ok(scan.torn)
 }
 
 /// Replaces `path` atomically with the lines at `ranges` (offset, length without the newline)
@@ -327,6 +324,17 @@ mod tests {
         let e = for_each_jsonl::<Row>(&p, false, |_, _, _| Ok(())).unwrap_err().to_string();
         assert!(e.contains("line 2"), "{e}");
         assert!(!for_each_jsonl::<Row>(&dir.path().join("none.jsonl"), false, |_, _, _| Ok(())).unwrap());
+    }
+
+    #[test]
+    fn parse_jsonl_reads_bytes_as_read_jsonl_reads_the_file() {
+        let p = Path::new("r.jsonl");
+        let j: Jsonl<Row> = parse_jsonl(b"{\"a\":1}\n\n{\"a\":2}\n{\"a\":", p).unwrap();
+        assert_eq!((j.read.lines, j.read.torn, j.good_len), (vec![Row { a: 1 }, Row { a: 2 }], true, 17));
+        let j: Jsonl<Row> = parse_jsonl(b"{\"a\":1}\n  ", p).unwrap();
+        assert_eq!((j.read.lines.len(), j.read.torn, j.good_len), (1, false, 8));
+        let e = parse_jsonl::<Row>(b"{\"a\":1}\n{\"b\":1}\n", p).unwrap_err().to_string();
+        assert!(e.starts_with("r.jsonl: line 2 is not a result: missing field `a`"), "{e}");
     }
 
     #[test]
