@@ -451,7 +451,8 @@ impl ModelNegotiation {
                 })
                 .collect();
             let model = self.models.get(Role::Consensus);
-            let answers: Vec<Result<ChatResponse, ChatError>> = if self.parallel_consensus && requests.len() > 1 {
+            let concurrent = self.parallel_consensus && requests.len() > 1;
+            let answers: Vec<Result<ChatResponse, ChatError>> = if concurrent {
                 std::thread::scope(|scope| {
                     let handles: Vec<_> = requests.iter().map(|r| scope.spawn(move || model.chat(r))).collect();
                     handles
@@ -465,10 +466,19 @@ impl ModelNegotiation {
             } else {
                 requests.iter().map(|r| model.chat(r)).collect()
             };
+            if concurrent {
+                // The batch is one step of the critical path: its longest prompt and its longest
+                // answer (a batching server prefills the prompts together and decodes the
+                // answers in lockstep), one call.
+                let ok = || answers.iter().filter_map(|a| a.as_ref().ok());
+                run.acc.critical_calls += 1;
+                run.acc.critical_prompt_tokens += ok().map(|r| r.usage.prompt_tokens).max().unwrap_or(0);
+                run.acc.critical_completion_tokens += ok().map(|r| r.usage.completion_tokens).max().unwrap_or(0);
+            }
             let mut candidates: Vec<Candidate> = Vec::with_capacity(plans.len());
             for (((plan, reason), ev), answer) in plans.into_iter().zip(evals).zip(answers) {
                 let (consensus, analysis) =
-                    match run.absorb(Role::Consensus, answer, None).map(|t| parse::consensus(&t)) {
+                    match run.absorb_on(Role::Consensus, answer, None, !concurrent).map(|t| parse::consensus(&t)) {
                         Some(Ok(c)) => {
                             run.repaired(Role::Consensus, None, c.repairs);
                             c.value

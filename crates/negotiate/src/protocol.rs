@@ -168,7 +168,8 @@ pub struct Accounting {
     /// How token counts were obtained (`server`, `counted` or `estimated`).
     pub usage_source: String,
     /// Tokens and calls on the critical path: what a sequential client waits for, with a batch
-    /// of concurrent calls counted as its longest call (for modelled latency).
+    /// of concurrent calls counted as one call of its longest prompt and its longest answer
+    /// (for modelled latency).
     #[serde(default)]
     pub critical_prompt_tokens: u64,
     #[serde(default)]

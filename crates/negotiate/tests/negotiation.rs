@@ -276,7 +276,19 @@ fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_t
     n.parallel_consensus = true;
     let parallel = n.negotiate(&req);
     assert_eq!(peak2.load(Ordering::SeqCst), 2, "both candidates' consensus calls at once");
-    assert_eq!(serde_json::to_string(&sequential).unwrap(), serde_json::to_string(&parallel).unwrap());
+    // The same negotiation, but a batch of concurrent calls is one step of the critical path.
+    let (mut seq, mut par) = (sequential, parallel);
+    let (s, p) = (std::mem::take(&mut seq.accounting), std::mem::take(&mut par.accounting));
+    assert_eq!(serde_json::to_string(&seq).unwrap(), serde_json::to_string(&par).unwrap());
+    let (k, rounds) = (2, seq.rounds.len() as u64);
+    assert!(rounds >= 1);
+    let calls = s.calls.values().sum::<u64>();
+    assert_eq!((&p.calls, p.prompt_tokens, p.completion_tokens), (&s.calls, s.prompt_tokens, s.completion_tokens));
+    assert_eq!(s.critical_calls, calls, "sequential calls are all on the critical path");
+    assert_eq!(p.critical_calls, calls - rounds * (k - 1), "each round's K consensus calls count once");
+    assert!(p.critical_prompt_tokens < s.critical_prompt_tokens);
+    assert!(p.critical_completion_tokens < s.critical_completion_tokens);
+    assert!(p.critical_completion_tokens > 0);
 }
 
 /// A minimal JSON-schema check (the subset the role schemas use).

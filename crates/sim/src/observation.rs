@@ -158,9 +158,24 @@ pub struct Perception {
     merged: Vec<Vec<ObservedObject>>,
 }
 
+/// What a CAV broadcasts about itself: its own state, exactly.
+fn broadcast_state(world: &World, id: ActorId) -> ObservedObject {
+    let a = world.actor(id);
+    ObservedObject {
+        id: a.id,
+        kind: a.kind,
+        pos: a.pos,
+        heading: a.heading,
+        speed: a.speed,
+        length: a.length,
+        width: a.width,
+        range: 0.0,
+    }
+}
+
 impl Perception {
-    /// Observes the world for each CAV in `cavs` (in that order) and merges over V2X.
-    pub fn update(&mut self, world: &mut World, cavs: &[ActorId], params: &SensorParams) {
+    /// Each CAV's own sensor, into `own` (buffers reused).
+    fn observe_own(&mut self, world: &mut World, cavs: &[ActorId], params: &SensorParams) {
         self.own.resize_with(cavs.len(), Vec::new);
         self.merged.resize_with(cavs.len(), Vec::new);
         for (k, &cav) in cavs.iter().enumerate() {
@@ -168,6 +183,11 @@ impl Perception {
             observe(world, cav, params, &mut buf);
             self.own[k] = buf;
         }
+    }
+
+    /// Observes the world for each CAV in `cavs` (in that order) and merges over V2X.
+    pub fn update(&mut self, world: &mut World, cavs: &[ActorId], params: &SensorParams) {
+        self.observe_own(world, cavs, params);
         for k in 0..cavs.len() {
             let out = &mut self.merged[k];
             out.clear();
@@ -181,18 +201,7 @@ impl Perception {
                     continue;
                 }
                 // The other CAV's own state, broadcast exactly.
-                let a = world.actor(other);
-                let own_state = ObservedObject {
-                    id: a.id,
-                    kind: a.kind,
-                    pos: a.pos,
-                    heading: a.heading,
-                    speed: a.speed,
-                    length: a.length,
-                    width: a.width,
-                    range: 0.0,
-                };
-                upsert(out, own_state);
+                upsert(out, broadcast_state(world, other));
                 for o in &self.own[m] {
                     if o.id != cavs[k] && o.pos.dist(me) < 2.0 * params.range {
                         upsert(out, *o);
@@ -220,26 +229,10 @@ impl Perception {
             self.update(world, cavs, params);
             return;
         }
-        self.own.resize_with(cavs.len(), Vec::new);
-        self.merged.resize_with(cavs.len(), Vec::new);
-        for (k, &cav) in cavs.iter().enumerate() {
-            let mut buf = std::mem::take(&mut self.own[k]);
-            observe(world, cav, params, &mut buf);
-            self.own[k] = buf;
-        }
+        self.observe_own(world, cavs, params);
         // What each CAV sends now; what arrives now is what was sent `delay_steps` ago.
         for (m, &sender) in cavs.iter().enumerate() {
-            let a = world.actor(sender);
-            let state = ObservedObject {
-                id: a.id,
-                kind: a.kind,
-                pos: a.pos,
-                heading: a.heading,
-                speed: a.speed,
-                length: a.length,
-                width: a.width,
-                range: 0.0,
-            };
+            let state = broadcast_state(world, sender);
             let q = link.sent.entry(sender).or_default();
             q.push_back(Sent { time: now, state, objects: self.own[m].clone() });
             while q.len() > link.delay_steps + 1 {
