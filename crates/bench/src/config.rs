@@ -189,6 +189,7 @@ impl Config {
         if s.control_period == 0 {
             return Err("sim.control_period must be at least 1".into());
         }
+        s.validate()?;
         if self.drive.planner.waypoints == 0
             || !(self.drive.planner.step_s.is_finite() && self.drive.planner.step_s >= 1e-3)
         {
@@ -199,8 +200,19 @@ impl Config {
         if !(cap.is_finite() && cap > 0.0) {
             return Err(format!("drive.planner.speed_cap = {cap}: must be a positive number of m/s"));
         }
-        if !(0.0..=1.0).contains(&self.sensor.dropout) {
-            return Err(format!("sensor.dropout = {}: must be in [0, 1]", self.sensor.dropout));
+        let sn = &self.sensor;
+        if !(0.0..=1.0).contains(&sn.dropout) {
+            return Err(format!("sensor.dropout = {}: must be in [0, 1]", sn.dropout));
+        }
+        if !(sn.range.is_finite() && sn.range > 0.0 && sn.range <= 1000.0) {
+            return Err(format!("sensor.range = {}: must be in (0, 1000] metres", sn.range));
+        }
+        for (name, v) in
+            [("pos_noise", sn.pos_noise), ("heading_noise", sn.heading_noise), ("speed_noise", sn.speed_noise)]
+        {
+            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
+                return Err(format!("sensor.{name} = {v}: must be in [0, 10] (a standard deviation)"));
+            }
         }
         self.negotiation.validate()?;
         self.models.validate()?;
@@ -298,14 +310,38 @@ mod tests {
         assert_eq!(e, "leaderboard.collision_dedup_radius_m = NaN: must be a finite number");
         let e = Config::from_toml_str("[latency]\nprefill_tokens_per_s = inf\n").unwrap_err();
         assert_eq!(e, "latency.prefill_tokens_per_s = inf: must be a finite number");
-        let e = Config::from_toml_str("[sim.idm]\ntime_gap = -inf\n").unwrap_err();
-        assert_eq!(e, "sim.idm.time_gap = -inf: must be a finite number");
         // The checks that name a range keep their own message.
+        let e = Config::from_toml_str("[sim.idm]\ntime_gap = -inf\n").unwrap_err();
+        assert_eq!(e, "sim.idm.time_gap = -inf: must be in [0, 10]");
         assert!(Config::from_toml_str("[sim]\ndt = nan\n").unwrap_err().starts_with("sim.dt = NaN: must be in"));
         // What is accepted comes back from JSON as it was.
         let c = Config::from_toml_str("[leaderboard]\ncollision_dedup_radius_m = 2.5\n").unwrap();
         let back: Config = serde_json::from_slice(&serde_json::to_vec(&c).unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn vehicle_traffic_and_sensor_parameters_out_of_range_are_refused_with_their_field() {
+        for (toml, msg) in [
+            ("[sim]\nmax_throttle_accel = 0.0\n", "sim.max_throttle_accel = 0: must be in (0, 50]"),
+            ("[sim]\nmax_brake_decel = -8.0\n", "sim.max_brake_decel = -8: must be in (0, 50]"),
+            ("[sim]\nmax_steer_angle = 3.0\n", "sim.max_steer_angle = 3: must be in (0, 1.5]"),
+            ("[sim]\ndrag = -0.1\n", "sim.drag = -0.1: must be in [0, 1]"),
+            ("[sim]\nyield_margin_s = nan\n", "sim.yield_margin_s = NaN: must be in [0, 60]"),
+            (
+                "[sim.idm]\ncomfort_decel = 5.0\n",
+                "sim.idm.comfort_decel = 5: must be in [-50, 0) (a deceleration is negative)",
+            ),
+            ("[sim.idm]\ndelta = 0.0\n", "sim.idm.delta = 0: must be in (0, 16]"),
+            ("[sim.idm]\ntime_gap = 1e6\n", "sim.idm.time_gap = 1000000: must be in [0, 10]"),
+            ("[sensor]\nrange = 0.0\n", "sensor.range = 0: must be in (0, 1000] metres"),
+            ("[sensor]\npos_noise = -0.5\n", "sensor.pos_noise = -0.5: must be in [0, 10] (a standard deviation)"),
+        ] {
+            assert_eq!(Config::from_toml_str(toml).unwrap_err(), msg, "{toml}");
+        }
+        // The defaults, and the edges of the ranges, load.
+        assert!(Config::from_toml_str("[sim]\ndrag = 0.0\nmax_steer_angle = 1.5\n").is_ok());
+        assert!(Config::default().validate().is_ok());
     }
 
     #[test]

@@ -40,6 +40,39 @@ pub struct SimParams {
     pub yield_margin_s: f64,
 }
 
+impl SimParams {
+    /// Checks the vehicle model and the background traffic's parameters (the step sizes are the
+    /// runner's to check): each must be a finite number in a physical range, or the world would
+    /// divide by zero, never move or go backwards. The error names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        fn within(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), String> {
+            let above = if lo_open { v > lo } else { v >= lo };
+            if v.is_finite() && above && v <= hi {
+                Ok(())
+            } else {
+                let open = if lo_open { "(" } else { "[" };
+                Err(format!("sim.{name} = {v}: must be in {open}{lo}, {hi}]"))
+            }
+        }
+        within("max_throttle_accel", self.max_throttle_accel, 0.0, 50.0, true)?;
+        within("max_brake_decel", self.max_brake_decel, 0.0, 50.0, true)?;
+        within("max_steer_angle", self.max_steer_angle, 0.0, 1.5, true)?;
+        within("drag", self.drag, 0.0, 1.0, false)?;
+        within("yield_lookahead", self.yield_lookahead, 0.0, 1000.0, false)?;
+        within("yield_margin_s", self.yield_margin_s, 0.0, 60.0, false)?;
+        let i = &self.idm;
+        within("idm.a_max", i.a_max, 0.0, 50.0, true)?;
+        within("idm.comfort_accel", i.comfort_accel, 0.0, 50.0, true)?;
+        within("idm.comfort_decel", -i.comfort_decel, 0.0, 50.0, true).map_err(|_| {
+            format!("sim.idm.comfort_decel = {}: must be in [-50, 0) (a deceleration is negative)", i.comfort_decel)
+        })?;
+        within("idm.jam_distance", i.jam_distance, 0.0, 100.0, false)?;
+        within("idm.time_gap", i.time_gap, 0.0, 10.0, false)?;
+        within("idm.delta", i.delta, 0.0, 16.0, true)?;
+        within("idm.max_brake", i.max_brake, 0.0, 50.0, true)
+    }
+}
+
 impl Default for SimParams {
     fn default() -> Self {
         Self {
