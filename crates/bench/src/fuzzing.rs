@@ -1,5 +1,5 @@
 //! The bodies of the configuration and results-file fuzz targets (`fuzz/fuzz_targets/`), shared
-//! with the corpus test `tests/fuzz_corpus.rs`. Each panics only when reading breaks a promise
+//! with the corpus test `crates/bench/tests/fuzz_corpus.rs`. Each panics only when reading breaks a promise
 //! the rest of the program relies on.
 
 use crate::config::Config;

@@ -1,8 +1,9 @@
-//! Every input of the committed fuzz corpora of the configuration and results-file targets, and
-//! every input that once crashed one (`fuzz/corpus/T`, `fuzz/regressions/T`), through the same
-//! body the fuzz target runs ([`colmin_bench::fuzzing`]), so `cargo test` keeps what the fuzzer
-//! found fixed without libFuzzer. `write_model_answer_seeds` (ignored) records the embedded
-//! model's answers of a few benchmark episodes as seeds for the model-answer targets.
+//! Every input of the committed fuzz corpora, and every input that once crashed a fuzz target
+//! (`fuzz/corpus/T`, `fuzz/regressions/T`, for all twelve targets), through the same body the
+//! target runs (`colmin_negotiate::parse::fuzzing`, `colmin_llm::extract::fuzzing`,
+//! `colmin_sim::scenario::fuzzing`, [`colmin_bench::fuzzing`]), so `cargo test` keeps what the
+//! fuzzer found fixed without libFuzzer. `write_model_answer_seeds` (ignored) records the
+//! embedded model's answers of a few benchmark episodes as seeds for the model-answer targets.
 
 use colmin_bench::config::Config;
 use colmin_bench::episode::run_episode;
@@ -34,6 +35,41 @@ fn replay(target: &str, body: fn(&[u8])) {
     }
     assert!(corpus > 0, "no corpus for {target} in {}", root.display());
     assert!(failed.is_empty(), "{} inputs of {target} fail: {failed:#?}", failed.len());
+}
+
+#[test]
+fn proposals_corpus_and_regressions() {
+    replay("parse_proposals", colmin_negotiate::parse::fuzzing::proposals);
+}
+
+#[test]
+fn candidates_corpus_and_regressions() {
+    replay("parse_candidates", colmin_negotiate::parse::fuzzing::candidates);
+}
+
+#[test]
+fn consensus_corpus_and_regressions() {
+    replay("parse_consensus", colmin_negotiate::parse::fuzzing::consensus);
+}
+
+#[test]
+fn feedback_corpus_and_regressions() {
+    replay("parse_feedback", colmin_negotiate::parse::fuzzing::feedback);
+}
+
+#[test]
+fn guidance_corpus_and_regressions() {
+    replay("parse_guidance", colmin_negotiate::parse::fuzzing::guidance);
+}
+
+#[test]
+fn extract_json_corpus_and_regressions() {
+    replay("extract_json", colmin_llm::extract::fuzzing::extract);
+}
+
+#[test]
+fn scenario_corpus_and_regressions() {
+    replay("scenario", colmin_sim::scenario::fuzzing::scenario);
 }
 
 #[test]

@@ -1,5 +1,5 @@
 //! The body of the `extract_json` fuzz target (`fuzz/fuzz_targets/extract_json.rs`), shared with
-//! the corpus test `tests/fuzz_corpus.rs`. It panics only when [`extract_json`] breaks one of its
+//! the corpus test `crates/bench/tests/fuzz_corpus.rs`. It panics only when [`extract_json`] breaks one of its
 //! promises.
 
 use super::{extract_json, repair, ExtractError, MAX_MODEL_OUTPUT_BYTES};

@@ -1,5 +1,5 @@
 //! The bodies of the model-answer fuzz targets (`fuzz/fuzz_targets/parse_*.rs`), shared with the
-//! corpus test `tests/fuzz_corpus.rs` so that every input the fuzzer ever kept or crashed on is
+//! corpus test `crates/bench/tests/fuzz_corpus.rs` so that every input the fuzzer ever kept or crashed on is
 //! replayed by `cargo test`. Each takes the raw input: a few header bytes choose the group (which
 //! vehicle ids, whose answer, how many candidates), the rest is the model's text (invalid UTF-8
 //! replaced, as a model server's text would be). Each panics only when the parser breaks one of

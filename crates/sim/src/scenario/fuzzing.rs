@@ -1,5 +1,5 @@
 //! The body of the `scenario` fuzz target (`fuzz/fuzz_targets/scenario.rs`), shared with the
-//! corpus test `tests/fuzz_corpus.rs`. It panics only when loading a scenario, or building and
+//! corpus test `crates/bench/tests/fuzz_corpus.rs`. It panics only when loading a scenario, or building and
 //! stepping the world of one that loaded, breaks a promise.
 
 use super::{Scenario, Traffic};
