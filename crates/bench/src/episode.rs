@@ -473,6 +473,7 @@ pub fn run_episode_traced(
                         intent: ag.intent,
                         own: ag.prediction.map_or(SpeedIntent::Stop, |p| p.intent.speed),
                         negotiated: ag.hold.is_some(),
+                        aeb: false,
                         plan: ag.plan.points.clone(),
                     });
                 }
@@ -509,6 +510,13 @@ pub fn run_episode_traced(
                         }
                         control = colmin_sim::Control { throttle: 0.0, brake: 1.0, steer: control.steer };
                         emergency_brakes += 1;
+                        if let Some(c) = trace
+                            .as_deref_mut()
+                            .and_then(Trace::current)
+                            .and_then(|f| f.cavs.iter_mut().find(|c| c.cav == k))
+                        {
+                            c.aeb = true;
+                        }
                     }
                 }
                 world.set_control(ag.actor, control);

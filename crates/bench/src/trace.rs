@@ -41,6 +41,9 @@ pub struct CavState {
     pub own: SpeedIntent,
     /// Whether a negotiated plan holds it this frame.
     pub negotiated: bool,
+    /// Whether the emergency-braking layer overrode its control this frame (full brake).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub aeb: bool,
     /// Planned waypoints, metres (the planner's 0.2 s steps).
     pub plan: Vec<Vec2>,
 }

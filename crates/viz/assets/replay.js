@@ -72,7 +72,7 @@
     }
     const cavs = [];
     for (let k = 0, j = 0; k + 3 < f0.c.length; k += 4, j++) {
-      cavs.push({ cav: f0.c[k], intent: f0.c[k + 1], own: f0.c[k + 2], negotiated: f0.c[k + 3] === 1, plan: f0.p[j] || [] });
+      cavs.push({ cav: f0.c[k], intent: f0.c[k + 1], own: f0.c[k + 2], negotiated: (f0.c[k + 3] & 1) === 1, aeb: (f0.c[k + 3] & 2) === 2, plan: f0.p[j] || [] });
     }
     const links = [];
     for (let k = 0; k + 2 < f0.l.length; k += 3) links.push({ a: f0.l[k], b: f0.l[k + 1], safety: f0.l[k + 2] / 1000 });
@@ -223,7 +223,7 @@
       if (a.kind === "cav") {
         ctx.fillStyle = P.text;
         ctx.font = "bold 12px DejaVu Sans, sans-serif";
-        const label = a.name + (cs && cs.negotiated ? " ⇄" : "");
+        const label = a.name + (cs && cs.negotiated ? " ⇄" : "") + (cs && cs.aeb ? " AEB" : "");
         ctx.fillText(label, sx(s.x) + 8, sy(s.y) - 8);
       }
     }
@@ -246,6 +246,7 @@
     $("clock").textContent = `${state.t.toFixed(1)} / ${duration.toFixed(1)} s`;
     $("scrub").value = String(state.t);
     document.body.dataset.frame = String(sc.i);
+    document.body.dataset.aeb = sc.cavs.filter((c) => c.aeb).map((c) => cavNames[c.cav]).join(",");
     document.body.dataset.time = state.t.toFixed(3);
     showNegotiation();
   }
@@ -264,6 +265,10 @@
       (n.latency_s ? ` · took ${n.latency_s.toFixed(2)} s (simulated)` : "") +
       ` · group safety ${fmt(n.min_safety, 2)}</div>`;
     h += `<div>Own intents: ${planText(n.initial)}</div>`;
+    if (n.silent && n.silent.length) {
+      h += `<div class="silent">Messages lost (V2X): ${n.silent.map(esc).join(", ")} dropped out; the others ` +
+        `negotiated without them, and both sides treat each other as traffic participants</div>`;
+    }
     if (!Array.isArray(tr.rounds)) {
       h += `<div class="chosen">Executed plan: ${planText(n.plan)}</div>`;
       h += `<div>This method does not negotiate in rounds; its record:</div><pre class="raw">${esc(JSON.stringify(tr, null, 1))}</pre>`;
@@ -362,7 +367,8 @@
     const sw = (c) => `<span class="sw" style="background:${c}"></span>`;
     $("legend").innerHTML = INTENTS.map((n, i) => `${sw(P.intents[i])}${n}`).join("") +
       `${sw(P.vehicle)}vehicle${sw(P.pedestrian)}pedestrian${sw(P.cyclist)}cyclist` +
-      `${sw(P.conflict)}conflict${sw(P.collision)}collision`;
+      `${sw(P.conflict)}conflict${sw(P.collision)}collision` +
+      `<span class="key">⇄ held by a negotiated plan · AEB emergency braking</span>`;
     const marks = $("marks");
     const at = (t) => `${duration > 0 ? (100 * t) / duration : 0}%`;
     negs.forEach((n, i) => {
@@ -379,6 +385,22 @@
       li.innerHTML = `${n.time_s.toFixed(1)} s · ${n.members.map(esc).join(", ")} → ${planText(n.plan)}`;
       li.addEventListener("click", () => { setPlaying(false); seek(n.time_s); });
       $("neglist").appendChild(li);
+    });
+    // Emergency braking: a mark where each CAV's run of braked control steps begins.
+    const braking = new Set();
+    frames.forEach((f, i) => {
+      const now = new Set();
+      for (let k = 0; k + 3 < f.c.length; k += 4) if (f.c[k + 3] & 2) now.add(f.c[k]);
+      for (const cav of now) {
+        if (braking.has(cav)) continue;
+        const s = document.createElement("span");
+        s.className = "mark aeb";
+        s.style.left = at(times[i]);
+        s.title = `${cavNames[cav]} emergency braking from ${times[i].toFixed(1)} s`;
+        marks.appendChild(s);
+      }
+      braking.clear();
+      for (const cav of now) braking.add(cav);
     });
     for (const c of D.collisions) {
       const s = document.createElement("span");

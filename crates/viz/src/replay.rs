@@ -89,8 +89,9 @@ pub struct ActorData {
 }
 
 /// One frame, compact: `a` holds five integers per active actor (id, x cm, y cm, heading mrad,
-/// speed cm/s); `c` four per driving CAV (CAV index, executed intent, own intent, 1 when a
-/// negotiated plan holds it; intents 0 STOP, 1 SLOWER, 2 KEEP, 3 FASTER); `p` each of those
+/// speed cm/s); `c` four per driving CAV (CAV index, executed intent, own intent, flags: 1 when a
+/// negotiated plan holds it, plus 2 when the emergency-braking layer braked it; intents 0 STOP,
+/// 1 SLOWER, 2 KEEP, 3 FASTER); `p` each of those
 /// CAVs' planned waypoints (dm, flat pairs, every other waypoint and the last); `l` three per
 /// conflict link (CAV a, CAV b, pair safety in thousandths).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -228,7 +229,10 @@ impl ReplayData {
                     .collect(),
                 c: f.cavs
                     .iter()
-                    .flat_map(|c| [c.cav as i32, intent_code(c.intent), intent_code(c.own), c.negotiated as i32])
+                    .flat_map(|c| {
+                        let flags = c.negotiated as i32 | (c.aeb as i32) << 1;
+                        [c.cav as i32, intent_code(c.intent), intent_code(c.own), flags]
+                    })
                     .collect(),
                 p: f.cavs
                     .iter()

@@ -26,6 +26,8 @@ pub struct CavView {
     pub intent: colmin_drive::SpeedIntent,
     pub own: colmin_drive::SpeedIntent,
     pub negotiated: bool,
+    /// The emergency-braking layer braked it at that control step.
+    pub aeb: bool,
     /// Planned waypoints, metres.
     pub plan: Vec<(f64, f64)>,
 }
@@ -93,7 +95,8 @@ pub fn state_at(data: &ReplayData, t: f64) -> SceneState {
                 cav: c[0].max(0) as usize,
                 intent: intent_of(c[1]),
                 own: intent_of(c[2]),
-                negotiated: c[3] == 1,
+                negotiated: c[3] & 1 == 1,
+                aeb: c[3] & 2 == 2,
                 plan: f0
                     .p
                     .get(j)
@@ -350,7 +353,10 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             wd / 2.0
         );
         if a.kind == ActorKind::Cav {
-            let mark = if cav.is_some_and(|c| c.negotiated) { " \u{21c4}" } else { "" };
+            let mut mark = if cav.is_some_and(|c| c.negotiated) { " \u{21c4}" } else { "" }.to_string();
+            if cav.is_some_and(|c| c.aeb) {
+                mark.push_str(" AEB");
+            }
             let _ = write!(
                 s,
                 r#"<text x="{:.1}" y="{:.1}" font-size="12" font-weight="bold" fill="{}">{}{mark}</text>"#,

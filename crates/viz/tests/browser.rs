@@ -214,6 +214,61 @@ fn play_advances_the_frames_and_pause_holds_them() {
     assert_eq!(page.errors(), Vec::<String>::new());
 }
 
+fn replay_with(name: &str, config: &Config) -> ReplayData {
+    let s = scenario(name);
+    let mut coord = colmin_negotiate::coordinator("colmin").expect("method");
+    let mut trace = Trace::default();
+    let r = run_episode_traced(&s, Traffic::None, coord.as_mut(), 0, config, Some(&mut trace)).expect("episode");
+    ReplayData::new(&s, &r, &trace)
+}
+
+#[test]
+fn emergency_braking_and_silent_partners_are_shown() {
+    let Some(browser) = browser_or_skip("emergency_braking_and_silent_partners_are_shown") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    // A partner that reports STOP and drives on, and the emergency-braking layer.
+    let mut config = Config::default();
+    config.adversary.mode = colmin_bench::config::AdversaryMode::FalseIntent;
+    config.drive.aeb.enabled = true;
+    let data = replay_with("ic_straight_left_01", &config);
+    let braking =
+        |f: &replay::FrameData| -> Vec<i32> { f.c.chunks_exact(4).filter(|c| c[3] & 2 == 2).map(|c| c[0]).collect() };
+    // One timeline mark where each CAV's run of braked frames begins.
+    let mut runs = 0;
+    for (i, f) in data.frames.iter().enumerate() {
+        let prev = if i == 0 { Vec::new() } else { braking(&data.frames[i - 1]) };
+        runs += braking(f).iter().filter(|c| !prev.contains(c)).count();
+    }
+    assert!(runs > 0, "the layer braked");
+    let page = browser.new_page().expect("page");
+    open(&page, &write(dir.path(), &data), "");
+    assert_eq!(num(&page, "document.querySelectorAll('.mark.aeb').length") as usize, runs);
+    let f = data.frames.iter().find(|f| !braking(f).is_empty()).unwrap();
+    let cav = &data.meta.cavs[braking(f)[0] as usize].name;
+    page.eval(&format!("colminReplay.seek({})", f.t as f64 / 1000.0)).unwrap();
+    let shown = page.eval("document.body.dataset.aeb").unwrap();
+    assert!(shown.as_str().unwrap().split(',').any(|n| n == cav), "{shown} names {cav}");
+    page.eval("colminReplay.seek(0)").unwrap();
+    assert_eq!(page.eval("document.body.dataset.aeb").unwrap().as_str(), Some(""));
+    assert_eq!(page.errors(), Vec::<String>::new());
+
+    // A negotiation that went on without a member whose messages were lost says so.
+    let mut lossy = Config::default();
+    lossy.v2x.negotiation_loss = 0.3;
+    let data = replay_with("ic_chaos_04", &lossy);
+    let n = data.negotiations.iter().find(|n| !n.silent.is_empty()).expect("a silent member");
+    let page = browser.new_page().expect("page");
+    open(&page, &write(dir.path(), &data), "");
+    page.eval(&format!("colminReplay.seek({})", n.time_s)).unwrap();
+    let text = page.eval("(document.querySelector('#transcript .silent') || {}).textContent || ''").unwrap();
+    let text = text.as_str().unwrap();
+    for m in &n.silent {
+        assert!(text.contains(m.as_str()), "{text:?} names {m}");
+    }
+    assert!(text.contains("dropped out"), "{text}");
+    assert_eq!(page.errors(), Vec::<String>::new());
+}
+
 #[test]
 fn a_time_link_opens_at_its_time_and_marks_collisions() {
     let Some(browser) = browser_or_skip("a_time_link_opens_at_its_time_and_marks_collisions") else { return };

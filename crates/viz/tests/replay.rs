@@ -212,3 +212,56 @@ fn failures_are_collisions_and_unfinished_routes() {
     assert!(bad.collisions > 0 && replay::failed(&bad));
     assert!(!replay::failed(&good), "{:?}", good.score);
 }
+
+/// An unsafe partner (it reports STOP and drives on) with the emergency-braking layer on, and a
+/// lossy negotiation link: what the robustness study shows has to be visible in a replay.
+fn traced_with(s: &Scenario, config: &Config) -> (EpisodeResult, Trace) {
+    let mut coord = colmin_negotiate::coordinator("colmin").expect("method");
+    let mut trace = Trace::default();
+    let r = run_episode_traced(s, Traffic::None, coord.as_mut(), 0, config, Some(&mut trace)).expect("episode");
+    (r, trace)
+}
+
+#[test]
+fn replays_show_emergency_braking_and_silent_partners() {
+    let s = scenario("ic_straight_left_01");
+    let mut config = Config::default();
+    config.adversary.mode = colmin_bench::config::AdversaryMode::FalseIntent;
+    config.drive.aeb.enabled = true;
+    let (r, tr) = traced_with(&s, &config);
+    assert!(r.emergency_brakes > 0, "the layer braked");
+    // Recording leaves the result as it was.
+    let mut coord = colmin_negotiate::coordinator("colmin").unwrap();
+    let plain = run_episode(&s, Traffic::None, coord.as_mut(), 0, &config).unwrap();
+    assert_eq!(serde_json::to_value(&plain).unwrap(), serde_json::to_value(&r).unwrap());
+    // Every braked control step is marked on its CAV in its frame, and nothing else is.
+    let marked: usize = tr.frames.iter().map(|f| f.cavs.iter().filter(|c| c.aeb).count()).sum();
+    assert_eq!(marked, r.emergency_brakes);
+    let data = ReplayData::new(&s, &r, &tr);
+    let flagged: usize = data.frames.iter().map(|f| f.c.chunks_exact(4).filter(|c| c[3] & 2 == 2).count()).sum();
+    assert_eq!(flagged, r.emergency_brakes);
+    let back = replay::data_of_html(&replay::html(&data)).expect("the page's data");
+    assert_eq!(back, data);
+    // The picture of a braked frame says so, on the braking CAV; one of an unbraked frame does not.
+    let (i, f) = data.frames.iter().enumerate().find(|(_, f)| f.c.chunks_exact(4).any(|c| c[3] & 2 == 2)).unwrap();
+    let t = f.t as f64 / 1000.0;
+    let st = scene::state_at(&data, t);
+    assert_eq!(st.frame, Some(i));
+    assert!(st.cavs.iter().any(|c| c.aeb));
+    assert!(scene::svg(&data, t, &SceneOptions::default()).contains(" AEB</text>"));
+    let calm = data.frames.iter().find(|f| f.c.chunks_exact(4).all(|c| c[3] & 2 == 0)).unwrap();
+    assert!(!scene::svg(&data, calm.t as f64 / 1000.0, &SceneOptions::default()).contains("AEB"));
+    // Without the layer, no frame is marked.
+    let (_, plain_trace) = traced_with(&s, &Config::default());
+    assert!(plain_trace.frames.iter().all(|f| f.cavs.iter().all(|c| !c.aeb)));
+
+    // A member whose messages were lost is named in the replay's negotiation record.
+    let s = scenario("ic_chaos_04");
+    let mut lossy = Config::default();
+    lossy.v2x.negotiation_loss = 0.3;
+    let (r, tr) = traced_with(&s, &lossy);
+    let data = ReplayData::new(&s, &r, &tr);
+    let silent = data.negotiations.iter().find(|n| !n.silent.is_empty()).expect("a negotiation with a silent member");
+    assert!(silent.silent.iter().all(|m| !silent.members.contains(m)));
+    assert!(replay::html(&data).contains("\"silent\":["));
+}
