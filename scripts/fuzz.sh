@@ -11,8 +11,11 @@
 # (fuzz/corpus/T) and its regressions (fuzz/regressions/T, inputs that once crashed it) and
 # writes what it finds to fuzz/work/T (not committed); a crash, timeout or out-of-memory input
 # lands in fuzz/artifacts/T and makes this script exit non-zero. Logs: fuzz/logs/T.log.
-# To fold new inputs into the committed corpus:
-#   cargo fuzz cmin -s none T fuzz/corpus/T -- -max_len=N   (after copying fuzz/work/T into it)
+# To fold the inputs that reach new edges into the committed corpus (what was done for the
+# README's run):
+#   fuzz/target/x86_64-unknown-linux-gnu/release/T -merge=1 -use_counters=0 -max_len=N \
+#     fuzz/corpus/T fuzz/work/T
+# or to minimise it whole: cargo fuzz cmin -s none T fuzz/corpus/T -- -max_len=N
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
