@@ -80,7 +80,9 @@ where
             assert!(line >= 1 && line <= lines, "line {line} of {lines}");
             assert!(!message.trim().is_empty());
         }
-        Err(e @ ResultsError::Io { .. }) => panic!("reading bytes cannot fail with I/O: {e}"),
+        Err(e @ (ResultsError::Io { .. } | ResultsError::BadManifest { .. })) => {
+            panic!("reading lines from bytes fails only on a bad line: {e}")
+        }
     }
 }
 
@@ -100,11 +102,12 @@ pub fn timing_lines(data: &[u8]) {
     jsonl::<TimingLine>(data);
 }
 
-/// The input as `run.json` (read as `--resume`, `merge` and `report` read it): a manifest that
-/// reads comes back equal from the JSON `colmin bench` writes for it.
+/// [`results::parse_manifest`] of the input as `run.json` (what `--resume`, `merge` and
+/// `report` read through [`results::read_manifest`]): a manifest that reads comes back equal
+/// from the JSON `colmin bench` writes for it; an error names the file.
 pub fn manifest(data: &[u8]) {
     let text = String::from_utf8_lossy(data);
-    match serde_json::from_str::<Manifest>(&text) {
+    match results::parse_manifest(&text, Path::new("run.json")) {
         Ok(m) => {
             let json = serde_json::to_vec_pretty(&m).expect("a manifest serialises");
             match serde_json::from_slice::<Manifest>(&json) {
@@ -112,6 +115,9 @@ pub fn manifest(data: &[u8]) {
                 Err(e) => panic!("a manifest that was read does not read back ({e})"),
             }
         }
-        Err(e) => assert!(!e.to_string().trim().is_empty()),
+        Err(e) => {
+            assert!(matches!(e, ResultsError::BadManifest { .. }), "{e}");
+            assert!(e.to_string().starts_with("run.json: not a benchmark manifest: "), "{e}");
+        }
     }
 }

@@ -85,6 +85,8 @@ pub enum ResultsError {
     Io { path: String, source: std::io::Error },
     #[error("{path}: line {line} is not a result: {message}")]
     Corrupt { path: String, line: usize, message: String },
+    #[error("{path}: not a benchmark manifest: {message}")]
+    BadManifest { path: String, message: String },
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> ResultsError + '_ {
@@ -97,6 +99,24 @@ pub struct Read<T> {
     pub lines: Vec<T>,
     /// A torn last line was found (and, with `repair`, cut off).
     pub torn: bool,
+}
+
+/// Reads a results directory's manifest (`run.json`); `None` when there is none. What every
+/// reader of a manifest (`--resume`, `merge`, `report`) goes through.
+pub fn read_manifest(path: &Path) -> Result<Option<Manifest>, ResultsError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(io(path)(e)),
+    };
+    parse_manifest(&text, path).map(Some)
+}
+
+/// Parses the text of a manifest (`path` only names it in errors): [`read_manifest`] without
+/// the file system.
+pub fn parse_manifest(text: &str, path: &Path) -> Result<Manifest, ResultsError> {
+    serde_json::from_str(text)
+        .map_err(|e| ResultsError::BadManifest { path: path.display().to_string(), message: e.to_string() })
 }
 
 /// Reads a JSON-lines file of `T`. A missing file is empty. An unterminated last line is torn:
@@ -335,6 +355,30 @@ mod tests {
         assert_eq!((j.read.lines.len(), j.read.torn, j.good_len), (1, false, 8));
         let e = parse_jsonl::<Row>(b"{\"a\":1}\n{\"b\":1}\n", p).unwrap_err().to_string();
         assert!(e.starts_with("r.jsonl: line 2 is not a result: missing field `a`"), "{e}");
+    }
+
+    #[test]
+    fn a_manifest_is_absent_unreadable_with_its_path_or_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.json");
+        assert!(read_manifest(&p).unwrap().is_none());
+        std::fs::write(&p, "{\"colmin_version\": 1}").unwrap();
+        let e = read_manifest(&p).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("{}: not a benchmark manifest: ", p.display())), "{e}");
+        std::fs::create_dir(dir.path().join("sub.json")).unwrap();
+        let e = read_manifest(&dir.path().join("sub.json")).unwrap_err();
+        assert!(matches!(e, ResultsError::Io { .. }), "a directory is an I/O error, not absent: {e}");
+        let m = Manifest {
+            colmin_version: "x".into(),
+            config: crate::config::Config::default(),
+            methods: vec!["colmin".into()],
+            traffic: vec![Traffic::None],
+            seeds: vec![0],
+            scenarios: vec!["a".into()],
+            shard: None,
+        };
+        std::fs::write(&p, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+        assert_eq!(read_manifest(&p).unwrap(), Some(m));
     }
 
     #[test]

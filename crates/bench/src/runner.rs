@@ -148,9 +148,7 @@ pub fn run_bench(
         if !spec.resume {
             return Err(BenchError::Exists(dir.display().to_string()));
         }
-        if let Ok(text) = std::fs::read_to_string(&man_path) {
-            let old: Manifest = serde_json::from_str(&text)
-                .map_err(|e| BenchError::Merge(format!("{}: unreadable manifest: {e}", man_path.display())))?;
+        if let Some(old) = results::read_manifest(&man_path)? {
             if old.config != man.config {
                 return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
             }
@@ -302,10 +300,9 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
     let mut manifests = Vec::new();
     for d in dirs {
         let (_, _, man_path, _) = paths(d);
-        let text = std::fs::read_to_string(&man_path)
-            .map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
-        let m: Manifest =
-            serde_json::from_str(&text).map_err(|e| BenchError::Merge(format!("{}: {e}", man_path.display())))?;
+        let m = results::read_manifest(&man_path)?.ok_or_else(|| {
+            BenchError::Merge(format!("{}: no manifest: not a results directory", man_path.display()))
+        })?;
         manifests.push(m);
     }
     for (d, m) in dirs.iter().zip(&manifests).skip(1) {

@@ -220,6 +220,26 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
     ]);
     assert!(!o.status.success());
     assert!(stderr(&o).contains("different configurations; refusing to merge"), "{}", stderr(&o));
+    // A directory that holds no run, or a damaged manifest, is named.
+    std::fs::create_dir_all(p("empty")).unwrap();
+    let o = colmin(&[
+        "merge",
+        p("s0").to_str().unwrap(),
+        p("empty").to_str().unwrap(),
+        "--out",
+        p("bad2").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("run.json: no manifest: not a results directory"), "{}", stderr(&o));
+    std::fs::write(p("empty").join("run.json"), "{").unwrap();
+    let o = colmin(&[
+        "merge",
+        p("s0").to_str().unwrap(),
+        p("empty").to_str().unwrap(),
+        "--out",
+        p("bad2").to_str().unwrap(),
+    ]);
+    assert!(stderr(&o).contains("run.json: not a benchmark manifest"), "{}", stderr(&o));
     let o = bench(&p("x"), &["--shard", "2/2"]);
     assert!(!o.status.success() && stderr(&o).contains("need 0 <= I < N"));
 }

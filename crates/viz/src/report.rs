@@ -28,8 +28,6 @@ pub enum ReportError {
     NoResults(String),
     #[error(transparent)]
     Results(#[from] ResultsError),
-    #[error("{path}: not a benchmark manifest: {message}")]
-    Manifest { path: String, message: String },
     #[error("{path}: {source}")]
     Io { path: String, source: std::io::Error },
     #[error("figure {name}: {source}")]
@@ -98,15 +96,7 @@ impl BenchData {
         if tr_torn {
             torn.push(tr_path.clone());
         }
-        let manifest =
-            match std::fs::read_to_string(&man_path) {
-                Ok(text) => Some(serde_json::from_str::<Manifest>(&text).map_err(|e| ReportError::Manifest {
-                    path: man_path.display().to_string(),
-                    message: e.to_string(),
-                })?),
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-                Err(e) => return Err(io(&man_path)(e)),
-            };
+        let manifest = colmin_bench::results::read_manifest(&man_path)?;
         let config: Option<&Config> = manifest.as_ref().map(|m| &m.config).or(first_config.as_ref());
         let default_latency = config.map_or(LatencyMode::Ideal, |c| c.latency.mode);
         let mut methods: Vec<String> = manifest.as_ref().map(|m| m.methods.clone()).unwrap_or_default();
