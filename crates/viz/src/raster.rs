@@ -47,6 +47,19 @@ pub fn svg_to_pixmap(svg: &str, scale: f32) -> Result<Pixmap, RasterError> {
     Ok(pixmap)
 }
 
+/// Draws an SVG document over `pixmap`, at its own size: the document must be the pixmap's
+/// size.
+pub fn svg_onto(svg: &str, pixmap: &mut Pixmap) -> Result<(), RasterError> {
+    let tree = usvg::Tree::from_str(svg, options()).map_err(|e| RasterError::Svg(e.to_string()))?;
+    let size = tree.size();
+    let (w, h) = (size.width().ceil() as u32, size.height().ceil() as u32);
+    if (w, h) != (pixmap.width(), pixmap.height()) {
+        return Err(RasterError::Size(w, h));
+    }
+    resvg::render(&tree, Transform::identity(), &mut pixmap.as_mut());
+    Ok(())
+}
+
 /// An SVG document as PNG bytes.
 pub fn svg_to_png(svg: &str, scale: f32) -> Result<Vec<u8>, RasterError> {
     svg_to_pixmap(svg, scale)?.encode_png().map_err(|e| RasterError::Png(e.to_string()))

@@ -7,6 +7,7 @@ use crate::palette;
 use crate::raster::{self, GifWriter, RasterError};
 use crate::replay::{intent_of, ReplayData};
 use colmin_sim::ActorKind;
+use resvg::tiny_skia::Pixmap;
 use std::fmt::Write;
 
 /// An actor's interpolated pose, metres and radians.
@@ -209,28 +210,55 @@ pub fn size(data: &ReplayData, opts: &SceneOptions) -> (u32, u32, [f64; 4]) {
     (l.w, l.h, l.view)
 }
 
-/// The frame at `t` seconds as an SVG document.
-pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
+/// Where the parts of a picture go, in pixels.
+struct Geometry {
+    w: u32,
+    h: u32,
+    top: f64,
+    map_h: f64,
+    scale: f64,
+    f: Frame,
+    legend: Vec<Vec<(f64, &'static str, &'static str)>>,
+}
+
+fn geometry(data: &ReplayData, opts: &SceneOptions) -> Geometry {
     let Layout { w, h, view: v, top, map_h, legend } = layout(data, opts);
     let scale = (w as f64 / (v[2] - v[0]).max(1.0)).min(map_h / (v[3] - v[1]).max(1.0));
     // Centre the view in the map area.
     let cx = (v[0] + v[2]) / 2.0;
     let cy = (v[1] + v[3]) / 2.0;
     let f = Frame { x0: cx - w as f64 / 2.0 / scale, y1: cy + map_h / 2.0 / scale, scale, top };
-    let st = state_at(data, t);
-    let mut s = String::with_capacity(64 * 1024);
+    Geometry { w, h, top, map_h, scale, f, legend }
+}
+
+/// The document's start: its size, a white page (unless `page` is false: an overlay) and the map
+/// area's clip, then the clipped group opened.
+fn open_svg(s: &mut String, g: &Geometry, page: bool) {
+    let (w, h, top, map_h) = (g.w, g.h, g.top, g.map_h);
     let _ = write!(
         s,
         r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="DejaVu Sans, sans-serif">"#
     );
-    let _ = write!(s, r##"<rect width="{w}" height="{h}" fill="#ffffff"/>"##);
+    if page {
+        let _ = write!(s, r##"<rect width="{w}" height="{h}" fill="#ffffff"/>"##);
+    }
     let _ = write!(
         s,
         r#"<defs><clipPath id="map"><rect x="0" y="{top}" width="{w}" height="{map_h:.1}"/></clipPath></defs>"#
     );
+    s.push_str(r#"<g clip-path="url(#map)">"#);
+}
+
+/// What does not change over an episode, inside the map's clip: the background, junctions,
+/// lanes, cycle paths, crosswalks, lane lines and the CAVs' routes.
+fn map_layer(s: &mut String, data: &ReplayData, g: &Geometry) {
+    let (f, scale) = (&g.f, g.scale);
     let _ = write!(
         s,
-        r#"<g clip-path="url(#map)"><rect x="0" y="{top}" width="{w}" height="{map_h:.1}" fill="{}"/>"#,
+        r#"<rect x="0" y="{}" width="{}" height="{:.1}" fill="{}"/>"#,
+        g.top,
+        g.w,
+        g.map_h,
         palette::BACKGROUND
     );
     for j in &data.map.junctions {
@@ -251,7 +279,7 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             palette::ROAD,
             (l.w as f64 / 100.0 * scale).max(1.0)
         );
-        points(&mut s, &f, &l.p, 100.0);
+        points(s, f, &l.p, 100.0);
         s.push_str(r#""/>"#);
     }
     for p in &data.map.cycle_paths {
@@ -261,7 +289,7 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             palette::CYCLE_PATH,
             (1.5 * scale).max(1.0)
         );
-        points(&mut s, &f, p, 100.0);
+        points(s, f, p, 100.0);
         s.push_str(r#""/>"#);
     }
     for p in &data.map.crosswalks {
@@ -272,20 +300,26 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             palette::CROSSWALK,
             (3.0 * scale).max(1.0)
         );
-        points(&mut s, &f, p, 100.0);
+        points(s, f, p, 100.0);
         s.push_str(r#""/>"#);
     }
     for l in &data.map.lanes {
         let dash = if l.j { r#" stroke-dasharray="4 4""# } else { "" };
         let _ = write!(s, r#"<polyline fill="none" stroke="{}" stroke-width="1"{dash} points=""#, palette::LANE_LINE);
-        points(&mut s, &f, &l.p, 100.0);
+        points(s, f, &l.p, 100.0);
         s.push_str(r#""/>"#);
     }
     for r in &data.map.routes {
         s.push_str(r##"<polyline fill="none" stroke="#000000" stroke-opacity="0.35" stroke-width="1.5" stroke-dasharray="2 4" points=""##);
-        points(&mut s, &f, r, 10.0);
+        points(s, f, r, 10.0);
         s.push_str(r#""/>"#);
     }
+}
+
+/// What moves, inside the map's clip: the plans, conflict links, actors and collisions at `t`.
+fn overlay_layer(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
+    let (f, scale) = (&g.f, g.scale);
+    let st = state_at(data, t);
     // Planned waypoints.
     for c in &st.cavs {
         let col = palette::intent(c.intent);
@@ -385,8 +419,12 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             y + q
         );
     }
-    s.push_str("</g>");
-    if opts.title {
+}
+
+/// The title line at `t`, above the map.
+fn title(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
+    let w = g.w;
+    {
         let m = &data.meta;
         let rest = format!(" · t = {t:.1} s · DS {:.1} · {} collision(s)", m.ds, m.collisions);
         // Smaller type where the line would not fit (about 0.62 em a character).
@@ -401,6 +439,11 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             crate::replay::escape(&rest)
         );
     }
+}
+
+/// The legend, below the map.
+fn legend(s: &mut String, g: &Geometry) {
+    let (h, legend) = (g.h, &g.legend);
     if !legend.is_empty() {
         let y0 = h as f64 - LEGEND_H * legend.len() as f64 + 7.0;
         for (r, row) in legend.iter().enumerate() {
@@ -416,8 +459,57 @@ pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
             }
         }
     }
+}
+
+/// The frame at `t` seconds as an SVG document.
+pub fn svg(data: &ReplayData, t: f64, opts: &SceneOptions) -> String {
+    let g = geometry(data, opts);
+    let mut s = String::with_capacity(64 * 1024);
+    open_svg(&mut s, &g, true);
+    map_layer(&mut s, data, &g);
+    overlay_layer(&mut s, data, &g, t);
+    s.push_str("</g>");
+    if opts.title {
+        title(&mut s, data, &g, t);
+    }
+    legend(&mut s, &g);
     s.push_str("</svg>");
     s
+}
+
+/// The parts of [`svg`] that do not change over the episode (page, map, legend), as a document.
+fn static_svg(data: &ReplayData, g: &Geometry) -> String {
+    let mut s = String::with_capacity(64 * 1024);
+    open_svg(&mut s, g, true);
+    map_layer(&mut s, data, g);
+    s.push_str("</g>");
+    legend(&mut s, g);
+    s.push_str("</svg>");
+    s
+}
+
+/// The parts of [`svg`] at `t` that change (plans, links, actors, collisions, title), as a
+/// transparent document to draw over [`static_svg`].
+fn overlay_svg(data: &ReplayData, g: &Geometry, t: f64, opts: &SceneOptions) -> String {
+    let mut s = String::with_capacity(16 * 1024);
+    open_svg(&mut s, g, false);
+    overlay_layer(&mut s, data, g, t);
+    s.push_str("</g>");
+    if opts.title {
+        title(&mut s, data, g, t);
+    }
+    s.push_str("</svg>");
+    s
+}
+
+/// The frame at `t` drawn as [`gif`] draws it: the overlay at `t` over the map drawn once.
+/// Within a few units per channel of [`png`]'s pixels, on antialiased edges (they composite in
+/// another order; tested).
+pub fn layered_pixmap(data: &ReplayData, t: f64, opts: &SceneOptions) -> Result<Pixmap, RasterError> {
+    let g = geometry(data, opts);
+    let mut p = raster::svg_to_pixmap(&static_svg(data, &g), 1.0)?;
+    raster::svg_onto(&overlay_svg(data, &g, t, opts), &mut p)?;
+    Ok(p)
 }
 
 /// The frame at `t` as PNG bytes.
@@ -475,8 +567,13 @@ pub fn gif(data: &ReplayData, o: &GifOptions) -> Result<Vec<u8>, RasterError> {
     let delay =
         if times.len() > 1 { ((times[1] - times[0]) / o.speed * 100.0).round().clamp(2.0, 65535.0) } else { 100.0 };
     let mut out = GifWriter::new(w, h, delay as u16)?;
+    // The map is drawn once; each frame draws what moves over a copy of it.
+    let g = geometry(data, &o.scene);
+    let base = raster::svg_to_pixmap(&static_svg(data, &g), 1.0)?;
     for t in times {
-        out.push(&raster::svg_to_pixmap(&svg(data, t, &o.scene), 1.0)?)?;
+        let mut frame = base.clone();
+        raster::svg_onto(&overlay_svg(data, &g, t, &o.scene), &mut frame)?;
+        out.push(&frame)?;
     }
     out.finish()
 }

@@ -265,3 +265,46 @@ fn replays_show_emergency_braking_and_silent_partners() {
     assert!(silent.silent.iter().all(|m| !silent.members.contains(m)));
     assert!(replay::html(&data).contains("\"silent\":["));
 }
+
+/// The GIF draws the map once and each frame's moving parts over a copy of it: the same picture
+/// as the one-document frame (`png`), to a few units per channel on the few pixels where
+/// antialiased edges composite in another order, with the title, legend, actors and collisions all there.
+#[test]
+fn gif_frames_drawn_over_the_map_once_match_the_whole_frame() {
+    let s = scenario("ic_chaos_01");
+    let (r, tr) = traced(&s, "none", Traffic::Participants);
+    let data = ReplayData::new(&s, &r, &tr);
+    let hit = data.collisions.iter().map(|c| c.t).fold(f64::INFINITY, f64::min);
+    assert!(hit.is_finite(), "an episode with a collision");
+    let opts = SceneOptions { width: 480, ..SceneOptions::default() };
+    let mut worst = 0u8;
+    let (mut differing, mut total) = (0usize, 0usize);
+    for t in [0.0, data.duration() / 3.0, hit + 0.5, data.duration()] {
+        let whole = colmin_viz::raster::svg_to_pixmap(&scene::svg(&data, t, &opts), 1.0).unwrap();
+        let layered = scene::layered_pixmap(&data, t, &opts).unwrap();
+        assert_eq!((whole.width(), whole.height()), (layered.width(), layered.height()));
+        for (a, b) in whole.data().chunks_exact(4).zip(layered.data().chunks_exact(4)) {
+            let d = a.iter().zip(b).map(|(x, y)| x.abs_diff(*y)).max().unwrap_or(0);
+            worst = worst.max(d);
+            differing += usize::from(d > 0);
+        }
+        total += whole.data().len() / 4;
+    }
+    // Measured: at most 4 of 255 in a channel, on 0.6 % of the pixels.
+    eprintln!("worst channel difference {worst}, {differing} of {total} pixels differ");
+    assert!(worst <= 6, "layered frames differ by {worst} in a channel");
+    assert!(differing * 50 < total, "{differing} of {total} pixels differ");
+    // What moves is drawn: frames at different times differ.
+    let first = scene::layered_pixmap(&data, 0.0, &opts).unwrap();
+    let later = scene::layered_pixmap(&data, data.duration() / 3.0, &opts).unwrap();
+    assert_ne!(first.data(), later.data());
+    // The collision is drawn over the map when it has happened (the legend, with its swatch of
+    // the collision colour, left out).
+    let opts = SceneOptions { legend: false, ..opts };
+    let collision = hex(palette::COLLISION);
+    let layered = scene::layered_pixmap(&data, hit + 0.5, &opts).unwrap();
+    let png = layered.encode_png().unwrap();
+    assert!(pixels_of(&png, collision) > 20, "the collision is drawn over the map");
+    let before = scene::layered_pixmap(&data, (hit - 1.0).max(0.0), &opts).unwrap().encode_png().unwrap();
+    assert_eq!(pixels_of(&before, collision), 0);
+}
