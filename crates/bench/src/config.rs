@@ -200,20 +200,7 @@ impl Config {
         if !(cap.is_finite() && cap > 0.0) {
             return Err(format!("drive.planner.speed_cap = {cap}: must be a positive number of m/s"));
         }
-        let sn = &self.sensor;
-        if !(0.0..=1.0).contains(&sn.dropout) {
-            return Err(format!("sensor.dropout = {}: must be in [0, 1]", sn.dropout));
-        }
-        if !(sn.range.is_finite() && sn.range > 0.0 && sn.range <= 1000.0) {
-            return Err(format!("sensor.range = {}: must be in (0, 1000] metres", sn.range));
-        }
-        for (name, v) in
-            [("pos_noise", sn.pos_noise), ("heading_noise", sn.heading_noise), ("speed_noise", sn.speed_noise)]
-        {
-            if !(v.is_finite() && (0.0..=10.0).contains(&v)) {
-                return Err(format!("sensor.{name} = {v}: must be in [0, 10] (a standard deviation)"));
-            }
-        }
+        self.sensor.validate()?;
         self.negotiation.validate()?;
         self.models.validate()?;
         let l = &self.latency;
@@ -225,20 +212,7 @@ impl Config {
             return Err("latency: token rates must be positive and per_call_s non-negative".into());
         }
         self.v2x.validate()?;
-        let b = &self.drive.aeb;
-        if !(b.brake_decel.is_finite()
-            && b.brake_decel > 0.0
-            && b.reaction_s.is_finite()
-            && b.reaction_s >= 0.0
-            && b.margin_m.is_finite()
-            && b.margin_m >= 0.0
-            && b.horizon_s.is_finite()
-            && b.horizon_s >= 0.0)
-        {
-            return Err(
-                "drive.aeb: brake_decel must be positive, reaction_s, margin_m and horizon_s non-negative".into()
-            );
-        }
+        self.drive.aeb.validate()?;
         if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
             return Err(format!(
                 "embedded.self_priority_bias = {}: must be in [0, 1]",
@@ -334,8 +308,12 @@ mod tests {
             ),
             ("[sim.idm]\ndelta = 0.0\n", "sim.idm.delta = 0: must be in (0, 16]"),
             ("[sim.idm]\ntime_gap = 1e6\n", "sim.idm.time_gap = 1000000: must be in [0, 10]"),
-            ("[sensor]\nrange = 0.0\n", "sensor.range = 0: must be in (0, 1000] metres"),
-            ("[sensor]\npos_noise = -0.5\n", "sensor.pos_noise = -0.5: must be in [0, 10] (a standard deviation)"),
+            ("[sensor]\nrange = 0.0\n", "sensor.range = 0: must be in (0, 1000]"),
+            ("[sensor]\npos_noise = -0.5\n", "sensor.pos_noise = -0.5: must be in [0, 10]"),
+            ("[sensor]\ndropout = 2.0\n", "sensor.dropout = 2: must be in [0, 1]"),
+            ("[drive.aeb]\nbrake_decel = 0.0\n", "drive.aeb.brake_decel = 0: must be in (0, 50]"),
+            ("[drive.aeb]\nhorizon_s = -1.0\n", "drive.aeb.horizon_s = -1: must be in [0, 60]"),
+            ("[v2x]\nmax_age_s = nan\n", "v2x.max_age_s = NaN: must be in [0, 60]"),
         ] {
             assert_eq!(Config::from_toml_str(toml).unwrap_err(), msg, "{toml}");
         }

@@ -125,7 +125,9 @@ struct Agent {
     s: f64,
     /// Whether this is the adversarial CAV (it never holds a negotiated plan).
     adversary: bool,
-    /// The plan the adversary claims (for its claimed intent) in place of `plan`.
+    /// The speed intent it tells the others instead of its own (an adversary that lies).
+    claim: Option<SpeedIntent>,
+    /// The plan for `claim`, shown to the conflict check and the negotiation in place of `plan`.
     claimed: Option<Plan>,
     /// CAVs this one could not negotiate with (V2X loss), treated as traffic participants
     /// (obstacles it predicts and keeps clear of) until the time given.
@@ -178,14 +180,15 @@ pub fn run_episode_traced(
             last_pos: world.actor(c.actor).pos,
             s: 0.0,
             adversary: false,
+            claim: None,
             claimed: None,
             untrusted: Vec::new(),
         })
         .collect();
-    let adversary = config.adversary.mode;
-    if adversary != AdversaryMode::None {
+    if config.adversary.mode != AdversaryMode::None {
         if let Some(a) = agents.get_mut(config.adversary.cav) {
             a.adversary = true;
+            a.claim = config.adversary.mode.claimed();
         }
     }
     let mut link = V2xLink::new(config.v2x.clone(), seed, config.sim.dt * config.sim.control_period.max(1) as f64);
@@ -290,7 +293,7 @@ pub fn run_episode_traced(
                 plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
                 ag.intent = intent;
                 ag.prediction = Some(pred);
-                if let Some(claim) = adversary.claimed().filter(|_| ag.adversary) {
+                if let Some(claim) = ag.claim {
                     let mut p = ag.claimed.take().unwrap_or_default();
                     plan_into(&cavs[k].route, &pred.planner, claim, &dp.planner, &mut p);
                     ag.claimed = Some(p);
@@ -339,13 +342,10 @@ pub fn run_episode_traced(
                 // plan's hold time; those that did answer negotiate among themselves.
                 let all_members = members.clone();
                 let mut members = members;
-                let mut silent: Vec<usize> = Vec::new();
-                if link.params().negotiation_loss > 0.0 && coordinator.negotiates() {
-                    let lost: Vec<bool> = members.iter().map(|_| link.negotiation_lost()).collect();
-                    let mut it = lost.iter();
-                    members.retain(|_| it.next().is_some_and(|&l| !l));
-                    silent = all_members.iter().copied().filter(|k| !members.contains(k)).collect();
+                if coordinator.negotiates() {
+                    members.retain(|_| !link.negotiation_lost());
                 }
+                let silent: Vec<usize> = all_members.iter().copied().filter(|k| !members.contains(k)).collect();
                 if !silent.is_empty() {
                     v2x_dropouts += silent.len();
                     cooldown.insert(all_members.clone(), t);
@@ -359,11 +359,6 @@ pub fn run_episode_traced(
                             }
                         }
                     }
-                    let pairs =
-                        g.edges.iter().any(|e| members.contains(&active[e.i]) && members.contains(&active[e.j]));
-                    if members.len() < 2 || !pairs {
-                        continue;
-                    }
                 }
                 let slot_of = |k: usize| members.iter().position(|&m| m == k).unwrap_or(0);
                 let edges: Vec<ConflictEdge> = g
@@ -372,6 +367,10 @@ pub fn run_episode_traced(
                     .filter(|e| members.contains(&active[e.i]) && members.contains(&active[e.j]))
                     .map(|e| ConflictEdge { i: slot_of(active[e.i]), j: slot_of(active[e.j]), ..*e })
                     .collect();
+                if edges.is_empty() {
+                    // Nobody left to negotiate with: the silent-partner rule alone applies.
+                    continue;
+                }
                 let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
                 let coordination = {
                     let request = NegotiationRequest {
@@ -385,8 +384,7 @@ pub fn run_episode_traced(
                                     .as_ref()
                                     .copied()
                                     .unwrap_or_else(|| unreachable_prediction(a.speed));
-                                let claimed = adversary.claimed().filter(|_| agents[k].adversary);
-                                if let Some(claim) = claimed {
+                                if let Some(claim) = agents[k].claim {
                                     pred.intent.speed = claim;
                                 }
                                 let slot = active.iter().position(|&x| x == k).unwrap_or(0);
@@ -439,7 +437,7 @@ pub fn run_episode_traced(
                     let own = pred.intent.speed;
                     let negotiated = c.plan.get(agents[k].actor).unwrap_or(own);
                     // What the negotiation was told: an adversary's claim, not its own intent.
-                    let told = adversary.claimed().filter(|_| agents[k].adversary).unwrap_or(own);
+                    let told = agents[k].claim.unwrap_or(own);
                     initial.insert(cavs[k].name.clone(), told);
                     executed.insert(cavs[k].name.clone(), negotiated);
                     if latency <= 0.0 && !agents[k].adversary {

@@ -229,8 +229,12 @@ pub fn for_each_jsonl<T: for<'de> Deserialize<'de>>(
 
 /// Replaces `path` atomically with the lines at `ranges` (offset, length without the newline)
 /// of its current content, in that order, each ending with a newline; reads one line at a time.
+/// No ranges make an empty file, whether or not `path` exists.
 pub fn keep_lines_atomic(path: &Path, ranges: &[(u64, usize)]) -> Result<(), ResultsError> {
     use std::io::{Read as _, Seek, SeekFrom};
+    if ranges.is_empty() {
+        return write_atomic(path, b"");
+    }
     let tmp: PathBuf = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
     {
         let mut src = File::open(path).map_err(io(path))?;

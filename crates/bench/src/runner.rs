@@ -165,10 +165,10 @@ pub fn run_bench(
         if mismatch {
             return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
         }
-        let tr: results::Read<TranscriptLine> = results::read_jsonl(&tr_path, true)?;
-        repaired |= tr.torn;
-        let tm: results::Read<TimingLine> = results::read_jsonl(&timings_path(dir), true)?;
-        repaired |= tm.torn;
+        // Transcripts and timings are checked and repaired one line at a time, by their keys
+        // (the transcripts are the bulk of a run: they are not held in memory).
+        repaired |= results::for_each_jsonl::<TestKey>(&tr_path, true, |_, _, _| Ok(()))?;
+        repaired |= results::for_each_jsonl::<TestKey>(&timings_path(dir), true, |_, _, _| Ok(()))?;
     }
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
 
@@ -247,11 +247,7 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
     // Stable: of several lines of one test, the first appended is kept.
     lines.sort_by_key(|l| l.0.key());
     lines.dedup_by_key(|l| l.0.key());
-    if res_path.exists() {
-        results::keep_lines_atomic(&res_path, &lines.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
-    } else {
-        results::write_atomic(&res_path, b"")?;
-    }
+    results::keep_lines_atomic(&res_path, &lines.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
     let done: BTreeSet<TestKey> = lines.iter().map(|l| l.0.key()).collect();
     // Transcripts are the bulk of a run: they are indexed by key and copied line by line, never
     // all held in memory.
@@ -260,12 +256,8 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
         index.push((k, offset, len));
         Ok(())
     })?;
-    if tr_path.exists() {
-        let keep = latest_of_done(index, &done, |l| &l.0);
-        results::keep_lines_atomic(&tr_path, &keep.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
-    } else {
-        results::write_atomic(&tr_path, b"")?;
-    }
+    let keep = latest_of_done(index, &done, |l| &l.0);
+    results::keep_lines_atomic(&tr_path, &keep.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>())?;
     let mut results: Vec<EpisodeResult> = lines.into_iter().map(|l| l.0).collect();
     // Wall times, where this directory has them (merged shards keep theirs).
     if let Ok(t) = results::read_jsonl::<TimingLine>(&timings_path(dir), true) {

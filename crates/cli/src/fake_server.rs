@@ -560,25 +560,28 @@ fn consensus(user: &str) -> Value {
     })
 }
 
+/// Feedback as ESRM's rules give it, at the default thresholds (a pair below the pair safety
+/// threshold may conflict; below the efficiency threshold some vehicles can go faster), and
+/// nothing to say when neither holds (an empty list ends CoLMDriver's single-intent
+/// negotiation).
 fn shallow(user: &str) -> Value {
+    let p = colmin_negotiate::NegotiationParams::default();
     let mut feedback = Vec::new();
     for line in user.lines() {
         let Some(rest) = line.trim_start().strip_prefix("- ") else { continue };
         let Some((pair, value)) = rest.rsplit_once(": ") else { continue };
         let (Some((a, b)), Ok(safety)) = (pair.split_once(" and "), value.trim().parse::<f64>()) else { continue };
-        if safety < 0.7 {
+        if safety < p.esrm_pair_threshold {
             feedback.push(format!("vehicles {a} and {b} may conflict: one should yield, the other pass faster"));
         }
     }
-    // As ESRM's rules: "some vehicles can go faster" below efficiency 0.4, and nothing to say
-    // when no pair is in conflict (an empty list ends CoLMDriver's single-intent negotiation).
     let efficiency = user
         .lines()
         .find(|l| l.starts_with("Scores: "))
         .and_then(|l| l.split_once("efficiency "))
         .and_then(|(_, rest)| rest.split(',').next())
         .and_then(|v| v.trim().parse::<f64>().ok());
-    if efficiency.is_some_and(|e| e < 0.4) {
+    if efficiency.is_some_and(|e| e < p.esrm_efficiency_threshold) {
         feedback.push("some vehicles can go faster".to_string());
     }
     json!({"feedback": feedback})

@@ -395,6 +395,20 @@ enum Command {
     FakeServer(fake_server::FakeServerArgs),
 }
 
+/// The benchmark suite of `--scenarios` (default scenarios/interdrive), narrowed to the names
+/// containing `--filter`: none left is an error.
+fn load_suite(scenarios: Option<PathBuf>, filter: Option<&str>) -> Result<Vec<Scenario>> {
+    let dir = scenario_dir(scenarios, "interdrive");
+    let mut all = suite::load_dir(&dir)?;
+    if let Some(f) = filter {
+        all.retain(|s| s.name().contains(f));
+        if all.is_empty() {
+            bail!("--filter {f}: no scenario name in {} contains it", dir.display());
+        }
+    }
+    Ok(all)
+}
+
 fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
     if let Some(p) = arg {
         return p;
@@ -731,14 +745,7 @@ fn real_main() -> Result<()> {
                 bail!("--seeds must be at least 1");
             }
             let shard = shard.as_deref().map(parse_shard).transpose()?;
-            let dir = scenario_dir(scenarios, "interdrive");
-            let mut all = suite::load_dir(&dir)?;
-            if let Some(f) = &filter {
-                all.retain(|s| s.name().contains(f.as_str()));
-                if all.is_empty() {
-                    bail!("--filter {f}: no scenario name in {} contains it", dir.display());
-                }
-            }
+            let all = load_suite(scenarios, filter.as_deref())?;
             let out = out.unwrap_or_else(|| PathBuf::from("results").join(format!("bench-{}", utc_stamp())));
             let spec = BenchSpec {
                 scenarios: all,

@@ -8,12 +8,11 @@
 //! emergency-braking layer off and on. Every condition's run is an ordinary benchmark directory
 //! (results, transcripts, summary.md), so it can be resumed and inspected like any other.
 
-use crate::{configure, load_config, scenario_dir, ModelArgs, NegotiationArgs, TrafficArg};
+use crate::{configure, load_config, load_suite, ModelArgs, NegotiationArgs, TrafficArg};
 use anyhow::{bail, Result};
 use colmin_bench::config::{AdversaryMode, Config};
 use colmin_bench::episode::EpisodeResult;
 use colmin_bench::runner::{self, BenchSpec};
-use colmin_bench::suite;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -157,39 +156,24 @@ pub fn cells(results: &[EpisodeResult]) -> BTreeMap<String, Cell> {
 pub fn table(rows: &[(String, BTreeMap<String, Cell>)], methods: &[String], header: &str) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# colmin robustness study\n\n{header}\n");
-    let head = |s: &mut String, title: &str| {
+    let section = |s: &mut String, title: &str, cell: &dyn Fn(&Cell) -> String| {
         let _ = writeln!(s, "## {title}\n");
         let _ = writeln!(s, "| Condition | {} |", methods.join(" | "));
         let _ = writeln!(s, "|---|{}", "---:|".repeat(methods.len()));
+        for (label, cells) in rows {
+            let v: Vec<String> = methods.iter().map(|m| cells.get(m).map_or("-".into(), cell)).collect();
+            let _ = writeln!(s, "| {label} | {} |", v.join(" | "));
+        }
     };
-    head(&mut s, "Driving score (DS, mean over routes)");
-    for (label, cells) in rows {
-        let v: Vec<String> =
-            methods.iter().map(|m| cells.get(m).map_or("-".into(), |c| format!("{:.2}", c.ds))).collect();
-        let _ = writeln!(s, "| {label} | {} |", v.join(" | "));
-    }
-    let _ = writeln!(s);
-    head(&mut s, "Collisions (counted per CAV; routes with one in brackets)");
-    for (label, cells) in rows {
-        let v: Vec<String> = methods
-            .iter()
-            .map(|m| {
-                cells
-                    .get(m)
-                    .map_or("-".into(), |c| format!("{} ({}/{})", c.collisions, c.routes_with_collision, c.routes))
-            })
-            .collect();
-        let _ = writeln!(s, "| {label} | {} |", v.join(" | "));
-    }
-    let _ = writeln!(s);
-    head(&mut s, "Emergency-braking steps / negotiation drop-outs (V2X)");
-    for (label, cells) in rows {
-        let v: Vec<String> = methods
-            .iter()
-            .map(|m| cells.get(m).map_or("-".into(), |c| format!("{} / {}", c.emergency_brakes, c.dropouts)))
-            .collect();
-        let _ = writeln!(s, "| {label} | {} |", v.join(" | "));
-    }
+    section(&mut s, "Driving score (DS, mean over routes)", &|c| format!("{:.2}", c.ds));
+    s.push('\n');
+    section(&mut s, "Collisions (counted per CAV; routes with one in brackets)", &|c| {
+        format!("{} ({}/{})", c.collisions, c.routes_with_collision, c.routes)
+    });
+    s.push('\n');
+    section(&mut s, "Emergency-braking steps / negotiation drop-outs (V2X)", &|c| {
+        format!("{} / {}", c.emergency_brakes, c.dropouts)
+    });
     s
 }
 
@@ -209,14 +193,7 @@ pub fn run(a: RobustnessArgs) -> Result<()> {
     if let Some(p) = a.loss.iter().find(|p| !(0.0..=1.0).contains(*p)) {
         bail!("--loss {p}: a loss rate is in [0, 1]");
     }
-    let dir = scenario_dir(a.scenarios.clone(), "interdrive");
-    let mut all = suite::load_dir(&dir)?;
-    if let Some(f) = &a.filter {
-        all.retain(|s| s.name().contains(f.as_str()));
-        if all.is_empty() {
-            bail!("--filter {f}: no scenario name in {} contains it", dir.display());
-        }
-    }
+    let all = load_suite(a.scenarios.clone(), a.filter.as_deref())?;
     let conds = conditions(&a.loss, a.aeb);
     eprintln!(
         "colmin robustness: {} conditions x {} scenarios x {} traffic x {} methods x {} seeds -> {}",

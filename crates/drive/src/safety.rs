@@ -12,7 +12,7 @@
 //! that is slowing down to give way.
 
 use crate::planner::Plan;
-use colmin_sim::geometry::{Obb, Vec2};
+use colmin_sim::geometry::{Obb, Polyline, Vec2};
 use colmin_sim::observation::ObservedObject;
 use colmin_sim::ActorId;
 use serde::{Deserialize, Serialize};
@@ -37,6 +37,17 @@ pub struct AebParams {
 impl Default for AebParams {
     fn default() -> Self {
         Self { enabled: false, brake_decel: 8.0, reaction_s: 0.3, margin_m: 0.3, horizon_s: 3.0 }
+    }
+}
+
+impl AebParams {
+    /// Checks the ranges, naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        use colmin_sim::check_range;
+        check_range("drive.aeb.brake_decel", self.brake_decel, 0.0, 50.0, true)?;
+        check_range("drive.aeb.reaction_s", self.reaction_s, 0.0, 10.0, false)?;
+        check_range("drive.aeb.margin_m", self.margin_m, 0.0, 10.0, false)?;
+        check_range("drive.aeb.horizon_s", self.horizon_s, 0.0, 60.0, false)
     }
 }
 
@@ -98,10 +109,10 @@ pub fn emergency_brake(
     let along_plan = |i: usize| ego_pose_at(ego, plan, i);
     let threat = first_contact(ego, &near, p.margin_m, dt, steps, along_plan)?;
     // The same path, braking fully from now on.
-    let path = PlanPath::new(ego, plan);
+    let path = Polyline::new(std::iter::once(ego.pos).chain(plan.points.iter().copied()).collect());
     let braking = |i: usize| {
         let t = (i as f64 * dt).min(ego.speed / decel);
-        path.pose_at(ego.speed * t - 0.5 * decel * t * t)
+        along_path(ego, path.as_ref(), ego.speed * t - 0.5 * decel * t * t)
     };
     // Braking avoids the contact when the footprints themselves (without the margins) would not
     // touch, or touch only later.
@@ -160,44 +171,16 @@ fn ego_pose_at(ego: &EgoPose, plan: &Plan, i: usize) -> (Vec2, f64) {
     (pos, heading)
 }
 
-/// The plan's path from the ego, by distance travelled (straight on past its last waypoint).
-struct PlanPath {
-    points: Vec<Vec2>,
-    dist: Vec<f64>,
-    heading: f64,
-}
-
-impl PlanPath {
-    fn new(ego: &EgoPose, plan: &Plan) -> PlanPath {
-        let mut points = vec![ego.pos];
-        let mut dist = vec![0.0];
-        for &q in &plan.points {
-            let last = points[points.len() - 1];
-            let d = q.dist(last);
-            if d > 1e-6 {
-                dist.push(dist[dist.len() - 1] + d);
-                points.push(q);
-            }
-        }
-        PlanPath { points, dist, heading: ego.heading }
+/// The pose `d` metres along the plan's path from the ego (straight on past its last waypoint,
+/// or along the ego's heading when the plan does not move).
+fn along_path(ego: &EgoPose, path: Option<&Polyline>, d: f64) -> (Vec2, f64) {
+    let Some(path) = path else { return (ego.pos + Vec2::from_angle(ego.heading) * d.max(0.0), ego.heading) };
+    let len = path.length();
+    if d <= len {
+        return path.pose_at(d, 0.0);
     }
-
-    fn pose_at(&self, d: f64) -> (Vec2, f64) {
-        let n = self.points.len();
-        if n < 2 {
-            return (self.points[0] + Vec2::from_angle(self.heading) * d.max(0.0), self.heading);
-        }
-        let k = self.dist.partition_point(|&x| x <= d).clamp(1, n - 1);
-        let (a, b) = (self.points[k - 1], self.points[k]);
-        let seg = self.dist[k] - self.dist[k - 1];
-        let heading = (b - a).angle();
-        let u = (d - self.dist[k - 1]) / seg;
-        if u <= 1.0 {
-            (a.lerp(b, u.max(0.0)), heading)
-        } else {
-            (b + Vec2::from_angle(heading) * (d - self.dist[k]), heading)
-        }
-    }
+    let heading = path.heading_at(len);
+    (path.end() + Vec2::from_angle(heading) * (d - len), heading)
 }
 
 #[cfg(test)]

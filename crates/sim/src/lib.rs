@@ -43,6 +43,18 @@ pub mod scenario;
 pub mod world;
 
 pub use actor::{Actor, ActorId, ActorKind, Behavior, Control};
+
+/// Checks that a configuration value `name` is a finite number in `[lo, hi]` (`(lo, hi]` when
+/// `lo_open`): the one check every parameter block's `validate` uses, so each error names the
+/// field and its range alike (`sim.drag = -0.1: must be in [0, 1]`).
+pub fn check_range(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), String> {
+    let above = if lo_open { v > lo } else { v >= lo };
+    if v.is_finite() && above && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{name} = {v}: must be in {}{lo}, {hi}]", if lo_open { "(" } else { "[" }))
+    }
+}
 pub use geometry::{Obb, Polyline, Vec2};
 pub use map::{LaneId, Map};
 pub use rng::Rng;

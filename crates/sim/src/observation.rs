@@ -32,6 +32,18 @@ impl Default for SensorParams {
     }
 }
 
+impl SensorParams {
+    /// Checks the ranges, naming the field: a range in metres, noise standard deviations, a
+    /// dropout probability.
+    pub fn validate(&self) -> Result<(), String> {
+        crate::check_range("sensor.range", self.range, 0.0, 1000.0, true)?;
+        crate::check_range("sensor.pos_noise", self.pos_noise, 0.0, 10.0, false)?;
+        crate::check_range("sensor.heading_noise", self.heading_noise, 0.0, 10.0, false)?;
+        crate::check_range("sensor.speed_noise", self.speed_noise, 0.0, 10.0, false)?;
+        crate::check_range("sensor.dropout", self.dropout, 0.0, 1.0, false)
+    }
+}
+
 /// V2X link imperfections. The defaults are a perfect link (nothing lost, no delay), under
 /// which the shared observations are exactly those of [`Perception::update`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -70,21 +82,11 @@ impl V2xParams {
     }
     /// Checks the ranges, naming the field.
     pub fn validate(&self) -> Result<(), String> {
-        for (name, p) in [("observation_loss", self.observation_loss), ("negotiation_loss", self.negotiation_loss)] {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(format!("v2x.{name} = {p}: must be in [0, 1]"));
-            }
-        }
-        for (name, d) in [
-            ("observation_delay_s", self.observation_delay_s),
-            ("negotiation_delay_s", self.negotiation_delay_s),
-            ("max_age_s", self.max_age_s),
-        ] {
-            if !(d.is_finite() && (0.0..=60.0).contains(&d)) {
-                return Err(format!("v2x.{name} = {d}: must be in [0, 60] seconds"));
-            }
-        }
-        Ok(())
+        crate::check_range("v2x.observation_loss", self.observation_loss, 0.0, 1.0, false)?;
+        crate::check_range("v2x.negotiation_loss", self.negotiation_loss, 0.0, 1.0, false)?;
+        crate::check_range("v2x.observation_delay_s", self.observation_delay_s, 0.0, 60.0, false)?;
+        crate::check_range("v2x.negotiation_delay_s", self.negotiation_delay_s, 0.0, 60.0, false)?;
+        crate::check_range("v2x.max_age_s", self.max_age_s, 0.0, 60.0, false)
     }
 }
 
@@ -104,8 +106,9 @@ pub struct V2xLink {
     params: V2xParams,
     rng: crate::rng::Rng,
     delay_steps: usize,
-    sent: std::collections::BTreeMap<ActorId, std::collections::VecDeque<Sent>>,
-    received: std::collections::BTreeMap<(ActorId, ActorId), Sent>,
+    /// Shared, not copied, by every receiver that got it.
+    sent: std::collections::BTreeMap<ActorId, std::collections::VecDeque<std::rc::Rc<Sent>>>,
+    received: std::collections::BTreeMap<(ActorId, ActorId), std::rc::Rc<Sent>>,
 }
 
 impl V2xLink {
@@ -234,7 +237,7 @@ impl Perception {
         for (m, &sender) in cavs.iter().enumerate() {
             let state = broadcast_state(world, sender);
             let q = link.sent.entry(sender).or_default();
-            q.push_back(Sent { time: now, state, objects: self.own[m].clone() });
+            q.push_back(std::rc::Rc::new(Sent { time: now, state, objects: self.own[m].clone() }));
             while q.len() > link.delay_steps + 1 {
                 q.pop_front();
             }
@@ -248,7 +251,7 @@ impl Perception {
                 let arriving = link.sent.get(&sender).filter(|q| q.len() > link.delay_steps).and_then(|q| q.front());
                 if let Some(msg) = arriving {
                     if !(loss > 0.0 && link.rng.chance(loss)) {
-                        link.received.insert((receiver, sender), msg.clone());
+                        link.received.insert((receiver, sender), std::rc::Rc::clone(msg));
                     }
                 }
             }

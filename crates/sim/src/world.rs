@@ -45,15 +45,7 @@ impl SimParams {
     /// runner's to check): each must be a finite number in a physical range, or the world would
     /// divide by zero, never move or go backwards. The error names the field.
     pub fn validate(&self) -> Result<(), String> {
-        fn within(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), String> {
-            let above = if lo_open { v > lo } else { v >= lo };
-            if v.is_finite() && above && v <= hi {
-                Ok(())
-            } else {
-                let open = if lo_open { "(" } else { "[" };
-                Err(format!("sim.{name} = {v}: must be in {open}{lo}, {hi}]"))
-            }
-        }
+        let within = |name: &str, v, lo, hi, lo_open| crate::check_range(&format!("sim.{name}"), v, lo, hi, lo_open);
         within("max_throttle_accel", self.max_throttle_accel, 0.0, 50.0, true)?;
         within("max_brake_decel", self.max_brake_decel, 0.0, 50.0, true)?;
         within("max_steer_angle", self.max_steer_angle, 0.0, 1.5, true)?;

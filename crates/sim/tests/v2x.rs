@@ -25,6 +25,15 @@ fn advance(world: &mut World, cavs: &[ActorId]) {
     }
 }
 
+/// Each CAV's merged observation is its own sensor's, nothing from the others.
+fn assert_only_own(p: &Perception, cavs: &[ActorId], step: usize) {
+    for k in 0..cavs.len() {
+        let mut own = p.own(k).to_vec();
+        own.sort_unstable_by_key(|o| o.id);
+        assert_eq!(p.merged(k), own.as_slice(), "step {step}");
+    }
+}
+
 fn find(objs: &[ObservedObject], id: ActorId) -> Option<ObservedObject> {
     objs.iter().find(|o| o.id == id).copied()
 }
@@ -56,11 +65,7 @@ fn total_loss_leaves_each_cav_its_own_sensor() {
     let mut p = Perception::default();
     for step in 0..10 {
         p.update_over(&mut w, &cavs, &sensor, &mut link, step as f64 * 0.2);
-        for k in 0..cavs.len() {
-            let mut own = p.own(k).to_vec();
-            own.sort_unstable_by_key(|o| o.id);
-            assert_eq!(p.merged(k), own.as_slice());
-        }
+        assert_only_own(&p, &cavs, step);
         advance(&mut w, &cavs);
     }
 }
@@ -112,11 +117,7 @@ fn messages_older_than_the_age_limit_are_dropped() {
     let mut p = Perception::default();
     for step in 0..10 {
         p.update_over(&mut w, &cavs, &sensor, &mut link, step as f64 * 0.2);
-        for k in 0..cavs.len() {
-            let mut own = p.own(k).to_vec();
-            own.sort_unstable_by_key(|o| o.id);
-            assert_eq!(p.merged(k), own.as_slice(), "step {step}");
-        }
+        assert_only_own(&p, &cavs, step);
         advance(&mut w, &cavs);
     }
     assert!(V2xParams { observation_loss: -0.1, ..V2xParams::default() }.validate().is_err());
