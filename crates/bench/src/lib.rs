@@ -20,6 +20,8 @@ pub mod episode;
 pub mod fuzzing;
 pub mod results;
 pub mod runner;
-pub mod suite;
+/// Finding and loading scenario files (in `colmin_sim`, so that its and the other crates' tests load
+/// the suite as the benchmark does).
+pub use colmin_sim::suite;
 pub mod summary;
 pub mod trace;

@@ -180,13 +180,10 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
     assert!(bench(&p("full"), &[]).status.success());
     assert!(bench(&p("s0"), &["--shard", "0/2"]).status.success());
     assert!(bench(&p("s1"), &["--shard", "1/2"]).status.success());
-    let o = colmin(&[
-        "merge",
-        p("s0").to_str().unwrap(),
-        p("s1").to_str().unwrap(),
-        "--out",
-        p("merged").to_str().unwrap(),
-    ]);
+    let merge = |a: &str, b: &str, out: &str| {
+        colmin(&["merge", p(a).to_str().unwrap(), p(b).to_str().unwrap(), "--out", p(out).to_str().unwrap()])
+    };
+    let o = merge("s0", "s1", "merged");
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(
         std::fs::read(p("full").join("results.jsonl")).unwrap(),
@@ -211,34 +208,16 @@ fn shards_merge_into_the_whole_and_different_configs_are_refused() {
     let cfg = p("c.toml");
     std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
     assert!(bench(&p("other"), &["--shard", "1/2", "--config", cfg.to_str().unwrap()]).status.success());
-    let o = colmin(&[
-        "merge",
-        p("s0").to_str().unwrap(),
-        p("other").to_str().unwrap(),
-        "--out",
-        p("bad").to_str().unwrap(),
-    ]);
+    let o = merge("s0", "other", "bad");
     assert!(!o.status.success());
     assert!(stderr(&o).contains("different configurations; refusing to merge"), "{}", stderr(&o));
     // A directory that holds no run, or a damaged manifest, is named.
     std::fs::create_dir_all(p("empty")).unwrap();
-    let o = colmin(&[
-        "merge",
-        p("s0").to_str().unwrap(),
-        p("empty").to_str().unwrap(),
-        "--out",
-        p("bad2").to_str().unwrap(),
-    ]);
+    let o = merge("s0", "empty", "bad2");
     assert!(!o.status.success());
     assert!(stderr(&o).contains("run.json: no manifest: not a results directory"), "{}", stderr(&o));
     std::fs::write(p("empty").join("run.json"), "{").unwrap();
-    let o = colmin(&[
-        "merge",
-        p("s0").to_str().unwrap(),
-        p("empty").to_str().unwrap(),
-        "--out",
-        p("bad2").to_str().unwrap(),
-    ]);
+    let o = merge("s0", "empty", "bad2");
     assert!(stderr(&o).contains("run.json: not a benchmark manifest"), "{}", stderr(&o));
     let o = bench(&p("x"), &["--shard", "2/2"]);
     assert!(!o.status.success() && stderr(&o).contains("need 0 <= I < N"));

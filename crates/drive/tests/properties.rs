@@ -23,10 +23,10 @@
 
 use colmin_drive::planner::{intent_accel, plan, PlannerInput, PlannerParams};
 use colmin_drive::SpeedIntent;
-use colmin_sim::{Route, Scenario, Vec2};
+use colmin_sim::{Route, Vec2};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::LazyLock;
 
 /// `n` cases, or `PROPTEST_CASES` when set (for a longer local run).
@@ -37,14 +37,8 @@ fn cases(n: u32) -> u32 {
 /// Every CAV route of the shipped suite's 46 scenarios.
 static ROUTES: LazyLock<Vec<Route>> = LazyLock::new(|| {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()))
-        .map(|e| e.expect("directory entry").path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
-    let routes: Vec<Route> =
-        paths.iter().flat_map(|p| Scenario::load(p).unwrap_or_else(|e| panic!("{e}")).routes).collect();
+    let suite = colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let routes: Vec<Route> = suite.into_iter().flat_map(|s| s.routes).collect();
     assert!(routes.len() > 100, "{} routes", routes.len());
     routes
 });

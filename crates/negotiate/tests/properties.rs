@@ -23,12 +23,12 @@ use colmin_negotiate::{
     Coordinator, EmbeddedModel, EmbeddedParams, Member, ModelNegotiation, NegotiationParams, NegotiationRequest,
     RoleModels, Variant,
 };
-use colmin_sim::{ActorId, Route, Scenario};
+use colmin_sim::{ActorId, Route};
 use proptest::prelude::*;
 use proptest::sample::Index;
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, LazyLock};
 
@@ -43,13 +43,7 @@ fn cases(n: u32) -> u32 {
 /// The CAV routes of each scenario of the shipped suite.
 static SUITE: LazyLock<Vec<Vec<Route>>> = LazyLock::new(|| {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()))
-        .map(|e| e.expect("directory entry").path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
-    paths.iter().map(|p| Scenario::load(p).unwrap_or_else(|e| panic!("{e}")).routes).collect()
+    colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}")).into_iter().map(|s| s.routes).collect()
 });
 
 static PLANNER: LazyLock<PlannerParams> = LazyLock::new(PlannerParams::default);

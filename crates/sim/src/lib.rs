@@ -40,6 +40,7 @@ pub mod perf;
 pub mod rng;
 pub mod route;
 pub mod scenario;
+pub mod suite;
 pub mod world;
 
 pub use actor::{Actor, ActorId, ActorKind, Behavior, Control};

@@ -24,7 +24,7 @@ use colmin_sim::scenario::Scenario;
 use colmin_sim::{ActorId, Traffic};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::LazyLock;
 
 /// `n` cases, or `PROPTEST_CASES` when set (for a longer local run).
@@ -35,18 +35,11 @@ fn cases(n: u32) -> u32 {
 // ---------------------------------------------------------------------------------------------
 // The shipped suite
 
-/// The 46 scenarios of `scenarios/interdrive/`, loaded once, in file-name order (as `colmin
-/// list` and the benchmark enumerate them: `colmin_bench::suite::load_dir` sorts by name, and the
-/// file names are the scenario names).
+/// The 46 scenarios of `scenarios/interdrive/`, loaded once, in name order, as the benchmark
+/// loads them.
 static SUITE: LazyLock<Vec<Scenario>> = LazyLock::new(|| {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()))
-        .map(|e| e.expect("directory entry").path())
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .collect();
-    paths.sort();
-    let suite: Vec<Scenario> = paths.iter().map(|p| Scenario::load(p).unwrap_or_else(|e| panic!("{e}"))).collect();
+    let suite = colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(suite.len(), 46, "the shipped suite");
     suite
 });

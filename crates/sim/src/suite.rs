@@ -1,7 +1,7 @@
 //! Finding and loading scenario files: every `*.toml` under a directory, in name order.
 
-use colmin_sim::scenario::ScenarioError;
-use colmin_sim::Scenario;
+use crate::scenario::ScenarioError;
+use crate::Scenario;
 use std::path::{Path, PathBuf};
 
 /// A suite problem: a file that does not load, a duplicate name, an unknown name.
