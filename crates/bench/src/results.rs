@@ -7,6 +7,7 @@
 
 use crate::config::Config;
 use crate::episode::{EpisodeResult, NegotiationRecord};
+use colmin_negotiate::LatencyMode;
 use colmin_sim::Traffic;
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
@@ -19,12 +20,33 @@ pub struct TestKey {
     pub scenario: String,
     pub traffic: Traffic,
     pub method: String,
+    /// The latency mode the method's negotiations run under (left out of files when ideal).
+    #[serde(default, skip_serializing_if = "LatencyMode::is_ideal")]
+    pub latency: LatencyMode,
     pub seed: u64,
+}
+
+impl TestKey {
+    /// The method and its latency mode as tables show them ([`run_label`]).
+    pub fn label(&self) -> String {
+        run_label(&self.method, self.latency)
+    }
 }
 
 impl std::fmt::Display for TestKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} [{}] {} seed {}", self.scenario, self.traffic.as_str(), self.method, self.seed)
+        write!(f, "{} [{}] {} seed {}", self.scenario, self.traffic.as_str(), self.label(), self.seed)
+    }
+}
+
+/// How summaries, plots and reports name a method run under a latency mode: the method's name,
+/// with `@MODE` when its negotiations take simulated time (`colmin@modelled`). A label for
+/// people: files keep the method and the mode as separate fields.
+pub fn run_label(method: &str, latency: LatencyMode) -> String {
+    if latency.is_ideal() {
+        method.to_string()
+    } else {
+        format!("{method}@{}", latency.as_str())
     }
 }
 
@@ -45,7 +67,18 @@ impl ResultLine {
 impl EpisodeResult {
     /// The test this is the result of.
     pub fn key(&self) -> TestKey {
-        TestKey { scenario: self.scenario.clone(), traffic: self.traffic, method: self.method.clone(), seed: self.seed }
+        TestKey {
+            scenario: self.scenario.clone(),
+            traffic: self.traffic,
+            method: self.method.clone(),
+            latency: self.latency,
+            seed: self.seed,
+        }
+    }
+
+    /// The method and its latency mode as tables show them ([`run_label`]).
+    pub fn label(&self) -> String {
+        run_label(&self.method, self.latency)
     }
 }
 
@@ -65,17 +98,36 @@ pub struct TimingLine {
     pub negotiation_wall_s: f64,
 }
 
+fn ideal_only() -> Vec<LatencyMode> {
+    vec![LatencyMode::Ideal]
+}
+
 /// The manifest of a results directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
     pub colmin_version: String,
     pub config: Config,
     pub methods: Vec<String>,
+    /// The latency modes each method ran under (each method once per mode).
+    #[serde(default = "ideal_only")]
+    pub latency: Vec<LatencyMode>,
     pub traffic: Vec<Traffic>,
     pub seeds: Vec<u64>,
     pub scenarios: Vec<String>,
     /// `I/N` when this directory holds one shard of a sweep.
     pub shard: Option<String>,
+}
+
+impl Manifest {
+    /// The runs of the directory as tables name them: each method under each latency mode.
+    pub fn labels(&self) -> Vec<String> {
+        run_labels(&self.methods, &self.latency)
+    }
+}
+
+/// Each method under each latency mode, as tables name them ([`run_label`]), methods outer.
+pub fn run_labels(methods: &[String], latency: &[LatencyMode]) -> Vec<String> {
+    methods.iter().flat_map(|m| latency.iter().map(move |&l| run_label(m, l))).collect()
 }
 
 /// A results-file problem.
@@ -376,6 +428,7 @@ mod tests {
             colmin_version: "x".into(),
             config: crate::config::Config::default(),
             methods: vec!["colmin".into()],
+            latency: vec![colmin_negotiate::LatencyMode::Ideal],
             traffic: vec![Traffic::None],
             seeds: vec![0],
             scenarios: vec!["a".into()],

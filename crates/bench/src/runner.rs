@@ -19,6 +19,9 @@ use std::sync::Mutex;
 pub struct BenchSpec {
     pub scenarios: Vec<Scenario>,
     pub methods: Vec<String>,
+    /// The latency modes each method runs under (`--latency ideal,modelled`: each method
+    /// twice); empty: the configuration's `[latency] mode` alone.
+    pub latency: Vec<colmin_negotiate::LatencyMode>,
     pub traffic: Vec<Traffic>,
     pub seeds: Vec<u64>,
     pub config: Config,
@@ -79,14 +82,36 @@ pub struct BenchOutcome {
     pub summary: String,
 }
 
+impl BenchSpec {
+    /// The latency modes each method runs under.
+    pub fn latency_modes(&self) -> Vec<colmin_negotiate::LatencyMode> {
+        if self.latency.is_empty() {
+            vec![self.config.latency.mode]
+        } else {
+            self.latency.clone()
+        }
+    }
+
+    /// The configuration a test runs with: the spec's, under the test's latency mode.
+    pub fn config_for(&self, key: &TestKey) -> Config {
+        let mut c = self.config.clone();
+        c.latency.mode = key.latency;
+        c
+    }
+}
+
 /// Every test of the spec, in canonical order, before sharding.
 pub fn all_tests(spec: &BenchSpec) -> Vec<TestKey> {
     let mut v = Vec::new();
+    let modes = spec.latency_modes();
     for s in &spec.scenarios {
-        for &t in &spec.traffic {
+        for &traffic in &spec.traffic {
             for m in &spec.methods {
-                for &seed in &spec.seeds {
-                    v.push(TestKey { scenario: s.name().to_string(), traffic: t, method: m.clone(), seed });
+                for &latency in &modes {
+                    for &seed in &spec.seeds {
+                        let (scenario, method) = (s.name().to_string(), m.clone());
+                        v.push(TestKey { scenario, traffic, method, latency, seed });
+                    }
                 }
             }
         }
@@ -108,6 +133,7 @@ fn manifest(spec: &BenchSpec) -> Manifest {
         colmin_version: env!("CARGO_PKG_VERSION").to_string(),
         config: spec.config.clone(),
         methods: spec.methods.clone(),
+        latency: spec.latency_modes(),
         traffic: spec.traffic.clone(),
         seeds: spec.seeds.clone(),
         scenarios: spec.scenarios.iter().map(|s| s.name().to_string()).collect(),
@@ -158,7 +184,7 @@ pub fn run_bench(
         }
         let mut mismatch = false;
         repaired = results::for_each_jsonl::<ResultLine>(&res_path, true, |l, _, _| {
-            mismatch |= l.config != spec.config;
+            mismatch |= l.config != spec.config_for(&l.key());
             done.insert(l.key());
             Ok(())
         })?;
@@ -194,9 +220,10 @@ pub fn run_bench(
         let mut coord =
             colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, &spec.backends)?;
         let mut trace = spec.on_trace.as_ref().map(|_| Trace::default());
-        let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &spec.config, trace.as_mut())
+        let config = spec.config_for(key);
+        let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &config, trace.as_mut())
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
-        let line = ResultLine { result, config: spec.config.clone() };
+        let line = ResultLine { result, config };
         // The results line is the episode's commit record, written last: a run killed before it
         // reruns the episode on resume, and what it wrote before (a replay, a transcript, a
         // timing) is written again and the later copy kept (see `finalize`).
@@ -218,7 +245,7 @@ pub fn run_bench(
     drop(writer);
     outcome?;
     let ran = pending.len();
-    let (results, summary) = finalize(dir, &spec.methods, &man)?;
+    let (results, summary) = finalize(dir, &man)?;
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
 }
 
@@ -235,7 +262,7 @@ fn latest_of_done<T>(mut lines: Vec<T>, done: &BTreeSet<TestKey>, key: impl Fn(&
 }
 
 /// Rewrites a directory's results and transcripts in canonical order and writes its summary.
-pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<EpisodeResult>, String), BenchError> {
+pub fn finalize(dir: &Path, man: &Manifest) -> Result<(Vec<EpisodeResult>, String), BenchError> {
     let (res_path, tr_path, _, sum_path) = paths(dir);
     // Read one line at a time, each result without its configuration (checked on resume), and
     // rewritten by copying the lines: memory grows with the results, not with the files.
@@ -271,6 +298,7 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
             }
         }
     }
+    let methods = man.labels();
     let header = format!(
         "colmin {} · methods: {} · seeds: {} · {} results · configuration in run.json",
         man.colmin_version,
@@ -278,7 +306,7 @@ pub fn finalize(dir: &Path, methods: &[String], man: &Manifest) -> Result<(Vec<E
         man.seeds.len(),
         results.len()
     );
-    let md = summary::markdown(&results, methods, &header);
+    let md = summary::markdown(&results, &methods, &header);
     results::write_atomic(&sum_path, md.as_bytes())?;
     Ok((results, md))
 }
@@ -337,12 +365,19 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
             methods.push(m.clone());
         }
     }
+    let mut latency = Vec::new();
+    for l in manifests.iter().flat_map(|m| &m.latency) {
+        if !latency.contains(l) {
+            latency.push(*l);
+        }
+    }
     let mut man = manifests[0].clone();
     man.shard = None;
-    man.methods = methods.clone();
+    man.methods = methods;
+    man.latency = latency;
     results::write_atomic(&res_path, &results::to_jsonl(&all))?;
     results::write_atomic(&tr_path, &results::to_jsonl(&transcripts))?;
     results::write_atomic(&timings_path(out), &results::to_jsonl(&timings))?;
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
-    finalize(out, &methods, &man)
+    finalize(out, &man)
 }

@@ -4,6 +4,7 @@
 //! negotiations).
 
 use crate::episode::EpisodeResult;
+use colmin_negotiate::LatencyMode;
 use colmin_sim::metrics::{category_figures, CategoryFigures, RouteStatus};
 use colmin_sim::scenario::Category;
 use colmin_sim::Traffic;
@@ -12,7 +13,11 @@ use std::fmt::Write;
 /// The figures of one method under one traffic setting.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MethodRow {
+    /// The run's label ([`crate::results::run_label`]): the method, with `@MODE` under latency.
     pub method: String,
+    /// The method's name, and the latency mode it ran under.
+    pub base: String,
+    pub latency: LatencyMode,
     pub total: CategoryFigures,
     pub ic: CategoryFigures,
     pub lm: CategoryFigures,
@@ -24,15 +29,14 @@ pub struct MethodRow {
     pub negotiations: usize,
 }
 
-/// Figures for each method (in `methods` order) under `traffic`.
+/// Figures for each run (labels as [`crate::results::run_label`] makes them, in `methods`
+/// order) under `traffic`.
 pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> Vec<MethodRow> {
     methods
         .iter()
         .filter_map(|m| {
-            let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && &r.method == m).collect();
-            if rs.is_empty() {
-                return None;
-            }
+            let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
+            let first = rs.first()?;
             let fig = |c: Option<Category>| {
                 let scores: Vec<_> = rs.iter().filter(|r| c.is_none_or(|c| r.category == c)).map(|r| r.score).collect();
                 category_figures(&scores)
@@ -40,6 +44,8 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
             let cav_status = |s: RouteStatus| rs.iter().flat_map(|r| &r.cavs).filter(|c| c.outcome.status == s).count();
             Some(MethodRow {
                 method: m.clone(),
+                base: first.method.clone(),
+                latency: first.latency,
                 total: fig(None),
                 ic: fig(Some(Category::IC)),
                 lm: fig(Some(Category::LM)),
@@ -122,7 +128,7 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
 fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, methods: &[String]) {
     let mut rows = Vec::new();
     for m in methods {
-        let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && &r.method == m).collect();
+        let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
         let mut st = colmin_negotiate::NegotiationStats::default();
         let mut any = false;
         let mut wall = 0.0;
@@ -177,7 +183,7 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
 fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResult], traffic: Traffic) {
     let ks: Vec<(&MethodRow, &str, usize)> = rows
         .iter()
-        .filter_map(|r| match colmin_negotiate::split_method(&r.method) {
+        .filter_map(|r| match colmin_negotiate::split_method(&r.base) {
             (base, Some(k)) => Some((r, base, k)),
             _ => None,
         })
@@ -190,12 +196,13 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|");
     for (r, base, k) in ks {
         let mut st = colmin_negotiate::NegotiationStats::default();
-        for e in results.iter().filter(|e| e.traffic == traffic && e.method == r.method) {
+        for e in results.iter().filter(|e| e.traffic == traffic && e.label() == r.method) {
             if let Some(p) = &e.process {
                 st.add(p);
             }
         }
         let n = st.negotiations.max(1) as f64;
+        let base = crate::results::run_label(base, r.latency);
         let _ = writeln!(
             out,
             "| {base} | {k} |{} {:.2} | {:.0} |",
@@ -206,21 +213,19 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
     }
 }
 
-/// Ideal vs with-latency runs of the same methods (`NAME@MODE`).
+/// The same methods under several latency modes (`--latency ideal,modelled`).
 fn latency_table(out: &mut String, rows: &[MethodRow]) {
     let mut bases: Vec<&str> = Vec::new();
-    let mut modes: Vec<colmin_negotiate::LatencyMode> = Vec::new();
+    let mut modes: Vec<LatencyMode> = Vec::new();
     for r in rows {
-        if let (b, Some(m)) = colmin_negotiate::split_latency(&r.method) {
-            if !bases.contains(&b) {
-                bases.push(b);
-            }
-            if !modes.contains(&m) {
-                modes.push(m);
-            }
+        if !bases.contains(&r.base.as_str()) {
+            bases.push(&r.base);
+        }
+        if !modes.contains(&r.latency) {
+            modes.push(r.latency);
         }
     }
-    if bases.is_empty() || modes.len() < 2 {
+    if modes.len() < 2 {
         return;
     }
     let _ = writeln!(out, "\nNegotiation latency in simulated time (Total DS / collisions):\n");
@@ -231,7 +236,7 @@ fn latency_table(out: &mut String, rows: &[MethodRow]) {
             .iter()
             .map(|m| {
                 rows.iter()
-                    .find(|r| colmin_negotiate::split_latency(&r.method) == (b, Some(*m)))
+                    .find(|r| r.base == b && r.latency == *m)
                     .map_or("–".to_string(), |r| format!("{:.2} / {}", r.total.ds, r.collisions))
             })
             .collect();
@@ -248,8 +253,12 @@ fn ablation_table(out: &mut String, rows: &[MethodRow]) {
         ("lmin+esrm", "+ ESRM"),
         ("colmin", "+ LDRM (CoLMIN)"),
     ];
-    let present: Vec<(&str, &MethodRow)> =
-        steps.iter().filter_map(|(m, label)| rows.iter().find(|r| r.method == *m).map(|r| (*label, r))).collect();
+    // One latency mode: the first run's.
+    let latency = rows.first().map(|r| r.latency);
+    let present: Vec<(&str, &MethodRow)> = steps
+        .iter()
+        .filter_map(|(m, label)| rows.iter().find(|r| r.base == *m && Some(r.latency) == latency).map(|r| (*label, r)))
+        .collect();
     if present.len() < 3 {
         return;
     }

@@ -4,6 +4,7 @@
 
 use colmin_bench::config::Config;
 use colmin_bench::episode::{run_episode, EpisodeResult};
+use colmin_negotiate::LatencyMode;
 use colmin_sim::scenario::ScenarioKind;
 use colmin_sim::{Scenario, Traffic};
 use std::collections::BTreeMap;
@@ -83,13 +84,16 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     let all = suite();
     let s = all.iter().find(|s| s.name() == "ic_straight_straight_01").unwrap();
     let ideal = run(s, "colmin", Traffic::None);
-    let same = run(s, "colmin@ideal", Traffic::None);
-    assert_eq!(ideal.score, same.score);
     assert!(ideal.records.iter().all(|r| r.latency_s == 0.0));
-    let cfg = Config::default();
+    assert_eq!(ideal.latency, LatencyMode::Ideal);
+    // The latency mode is configuration: a method name with a suffix is not a method.
+    assert!(colmin_negotiate::coordinator("colmin@modelled").is_err());
+    let mut cfg = Config::default();
+    cfg.latency.mode = LatencyMode::Modelled;
     let backends = colmin_negotiate::Backends::embedded(&cfg.embedded);
-    let mut c = colmin_negotiate::coordinator_with("colmin@modelled", &cfg.methods(), 0, &backends).unwrap();
-    let slow = run_episode(s, Traffic::None, c.as_mut(), 0, &Config::default()).unwrap();
+    let mut c = colmin_negotiate::coordinator_with("colmin", &cfg.methods(), 0, &backends).unwrap();
+    let slow = run_episode(s, Traffic::None, c.as_mut(), 0, &cfg).unwrap();
+    assert_eq!((slow.method.as_str(), slow.latency), ("colmin", LatencyMode::Modelled));
     let first = &slow.records[0];
     // The latency is the modelled time of the negotiation's critical path.
     let st = slow.process.as_ref().unwrap();

@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use colmin_bench::config::Config;
 use colmin_bench::episode::{plan_text, run_episode, EpisodeResult};
-use colmin_bench::results::{self, ResultLine, TestKey, TranscriptLine};
+use colmin_bench::results::{self, ResultLine, TranscriptLine};
 use colmin_bench::runner::{self, BenchSpec};
 use colmin_bench::suite;
 use colmin_sim::metrics::Infraction;
@@ -75,7 +75,7 @@ struct NegotiationArgs {
     #[arg(long)]
     bias: Option<f64>,
     /// Simulated negotiation time: ideal, realtime or modelled (bench: a comma list runs each
-    /// method under each mode, as METHOD@MODE).
+    /// method under each mode; results keep the mode in their `latency` field).
     #[arg(long, value_delimiter = ',')]
     latency: Vec<String>,
     /// Any configuration value, as SECTION.KEY=VALUE (e.g. negotiation.w_safety=0.6,
@@ -117,6 +117,29 @@ fn apply_sets(config: &Config, sets: &[String]) -> Result<Config> {
 }
 
 impl NegotiationArgs {
+    /// `--latency` with one mode.
+    fn one_latency(&self) -> Option<colmin_negotiate::LatencyMode> {
+        match self.latency.as_slice() {
+            [one] => colmin_negotiate::LatencyMode::parse(one),
+            _ => None,
+        }
+    }
+
+    /// `--latency` with several modes: bench runs each method under each (one mode is the
+    /// configuration's `latency.mode`, set by [`apply`](Self::apply); none: the configuration's).
+    fn latency_modes(&self) -> Vec<colmin_negotiate::LatencyMode> {
+        if self.latency.len() < 2 {
+            return Vec::new();
+        }
+        let mut modes = Vec::new();
+        for m in self.latency.iter().filter_map(|l| colmin_negotiate::LatencyMode::parse(l)) {
+            if !modes.contains(&m) {
+                modes.push(m);
+            }
+        }
+        modes
+    }
+
     fn apply(&self, c: &mut Config) -> Result<()> {
         let n = &mut c.negotiation;
         if let Some(v) = self.tau {
@@ -676,7 +699,7 @@ fn real_main() -> Result<()> {
             println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
             let all_transcripts: String = r.records.iter().map(|n| n.transcript.to_string()).collect();
             if let Some(dir) = out {
-                let key = TestKey { scenario: r.scenario.clone(), traffic, method: r.method.clone(), seed };
+                let key = r.key();
                 let tl = TranscriptLine { key, negotiations: r.records.clone() };
                 let line = ResultLine { result: r, config };
                 results::write_atomic(&dir.join("results.jsonl"), &results::to_jsonl(&[line]))?;
@@ -716,12 +739,6 @@ fn real_main() -> Result<()> {
             } else {
                 methods
             };
-            if negotiation.latency.len() > 1 {
-                methods = methods
-                    .into_iter()
-                    .flat_map(|m| negotiation.latency.iter().map(move |l| format!("{m}@{l}")).collect::<Vec<_>>())
-                    .collect();
-            }
             if !candidates.is_empty() {
                 let model_driven = |m: &str| matches!(m, "single" | "lmin" | "lmin+esrm" | "colmin");
                 if !methods.iter().any(|m| model_driven(m)) {
@@ -750,6 +767,7 @@ fn real_main() -> Result<()> {
             let spec = BenchSpec {
                 scenarios: all,
                 methods: methods.clone(),
+                latency: negotiation.latency_modes(),
                 traffic: traffic.settings(),
                 seeds: (0..seeds).collect(),
                 config,
@@ -765,7 +783,7 @@ fn real_main() -> Result<()> {
                 "colmin bench: {} scenarios x {} traffic x {} methods x {} seeds = {} episodes{} -> {}",
                 spec.scenarios.len(),
                 spec.traffic.len(),
-                methods.len(),
+                methods.len() * spec.latency_modes().len(),
                 seeds,
                 runner::all_tests(&spec).len(),
                 shard.map(|(i, n)| format!(" (shard {i}/{n}: {total})")).unwrap_or_default(),
@@ -779,7 +797,7 @@ fn real_main() -> Result<()> {
             let t0 = Instant::now();
             let outcome = runner::run_bench(&spec, &|done, _total, r: &EpisodeResult| {
                 bar.set_position(done as u64);
-                bar.set_message(format!("{} {} DS {:.0}", r.scenario, r.method, r.score.ds));
+                bar.set_message(format!("{} {} DS {:.0}", r.scenario, r.label(), r.score.ds));
             })?;
             bar.finish_and_clear();
             println!("{}", outcome.summary);
@@ -829,7 +847,7 @@ fn real_main() -> Result<()> {
                 if config.is_some() || candidates.is_some() {
                     bail!("--results takes the configuration of its line; --config and --candidates do not apply")
                 }
-                let picked = render::select_line(path, &args)?;
+                let picked = render::select_line(path, &args, negotiation.one_latency())?;
                 let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
                 let s = suite::find(&dir, &picked.result.scenario)?;
                 let r = &picked.result;

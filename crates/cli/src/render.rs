@@ -8,6 +8,7 @@ use colmin_bench::config::Config;
 use colmin_bench::episode::{run_episode_traced, EpisodeResult};
 use colmin_bench::results::{self, ResultLine};
 use colmin_bench::trace::Trace;
+use colmin_negotiate::LatencyMode;
 use colmin_sim::{Scenario, Traffic};
 use colmin_viz::replay::{self, ReplayData};
 use colmin_viz::scene::{self, GifOptions, SceneOptions};
@@ -81,8 +82,9 @@ impl RenderArgs {
     }
 }
 
-/// The results line `args` select from a results file (or a directory holding results.jsonl).
-pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
+/// The results line `args` select from a results file (or a directory holding results.jsonl);
+/// `latency` (`--latency MODE`) also filters, by the mode a line ran under.
+pub fn select_line(path: &Path, args: &RenderArgs, latency: Option<LatencyMode>) -> Result<ResultLine> {
     let file = if path.is_dir() { path.join("results.jsonl") } else { path.to_path_buf() };
     let read = results::read_jsonl::<ResultLine>(&file, false)?;
     if let Some(n) = args.line {
@@ -97,6 +99,7 @@ pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
         .filter(|l| args.scenario.as_ref().is_none_or(|s| &l.result.scenario == s))
         .filter(|l| args.traffic().is_none_or(|t| l.result.traffic == t))
         .filter(|l| args.method.as_ref().is_none_or(|m| &l.result.method == m))
+        .filter(|l| latency.is_none_or(|m| l.result.latency == m))
         .filter(|l| args.seed.is_none_or(|s| l.result.seed == s))
         .collect();
     match matching.as_slice() {
@@ -109,7 +112,7 @@ pub fn select_line(path: &Path, args: &RenderArgs) -> Result<ResultLine> {
         many => {
             let shown: Vec<String> = many.iter().take(5).map(|l| format!("  {}", l.key())).collect();
             bail!(
-                "{} results in {} match{}; narrow it with SCENARIO, --traffic, --method, --seed or --line N:\n{}{}",
+                "{} results in {} match{}; narrow it with SCENARIO, --traffic, --method, --latency, --seed or --line N:\n{}{}",
                 many.len(),
                 file.display(),
                 describe_filter(args),

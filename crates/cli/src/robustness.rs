@@ -214,6 +214,7 @@ pub fn run(a: RobustnessArgs) -> Result<()> {
         let spec = BenchSpec {
             scenarios: all.clone(),
             methods: methods.clone(),
+            latency: Vec::new(),
             traffic: a.traffic.settings(),
             seeds: (0..a.seeds).collect(),
             config,

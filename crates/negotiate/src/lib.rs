@@ -187,7 +187,7 @@ pub trait Coordinator: Send {
 /// Every CAV keeps its own intent.
 #[derive(Debug)]
 pub struct NoCoordination {
-    /// The name in results (`none`, or with a latency suffix).
+    /// The name in results (`none`).
     pub name: String,
 }
 
@@ -213,7 +213,7 @@ impl Coordinator for NoCoordination {
 /// gets FASTER, the others STOP.
 #[derive(Debug)]
 pub struct NearestGoesFirst {
-    /// The name in results (`rule`, or with a latency suffix).
+    /// The name in results (`rule`).
     pub name: String,
 }
 
@@ -474,7 +474,7 @@ pub fn coordinator(method: &str) -> Result<Box<dyn Coordinator>, UnknownMethod> 
 }
 
 /// How long a negotiation takes in simulated time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LatencyMode {
     /// No simulated time passes (the paper's default).
@@ -498,16 +498,9 @@ impl LatencyMode {
     pub fn parse(s: &str) -> Option<LatencyMode> {
         [LatencyMode::Ideal, LatencyMode::Realtime, LatencyMode::Modelled].into_iter().find(|m| m.as_str() == s)
     }
-}
-
-/// Splits a latency suffix off a method name: `colmin@modelled` -> (`colmin`, Some(Modelled)).
-pub fn split_latency(method: &str) -> (&str, Option<LatencyMode>) {
-    match method.rsplit_once('@') {
-        Some((m, l)) => match LatencyMode::parse(l) {
-            Some(mode) => (m, Some(mode)),
-            None => (method, None),
-        },
-        None => (method, None),
+    /// Whether no simulated time passes (the default, left out of results files).
+    pub fn is_ideal(&self) -> bool {
+        *self == LatencyMode::Ideal
     }
 }
 
@@ -530,8 +523,7 @@ pub fn coordinator_with(
     seed: u64,
     backends: &Backends,
 ) -> Result<Box<dyn Coordinator>, UnknownMethod> {
-    let (without_latency, _) = split_latency(method);
-    let (base, k) = split_method(without_latency);
+    let (base, k) = split_method(method);
     let mut config = config.clone();
     if let Some(k) = k {
         if !matches!(base, "single" | "lmin" | "lmin+esrm" | "colmin") {

@@ -223,7 +223,7 @@ pub fn round_scores(data: &RoundData, traffic: Traffic, methods: &[String]) -> V
 /// One line of the candidate-count figure.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CandidateSeries {
-    /// The method without its `/k=K` (a latency suffix stays: `colmin@modelled`).
+    /// The method without its `/k=K`, labelled with its latency mode (`colmin@modelled`).
     pub method: String,
     /// `(K, DS Total)`, by K.
     pub points: Vec<(usize, f64)>,
@@ -234,12 +234,8 @@ pub struct CandidateSeries {
 pub fn candidate_curves(rows: &[MethodRow]) -> Vec<CandidateSeries> {
     let mut out: Vec<CandidateSeries> = Vec::new();
     for r in rows.iter().filter(|r| r.total.n > 0) {
-        let (rest, latency) = colmin_negotiate::split_latency(&r.method);
-        let (base, Some(k)) = colmin_negotiate::split_method(rest) else { continue };
-        let name = match latency {
-            Some(l) => format!("{base}@{}", l.as_str()),
-            None => base.to_string(),
-        };
+        let (base, Some(k)) = colmin_negotiate::split_method(&r.base) else { continue };
+        let name = colmin_bench::results::run_label(base, r.latency);
         let i = match out.iter().position(|s| s.method == name) {
             Some(i) => i,
             None => {
@@ -262,7 +258,7 @@ pub fn candidate_curves(rows: &[MethodRow]) -> Vec<CandidateSeries> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct LatencyBar {
     pub mode: LatencyMode,
-    /// The method name as run (`colmin`, `colmin@ideal`, `colmin@modelled`).
+    /// The run's label (`colmin`, `colmin@modelled`).
     pub method: String,
     pub ds: f64,
     pub collisions: usize,
@@ -284,39 +280,27 @@ fn mode_rank(m: LatencyMode) -> usize {
     }
 }
 
-/// Pairs every method run ideal (`NAME@ideal`, or a plain `NAME` when the run's configured mode,
-/// `default_mode`, is ideal) with its runs with latency (`NAME@modelled`, `NAME@realtime`, or a
-/// plain `NAME` when the configured mode is one of those). Methods without both are left out;
-/// where two names give the same mode the explicit suffix wins.
-pub fn latency_groups(rows: &[MethodRow], default_mode: LatencyMode) -> Vec<LatencyGroup> {
-    let mut out: Vec<(LatencyGroup, Vec<bool>)> = Vec::new();
+/// Pairs every method run ideal with its runs under latency (each row's `latency`, the mode
+/// its results were run under). Methods without both are left out.
+pub fn latency_groups(rows: &[MethodRow]) -> Vec<LatencyGroup> {
+    let mut out: Vec<LatencyGroup> = Vec::new();
     for r in rows.iter().filter(|r| r.total.n > 0) {
-        let (base, mode) = colmin_negotiate::split_latency(&r.method);
-        let explicit = mode.is_some();
-        let mode = mode.unwrap_or(default_mode);
-        let i = match out.iter().position(|(g, _)| g.method == base) {
+        let i = match out.iter().position(|g| g.method == r.base) {
             Some(i) => i,
             None => {
-                out.push((LatencyGroup { method: base.to_string(), bars: Vec::new() }, Vec::new()));
+                out.push(LatencyGroup { method: r.base.clone(), bars: Vec::new() });
                 out.len() - 1
             }
         };
-        let (g, explicit_of) = &mut out[i];
-        let bar = LatencyBar { mode, method: r.method.clone(), ds: r.total.ds, collisions: r.collisions };
-        match g.bars.iter().position(|b| b.mode == mode) {
-            Some(j) if explicit && !explicit_of[j] => {
-                g.bars[j] = bar;
-                explicit_of[j] = true;
-            }
-            Some(_) => {}
-            None => {
-                g.bars.push(bar);
-                explicit_of.push(explicit);
-            }
+        let g = &mut out[i];
+        if !g.bars.iter().any(|b| b.mode == r.latency) {
+            let bar =
+                LatencyBar { mode: r.latency, method: r.method.clone(), ds: r.total.ds, collisions: r.collisions };
+            g.bars.push(bar);
         }
     }
     out.into_iter()
-        .map(|(mut g, _)| {
+        .map(|mut g| {
             g.bars.sort_by_key(|b| mode_rank(b.mode));
             g
         })
@@ -731,14 +715,8 @@ fn method_colours<'a>(methods: &[String], names: impl Iterator<Item = &'a str>) 
 
 /// Every figure the data supports, in a fixed order: the metric bars of each traffic setting,
 /// then the round scores, the candidate curves and the latency bars where there are any.
-/// `default_latency` is the run's configured latency mode (what a method without `@MODE` ran
-/// with).
-pub fn figures(
-    results: &[EpisodeResult],
-    rounds: &RoundData,
-    methods: &[String],
-    default_latency: LatencyMode,
-) -> Vec<Figure> {
+/// `methods` are the runs' labels ([`colmin_bench::results::run_label`]).
+pub fn figures(results: &[EpisodeResult], rounds: &RoundData, methods: &[String]) -> Vec<Figure> {
     let rows: Vec<(Traffic, Vec<MethodRow>)> =
         TRAFFIC.iter().map(|&t| (t, summary::rows(results, t, methods))).filter(|(_, r)| !r.is_empty()).collect();
     let mut out = Vec::new();
@@ -807,7 +785,7 @@ pub fn figures(
         });
     }
     for (t, rs) in &rows {
-        let gs = latency_groups(rs, default_latency);
+        let gs = latency_groups(rs);
         if gs.is_empty() {
             continue;
         }
@@ -840,7 +818,7 @@ pub fn figures(
 /// Every figure of a results directory ([`crate::report::BenchData::load`], then [`figures`]).
 pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, crate::report::ReportError> {
     let d = crate::report::BenchData::load(dir)?;
-    Ok(figures(&d.results, &d.rounds, &d.methods, d.default_latency))
+    Ok(figures(&d.results, &d.rounds, &d.methods))
 }
 
 #[cfg(test)]
@@ -853,9 +831,16 @@ mod tests {
         CategoryFigures { n, ds, rc: ds, is: ds / 100.0, sr: if ds > 50.0 { 1.0 } else { 0.0 } }
     }
 
-    fn row(method: &str, ds: f64) -> MethodRow {
+    /// A row by its label: `NAME` (ideal) or `NAME@MODE`.
+    fn row(label: &str, ds: f64) -> MethodRow {
+        let (base, latency) = match label.split_once('@') {
+            Some((b, m)) => (b, LatencyMode::parse(m).unwrap()),
+            None => (label, LatencyMode::Ideal),
+        };
         MethodRow {
-            method: method.into(),
+            method: label.into(),
+            base: base.into(),
+            latency,
             total: fig(4, ds),
             ic: fig(2, ds),
             lm: fig(2, ds),
@@ -927,7 +912,6 @@ mod tests {
             row("colmin", 100.0),
             row("colmin@modelled", 31.4),
             row("rule", 90.0),
-            row("single@ideal", 80.0),
             row("single", 79.0),
             row("single@realtime", 60.0),
             row("single@modelled", 70.0),
@@ -935,7 +919,7 @@ mod tests {
             row("colmin/k=2@modelled", 40.0),
             row("colmin/k=2", 99.0),
         ];
-        let gs = latency_groups(&rows, LatencyMode::Ideal);
+        let gs = latency_groups(&rows);
         let summary: Vec<(String, Vec<(LatencyMode, String)>)> = gs
             .iter()
             .map(|g| (g.method.clone(), g.bars.iter().map(|b| (b.mode, b.method.clone())).collect()))
@@ -950,7 +934,7 @@ mod tests {
                 (
                     "single".into(),
                     vec![
-                        (LatencyMode::Ideal, "single@ideal".into()),
+                        (LatencyMode::Ideal, "single".into()),
                         (LatencyMode::Modelled, "single@modelled".into()),
                         (LatencyMode::Realtime, "single@realtime".into()),
                     ]
@@ -965,12 +949,9 @@ mod tests {
             ]
         );
         assert_eq!(gs[0].bars[1].ds, 31.4);
-        // Configured with modelled latency, a plain name is the with-latency run.
-        let gs = latency_groups(&[row("colmin", 30.0), row("colmin@ideal", 100.0)], LatencyMode::Modelled);
-        assert_eq!(gs.len(), 1);
-        assert_eq!((gs[0].bars[0].method.as_str(), gs[0].bars[1].method.as_str()), ("colmin@ideal", "colmin"));
-        assert!(latency_groups(&[row("colmin", 1.0), row("colmin@ideal", 2.0)], LatencyMode::Ideal).is_empty());
-        let chart = latency_chart(&latency_groups(&rows, LatencyMode::Ideal), Traffic::None);
+        // A method run under latency only (lmin), or ideal only (rule), has nothing to compare.
+        assert!(gs.iter().all(|g| g.method != "lmin" && g.method != "rule"));
+        let chart = latency_chart(&latency_groups(&rows), Traffic::None);
         assert_eq!(chart.series.len(), 3);
         assert_eq!(chart.values[0], vec![Some(100.0), Some(31.4), None]);
     }
@@ -998,7 +979,7 @@ mod tests {
 
     fn line(method: &str, traffic: Traffic, transcripts: Vec<serde_json::Value>) -> TranscriptLine {
         TranscriptLine {
-            key: TestKey { scenario: "s".into(), traffic, method: method.into(), seed: 0 },
+            key: TestKey { scenario: "s".into(), traffic, method: method.into(), latency: Default::default(), seed: 0 },
             negotiations: transcripts
                 .into_iter()
                 .map(|t| NegotiationRecord {
@@ -1065,7 +1046,7 @@ mod tests {
         assert_eq!(svg, metric_bars_svg(&metric_bars(&rows, Traffic::None), &crate::palette::SERIES));
         assert_draws(&candidate_svg(&candidate_curves(&rows), Traffic::Participants, &crate::palette::SERIES));
         let lrows = [row("colmin", 100.0), row("colmin@modelled", 31.4)];
-        let chart = latency_chart(&latency_groups(&lrows, LatencyMode::Ideal), Traffic::None);
+        let chart = latency_chart(&latency_groups(&lrows), Traffic::None);
         assert_draws(&bar_chart_svg(&chart, "sub"));
         let lines = vec![line(
             "colmin",

@@ -322,7 +322,7 @@ pub fn file_name(key: &TestKey) -> String {
     let clean = |s: &str| -> String {
         s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' }).collect()
     };
-    format!("{}__{}__{}__s{}.html", clean(&key.scenario), key.traffic.as_str(), clean(&key.method), key.seed)
+    format!("{}__{}__{}__s{}.html", clean(&key.scenario), key.traffic.as_str(), clean(&key.label()), key.seed)
 }
 
 /// JSON safe to put inside a `<script>` element: every `<` (which can only be inside a string)

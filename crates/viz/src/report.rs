@@ -11,11 +11,9 @@
 
 use crate::plots::{self, Figure, TRAFFIC};
 use crate::replay::escape;
-use colmin_bench::config::Config;
 use colmin_bench::episode::EpisodeResult;
-use colmin_bench::results::{self, Manifest, ResultLine, ResultsError, TestKey, TranscriptLine};
+use colmin_bench::results::{self, Manifest, ResultsError, TestKey, TranscriptLine};
 use colmin_bench::summary::{self, MethodRow};
-use colmin_negotiate::LatencyMode;
 use colmin_sim::metrics::{CategoryFigures, CollisionTarget, Infraction, RouteStatus};
 use colmin_sim::Traffic;
 use std::fmt::Write;
@@ -47,10 +45,9 @@ pub struct BenchData {
     pub results: Vec<EpisodeResult>,
     /// The best score of each negotiation round, from `transcripts.jsonl`.
     pub rounds: crate::plots::RoundData,
-    /// The manifest's methods in order, then any other method of the results.
+    /// The manifest's runs in order, then any other run of the results, as tables label them
+    /// ([`colmin_bench::results::run_label`]: the method, with `@MODE` under latency).
     pub methods: Vec<String>,
-    /// The latency mode a method without `@MODE` ran with (the run's configuration).
-    pub default_latency: LatencyMode,
     /// Files whose unterminated last line (a run still writing, or killed) was skipped.
     pub torn: Vec<PathBuf>,
 }
@@ -74,14 +71,10 @@ impl BenchData {
             Err(e) => return Err(io(&res_path)(e)),
         }
         let mut torn = Vec::new();
-        // One line at a time, keeping the results and the first line's configuration only.
+        // One line at a time, each result without its configuration.
         let mut results: Vec<EpisodeResult> = Vec::new();
-        let mut first_config: Option<Config> = None;
-        let res_torn = results::for_each_jsonl::<ResultLine>(&res_path, false, |l, _, _| {
-            if first_config.is_none() {
-                first_config = Some(l.config);
-            }
-            results.push(l.result);
+        let res_torn = results::for_each_jsonl::<EpisodeResult>(&res_path, false, |r, _, _| {
+            results.push(r);
             Ok(())
         })?;
         if res_torn {
@@ -97,15 +90,14 @@ impl BenchData {
             torn.push(tr_path.clone());
         }
         let manifest = colmin_bench::results::read_manifest(&man_path)?;
-        let config: Option<&Config> = manifest.as_ref().map(|m| &m.config).or(first_config.as_ref());
-        let default_latency = config.map_or(LatencyMode::Ideal, |c| c.latency.mode);
-        let mut methods: Vec<String> = manifest.as_ref().map(|m| m.methods.clone()).unwrap_or_default();
+        let mut methods: Vec<String> = manifest.as_ref().map(Manifest::labels).unwrap_or_default();
         for r in &results {
-            if !methods.contains(&r.method) {
-                methods.push(r.method.clone());
+            let label = r.label();
+            if !methods.contains(&label) {
+                methods.push(label);
             }
         }
-        Ok(BenchData { dir: dir.to_path_buf(), manifest, results, rounds, methods, default_latency, torn })
+        Ok(BenchData { dir: dir.to_path_buf(), manifest, results, rounds, methods, torn })
     }
 }
 
@@ -208,15 +200,11 @@ pub fn failure_of(r: &EpisodeResult) -> Option<Failure> {
 pub fn failures(results: &[EpisodeResult], methods: &[String]) -> Vec<Failure> {
     let mut all: Vec<Failure> = results.iter().filter_map(failure_of).collect();
     let rank = |m: &str| methods.iter().position(|x| x == m).unwrap_or(methods.len());
-    all.sort_by(|a, b| {
-        (rank(&a.key.method), &a.key.method, a.key.traffic.as_str(), &a.key.scenario, a.key.seed).cmp(&(
-            rank(&b.key.method),
-            &b.key.method,
-            b.key.traffic.as_str(),
-            &b.key.scenario,
-            b.key.seed,
-        ))
-    });
+    let order = |f: &Failure| {
+        let label = f.key.label();
+        (rank(&label), label, f.key.traffic.as_str(), f.key.scenario.clone(), f.key.seed)
+    };
+    all.sort_by_cached_key(order);
     all
 }
 
@@ -233,11 +221,12 @@ fn shell_word(s: &str) -> String {
 /// --method M --seed N --out replay.html`: the scenario is `render`'s positional argument).
 pub fn render_command(dir: &Path, key: &TestKey) -> String {
     format!(
-        "colmin render {} --results {} --traffic {} --method {} --seed {} --out replay.html",
+        "colmin render {} --results {} --traffic {} --method {}{} --seed {} --out replay.html",
         shell_word(&key.scenario),
         shell_word(&dir.display().to_string()),
         key.traffic.as_str(),
         shell_word(&key.method),
+        if key.latency.is_ideal() { String::new() } else { format!(" --latency {}", key.latency.as_str()) },
         key.seed
     )
 }
@@ -507,10 +496,11 @@ fn failures_html(out: &mut String, d: &BenchData, fails: &[Failure], with_replay
     let shown = fails.len().min(MAX_FAILURES);
     let mut i = 0;
     while i < shown {
-        let method = &fails[i].key.method;
-        let end = (i..shown).find(|&j| &fails[j].key.method != method).unwrap_or(shown);
-        let total = fails.iter().filter(|f| &f.key.method == method).count();
-        let runs = d.results.iter().filter(|r| &r.method == method).count();
+        let label = fails[i].key.label();
+        let method = &label;
+        let end = (i..shown).find(|&j| fails[j].key.label() != *method).unwrap_or(shown);
+        let total = fails.iter().filter(|f| f.key.label() == *method).count();
+        let runs = d.results.iter().filter(|r| r.label() == *method).count();
         let listed = if end - i < total { format!("; the first {} listed", end - i) } else { String::new() };
         let _ = writeln!(out, "<h3>{} ({total} of {runs} routes failed{listed})</h3>", escape(method));
         let _ = writeln!(
@@ -539,7 +529,7 @@ fn failures_html(out: &mut String, d: &BenchData, fails: &[Failure], with_replay
                  <td>{replay}</td></tr>",
                 escape(&f.key.scenario),
                 f.key.traffic.as_str(),
-                escape(&f.key.method),
+                escape(&f.key.label()),
                 f.key.seed,
                 f.ds,
                 escape(&f.events.join("; "))
@@ -549,11 +539,11 @@ fn failures_html(out: &mut String, d: &BenchData, fails: &[Failure], with_replay
         i = end;
     }
     if fails.len() > shown {
-        let mut rest: Vec<(&str, usize)> = Vec::new();
+        let mut rest: Vec<(String, usize)> = Vec::new();
         for f in &fails[shown..] {
             match rest.last_mut() {
-                Some((m, n)) if *m == f.key.method => *n += 1,
-                _ => rest.push((&f.key.method, 1)),
+                Some((m, n)) if *m == f.key.label() => *n += 1,
+                _ => rest.push((f.key.label(), 1)),
             }
         }
         let rest: Vec<String> = rest.iter().map(|(m, n)| format!("{} {n}", escape(m))).collect();
@@ -608,7 +598,7 @@ pub fn html(d: &BenchData, figures: &[Figure], fails: &[Failure], with_replay: &
 /// Writes `dir/plots/NAME.svg` and `NAME.png` (scale 2) for every figure and `dir/report.html`.
 pub fn write(dir: &Path) -> Result<ReportSummary, ReportError> {
     let d = BenchData::load(dir)?;
-    let figures = plots::figures(&d.results, &d.rounds, &d.methods, d.default_latency);
+    let figures = plots::figures(&d.results, &d.rounds, &d.methods);
     let mut files = Vec::new();
     if !figures.is_empty() {
         let plots_dir = dir.join("plots");
@@ -741,7 +731,6 @@ mod tests {
             results,
             rounds: Default::default(),
             methods: methods.clone(),
-            default_latency: LatencyMode::Ideal,
             torn: Vec::new(),
         };
         let fails = failures(&d.results, &methods);
@@ -755,7 +744,13 @@ mod tests {
 
     #[test]
     fn render_commands_quote_what_the_shell_would_split() {
-        let key = TestKey { scenario: "lm_x_01".into(), traffic: Traffic::None, method: "lmin+esrm".into(), seed: 2 };
+        let key = TestKey {
+            scenario: "lm_x_01".into(),
+            traffic: Traffic::None,
+            method: "lmin+esrm".into(),
+            latency: Default::default(),
+            seed: 2,
+        };
         assert_eq!(
             render_command(Path::new("results/bench-a"), &key),
             "colmin render lm_x_01 --results results/bench-a --traffic none --method lmin+esrm --seed 2 --out replay.html"

@@ -192,15 +192,26 @@ fn gif_frames_cover_the_episode_within_bounds() {
 
 #[test]
 fn replay_file_names_are_safe_and_distinct() {
-    let key =
-        |m: &str| TestKey { scenario: "ic_chaos_01".into(), traffic: Traffic::Participants, method: m.into(), seed: 3 };
+    let key = |m: &str| TestKey {
+        scenario: "ic_chaos_01".into(),
+        traffic: Traffic::Participants,
+        method: m.into(),
+        latency: Default::default(),
+        seed: 3,
+    };
     assert_eq!(replay::file_name(&key("lmin+esrm")), "ic_chaos_01__participants__lmin_esrm__s3.html");
     assert_eq!(
         replay::file_name(&key("colmin/k=2@modelled")),
         "ic_chaos_01__participants__colmin_k_2_modelled__s3.html"
     );
     assert_ne!(replay::file_name(&key("colmin")), replay::file_name(&key("rule")));
-    let weird = TestKey { scenario: "../../etc/passwd".into(), traffic: Traffic::None, method: "x".into(), seed: 0 };
+    let weird = TestKey {
+        scenario: "../../etc/passwd".into(),
+        traffic: Traffic::None,
+        method: "x".into(),
+        latency: Default::default(),
+        seed: 0,
+    };
     assert!(!replay::file_name(&weird).contains('/'));
 }
 

@@ -24,6 +24,7 @@ fn bench(out: &Path) -> Vec<EpisodeResult> {
     let spec = BenchSpec {
         scenarios,
         methods: METHODS.map(String::from).to_vec(),
+        latency: Vec::new(),
         traffic: vec![Traffic::None],
         seeds: vec![0],
         backends: colmin_negotiate::Backends::embedded(&config.embedded),
@@ -111,12 +112,7 @@ fn the_report_of_a_small_benchmark() {
 
     // A replay for the first failure, then the report again.
     let with = failed[0];
-    let key = |r: &EpisodeResult| colmin_bench::results::TestKey {
-        scenario: r.scenario.clone(),
-        traffic: r.traffic,
-        method: r.method.clone(),
-        seed: r.seed,
-    };
+    let key = |r: &EpisodeResult| r.key();
     let file = colmin_viz::replay::file_name(&key(with));
     std::fs::create_dir_all(dir.join("replays")).unwrap();
     std::fs::write(dir.join("replays").join(&file), "<!DOCTYPE html><title>dummy</title>").unwrap();

@@ -1,0 +1,297 @@
+//! Stages "detect" and "coordinate": conflict groups on the planning bank, and for each group
+//! that was not negotiated moments ago, a negotiation among the members whose messages get
+//! through. Its plan applies at once (ideal latency) or when the negotiation has run its time in
+//! simulated time (`Negotiations::apply_arrived`); until then the vehicles keep their own
+//! plans.
+
+use super::agent::{Agent, Hold};
+use super::{round3, NegotiationRecord};
+use crate::config::Config;
+use colmin_drive::conflict::{detect_groups, ConflictEdge, ConflictGroup, ConflictParams};
+use colmin_drive::planner::plan_into;
+use colmin_drive::predictor::Prediction;
+use colmin_drive::{JointPlan, SpeedIntent};
+use colmin_negotiate::{Coordination, Coordinator, LatencyMode, Member, NegotiationRequest, NegotiationStats};
+use colmin_sim::observation::{Perception, V2xLink};
+use colmin_sim::scenario::CavSlot;
+use colmin_sim::{ActorId, World};
+use std::collections::BTreeMap;
+
+/// Conflict groups among the `active` CAVs, on the plans they show (an adversary's claim, not
+/// what it does). Members and edges index `active`.
+pub(super) fn detect(agents: &[Agent], active: &[usize], params: &ConflictParams) -> Vec<ConflictGroup> {
+    let bank: Vec<Option<&colmin_drive::planner::Plan>> =
+        active.iter().map(|&k| Some(agents[k].shown_plan())).collect();
+    detect_groups(&bank, params)
+}
+
+/// A negotiated plan waiting for its negotiation to finish in simulated time.
+struct Pending {
+    apply_at: f64,
+    members: Vec<usize>,
+    plan: JointPlan,
+    hold_for: f64,
+}
+
+/// What the episode's negotiations have done and what is still under way.
+pub(super) struct Negotiations {
+    latency_mode: LatencyMode,
+    /// When each group (by member indices) was last negotiated, or when its plan applies.
+    cooldown: BTreeMap<Vec<usize>, f64>,
+    pending: Vec<Pending>,
+    pub records: Vec<NegotiationRecord>,
+    pub process: Option<NegotiationStats>,
+    pub wall_s: f64,
+    pub v2x_dropouts: usize,
+}
+
+/// What a group's negotiation is run with, apart from the negotiations' own state.
+pub(super) struct Scene<'a> {
+    pub world: &'a World,
+    pub cavs: &'a [CavSlot],
+    pub active: &'a [usize],
+    pub perception: &'a Perception,
+    pub config: &'a Config,
+    pub t: f64,
+}
+
+impl Negotiations {
+    pub fn new(latency_mode: LatencyMode) -> Self {
+        Negotiations {
+            latency_mode,
+            cooldown: BTreeMap::new(),
+            pending: Vec::new(),
+            records: Vec::new(),
+            process: None,
+            wall_s: 0.0,
+            v2x_dropouts: 0,
+        }
+    }
+
+    /// Stage "apply": negotiations that have finished in simulated time by `t` take effect.
+    pub fn apply_arrived(&mut self, agents: &mut [Agent], t: f64) {
+        self.pending.retain(|p| {
+            if p.apply_at > t + 1e-9 {
+                return true;
+            }
+            for &k in &p.members {
+                if let Some(i) = p.plan.get(agents[k].actor).filter(|_| !agents[k].adversary) {
+                    agents[k].hold = Some(Hold { intent: i, until: t + p.hold_for });
+                }
+            }
+            false
+        });
+    }
+
+    /// Stage "coordinate" for one conflict group (members index `scene.active`).
+    pub fn coordinate_group(
+        &mut self,
+        g: &ConflictGroup,
+        scene: &Scene,
+        agents: &mut [Agent],
+        coordinator: &mut dyn Coordinator,
+        link: &mut V2xLink,
+    ) {
+        let (t, dp) = (scene.t, &scene.config.drive);
+        let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
+        let worst = g.worst_edge().map_or(0, |e| e.approach.index);
+        let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
+        if self.recently_negotiated(&members, t, &dp.conflict) {
+            keep_holding(agents, &members, t + hold_for);
+            return;
+        }
+        let all_members = members.clone();
+        let (members, silent) = self.drop_silent(members, coordinator.negotiates(), link, agents, t, hold_for);
+        let edges = edges_among(g, scene.active, &members);
+        if edges.is_empty() {
+            // Nobody left to negotiate with: the silent-partner rule alone applies.
+            return;
+        }
+        let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
+        let request = request(scene, agents, &members, edges);
+        let t0 = std::time::Instant::now();
+        let c = coordinator.coordinate(&request);
+        let wall = t0.elapsed().as_secs_f64();
+        self.wall_s += wall;
+        let Some(c) = c else { return };
+        if let Some(st) = &c.stats {
+            self.process.get_or_insert_with(Default::default).add(st);
+        }
+        let latency = self.latency_s(&c, wall, scene.config, link);
+        // Not renegotiated before its plan has applied and the cool-down has passed.
+        self.cooldown.insert(all_members, t + latency);
+        let (initial, executed) = apply_or_wait(agents, scene, &members, &c.plan, latency, hold_for);
+        self.records.push(NegotiationRecord {
+            time_s: round3(t),
+            members: members.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
+            initial,
+            plan: executed,
+            min_safety,
+            latency_s: round3(latency),
+            silent: silent.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
+            transcript: c.transcript,
+        });
+        if latency > 0.0 {
+            // Until it has run its time, the vehicles keep their previous plans.
+            self.pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
+        }
+    }
+
+    /// Whether the group was negotiated moments ago, or has a negotiation under way.
+    fn recently_negotiated(&self, members: &[usize], t: f64, params: &ConflictParams) -> bool {
+        self.cooldown.get(members).is_some_and(|&t0| t - t0 < params.cooldown_s - 1e-9)
+            || self.pending.iter().any(|p| p.members.iter().any(|m| members.contains(m)))
+    }
+
+    /// V2X loss: members whose messages do not get through drop out of the negotiation. Each
+    /// side then treats the other as a traffic participant for the plan's hold time; those that
+    /// did answer negotiate among themselves. Returns (who negotiates, who is silent).
+    fn drop_silent(
+        &mut self,
+        all_members: Vec<usize>,
+        negotiates: bool,
+        link: &mut V2xLink,
+        agents: &mut [Agent],
+        t: f64,
+        hold_for: f64,
+    ) -> (Vec<usize>, Vec<usize>) {
+        let mut members = all_members.clone();
+        if negotiates {
+            members.retain(|_| !link.negotiation_lost());
+        }
+        let silent: Vec<usize> = all_members.iter().copied().filter(|k| !members.contains(k)).collect();
+        if !silent.is_empty() {
+            self.v2x_dropouts += silent.len();
+            self.cooldown.insert(all_members.clone(), t);
+            for &a in &all_members {
+                for &b in &all_members {
+                    if a != b && (silent.contains(&a) || silent.contains(&b)) {
+                        let id = agents[b].actor;
+                        agents[a].untrusted.retain(|&(x, _)| x != id);
+                        agents[a].untrusted.push((id, t + hold_for));
+                    }
+                }
+            }
+        }
+        (members, silent)
+    }
+
+    /// Simulated seconds the negotiation takes, by the latency mode, plus the V2X delay of each
+    /// round's messages there and back.
+    fn latency_s(&self, c: &Coordination, wall: f64, config: &Config, link: &V2xLink) -> f64 {
+        let mut latency = match self.latency_mode {
+            LatencyMode::Ideal => 0.0,
+            LatencyMode::Realtime => wall,
+            LatencyMode::Modelled => c.stats.as_ref().map_or(0.0, |st| config.latency.modelled_s(st)),
+        };
+        let delay = link.params().negotiation_delay_s;
+        if delay > 0.0 {
+            let rounds = c.stats.as_ref().map_or(1, |st| st.rounds.max(1));
+            latency += 2.0 * delay * rounds as f64;
+        }
+        latency
+    }
+}
+
+/// Negotiated moments ago: keep the plan while the conflict persists, and keep clear of
+/// partners that could not be reached, until `until`.
+fn keep_holding(agents: &mut [Agent], members: &[usize], until: f64) {
+    let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
+    for &k in members {
+        if let Some(h) = agents[k].hold.as_mut() {
+            h.until = h.until.max(until);
+        }
+        for (id, u) in agents[k].untrusted.iter_mut() {
+            if ids.contains(id) {
+                *u = u.max(until);
+            }
+        }
+    }
+}
+
+/// The group's edges between negotiating members, re-indexed to positions in `members`.
+fn edges_among(g: &ConflictGroup, active: &[usize], members: &[usize]) -> Vec<ConflictEdge> {
+    let slot_of = |k: usize| members.iter().position(|&m| m == k).unwrap_or(0);
+    g.edges
+        .iter()
+        .filter(|e| members.contains(&active[e.i]) && members.contains(&active[e.j]))
+        .map(|e| ConflictEdge { i: slot_of(active[e.i]), j: slot_of(active[e.j]), ..*e })
+        .collect()
+}
+
+/// The negotiation request: each member as it shows itself (an adversary's claim where it
+/// lies) with what it perceives.
+fn request<'s>(
+    scene: &'s Scene<'_>,
+    agents: &'s [Agent],
+    members: &[usize],
+    edges: Vec<ConflictEdge>,
+) -> NegotiationRequest<'s> {
+    let member = |k: usize| {
+        let a = scene.world.actor(agents[k].actor);
+        let mut pred = agents[k].prediction.unwrap_or_else(|| unreachable_prediction(a.speed));
+        if let Some(claim) = agents[k].claim {
+            pred.intent.speed = claim;
+        }
+        let slot = scene.active.iter().position(|&x| x == k).unwrap_or(0);
+        Member {
+            vehicle: a.id,
+            name: &scene.cavs[k].name,
+            pos: a.pos,
+            heading: a.heading,
+            speed: a.speed,
+            intent: pred.intent,
+            route: &scene.cavs[k].route,
+            planner: pred.planner,
+            plan: agents[k].shown_plan(),
+            observation: scene.perception.merged(slot),
+        }
+    };
+    NegotiationRequest {
+        time: scene.t,
+        members: members.iter().map(|&k| member(k)).collect(),
+        edges,
+        planner: &scene.config.drive.planner,
+    }
+}
+
+/// Each member's told and negotiated speed intents (by name); with no latency the plan applies
+/// at once: its intent held for `hold_for`, capped by its own, and re-planned.
+fn apply_or_wait(
+    agents: &mut [Agent],
+    scene: &Scene,
+    members: &[usize],
+    plan: &JointPlan,
+    latency: f64,
+    hold_for: f64,
+) -> (BTreeMap<String, SpeedIntent>, BTreeMap<String, SpeedIntent>) {
+    let (t, dp) = (scene.t, &scene.config.drive);
+    let mut initial = BTreeMap::new();
+    let mut executed = BTreeMap::new();
+    for &k in members {
+        let Some(pred) = agents[k].prediction else { continue };
+        let own = pred.intent.speed;
+        let negotiated = plan.get(agents[k].actor).unwrap_or(own);
+        // What the negotiation was told: an adversary's claim, not its own intent.
+        let name = &scene.cavs[k].name;
+        initial.insert(name.clone(), agents[k].claim.unwrap_or(own));
+        executed.insert(name.clone(), negotiated);
+        if latency <= 0.0 && !agents[k].adversary {
+            let ag = &mut agents[k];
+            ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
+            ag.intent = negotiated.min(own);
+            plan_into(&scene.cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
+        }
+    }
+    (initial, executed)
+}
+
+/// A prediction for a vehicle that somehow has none yet (cannot happen after the first control
+/// step; kept so a logic slip degrades to a careful answer rather than a panic).
+fn unreachable_prediction(speed: f64) -> Prediction {
+    Prediction {
+        intent: colmin_drive::Intent { speed: SpeedIntent::Stop, direction: colmin_drive::Direction::FollowLane },
+        obstacle: None,
+        planner: colmin_drive::planner::PlannerInput { s: 0.0, speed, d_min: 50.0, n_objects: 0 },
+    }
+}

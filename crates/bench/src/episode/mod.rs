@@ -1,0 +1,328 @@
+//! One closed-loop episode: the world at 20 Hz, the driving stack at 5 Hz for every CAV, and
+//! the leaderboard monitors fed every step. [`run_episode_traced`] is the loop; each stage is a
+//! function of its own, with what it reads and writes in its signature:
+//!
+//! | stage | where | reads | writes |
+//! |---|---|---|---|
+//! | observe | `Perception::update_over` (colmin-sim) | the world, through each CAV's sensor and the V2X link | each CAV's own and merged observation |
+//! | apply | `coordinate::Negotiations::apply_arrived` | negotiations finished in simulated time | the members' held intents |
+//! | intent, plan | `intents::own_intents_and_plans` | each CAV's observation, its held intent | its own intent, prediction and plan |
+//! | detect | `coordinate::detect` | the plans the CAVs show | conflict groups |
+//! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | a joint plan, applied now or pending; a record |
+//! | control, safety layer | `control::control_all` | each CAV's plan, its own sensor | the controls |
+//! | step | `World::step` (colmin-sim) | the controls | the world |
+//! | score | `score::monitor_step` | the world's truth (the judge only) | the leaderboard monitors |
+//! | trace | `record_links`, `record_cavs`, `control::mark_aeb` | the stages' outputs | the optional [`Trace`] |
+//!
+//! A negotiated speed intent caps the CAV's own intent for its hold time: it can make a CAV
+//! more careful than its own rule, never bolder than what its own observation allows.
+
+mod agent;
+mod control;
+mod coordinate;
+mod intents;
+mod score;
+
+use crate::config::Config;
+use crate::trace::{CavState, ConflictLink, Trace};
+use agent::Agent;
+use colmin_drive::conflict::ConflictGroup;
+use colmin_drive::SpeedIntent;
+use colmin_negotiate::{Coordinator, LatencyMode};
+use colmin_sim::metrics::{CavOutcome, RouteScore};
+use colmin_sim::observation::{ObservedObject, Perception, V2xLink};
+use colmin_sim::scenario::{Category, CavSlot, Episode, ScenarioKind};
+use colmin_sim::{ActorId, Scenario, Traffic, World};
+use coordinate::{Negotiations, Scene};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The outcome of one CAV.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CavResult {
+    pub name: String,
+    #[serde(flatten)]
+    pub outcome: CavOutcome,
+    pub penalty: f64,
+}
+
+/// One negotiation of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NegotiationRecord {
+    pub time_s: f64,
+    pub members: Vec<String>,
+    /// Initial speed intent of each member, as the negotiation was told it (an adversary's
+    /// claim where it lies).
+    pub initial: BTreeMap<String, SpeedIntent>,
+    /// The joint plan executed.
+    pub plan: BTreeMap<String, SpeedIntent>,
+    pub min_safety: f64,
+    /// Simulated seconds the negotiation took (0 in the ideal mode); its plan applied then.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_s: f64,
+    /// Members of the conflict group whose messages did not reach the negotiation (V2X loss):
+    /// the others negotiated without them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub silent: Vec<String>,
+    pub transcript: serde_json::Value,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+fn is_zero_count(x: &usize) -> bool {
+    *x == 0
+}
+
+/// Everything an episode produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub scenario: String,
+    pub kind: ScenarioKind,
+    pub category: Category,
+    pub traffic: Traffic,
+    pub method: String,
+    /// The latency mode its negotiations ran under (`[latency] mode`; left out when ideal).
+    #[serde(default, skip_serializing_if = "LatencyMode::is_ideal")]
+    pub latency: LatencyMode,
+    pub seed: u64,
+    #[serde(flatten)]
+    pub score: RouteScore,
+    pub cavs: Vec<CavResult>,
+    /// Counted collisions over all CAVs.
+    pub collisions: usize,
+    /// Control steps at which at least one conflict group was detected.
+    pub conflict_steps: usize,
+    pub negotiations: usize,
+    /// CAV control steps at which the emergency-braking layer braked.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub emergency_brakes: usize,
+    /// Times a CAV dropped out of a negotiation because its messages were lost (V2X loss).
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub v2x_dropouts: usize,
+    /// Process figures of the model-driven negotiations (absent for the other methods).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub process: Option<colmin_negotiate::NegotiationStats>,
+    pub sim_time_s: f64,
+    pub timeout_s: f64,
+    #[serde(skip)]
+    pub records: Vec<NegotiationRecord>,
+    /// Wall time spent coordinating (not serialised with the results, which stay
+    /// byte-identical across runs; the runner writes it to `timings.jsonl`).
+    #[serde(skip)]
+    pub negotiation_wall_s: f64,
+}
+
+/// Runs one episode to its end (every CAV's route ended, or the route timeout).
+pub fn run_episode(
+    scenario: &Scenario,
+    traffic: Traffic,
+    coordinator: &mut dyn Coordinator,
+    seed: u64,
+    config: &Config,
+) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
+    run_episode_traced(scenario, traffic, coordinator, seed, config, None)
+}
+
+/// [`run_episode`], recording every control step into `trace` when one is given (the result is
+/// the same either way). The loop, as in `docs/architecture.md`: every world step the monitors
+/// score; every control step (5 Hz) before it, each running CAV perceives, forms its own intent
+/// and plan, conflicts are detected on the plans, groups are coordinated, plans that arrived
+/// apply, and the controllers and the emergency-braking layer set the controls.
+pub fn run_episode_traced(
+    scenario: &Scenario,
+    traffic: Traffic,
+    coordinator: &mut dyn Coordinator,
+    seed: u64,
+    config: &Config,
+    mut trace: Option<&mut Trace>,
+) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
+    let Episode { mut world, cavs, timeout_s } = scenario.instantiate_with(traffic, seed, config.sim.clone())?;
+    let mut agents = agent::spawn(&world, &cavs, config);
+    let mut state = LoopState::new(config, seed, agents.len());
+    let cav_names: Vec<(ActorId, &str)> = cavs.iter().map(|c| (c.actor, c.name.as_str())).collect();
+    if let Some(tr) = trace.as_deref_mut() {
+        *tr = Trace { dt: state.control_dt, ..Trace::default() };
+    }
+    let mut active: Vec<usize> = Vec::with_capacity(agents.len());
+    loop {
+        let t = world.time();
+        active.clear();
+        active.extend((0..agents.len()).filter(|&k| agents[k].running()));
+        if active.is_empty() {
+            break;
+        }
+        if t >= timeout_s - 1e-9 {
+            score::time_out(&mut agents, &active, t);
+            break;
+        }
+        if world.frame().is_multiple_of(state.period) {
+            let step = ControlStep { cavs: &cavs, cav_names: &cav_names, active: &active, config, t };
+            step.run(&mut world, &mut agents, &mut state, coordinator, trace.as_deref_mut());
+        }
+        world.step();
+        score::monitor_step(&world, &cavs, &mut agents, &active, &config.leaderboard, config.sim.dt);
+        score::remove_finished(&mut world, &agents, &active);
+    }
+    if let Some(tr) = trace {
+        tr.begin_frame(&world, &cav_names);
+    }
+    let (score, cav_results, collisions) = score::outcomes(&agents, &cavs, &config.leaderboard);
+    let n = state.negotiations;
+    Ok(EpisodeResult {
+        scenario: scenario.name().to_string(),
+        kind: scenario.kind(),
+        category: scenario.kind().category(),
+        traffic,
+        method: coordinator.name().to_string(),
+        latency: config.latency.mode,
+        seed,
+        score,
+        cavs: cav_results,
+        collisions,
+        conflict_steps: state.conflict_steps,
+        negotiations: n.records.len(),
+        emergency_brakes: state.emergency_brakes,
+        v2x_dropouts: n.v2x_dropouts,
+        process: n.process,
+        sim_time_s: round3(world.time()),
+        timeout_s: round3(timeout_s),
+        records: n.records,
+        negotiation_wall_s: n.wall_s,
+    })
+}
+
+/// What the loop keeps from one control step to the next, besides the world and the agents.
+struct LoopState {
+    /// World steps per control step, and the control step's length in seconds.
+    period: u64,
+    control_dt: f64,
+    link: V2xLink,
+    perception: Perception,
+    negotiations: Negotiations,
+    /// Scratch for observations with untrusted partners relabelled.
+    relabelled: Vec<ObservedObject>,
+    active_ids: Vec<ActorId>,
+    conflict_steps: usize,
+    emergency_brakes: usize,
+}
+
+impl LoopState {
+    fn new(config: &Config, seed: u64, n_cavs: usize) -> Self {
+        let period = config.sim.control_period.max(1) as u64;
+        let control_dt = config.sim.dt * period as f64;
+        LoopState {
+            period,
+            control_dt,
+            link: V2xLink::new(config.v2x.clone(), seed, control_dt),
+            perception: Perception::default(),
+            negotiations: Negotiations::new(config.latency.mode),
+            relabelled: Vec::new(),
+            active_ids: Vec::with_capacity(n_cavs),
+            conflict_steps: 0,
+            emergency_brakes: 0,
+        }
+    }
+}
+
+/// One control step's fixed inputs: the CAVs, those still driving, the configuration, the time.
+struct ControlStep<'a> {
+    cavs: &'a [CavSlot],
+    cav_names: &'a [(ActorId, &'a str)],
+    active: &'a [usize],
+    config: &'a Config,
+    t: f64,
+}
+
+impl ControlStep<'_> {
+    /// The driving stack's stages, in order.
+    fn run(
+        &self,
+        world: &mut World,
+        agents: &mut [Agent],
+        state: &mut LoopState,
+        coordinator: &mut dyn Coordinator,
+        mut trace: Option<&mut Trace>,
+    ) {
+        let (active, dp, t) = (self.active, &self.config.drive, self.t);
+        // Observe: own sensor, and V2X messages from the other CAVs.
+        state.active_ids.clear();
+        state.active_ids.extend(active.iter().map(|&k| agents[k].actor));
+        state.perception.update_over(world, &state.active_ids, &self.config.sensor, &mut state.link, t);
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.begin_frame(world, self.cav_names);
+        }
+        // Apply: negotiations that have finished in simulated time now take effect.
+        state.negotiations.apply_arrived(agents, t);
+        // Intent and plan.
+        intents::own_intents_and_plans(
+            world,
+            self.cavs,
+            agents,
+            active,
+            &state.perception,
+            &mut state.relabelled,
+            dp,
+            t,
+        );
+        // Detect, and coordinate each conflict group.
+        let groups = coordinate::detect(agents, active, &dp.conflict);
+        record_links(trace.as_deref_mut(), &groups, active);
+        if !groups.is_empty() {
+            state.conflict_steps += 1;
+        }
+        let scene = Scene { world, cavs: self.cavs, active, perception: &state.perception, config: self.config, t };
+        for g in &groups {
+            state.negotiations.coordinate_group(g, &scene, agents, coordinator, &mut state.link);
+        }
+        record_cavs(trace.as_deref_mut(), agents, active);
+        // Control, under the emergency-braking layer (own sensor only).
+        let control_dt = state.control_dt;
+        state.emergency_brakes +=
+            control::control_all(world, self.cavs, agents, active, &state.perception, dp, control_dt, trace);
+    }
+}
+
+/// Stage "trace": the conflict links of the current frame (CAV indices, lower first).
+fn record_links(trace: Option<&mut Trace>, groups: &[ConflictGroup], active: &[usize]) {
+    let Some(f) = trace.and_then(Trace::current) else { return };
+    for g in groups {
+        for e in &g.edges {
+            let (a, b) = (active[e.i].min(active[e.j]), active[e.i].max(active[e.j]));
+            f.links.push(ConflictLink { a, b, safety: e.safety });
+        }
+    }
+}
+
+/// Stage "trace": each driving CAV's executed and own intents and plan in the current frame.
+fn record_cavs(trace: Option<&mut Trace>, agents: &[Agent], active: &[usize]) {
+    let Some(f) = trace.and_then(Trace::current) else { return };
+    for &k in active {
+        let ag = &agents[k];
+        f.cavs.push(CavState {
+            cav: k,
+            intent: ag.intent,
+            own: ag.prediction.map_or(SpeedIntent::Stop, |p| p.intent.speed),
+            negotiated: ag.hold.is_some(),
+            aeb: false,
+            plan: ag.plan.points.clone(),
+        });
+    }
+}
+
+/// Whether `COLMIN_DEBUG` is set: every CAV's intents and path obstacle at each control step,
+/// and each emergency brake, are then traced on stderr.
+fn debug() -> bool {
+    static DEBUG: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *DEBUG.get_or_init(|| std::env::var_os("COLMIN_DEBUG").is_some())
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+/// The joint plan of a record, by vehicle name (for display).
+pub fn plan_text(plan: &BTreeMap<String, SpeedIntent>) -> String {
+    plan.iter().map(|(k, v)| format!("{k}={}", v.as_str())).collect::<Vec<_>>().join(" ")
+}
