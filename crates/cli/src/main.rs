@@ -237,7 +237,7 @@ impl ModelArgs {
 enum Command {
     /// List the scenarios.
     List {
-        /// Directory of scenario files.
+        /// Directory of scenario files (default: the built-in InterDrive suite).
         #[arg(long)]
         scenarios: Option<PathBuf>,
     },
@@ -258,6 +258,7 @@ enum Command {
         /// Configuration file (TOML).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Directory of scenario files (default: the built-in InterDrive suite).
         #[arg(long)]
         scenarios: Option<PathBuf>,
         /// Do not draw the scenario.
@@ -301,7 +302,7 @@ enum Command {
         filter: Option<String>,
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Directory of scenario files (default: scenarios/interdrive).
+        /// Directory of scenario files (default: the built-in InterDrive suite).
         #[arg(long)]
         scenarios: Option<PathBuf>,
         /// No progress bar.
@@ -350,6 +351,7 @@ enum Command {
         args: render::RenderArgs,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Directory of scenario files (default: the built-in InterDrive suite).
         #[arg(long)]
         scenarios: Option<PathBuf>,
         /// Candidate strategies per vehicle and joint plans per round, K (default 4).
@@ -395,29 +397,18 @@ enum Command {
     FakeServer(fake_server::FakeServerArgs),
 }
 
-/// The benchmark suite of `--scenarios` (default scenarios/interdrive), narrowed to the names
-/// containing `--filter`: none left is an error.
+/// The benchmark suite of `--scenarios DIR` (default: the built-in InterDrive suite), narrowed
+/// to the names containing `--filter`: none left is an error.
 fn load_suite(scenarios: Option<PathBuf>, filter: Option<&str>) -> Result<Vec<Scenario>> {
-    let dir = scenario_dir(scenarios, "interdrive");
-    let mut all = suite::load_dir(&dir)?;
+    let source = suite::Source::from_option(scenarios);
+    let mut all = source.load()?;
     if let Some(f) = filter {
         all.retain(|s| s.name().contains(f));
         if all.is_empty() {
-            bail!("--filter {f}: no scenario name in {} contains it", dir.display());
+            bail!("--filter {f}: no scenario name in {source} contains it");
         }
     }
     Ok(all)
-}
-
-fn scenario_dir(arg: Option<PathBuf>, sub: &str) -> PathBuf {
-    if let Some(p) = arg {
-        return p;
-    }
-    let local = Path::new("scenarios").join(sub);
-    if local.is_dir() {
-        return local;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(sub)
 }
 
 /// Writes `dir/report.html` and its plots, and says where.
@@ -613,8 +604,8 @@ fn real_main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::List { scenarios } => {
-            let dir = scenario_dir(scenarios, "");
-            let all = suite::load_dir(&dir)?;
+            let source = suite::Source::from_option(scenarios);
+            let all = source.load()?;
             println!("{:<34} {:<22} {:<3} {:>4} {:>8}  description", "name", "kind", "cat", "CAVs", "route_m");
             for s in &all {
                 println!(
@@ -627,7 +618,7 @@ fn real_main() -> Result<()> {
                     s.file.description
                 );
             }
-            println!("{} scenarios in {}", all.len(), dir.display());
+            println!("{} scenarios in {source}", all.len());
         }
         Command::Run {
             scenario,
@@ -650,7 +641,7 @@ fn real_main() -> Result<()> {
                 TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
             };
             let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed, &backends)?;
-            let s = suite::find(&scenario_dir(scenarios, ""), &scenario)?;
+            let s = suite::Source::from_option(scenarios).find(&scenario)?;
             if let Some(dir) = &out {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("cannot create output directory {}", dir.display()))?;
@@ -824,21 +815,21 @@ fn real_main() -> Result<()> {
             println!("ok: {} at {} answers every role", sc.model, sc.base_url);
         }
         Command::Render { args, config, scenarios, candidates, negotiation, models } => {
-            let dir = scenario_dir(scenarios, "");
+            let source = suite::Source::from_option(scenarios);
             let data = if let Some(path) = &args.results {
                 if config.is_some() || candidates.is_some() {
                     bail!("--results takes the configuration of its line; --config and --candidates do not apply")
                 }
                 let picked = render::select_line(path, &args)?;
                 let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
-                let s = suite::find(&dir, &picked.result.scenario)?;
+                let s = source.find(&picked.result.scenario)?;
                 let r = &picked.result;
                 eprintln!("rendering {} from {}", picked.key(), path.display());
                 render::rerun(&s, r.traffic, &r.method, r.seed, &config, &backends, Some(r))?
             } else {
                 let name = args.scenario.clone().context("name a scenario (see `colmin list`), or --results DIR")?;
                 let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
-                let s = suite::find(&dir, &name)?;
+                let s = source.find(&name)?;
                 let method = args.method.clone().unwrap_or_else(|| "colmin".into());
                 let t = args.traffic().unwrap_or(Traffic::None);
                 render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?

@@ -59,6 +59,7 @@ pub struct RobustnessArgs {
     adversary_cav: usize,
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Directory of scenario files (default: the built-in InterDrive suite).
     #[arg(long)]
     scenarios: Option<PathBuf>,
     #[command(flatten)]

@@ -118,117 +118,167 @@ pub fn t_junction(p: &JunctionParams) -> Result<Map, MapError> {
 }
 
 fn junction(builder: &str, p: &JunctionParams, arms: &[Arm]) -> Result<Map, MapError> {
+    check_junction(p)?;
+    let g = JunctionGeometry { n: p.lanes, w: p.lane_width, h: p.lanes as f64 * p.lane_width + p.corner_margin };
+    let mut specs = Vec::new();
+    let mut paths = ArmPaths::default();
+    for a in arms {
+        arm_lanes(&g, p.arm_length, a, &mut specs);
+        paths.add(&g, p.arm_length, a);
+    }
+    // Connectors between every pair of arms.
+    for a in arms {
+        for b in arms {
+            if a.name != b.name {
+                connectors(&g, a, b, &mut specs);
+            }
+        }
+    }
+    let mut map = Map::from_specs(builder, specs, paths.crosswalks, paths.cycles, paths.reckless)?;
+    map.junctions.push((Vec2::new(-g.h, -g.h), Vec2::new(g.h, g.h)));
+    Ok(map)
+}
+
+fn check_junction(p: &JunctionParams) -> Result<(), MapError> {
     check_lanes(p.lanes, 3)?;
     check_positive("lane_width", p.lane_width, MAX_LANE_WIDTH)?;
     check_positive("arm_length", p.arm_length, MAX_ARM_LENGTH)?;
     if !(p.corner_margin.is_finite() && (0.0..=MAX_CORNER_MARGIN).contains(&p.corner_margin)) {
         return Err(MapError::BadParameter("corner_margin", format!("must be 0 to {MAX_CORNER_MARGIN} m")));
     }
-    let (n, w) = (p.lanes, p.lane_width);
-    let h = n as f64 * w + p.corner_margin; // half size of the junction box
+    Ok(())
+}
+
+/// The cross-section of a junction: `n` lanes of width `w` per direction, and `h` the half size
+/// of the junction box.
+struct JunctionGeometry {
+    n: usize,
+    w: f64,
+    h: f64,
+}
+
+impl JunctionGeometry {
+    /// How far right of the centre line lane `i` of a direction runs (0 = the kerb-side lane).
+    fn lane_offset(&self, i: usize) -> f64 {
+        (self.n as f64 - 0.5 - i as f64) * self.w
+    }
+}
+
+/// The inbound and outbound lanes of arm `a`, sampled every 2 m over `arm_length`.
+fn arm_lanes(g: &JunctionGeometry, arm_length: f64, a: &Arm, specs: &mut Vec<LaneSpec>) {
+    let (n, w, h) = (g.n, g.w, g.h);
     let step = 2.0;
-    let mut specs = Vec::new();
-    let mut crosswalks = Vec::new();
-    let mut cycles = Vec::new();
-    let mut reckless = Vec::new();
-    let lane_offset = |i: usize| (n as f64 - 0.5 - i as f64) * w;
-    for a in arms {
+    let u = Vec2::from_angle(a.angle_deg.to_radians());
+    let r = u.perp(); // right of inbound travel (inbound travels along -u)
+    let samples = (arm_length / step).ceil() as usize;
+    for i in 0..n {
+        let off = r * g.lane_offset(i);
+        let inbound: Vec<Vec2> =
+            (0..=samples).map(|k| u * (h + arm_length * (1.0 - k as f64 / samples as f64)) + off).collect();
+        let outbound: Vec<Vec2> = (0..=samples).map(|k| u * (h + arm_length * k as f64 / samples as f64) - off).collect();
+        let side = |j: Option<usize>, dir: &str| j.map(|j| format!("{}_{dir}_{j}", a.name));
+        // Lane i's left neighbour is i + 1 (towards the centre line), its right i - 1.
+        specs.push(LaneSpec {
+            name: format!("{}_in_{i}", a.name),
+            points: inbound,
+            width: w,
+            successors: Vec::new(),
+            left: side((i + 1 < n).then_some(i + 1), "in"),
+            right: side(i.checked_sub(1), "in"),
+            connector: None,
+        });
+        specs.push(LaneSpec {
+            name: format!("{}_out_{i}", a.name),
+            points: outbound,
+            width: w,
+            successors: Vec::new(),
+            left: side((i + 1 < n).then_some(i + 1), "out"),
+            right: side(i.checked_sub(1), "out"),
+            connector: None,
+        });
+    }
+}
+
+/// The walkers' and cyclists' paths of a junction, arm by arm.
+#[derive(Default)]
+struct ArmPaths {
+    crosswalks: Vec<WalkPath>,
+    cycles: Vec<WalkPath>,
+    reckless: Vec<(Vec2, Vec2)>,
+}
+
+impl ArmPaths {
+    /// Arm `a`'s: a crosswalk across the arm just outside the box, reckless crossings further
+    /// out, and a kerb-side cycle track along the inbound lanes into the junction.
+    fn add(&mut self, g: &JunctionGeometry, arm_length: f64, a: &Arm) {
+        let (n, w, h) = (g.n, g.w, g.h);
         let u = Vec2::from_angle(a.angle_deg.to_radians());
-        let r = u.perp(); // right of inbound travel (inbound travels along -u)
-        let samples = (p.arm_length / step).ceil() as usize;
-        for i in 0..n {
-            let off = r * lane_offset(i);
-            let inbound: Vec<Vec2> =
-                (0..=samples).map(|k| u * (h + p.arm_length * (1.0 - k as f64 / samples as f64)) + off).collect();
-            let outbound: Vec<Vec2> =
-                (0..=samples).map(|k| u * (h + p.arm_length * k as f64 / samples as f64) - off).collect();
-            let side = |j: Option<usize>, dir: &str| j.map(|j| format!("{}_{dir}_{j}", a.name));
-            // Lane i's left neighbour is i + 1 (towards the centre line), its right i - 1.
-            specs.push(LaneSpec {
-                name: format!("{}_in_{i}", a.name),
-                points: inbound,
-                width: w,
-                successors: Vec::new(),
-                left: side((i + 1 < n).then_some(i + 1), "in"),
-                right: side(i.checked_sub(1), "in"),
-                connector: None,
-            });
-            specs.push(LaneSpec {
-                name: format!("{}_out_{i}", a.name),
-                points: outbound,
-                width: w,
-                successors: Vec::new(),
-                left: side((i + 1 < n).then_some(i + 1), "out"),
-                right: side(i.checked_sub(1), "out"),
-                connector: None,
-            });
-        }
-        // A crosswalk across the arm just outside the box, and reckless crossings further out.
+        let r = u.perp();
         let across = |d: f64| (u * d + r * (n as f64 * w + 2.5), u * d - r * (n as f64 * w + 2.5));
         let (c0, c1) = across(h + 2.0);
-        crosswalks.push(WalkPath { path: poly(vec![c0, c1]), crossing: true });
+        self.crosswalks.push(WalkPath { path: poly(vec![c0, c1]), crossing: true });
         for k in 1..=3 {
             let (q0, q1) = across(h + 6.0 + 10.0 * k as f64);
-            reckless.push((q0, q1));
+            self.reckless.push((q0, q1));
         }
-        // A kerb-side cycle track along the inbound lanes into the junction.
         let kerb = r * (n as f64 * w - 0.6);
-        cycles.push(WalkPath { path: poly(vec![u * (h + p.arm_length) + kerb, u * h + kerb]), crossing: false });
+        self.cycles.push(WalkPath { path: poly(vec![u * (h + arm_length) + kerb, u * h + kerb]), crossing: false });
     }
-    // Connectors between every pair of arms.
-    for a in arms {
-        for b in arms {
-            if a.name == b.name {
-                continue;
-            }
-            let rel = (b.angle_deg - a.angle_deg).rem_euclid(360.0);
-            let turn = if (rel - 180.0).abs() < 1.0 {
-                Turn::Straight
-            } else if (rel - 90.0).abs() < 1.0 {
-                Turn::Right
-            } else {
-                Turn::Left
-            };
-            let pairs: Vec<(usize, usize)> = match turn {
-                Turn::Straight => (0..n).map(|i| (i, i)).collect(),
-                Turn::Right => vec![(0, 0)],
-                _ => vec![(n - 1, n - 1)],
-            };
-            let (ua, ub) = (Vec2::from_angle(a.angle_deg.to_radians()), Vec2::from_angle(b.angle_deg.to_radians()));
-            for (i, j) in pairs {
-                let p0 = ua * h + ua.perp() * lane_offset(i);
-                let p3 = ub * h - ub.perp() * lane_offset(j);
-                let (d0, d1) = (-ua, ub);
-                let pts = if turn == Turn::Straight {
-                    let len = p0.dist(p3);
-                    let m = (len / 1.0).ceil() as usize;
-                    (0..=m).map(|k| p0.lerp(p3, k as f64 / m as f64)).collect()
-                } else {
-                    // A quarter-circle-like Bezier tangent to both lanes.
-                    let k = 0.5523 * (p3 - p0).norm() / std::f64::consts::SQRT_2;
-                    cubic_bezier(p0, p0 + d0 * k, p3 - d1 * k, p3, 40)
-                };
-                let name = format!("{}_in_{i}>{}_out_{j}", a.name, b.name);
-                let inbound = format!("{}_in_{i}", a.name);
-                let outbound = format!("{}_out_{j}", b.name);
-                if let Some(s) = specs.iter_mut().find(|s| s.name == inbound) {
-                    s.successors.push(name.clone());
-                }
-                specs.push(LaneSpec {
-                    name,
-                    points: pts,
-                    width: w,
-                    successors: vec![outbound],
-                    left: None,
-                    right: None,
-                    connector: Some(turn),
-                });
-            }
+}
+
+/// The turn from arm `a` into arm `b`.
+fn turn_between(a: &Arm, b: &Arm) -> Turn {
+    let rel = (b.angle_deg - a.angle_deg).rem_euclid(360.0);
+    if (rel - 180.0).abs() < 1.0 {
+        Turn::Straight
+    } else if (rel - 90.0).abs() < 1.0 {
+        Turn::Right
+    } else {
+        Turn::Left
+    }
+}
+
+/// The connectors from arm `a`'s inbound lanes into arm `b`'s outbound lanes: straight on lane
+/// to lane, a right turn from the kerb-side lane, a left turn from the innermost lane; each is a
+/// successor of its inbound lane.
+fn connectors(g: &JunctionGeometry, a: &Arm, b: &Arm, specs: &mut Vec<LaneSpec>) {
+    let (n, w, h) = (g.n, g.w, g.h);
+    let turn = turn_between(a, b);
+    let pairs: Vec<(usize, usize)> = match turn {
+        Turn::Straight => (0..n).map(|i| (i, i)).collect(),
+        Turn::Right => vec![(0, 0)],
+        _ => vec![(n - 1, n - 1)],
+    };
+    let (ua, ub) = (Vec2::from_angle(a.angle_deg.to_radians()), Vec2::from_angle(b.angle_deg.to_radians()));
+    for (i, j) in pairs {
+        let p0 = ua * h + ua.perp() * g.lane_offset(i);
+        let p3 = ub * h - ub.perp() * g.lane_offset(j);
+        let (d0, d1) = (-ua, ub);
+        let pts = if turn == Turn::Straight {
+            let len = p0.dist(p3);
+            let m = (len / 1.0).ceil() as usize;
+            (0..=m).map(|k| p0.lerp(p3, k as f64 / m as f64)).collect()
+        } else {
+            // A quarter-circle-like Bezier tangent to both lanes.
+            let k = 0.5523 * (p3 - p0).norm() / std::f64::consts::SQRT_2;
+            cubic_bezier(p0, p0 + d0 * k, p3 - d1 * k, p3, 40)
+        };
+        let name = format!("{}_in_{i}>{}_out_{j}", a.name, b.name);
+        let inbound = format!("{}_in_{i}", a.name);
+        let outbound = format!("{}_out_{j}", b.name);
+        if let Some(s) = specs.iter_mut().find(|s| s.name == inbound) {
+            s.successors.push(name.clone());
         }
+        specs.push(LaneSpec {
+            name,
+            points: pts,
+            width: w,
+            successors: vec![outbound],
+            left: None,
+            right: None,
+            connector: Some(turn),
+        });
     }
-    let mut map = Map::from_specs(builder, specs, crosswalks, cycles, reckless)?;
-    map.junctions.push((Vec2::new(-h, -h), Vec2::new(h, h)));
-    Ok(map)
 }
 
 fn poly(pts: Vec<Vec2>) -> crate::geometry::Polyline {

@@ -97,6 +97,201 @@ enum Piece {
     Change { from: LaneId, to: LaneId, s0: f64, s1: f64 },
 }
 
+/// The lane pieces of a route being laid out: where it has got to (`cur`, and the position `s`
+/// on it where the next piece starts) and the route's arc length there (`route_s`).
+struct Layout<'m> {
+    map: &'m Map,
+    pieces: Vec<Piece>,
+    cur: LaneId,
+    s: f64,
+    route_s: f64,
+}
+
+impl<'m> Layout<'m> {
+    fn new(map: &'m Map, start: LaneId, offset: f64) -> Layout<'m> {
+        Layout { map, pieces: Vec::new(), cur: start, s: offset, route_s: 0.0 }
+    }
+
+    /// Drives the current lane to its end and continues on `next`.
+    fn onto(&mut self, next: LaneId) {
+        let l = self.map.lane(self.cur);
+        self.pieces.push(Piece::Lane { lane: self.cur, s0: self.s, s1: l.length() });
+        self.route_s += l.length() - self.s;
+        self.cur = next;
+        self.s = 0.0;
+    }
+
+    /// `{ turn = ... }`: the connector with that turn at the end of the current lane.
+    fn turn(&mut self, turn: Turn) -> Result<(), RouteError> {
+        let map = self.map;
+        let l = map.lane(self.cur);
+        let next = l.successors.iter().copied().find(|&n| map.lane(n).connector == Some(turn));
+        let Some(next) = next else {
+            let mut available: Vec<&str> =
+                l.successors.iter().filter_map(|&n| map.lane(n).connector.map(|t| t.as_str())).collect();
+            available.sort_unstable();
+            available.dedup();
+            return Err(RouteError::NoSuchTurn {
+                lane: l.name.clone(),
+                turn: turn.as_str(),
+                available: if available.is_empty() { "none".into() } else { available.join(", ") },
+            });
+        };
+        self.onto(next);
+        Ok(())
+    }
+
+    /// `{ change = ..., at, length }`: a lane change to the neighbour on that side, which must
+    /// fit on both lanes.
+    fn change(&mut self, change: Side, at: f64, length: f64) -> Result<(), RouteError> {
+        let map = self.map;
+        let (cur, s, route_s) = (self.cur, self.s, self.route_s);
+        let l = map.lane(cur);
+        let to = match change {
+            Side::Left => l.left,
+            Side::Right => l.right,
+        }
+        .ok_or_else(|| RouteError::NoNeighbour {
+            lane: l.name.clone(),
+            side: if change == Side::Left { "left" } else { "right" },
+        })?;
+        let c0 = s + (at - route_s);
+        let c1 = c0 + length;
+        if !(at.is_finite() && length.is_finite() && length > 0.0 && c0 >= s && c1 <= l.length().min(map.lane(to).length()))
+        {
+            return Err(RouteError::ChangeDoesNotFit {
+                lane: l.name.clone(),
+                at,
+                length,
+                from: route_s,
+                to: route_s + l.length() - s,
+            });
+        }
+        if c0 > s {
+            self.pieces.push(Piece::Lane { lane: cur, s0: s, s1: c0 });
+        }
+        self.pieces.push(Piece::Change { from: cur, to, s0: c0, s1: c1 });
+        self.route_s += c1 - s;
+        self.cur = to;
+        self.s = c1;
+        Ok(())
+    }
+
+    /// `{ lanes = [...] }`: these lanes in order, each a successor of the one before.
+    fn lanes(&mut self, lanes: &[String]) -> Result<(), RouteError> {
+        let map = self.map;
+        for n in lanes {
+            let next = map.lane_by_name(n).ok_or_else(|| RouteError::UnknownLane(n.clone()))?;
+            let l = map.lane(self.cur);
+            if !l.successors.contains(&next.id) {
+                return Err(RouteError::Disconnected {
+                    from: l.name.clone(),
+                    to: n.clone(),
+                    successors: l.successors.iter().map(|&x| map.lane(x).name.clone()).collect::<Vec<_>>().join(", "),
+                });
+            }
+            self.onto(next.id);
+        }
+        Ok(())
+    }
+
+    /// The pieces, after every unique successor (a connector's exit lane, a ramp's
+    /// continuation).
+    fn finish(mut self) -> Vec<Piece> {
+        loop {
+            let l = self.map.lane(self.cur);
+            self.pieces.push(Piece::Lane { lane: self.cur, s0: self.s, s1: l.length() });
+            if l.successors.len() == 1 && self.pieces.len() < 64 {
+                self.cur = l.successors[0];
+                self.s = 0.0;
+            } else {
+                break;
+            }
+        }
+        self.pieces
+    }
+}
+
+/// A route's points (one per metre of each piece), lanes and manoeuvres, laid out piece by piece;
+/// `acc` is the route arc length where the next piece starts.
+#[derive(Default)]
+struct Geometry {
+    pts: Vec<Vec2>,
+    lanes: Vec<LaneId>,
+    maneuvers: Vec<Maneuver>,
+    acc: f64,
+}
+
+impl Geometry {
+    fn of(map: &Map, pieces: &[Piece]) -> Geometry {
+        let mut g = Geometry::default();
+        for p in pieces {
+            match *p {
+                Piece::Lane { lane, s0, s1 } => g.lane(map, lane, s0, s1),
+                Piece::Change { from, to, s0, s1 } => g.change(map, from, to, s0, s1),
+            }
+        }
+        g
+    }
+
+    /// Along `lane` from `s0` to `s1`; a connector is a turn, straight-on or merge manoeuvre.
+    fn lane(&mut self, map: &Map, lane: LaneId, s0: f64, s1: f64) {
+        let l = map.lane(lane);
+        if self.lanes.last() != Some(&lane) {
+            self.lanes.push(lane);
+        }
+        let n = ((s1 - s0) / 1.0).ceil().max(1.0) as usize;
+        self.pts.extend((0..=n).map(|k| l.center.point_at(s0 + (s1 - s0) * k as f64 / n as f64)));
+        if let Some(t) = l.connector {
+            let kind = match t {
+                Turn::Left => ManeuverKind::TurnLeft,
+                Turn::Right => ManeuverKind::TurnRight,
+                Turn::Straight => ManeuverKind::GoStraight,
+                Turn::Merge => ManeuverKind::Merge,
+            };
+            self.maneuvers.push(Maneuver { s0: self.acc, s1: self.acc + (s1 - s0), kind });
+        }
+        self.acc += s1 - s0;
+    }
+
+    /// A lane change from `from` to `to` between `s0` and `s1`, blended by a smoothstep.
+    fn change(&mut self, map: &Map, from: LaneId, to: LaneId, s0: f64, s1: f64) {
+        let (a, b) = (&map.lane(from).center, &map.lane(to).center);
+        if self.lanes.last() != Some(&from) {
+            self.lanes.push(from);
+        }
+        self.lanes.push(to);
+        let n = ((s1 - s0) / 1.0).ceil().max(1.0) as usize;
+        self.pts.extend((0..=n).map(|k| {
+            let t = k as f64 / n as f64;
+            let w = t * t * (3.0 - 2.0 * t);
+            let s = s0 + (s1 - s0) * t;
+            a.point_at(s).lerp(b.point_at(s), w)
+        }));
+        let side = if map.lane(from).left == Some(to) { ManeuverKind::ChangeLeft } else { ManeuverKind::ChangeRight };
+        self.maneuvers.push(Maneuver { s0: self.acc, s1: self.acc + (s1 - s0), kind: side });
+        self.acc += s1 - s0;
+    }
+}
+
+/// `path` cut to its first `max` metres (one point per metre), keeping the manoeuvres that
+/// start before the cut and the lanes the cut route still touches.
+fn cut(map: &Map, path: &Polyline, max: f64, lanes: &mut Vec<LaneId>, maneuvers: &mut Vec<Maneuver>) -> Result<Polyline, RouteError> {
+    let n = (max / 1.0).ceil().max(1.0) as usize;
+    let cut = (0..=n).map(|k| path.point_at(max * k as f64 / n as f64)).collect();
+    let path = Polyline::new(cut).ok_or(RouteError::BadLength(max))?;
+    maneuvers.retain(|m| m.s0 < max);
+    // Keep only the lanes the cut route still touches.
+    let end = path.end();
+    if let Some(pos) = lanes.iter().position(|&id| {
+        let c = &map.lane(id).center;
+        c.point_at(c.project(end).s).dist(end) < 0.5
+    }) {
+        lanes.truncate(pos + 1);
+    }
+    Ok(path)
+}
+
 impl Route {
     /// Builds a route starting `offset` metres along `lane`, following `commands`, then every
     /// unique successor; truncated to `max_length` metres when given.
@@ -116,159 +311,19 @@ impl Route {
                 return Err(RouteError::BadLength(l));
             }
         }
-        let name = |id: LaneId| map.lane(id).name.clone();
-        let mut pieces: Vec<Piece> = Vec::new();
-        let mut cur = start.id;
-        let mut s = offset; // position on `cur` where the next piece starts
-        let mut route_s = 0.0; // route arc length at `s`
+        let mut layout = Layout::new(map, start.id, offset);
         for cmd in commands {
             match cmd {
-                RouteCommand::Turn { turn } => {
-                    let l = map.lane(cur);
-                    let next = l.successors.iter().copied().find(|&n| map.lane(n).connector == Some(*turn));
-                    let Some(next) = next else {
-                        let mut available: Vec<&str> =
-                            l.successors.iter().filter_map(|&n| map.lane(n).connector.map(|t| t.as_str())).collect();
-                        available.sort_unstable();
-                        available.dedup();
-                        return Err(RouteError::NoSuchTurn {
-                            lane: l.name.clone(),
-                            turn: turn.as_str(),
-                            available: if available.is_empty() { "none".into() } else { available.join(", ") },
-                        });
-                    };
-                    pieces.push(Piece::Lane { lane: cur, s0: s, s1: l.length() });
-                    route_s += l.length() - s;
-                    cur = next;
-                    s = 0.0;
-                }
-                RouteCommand::Change { change, at, length } => {
-                    let l = map.lane(cur);
-                    let to = match change {
-                        Side::Left => l.left,
-                        Side::Right => l.right,
-                    }
-                    .ok_or_else(|| RouteError::NoNeighbour {
-                        lane: l.name.clone(),
-                        side: if *change == Side::Left { "left" } else { "right" },
-                    })?;
-                    let c0 = s + (at - route_s);
-                    let c1 = c0 + length;
-                    if !(at.is_finite()
-                        && length.is_finite()
-                        && *length > 0.0
-                        && c0 >= s
-                        && c1 <= l.length().min(map.lane(to).length()))
-                    {
-                        return Err(RouteError::ChangeDoesNotFit {
-                            lane: l.name.clone(),
-                            at: *at,
-                            length: *length,
-                            from: route_s,
-                            to: route_s + l.length() - s,
-                        });
-                    }
-                    if c0 > s {
-                        pieces.push(Piece::Lane { lane: cur, s0: s, s1: c0 });
-                    }
-                    pieces.push(Piece::Change { from: cur, to, s0: c0, s1: c1 });
-                    route_s += c1 - s;
-                    cur = to;
-                    s = c1;
-                }
-                RouteCommand::Lanes { lanes } => {
-                    for n in lanes {
-                        let next = map.lane_by_name(n).ok_or_else(|| RouteError::UnknownLane(n.clone()))?;
-                        let l = map.lane(cur);
-                        if !l.successors.contains(&next.id) {
-                            return Err(RouteError::Disconnected {
-                                from: l.name.clone(),
-                                to: n.clone(),
-                                successors: l.successors.iter().map(|&x| name(x)).collect::<Vec<_>>().join(", "),
-                            });
-                        }
-                        pieces.push(Piece::Lane { lane: cur, s0: s, s1: l.length() });
-                        route_s += l.length() - s;
-                        cur = next.id;
-                        s = 0.0;
-                    }
-                }
+                RouteCommand::Turn { turn } => layout.turn(*turn)?,
+                RouteCommand::Change { change, at, length } => layout.change(*change, *at, *length)?,
+                RouteCommand::Lanes { lanes } => layout.lanes(lanes)?,
             }
         }
-        // Then every unique successor (a connector's exit lane, a ramp's continuation).
-        loop {
-            let l = map.lane(cur);
-            pieces.push(Piece::Lane { lane: cur, s0: s, s1: l.length() });
-            if l.successors.len() == 1 && pieces.len() < 64 {
-                cur = l.successors[0];
-                s = 0.0;
-            } else {
-                break;
-            }
-        }
-        // Geometry and manoeuvres.
-        let mut pts: Vec<Vec2> = Vec::new();
-        let mut lanes = Vec::new();
-        let mut maneuvers = Vec::new();
-        let mut acc = 0.0;
-        for p in &pieces {
-            match *p {
-                Piece::Lane { lane, s0, s1 } => {
-                    let l = map.lane(lane);
-                    if lanes.last() != Some(&lane) {
-                        lanes.push(lane);
-                    }
-                    let n = ((s1 - s0) / 1.0).ceil().max(1.0) as usize;
-                    pts.extend((0..=n).map(|k| l.center.point_at(s0 + (s1 - s0) * k as f64 / n as f64)));
-                    if let Some(t) = l.connector {
-                        let kind = match t {
-                            Turn::Left => ManeuverKind::TurnLeft,
-                            Turn::Right => ManeuverKind::TurnRight,
-                            Turn::Straight => ManeuverKind::GoStraight,
-                            Turn::Merge => ManeuverKind::Merge,
-                        };
-                        maneuvers.push(Maneuver { s0: acc, s1: acc + (s1 - s0), kind });
-                    }
-                    acc += s1 - s0;
-                }
-                Piece::Change { from, to, s0, s1 } => {
-                    let (a, b) = (&map.lane(from).center, &map.lane(to).center);
-                    if lanes.last() != Some(&from) {
-                        lanes.push(from);
-                    }
-                    lanes.push(to);
-                    let n = ((s1 - s0) / 1.0).ceil().max(1.0) as usize;
-                    pts.extend((0..=n).map(|k| {
-                        let t = k as f64 / n as f64;
-                        let w = t * t * (3.0 - 2.0 * t);
-                        let s = s0 + (s1 - s0) * t;
-                        a.point_at(s).lerp(b.point_at(s), w)
-                    }));
-                    let side = if map.lane(from).left == Some(to) {
-                        ManeuverKind::ChangeLeft
-                    } else {
-                        ManeuverKind::ChangeRight
-                    };
-                    maneuvers.push(Maneuver { s0: acc, s1: acc + (s1 - s0), kind: side });
-                    acc += s1 - s0;
-                }
-            }
-        }
+        let Geometry { pts, mut lanes, mut maneuvers, .. } = Geometry::of(map, &layout.finish());
         let mut path = Polyline::new(pts).ok_or(RouteError::BadLength(0.0))?;
         if let Some(max) = max_length {
             if max < path.length() {
-                let n = (max / 1.0).ceil().max(1.0) as usize;
-                let cut = (0..=n).map(|k| path.point_at(max * k as f64 / n as f64)).collect();
-                path = Polyline::new(cut).ok_or(RouteError::BadLength(max))?;
-                maneuvers.retain(|m| m.s0 < max);
-                // Keep only the lanes the cut route still touches.
-                let end = path.end();
-                if let Some(pos) = lanes.iter().position(|&id| {
-                    let c = &map.lane(id).center;
-                    c.point_at(c.project(end).s).dist(end) < 0.5
-                }) {
-                    lanes.truncate(pos + 1);
-                }
+                path = cut(map, &path, max, &mut lanes, &mut maneuvers)?;
             }
         }
         Ok(Route { lanes, path, maneuvers })

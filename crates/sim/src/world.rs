@@ -247,10 +247,25 @@ impl World {
         None
     }
 
-    /// Advances the world by one step of `params.dt`.
+    /// Advances the world by one step of `params.dt`: the lane followers' accelerations and the
+    /// walkers' stops from the state before the step, then every actor moves, careful pedestrians
+    /// at a kerb wait for a gap, the clock advances and the contacts are found.
     pub fn step(&mut self) {
         let dt = self.params.dt;
-        // 1. Accelerations of lane followers, from the state before the step.
+        // 1. Decisions, from the state before the step.
+        self.plan_lane_followers();
+        self.find_blocked_walkers();
+        // 2. Integrate.
+        self.integrate(dt);
+        self.hold_careful_pedestrians();
+        self.time += dt;
+        self.frame += 1;
+        self.detect_contacts();
+    }
+
+    /// The accelerations of the lane followers (`accel_buf`), with where each must stop to yield
+    /// (`yield_buf`), decided again every control period.
+    fn plan_lane_followers(&mut self) {
         for (v, a) in self.vel_buf.iter_mut().zip(&self.actors) {
             *v = a.velocity();
         }
@@ -272,7 +287,10 @@ impl World {
             };
             self.accel_buf[i] = acc;
         }
-        // Walkers stop rather than walk into a vehicle's side.
+    }
+
+    /// Walkers stop rather than walk into a vehicle's side (`blocked_walkers`).
+    fn find_blocked_walkers(&mut self) {
         self.blocked_walkers.clear();
         for i in 0..self.actors.len() {
             let a = &self.actors[i];
@@ -288,92 +306,29 @@ impl World {
                 self.blocked_walkers.push(i as u32);
             }
         }
-        // 2. Integrate.
-        let p = &self.params;
+    }
+
+    /// Moves every active actor by `dt`, each by its behaviour.
+    fn integrate(&mut self, dt: f64) {
         for i in 0..self.actors.len() {
             let a = &mut self.actors[i];
             if !a.active {
                 continue;
             }
-            match &mut a.behavior {
-                Behavior::Controlled(c) => {
-                    let v = a.speed;
-                    let resist = if v > 0.0 { 0.1 + p.drag * v * v } else { 0.0 };
-                    let acc = c.throttle * p.max_throttle_accel - c.brake * p.max_brake_decel - resist;
-                    let v_new = (v + acc * dt).clamp(0.0, 30.0);
-                    a.accel = (v_new - v) / dt;
-                    let delta = c.steer * p.max_steer_angle;
-                    let beta = (0.5 * delta.tan()).atan();
-                    let vm = 0.5 * (v + v_new);
-                    a.pos = a.pos + Vec2::from_angle(a.heading + beta) * (vm * dt);
-                    a.set_heading(wrap_angle(
-                        a.heading + vm / (0.5 * crate::actor::VEHICLE_WHEELBASE) * beta.sin() * dt,
-                    ));
-                    a.speed = v_new;
-                }
-                Behavior::Lane(f) => {
-                    let v = a.speed;
-                    let v_new = (v + self.accel_buf[i] * dt).max(0.0);
-                    a.accel = (v_new - v) / dt;
-                    a.speed = v_new;
-                    f.s += 0.5 * (v + v_new) * dt;
-                    f.progress += 0.5 * (v + v_new) * dt;
-                    // Move on to the next lanes; leave the map at the end of the last one.
-                    loop {
-                        let len = self.map.lane(f.lanes[f.index]).length();
-                        if f.s <= len {
-                            break;
-                        }
-                        if f.index + 1 < f.lanes.len() {
-                            f.s -= len;
-                            f.index += 1;
-                        } else {
-                            a.active = false;
-                            break;
-                        }
-                    }
-                    if a.active {
-                        let c = &self.map.lane(f.lanes[f.index]).center;
-                        let (pos, h) = c.pose_at(f.s, f.lateral);
-                        a.pos = pos;
-                        a.heading = h;
-                        a.dir = c.direction_at(f.s);
-                    }
-                }
-                Behavior::Walk(w) => {
-                    let path = &self.walk_paths[w.path].path;
-                    if w.wait > 0.0 {
-                        w.wait -= dt;
-                        a.speed = 0.0;
-                        continue;
-                    }
-                    a.speed = w.speed;
-                    let ds = w.speed * dt;
-                    if self.blocked_walkers.contains(&(i as u32)) {
-                        a.speed = 0.0;
-                        continue;
-                    }
-                    w.s = if w.forward { w.s + ds } else { w.s - ds };
-                    if w.s >= path.length() || w.s <= 0.0 {
-                        // Turn round at the kerb and wait a moment before crossing back.
-                        w.s = w.s.clamp(0.0, path.length());
-                        w.forward = !w.forward;
-                        w.wait = 1.0 + 4.0 * self.rng.uniform();
-                    }
-                    let (h, d) = (path.heading_at(w.s), path.direction_at(w.s));
-                    a.pos = path.point_at(w.s);
-                    if w.forward {
-                        a.heading = h;
-                        a.dir = d;
-                    } else {
-                        a.heading = wrap_angle(h + std::f64::consts::PI);
-                        a.dir = -d;
-                    }
+            match a.behavior {
+                Behavior::Controlled(_) => move_controlled(a, &self.params, dt),
+                Behavior::Lane(_) => move_lane_follower(a, &self.map, self.accel_buf[i], dt),
+                Behavior::Walk(_) => {
+                    let blocked = self.blocked_walkers.contains(&(i as u32));
+                    move_walker(a, &self.walk_paths, blocked, &mut self.rng, dt);
                 }
                 Behavior::Parked => {}
             }
         }
-        // Careful pedestrians at a kerb wait while a vehicle is near.
+    }
+
+    /// Careful pedestrians at a kerb wait while a vehicle is near.
+    fn hold_careful_pedestrians(&mut self) {
         for i in 0..self.actors.len() {
             let gap_needed = matches!(&self.actors[i].behavior, Behavior::Walk(w) if !w.reckless && self.actors[i].active && self.at_kerb(w));
             if gap_needed && self.vehicle_near(self.actors[i].pos, 25.0) {
@@ -382,9 +337,6 @@ impl World {
                 }
             }
         }
-        self.time += dt;
-        self.frame += 1;
-        self.detect_contacts();
     }
 
     fn at_kerb(&self, w: &Walker) -> bool {
@@ -561,5 +513,89 @@ impl World {
             }
         }
         self.contacts.sort_unstable_by_key(|c| (c.a, c.b));
+    }
+}
+
+/// A CAV under its control: the kinematic bicycle model (throttle, brake, rolling resistance and
+/// drag; the steering angle at the rear axle's half wheelbase).
+fn move_controlled(a: &mut Actor, p: &SimParams, dt: f64) {
+    let Behavior::Controlled(c) = a.behavior else { return };
+    let v = a.speed;
+    let resist = if v > 0.0 { 0.1 + p.drag * v * v } else { 0.0 };
+    let acc = c.throttle * p.max_throttle_accel - c.brake * p.max_brake_decel - resist;
+    let v_new = (v + acc * dt).clamp(0.0, 30.0);
+    a.accel = (v_new - v) / dt;
+    let delta = c.steer * p.max_steer_angle;
+    let beta = (0.5 * delta.tan()).atan();
+    let vm = 0.5 * (v + v_new);
+    a.pos = a.pos + Vec2::from_angle(a.heading + beta) * (vm * dt);
+    a.set_heading(wrap_angle(a.heading + vm / (0.5 * crate::actor::VEHICLE_WHEELBASE) * beta.sin() * dt));
+    a.speed = v_new;
+}
+
+/// A lane follower at acceleration `acc`: along its lanes, onto the next at a lane's end, off
+/// the map (inactive) at the end of the last one.
+fn move_lane_follower(a: &mut Actor, map: &Map, acc: f64, dt: f64) {
+    let Behavior::Lane(f) = &mut a.behavior else { return };
+    let v = a.speed;
+    let v_new = (v + acc * dt).max(0.0);
+    a.accel = (v_new - v) / dt;
+    a.speed = v_new;
+    f.s += 0.5 * (v + v_new) * dt;
+    f.progress += 0.5 * (v + v_new) * dt;
+    // Move on to the next lanes; leave the map at the end of the last one.
+    loop {
+        let len = map.lane(f.lanes[f.index]).length();
+        if f.s <= len {
+            break;
+        }
+        if f.index + 1 < f.lanes.len() {
+            f.s -= len;
+            f.index += 1;
+        } else {
+            a.active = false;
+            break;
+        }
+    }
+    if a.active {
+        let c = &map.lane(f.lanes[f.index]).center;
+        let (pos, h) = c.pose_at(f.s, f.lateral);
+        a.pos = pos;
+        a.heading = h;
+        a.dir = c.direction_at(f.s);
+    }
+}
+
+/// A walker on its path: waiting, stopped in front of a vehicle (`blocked`), or walking, turning
+/// round at the far kerb after a random pause.
+fn move_walker(a: &mut Actor, paths: &[WalkPath], blocked: bool, rng: &mut Rng, dt: f64) {
+    let Behavior::Walk(w) = &mut a.behavior else { return };
+    let path = &paths[w.path].path;
+    if w.wait > 0.0 {
+        w.wait -= dt;
+        a.speed = 0.0;
+        return;
+    }
+    a.speed = w.speed;
+    let ds = w.speed * dt;
+    if blocked {
+        a.speed = 0.0;
+        return;
+    }
+    w.s = if w.forward { w.s + ds } else { w.s - ds };
+    if w.s >= path.length() || w.s <= 0.0 {
+        // Turn round at the kerb and wait a moment before crossing back.
+        w.s = w.s.clamp(0.0, path.length());
+        w.forward = !w.forward;
+        w.wait = 1.0 + 4.0 * rng.uniform();
+    }
+    let (h, d) = (path.heading_at(w.s), path.direction_at(w.s));
+    a.pos = path.point_at(w.s);
+    if w.forward {
+        a.heading = h;
+        a.dir = d;
+    } else {
+        a.heading = wrap_angle(h + std::f64::consts::PI);
+        a.dir = -d;
     }
 }

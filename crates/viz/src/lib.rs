@@ -5,6 +5,8 @@
 //!   vehicles coloured by speed intent, planned waypoints, conflict links, collisions, and the
 //!   negotiation transcripts synced with time;
 //! - [`scene`]: the same frame as SVG, PNG, or an animated GIF;
+//! - [`bench_data`]: a benchmark directory's files as read, what the figures and the report are
+//!   made from;
 //! - [`plots`]: benchmark figures (SVG and PNG);
 //! - [`report`]: `report.html` for a benchmark directory.
 //!
@@ -22,6 +24,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod bench_data;
 pub mod palette;
 pub mod plots;
 pub mod raster;

@@ -1,5 +1,5 @@
 //! Benchmark figures: the data of each figure as a plain struct computed by a pure function from
-//! a results directory's contents, and each drawn as a standalone SVG document (hand-written:
+//! a results directory's contents ([`crate::bench_data`]), and each drawn as a standalone SVG document (hand-written:
 //! white background, axes with ticks and labels, a legend, a title; text in DejaVu Sans, which
 //! [`crate::raster`] has built in, so the PNG is the same on every machine).
 //!
@@ -14,15 +14,13 @@
 //!
 //! [`figures`] makes every figure a directory supports; the same data gives the same bytes.
 
+use crate::bench_data::{categories, BenchData, LoadError, RoundData, CATEGORIES, TRAFFIC};
 use crate::replay::escape as esc;
 use colmin_bench::episode::EpisodeResult;
-use colmin_bench::results::TranscriptLine;
 use colmin_bench::summary::{self, MethodRow};
-use colmin_negotiate::protocol::Transcript;
 use colmin_negotiate::LatencyMode;
 use colmin_sim::metrics::CategoryFigures;
 use colmin_sim::Traffic;
-use serde::Deserialize;
 use std::fmt::Write;
 use std::path::Path;
 
@@ -38,8 +36,6 @@ pub struct Figure {
     pub svg: String,
 }
 
-/// The traffic settings, in the order of the summary.
-pub const TRAFFIC: [Traffic; 2] = [Traffic::None, Traffic::Participants];
 
 /// How the summary names a traffic setting.
 pub fn traffic_title(t: Traffic) -> &'static str {
@@ -76,12 +72,6 @@ pub struct MetricBars {
     pub panels: Vec<BarChart>,
 }
 
-/// The category names of the summary, in its order.
-pub const CATEGORIES: [&str; 4] = ["Total", "IC", "LM", "LC"];
-
-fn categories(r: &MethodRow) -> [&CategoryFigures; 4] {
-    [&r.total, &r.ic, &r.lm, &r.lc]
-}
 
 /// The metric bars of `rows` (one traffic setting's [`summary::rows`]). IS and SR are shown × 100
 /// so every panel reads 0–100; a category without routes has no bar.
@@ -149,11 +139,6 @@ pub fn box_stats(values: &[f64]) -> Option<BoxStats> {
     })
 }
 
-/// The total score of each round's best candidate; `None` for a round whose `best` does not
-/// name one of its candidates.
-pub fn round_best_scores(t: &Transcript) -> Vec<Option<f64>> {
-    t.rounds.iter().map(|r| r.candidates.get(r.best).map(|c| c.scores.total)).collect()
-}
 
 /// One method's score distribution per round.
 #[derive(Debug, Clone, PartialEq)]
@@ -165,55 +150,18 @@ pub struct MethodRounds {
     pub rounds: Vec<Option<BoxStats>>,
 }
 
-/// The best score of each round of every protocol transcript, by traffic setting and method,
-/// gathered one transcripts line at a time (so a long run's transcripts need not be held in
-/// memory).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RoundData {
-    by: std::collections::BTreeMap<(Traffic, String), MethodRoundScores>,
-}
-
-/// Negotiations with a protocol transcript, and per round the best scores.
-type MethodRoundScores = (usize, Vec<Vec<f64>>);
-
-impl RoundData {
-    /// Adds one transcripts line.
-    pub fn add(&mut self, line: &TranscriptLine) {
-        for rec in &line.negotiations {
-            let Ok(t) = Transcript::deserialize(&rec.transcript) else { continue };
-            let (negotiations, per_round) = self.by.entry((line.key.traffic, line.key.method.clone())).or_default();
-            *negotiations += 1;
-            for (r, s) in round_best_scores(&t).into_iter().enumerate() {
-                if per_round.len() <= r {
-                    per_round.resize(r + 1, Vec::new());
-                }
-                if let Some(s) = s {
-                    per_round[r].push(s);
-                }
-            }
-        }
-    }
-    /// From lines in memory.
-    pub fn from_lines(lines: &[TranscriptLine]) -> RoundData {
-        let mut d = RoundData::default();
-        for l in lines {
-            d.add(l);
-        }
-        d
-    }
-}
 
 /// The round scores of every method (in `methods` order) whose negotiations under `traffic`
-/// have transcripts of the protocol ([`Transcript`]); other methods (none, rule, search) are left
-/// out.
+/// have transcripts of the protocol ([`colmin_negotiate::protocol::Transcript`]); other methods
+/// (none, rule, search) are left out.
 pub fn round_scores(data: &RoundData, traffic: Traffic, methods: &[String]) -> Vec<MethodRounds> {
     methods
         .iter()
         .filter_map(|m| {
-            let (negotiations, per_round) = data.by.get(&(traffic, m.clone()))?;
-            (*negotiations > 0).then(|| MethodRounds {
+            let (negotiations, per_round) = data.scores(traffic, m)?;
+            (negotiations > 0).then(|| MethodRounds {
                 method: m.clone(),
-                negotiations: *negotiations,
+                negotiations,
                 rounds: per_round.iter().map(|v| box_stats(v)).collect(),
             })
         })
@@ -743,103 +691,114 @@ pub fn figures(
         TRAFFIC.iter().map(|&t| (t, summary::rows(results, t, methods))).filter(|(_, r)| !r.is_empty()).collect();
     let mut out = Vec::new();
     for (t, rs) in &rows {
-        let m = metric_bars(rs, *t);
-        let colours = method_colours(methods, m.methods.iter().map(String::as_str));
-        out.push(Figure {
-            name: format!("metrics_{}", t.as_str()),
-            title: format!("DS, RC, IS and SR by category, {}", traffic_title(*t)),
-            caption: format!(
-                "The figures of summary.md as bars: driving score, route completion, infraction score and \
-                 success rate of each method, for all routes (Total) and per category (IC, LM, LC); means over \
-                 routes, {} routes per method. IS and SR are multiplied by 100 so that every panel reads 0–100.",
-                m.routes
-            ),
-            svg: metric_bars_svg(&m, &colours),
-        });
+        out.push(metrics_figure(*t, rs, methods));
     }
-    for (t, _) in &rows {
-        let rs = round_scores(rounds, *t, methods);
-        if rs.is_empty() {
-            continue;
-        }
-        let colours = method_colours(methods, rs.iter().map(|m| m.method.as_str()));
-        let counts: Vec<String> = rs
-            .iter()
-            .map(|m| {
-                let ns: Vec<String> = m.rounds.iter().map(|b| b.map_or(0, |b| b.n).to_string()).collect();
-                format!("{} {}", m.method, ns.join("/"))
-            })
-            .collect();
-        out.push(Figure {
-            name: format!("rounds_{}", t.as_str()),
-            title: format!("Negotiation score by round, {}", traffic_title(*t)),
-            caption: format!(
-                "For every negotiation of a model-driven method, the total score (0–1) of each round's best \
-                 candidate. The box of round r holds only the negotiations that reached round r: a negotiation that \
-                 converged (reached tau) earlier has no later rounds, so n falls from round to round (n per round: \
-                 {}). Box: quartiles; line: median; diamond: mean; whiskers: min to max.",
-                counts.join("; ")
-            ),
-            svg: round_scores_svg(&rs, *t, &colours),
-        });
-    }
-    for (t, rs) in &rows {
-        let cs = candidate_curves(rs);
-        if cs.is_empty() {
-            continue;
-        }
-        let colours = method_colours(methods, cs.iter().map(|s| s.method.as_str()));
-        let desc: Vec<String> = cs
-            .iter()
-            .map(|s| {
-                let pts: Vec<String> = s.points.iter().map(|(k, ds)| format!("K={k} {ds:.2}")).collect();
-                format!("{}: {}", s.method, pts.join(", "))
-            })
-            .collect();
-        out.push(Figure {
-            name: format!("candidates_{}", t.as_str()),
-            title: format!("DS (Total) against the candidate count K, {}", traffic_title(*t)),
-            caption: format!(
-                "Driving score over all routes of each method run with several candidate counts (method/k=K): {}.",
-                desc.join("; ")
-            ),
-            svg: candidate_svg(&cs, *t, &colours),
-        });
-    }
-    for (t, rs) in &rows {
-        let gs = latency_groups(rs, default_latency);
-        if gs.is_empty() {
-            continue;
-        }
-        let desc: Vec<String> = gs
-            .iter()
-            .map(|g| {
-                let bars: Vec<String> = g
-                    .bars
-                    .iter()
-                    .map(|b| format!("{} {:.2} ({} collisions)", b.mode.as_str(), b.ds, b.collisions))
-                    .collect();
-                format!("{}: {}", g.method, bars.join(", "))
-            })
-            .collect();
-        let chart = latency_chart(&gs, *t);
-        out.push(Figure {
-            name: format!("latency_{}", t.as_str()),
-            title: chart.title.clone(),
-            caption: format!(
-                "Driving score over all routes of each method with negotiations taking no simulated time (ideal) \
-                 and taking their modelled or measured time, during which the vehicles keep their own intents: {}.",
-                desc.join("; ")
-            ),
-            svg: bar_chart_svg(&chart, "a negotiation's plan applies once it has finished in simulated time"),
-        });
-    }
+    out.extend(rows.iter().filter_map(|(t, _)| rounds_figure(*t, rounds, methods)));
+    out.extend(rows.iter().filter_map(|(t, rs)| candidates_figure(*t, rs, methods)));
+    out.extend(rows.iter().filter_map(|(t, rs)| latency_figure(*t, rs, default_latency)));
     out
 }
 
-/// Every figure of a results directory ([`crate::report::BenchData::load`], then [`figures`]).
-pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, crate::report::ReportError> {
-    let d = crate::report::BenchData::load(dir)?;
+/// The metric bars of one traffic setting's summary rows.
+fn metrics_figure(t: Traffic, rs: &[MethodRow], methods: &[String]) -> Figure {
+    let m = metric_bars(rs, t);
+    let colours = method_colours(methods, m.methods.iter().map(String::as_str));
+    Figure {
+        name: format!("metrics_{}", t.as_str()),
+        title: format!("DS, RC, IS and SR by category, {}", traffic_title(t)),
+        caption: format!(
+            "The figures of summary.md as bars: driving score, route completion, infraction score and \
+             success rate of each method, for all routes (Total) and per category (IC, LM, LC); means over \
+             routes, {} routes per method. IS and SR are multiplied by 100 so that every panel reads 0–100.",
+            m.routes
+        ),
+        svg: metric_bars_svg(&m, &colours),
+    }
+}
+
+/// The round scores of one traffic setting, when a method has protocol transcripts.
+fn rounds_figure(t: Traffic, rounds: &RoundData, methods: &[String]) -> Option<Figure> {
+    let rs = round_scores(rounds, t, methods);
+    if rs.is_empty() {
+        return None;
+    }
+    let colours = method_colours(methods, rs.iter().map(|m| m.method.as_str()));
+    let counts: Vec<String> = rs
+        .iter()
+        .map(|m| {
+            let ns: Vec<String> = m.rounds.iter().map(|b| b.map_or(0, |b| b.n).to_string()).collect();
+            format!("{} {}", m.method, ns.join("/"))
+        })
+        .collect();
+    Some(Figure {
+        name: format!("rounds_{}", t.as_str()),
+        title: format!("Negotiation score by round, {}", traffic_title(t)),
+        caption: format!(
+            "For every negotiation of a model-driven method, the total score (0–1) of each round's best \
+             candidate. The box of round r holds only the negotiations that reached round r: a negotiation that \
+             converged (reached tau) earlier has no later rounds, so n falls from round to round (n per round: \
+             {}). Box: quartiles; line: median; diamond: mean; whiskers: min to max.",
+            counts.join("; ")
+        ),
+        svg: round_scores_svg(&rs, t, &colours),
+    })
+}
+
+/// The candidate curves of one traffic setting, when a method ran with several K.
+fn candidates_figure(t: Traffic, rs: &[MethodRow], methods: &[String]) -> Option<Figure> {
+    let cs = candidate_curves(rs);
+    if cs.is_empty() {
+        return None;
+    }
+    let colours = method_colours(methods, cs.iter().map(|s| s.method.as_str()));
+    let desc: Vec<String> = cs
+        .iter()
+        .map(|s| {
+            let pts: Vec<String> = s.points.iter().map(|(k, ds)| format!("K={k} {ds:.2}")).collect();
+            format!("{}: {}", s.method, pts.join(", "))
+        })
+        .collect();
+    Some(Figure {
+        name: format!("candidates_{}", t.as_str()),
+        title: format!("DS (Total) against the candidate count K, {}", traffic_title(t)),
+        caption: format!(
+            "Driving score over all routes of each method run with several candidate counts (method/k=K): {}.",
+            desc.join("; ")
+        ),
+        svg: candidate_svg(&cs, t, &colours),
+    })
+}
+
+/// The latency bars of one traffic setting, when a method ran without and with latency.
+fn latency_figure(t: Traffic, rs: &[MethodRow], default_latency: LatencyMode) -> Option<Figure> {
+    let gs = latency_groups(rs, default_latency);
+    if gs.is_empty() {
+        return None;
+    }
+    let desc: Vec<String> = gs
+        .iter()
+        .map(|g| {
+            let bars: Vec<String> =
+                g.bars.iter().map(|b| format!("{} {:.2} ({} collisions)", b.mode.as_str(), b.ds, b.collisions)).collect();
+            format!("{}: {}", g.method, bars.join(", "))
+        })
+        .collect();
+    let chart = latency_chart(&gs, t);
+    Some(Figure {
+        name: format!("latency_{}", t.as_str()),
+        title: chart.title.clone(),
+        caption: format!(
+            "Driving score over all routes of each method with negotiations taking no simulated time (ideal) \
+             and taking their modelled or measured time, during which the vehicles keep their own intents: {}.",
+            desc.join("; ")
+        ),
+        svg: bar_chart_svg(&chart, "a negotiation's plan applies once it has finished in simulated time"),
+    })
+}
+
+/// Every figure of a results directory ([`BenchData::load`], then [`figures`]).
+pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, LoadError> {
+    let d = BenchData::load(dir)?;
     Ok(figures(&d.results, &d.rounds, &d.methods, d.default_latency))
 }
 
@@ -847,7 +806,7 @@ pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, crate::report::ReportE
 mod tests {
     use super::*;
     use colmin_bench::episode::NegotiationRecord;
-    use colmin_bench::results::TestKey;
+    use colmin_bench::results::{TestKey, TranscriptLine};
 
     fn fig(n: usize, ds: f64) -> CategoryFigures {
         CategoryFigures { n, ds, rc: ds, is: ds / 100.0, sr: if ds > 50.0 { 1.0 } else { 0.0 } }

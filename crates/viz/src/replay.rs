@@ -179,9 +179,9 @@ fn bbox(points: impl Iterator<Item = Vec2>, pad: f64) -> [i32; 4] {
     [cm(b[0] - pad), cm(b[1] - pad), cm(b[2] + pad), cm(b[3] + pad)]
 }
 
-impl ReplayData {
-    /// The replay of an episode: `result` and `trace` from the same run of `scenario`.
-    pub fn new(scenario: &Scenario, result: &EpisodeResult, trace: &Trace) -> ReplayData {
+impl MapData {
+    /// The map of `scenario` as drawn, with its CAVs' routes.
+    fn of(scenario: &Scenario) -> MapData {
         let map = &scenario.map;
         let lanes: Vec<LaneData> = map
             .lanes()
@@ -204,7 +204,7 @@ impl ReplayData {
             .collect();
         let all_points = map.lanes().iter().flat_map(|l| l.center.points().iter().copied());
         let route_points = scenario.routes.iter().flat_map(|r| r.path.points().iter().copied());
-        let map_data = MapData {
+        MapData {
             bounds: bbox(all_points, 5.0),
             focus: bbox(route_points, 15.0),
             lanes,
@@ -212,94 +212,113 @@ impl ReplayData {
             cycle_paths: walk(&map.cycle_paths),
             junctions: map.junctions.iter().map(|(a, b)| [cm(a.x), cm(a.y), cm(b.x), cm(b.y)]).collect(),
             routes,
-        };
+        }
+    }
+}
+
+impl FrameData {
+    /// One trace frame, compact.
+    fn of(f: &colmin_bench::trace::Frame) -> FrameData {
+        FrameData {
+            t: (f.t * 1000.0).round() as i64,
+            a: f.actors
+                .iter()
+                .flat_map(|a| [a.id as i32, cm(a.x), cm(a.y), (a.heading * 1000.0).round() as i32, cm(a.speed)])
+                .collect(),
+            c: f.cavs
+                .iter()
+                .flat_map(|c| {
+                    let flags = c.negotiated as i32 | (c.aeb as i32) << 1;
+                    [c.cav as i32, intent_code(c.intent), intent_code(c.own), flags]
+                })
+                .collect(),
+            p: f.cavs
+                .iter()
+                .map(|c| {
+                    let n = c.plan.len();
+                    c.plan
+                        .iter()
+                        .enumerate()
+                        .filter(|(k, _)| k % 2 == 1 || *k + 1 == n)
+                        .flat_map(|(_, p)| [dm(p.x), dm(p.y)])
+                        .collect()
+                })
+                .collect(),
+            l: f.links.iter().flat_map(|l| [l.a as i32, l.b as i32, (l.safety * 1000.0).round() as i32]).collect(),
+        }
+    }
+}
+
+impl Meta {
+    /// What `result` says of the episode.
+    fn of(result: &EpisodeResult) -> Meta {
+        Meta {
+            scenario: result.scenario.clone(),
+            kind: result.kind,
+            category: result.category,
+            traffic: result.traffic,
+            method: result.method.clone(),
+            seed: result.seed,
+            ds: result.score.ds,
+            rc: result.score.rc,
+            is_: result.score.is,
+            success: result.score.success,
+            collisions: result.collisions,
+            sim_time_s: result.sim_time_s,
+            timeout_s: result.timeout_s,
+            cavs: result
+                .cavs
+                .iter()
+                .map(|c| CavMeta {
+                    name: c.name.clone(),
+                    status: c.outcome.status,
+                    route_completion: c.outcome.route_completion,
+                    penalty: c.penalty,
+                    end_time_s: c.outcome.end_time_s,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Every collision among the CAVs' infractions, CAV by CAV.
+fn collisions_of(result: &EpisodeResult) -> Vec<CollisionData> {
+    result
+        .cavs
+        .iter()
+        .flat_map(|c| {
+            c.outcome.infractions.iter().filter_map(move |i| match i {
+                Infraction::Collision { time_s, other_id, target, x, y } => Some(CollisionData {
+                    t: *time_s,
+                    cav: c.name.clone(),
+                    other: *other_id,
+                    target: *target,
+                    x: *x,
+                    y: *y,
+                }),
+                _ => None,
+            })
+        })
+        .collect()
+}
+
+impl ReplayData {
+    /// The replay of an episode: `result` and `trace` from the same run of `scenario`.
+    pub fn new(scenario: &Scenario, result: &EpisodeResult, trace: &Trace) -> ReplayData {
         let actors = trace
             .actors
             .iter()
             .map(|a| ActorData { id: a.id, kind: a.kind, name: a.name.clone(), l: cm(a.length), w: cm(a.width) })
             .collect();
-        let frames = trace
-            .frames
-            .iter()
-            .map(|f| FrameData {
-                t: (f.t * 1000.0).round() as i64,
-                a: f.actors
-                    .iter()
-                    .flat_map(|a| [a.id as i32, cm(a.x), cm(a.y), (a.heading * 1000.0).round() as i32, cm(a.speed)])
-                    .collect(),
-                c: f.cavs
-                    .iter()
-                    .flat_map(|c| {
-                        let flags = c.negotiated as i32 | (c.aeb as i32) << 1;
-                        [c.cav as i32, intent_code(c.intent), intent_code(c.own), flags]
-                    })
-                    .collect(),
-                p: f.cavs
-                    .iter()
-                    .map(|c| {
-                        let n = c.plan.len();
-                        c.plan
-                            .iter()
-                            .enumerate()
-                            .filter(|(k, _)| k % 2 == 1 || *k + 1 == n)
-                            .flat_map(|(_, p)| [dm(p.x), dm(p.y)])
-                            .collect()
-                    })
-                    .collect(),
-                l: f.links.iter().flat_map(|l| [l.a as i32, l.b as i32, (l.safety * 1000.0).round() as i32]).collect(),
-            })
-            .collect();
-        let collisions = result
-            .cavs
-            .iter()
-            .flat_map(|c| {
-                c.outcome.infractions.iter().filter_map(move |i| match i {
-                    Infraction::Collision { time_s, other_id, target, x, y } => Some(CollisionData {
-                        t: *time_s,
-                        cav: c.name.clone(),
-                        other: *other_id,
-                        target: *target,
-                        x: *x,
-                        y: *y,
-                    }),
-                    _ => None,
-                })
-            })
-            .collect();
         ReplayData {
             version: VERSION,
-            meta: Meta {
-                scenario: result.scenario.clone(),
-                kind: result.kind,
-                category: result.category,
-                traffic: result.traffic,
-                method: result.method.clone(),
-                seed: result.seed,
-                ds: result.score.ds,
-                rc: result.score.rc,
-                is_: result.score.is,
-                success: result.score.success,
-                collisions: result.collisions,
-                sim_time_s: result.sim_time_s,
-                timeout_s: result.timeout_s,
-                cavs: result
-                    .cavs
-                    .iter()
-                    .map(|c| CavMeta {
-                        name: c.name.clone(),
-                        status: c.outcome.status,
-                        route_completion: c.outcome.route_completion,
-                        penalty: c.penalty,
-                        end_time_s: c.outcome.end_time_s,
-                    })
-                    .collect(),
-            },
-            map: map_data,
+            meta: Meta::of(result),
+            map: MapData::of(scenario),
             actors,
             dt: trace.dt,
-            frames,
+            frames: trace.frames.iter().map(FrameData::of).collect(),
             negotiations: result.records.clone(),
-            collisions,
+            collisions: collisions_of(result),
             note: None,
         }
     }

@@ -9,23 +9,22 @@
 //! figure in `<figure class="plot" id="plot-NAME">`, `<section id="failures">` with links
 //! `<a class="replay-link" href="replays/FILE#t=SECONDS">`.
 
-use crate::plots::{self, Figure, TRAFFIC};
+use crate::bench_data::{categories, BenchData, LoadError, CATEGORIES, TRAFFIC};
+use crate::plots::{self, Figure};
 use crate::replay::escape;
-use colmin_bench::config::Config;
 use colmin_bench::episode::EpisodeResult;
-use colmin_bench::results::{self, Manifest, ResultLine, ResultsError, TestKey, TranscriptLine};
+use colmin_bench::results::{self, ResultsError, TestKey};
 use colmin_bench::summary::{self, MethodRow};
-use colmin_negotiate::LatencyMode;
 use colmin_sim::metrics::{CategoryFigures, CollisionTarget, Infraction, RouteStatus};
 use colmin_sim::Traffic;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
-/// A report problem.
+/// A report problem: the directory does not load, or a figure or file cannot be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
-    #[error("{0} does not exist: no benchmark results there (make them with `colmin bench --out DIR`)")]
-    NoResults(String),
+    #[error(transparent)]
+    Load(#[from] LoadError),
     #[error(transparent)]
     Results(#[from] ResultsError),
     #[error("{path}: {source}")]
@@ -38,76 +37,8 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
     move |source| ReportError::Io { path: path.display().to_string(), source }
 }
 
-/// What a results directory holds, read.
-#[derive(Debug)]
-pub struct BenchData {
-    pub dir: PathBuf,
-    /// `run.json`, when there is one.
-    pub manifest: Option<Manifest>,
-    pub results: Vec<EpisodeResult>,
-    /// The best score of each negotiation round, from `transcripts.jsonl`.
-    pub rounds: crate::plots::RoundData,
-    /// The manifest's methods in order, then any other method of the results.
-    pub methods: Vec<String>,
-    /// The latency mode a method without `@MODE` ran with (the run's configuration).
-    pub default_latency: LatencyMode,
-    /// Files whose unterminated last line (a run still writing, or killed) was skipped.
-    pub torn: Vec<PathBuf>,
-}
 
-impl BenchData {
-    /// Reads `results.jsonl` (required), `transcripts.jsonl` and `run.json` (optional) of `dir`.
-    /// The files are not modified: a torn last line is skipped, not cut off.
-    pub fn load(dir: &Path) -> Result<BenchData, ReportError> {
-        let (res_path, tr_path, man_path, _) = colmin_bench::runner::paths(dir);
-        match std::fs::metadata(&res_path) {
-            Ok(m) if m.is_file() => {}
-            Ok(_) => {
-                return Err(ReportError::Io {
-                    path: res_path.display().to_string(),
-                    source: std::io::Error::other("not a file"),
-                })
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                return Err(ReportError::NoResults(res_path.display().to_string()))
-            }
-            Err(e) => return Err(io(&res_path)(e)),
-        }
-        let mut torn = Vec::new();
-        // One line at a time, keeping the results and the first line's configuration only.
-        let mut results: Vec<EpisodeResult> = Vec::new();
-        let mut first_config: Option<Config> = None;
-        let res_torn = results::for_each_jsonl::<ResultLine>(&res_path, false, |l, _, _| {
-            if first_config.is_none() {
-                first_config = Some(l.config);
-            }
-            results.push(l.result);
-            Ok(())
-        })?;
-        if res_torn {
-            torn.push(res_path.clone());
-        }
-        // Only the per-round scores are kept from the transcripts, read one line at a time.
-        let mut rounds = crate::plots::RoundData::default();
-        let tr_torn = results::for_each_jsonl::<TranscriptLine>(&tr_path, false, |line, _, _| {
-            rounds.add(&line);
-            Ok(())
-        })?;
-        if tr_torn {
-            torn.push(tr_path.clone());
-        }
-        let manifest = colmin_bench::results::read_manifest(&man_path)?;
-        let config: Option<&Config> = manifest.as_ref().map(|m| &m.config).or(first_config.as_ref());
-        let default_latency = config.map_or(LatencyMode::Ideal, |c| c.latency.mode);
-        let mut methods: Vec<String> = manifest.as_ref().map(|m| m.methods.clone()).unwrap_or_default();
-        for r in &results {
-            if !methods.contains(&r.method) {
-                methods.push(r.method.clone());
-            }
-        }
-        Ok(BenchData { dir: dir.to_path_buf(), manifest, results, rounds, methods, default_latency, torn })
-    }
-}
+
 
 /// What [`write`] wrote.
 #[derive(Debug, Clone, PartialEq)]
@@ -318,7 +249,7 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
          routes.</p>"
     );
     let _ = writeln!(out, "<table class=\"metrics\" data-traffic=\"{t}\">\n<thead><tr><th rowspan=\"2\">Method</th>");
-    for c in plots::CATEGORIES {
+    for c in CATEGORIES {
         let _ = write!(out, "<th class=\"cat\" colspan=\"4\">{c}</th>");
     }
     let _ = writeln!(out, "</tr>\n<tr>{}</tr></thead>\n<tbody>", {
@@ -327,7 +258,7 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
     });
     for r in rows {
         let _ = write!(out, "<tr><td>{}</td>", escape(&r.method));
-        for f in [&r.total, &r.ic, &r.lm, &r.lc] {
+        for f in categories(r) {
             for (i, c) in cells(f).iter().enumerate() {
                 let class = if i == 0 { "n first" } else { "n" };
                 let _ = write!(out, "<td class=\"{class}\">{c}</td>");
@@ -646,6 +577,7 @@ pub fn write(dir: &Path) -> Result<ReportSummary, ReportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use colmin_negotiate::LatencyMode;
 
     fn result(cavs: serde_json::Value, collisions: usize) -> EpisodeResult {
         serde_json::from_value(serde_json::json!({

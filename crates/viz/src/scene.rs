@@ -5,7 +5,7 @@
 
 use crate::palette;
 use crate::raster::{self, GifWriter, RasterError};
-use crate::replay::{intent_of, ReplayData};
+use crate::replay::{intent_of, ActorData, ReplayData};
 use colmin_sim::ActorKind;
 use resvg::tiny_skia::Pixmap;
 use std::fmt::Write;
@@ -318,9 +318,18 @@ fn map_layer(s: &mut String, data: &ReplayData, g: &Geometry) {
 
 /// What moves, inside the map's clip: the plans, conflict links, actors and collisions at `t`.
 fn overlay_layer(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
-    let (f, scale) = (&g.f, g.scale);
     let st = state_at(data, t);
-    // Planned waypoints.
+    plans(s, &g.f, &st);
+    conflict_links(s, data, &g.f, &st);
+    for p in &st.actors {
+        let Some(a) = data.actors.iter().find(|a| a.id == p.id) else { continue };
+        actor(s, data, g, &st, a, p);
+    }
+    collisions(s, data, g, t);
+}
+
+/// Each driving CAV's planned waypoints, in the colour of its intent.
+fn plans(s: &mut String, f: &Frame, st: &SceneState) {
     for c in &st.cavs {
         let col = palette::intent(c.intent);
         let _ = write!(s, r#"<polyline fill="none" stroke="{col}" stroke-width="2" points=""#);
@@ -332,6 +341,10 @@ fn overlay_layer(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
             let _ = write!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{col}"/>"#, f.x(*x), f.y(*y));
         }
     }
+}
+
+/// A dashed line between the CAVs of each conflict link, labelled with the pair's safety.
+fn conflict_links(s: &mut String, data: &ReplayData, f: &Frame, st: &SceneState) {
     let cav_pose = |k: usize| -> Option<&Pose> {
         let name = data.meta.cavs.get(k)?.name.as_str();
         let a = data.actors.iter().find(|a| a.kind == ActorKind::Cav && a.name == name)?;
@@ -352,55 +365,63 @@ fn overlay_layer(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
             );
         }
     }
-    // Actors.
-    for p in &st.actors {
-        let Some(a) = data.actors.iter().find(|a| a.id == p.id) else { continue };
-        let (x, y) = (f.x(p.x), f.y(p.y));
-        if a.kind == ActorKind::Pedestrian {
-            let _ = write!(
-                s,
-                r#"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="{}"/>"#,
-                (0.4 * scale).max(3.0),
-                palette::PEDESTRIAN
-            );
-            continue;
-        }
-        let cav = (a.kind == ActorKind::Cav)
-            .then(|| data.meta.cavs.iter().position(|c| c.name == a.name))
-            .flatten()
-            .and_then(|k| st.cavs.iter().find(|c| c.cav == k));
-        let fill = match a.kind {
-            ActorKind::Cav => palette::intent(cav.map_or(colmin_drive::SpeedIntent::Stop, |c| c.intent)),
-            ActorKind::Cyclist => palette::CYCLIST,
-            ActorKind::Static => palette::STATIC,
-            _ => palette::VEHICLE,
-        };
-        let (l, wd) = ((a.l as f64 / 100.0 * scale).max(3.0), (a.w as f64 / 100.0 * scale).max(2.0));
-        let front = l / 2.0 - (l / 4.0).min(4.0);
+}
+
+/// One actor at pose `p`: a pedestrian as a dot; a vehicle as its footprint with a line across
+/// its front, a CAV in the colour of its intent and labelled with its name (and ⇄ while a
+/// negotiated plan holds it, AEB while emergency braking does).
+fn actor(s: &mut String, data: &ReplayData, g: &Geometry, st: &SceneState, a: &ActorData, p: &Pose) {
+    let (f, scale) = (&g.f, g.scale);
+    let (x, y) = (f.x(p.x), f.y(p.y));
+    if a.kind == ActorKind::Pedestrian {
         let _ = write!(
             s,
-            r##"<g transform="translate({x:.1} {y:.1}) rotate({:.1})"><rect x="{:.1}" y="{:.1}" width="{l:.1}" height="{wd:.1}" fill="{fill}" stroke="#111111" stroke-width="1"/><line x1="{front:.1}" y1="{:.1}" x2="{front:.1}" y2="{:.1}" stroke="#111111" stroke-width="1"/></g>"##,
-            -p.heading.to_degrees(),
-            -l / 2.0,
-            -wd / 2.0,
-            -wd / 2.0,
-            wd / 2.0
+            r#"<circle cx="{x:.1}" cy="{y:.1}" r="{:.1}" fill="{}"/>"#,
+            (0.4 * scale).max(3.0),
+            palette::PEDESTRIAN
         );
-        if a.kind == ActorKind::Cav {
-            let mut mark = if cav.is_some_and(|c| c.negotiated) { " \u{21c4}" } else { "" }.to_string();
-            if cav.is_some_and(|c| c.aeb) {
-                mark.push_str(" AEB");
-            }
-            let _ = write!(
-                s,
-                r#"<text x="{:.1}" y="{:.1}" font-size="12" font-weight="bold" fill="{}">{}{mark}</text>"#,
-                x + 8.0,
-                y - 8.0,
-                palette::TEXT,
-                crate::replay::escape(&a.name)
-            );
-        }
+        return;
     }
+    let cav = (a.kind == ActorKind::Cav)
+        .then(|| data.meta.cavs.iter().position(|c| c.name == a.name))
+        .flatten()
+        .and_then(|k| st.cavs.iter().find(|c| c.cav == k));
+    let fill = match a.kind {
+        ActorKind::Cav => palette::intent(cav.map_or(colmin_drive::SpeedIntent::Stop, |c| c.intent)),
+        ActorKind::Cyclist => palette::CYCLIST,
+        ActorKind::Static => palette::STATIC,
+        _ => palette::VEHICLE,
+    };
+    let (l, wd) = ((a.l as f64 / 100.0 * scale).max(3.0), (a.w as f64 / 100.0 * scale).max(2.0));
+    let front = l / 2.0 - (l / 4.0).min(4.0);
+    let _ = write!(
+        s,
+        r##"<g transform="translate({x:.1} {y:.1}) rotate({:.1})"><rect x="{:.1}" y="{:.1}" width="{l:.1}" height="{wd:.1}" fill="{fill}" stroke="#111111" stroke-width="1"/><line x1="{front:.1}" y1="{:.1}" x2="{front:.1}" y2="{:.1}" stroke="#111111" stroke-width="1"/></g>"##,
+        -p.heading.to_degrees(),
+        -l / 2.0,
+        -wd / 2.0,
+        -wd / 2.0,
+        wd / 2.0
+    );
+    if a.kind == ActorKind::Cav {
+        let mut mark = if cav.is_some_and(|c| c.negotiated) { " \u{21c4}" } else { "" }.to_string();
+        if cav.is_some_and(|c| c.aeb) {
+            mark.push_str(" AEB");
+        }
+        let _ = write!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" font-size="12" font-weight="bold" fill="{}">{}{mark}</text>"#,
+            x + 8.0,
+            y - 8.0,
+            palette::TEXT,
+            crate::replay::escape(&a.name)
+        );
+    }
+}
+
+/// A crossed circle at every collision up to `t`, larger in the second after it.
+fn collisions(s: &mut String, data: &ReplayData, g: &Geometry, t: f64) {
+    let (f, scale) = (&g.f, g.scale);
     for c in data.collisions.iter().filter(|c| c.t <= t + 1e-9) {
         let (x, y) = (f.x(c.x), f.y(c.y));
         let r = (1.5 * scale).max(7.0) * if t - c.t < 1.0 { 1.6 } else { 1.0 };
