@@ -13,7 +13,7 @@
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use colmin_bench::{config::Config, episode::run_episode_traced, trace::Trace};
-//! let scenario = colmin_bench::suite::load_dir("scenarios/interdrive".as_ref())?.remove(0);
+//! let scenario = colmin_bench::suite::builtin()?.remove(0);
 //! let mut coord = colmin_negotiate::coordinator("colmin")?;
 //! let mut trace = Trace::default();
 //! let config = Config::default();

@@ -80,6 +80,10 @@ fn html_tables(page: &str, class: &str) -> Vec<Vec<Vec<String>>> {
         .collect()
 }
 
+fn key(r: &EpisodeResult) -> colmin_bench::results::TestKey {
+    colmin_bench::results::TestKey { scenario: r.scenario.clone(), traffic: r.traffic, method: r.method.clone(), seed: r.seed }
+}
+
 #[test]
 fn the_report_of_a_small_benchmark() {
     let tmp = tempfile::tempdir().unwrap();
@@ -91,17 +95,7 @@ fn the_report_of_a_small_benchmark() {
     let first = report::write(&dir).expect("the report is written");
     let page1 = std::fs::read(&first.html).unwrap();
     assert_eq!(first.results, 15);
-    assert_eq!(first.figures, ["metrics_none", "rounds_none", "candidates_none", "latency_none"]);
-    assert!(first.absent.is_empty(), "{:?}", first.absent);
-    assert_eq!(first.files.len(), 8);
-    let figs = colmin_viz::plots::figures_for_dir(&dir).unwrap();
-    assert_eq!(figs.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), first.figures);
-    for name in &first.figures {
-        let svg = std::fs::read_to_string(dir.join("plots").join(format!("{name}.svg"))).unwrap();
-        assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\""), "{name}");
-        let png = std::fs::read(dir.join("plots").join(format!("{name}.png"))).unwrap();
-        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{name}");
-    }
+    every_figure_is_written_as_svg_and_png(&dir, &first);
 
     // The failed routes: none collides on both IC routes, and so does colmin with modelled latency.
     let failed: Vec<&EpisodeResult> = results.iter().filter(|r| report::failure_of(r).is_some()).collect();
@@ -110,25 +104,41 @@ fn the_report_of_a_small_benchmark() {
     assert_eq!(first.failures_with_replay, 0);
 
     // A replay for the first failure, then the report again.
-    let with = failed[0];
-    let key = |r: &EpisodeResult| colmin_bench::results::TestKey {
-        scenario: r.scenario.clone(),
-        traffic: r.traffic,
-        method: r.method.clone(),
-        seed: r.seed,
-    };
-    let file = colmin_viz::replay::file_name(&key(with));
+    let file = colmin_viz::replay::file_name(&key(failed[0]));
     std::fs::create_dir_all(dir.join("replays")).unwrap();
     std::fs::write(dir.join("replays").join(&file), "<!DOCTYPE html><title>dummy</title>").unwrap();
     let second = report::write(&dir).unwrap();
     assert_eq!((second.failures, second.failures_with_replay), (first.failures, 1));
     let page = std::fs::read_to_string(&second.html).unwrap();
 
-    // Stable hooks.
+    the_page_has_its_hooks_and_loads_nothing(&page, &first.figures);
+    the_tables_are_summary_md_cell_for_cell(&dir, &page);
+    failures_link_into_their_replay_or_give_the_render_command(&dir, &page, &failed, first.failures);
+
+    // The same directory gives the same page.
+    std::fs::remove_file(dir.join("replays").join(&file)).unwrap();
+    assert_eq!(std::fs::read(report::write(&dir).unwrap().html).unwrap(), page1);
+}
+
+fn every_figure_is_written_as_svg_and_png(dir: &Path, first: &report::ReportSummary) {
+    assert_eq!(first.figures, ["metrics_none", "rounds_none", "candidates_none", "latency_none"]);
+    assert!(first.absent.is_empty(), "{:?}", first.absent);
+    assert_eq!(first.files.len(), 8);
+    let figs = colmin_viz::plots::figures_for_dir(dir).unwrap();
+    assert_eq!(figs.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), first.figures);
+    for name in &first.figures {
+        let svg = std::fs::read_to_string(dir.join("plots").join(format!("{name}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\""), "{name}");
+        let png = std::fs::read(dir.join("plots").join(format!("{name}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{name}");
+    }
+}
+
+fn the_page_has_its_hooks_and_loads_nothing(page: &str, figures: &[String]) {
     for hook in ["<section id=\"tables\">", "<section id=\"plots\">", "<section id=\"failures\">"] {
         assert_eq!(page.matches(hook).count(), 1, "{hook}");
     }
-    for name in &first.figures {
+    for name in figures {
         let fig = format!("<figure class=\"plot\" id=\"plot-{name}\">\n<svg xmlns=");
         assert!(page.contains(&fig), "{name} inline");
         assert!(
@@ -141,19 +151,30 @@ fn the_report_of_a_small_benchmark() {
         !page.contains("http://") || page.matches("http://").count() == page.matches("xmlns=\"http://").count(),
         "nothing is loaded from the network"
     );
+}
 
-    // The tables are summary.md's, cell for cell.
+fn the_tables_are_summary_md_cell_for_cell(dir: &Path, page: &str) {
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     let want = summary_tables(&md);
-    let metrics = html_tables(&page, "metrics");
-    let events = html_tables(&page, "events");
+    let metrics = html_tables(page, "metrics");
+    let events = html_tables(page, "events");
     assert_eq!(want.len(), 2);
     assert_eq!(metrics.len(), 1);
     assert_eq!(metrics[0], want[0]);
     assert_eq!(events[0], want[1]);
     assert_eq!(metrics[0].len(), METHODS.len());
+}
 
+/// `failed[0]` has a replay; the others do not.
+fn failures_link_into_their_replay_or_give_the_render_command(
+    dir: &Path,
+    page: &str,
+    failed: &[&EpisodeResult],
+    count: usize,
+) {
     // The failure with a replay links into it a little before its first collision.
+    let with = failed[0];
+    let file = colmin_viz::replay::file_name(&key(with));
     let failures = &page[page.find("<section id=\"failures\">").unwrap()..];
     let href = format!("<a class=\"replay-link\" href=\"replays/{file}#t=");
     let at = failures.find(&href).unwrap_or_else(|| panic!("no link into {file}"));
@@ -180,7 +201,7 @@ fn the_report_of_a_small_benchmark() {
         other.method
     );
     assert!(failures.contains(&cmd), "no render command {cmd}");
-    assert_eq!(failures.matches("class=\"render-command\"").count(), first.failures - 1);
+    assert_eq!(failures.matches("class=\"render-command\"").count(), count - 1);
     assert!(failures.contains("collided with a vehicle at"));
     assert!(page.contains("run &lt;&amp;&gt; x") && !page.contains("run <&> x"), "the directory's name is escaped");
 
@@ -188,10 +209,6 @@ fn the_report_of_a_small_benchmark() {
     let none_at = failures.find("<h3>none (").unwrap();
     let modelled_at = failures.find("<h3>colmin@modelled (").unwrap_or(usize::MAX);
     assert!(none_at < modelled_at);
-
-    // The same directory gives the same page.
-    std::fs::remove_file(dir.join("replays").join(&file)).unwrap();
-    assert_eq!(std::fs::read(report::write(&dir).unwrap().html).unwrap(), page1);
 }
 
 #[test]
