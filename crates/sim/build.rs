@@ -27,9 +27,7 @@ fn toml_files(dir: &Path, out: &mut Vec<PathBuf>) {
 fn main() {
     let manifest = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR");
     let root = Path::new(&manifest).join("../../scenarios");
-    let root = root.canonicalize().unwrap_or_else(|e| {
-        panic!("colmin-sim embeds the suite of {}: {e}", root.display())
-    });
+    let root = root.canonicalize().unwrap_or_else(|e| panic!("colmin-sim embeds the suite of {}: {e}", root.display()));
     let suite = root.join(SUITE);
     println!("cargo:rerun-if-changed=build.rs");
     // A directory: cargo reruns this script when any file under it changes, is added or removed.

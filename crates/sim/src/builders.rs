@@ -175,7 +175,8 @@ fn arm_lanes(g: &JunctionGeometry, arm_length: f64, a: &Arm, specs: &mut Vec<Lan
         let off = r * g.lane_offset(i);
         let inbound: Vec<Vec2> =
             (0..=samples).map(|k| u * (h + arm_length * (1.0 - k as f64 / samples as f64)) + off).collect();
-        let outbound: Vec<Vec2> = (0..=samples).map(|k| u * (h + arm_length * k as f64 / samples as f64) - off).collect();
+        let outbound: Vec<Vec2> =
+            (0..=samples).map(|k| u * (h + arm_length * k as f64 / samples as f64) - off).collect();
         let side = |j: Option<usize>, dir: &str| j.map(|j| format!("{}_{dir}_{j}", a.name));
         // Lane i's left neighbour is i + 1 (towards the centre line), its right i - 1.
         specs.push(LaneSpec {

@@ -157,7 +157,11 @@ impl<'m> Layout<'m> {
         })?;
         let c0 = s + (at - route_s);
         let c1 = c0 + length;
-        if !(at.is_finite() && length.is_finite() && length > 0.0 && c0 >= s && c1 <= l.length().min(map.lane(to).length()))
+        if !(at.is_finite()
+            && length.is_finite()
+            && length > 0.0
+            && c0 >= s
+            && c1 <= l.length().min(map.lane(to).length()))
         {
             return Err(RouteError::ChangeDoesNotFit {
                 lane: l.name.clone(),
@@ -276,7 +280,13 @@ impl Geometry {
 
 /// `path` cut to its first `max` metres (one point per metre), keeping the manoeuvres that
 /// start before the cut and the lanes the cut route still touches.
-fn cut(map: &Map, path: &Polyline, max: f64, lanes: &mut Vec<LaneId>, maneuvers: &mut Vec<Maneuver>) -> Result<Polyline, RouteError> {
+fn cut(
+    map: &Map,
+    path: &Polyline,
+    max: f64,
+    lanes: &mut Vec<LaneId>,
+    maneuvers: &mut Vec<Maneuver>,
+) -> Result<Polyline, RouteError> {
     let n = (max / 1.0).ceil().max(1.0) as usize;
     let cut = (0..=n).map(|k| path.point_at(max * k as f64 / n as f64)).collect();
     let path = Polyline::new(cut).ok_or(RouteError::BadLength(max))?;

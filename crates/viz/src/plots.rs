@@ -36,7 +36,6 @@ pub struct Figure {
     pub svg: String,
 }
 
-
 /// How the summary names a traffic setting.
 pub fn traffic_title(t: Traffic) -> &'static str {
     match t {
@@ -71,7 +70,6 @@ pub struct MetricBars {
     pub routes: usize,
     pub panels: Vec<BarChart>,
 }
-
 
 /// The metric bars of `rows` (one traffic setting's [`summary::rows`]). IS and SR are shown × 100
 /// so every panel reads 0–100; a category without routes has no bar.
@@ -139,7 +137,6 @@ pub fn box_stats(values: &[f64]) -> Option<BoxStats> {
     })
 }
 
-
 /// One method's score distribution per round.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MethodRounds {
@@ -149,7 +146,6 @@ pub struct MethodRounds {
     /// `rounds[r]`: round r + 1, over the negotiations that reached it (`None`: no score).
     pub rounds: Vec<Option<BoxStats>>,
 }
-
 
 /// The round scores of every method (in `methods` order) whose negotiations under `traffic`
 /// have transcripts of the protocol ([`colmin_negotiate::protocol::Transcript`]); other methods
@@ -778,8 +774,11 @@ fn latency_figure(t: Traffic, rs: &[MethodRow], default_latency: LatencyMode) ->
     let desc: Vec<String> = gs
         .iter()
         .map(|g| {
-            let bars: Vec<String> =
-                g.bars.iter().map(|b| format!("{} {:.2} ({} collisions)", b.mode.as_str(), b.ds, b.collisions)).collect();
+            let bars: Vec<String> = g
+                .bars
+                .iter()
+                .map(|b| format!("{} {:.2} ({} collisions)", b.mode.as_str(), b.ds, b.collisions))
+                .collect();
             format!("{}: {}", g.method, bars.join(", "))
         })
         .collect();

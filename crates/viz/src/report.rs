@@ -37,9 +37,6 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> ReportError + '_ {
     move |source| ReportError::Io { path: path.display().to_string(), source }
 }
 
-
-
-
 /// What [`write`] wrote.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReportSummary {

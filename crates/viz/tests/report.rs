@@ -81,7 +81,12 @@ fn html_tables(page: &str, class: &str) -> Vec<Vec<Vec<String>>> {
 }
 
 fn key(r: &EpisodeResult) -> colmin_bench::results::TestKey {
-    colmin_bench::results::TestKey { scenario: r.scenario.clone(), traffic: r.traffic, method: r.method.clone(), seed: r.seed }
+    colmin_bench::results::TestKey {
+        scenario: r.scenario.clone(),
+        traffic: r.traffic,
+        method: r.method.clone(),
+        seed: r.seed,
+    }
 }
 
 #[test]
