@@ -146,9 +146,19 @@ fn scenarios_dir_points_list_run_and_bench_at_that_directory() {
     assert_eq!(names, BTreeSet::from(["fixture_cross", "fixture_merge"]));
 }
 
-/// Everything of a loaded scenario but where it was loaded from.
-fn content(s: &colmin_sim::Scenario) -> String {
-    format!("{:?} {:?} {:?}", s.file, s.map, s.routes)
+/// The map a scenario built, as text (its lane-name index, a hash map, left out: its order is
+/// not the map's).
+fn map_text(s: &colmin_sim::Scenario) -> String {
+    let m = &s.map;
+    format!(
+        "{:?} {:?} {:?} {:?} {:?} {:?}",
+        m.lanes(),
+        m.conflict_zones(),
+        m.crosswalks,
+        m.cycle_paths,
+        m.reckless_crossings,
+        m.junctions
+    )
 }
 
 #[test]
@@ -166,6 +176,8 @@ fn the_built_in_suite_is_the_files_of_scenarios_interdrive() {
     for (b, l) in built_in.iter().zip(&loaded) {
         assert_eq!(b.name(), l.name());
         assert_eq!(b.origin, format!("builtin:interdrive/{}.toml", l.name()));
-        assert_eq!(content(b), content(l), "{}", b.name());
+        assert_eq!(b.file, l.file, "{}", b.name());
+        assert_eq!(b.routes, l.routes, "{}", b.name());
+        assert_eq!(map_text(b), map_text(l), "{}", b.name());
     }
 }
