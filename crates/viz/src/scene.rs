@@ -1,5 +1,5 @@
 //! Still and moving pictures of an episode, for papers and slides: the frame at a time as an SVG
-//! document ([`svg`]), as PNG ([`png`]), and the episode as an animated GIF ([`gif`]). They draw
+//! document ([`svg`]), as PNG ([`png`]), and the episode as an animated GIF ([`gif()`]). They draw
 //! from the replay's own data ([`ReplayData`]) and interpolate it as the replay page does
 //! ([`state_at`]), with the same colours ([`crate::palette`]).
 
@@ -523,7 +523,7 @@ fn overlay_svg(data: &ReplayData, g: &Geometry, t: f64, opts: &SceneOptions) -> 
     s
 }
 
-/// The frame at `t` drawn as [`gif`] draws it: the overlay at `t` over the map drawn once.
+/// The frame at `t` drawn as [`gif()`] draws it: the overlay at `t` over the map drawn once.
 /// Within a few units per channel of [`png`]'s pixels, on antialiased edges (they composite in
 /// another order; tested).
 pub fn layered_pixmap(data: &ReplayData, t: f64, opts: &SceneOptions) -> Result<Pixmap, RasterError> {
