@@ -5,13 +5,15 @@
 //!   vehicles coloured by speed intent, planned waypoints, conflict links, collisions, and the
 //!   negotiation transcripts synced with time;
 //! - [`scene`]: the same frame as SVG, PNG, or an animated GIF;
+//! - [`bench_data`]: a benchmark directory's files as read, what the figures and the report are
+//!   made from;
 //! - [`plots`]: benchmark figures (SVG and PNG);
 //! - [`report`]: `report.html` for a benchmark directory.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use colmin_bench::{config::Config, episode::run_episode_traced, trace::Trace};
-//! let scenario = colmin_bench::suite::load_dir("scenarios/interdrive".as_ref())?.remove(0);
+//! let scenario = colmin_bench::suite::builtin()?.remove(0);
 //! let mut coord = colmin_negotiate::coordinator("colmin")?;
 //! let mut trace = Trace::default();
 //! let config = Config::default();
@@ -22,6 +24,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod bench_data;
 pub mod palette;
 pub mod plots;
 pub mod raster;
