@@ -265,84 +265,9 @@ enum Command {
         scenarios: Option<PathBuf>,
     },
     /// Run one episode and print what happened.
-    Run {
-        /// Scenario name (see `colmin list`) or path to a .toml file.
-        scenario: String,
-        #[arg(long, value_enum, default_value = "none")]
-        traffic: TrafficArg,
-        /// Coordination method: none, rule, single, lmin, lmin+esrm, colmin, search.
-        #[arg(long, default_value = "rule")]
-        method: String,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Write the results line and the negotiation transcript into this directory.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Configuration file (TOML).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Directory of scenario files (default: the built-in InterDrive suite).
-        #[arg(long)]
-        scenarios: Option<PathBuf>,
-        /// Do not draw the scenario.
-        #[arg(long)]
-        no_map: bool,
-        /// Print every negotiation's transcript, round by round.
-        #[arg(long)]
-        transcript: bool,
-        /// Candidate strategies per vehicle and joint plans per round, K (default 4).
-        #[arg(long)]
-        candidates: Option<usize>,
-        #[command(flatten)]
-        negotiation: NegotiationArgs,
-        #[command(flatten)]
-        models: ModelArgs,
-    },
+    Run(RunArgs),
     /// Run the benchmark: every route of the suite, per method, traffic setting and seed.
-    Bench {
-        /// Coordination methods to compare (repeatable; default: all of them).
-        #[arg(long = "method")]
-        methods: Vec<String>,
-        #[arg(long, value_enum, default_value = "both")]
-        traffic: TrafficArg,
-        /// Seeds per test (seeds 0..N).
-        #[arg(long, default_value_t = 1)]
-        seeds: u64,
-        /// Worker threads (default: all cores).
-        #[arg(long, default_value_t = 0)]
-        jobs: usize,
-        /// Results directory (default: results/bench-<UTC time>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Complete an interrupted run in --out, skipping finished episodes.
-        #[arg(long)]
-        resume: bool,
-        /// Run only every N-th test, starting at I (I/N, 0-based), for array jobs.
-        #[arg(long)]
-        shard: Option<String>,
-        /// Only scenarios whose name contains this.
-        #[arg(long)]
-        filter: Option<String>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Directory of scenario files (default: the built-in InterDrive suite).
-        #[arg(long)]
-        scenarios: Option<PathBuf>,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-        /// Candidate-count ablation: run each model-driven method (colmin if none is given) with
-        /// each of these K, e.g. 1,2,3,4.
-        #[arg(long, value_delimiter = ',')]
-        candidates: Vec<usize>,
-        /// Which episodes get a replay page in OUT/replays/ (linked from report.html).
-        #[arg(long, value_enum, default_value = "failed")]
-        replays: ReplaysArg,
-        #[command(flatten)]
-        negotiation: NegotiationArgs,
-        #[command(flatten)]
-        models: ModelArgs,
-    },
+    Bench(BenchArgs),
     /// The benchmark under an uncooperative or lying CAV and under V2X loss, with emergency
     /// braking off and on: one run per condition and a table of DS and collisions per method.
     Robustness(robustness::RobustnessArgs),
@@ -351,40 +276,12 @@ enum Command {
     Report { dir: PathBuf },
     /// Check an OpenAI-compatible server: its models, a probe per role, JSON-mode support,
     /// latency and tokens, and one line saying what is wrong when something is.
-    Doctor {
-        /// The server's base URL, e.g. http://127.0.0.1:8000/v1.
-        #[arg(long)]
-        llm: String,
-        /// The model id to probe (default: the first the server lists).
-        #[arg(long)]
-        model: Option<String>,
-        /// Name of the environment variable that holds the API key (default OPENAI_API_KEY).
-        #[arg(long)]
-        api_key_env: Option<String>,
-        /// Per-request timeout, seconds.
-        #[arg(long, default_value_t = 20.0)]
-        timeout: f64,
-    },
+    Doctor(DoctorArgs),
     /// Write an episode's replay (one HTML file for the browser), pictures (SVG, PNG at a time)
     /// and animation (GIF). The episode is run again with its trace recorded: by scenario,
     /// method and seed, or from a results line (--results DIR, with that line's configuration;
     /// SCENARIO, --traffic, --method and --seed then select the line).
-    Render {
-        #[command(flatten)]
-        args: render::RenderArgs,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Directory of scenario files (default: the built-in InterDrive suite).
-        #[arg(long)]
-        scenarios: Option<PathBuf>,
-        /// Candidate strategies per vehicle and joint plans per round, K (default 4).
-        #[arg(long)]
-        candidates: Option<usize>,
-        #[command(flatten)]
-        negotiation: NegotiationArgs,
-        #[command(flatten)]
-        models: ModelArgs,
-    },
+    Render(RenderCmdArgs),
     /// Merge shard directories into one results file and summary.
     Merge {
         dirs: Vec<PathBuf>,
@@ -393,31 +290,153 @@ enum Command {
     },
     /// Measure the simulator alone (no driving stack) on one thread, or with --negotiation the
     /// negotiation's own overhead (embedded model, a group of four, K candidates).
-    Perf {
-        /// Simulation steps to time.
-        #[arg(long, default_value_t = 400_000)]
-        steps: u64,
-        /// Time negotiations instead of the simulator.
-        #[arg(long)]
-        negotiation: bool,
-        /// Negotiations to time (with --negotiation).
-        #[arg(long, default_value_t = 2000)]
-        iterations: u64,
-        /// Candidates per round (with --negotiation).
-        #[arg(long, default_value_t = 4)]
-        candidates: usize,
-        /// CAVs in the group, 2 to 4 (with --negotiation).
-        #[arg(long, default_value_t = 4)]
-        vehicles: usize,
-        /// With --negotiation: a GGUF model in every role instead of the embedded rule-based
-        /// one (local:PATH.gguf); reports its prompt and answer speeds too.
-        #[arg(long)]
-        llm: Option<String>,
-    },
+    Perf(PerfArgs),
     /// Serve the chat-completions protocol on loopback with competent answers for every role,
     /// failing a fraction of the calls in every way the client handles (reproducibly): for
     /// reliability runs without a model. Prints its base URL; stops when stdin closes.
     FakeServer(fake_server::FakeServerArgs),
+}
+/// The arguments of `colmin run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Scenario name (see `colmin list`) or path to a .toml file.
+    scenario: String,
+    #[arg(long, value_enum, default_value = "none")]
+    traffic: TrafficArg,
+    /// Coordination method: none, rule, single, lmin, lmin+esrm, colmin, search.
+    #[arg(long, default_value = "rule")]
+    method: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the results line and the negotiation transcript into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Configuration file (TOML).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Directory of scenario files (default: the built-in InterDrive suite).
+    #[arg(long)]
+    scenarios: Option<PathBuf>,
+    /// Do not draw the scenario.
+    #[arg(long)]
+    no_map: bool,
+    /// Print every negotiation's transcript, round by round.
+    #[arg(long)]
+    transcript: bool,
+    /// Candidate strategies per vehicle and joint plans per round, K (default 4).
+    #[arg(long)]
+    candidates: Option<usize>,
+    #[command(flatten)]
+    negotiation: NegotiationArgs,
+    #[command(flatten)]
+    models: ModelArgs,
+}
+
+/// The arguments of `colmin bench`.
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Coordination methods to compare (repeatable; default: all of them).
+    #[arg(long = "method")]
+    methods: Vec<String>,
+    #[arg(long, value_enum, default_value = "both")]
+    traffic: TrafficArg,
+    /// Seeds per test (seeds 0..N).
+    #[arg(long, default_value_t = 1)]
+    seeds: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
+    /// Results directory (default: results/bench-<UTC time>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Complete an interrupted run in --out, skipping finished episodes.
+    #[arg(long)]
+    resume: bool,
+    /// Run only every N-th test, starting at I (I/N, 0-based), for array jobs.
+    #[arg(long)]
+    shard: Option<String>,
+    /// Only scenarios whose name contains this.
+    #[arg(long)]
+    filter: Option<String>,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Directory of scenario files (default: the built-in InterDrive suite).
+    #[arg(long)]
+    scenarios: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Candidate-count ablation: run each model-driven method (colmin if none is given) with
+    /// each of these K, e.g. 1,2,3,4.
+    #[arg(long, value_delimiter = ',')]
+    candidates: Vec<usize>,
+    /// Which episodes get a replay page in OUT/replays/ (linked from report.html).
+    #[arg(long, value_enum, default_value = "failed")]
+    replays: ReplaysArg,
+    #[command(flatten)]
+    negotiation: NegotiationArgs,
+    #[command(flatten)]
+    models: ModelArgs,
+}
+
+/// The arguments of `colmin doctor`.
+#[derive(clap::Args)]
+struct DoctorArgs {
+    /// The server's base URL, e.g. http://127.0.0.1:8000/v1.
+    #[arg(long)]
+    llm: String,
+    /// The model id to probe (default: the first the server lists).
+    #[arg(long)]
+    model: Option<String>,
+    /// Name of the environment variable that holds the API key (default OPENAI_API_KEY).
+    #[arg(long)]
+    api_key_env: Option<String>,
+    /// Per-request timeout, seconds.
+    #[arg(long, default_value_t = 20.0)]
+    timeout: f64,
+}
+
+/// The arguments of `colmin render`.
+#[derive(clap::Args)]
+struct RenderCmdArgs {
+    #[command(flatten)]
+    args: render::RenderArgs,
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Directory of scenario files (default: the built-in InterDrive suite).
+    #[arg(long)]
+    scenarios: Option<PathBuf>,
+    /// Candidate strategies per vehicle and joint plans per round, K (default 4).
+    #[arg(long)]
+    candidates: Option<usize>,
+    #[command(flatten)]
+    negotiation: NegotiationArgs,
+    #[command(flatten)]
+    models: ModelArgs,
+}
+
+/// The arguments of `colmin perf`.
+#[derive(clap::Args)]
+struct PerfArgs {
+    /// Simulation steps to time.
+    #[arg(long, default_value_t = 400_000)]
+    steps: u64,
+    /// Time negotiations instead of the simulator.
+    #[arg(long)]
+    negotiation: bool,
+    /// Negotiations to time (with --negotiation).
+    #[arg(long, default_value_t = 2000)]
+    iterations: u64,
+    /// Candidates per round (with --negotiation).
+    #[arg(long, default_value_t = 4)]
+    candidates: usize,
+    /// CAVs in the group, 2 to 4 (with --negotiation).
+    #[arg(long, default_value_t = 4)]
+    vehicles: usize,
+    /// With --negotiation: a GGUF model in every role instead of the embedded rule-based
+    /// one (local:PATH.gguf); reports its prompt and answer speeds too.
+    #[arg(long)]
+    llm: Option<String>,
 }
 
 /// The benchmark suite of `--scenarios DIR` (default: the built-in InterDrive suite), narrowed
@@ -643,222 +662,11 @@ fn real_main() -> Result<()> {
             }
             println!("{} scenarios in {source}", all.len());
         }
-        Command::Run {
-            scenario,
-            traffic,
-            method,
-            seed,
-            out,
-            config,
-            scenarios,
-            no_map,
-            transcript,
-            candidates,
-            negotiation,
-            models,
-        } => {
-            let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
-            let traffic = match traffic {
-                TrafficArg::None => Traffic::None,
-                TrafficArg::Participants => Traffic::Participants,
-                TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
-            };
-            let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed, &backends)?;
-            let s = suite::Source::from_option(scenarios).find(&scenario)?;
-            if let Some(dir) = &out {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("cannot create output directory {}", dir.display()))?;
-                let probe = dir.join(".colmin-write-probe");
-                std::fs::write(&probe, b"")
-                    .with_context(|| format!("cannot write to output directory {}", dir.display()))?;
-                let _ = std::fs::remove_file(probe);
-            }
-            print!("{}", describe(&s));
-            if !no_map {
-                print!("{}", ascii::draw(&s, 78, 30));
-            }
-            println!("running: method {method}, traffic {}, seed {seed}", traffic.as_str());
-            let t0 = Instant::now();
-            let r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
-            let wall = t0.elapsed().as_secs_f64();
-            print_result(&r);
-            if transcript {
-                for n in &r.records {
-                    print!("{}", transcript::render(n));
-                }
-            }
-            println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
-            let all_transcripts: String = r.records.iter().map(|n| n.transcript.to_string()).collect();
-            if let Some(dir) = out {
-                let key = r.key();
-                let tl = TranscriptLine { key, negotiations: r.records.clone() };
-                let line = ResultLine { result: r, config };
-                results::write_atomic(&dir.join("results.jsonl"), &results::to_jsonl(&[line]))?;
-                results::write_atomic(&dir.join("transcripts.jsonl"), &results::to_jsonl(&[tl]))?;
-                println!(
-                    "wrote {} and {}",
-                    dir.join("results.jsonl").display(),
-                    dir.join("transcripts.jsonl").display()
-                );
-            }
-            check_replay(models.replay.is_some(), &all_transcripts)?;
-        }
-        Command::Bench {
-            methods,
-            traffic,
-            seeds,
-            jobs,
-            out,
-            resume,
-            shard,
-            filter,
-            config,
-            scenarios,
-            quiet,
-            candidates,
-            replays,
-            negotiation,
-            models,
-        } => {
-            let (config, backends) = configure(load_config(config.as_deref())?, None, &negotiation, &models)?;
-            let mut methods = if methods.is_empty() {
-                if candidates.is_empty() {
-                    colmin_negotiate::METHODS.iter().map(|m| m.to_string()).collect()
-                } else {
-                    vec!["colmin".to_string()]
-                }
-            } else {
-                methods
-            };
-            if !candidates.is_empty() {
-                let model_driven = |m: &str| matches!(m, "single" | "lmin" | "lmin+esrm" | "colmin");
-                if !methods.iter().any(|m| model_driven(m)) {
-                    methods.push("colmin".into());
-                }
-                methods = methods
-                    .into_iter()
-                    .flat_map(|m| {
-                        if model_driven(&m) {
-                            candidates.iter().map(|k| format!("{m}/k={k}")).collect::<Vec<_>>()
-                        } else {
-                            vec![m]
-                        }
-                    })
-                    .collect();
-            }
-            for m in &methods {
-                colmin_negotiate::coordinator(m)?;
-            }
-            if seeds == 0 {
-                bail!("--seeds must be at least 1");
-            }
-            let shard = shard.as_deref().map(parse_shard).transpose()?;
-            let all = load_suite(scenarios, filter.as_deref())?;
-            let out = out.unwrap_or_else(|| PathBuf::from("results").join(format!("bench-{}", utc_stamp())));
-            let spec = BenchSpec {
-                scenarios: all,
-                methods: methods.clone(),
-                latency: negotiation.latency_modes(),
-                traffic: traffic.settings(),
-                seeds: (0..seeds).collect(),
-                config,
-                jobs,
-                shard,
-                out: out.clone(),
-                resume,
-                backends,
-                on_trace: replay_hook(replays, &out),
-            };
-            let total = runner::shard_tests(&spec).len();
-            eprintln!(
-                "colmin bench: {} scenarios x {} traffic x {} methods x {} seeds = {} episodes{} -> {}",
-                spec.scenarios.len(),
-                spec.traffic.len(),
-                methods.len() * spec.latency_modes().len(),
-                seeds,
-                runner::all_tests(&spec).len(),
-                shard.map(|(i, n)| format!(" (shard {i}/{n}: {total})")).unwrap_or_default(),
-                out.display()
-            );
-            let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
-            bar.set_style(
-                ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
-            let t0 = Instant::now();
-            let outcome = runner::run_bench(&spec, &|done, _total, r: &EpisodeResult| {
-                bar.set_position(done as u64);
-                bar.set_message(format!("{} {} DS {:.0}", r.scenario, r.label(), r.score.ds));
-            })?;
-            bar.finish_and_clear();
-            println!("{}", outcome.summary);
-            eprintln!(
-                "{} episodes run, {} already done{}; {:.1} s wall; results in {}",
-                outcome.ran,
-                outcome.skipped,
-                if outcome.repaired_torn_line { ", a torn last line was repaired" } else { "" },
-                t0.elapsed().as_secs_f64(),
-                out.display()
-            );
-            write_report(&out)?;
-            let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
-            check_replay(models.replay.is_some(), &transcripts)?;
-        }
+        Command::Run(a) => cmd_run(a)?,
+        Command::Bench(a) => cmd_bench(a)?,
         Command::Robustness(args) => robustness::run(args)?,
-        Command::Doctor { llm, model, api_key_env, timeout } => {
-            let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
-            if let Some(k) = api_key_env {
-                sc.api_key_env = k;
-            }
-            sc.timeout_s = timeout;
-            if model.is_none() {
-                // Probe the first model the server lists.
-                let probe = colmin_llm::ServerConfig { model: "probe".into(), ..sc.clone() };
-                if let Ok(m) = colmin_llm::ServerModel::new(probe) {
-                    if let Ok(list) = m.list_models() {
-                        if let Some(first) = list.first() {
-                            sc.model = first.clone();
-                        }
-                    }
-                }
-                if sc.model.is_empty() {
-                    sc.model = "unknown".into();
-                }
-            }
-            let report = colmin_llm::doctor(&sc);
-            print!("{report}");
-            if let Some(p) = report.problem() {
-                bail!("{p}");
-            }
-            println!("ok: {} at {} answers every role", sc.model, sc.base_url);
-        }
-        Command::Render { args, config, scenarios, candidates, negotiation, models } => {
-            let source = suite::Source::from_option(scenarios);
-            let data = if let Some(path) = &args.results {
-                if config.is_some() || candidates.is_some() {
-                    bail!("--results takes the configuration of its line; --config and --candidates do not apply")
-                }
-                let picked = render::select_line(path, &args, negotiation.one_latency())?;
-                let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
-                let s = source.find(&picked.result.scenario)?;
-                let r = &picked.result;
-                eprintln!("rendering {} from {}", picked.key(), path.display());
-                render::rerun(&s, r.traffic, &r.method, r.seed, &config, &backends, Some(r))?
-            } else {
-                let name = args.scenario.clone().context("name a scenario (see `colmin list`), or --results DIR")?;
-                let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
-                let s = source.find(&name)?;
-                let method = args.method.clone().unwrap_or_else(|| "colmin".into());
-                let t = args.traffic().unwrap_or(Traffic::None);
-                render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?
-            };
-            if let Some(n) = &data.note {
-                eprintln!("warning: {n}");
-            }
-            for p in render::write_outputs(&data, &args)? {
-                println!("wrote {}", p.display());
-            }
-        }
+        Command::Doctor(a) => cmd_doctor(a)?,
+        Command::Render(a) => cmd_render(a)?,
         Command::Report { dir } => {
             write_report(&dir)?;
         }
@@ -873,61 +681,301 @@ fn real_main() -> Result<()> {
             }
             write_report(&out)?;
         }
-        Command::Perf { negotiation: true, iterations, candidates, vehicles, llm, .. } => {
-            if !(1..=8).contains(&candidates) {
-                bail!("--candidates must be 1 to 8");
-            }
-            if !(2..=4).contains(&vehicles) {
-                bail!("--vehicles must be 2 to 4");
-            }
-            let local = match llm.as_deref() {
-                None => None,
-                Some(spec) => {
-                    if !spec.starts_with("local:") {
-                        bail!("perf --llm takes local:PATH.gguf (time a server with `colmin bench --latency realtime`)")
-                    }
-                    let config = local_arg(spec)?;
-                    let t = std::time::Instant::now();
-                    let m = colmin_local::LocalModel::load(&config)?;
-                    println!("loaded {} ({:?}) in {:.2} s", config.gguf.display(), m, t.elapsed().as_secs_f64());
-                    Some(std::sync::Arc::new(m))
-                }
-            };
-            let model: std::sync::Arc<dyn colmin_llm::ChatModel> = match &local {
-                Some(m) => m.clone(),
-                None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
-            };
-            let r = colmin_negotiate::perf::measure_with(model, iterations.max(1), candidates, vehicles);
-            println!(
-                "workload: colmin (LMin + ESRM + LDRM) with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
-                local.as_ref().map(|m| colmin_llm::ChatModel::name(m.as_ref()).to_string()).unwrap_or_else(|| "the embedded rule-based model, one thread".into()),
-                r.vehicles,
-                r.candidates,
-                r.rounds / r.negotiations.max(1)
-            );
-            println!("negotiations={} rounds={} seconds={:.3}", r.negotiations, r.rounds, r.seconds);
-            println!("negotiation_round_us={:.1}", r.us_per_round());
-            if let Some(m) = &local {
-                let st = m.stats();
-                println!("negotiation_s={:.2}", r.seconds / r.negotiations.max(1) as f64);
-                println!(
-                    "calls={} prompt_tokens={} reused_tokens={} prefill_tokens={} prefill_s={:.2} answer_tokens={} forced_tokens={} decode_s={:.2} grammar_s={:.2} truncated={}",
-                    st.calls, st.prompt_tokens, st.reused_tokens, st.prefill_tokens, st.prefill_secs, st.decode_tokens, st.forced_tokens, st.decode_secs, st.grammar_secs, st.truncated
-                );
-                println!("prefill_tokens_per_s={:.1}", st.prefill_rate());
-                println!("decode_tokens_per_s={:.1}", st.decode_rate());
-            }
-        }
-        Command::Perf { steps, .. } => {
-            let r = colmin_sim::perf::measure(steps, 600);
-            println!(
-                "workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread",
-                r.mean_moving_actors
-            );
-            println!("steps={} vehicle_steps={} seconds={:.3}", r.steps, r.vehicle_steps, r.seconds);
-            println!("vehicle_steps_per_s={:.0}", r.vehicle_steps_per_s());
-        }
+        Command::Perf(a) if a.negotiation => perf_negotiation(a)?,
+        Command::Perf(a) => perf_sim(a.steps),
         Command::FakeServer(args) => fake_server::run(args)?,
     }
     Ok(())
+}
+
+/// `colmin run`.
+fn cmd_run(a: RunArgs) -> Result<()> {
+    let RunArgs {
+        scenario,
+        traffic,
+        method,
+        seed,
+        out,
+        config,
+        scenarios,
+        no_map,
+        transcript,
+        candidates,
+        negotiation,
+        models,
+    } = a;
+    let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
+    let traffic = match traffic {
+        TrafficArg::None => Traffic::None,
+        TrafficArg::Participants => Traffic::Participants,
+        TrafficArg::Both => bail!("`colmin run` runs one episode: --traffic none or participants"),
+    };
+    let mut coord = colmin_negotiate::coordinator_with(&method, &config.methods(), seed, &backends)?;
+    let s = suite::Source::from_option(scenarios).find(&scenario)?;
+    if let Some(dir) = &out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+        let probe = dir.join(".colmin-write-probe");
+        std::fs::write(&probe, b"").with_context(|| format!("cannot write to output directory {}", dir.display()))?;
+        let _ = std::fs::remove_file(probe);
+    }
+    print!("{}", describe(&s));
+    if !no_map {
+        print!("{}", ascii::draw(&s, 78, 30));
+    }
+    println!("running: method {method}, traffic {}, seed {seed}", traffic.as_str());
+    let t0 = Instant::now();
+    let r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
+    let wall = t0.elapsed().as_secs_f64();
+    print_result(&r);
+    if transcript {
+        for n in &r.records {
+            print!("{}", transcript::render(n));
+        }
+    }
+    println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
+    let all_transcripts: String = r.records.iter().map(|n| n.transcript.to_string()).collect();
+    if let Some(dir) = out {
+        let key = r.key();
+        let tl = TranscriptLine { key, negotiations: r.records.clone() };
+        let line = ResultLine { result: r, config };
+        results::write_atomic(&dir.join("results.jsonl"), &results::to_jsonl(&[line]))?;
+        results::write_atomic(&dir.join("transcripts.jsonl"), &results::to_jsonl(&[tl]))?;
+        println!("wrote {} and {}", dir.join("results.jsonl").display(), dir.join("transcripts.jsonl").display());
+    }
+    check_replay(models.replay.is_some(), &all_transcripts)?;
+    Ok(())
+}
+
+/// The methods `bench` runs: those named (default: every method, or colmin for the candidate
+/// ablation), each model-driven one once per K of `--candidates` (`colmin/k=2`).
+fn bench_methods(methods: Vec<String>, candidates: &[usize]) -> Vec<String> {
+    let mut methods = if methods.is_empty() {
+        if candidates.is_empty() {
+            colmin_negotiate::METHODS.iter().map(|m| m.to_string()).collect()
+        } else {
+            vec!["colmin".to_string()]
+        }
+    } else {
+        methods
+    };
+    if !candidates.is_empty() {
+        let model_driven = |m: &str| matches!(m, "single" | "lmin" | "lmin+esrm" | "colmin");
+        if !methods.iter().any(|m| model_driven(m)) {
+            methods.push("colmin".into());
+        }
+        methods = methods
+            .into_iter()
+            .flat_map(|m| {
+                if model_driven(&m) {
+                    candidates.iter().map(|k| format!("{m}/k={k}")).collect::<Vec<_>>()
+                } else {
+                    vec![m]
+                }
+            })
+            .collect();
+    }
+    methods
+}
+
+/// `colmin bench`.
+fn cmd_bench(a: BenchArgs) -> Result<()> {
+    let BenchArgs {
+        methods,
+        traffic,
+        seeds,
+        jobs,
+        out,
+        resume,
+        shard,
+        filter,
+        config,
+        scenarios,
+        quiet,
+        candidates,
+        replays,
+        negotiation,
+        models,
+    } = a;
+    let (config, backends) = configure(load_config(config.as_deref())?, None, &negotiation, &models)?;
+    let methods = bench_methods(methods, &candidates);
+    for m in &methods {
+        colmin_negotiate::coordinator(m)?;
+    }
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    let shard = shard.as_deref().map(parse_shard).transpose()?;
+    let all = load_suite(scenarios, filter.as_deref())?;
+    let out = out.unwrap_or_else(|| PathBuf::from("results").join(format!("bench-{}", utc_stamp())));
+    let spec = BenchSpec {
+        scenarios: all,
+        methods: methods.clone(),
+        latency: negotiation.latency_modes(),
+        traffic: traffic.settings(),
+        seeds: (0..seeds).collect(),
+        config,
+        jobs,
+        shard,
+        out: out.clone(),
+        resume,
+        backends,
+        on_trace: replay_hook(replays, &out),
+    };
+    let total = runner::shard_tests(&spec).len();
+    eprintln!(
+        "colmin bench: {} scenarios x {} traffic x {} methods x {} seeds = {} episodes{} -> {}",
+        spec.scenarios.len(),
+        spec.traffic.len(),
+        methods.len() * spec.latency_modes().len(),
+        seeds,
+        runner::all_tests(&spec).len(),
+        shard.map(|(i, n)| format!(" (shard {i}/{n}: {total})")).unwrap_or_default(),
+        out.display()
+    );
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(total as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let outcome = runner::run_bench(&spec, &|done, _total, r: &EpisodeResult| {
+        bar.set_position(done as u64);
+        bar.set_message(format!("{} {} DS {:.0}", r.scenario, r.label(), r.score.ds));
+    })?;
+    bar.finish_and_clear();
+    println!("{}", outcome.summary);
+    eprintln!(
+        "{} episodes run, {} already done{}; {:.1} s wall; results in {}",
+        outcome.ran,
+        outcome.skipped,
+        if outcome.repaired_torn_line { ", a torn last line was repaired" } else { "" },
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    write_report(&out)?;
+    let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
+    check_replay(models.replay.is_some(), &transcripts)?;
+    Ok(())
+}
+
+/// `colmin doctor`.
+fn cmd_doctor(a: DoctorArgs) -> Result<()> {
+    let DoctorArgs { llm, model, api_key_env, timeout } = a;
+    let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
+    if let Some(k) = api_key_env {
+        sc.api_key_env = k;
+    }
+    sc.timeout_s = timeout;
+    if model.is_none() {
+        // Probe the first model the server lists.
+        let probe = colmin_llm::ServerConfig { model: "probe".into(), ..sc.clone() };
+        if let Ok(m) = colmin_llm::ServerModel::new(probe) {
+            if let Ok(list) = m.list_models() {
+                if let Some(first) = list.first() {
+                    sc.model = first.clone();
+                }
+            }
+        }
+        if sc.model.is_empty() {
+            sc.model = "unknown".into();
+        }
+    }
+    let report = colmin_llm::doctor(&sc);
+    print!("{report}");
+    if let Some(p) = report.problem() {
+        bail!("{p}");
+    }
+    println!("ok: {} at {} answers every role", sc.model, sc.base_url);
+    Ok(())
+}
+
+/// `colmin render`.
+fn cmd_render(a: RenderCmdArgs) -> Result<()> {
+    let RenderCmdArgs { args, config, scenarios, candidates, negotiation, models } = a;
+    let source = suite::Source::from_option(scenarios);
+    let data = if let Some(path) = &args.results {
+        if config.is_some() || candidates.is_some() {
+            bail!("--results takes the configuration of its line; --config and --candidates do not apply")
+        }
+        let picked = render::select_line(path, &args, negotiation.one_latency())?;
+        let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
+        let s = source.find(&picked.result.scenario)?;
+        let r = &picked.result;
+        eprintln!("rendering {} from {}", picked.key(), path.display());
+        render::rerun(&s, r.traffic, &r.method, r.seed, &config, &backends, Some(r))?
+    } else {
+        let name = args.scenario.clone().context("name a scenario (see `colmin list`), or --results DIR")?;
+        let (config, backends) = configure(load_config(config.as_deref())?, candidates, &negotiation, &models)?;
+        let s = source.find(&name)?;
+        let method = args.method.clone().unwrap_or_else(|| "colmin".into());
+        let t = args.traffic().unwrap_or(Traffic::None);
+        render::rerun(&s, t, &method, args.seed.unwrap_or(0), &config, &backends, None)?
+    };
+    if let Some(n) = &data.note {
+        eprintln!("warning: {n}");
+    }
+    for p in render::write_outputs(&data, &args)? {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+/// `colmin perf --negotiation`: the negotiation's own overhead.
+fn perf_negotiation(a: PerfArgs) -> Result<()> {
+    let PerfArgs { iterations, candidates, vehicles, llm, .. } = a;
+    if !(1..=8).contains(&candidates) {
+        bail!("--candidates must be 1 to 8");
+    }
+    if !(2..=4).contains(&vehicles) {
+        bail!("--vehicles must be 2 to 4");
+    }
+    let local = match llm.as_deref() {
+        None => None,
+        Some(spec) => {
+            if !spec.starts_with("local:") {
+                bail!("perf --llm takes local:PATH.gguf (time a server with `colmin bench --latency realtime`)")
+            }
+            let config = local_arg(spec)?;
+            let t = std::time::Instant::now();
+            let m = colmin_local::LocalModel::load(&config)?;
+            println!("loaded {} ({:?}) in {:.2} s", config.gguf.display(), m, t.elapsed().as_secs_f64());
+            Some(std::sync::Arc::new(m))
+        }
+    };
+    let model: std::sync::Arc<dyn colmin_llm::ChatModel> = match &local {
+        Some(m) => m.clone(),
+        None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
+    };
+    let r = colmin_negotiate::perf::measure_with(model, iterations.max(1), candidates, vehicles);
+    println!(
+        "workload: colmin (LMin + ESRM + LDRM) with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
+        local
+            .as_ref()
+            .map(|m| colmin_llm::ChatModel::name(m.as_ref()).to_string())
+            .unwrap_or_else(|| "the embedded rule-based model, one thread".into()),
+        r.vehicles,
+        r.candidates,
+        r.rounds / r.negotiations.max(1)
+    );
+    println!("negotiations={} rounds={} seconds={:.3}", r.negotiations, r.rounds, r.seconds);
+    println!("negotiation_round_us={:.1}", r.us_per_round());
+    if let Some(m) = &local {
+        let st = m.stats();
+        println!("negotiation_s={:.2}", r.seconds / r.negotiations.max(1) as f64);
+        println!(
+            "calls={} prompt_tokens={} reused_tokens={} prefill_tokens={} prefill_s={:.2} answer_tokens={} forced_tokens={} decode_s={:.2} grammar_s={:.2} truncated={}",
+            st.calls, st.prompt_tokens, st.reused_tokens, st.prefill_tokens, st.prefill_secs, st.decode_tokens, st.forced_tokens, st.decode_secs, st.grammar_secs, st.truncated
+        );
+        println!("prefill_tokens_per_s={:.1}", st.prefill_rate());
+        println!("decode_tokens_per_s={:.1}", st.decode_rate());
+    }
+    Ok(())
+}
+
+/// `colmin perf`: the simulator alone.
+fn perf_sim(steps: u64) {
+    let r = colmin_sim::perf::measure(steps, 600);
+    println!("workload: four-way junction, {:.1} moving actors on average, 20 Hz, one thread", r.mean_moving_actors);
+    println!("steps={} vehicle_steps={} seconds={:.3}", r.steps, r.vehicle_steps, r.seconds);
+    println!("vehicle_steps_per_s={:.0}", r.vehicle_steps_per_s());
 }

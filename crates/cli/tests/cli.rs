@@ -315,3 +315,31 @@ fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablati
     let o = colmin(&["run", &fixture("cross.toml"), "--set", "negotiation.tua=1"]);
     assert!(!o.status.success() && stderr(&o).contains("unknown key `negotiation.tua`"), "{}", stderr(&o));
 }
+
+#[test]
+fn bench_runs_each_method_under_each_latency_mode_as_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("lat");
+    let fx = fixtures().display().to_string();
+    let args =
+        ["bench", "--scenarios", &fx, "--out", d.to_str().unwrap(), "--quiet", "--traffic", "none", "--seeds", "1"];
+    let o = colmin(&[&args[..], &["--method", "colmin", "--latency", "ideal,modelled"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(d.join("results.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Every line is method `colmin`; the mode is a field of its own (absent when ideal) and the
+    // line's configuration says the same.
+    assert!(!lines.is_empty() && lines.iter().all(|l| l["method"] == "colmin"));
+    let modelled: Vec<&serde_json::Value> = lines.iter().filter(|l| l["latency"] == "modelled").collect();
+    assert_eq!(modelled.len() * 2, lines.len());
+    assert!(modelled.iter().all(|l| l["config"]["latency"]["mode"] == "modelled"));
+    assert!(lines.iter().filter(|l| l.get("latency").is_none()).all(|l| l["config"]["latency"]["mode"] == "ideal"));
+    let summary = std::fs::read_to_string(d.join("summary.md")).unwrap();
+    assert!(summary.contains("| colmin@modelled |") && summary.contains("Negotiation latency in simulated time"));
+    // A method name with a latency suffix is not a method.
+    let o = colmin(&[&args[..], &["--method", "colmin@modelled"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("unknown method `colmin@modelled`"), "{}", stderr(&o));
+}
