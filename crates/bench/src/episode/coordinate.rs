@@ -295,3 +295,123 @@ fn unreachable_prediction(speed: f64) -> Prediction {
         planner: colmin_drive::planner::PlannerInput { s: 0.0, speed, d_min: 50.0, n_objects: 0 },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use colmin_drive::conflict::Approach;
+    use colmin_drive::controller::Controller;
+    use colmin_sim::metrics::RouteMonitor;
+    use colmin_sim::observation::V2xParams;
+    use colmin_sim::route::RouteTracker;
+    use colmin_sim::Vec2;
+
+    fn agent(id: u32) -> Agent {
+        Agent {
+            actor: ActorId(id),
+            tracker: RouteTracker::new(),
+            monitor: RouteMonitor::new(100.0),
+            controller: Controller::new(Default::default()),
+            plan: Default::default(),
+            intent: SpeedIntent::Keep,
+            prediction: None,
+            hold: None,
+            last_pos: Vec2::new(0.0, 0.0),
+            s: 0.0,
+            adversary: false,
+            claim: None,
+            claimed: None,
+            untrusted: Vec::new(),
+        }
+    }
+
+    fn edge(i: usize, j: usize, safety: f64) -> ConflictEdge {
+        ConflictEdge { i, j, safety, approach: Approach { d_min: 1.0, index: 5, point: Vec2::new(0.0, 0.0) } }
+    }
+
+    #[test]
+    fn a_pending_plan_applies_when_its_time_has_come_and_never_to_the_adversary() {
+        let mut agents = vec![agent(0), agent(1), agent(2)];
+        agents[2].adversary = true;
+        let mut n = Negotiations::new(LatencyMode::Modelled);
+        let mut plan = JointPlan::default();
+        for (id, i) in [(0, SpeedIntent::Faster), (1, SpeedIntent::Stop), (2, SpeedIntent::Stop)] {
+            plan.0.insert(ActorId(id), i);
+        }
+        n.pending.push(Pending { apply_at: 1.0, members: vec![0, 1, 2], plan, hold_for: 2.0 });
+        n.apply_arrived(&mut agents, 0.8);
+        assert!(agents.iter().all(|a| a.hold.is_none()) && n.pending.len() == 1, "not yet");
+        n.apply_arrived(&mut agents, 1.0);
+        assert!(n.pending.is_empty());
+        let held: Vec<Option<(SpeedIntent, f64)>> =
+            agents.iter().map(|a| a.hold.map(|h| (h.intent, h.until))).collect();
+        assert_eq!(held, vec![Some((SpeedIntent::Faster, 3.0)), Some((SpeedIntent::Stop, 3.0)), None]);
+    }
+
+    #[test]
+    fn a_group_is_not_renegotiated_within_its_cool_down_or_while_pending_and_keeps_its_holds() {
+        let mut agents = vec![agent(0), agent(1)];
+        agents[0].hold = Some(Hold { intent: SpeedIntent::Stop, until: 1.5 });
+        agents[1].untrusted.push((ActorId(0), 1.2));
+        let mut n = Negotiations::new(LatencyMode::Ideal);
+        let params = ConflictParams::default();
+        assert!(!n.recently_negotiated(&[0, 1], 0.0, &params));
+        n.cooldown.insert(vec![0, 1], 0.0);
+        assert!(n.recently_negotiated(&[0, 1], params.cooldown_s - 0.01, &params));
+        assert!(!n.recently_negotiated(&[0, 1], params.cooldown_s, &params));
+        n.pending.push(Pending { apply_at: 9.0, members: vec![1], plan: JointPlan::default(), hold_for: 1.0 });
+        assert!(n.recently_negotiated(&[1, 2], 5.0, &params), "a member's negotiation is under way");
+        keep_holding(&mut agents, &[0, 1], 4.0);
+        assert_eq!(agents[0].hold.map(|h| h.until), Some(4.0));
+        assert_eq!(agents[1].untrusted, vec![(ActorId(0), 4.0)]);
+    }
+
+    #[test]
+    fn members_whose_messages_are_lost_drop_out_and_each_side_distrusts_the_other() {
+        let mut agents = vec![agent(0), agent(1), agent(2)];
+        let mut n = Negotiations::new(LatencyMode::Ideal);
+        let all_lost = V2xParams { negotiation_loss: 1.0, ..V2xParams::default() };
+        let mut link = V2xLink::new(all_lost, 0, 0.2);
+        let (members, silent) = n.drop_silent(vec![0, 1, 2], true, &mut link, &mut agents, 3.0, 2.0);
+        assert!(members.is_empty());
+        assert_eq!((silent, n.v2x_dropouts), (vec![0, 1, 2], 3));
+        assert_eq!(agents[0].untrusted, vec![(ActorId(1), 5.0), (ActorId(2), 5.0)]);
+        assert_eq!(n.cooldown.get(&vec![0, 1, 2]), Some(&3.0));
+        // A method that exchanges no messages loses none.
+        let mut link = V2xLink::new(V2xParams { negotiation_loss: 1.0, ..V2xParams::default() }, 0, 0.2);
+        let (members, silent) = n.drop_silent(vec![0, 1], false, &mut link, &mut agents, 3.0, 2.0);
+        assert_eq!((members, silent), (vec![0, 1], vec![]));
+    }
+
+    #[test]
+    fn edges_among_the_members_left_are_reindexed_to_their_places() {
+        // Active CAVs 4, 5, 7 (agent indices); 5 dropped out.
+        let g =
+            ConflictGroup { members: vec![0, 1, 2], edges: vec![edge(0, 1, 0.2), edge(0, 2, 0.4), edge(1, 2, 0.1)] };
+        let e = edges_among(&g, &[4, 5, 7], &[4, 7]);
+        assert_eq!(e.len(), 1);
+        assert_eq!((e[0].i, e[0].j, e[0].safety), (0, 1, 0.4));
+    }
+
+    #[test]
+    fn latency_follows_the_configured_mode_plus_the_v2x_round_trips() {
+        let config = Config::default();
+        let stats = NegotiationStats {
+            rounds: 2,
+            critical_prompt_tokens: 20_000,
+            critical_completion_tokens: 120,
+            critical_calls: 2,
+            ..Default::default()
+        };
+        let c = Coordination { plan: JointPlan::default(), transcript: serde_json::Value::Null, stats: Some(stats) };
+        let perfect = V2xLink::new(V2xParams::default(), 0, 0.2);
+        assert_eq!(Negotiations::new(LatencyMode::Ideal).latency_s(&c, 0.3, &config, &perfect), 0.0);
+        assert_eq!(Negotiations::new(LatencyMode::Realtime).latency_s(&c, 0.3, &config, &perfect), 0.3);
+        // 20,000 prompt tokens at 20,000/s, 120 answer tokens at 120/s, 2 calls at 0.05 s.
+        let modelled = Negotiations::new(LatencyMode::Modelled).latency_s(&c, 0.3, &config, &perfect);
+        assert!((modelled - 2.1).abs() < 1e-9, "{modelled}");
+        let slow = V2xLink::new(V2xParams { negotiation_delay_s: 0.1, ..V2xParams::default() }, 0, 0.2);
+        let ideal_delayed = Negotiations::new(LatencyMode::Ideal).latency_s(&c, 0.3, &config, &slow);
+        assert!((ideal_delayed - 0.4).abs() < 1e-9, "two rounds there and back: {ideal_delayed}");
+    }
+}
