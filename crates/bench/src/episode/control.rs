@@ -15,6 +15,7 @@ const PUSH_CLEARANCE_M: f64 = 4.0;
 
 /// Sets every `active` CAV's control for the next control period; returns how many the
 /// emergency-braking layer braked (each marked in the trace's current frame).
+#[allow(clippy::too_many_arguments)] // the stage's inputs, each named; a struct would only rename them
 pub(super) fn control_all(
     world: &mut World,
     cavs: &[CavSlot],
