@@ -39,8 +39,8 @@ pub struct Config {
     pub negotiation: colmin_negotiate::NegotiationParams,
     /// The embedded rule-based model's behaviour.
     pub embedded: colmin_negotiate::EmbeddedParams,
-    /// The model of each negotiation role.
-    pub models: colmin_negotiate::ModelsConfig,
+    /// The model of each negotiation role (built by `colmin_models::ModelsConfig::build`).
+    pub models: colmin_models::ModelsConfig,
     /// How long negotiations take in simulated time.
     pub latency: LatencyParams,
     /// V2X message loss and delay (a perfect link by default).
@@ -139,13 +139,10 @@ impl LatencyParams {
 }
 
 impl Config {
-    /// What the coordination methods are configured with.
+    /// What the coordination methods are configured with (their models are the run's
+    /// `Backends`, built from [`models`](Self::models)).
     pub fn methods(&self) -> colmin_negotiate::MethodConfig {
-        colmin_negotiate::MethodConfig {
-            negotiation: self.negotiation.clone(),
-            embedded: self.embedded.clone(),
-            models: self.models.clone(),
-        }
+        colmin_negotiate::MethodConfig { negotiation: self.negotiation.clone(), embedded: self.embedded.clone() }
     }
 }
 

@@ -196,10 +196,10 @@ impl ModelArgs {
                 if model.is_some() {
                     bail!("--model is for servers; a local GGUF model is named by its path (--llm local:PATH.gguf)")
                 }
-                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Local(local_arg(spec)?));
+                c.models = colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Local(local_arg(spec)?));
             }
             (Some(url), Some(model)) => {
-                let mut sc = colmin_llm::ServerConfig::new(url, model);
+                let mut sc = colmin_openai::ServerConfig::new(url, model);
                 if let Some(k) = &self.api_key_env {
                     sc.api_key_env = k.clone();
                 }
@@ -210,7 +210,7 @@ impl ModelArgs {
                     sc.max_retries = r;
                     sc.backoff_initial_s = sc.backoff_initial_s.min(0.2);
                 }
-                c.models = colmin_negotiate::ModelsConfig::all(colmin_negotiate::ModelSpec::Server(sc));
+                c.models = colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Server(sc));
             }
             (Some(_), None) => {
                 bail!("--llm URL needs --model NAME (see `colmin doctor --llm URL` for the server's models), or use --llm local:PATH.gguf")
@@ -225,11 +225,11 @@ impl ModelArgs {
     fn backends(&self, c: &mut Config) -> Result<colmin_negotiate::Backends> {
         c.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         let recording = match (&self.cache, &self.replay) {
-            (Some(d), _) => colmin_negotiate::Recording::Record(d.clone()),
-            (_, Some(d)) => colmin_negotiate::Recording::Replay(d.clone()),
-            _ => colmin_negotiate::Recording::None,
+            (Some(d), _) => colmin_models::Recording::Record(d.clone()),
+            (_, Some(d)) => colmin_models::Recording::Replay(d.clone()),
+            _ => colmin_models::Recording::None,
         };
-        colmin_negotiate::Backends::build(&c.methods(), &recording).map_err(|e| anyhow::anyhow!("{e}"))
+        c.models.build(&c.embedded, &recording).map_err(|e| anyhow::anyhow!("{e}"))
     }
 }
 
@@ -797,15 +797,15 @@ fn real_main() -> Result<()> {
         }
         Command::Robustness(args) => robustness::run(args)?,
         Command::Doctor { llm, model, api_key_env, timeout } => {
-            let mut sc = colmin_llm::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
+            let mut sc = colmin_openai::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
             if let Some(k) = api_key_env {
                 sc.api_key_env = k;
             }
             sc.timeout_s = timeout;
             if model.is_none() {
                 // Probe the first model the server lists.
-                let probe = colmin_llm::ServerConfig { model: "probe".into(), ..sc.clone() };
-                if let Ok(m) = colmin_llm::ServerModel::new(probe) {
+                let probe = colmin_openai::ServerConfig { model: "probe".into(), ..sc.clone() };
+                if let Ok(m) = colmin_openai::ServerModel::new(probe) {
                     if let Ok(list) = m.list_models() {
                         if let Some(first) = list.first() {
                             sc.model = first.clone();
@@ -816,7 +816,7 @@ fn real_main() -> Result<()> {
                     sc.model = "unknown".into();
                 }
             }
-            let report = colmin_llm::doctor(&sc);
+            let report = colmin_openai::doctor(&sc);
             print!("{report}");
             if let Some(p) = report.problem() {
                 bail!("{p}");

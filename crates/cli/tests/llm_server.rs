@@ -2,7 +2,7 @@
 //! scripted behaviour, through the real client: good answers, broken answers, server errors,
 //! record and replay, the API key kept out of every file, and `colmin doctor`.
 
-use colmin_llm::testserver::{FakeReply, FakeRequest, FakeServer};
+use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

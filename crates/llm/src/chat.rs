@@ -1,7 +1,7 @@
 //! The model interface: chat messages and requests in, text and token usage out.
 //!
-//! Every backend (the scripted test model here; HTTP servers and embedded inference later)
-//! implements [`ChatModel`]. A [`ChatRequest`] names the negotiation [`Role`] it is made for, so
+//! Every backend (OpenAI-compatible servers, in-process GGUF inference, the record/replay cache,
+//! the embedded rule-based model, the scripted test model) implements [`ChatModel`]. A [`ChatRequest`] names the negotiation [`Role`] it is made for, so
 //! a deployment can route each role to its own model, and may carry a typed JSON `context` for
 //! backends that answer from data rather than from the prompt text.
 

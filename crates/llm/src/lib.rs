@@ -8,23 +8,16 @@
 //!   `cl100k_base` BPE counts ([`count_tokens`], vocabulary bundled, no network);
 //! - [`extract`]: tolerant extraction of the JSON a model meant from the text it wrote (code
 //!   fences, surrounding prose, trailing commas, comments, truncation), reporting each repair;
-//! - [`scripted`]: [`ScriptedModel`], a model for tests that answers from canned replies and
-//!   records the prompts it was sent;
-//! - [`openai`]: [`ServerModel`], a blocking client of OpenAI-compatible chat-completions
-//!   servers (vLLM, llama.cpp, Ollama, ...) configured by a [`ServerConfig`]: JSON-schema
-//!   output when the server supports it, tolerant reading of answers, server-reported or
-//!   client-counted usage, retries with deterministic backoff and `Retry-After`, a bound on
-//!   requests in flight, and an API key read from an environment variable and never kept;
-//! - [`cache`]: [`CachedModel`], which records a model's answers to files keyed by
-//!   [`request_key`] and replays them with no model behind it (reproducible runs without a
-//!   server);
-//! - [`doctor`](mod@doctor): [`doctor()`](doctor()), which lists a server's models, probes every role and
-//!   says in one line what is wrong ([`DoctorReport::problem`]);
-//! - [`testserver`]: [`FakeServer`](testserver::FakeServer), a scripted HTTP server on the
-//!   loopback interface for testing HTTP backends without a model (std only).
+//! - `scripted` (feature `test-support`): `ScriptedModel`, a model for tests that answers from
+//!   canned replies and records the prompts it was sent.
 //!
-//! In-process GGUF inference lives in the `colmin-local` crate and implements the same
-//! [`ChatModel`] trait.
+//! The crate speaks no HTTP, reads no files and runs no model: the backends live above it, each
+//! implementing [`ChatModel`]: `colmin-openai` (OpenAI-compatible servers), `colmin-local`
+//! (in-process GGUF inference), `colmin-models` (the record/replay cache, and building every
+//! role's model from the configuration), and the embedded rule-based model of
+//! `colmin-negotiate`.
+//!
+//! (The example uses `ScriptedModel`, so it runs with `test-support`, as the crate's tests do.)
 //!
 //! ```
 //! use colmin_llm::{extract_json, repair, ChatModel, ChatRequest, Message, Role, ScriptedModel, UsageSource};
@@ -51,23 +44,17 @@
 
 #![warn(missing_docs)]
 
-pub mod cache;
 pub mod chat;
-pub mod doctor;
 pub mod extract;
-pub mod openai;
+#[cfg(any(test, feature = "test-support"))]
 pub mod scripted;
-pub mod testserver;
 pub mod tokens;
-
-pub use cache::{request_key, CacheEntry, CacheMode, CachedModel, RecordedRequest};
 
 pub use chat::{
     ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, Speaker, TypedContext, UnknownRole,
     Usage, UsageSource,
 };
-pub use doctor::{doctor, DoctorReport, Probe, ProbeAnswer};
 pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
-pub use openai::{JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, MAX_RESPONSE_BYTES, RETRY_HEADER};
+#[cfg(any(test, feature = "test-support"))]
 pub use scripted::ScriptedModel;
 pub use tokens::{count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens};

@@ -10,7 +10,8 @@
 //! - [`vocab`]: the tokenizer, from the GGUF metadata or a `tokenizer.json` beside the file;
 //! - [`template`]: the chat templates (ChatML, Llama 3, Gemma);
 //! - [`constrain`]: schema-constrained decoding (greedy or seeded sampling);
-//! - [`testing`]: writes tiny random-weight GGUF files, for tests that need no download.
+//! - `testing` (feature `test-support`): writes tiny random-weight GGUF files, for tests that
+//!   need no download, and finds the real test model `scripts/fetch-smollm2.sh` fetches.
 //!
 //! [`LocalModel`] implements [`colmin_llm::ChatModel`]:
 //!
@@ -30,6 +31,7 @@
 
 pub mod constrain;
 pub mod template;
+#[cfg(any(test, feature = "test-support"))]
 pub mod testing;
 pub mod transformer;
 pub mod vocab;

@@ -54,6 +54,9 @@ pub enum RoleContext {
         efficiency: f64,
         consensus: f64,
         total: f64,
+        /// The score that ends the negotiation.
+        #[serde(default = "default_tau")]
+        tau: f64,
         pairwise: Vec<PairSafety>,
         pair_threshold: f64,
         efficiency_threshold: f64,
@@ -63,5 +66,16 @@ pub enum RoleContext {
         conflicts: Vec<(String, String)>,
         history: Arc<Vec<RoundSummary>>,
         max_chars: usize,
+        /// ESRM's pair threshold: a pair below it may conflict.
+        #[serde(default = "default_pair_threshold")]
+        pair_threshold: f64,
     },
+}
+
+fn default_tau() -> f64 {
+    crate::NegotiationParams::default().tau
+}
+
+fn default_pair_threshold() -> f64 {
+    crate::NegotiationParams::default().esrm_pair_threshold
 }

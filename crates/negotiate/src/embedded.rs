@@ -29,6 +29,8 @@
 //! Everything it draws comes from the request's seed: it is deterministic.
 
 use crate::context::{RoleContext, RoundSummary};
+use crate::esrm::{self, Finding};
+use crate::hash::unit;
 use crate::protocol::{NamedPlan, Proposal, SelfView, Strategy};
 use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::{
@@ -75,6 +77,17 @@ pub struct EmbeddedModel {
 impl EmbeddedModel {
     pub fn new(params: EmbeddedParams) -> Self {
         Self { params }
+    }
+
+    /// The answer to a request with context `ctx`, as the JSON its role asks for.
+    pub fn answer(&self, ctx: &RoleContext) -> serde_json::Value {
+        match ctx {
+            RoleContext::Negotiator { .. } => self.negotiator(ctx),
+            RoleContext::Candidates { .. } => self.candidates(ctx),
+            RoleContext::Consensus { .. } => Self::consensus(ctx),
+            RoleContext::ShallowReflection { .. } => Self::shallow(ctx),
+            RoleContext::DeepReflection { .. } => self.deep(ctx),
+        }
     }
 
     fn key(&self, direction: Direction, eta: f64) -> f64 {
@@ -125,7 +138,7 @@ impl EmbeddedModel {
         let my_rank = order.iter().position(|i| *i == me.id).unwrap_or(0);
         let first = partners.iter().all(|p| order.iter().position(|i| i == *p).unwrap_or(usize::MAX) > my_rank);
         let ruled = yield_rules(rule.as_deref()).iter().any(|(x, y)| *x == me.id || *y == me.id);
-        let named = feedback.iter().any(|f| f.split(|c: char| !c.is_alphanumeric()).any(|w| w == me.id));
+        let named = esrm::names(feedback, &me.id);
         let gives_in = named && unit(seed.wrapping_add(1 + *round as u64), &me.id) < self.params.feedback_compliance;
         let stubborn = !first && !ruled && !gives_in && unit(*seed, &me.id) < self.params.self_priority_bias;
         let go = first || stubborn;
@@ -241,36 +254,32 @@ impl EmbeddedModel {
         else {
             return json!({});
         };
-        let mut out: Vec<String> = Vec::new();
-        for p in pairwise.iter().filter(|p| p.safety < *pair_threshold) {
-            if p.b.starts_with("obstacle") {
-                out.push(format!(
-                    "{} ({}) may hit an obstacle: it should slow down or stop",
-                    p.a,
-                    plan.get(&p.a).map_or("?", |i| i.as_str())
-                ));
-            } else {
-                out.push(format!(
-                    "vehicles {} ({}) and {} ({}) may conflict: one should yield, the other pass faster",
-                    p.a,
-                    plan.get(&p.a).map_or("?", |i| i.as_str()),
-                    p.b,
-                    plan.get(&p.b).map_or("?", |i| i.as_str())
-                ));
-            }
-        }
-        if efficiency < efficiency_threshold {
-            let stopped: Vec<&String> = plan.iter().filter(|(_, i)| **i == SpeedIntent::Stop).map(|(k, _)| k).collect();
-            out.push(format!(
-                "some vehicles can go faster ({} stop)",
-                stopped.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
-            ));
-        }
+        let intent = |id: &str| plan.get(id).map_or("?", |i| i.as_str());
+        let out: Vec<String> = esrm::findings(pairwise, *efficiency, *pair_threshold, *efficiency_threshold)
+            .into_iter()
+            .map(|f| match f {
+                Finding::Obstacle { vehicle, .. } => {
+                    format!("{vehicle} ({}) may hit an obstacle: it should slow down or stop", intent(vehicle))
+                }
+                Finding::Conflict { a, b } => format!(
+                    "vehicles {a} ({}) and {b} ({}) may conflict: one should yield, the other pass faster",
+                    intent(a),
+                    intent(b)
+                ),
+                Finding::TooSlow => {
+                    let stopped: Vec<&str> =
+                        plan.iter().filter(|(_, i)| **i == SpeedIntent::Stop).map(|(k, _)| k.as_str()).collect();
+                    format!("some vehicles can go faster ({} stop)", stopped.join(", "))
+                }
+            })
+            .collect();
         json!({"feedback": out})
     }
 
     fn deep(&self, ctx: &RoleContext) -> serde_json::Value {
-        let RoleContext::DeepReflection { members, conflicts, history, max_chars } = ctx else { return json!({}) };
+        let RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } = ctx else {
+            return json!({});
+        };
         let m: Vec<(String, Direction, f64)> = members.iter().map(|s| (s.id.clone(), s.direction, s.eta_s)).collect();
         let order = self.priority(&m, None);
         let totals: Vec<String> = history.iter().map(|r| format!("{:.2}", best_total(r))).collect();
@@ -281,7 +290,7 @@ impl EmbeddedModel {
                 c.scores
                     .pairwise
                     .iter()
-                    .filter(|p| !p.b.starts_with("obstacle"))
+                    .filter(|p| !esrm::is_obstacle(&p.b))
                     .min_by(|a, b| a.safety.total_cmp(&b.safety))
                     .cloned()
             })
@@ -290,7 +299,7 @@ impl EmbeddedModel {
             w[0].candidates.get(w[0].best).map(|c| &c.plan) == w[1].candidates.get(w[1].best).map(|c| &c.plan)
         });
         let (mistake, rule) = match worst {
-            Some(p) if in_conflict(conflicts, &p.a, &p.b) || p.safety < 0.7 => {
+            Some(p) if in_conflict(conflicts, &p.a, &p.b) || p.safety < *pair_threshold => {
                 let ra = order.iter().position(|i| *i == p.a).unwrap_or(0);
                 let rb = order.iter().position(|i| *i == p.b).unwrap_or(0);
                 let (first, second) = if ra <= rb { (p.a.clone(), p.b.clone()) } else { (p.b.clone(), p.a.clone()) };
@@ -358,18 +367,6 @@ pub fn yield_rules(rule: Option<&str>) -> Vec<(String, String)> {
     out
 }
 
-/// A deterministic draw in [0, 1) from a seed and a name.
-fn unit(seed: u64, name: &str) -> f64 {
-    let mut h = seed ^ 0xA076_1D64_78BD_642F;
-    for b in name.bytes() {
-        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-        h ^= h >> 29;
-    }
-    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    h ^= h >> 32;
-    (h >> 11) as f64 / (1u64 << 53) as f64
-}
-
 impl ChatModel for EmbeddedModel {
     fn name(&self) -> &str {
         "embedded-rules"
@@ -393,14 +390,7 @@ impl ChatModel for EmbeddedModel {
                 &owned
             }
         };
-        let value = match ctx {
-            RoleContext::Negotiator { .. } => self.negotiator(ctx),
-            RoleContext::Candidates { .. } => self.candidates(ctx),
-            RoleContext::Consensus { .. } => Self::consensus(ctx),
-            RoleContext::ShallowReflection { .. } => Self::shallow(ctx),
-            RoleContext::DeepReflection { .. } => self.deep(ctx),
-        };
-        let text = value.to_string();
+        let text = self.answer(ctx).to_string();
         let usage = Usage {
             prompt_tokens: estimate_prompt_tokens(&request.messages),
             completion_tokens: estimate_tokens(&text),
@@ -435,12 +425,5 @@ mod tests {
         let members =
             vec![("cav1".to_string(), Direction::TurnLeft, 1.0), ("cav2".to_string(), Direction::GoStraight, 4.0)];
         assert_eq!(m.priority(&members, None), vec!["cav1", "cav2"]);
-    }
-
-    #[test]
-    fn draws_are_deterministic_and_spread() {
-        assert_eq!(unit(7, "cav1"), unit(7, "cav1"));
-        let n = (0..1000).filter(|s| unit(*s, "cav2") < 0.3).count();
-        assert!((250..350).contains(&n), "{n}");
     }
 }

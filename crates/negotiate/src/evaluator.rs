@@ -40,7 +40,7 @@ impl<'r, 'a> Evaluator<'r, 'a> {
         let mut seen = Vec::new();
         for m in &request.members {
             for o in m.observation {
-                if members.contains(&o.id) || seen.contains(&o.id) || o.pos.dist(m.pos) > 40.0 {
+                if members.contains(&o.id) || seen.contains(&o.id) || o.pos.dist(m.pos) > OBSTACLE_RANGE_M {
                     continue;
                 }
                 seen.push(o.id);
@@ -106,6 +106,10 @@ impl<'r, 'a> Evaluator<'r, 'a> {
         &self.plans[k]
     }
 }
+
+/// How far from a member a perceived non-member object may be and still be checked against the
+/// group's plans, metres.
+pub const OBSTACLE_RANGE_M: f64 = 40.0;
 
 /// Distance below which a member's plan passing a perceived non-member object counts against
 /// the plan's safety.

@@ -24,7 +24,9 @@
 
 pub mod context;
 pub mod embedded;
+pub mod esrm;
 pub mod evaluator;
+pub mod hash;
 pub mod lmin;
 pub mod params;
 pub mod parse;
@@ -33,6 +35,8 @@ pub mod prompts;
 pub mod protocol;
 pub mod schemas;
 pub mod search;
+#[cfg(any(test, feature = "test-support"))]
+pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
@@ -255,109 +259,18 @@ impl Coordinator for NearestGoesFirst {
 /// The methods known to this build.
 pub const METHODS: &[&str] = &["none", "rule", "single", "lmin", "lmin+esrm", "colmin", "search"];
 
-/// What the methods are configured with.
+/// What the methods are configured with (the models of the roles are built apart: the run's
+/// [`Backends`], which `colmin-models` builds from the configuration).
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MethodConfig {
     pub negotiation: NegotiationParams,
     pub embedded: EmbeddedParams,
-    pub models: ModelsConfig,
-}
-
-/// One role's model: `"embedded"` (the rule-based default), `"local:PATH.gguf"` (a GGUF model
-/// run in-process), an OpenAI-compatible server (a table with `base_url`, `model` and the
-/// client settings of `colmin_llm::ServerConfig`), or a GGUF model with settings (a table with
-/// `gguf` and the settings of `colmin_local::LocalConfig`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(untagged)]
-pub enum ModelSpec {
-    Named(String),
-    Server(colmin_llm::ServerConfig),
-    Local(colmin_local::LocalConfig),
-}
-
-impl Default for ModelSpec {
-    fn default() -> Self {
-        ModelSpec::Named("embedded".into())
-    }
-}
-
-impl ModelSpec {
-    /// A short description for messages and summaries (never a key).
-    pub fn describe(&self) -> String {
-        match self {
-            ModelSpec::Named(n) => n.clone(),
-            ModelSpec::Server(c) => format!("{} at {}", c.model, c.base_url),
-            ModelSpec::Local(c) => format!("local:{}", c.gguf.display()),
-        }
-    }
-
-    /// The settings of a GGUF model, written either way (`"local:PATH"` or a `gguf` table).
-    pub fn local(&self) -> Option<colmin_local::LocalConfig> {
-        match self {
-            ModelSpec::Named(n) => n.strip_prefix("local:").map(colmin_local::LocalConfig::new),
-            ModelSpec::Local(c) => Some(c.clone()),
-            ModelSpec::Server(_) => None,
-        }
-    }
-}
-
-/// The model of each role (`[models]` in the configuration file).
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ModelsConfig {
-    pub negotiator: ModelSpec,
-    pub candidates: ModelSpec,
-    pub consensus: ModelSpec,
-    pub shallow_reflection: ModelSpec,
-    pub deep_reflection: ModelSpec,
-}
-
-impl ModelsConfig {
-    /// The same model for every role.
-    pub fn all(spec: ModelSpec) -> ModelsConfig {
-        ModelsConfig {
-            negotiator: spec.clone(),
-            candidates: spec.clone(),
-            consensus: spec.clone(),
-            shallow_reflection: spec.clone(),
-            deep_reflection: spec,
-        }
-    }
-    /// (role, spec) pairs.
-    pub fn roles(&self) -> [(&'static str, &ModelSpec); 5] {
-        [
-            ("negotiator", &self.negotiator),
-            ("candidates", &self.candidates),
-            ("consensus", &self.consensus),
-            ("shallow_reflection", &self.shallow_reflection),
-            ("deep_reflection", &self.deep_reflection),
-        ]
-    }
-    /// Checks every role's model; the message names the role.
-    pub fn validate(&self) -> Result<(), String> {
-        for (role, spec) in self.roles() {
-            if let Some(c) = spec.local() {
-                c.validate().map_err(|e| format!("models.{role} = `{}`: {e}", spec.describe()))?;
-                continue;
-            }
-            match spec {
-                ModelSpec::Named(n) if n == "embedded" => {}
-                ModelSpec::Named(n) => {
-                    return Err(format!(
-                    "models.{role} = `{n}`: unknown model (use \"embedded\", \"local:PATH.gguf\", a server table with base_url and model, or a table with gguf)"
-                ))
-                }
-                ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,
-                ModelSpec::Local(_) => {}
-            }
-        }
-        Ok(())
-    }
 }
 
 /// The models of a run, built once and shared by every episode (so a server's bound on
 /// requests in flight, and what it was found to support, hold across the whole benchmark).
+/// [`Backends::embedded`] is the default; `colmin_models::ModelsConfig::build` builds any other.
 #[derive(Clone)]
 pub struct Backends {
     pub models: RoleModels,
@@ -380,73 +293,11 @@ impl std::fmt::Debug for Backends {
     }
 }
 
-/// Recording or replaying model answers.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Recording {
-    None,
-    /// Record every server answer into this directory (answer from the cache when present).
-    Record(std::path::PathBuf),
-    /// Answer server requests only from this directory.
-    Replay(std::path::PathBuf),
-}
-
 impl Backends {
     /// The embedded model for every role.
     pub fn embedded(params: &EmbeddedParams) -> Backends {
         let m: std::sync::Arc<dyn colmin_llm::ChatModel> = std::sync::Arc::new(EmbeddedModel::new(params.clone()));
         Backends { models: RoleModels::all(m), parallel_consensus: false }
-    }
-
-    /// Builds every role's model; servers with the same settings share one client, and roles
-    /// with the same GGUF model share one loaded copy.
-    pub fn build(config: &MethodConfig, recording: &Recording) -> Result<Backends, String> {
-        use colmin_llm::ChatModel;
-        use std::sync::Arc;
-        config.models.validate()?;
-        let embedded: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(config.embedded.clone()));
-        let mut built: Vec<(ModelSpec, Arc<dyn ChatModel>)> = Vec::new();
-        let mut pick = |role: &str, spec: &ModelSpec| -> Result<Arc<dyn ChatModel>, String> {
-            // One key per model, whichever way a local one was written.
-            let key = match (spec.local(), spec) {
-                (Some(c), _) => ModelSpec::Local(c),
-                (None, ModelSpec::Server(_)) => spec.clone(),
-                _ => return Ok(embedded.clone()),
-            };
-            if let Some((_, m)) = built.iter().find(|(k, _)| *k == key) {
-                return Ok(m.clone());
-            }
-            let err = |e: &dyn std::fmt::Display| format!("models.{role}: {e}");
-            let load = || -> Result<Arc<dyn ChatModel>, String> {
-                match &key {
-                    ModelSpec::Local(c) => Ok(Arc::new(colmin_local::LocalModel::load(c).map_err(|e| err(&e))?)),
-                    ModelSpec::Server(c) => Ok(Arc::new(colmin_llm::ServerModel::new(c.clone()).map_err(|e| err(&e))?)),
-                    ModelSpec::Named(_) => Ok(embedded.clone()),
-                }
-            };
-            let m: Arc<dyn ChatModel> = match recording {
-                Recording::Replay(dir) => {
-                    let name = match &key {
-                        ModelSpec::Server(c) => c.model.clone(),
-                        ModelSpec::Local(c) => colmin_local::LocalModel::name_for(c),
-                        ModelSpec::Named(n) => n.clone(),
-                    };
-                    Arc::new(colmin_llm::CachedModel::replay(&name, dir).map_err(|e| err(&e))?)
-                }
-                Recording::Record(dir) => Arc::new(colmin_llm::CachedModel::record(load()?, dir).map_err(|e| err(&e))?),
-                Recording::None => load()?,
-            };
-            built.push((key, m.clone()));
-            Ok(m)
-        };
-        let m = &config.models;
-        let models = RoleModels {
-            negotiator: pick("negotiator", &m.negotiator)?,
-            candidates: pick("candidates", &m.candidates)?,
-            consensus: pick("consensus", &m.consensus)?,
-            shallow: pick("shallow_reflection", &m.shallow_reflection)?,
-            deep: pick("deep_reflection", &m.deep_reflection)?,
-        };
-        Ok(Backends { models, parallel_consensus: matches!(m.consensus, ModelSpec::Server(_)) })
     }
 }
 

@@ -1,8 +1,23 @@
-//! The prompt templates, one per role, kept as text files in `prompts/` at the repository root
-//! and embedded into the binary. `{{name}}` placeholders are filled from the round's data; every
-//! template asks for a fixed JSON format, which [`crate::parse`] reads.
+//! The prompts, both ways: [`build`] writes a request's prompt from its role's context, and
+//! [`decode`] reads a prompt back into that context ([`PromptView`]), so a model that sees
+//! only text (the fault-injecting fake server) answers from the same facts the embedded model
+//! gets typed.
+//!
+//! The templates, one per role, are text files in `prompts/` at the repository root, embedded
+//! into the binary. `{{name}}` placeholders are filled from the round's data ([`render`]); the
+//! lines inside a placeholder's value (a vehicle, a message, a pair, a plan of the history)
+//! have templates of their own here. [`unrender`] inverts [`render`] on a template, so the
+//! decoder follows the templates and cannot drift from them. Every template asks for a fixed
+//! JSON format, which [`crate::parse`] reads.
 
+use crate::context::{RoleContext, RoundSummary};
+use crate::protocol::{
+    Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
+};
+use crate::NegotiationParams;
+use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::Role;
+use std::sync::Arc;
 
 /// The template of a role.
 pub fn template(role: Role) -> &'static str {
@@ -20,9 +35,19 @@ pub fn template(role: Role) -> &'static str {
 /// reads them once) and the state of the negotiation (the user message).
 pub const STATE_MARKER: &str = "\n[state]\n";
 
+/// What every system message starts with, before the role's instructions.
+pub const PREAMBLE: &str = "You negotiate for connected autonomous vehicles. Answer with JSON only.\n\n";
+
 /// A rendered prompt's instructions and state (all state when it has no marker).
 pub fn split(prompt: &str) -> (&str, &str) {
     prompt.split_once(STATE_MARKER).unwrap_or(("", prompt))
+}
+
+/// The system message (the [`PREAMBLE`] and the instructions) and the user message (the
+/// state) of a rendered prompt.
+pub fn messages(prompt: &str) -> (String, String) {
+    let (instructions, state) = split(prompt);
+    (format!("{PREAMBLE}{instructions}"), state.to_string())
 }
 
 /// Fills `{{key}}` placeholders; a placeholder without a value is left visible (a template bug
@@ -56,6 +81,637 @@ pub fn render(template: &str, vars: &[(&str, String)]) -> String {
     out
 }
 
+/// The values of `template`'s placeholders in `text`, which [`render`] made from it: the
+/// inverse of [`render`]. Each value runs to the first occurrence of the text that follows its
+/// placeholder in the template (to the end of `text` for the last one, which must end as the
+/// template does), so a value that contains that text is cut there. `None` when `text` does not
+/// follow the template; two placeholders with nothing between them are not told apart (`None`).
+pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'a str)>> {
+    let (first, mut rest) = match template.find("{{") {
+        Some(i) => (&template[..i], &template[i..]),
+        None => return (template == text).then(Vec::new),
+    };
+    let mut text = text.strip_prefix(first)?;
+    let mut out = Vec::new();
+    while let Some(after) = rest.strip_prefix("{{") {
+        let end = after.find("}}")?;
+        let key = &after[..end];
+        let tail = &after[end + 2..];
+        let (literal, next) = match tail.find("{{") {
+            Some(i) => (&tail[..i], &tail[i..]),
+            None => (tail, ""),
+        };
+        if next.is_empty() {
+            out.push((key, text.strip_suffix(literal)?));
+            return Some(out);
+        }
+        if literal.is_empty() {
+            return None;
+        }
+        let at = text.find(literal)?;
+        out.push((key, &text[..at]));
+        text = &text[at + literal.len()..];
+        rest = next;
+    }
+    (text.is_empty()).then_some(out)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The lines inside the placeholders' values.
+
+/// Another member, in the negotiator's prompt.
+const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), heading {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point";
+/// The asking vehicle's direction, in the negotiator's prompt.
+const MY_DIRECTION: &str = "{{direction}}, {{to_conflict}} m to the conflict point";
+/// A member, in the evaluator's situation.
+const SITUATION_LINE: &str =
+    "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point";
+/// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
+const PROPOSAL_LINE: &str = "- {{vehicle}} [{{strategy}}]: {{intents}}: \"{{text}}\"";
+/// What a message asks of the others, after its own intent.
+const ASKS: &str = ", asks ";
+/// A pair's safety, in the shallow reflection's prompt.
+const PAIR_LINE: &str = "- {{a}} and {{b}}: {{safety}}";
+/// A round's header in the history.
+const ROUND_LINE: &str = "Round {{n}}:";
+/// A candidate of a round in the history (` (best)` follows the best one's).
+const PLAN_LINE: &str = "  plan {{n}}: {{plan}} -> S {{safety}} E {{efficiency}} C {{consensus}} total {{total}}";
+/// The mark of a round's best candidate.
+const BEST: &str = " (best)";
+/// A round's feedback in the history (the lines joined by `; `).
+const FEEDBACK_LINE: &str = "  feedback: {{feedback}}";
+
+/// What an empty list, or no rule, is written as.
+const NONE: &str = "(none)";
+/// No message yet this round.
+const NO_MESSAGE: &str = "(none yet)";
+/// No round yet.
+const FIRST_ROUND: &str = "(first round)";
+
+/// A joint plan as the prompts write it: `cav1 FASTER, cav2 STOP`, by vehicle id.
+pub fn plan_text(p: &NamedPlan) -> String {
+    p.iter().map(|(k, v)| format!("{k} {}", v.as_str())).collect::<Vec<_>>().join(", ")
+}
+
+/// A round's messages, one line each (`(none yet)` when there are none).
+pub fn proposals_text(ps: &[Proposal]) -> String {
+    if ps.is_empty() {
+        return NO_MESSAGE.into();
+    }
+    ps.iter().map(proposal_line).collect::<Vec<_>>().join("\n")
+}
+
+fn proposal_line(p: &Proposal) -> String {
+    let asks = if p.others.is_empty() { String::new() } else { format!("{ASKS}{}", plan_text(&p.others)) };
+    render(
+        PROPOSAL_LINE,
+        &[
+            ("vehicle", p.vehicle.clone()),
+            ("strategy", p.strategy.as_str().into()),
+            ("intents", format!("{}{asks}", p.my_intent.as_str())),
+            ("text", p.text.clone()),
+        ],
+    )
+}
+
+/// The rounds so far: each round's messages, its candidate plans with their scores, its
+/// feedback (`(first round)` before the first).
+pub fn history_text(h: &[RoundSummary]) -> String {
+    if h.is_empty() {
+        return FIRST_ROUND.into();
+    }
+    let mut s = String::new();
+    for r in h {
+        s.push_str(&render(ROUND_LINE, &[("n", (r.index + 1).to_string())]));
+        s.push('\n');
+        s.push_str(&proposals_text(&r.proposals));
+        s.push('\n');
+        for (i, c) in r.candidates.iter().enumerate() {
+            let sc = &c.scores;
+            s.push_str(&render(
+                PLAN_LINE,
+                &[
+                    ("n", (i + 1).to_string()),
+                    ("plan", plan_text(&c.plan)),
+                    ("safety", format!("{:.2}", sc.safety)),
+                    ("efficiency", format!("{:.2}", sc.efficiency)),
+                    ("consensus", format!("{:.2}", sc.consensus)),
+                    ("total", format!("{:.2}", sc.total)),
+                ],
+            ));
+            if i == r.best {
+                s.push_str(BEST);
+            }
+            s.push('\n');
+        }
+        if !r.feedback.is_empty() {
+            s.push_str(&render(FEEDBACK_LINE, &[("feedback", r.feedback.join("; "))]));
+            s.push('\n');
+        }
+    }
+    s
+}
+
+fn lines_or(v: &[String], none: &str) -> String {
+    if v.is_empty() {
+        none.to_string()
+    } else {
+        v.iter().map(|l| format!("- {l}")).collect::<Vec<_>>().join("\n")
+    }
+}
+
+fn other_line(o: &VehicleView) -> String {
+    render(
+        OTHER_LINE,
+        &[
+            ("id", o.id.clone()),
+            ("distance", format!("{:.1}", o.distance)),
+            ("sector", o.sector.clone()),
+            ("heading", format!("{:?}", o.heading)),
+            ("speed", format!("{:.1}", o.speed)),
+            ("intent", o.intent.as_str().into()),
+            ("direction", o.direction.as_str().into()),
+            ("to_conflict", format!("{:.1}", o.distance_to_conflict)),
+        ],
+    )
+}
+
+fn situation_line(s: &SelfView) -> String {
+    render(
+        SITUATION_LINE,
+        &[
+            ("id", s.id.clone()),
+            ("speed", format!("{:.1}", s.speed)),
+            ("intent", s.intent.as_str().into()),
+            ("direction", s.direction.as_str().into()),
+            ("to_conflict", format!("{:.1}", s.distance_to_conflict)),
+        ],
+    )
+}
+
+fn pair_line(p: &PairSafety) -> String {
+    render(PAIR_LINE, &[("a", p.a.clone()), ("b", p.b.clone()), ("safety", format!("{:.2}", p.safety))])
+}
+
+fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
+    items.iter().map(line).collect::<Vec<_>>().join("\n")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Building.
+
+/// The prompt of a request with context `ctx` in a group with vehicle ids `ids` (in order).
+pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
+    let ids = ids.join(", ");
+    let rule = |r: &Option<String>| r.clone().unwrap_or_else(|| NONE.into());
+    match ctx {
+        RoleContext::Negotiator { me, others, round_messages, history, feedback, rule: r, k, .. } => {
+            let direction = render(
+                MY_DIRECTION,
+                &[
+                    ("direction", me.direction.as_str().into()),
+                    ("to_conflict", format!("{:.1}", me.distance_to_conflict)),
+                ],
+            );
+            render(
+                template(Role::Negotiator),
+                &[
+                    ("vehicle", me.id.clone()),
+                    ("speed", format!("{:.1}", me.speed)),
+                    ("intent", me.intent.as_str().into()),
+                    ("direction", direction),
+                    ("others", joined(others, other_line)),
+                    ("round_messages", proposals_text(round_messages)),
+                    ("history", history_text(history)),
+                    ("feedback", lines_or(feedback, NONE)),
+                    ("rule", rule(r)),
+                    ("k", k.to_string()),
+                    ("ids", ids),
+                ],
+            )
+        }
+        RoleContext::Candidates { members, round_messages, feedback, rule: r, k, .. } => render(
+            template(Role::Candidates),
+            &[
+                ("ids", ids),
+                ("situation", joined(members, situation_line)),
+                ("round_messages", proposals_text(round_messages)),
+                ("feedback", lines_or(feedback, NONE)),
+                ("rule", rule(r)),
+                ("k", k.to_string()),
+            ],
+        ),
+        RoleContext::Consensus { plan, round_messages, safety, efficiency } => render(
+            template(Role::Consensus),
+            &[
+                ("ids", ids),
+                ("round_messages", proposals_text(round_messages)),
+                ("plan", plan_text(plan)),
+                ("safety", format!("{safety:.2}")),
+                ("efficiency", format!("{efficiency:.2}")),
+            ],
+        ),
+        RoleContext::ShallowReflection {
+            plan,
+            safety,
+            efficiency,
+            consensus,
+            total,
+            tau,
+            pairwise,
+            pair_threshold,
+            ..
+        } => render(
+            template(Role::ShallowReflection),
+            &[
+                ("ids", ids),
+                ("plan", plan_text(plan)),
+                ("safety", format!("{safety:.2}")),
+                ("efficiency", format!("{efficiency:.2}")),
+                ("consensus", format!("{consensus:.2}")),
+                ("total", format!("{total:.2}")),
+                ("tau", format!("{tau:.2}")),
+                ("pairwise", joined(pairwise, pair_line)),
+                ("pair_threshold", pair_threshold.to_string()),
+            ],
+        ),
+        RoleContext::DeepReflection { history, max_chars, .. } => render(
+            template(Role::DeepReflection),
+            &[
+                ("ids", ids),
+                ("rounds", history.len().to_string()),
+                ("history", history_text(history)),
+                ("max_chars", max_chars.to_string()),
+            ],
+        ),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Decoding.
+
+/// A prompt read back: its role's context and the group's ids.
+///
+/// What a prompt does not say is filled in, the same for every prompt: which pairs conflict
+/// (every pair of the group), the seed (0), the members' state in deep reflection (the ids only:
+/// speed 0, KEEP, following the lane), ETAs (from the distance and the speed written, as the
+/// negotiation computes them), the reasons, analyses and pairwise safety of the history's plans
+/// (none), and the efficiency threshold and ESRM's pair threshold where the prompt does not state
+/// them (the defaults). Numbers have the precision the prompt writes them with, and a feedback
+/// line of the history that holds `; ` comes back as two.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PromptView {
+    /// The group's vehicle ids, in the order the prompt lists them.
+    pub ids: Vec<String>,
+    /// The role's context.
+    pub context: RoleContext,
+}
+
+impl PromptView {
+    /// The role the prompt is for.
+    pub fn role(&self) -> Role {
+        match self.context {
+            RoleContext::Negotiator { .. } => Role::Negotiator,
+            RoleContext::Candidates { .. } => Role::Candidates,
+            RoleContext::Consensus { .. } => Role::Consensus,
+            RoleContext::ShallowReflection { .. } => Role::ShallowReflection,
+            RoleContext::DeepReflection { .. } => Role::DeepReflection,
+        }
+    }
+}
+
+/// Reads a request's system and user messages back into what [`build`] made them from. The
+/// role is the one whose instructions the system message holds (after the [`PREAMBLE`]); the
+/// error says what does not follow the templates. Text a model wrote (messages, feedback,
+/// rules) is read back as written unless it contains a line of the prompt's structure.
+pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
+    let instructions = system.strip_prefix(PREAMBLE).unwrap_or(system);
+    for role in Role::ALL {
+        let (head, state) = split(template(role));
+        let Some(mut vars) = unrender(head, instructions) else { continue };
+        let body =
+            unrender(state, user).ok_or_else(|| format!("the {role} prompt's state does not follow its template"))?;
+        vars.extend(body);
+        let v = Vars(vars);
+        let ids = read_ids(v.get("ids")?);
+        let context = match role {
+            Role::Negotiator => negotiator(&v, &ids)?,
+            Role::Candidates => candidates(&v, &ids)?,
+            Role::Consensus => RoleContext::Consensus {
+                plan: read_plan(v.get("plan")?)?,
+                round_messages: read_proposals(v.get("round_messages")?)?,
+                safety: v.number("safety")?,
+                efficiency: v.number("efficiency")?,
+            },
+            Role::ShallowReflection => shallow_reflection(&v)?,
+            Role::DeepReflection => deep_reflection(&v, &ids)?,
+        };
+        return Ok(PromptView { ids, context });
+    }
+    Err("the instructions are none of the roles'".into())
+}
+
+/// The placeholders' values of a prompt.
+struct Vars<'a>(Vec<(&'a str, &'a str)>);
+
+impl<'a> Vars<'a> {
+    fn get(&self, key: &str) -> Result<&'a str, String> {
+        self.0.iter().find(|(k, _)| *k == key).map(|(_, v)| *v).ok_or_else(|| format!("no `{key}`"))
+    }
+    fn number<T: std::str::FromStr>(&self, key: &str) -> Result<T, String> {
+        number(self.get(key)?, key)
+    }
+}
+
+fn number<T: std::str::FromStr>(text: &str, what: &str) -> Result<T, String> {
+    text.trim().parse().map_err(|_| format!("{what} `{text}` is not a number"))
+}
+
+/// The values of a line template, as [`Vars`].
+fn line<'a>(template: &'a str, text: &'a str) -> Result<Vars<'a>, String> {
+    unrender(template, text).map(Vars).ok_or_else(|| format!("`{text}` does not follow `{template}`"))
+}
+
+fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for (i, a) in ids.iter().enumerate() {
+        for b in &ids[i + 1..] {
+            out.push((a.clone(), b.clone()));
+        }
+    }
+    out
+}
+
+/// The ETA the negotiation computes from a distance and a speed (1 m/s at least).
+fn eta(distance: f64, speed: f64) -> f64 {
+    (distance / speed.max(1.0) * 100.0).round() / 100.0
+}
+
+fn read_ids(text: &str) -> Vec<String> {
+    text.split(", ").filter(|s| !s.is_empty()).map(str::to_string).collect()
+}
+
+fn read_intent(text: &str) -> Result<SpeedIntent, String> {
+    SpeedIntent::parse(text).ok_or_else(|| format!("`{text}` is not a speed intent"))
+}
+
+const DIRECTIONS: [Direction; 6] = [
+    Direction::TurnLeft,
+    Direction::TurnRight,
+    Direction::GoStraight,
+    Direction::FollowLane,
+    Direction::ChangeLaneLeft,
+    Direction::ChangeLaneRight,
+];
+
+fn read_direction(text: &str) -> Result<Direction, String> {
+    DIRECTIONS.into_iter().find(|d| d.as_str() == text).ok_or_else(|| format!("`{text}` is not a direction"))
+}
+
+fn read_heading(text: &str) -> Result<RelHeading, String> {
+    [RelHeading::Same, RelHeading::Opposite, RelHeading::CrossingFromLeft, RelHeading::CrossingFromRight]
+        .into_iter()
+        .find(|h| format!("{h:?}") == text)
+        .ok_or_else(|| format!("`{text}` is not a relative heading"))
+}
+
+fn read_rule(text: &str) -> Option<String> {
+    (text != NONE).then(|| text.to_string())
+}
+
+/// `- ` lines (`none` for no line); a line without the dash continues the one before.
+fn read_lines(text: &str, none: &str) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    if text == none {
+        return out;
+    }
+    for l in text.lines() {
+        match (l.strip_prefix("- "), out.last_mut()) {
+            (Some(item), _) => out.push(item.to_string()),
+            (None, Some(last)) => {
+                last.push('\n');
+                last.push_str(l);
+            }
+            (None, None) => out.push(l.to_string()),
+        }
+    }
+    out
+}
+
+fn read_plan(text: &str) -> Result<NamedPlan, String> {
+    let mut plan = NamedPlan::new();
+    for part in text.split(", ").filter(|p| !p.is_empty()) {
+        let (id, intent) = part.rsplit_once(' ').ok_or_else(|| format!("`{part}` is not `id INTENT`"))?;
+        plan.insert(id.to_string(), read_intent(intent)?);
+    }
+    Ok(plan)
+}
+
+/// Whether a line starts a message of a round (`- id [strategy]: `).
+fn starts_message(l: &str) -> bool {
+    l.strip_prefix("- ").and_then(|r| r.split_once(" [")).is_some_and(|(_, r)| r.contains("]: "))
+}
+
+fn read_proposals(text: &str) -> Result<Vec<Proposal>, String> {
+    if text == NO_MESSAGE {
+        return Ok(Vec::new());
+    }
+    // A message's text may run over several lines.
+    let mut messages: Vec<String> = Vec::new();
+    for l in text.lines() {
+        match messages.last_mut() {
+            Some(last) if !starts_message(l) => {
+                last.push('\n');
+                last.push_str(l);
+            }
+            _ => messages.push(l.to_string()),
+        }
+    }
+    messages.iter().map(|m| read_proposal(m)).collect()
+}
+
+fn read_proposal(text: &str) -> Result<Proposal, String> {
+    let v = line(PROPOSAL_LINE, text)?;
+    let intents = v.get("intents")?;
+    let (mine, asks) = intents.split_once(ASKS).unwrap_or((intents, ""));
+    let strategy = v.get("strategy")?;
+    Ok(Proposal {
+        vehicle: v.get("vehicle")?.to_string(),
+        strategy: Strategy::parse(strategy).ok_or_else(|| format!("`{strategy}` is not a strategy"))?,
+        my_intent: read_intent(mine)?,
+        others: read_plan(asks)?,
+        text: v.get("text")?.to_string(),
+    })
+}
+
+fn read_self(v: &Vars) -> Result<SelfView, String> {
+    let speed: f64 = v.number("speed")?;
+    let to_conflict: f64 = v.number("to_conflict")?;
+    Ok(SelfView {
+        id: v.get("id")?.to_string(),
+        speed,
+        intent: read_intent(v.get("intent")?)?,
+        direction: read_direction(v.get("direction")?)?,
+        distance_to_conflict: to_conflict,
+        eta_s: eta(to_conflict, speed),
+    })
+}
+
+fn read_other(text: &str) -> Result<VehicleView, String> {
+    let v = line(OTHER_LINE, text)?;
+    let s = read_self(&v)?;
+    Ok(VehicleView {
+        id: s.id,
+        distance: v.number("distance")?,
+        sector: v.get("sector")?.to_string(),
+        heading: read_heading(v.get("heading")?)?,
+        speed: s.speed,
+        intent: s.intent,
+        direction: s.direction,
+        distance_to_conflict: s.distance_to_conflict,
+        eta_s: s.eta_s,
+    })
+}
+
+fn is_plan_line(l: &str) -> bool {
+    unrender(PLAN_LINE, l.strip_suffix(BEST).unwrap_or(l)).is_some()
+}
+
+fn read_history(text: &str) -> Result<Vec<RoundSummary>, String> {
+    let mut rounds: Vec<RoundSummary> = Vec::new();
+    if text == FIRST_ROUND {
+        return Ok(rounds);
+    }
+    let structure =
+        |l: &&str| is_plan_line(l) || unrender(FEEDBACK_LINE, l).is_some() || unrender(ROUND_LINE, l).is_some();
+    let mut lines = text.lines().peekable();
+    // Each round: its header, its messages, its plans, its feedback.
+    while let Some(header) = lines.next() {
+        let n: usize = line(ROUND_LINE, header)?.number("n")?;
+        let mut messages: Vec<&str> = Vec::new();
+        while let Some(l) = lines.next_if(|l| !structure(l)) {
+            messages.push(l);
+        }
+        let mut round = RoundSummary {
+            index: n.checked_sub(1).ok_or("round 0 in the history")?,
+            proposals: read_proposals(&messages.join("\n"))?,
+            candidates: Vec::new(),
+            best: 0,
+            feedback: Vec::new(),
+        };
+        while let Some(l) = lines.next_if(|l| is_plan_line(l)) {
+            if l.ends_with(BEST) {
+                round.best = round.candidates.len();
+            }
+            round.candidates.push(history_plan(l.strip_suffix(BEST).unwrap_or(l))?);
+        }
+        if let Some(l) = lines.next_if(|l| unrender(FEEDBACK_LINE, l).is_some()) {
+            round.feedback = line(FEEDBACK_LINE, l)?.get("feedback")?.split("; ").map(str::to_string).collect();
+        }
+        rounds.push(round);
+    }
+    Ok(rounds)
+}
+
+fn history_plan(text: &str) -> Result<Candidate, String> {
+    let v = line(PLAN_LINE, text)?;
+    let (safety, efficiency, consensus, total) =
+        (v.number("safety")?, v.number("efficiency")?, v.number("consensus")?, v.number("total")?);
+    Ok(Candidate {
+        plan: read_plan(v.get("plan")?)?,
+        reason: String::new(),
+        scores: Scores { safety, efficiency, consensus, total, pairwise: Vec::new() },
+        analysis: String::new(),
+    })
+}
+
+fn negotiator(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
+    let d = line(MY_DIRECTION, v.get("direction")?)?;
+    let speed: f64 = v.number("speed")?;
+    let to_conflict: f64 = d.number("to_conflict")?;
+    let me = SelfView {
+        id: v.get("vehicle")?.to_string(),
+        speed,
+        intent: read_intent(v.get("intent")?)?,
+        direction: read_direction(d.get("direction")?)?,
+        distance_to_conflict: to_conflict,
+        eta_s: eta(to_conflict, speed),
+    };
+    let others = v.get("others")?.lines().map(read_other).collect::<Result<Vec<_>, _>>()?;
+    let history = read_history(v.get("history")?)?;
+    Ok(RoleContext::Negotiator {
+        me,
+        others,
+        conflicts: all_pairs(ids),
+        round: history.len(),
+        round_messages: read_proposals(v.get("round_messages")?)?,
+        history: Arc::new(history),
+        feedback: read_lines(v.get("feedback")?, NONE),
+        rule: read_rule(v.get("rule")?),
+        k: v.number("k")?,
+        seed: 0,
+    })
+}
+
+fn candidates(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
+    let members = v
+        .get("situation")?
+        .lines()
+        .map(|l| line(SITUATION_LINE, l).and_then(|s| read_self(&s)))
+        .collect::<Result<_, _>>()?;
+    Ok(RoleContext::Candidates {
+        members,
+        conflicts: all_pairs(ids),
+        round_messages: read_proposals(v.get("round_messages")?)?,
+        feedback: read_lines(v.get("feedback")?, NONE),
+        rule: read_rule(v.get("rule")?),
+        k: v.number("k")?,
+    })
+}
+
+fn shallow_reflection(v: &Vars) -> Result<RoleContext, String> {
+    let pairwise = v
+        .get("pairwise")?
+        .lines()
+        .map(|l| {
+            let p = line(PAIR_LINE, l)?;
+            Ok(PairSafety { a: p.get("a")?.to_string(), b: p.get("b")?.to_string(), safety: p.number("safety")? })
+        })
+        .collect::<Result<_, String>>()?;
+    Ok(RoleContext::ShallowReflection {
+        plan: read_plan(v.get("plan")?)?,
+        safety: v.number("safety")?,
+        efficiency: v.number("efficiency")?,
+        consensus: v.number("consensus")?,
+        total: v.number("total")?,
+        tau: v.number("tau")?,
+        pairwise,
+        pair_threshold: v.number("pair_threshold")?,
+        efficiency_threshold: NegotiationParams::default().esrm_efficiency_threshold,
+    })
+}
+
+fn deep_reflection(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
+    let members = ids
+        .iter()
+        .map(|id| SelfView {
+            id: id.clone(),
+            speed: 0.0,
+            intent: SpeedIntent::Keep,
+            direction: Direction::FollowLane,
+            distance_to_conflict: 0.0,
+            eta_s: 0.0,
+        })
+        .collect();
+    Ok(RoleContext::DeepReflection {
+        members,
+        conflicts: all_pairs(ids),
+        history: Arc::new(read_history(v.get("history")?)?),
+        max_chars: v.number("max_chars")?,
+        pair_threshold: NegotiationParams::default().esrm_pair_threshold,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -69,11 +725,52 @@ mod tests {
             // The instructions are the same for every group and round: only the state varies.
             let (instructions, state) = split(t);
             assert!(!instructions.is_empty() && !state.is_empty(), "{role:?}");
-            let fixed = render(instructions, &[("k", "4".into())]);
+            let fixed = render(instructions, &[("k", "4".into()), ("max_chars", "300".into())]);
             assert!(!fixed.contains("{{"), "{role:?} instructions depend on the round: {fixed}");
             assert!(instructions.contains("Answer with JSON only"), "{role:?}");
         }
         assert_eq!(render("a {{x}} b {{y}} {{z", &[("x", "1".into()), ("y", "2".into())]), "a 1 b 2 {{z");
         assert_eq!(render("{{missing}}", &[]), "{{missing}}");
+    }
+
+    #[test]
+    fn unrender_inverts_render() {
+        let t = "You are {{me}}. Ids: {{ids}}.\nSaid:\n{{said}}";
+        let vars = [("me", "cav1".to_string()), ("ids", "cav1, cav2".into()), ("said", "- a: \"x. y\"\n- b".into())];
+        let text = render(t, &vars);
+        let back = unrender(t, &text).unwrap();
+        assert_eq!(back, vars.iter().map(|(k, v)| (*k, v.as_str())).collect::<Vec<_>>());
+        // The last value runs to the end, which must end as the template does.
+        assert_eq!(unrender("a {{x}}!", "a b!c!").unwrap(), [("x", "b!c")]);
+        assert!(unrender("a {{x}}!", "a b").is_none());
+        assert!(unrender("a {{x}}", "b c").is_none());
+        assert_eq!(unrender("plain", "plain").unwrap(), []);
+        assert!(unrender("plain", "plane").is_none());
+        // Adjacent placeholders cannot be told apart.
+        assert!(unrender("{{a}}{{b}}", "xy").is_none());
+        // A value that holds the text after its placeholder is cut there (and the rest fails).
+        assert!(unrender("{{a}}, {{b}}.", "x, y, z.").unwrap() == [("a", "x"), ("b", "y, z")]);
+    }
+
+    #[test]
+    fn the_line_readers_read_what_the_line_writers_write() {
+        let p = Proposal {
+            vehicle: "cav2".into(),
+            strategy: Strategy::Compromise,
+            my_intent: SpeedIntent::Slower,
+            others: [("cav1".to_string(), SpeedIntent::Faster), ("cav3".to_string(), SpeedIntent::Stop)]
+                .into_iter()
+                .collect(),
+            text: "I slow: \"after you\",\nthen go.".into(),
+        };
+        let alone = Proposal { others: NamedPlan::new(), text: String::new(), ..p.clone() };
+        let text = proposals_text(&[p.clone(), alone.clone()]);
+        assert_eq!(read_proposals(&text).unwrap(), [p, alone]);
+        assert_eq!(read_proposals(&proposals_text(&[])).unwrap(), []);
+        assert_eq!(read_lines(&lines_or(&["a".into(), "b\nc".into()], NONE), NONE), ["a", "b\nc"]);
+        assert!(read_lines(&lines_or(&[], NONE), NONE).is_empty());
+        assert_eq!(read_plan("").unwrap(), NamedPlan::new());
+        assert!(read_plan("cav1 FLY").is_err());
+        assert_eq!(read_ids("cav1, cav2"), ["cav1", "cav2"]);
     }
 }

@@ -2,44 +2,14 @@
 //! evaluator's formulas, ESRM, LDRM, candidates, repairs and fallbacks, what each prompt
 //! carries, and determinism.
 
-use colmin_drive::conflict::{closest_approach, pairwise_safety, ConflictEdge};
-use colmin_drive::planner::{plan, Plan, PlannerInput, PlannerParams};
-use colmin_drive::{Direction, Intent, SpeedIntent};
+use colmin_drive::SpeedIntent;
 use colmin_llm::{ChatError, ChatModel, Role, ScriptedModel};
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::lmin::rule_feedback;
 use colmin_negotiate::protocol::{PairSafety, Scores, Transcript};
-use colmin_negotiate::{
-    EmbeddedModel, Member, ModelNegotiation, NegotiationParams, NegotiationRequest, RoleModels, Variant,
-};
-use colmin_sim::builders::{four_way, JunctionParams};
-use colmin_sim::map::Turn;
-use colmin_sim::route::RouteCommand;
-use colmin_sim::{ActorId, Route};
+use colmin_negotiate::testing::{conforms, crossing_group};
+use colmin_negotiate::{EmbeddedModel, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use std::sync::Arc;
-
-/// Three CAVs: cav1 from the south and cav2 from the east meet at the crossing (5.25, 5.25)
-/// 30 m ahead of both; cav3 follows far behind cav1.
-fn group() -> NegotiationRequest<'static> {
-    let m = four_way(&JunctionParams::default()).unwrap();
-    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
-    let routes: Vec<&'static Route> = [("s_in_0", 65.25), ("e_in_0", 54.75), ("s_in_0", 20.0)]
-        .iter()
-        .map(|(l, o)| &*Box::leak(Box::new(Route::build(&m, l, *o, &straight, None).unwrap())))
-        .collect();
-    let pp: &'static PlannerParams = Box::leak(Box::new(PlannerParams::default()));
-    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 2 };
-    let plans: Vec<&'static Plan> =
-        routes.iter().map(|r| &*Box::leak(Box::new(plan(r, &input, SpeedIntent::Keep, pp)))).collect();
-    let names = ["cav1", "cav2", "cav3"];
-    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
-    let members: Vec<Member<'static>> = (0..3)
-        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], routes[k], plans[k], input, intent))
-        .collect();
-    let ap = closest_approach(plans[0], plans[1]).unwrap();
-    let edges = vec![ConflictEdge { i: 0, j: 1, safety: pairwise_safety(ap.d_min), approach: ap }];
-    NegotiationRequest { time: 3.0, members, edges, planner: pp }
-}
 
 fn scripted_negotiation(model: Arc<ScriptedModel>, variant: Variant) -> ModelNegotiation {
     let m: Arc<dyn ChatModel> = model;
@@ -74,7 +44,7 @@ fn fixed(score: u32) -> Arc<ScriptedModel> {
 
 #[test]
 fn stops_at_tau_in_the_first_round_and_runs_r_max_rounds_otherwise() {
-    let req = group();
+    let req = crossing_group();
     let t = scripted_negotiation(fixed(100), Variant::Colmin).negotiate(&req);
     assert_eq!(t.rounds.len(), 1);
     assert!(t.converged);
@@ -90,7 +60,7 @@ fn stops_at_tau_in_the_first_round_and_runs_r_max_rounds_otherwise() {
 
 #[test]
 fn vehicles_speak_in_order_of_their_distance_sum_and_hear_the_earlier_speakers() {
-    let req = group();
+    let req = crossing_group();
     let model = fixed(0);
     let t = scripted_negotiation(model.clone(), Variant::Lmin).negotiate(&req);
     // Distance sums: cav1 42.4 + 45.3 = 87.7, cav2 42.4 + 81.0 = 123.4, cav3 45.3 + 81.0 = 126.3.
@@ -109,7 +79,7 @@ fn vehicles_speak_in_order_of_their_distance_sum_and_hear_the_earlier_speakers()
 
 #[test]
 fn safety_and_efficiency_are_computed_from_the_planned_waypoints() {
-    let req = group();
+    let req = crossing_group();
     let mut ev = Evaluator::new(&req);
     let p = NegotiationParams::default();
     let stop_2: colmin_negotiate::protocol::NamedPlan =
@@ -159,7 +129,7 @@ fn esrm_names_conflicting_pairs_and_slow_plans() {
 
 #[test]
 fn deep_reflection_runs_exactly_after_k_rounds_and_its_rule_reaches_the_next_prompts() {
-    let req = group();
+    let req = crossing_group();
     let model = fixed(0);
     let mut n = scripted_negotiation(model.clone(), Variant::Colmin);
     n.params.feedback = colmin_negotiate::params::FeedbackMode::Model;
@@ -191,7 +161,7 @@ fn deep_reflection_runs_exactly_after_k_rounds_and_its_rule_reaches_the_next_pro
 
 #[test]
 fn the_embedded_model_gives_k_distinct_candidates_and_a_safe_converged_plan() {
-    let req = group();
+    let req = crossing_group();
     let t = embedded(Variant::Colmin, 0.0).negotiate(&req);
     let c = &t.rounds[0].candidates;
     assert_eq!(c.len(), 4);
@@ -214,7 +184,7 @@ fn the_embedded_model_gives_k_distinct_candidates_and_a_safe_converged_plan() {
 
 #[test]
 fn garbage_answers_are_repaired_or_replaced_by_recorded_fallbacks() {
-    let req = group();
+    let req = crossing_group();
     let model = Arc::new(ScriptedModel::from_fn("garbage", |r| match r.role {
         Role::Negotiator => Ok("I refuse to answer in JSON.".to_string()),
         Role::Candidates => {
@@ -238,7 +208,7 @@ fn garbage_answers_are_repaired_or_replaced_by_recorded_fallbacks() {
 
 #[test]
 fn the_same_request_gives_the_same_transcript() {
-    let req = group();
+    let req = crossing_group();
     let a: Transcript = embedded(Variant::Colmin, 0.5).negotiate(&req);
     let b: Transcript = embedded(Variant::Colmin, 0.5).negotiate(&req);
     assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
@@ -247,7 +217,7 @@ fn the_same_request_gives_the_same_transcript() {
 #[test]
 fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_transcript() {
     use std::sync::atomic::{AtomicUsize, Ordering};
-    let req = group();
+    let req = crossing_group();
     let make = || {
         let now = Arc::new(AtomicUsize::new(0));
         let peak = Arc::new(AtomicUsize::new(0));
@@ -291,76 +261,6 @@ fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_t
     assert!(p.critical_completion_tokens > 0);
 }
 
-/// A minimal JSON-schema check (the subset the role schemas use).
-fn conforms(v: &serde_json::Value, s: &serde_json::Value, path: &str) -> Result<(), String> {
-    use serde_json::Value;
-    if let Some(e) = s.get("enum").and_then(Value::as_array) {
-        if !e.contains(v) {
-            return Err(format!("{path}: {v} not in {e:?}"));
-        }
-    }
-    if let Some(c) = s.get("const") {
-        if c != v {
-            return Err(format!("{path}: {v} is not {c}"));
-        }
-    }
-    match s.get("type").and_then(Value::as_str) {
-        Some("object") => {
-            let o = v.as_object().ok_or(format!("{path}: not an object"))?;
-            for k in s.get("required").and_then(Value::as_array).into_iter().flatten() {
-                let k = k.as_str().unwrap_or("");
-                if !o.contains_key(k) {
-                    return Err(format!("{path}: missing `{k}`"));
-                }
-            }
-            let props = s.get("properties").and_then(Value::as_object);
-            for (k, x) in o {
-                match props.and_then(|p| p.get(k)) {
-                    Some(ps) => conforms(x, ps, &format!("{path}.{k}"))?,
-                    None => match s.get("additionalProperties") {
-                        Some(Value::Bool(false)) => return Err(format!("{path}: unexpected `{k}`")),
-                        Some(extra @ Value::Object(_)) => conforms(x, extra, &format!("{path}.{k}"))?,
-                        _ => {}
-                    },
-                }
-            }
-        }
-        Some("array") => {
-            let items = v.as_array().ok_or(format!("{path}: not an array"))?;
-            let n = items.len() as u64;
-            if s.get("minItems").and_then(Value::as_u64).is_some_and(|m| n < m)
-                || s.get("maxItems").and_then(Value::as_u64).is_some_and(|m| n > m)
-            {
-                return Err(format!("{path}: {n} items"));
-            }
-            let prefix = s.get("prefixItems").and_then(Value::as_array);
-            for (i, x) in items.iter().enumerate() {
-                match prefix.and_then(|p| p.get(i)) {
-                    Some(ps) => conforms(x, ps, &format!("{path}[{i}]"))?,
-                    None if s["items"] == Value::Bool(false) => return Err(format!("{path}[{i}]: no item allowed")),
-                    None => conforms(x, &s["items"], &format!("{path}[{i}]"))?,
-                }
-            }
-        }
-        Some("string") => {
-            let t = v.as_str().ok_or(format!("{path}: not a string"))?;
-            if s.get("maxLength").and_then(Value::as_u64).is_some_and(|m| t.chars().count() as u64 > m) {
-                return Err(format!("{path}: too long"));
-            }
-        }
-        Some("integer") => {
-            let n = v.as_i64().ok_or(format!("{path}: not an integer"))?;
-            let lo = s.get("minimum").and_then(Value::as_i64).unwrap_or(i64::MIN);
-            let hi = s.get("maximum").and_then(Value::as_i64).unwrap_or(i64::MAX);
-            if n < lo || n > hi {
-                return Err(format!("{path}: {n} out of range"));
-            }
-        }
-        _ => {}
-    }
-    Ok(())
-}
-
 /// The embedded model behind a check of every answer against the schema its request carries.
 struct Checked {
     inner: EmbeddedModel,
@@ -384,7 +284,7 @@ impl ChatModel for Checked {
 
 #[test]
 fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request() {
-    let req = group();
+    let req = crossing_group();
     let checked = Arc::new(Checked {
         inner: EmbeddedModel::new(colmin_negotiate::EmbeddedParams { self_priority_bias: 0.9, ..Default::default() }),
         roles: Default::default(),
@@ -403,147 +303,4 @@ fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request
     let s = colmin_negotiate::schemas::schema(Role::Consensus);
     assert!(conforms(&serde_json::json!({"analysis": "x", "score": 101}), &s, "$").is_err());
     assert!(conforms(&serde_json::json!({"analysis": "x", "score": 50, "extra": 1}), &s, "$").is_err());
-}
-
-/// The embedded model, asked for the constrained schemas a GGUF backend would get; keeps them.
-struct Spy {
-    inner: EmbeddedModel,
-    seen: std::sync::Mutex<Vec<(Role, serde_json::Value, String)>>,
-}
-
-impl ChatModel for Spy {
-    fn name(&self) -> &str {
-        "spy"
-    }
-    fn constrains_output(&self) -> bool {
-        true
-    }
-    fn chat(&self, r: &colmin_llm::ChatRequest) -> Result<colmin_llm::ChatResponse, ChatError> {
-        let schema = r.constraint_schema.clone().ok_or(ChatError::Refused("no constraint schema".into()))?;
-        let speaker = match r.typed.as_ref().and_then(|t| t.get::<colmin_negotiate::context::RoleContext>()) {
-            Some(colmin_negotiate::context::RoleContext::Negotiator { me, .. }) => me.id.clone(),
-            _ => String::new(),
-        };
-        self.seen.lock().unwrap().push((r.role, schema, speaker));
-        self.inner.chat(r)
-    }
-}
-
-/// The constrained schema of every role, as a negotiation of `group()` sends them.
-fn constrained_schemas() -> Vec<(Role, serde_json::Value, String)> {
-    let spy = Arc::new(Spy {
-        inner: EmbeddedModel::new(colmin_negotiate::EmbeddedParams { self_priority_bias: 0.9, ..Default::default() }),
-        seen: Default::default(),
-    });
-    let m: Arc<dyn ChatModel> = spy.clone();
-    let mut params = NegotiationParams { tau: 1.01, ..Default::default() };
-    params.feedback = colmin_negotiate::params::FeedbackMode::Model;
-    let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&group());
-    assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
-    let mut seen = spy.seen.lock().unwrap().clone();
-    seen.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.to_string().cmp(&b.1.to_string())));
-    seen.dedup();
-    for role in Role::ALL {
-        assert!(seen.iter().any(|(r, _, _)| *r == role), "{role:?} was never asked");
-    }
-    seen
-}
-
-/// Checks a decoded answer the way the negotiation reads it: it parses with no repair but the
-/// dropping of a duplicate candidate (uniqueness is not a JSON-schema constraint the decoder
-/// enforces), and it names exactly the group's vehicles.
-fn reads_cleanly(role: Role, text: &str, schema: &serde_json::Value, speaker: &str) -> Result<(), String> {
-    let v: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("does not parse: {e}: {text}"))?;
-    conforms(&v, schema, "$")?;
-    let ids: Vec<String> = ["cav1", "cav2", "cav3"].map(String::from).to_vec();
-    let repairs = match role {
-        Role::Negotiator => {
-            let p = colmin_negotiate::parse::proposals(text, speaker, &ids, 4)?;
-            if p.value.iter().any(|m| m.others.len() != 2 || m.others.contains_key(speaker)) {
-                return Err(format!("asks of a vehicle outside the group: {text}"));
-            }
-            p.repairs
-        }
-        Role::Candidates => colmin_negotiate::parse::candidates(text, &ids, 4)?
-            .repairs
-            .into_iter()
-            .filter(|r| !r.contains("same as an earlier candidate") && !r.contains("distinct candidates"))
-            .collect(),
-        Role::Consensus => colmin_negotiate::parse::consensus(text)?.repairs,
-        Role::ShallowReflection => colmin_negotiate::parse::feedback(text)?.repairs,
-        Role::DeepReflection => colmin_negotiate::parse::guidance(text, 300)?.repairs,
-    };
-    if repairs.is_empty() {
-        Ok(())
-    } else {
-        Err(format!("repairs {repairs:?} for {text}"))
-    }
-}
-
-/// Decodes under `schema` with random logits (every step picks a uniformly random allowed token).
-fn random_answer(c: &colmin_local::Constrainer, schema: &serde_json::Value, n_vocab: usize, seed: u64) -> String {
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut logits = move || -> Vec<f32> {
-        (0..n_vocab)
-            .map(|_| {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state >> 40) as f32
-            })
-            .collect()
-    };
-    let mut matcher = c.matcher(schema).expect("schema compiles");
-    let mut sampler = colmin_local::Sampler::new(0.0, 1.0, seed);
-    let first = logits();
-    let d = colmin_local::constrain::decode(&mut matcher, first, &mut sampler, 2000, c.eos(), |_| Ok(logits()))
-        .expect("decodes");
-    assert_eq!(d.stop, colmin_local::Stop::Complete, "answer ran out of budget");
-    String::from_utf8_lossy(
-        &d.tokens.iter().flat_map(|&t| TINY_BYTES.with(|b| b[t as usize].clone())).collect::<Vec<u8>>(),
-    )
-    .into_owned()
-}
-
-thread_local! {
-    static TINY_BYTES: Vec<Vec<u8>> = tiny_token_bytes();
-}
-
-/// The bytes of the tiny test vocabulary's tokens (specials marked as toktrie wants).
-fn tiny_token_bytes() -> Vec<Vec<u8>> {
-    let (tokens, types, _) = colmin_local::testing::tiny_vocab();
-    let unmap = |c: char| (0..=255u8).find(|&b| colmin_local::testing::byte_char(b) == c);
-    tokens
-        .iter()
-        .zip(types)
-        .map(
-            |(t, ty)| {
-                if ty == 3 {
-                    [&[0xFFu8][..], t.as_bytes()].concat()
-                } else {
-                    t.chars().filter_map(unmap).collect()
-                }
-            },
-        )
-        .collect()
-}
-
-#[test]
-fn random_logits_decoded_under_each_roles_constrained_schema_always_read_cleanly() {
-    let schemas = constrained_schemas();
-    let bytes = tiny_token_bytes();
-    let c = colmin_local::Constrainer::from_token_bytes(&bytes, 2).expect("constrainer");
-    for (role, schema, speaker) in &schemas {
-        for seed in 0..12 {
-            let text = random_answer(&c, schema, bytes.len(), seed);
-            reads_cleanly(*role, &text, schema, speaker).unwrap_or_else(|e| panic!("{role:?} seed {seed}: {e}"));
-        }
-    }
-    // The schemas are tight: the group's ids only, every member's intent, K of each.
-    let (_, neg, _) = schemas.iter().find(|(r, _, _)| *r == Role::Negotiator).unwrap();
-    assert!(conforms(&serde_json::json!({"messages": []}), neg, "$").is_err());
-    let (_, cand, _) = schemas.iter().find(|(r, _, _)| *r == Role::Candidates).unwrap();
-    let wrong_id =
-        serde_json::json!({"candidates": [{"plan": {"cav1": "STOP", "cav2": "KEEP", "cav9": "KEEP"}, "reason": ""}]});
-    assert!(conforms(&wrong_id, cand, "$").is_err());
 }

@@ -1,28 +1,15 @@
 //! The API key never leaves the environment variable and the Authorization header: not in
-//! errors, Debug output, serialised configurations, doctor reports or cache files.
+//! errors, Debug output, serialised configurations or doctor reports (the record/replay cache's
+//! files: colmin-models' `tests/secrets.rs`).
 //!
 //! One test in its own binary (its own process), because it sets an environment variable.
 
-use std::sync::Arc;
-
-use colmin_llm::testserver::{FakeReply, FakeServer};
-use colmin_llm::{doctor, CachedModel, ChatError, ChatModel, ChatRequest, Message, Role, ServerConfig, ServerModel};
+use colmin_llm::{ChatError, ChatModel, ChatRequest, Message, Role};
+use colmin_openai::testserver::{FakeReply, FakeServer};
+use colmin_openai::{doctor, ServerConfig, ServerModel};
 
 const KEY_ENV: &str = "COLMIN_TEST_SECRET_7f3a";
 const KEY: &str = "sk-test-PLANTED-123";
-
-fn files_under(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir(dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.is_dir() {
-            out.extend(files_under(&path));
-        } else {
-            out.push(path);
-        }
-    }
-    out
-}
 
 #[test]
 fn the_api_key_is_sent_but_never_shown() {
@@ -71,18 +58,6 @@ fn the_api_key_is_sent_but_never_shown() {
     shown.push(format!("{report:?}"));
     shown.push(serde_json::to_string(&report).unwrap());
     shown.push(report.problem().unwrap_or_default());
-
-    // Cache files.
-    let dir = tempfile::tempdir().unwrap();
-    let recorder = CachedModel::record(Arc::new(ServerModel::new(config.clone()).unwrap()), dir.path()).unwrap();
-    let answer = recorder.chat(&ChatRequest::new(Role::Consensus, vec![Message::user("fine")])).unwrap();
-    assert_eq!(answer.text, "{\"ok\": true}");
-    shown.push(format!("{recorder:?}"));
-    let files = files_under(dir.path());
-    assert_eq!(files.len(), 1);
-    for file in files {
-        shown.push(std::fs::read_to_string(file).unwrap());
-    }
 
     for text in &shown {
         assert!(!text.contains(KEY), "the key leaked into: {text}");

@@ -7,7 +7,7 @@
 //! # The request
 //! `POST {base_url}/chat/completions` with `model`, `messages` (`role`, `content`),
 //! `temperature`, `top_p`, `max_tokens`, `stream: false` and `seed` (when one is set): the
-//! request's [`SamplingParams`](crate::SamplingParams), each overridden by the
+//! request's [`SamplingParams`](colmin_llm::SamplingParams), each overridden by the
 //! [`ServerConfig`] value where that is set. When the request has a
 //! [`response_schema`](ChatRequest::response_schema) and [`JsonMode`] allows it, it also sends
 //! `response_format: {"type": "json_schema", "json_schema": {"name": <role>, "schema": <schema>,
@@ -65,8 +65,10 @@ use std::time::{Duration, SystemTime};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
-use crate::chat::{ChatError, ChatModel, ChatRequest, ChatResponse, Usage, UsageSource};
-use crate::tokens::{count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens};
+use colmin_llm::{
+    count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens, ChatError, ChatModel, ChatRequest,
+    ChatResponse, Usage, UsageSource,
+};
 
 /// The largest response body a [`ServerModel`] reads (4 MiB).
 pub const MAX_RESPONSE_BYTES: u64 = 4 * 1024 * 1024;
@@ -1067,7 +1069,7 @@ mod tests {
         c.temperature = Some(0.7);
         c.seed = Some(9);
         let model = ServerModel::new(c).unwrap();
-        let mut req = ChatRequest::new(crate::Role::Consensus, vec![crate::Message::user("q")]);
+        let mut req = ChatRequest::new(colmin_llm::Role::Consensus, vec![colmin_llm::Message::user("q")]);
         req.response_schema = Some(json!({"type": "object"}));
         let body = model.request_body(&req, true);
         assert_eq!(body["temperature"], json!(0.7));

@@ -17,8 +17,9 @@
 //! [`READ_TIMEOUT`], so a client that stalls cannot hold a thread for ever.
 //!
 //! ```
-//! use colmin_llm::testserver::{FakeReply, FakeServer};
-//! use colmin_llm::{ChatModel, ChatRequest, Message, Role, ServerConfig, ServerModel};
+//! use colmin_llm::{ChatModel, ChatRequest, Message, Role};
+//! use colmin_openai::testserver::{FakeReply, FakeServer};
+//! use colmin_openai::{ServerConfig, ServerModel};
 //!
 //! let server = FakeServer::start(|request| match request.path.as_str() {
 //!     "/v1/models" => FakeReply::models(&["tiny"]),
@@ -539,7 +540,7 @@ fn read_request(stream: &TcpStream) -> io::Result<Option<FakeRequest>> {
 }
 
 fn reason(status: u16) -> &'static str {
-    match crate::openai::reason(status) {
+    match crate::client::reason(status) {
         "" => "Status",
         r => r,
     }

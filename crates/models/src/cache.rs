@@ -19,7 +19,8 @@
 //!
 //! ```
 //! use std::sync::Arc;
-//! use colmin_llm::{CachedModel, ChatModel, ChatRequest, Message, Role, ScriptedModel};
+//! use colmin_llm::{ChatModel, ChatRequest, Message, Role, ScriptedModel};
+//! use colmin_models::CachedModel;
 //!
 //! let dir = std::env::temp_dir().join(format!("colmin-cache-doc-{}", std::process::id()));
 //! let live = Arc::new(ScriptedModel::new("m").with_reply(Role::Consensus, "{\"score\": 80}"));
@@ -42,7 +43,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
-use crate::chat::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams};
+use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams};
 
 /// Whether a [`CachedModel`] may ask its model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -133,7 +134,8 @@ fn canonical_json(value: &Value, out: &mut String) {
 /// "sampling", "response_schema"}`. The typed and JSON contexts are not part of it.
 ///
 /// ```
-/// use colmin_llm::{request_key, ChatRequest, Message, Role};
+/// use colmin_llm::{ChatRequest, Message, Role};
+/// use colmin_models::request_key;
 /// let a = ChatRequest::new(Role::Negotiator, vec![Message::user("go?")]);
 /// assert_eq!(request_key("m", &a).len(), 64);
 /// assert_eq!(request_key("m", &a), request_key("m", &a.clone().with_context(serde_json::json!({"x": 1}))));

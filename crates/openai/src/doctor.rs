@@ -9,8 +9,8 @@
 //! so a dead server is diagnosed in seconds.
 //!
 //! ```
-//! use colmin_llm::testserver::{FakeReply, FakeServer};
-//! use colmin_llm::{doctor, ServerConfig};
+//! use colmin_openai::testserver::{FakeReply, FakeServer};
+//! use colmin_openai::{doctor, ServerConfig};
 //!
 //! let server = FakeServer::start(|request| match request.path.as_str() {
 //!     "/v1/models" => FakeReply::models(&["tiny"]),
@@ -28,9 +28,8 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use crate::chat::{ChatRequest, Message, Role, SamplingParams, Usage, UsageSource};
-use crate::extract::extract_json;
-use crate::openai::{ServerConfig, ServerError, ServerErrorKind, ServerModel};
+use crate::client::{ServerConfig, ServerError, ServerErrorKind, ServerModel};
+use colmin_llm::{extract_json, ChatRequest, Message, Role, SamplingParams, Usage, UsageSource};
 
 /// What one probe got back.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,15 +81,17 @@ pub struct DoctorReport {
     pub probes: Vec<Probe>,
 }
 
+/// What a probe says just before the JSON object it asks for (a server that recognises probes,
+/// such as the fault-injecting fake server, answers them with that object).
+pub const PROBE_MARKER: &str = "Reply with exactly this JSON object and nothing else:";
+
 /// A probe request for `role`: asks for `{"ok": true}` with a matching schema.
 pub fn probe_request(role: Role) -> ChatRequest {
     let mut request = ChatRequest::new(
         role,
         vec![
             Message::system(format!("You are the {role} of a negotiation between vehicles. Answer with JSON only.")),
-            Message::user(
-                "This is a connectivity check. Reply with exactly this JSON object and nothing else: {\"ok\": true}",
-            ),
+            Message::user(format!("This is a connectivity check. {PROBE_MARKER} {{\"ok\": true}}")),
         ],
     )
     .with_sampling(SamplingParams { temperature: 0.0, top_p: 1.0, max_tokens: 32, seed: Some(0) });

@@ -1,0 +1,106 @@
+//! Test support (feature `test-support`): a hand-built conflict group and a check of answers
+//! against the role schemas, for the tests of this crate and of the crates that build models
+//! (whose constrained decoders must produce what the negotiation reads).
+
+use crate::{Member, NegotiationRequest};
+use colmin_drive::conflict::{closest_approach, pairwise_safety, ConflictEdge};
+use colmin_drive::planner::{plan, Plan, PlannerInput, PlannerParams};
+use colmin_drive::{Direction, Intent, SpeedIntent};
+use colmin_sim::builders::{four_way, JunctionParams};
+use colmin_sim::map::Turn;
+use colmin_sim::route::RouteCommand;
+use colmin_sim::{ActorId, Route};
+
+/// Three CAVs: cav1 from the south and cav2 from the east meet at the crossing (5.25, 5.25)
+/// 30 m ahead of both; cav3 follows far behind cav1.
+pub fn crossing_group() -> NegotiationRequest<'static> {
+    let m = four_way(&JunctionParams::default()).unwrap();
+    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
+    let routes: Vec<&'static Route> = [("s_in_0", 65.25), ("e_in_0", 54.75), ("s_in_0", 20.0)]
+        .iter()
+        .map(|(l, o)| &*Box::leak(Box::new(Route::build(&m, l, *o, &straight, None).unwrap())))
+        .collect();
+    let pp: &'static PlannerParams = Box::leak(Box::new(PlannerParams::default()));
+    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 2 };
+    let plans: Vec<&'static Plan> =
+        routes.iter().map(|r| &*Box::leak(Box::new(plan(r, &input, SpeedIntent::Keep, pp)))).collect();
+    let names = ["cav1", "cav2", "cav3"];
+    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
+    let members: Vec<Member<'static>> = (0..3)
+        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], routes[k], plans[k], input, intent))
+        .collect();
+    let ap = closest_approach(plans[0], plans[1]).unwrap();
+    let edges = vec![ConflictEdge { i: 0, j: 1, safety: pairwise_safety(ap.d_min), approach: ap }];
+    NegotiationRequest { time: 3.0, members, edges, planner: pp }
+}
+
+/// A minimal JSON-schema check (the subset the role schemas use): `Err` names the first place
+/// under `path` where `v` does not fit `s`.
+pub fn conforms(v: &serde_json::Value, s: &serde_json::Value, path: &str) -> Result<(), String> {
+    use serde_json::Value;
+    if let Some(e) = s.get("enum").and_then(Value::as_array) {
+        if !e.contains(v) {
+            return Err(format!("{path}: {v} not in {e:?}"));
+        }
+    }
+    if let Some(c) = s.get("const") {
+        if c != v {
+            return Err(format!("{path}: {v} is not {c}"));
+        }
+    }
+    match s.get("type").and_then(Value::as_str) {
+        Some("object") => {
+            let o = v.as_object().ok_or(format!("{path}: not an object"))?;
+            for k in s.get("required").and_then(Value::as_array).into_iter().flatten() {
+                let k = k.as_str().unwrap_or("");
+                if !o.contains_key(k) {
+                    return Err(format!("{path}: missing `{k}`"));
+                }
+            }
+            let props = s.get("properties").and_then(Value::as_object);
+            for (k, x) in o {
+                match props.and_then(|p| p.get(k)) {
+                    Some(ps) => conforms(x, ps, &format!("{path}.{k}"))?,
+                    None => match s.get("additionalProperties") {
+                        Some(Value::Bool(false)) => return Err(format!("{path}: unexpected `{k}`")),
+                        Some(extra @ Value::Object(_)) => conforms(x, extra, &format!("{path}.{k}"))?,
+                        _ => {}
+                    },
+                }
+            }
+        }
+        Some("array") => {
+            let items = v.as_array().ok_or(format!("{path}: not an array"))?;
+            let n = items.len() as u64;
+            if s.get("minItems").and_then(Value::as_u64).is_some_and(|m| n < m)
+                || s.get("maxItems").and_then(Value::as_u64).is_some_and(|m| n > m)
+            {
+                return Err(format!("{path}: {n} items"));
+            }
+            let prefix = s.get("prefixItems").and_then(Value::as_array);
+            for (i, x) in items.iter().enumerate() {
+                match prefix.and_then(|p| p.get(i)) {
+                    Some(ps) => conforms(x, ps, &format!("{path}[{i}]"))?,
+                    None if s["items"] == Value::Bool(false) => return Err(format!("{path}[{i}]: no item allowed")),
+                    None => conforms(x, &s["items"], &format!("{path}[{i}]"))?,
+                }
+            }
+        }
+        Some("string") => {
+            let t = v.as_str().ok_or(format!("{path}: not a string"))?;
+            if s.get("maxLength").and_then(Value::as_u64).is_some_and(|m| t.chars().count() as u64 > m) {
+                return Err(format!("{path}: too long"));
+            }
+        }
+        Some("integer") => {
+            let n = v.as_i64().ok_or(format!("{path}: not an integer"))?;
+            let lo = s.get("minimum").and_then(Value::as_i64).unwrap_or(i64::MIN);
+            let hi = s.get("maximum").and_then(Value::as_i64).unwrap_or(i64::MAX);
+            if n < lo || n > hi {
+                return Err(format!("{path}: {n} out of range"));
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
