@@ -18,7 +18,7 @@ const SEEDS: u64 = 2;
 /// The client's retries: a retryable fault on attempt MAX_RETRIES + 1 is a fallback.
 const MAX_RETRIES: u64 = 2;
 
-/// What the client makes of each kind (crates/cli/src/fake_server.rs, `Fault::effect`).
+/// What the client makes of each kind (crates/fake-server/src/faults.rs, `Fault::effect`).
 const RETRIED: [&str; 7] = [
     "http_500",
     "http_503",
@@ -181,28 +181,8 @@ fn count(faults: &[Value], role: &str, kinds: &[&str], only_last_attempt: bool) 
         .count() as u64
 }
 
-#[test]
-fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_every_fallback_and_repeats_exactly() {
-    let t0 = Instant::now();
-    let root = tempfile::tempdir().unwrap();
-    let scenarios = scenario_dir(root.path());
-    let (log_a, log_b) = (root.path().join("a.log"), root.path().join("b.log"));
-    let (out_a, out_b) = (root.path().join("a"), root.path().join("b"));
-
-    // Two runs, each against a fresh server on the same port (the URL is in every results line).
-    let server = Server::start(&["--fail-rate", "0.3", "--seed", "1", "--log", log_a.to_str().unwrap()]);
-    let port = server.port();
-    let cfg = config(root.path(), "faults.toml", &server.url);
-    let (summary_a, _) = bench(&scenarios, &cfg, &out_a, &METHODS, SEEDS);
-    let stderr_a = server.stop();
-    let server =
-        Server::start(&["--fail-rate", "0.3", "--seed", "1", "--port", &port, "--log", log_b.to_str().unwrap()]);
-    let _ = bench(&scenarios, &cfg, &out_b, &METHODS, SEEDS);
-    let stderr_b = server.stop();
-    eprintln!("two runs in {:.1} s\n{stderr_a}\n{stderr_b}", t0.elapsed().as_secs_f64());
-
-    // Every episode of the grid is there, once.
-    let results = lines(&out_a.join("results.jsonl"));
+/// Every episode of the grid is there, once, with a driving score, and the models were called.
+fn check_grid(results: &[Value]) {
     let keys: BTreeSet<(String, String, String, u64)> = results
         .iter()
         .map(|r| {
@@ -216,21 +196,17 @@ fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_ev
         .collect();
     let grid = SCENARIOS.len() * 2 * METHODS.len() * SEEDS as usize;
     assert_eq!((results.len(), keys.len()), (grid, grid), "{keys:?}");
-    for r in &results {
+    for r in results {
         assert!(r["ds"].as_f64().is_some(), "{r}");
     }
     let calls: u64 = results.iter().filter_map(|r| r["process"]["calls"].as_u64()).sum();
     assert!(calls > 300, "{calls} model calls");
+}
 
-    // The same run twice: the same bytes.
-    for file in ["results.jsonl", "transcripts.jsonl"] {
-        let (a, b) = (std::fs::read(out_a.join(file)).unwrap(), std::fs::read(out_b.join(file)).unwrap());
-        assert!(a == b, "{file} differs between two runs with the same faults");
-    }
-
-    // The server injected every kind, at about the rate asked, the same faults both times.
-    let (faults_a, sum_a) = fault_log(&log_a);
-    let (faults_b, sum_b) = fault_log(&log_b);
+/// The server injected every kind, at about the rate asked, the same faults both times.
+fn check_faults_injected(log_a: &Path, log_b: &Path, stderr_a: &str) -> Vec<Value> {
+    let (faults_a, sum_a) = fault_log(log_a);
+    let (faults_b, sum_b) = fault_log(log_b);
     let kinds: BTreeSet<&str> = faults_a.iter().map(|f| f["kind"].as_str().unwrap()).collect();
     let every: BTreeSet<&str> = RETRIED.iter().chain(&MODEL_ERROR).chain(&UNUSABLE).chain(&REPAIRED).copied().collect();
     assert_eq!(kinds, every, "fault kinds injected");
@@ -247,11 +223,16 @@ fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_ev
     assert_eq!(multiset(&faults_a), multiset(&faults_b), "the two servers injected different faults");
     assert_eq!(sum_a["by_kind"], sum_b["by_kind"]);
     assert!(stderr_a.contains("chat calls") && stderr_a.contains("by kind: body_cut_off"), "{stderr_a}");
+    faults_a
+}
 
-    // Fallbacks were recorded, by role, the same in the results and the transcripts ...
-    let transcripts = lines(&out_a.join("transcripts.jsonl"));
-    let repairs = transcript_repairs(&transcripts);
-    let fallbacks = result_fallbacks(&results);
+/// Fallbacks were recorded, by role, the same in the results and the transcripts, and each one
+/// is accounted for by a fault the server injected: an unusable answer for each answer it
+/// spoilt, a model error for each body that was not a readable completion and for each call
+/// whose every attempt failed. Repairs too (fenced JSON, wrong ids).
+fn check_fallbacks_accounted(results: &[Value], transcripts: &[Value], faults: &[Value]) {
+    let repairs = transcript_repairs(transcripts);
+    let fallbacks = result_fallbacks(results);
     let mut from_transcripts: BTreeMap<String, u64> = BTreeMap::new();
     for (role, _, fallback) in &repairs {
         if *fallback {
@@ -261,31 +242,29 @@ fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_ev
     assert_eq!(fallbacks, from_transcripts);
     for role in ["negotiator", "candidates", "consensus", "shallow_reflection", "deep_reflection"] {
         assert!(fallbacks.get(role).copied().unwrap_or(0) > 0, "no {role} fallback: {fallbacks:?}");
-        // ... and each one is accounted for by a fault the server injected: an unusable answer
-        // for each answer it spoilt, a model error for each body that was not a readable
-        // completion and for each call whose every attempt failed.
         let unusable =
             repairs.iter().filter(|(r, why, f)| r == role && *f && why.starts_with("unusable answer")).count();
         let model_error =
             repairs.iter().filter(|(r, why, f)| r == role && *f && why.starts_with("model error")).count();
         assert_eq!(unusable + model_error, fallbacks[role] as usize, "{role}: every fallback is one of the two");
-        assert_eq!(unusable as u64, count(&faults_a, role, &UNUSABLE, false), "{role}: unusable answers");
+        assert_eq!(unusable as u64, count(faults, role, &UNUSABLE, false), "{role}: unusable answers");
         assert_eq!(
             model_error as u64,
-            count(&faults_a, role, &MODEL_ERROR, false) + count(&faults_a, role, &RETRIED, true),
+            count(faults, role, &MODEL_ERROR, false) + count(faults, role, &RETRIED, true),
             "{role}: model errors"
         );
     }
-    // Repairs too (fenced JSON, wrong ids), and the retried faults left traces in no fallback
-    // but the exhausted ones.
+    // The retried faults left traces in no fallback but the exhausted ones.
     assert!(repairs.iter().any(|(_, why, f)| !f && why.contains("code fence")), "a fence was removed");
     assert!(repairs.iter().any(|(_, why, f)| !f && why.contains("unknown vehicle `ghost9`")), "a ghost was dropped");
     let repairs_in_results: u64 = results.iter().map(|r| r["process"]["repairs"].as_u64().unwrap_or(0)).sum();
     assert_eq!(repairs_in_results, repairs.iter().filter(|(_, _, f)| !f).count() as u64);
+}
 
-    // The summary reports them: the process table's fallbacks column, per method and traffic.
-    let summary_md = std::fs::read_to_string(out_a.join("summary.md")).unwrap();
-    assert!(summary_a.contains("| fallbacks | repairs |"), "the summary printed has the process table");
+/// The summary reports them: the process table's fallbacks column, per method and traffic.
+fn check_summary_table(out: &Path, printed: &str, results: &[Value]) {
+    let summary_md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(printed.contains("| fallbacks | repairs |"), "the summary printed has the process table");
     for traffic in ["none", "participants"] {
         for method in METHODS {
             let rs: Vec<Value> =
@@ -308,19 +287,54 @@ fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_ev
             );
         }
     }
+}
 
-    // No faults, no fallbacks and no repairs, on the same grid.
+/// No faults, no fallbacks and no repairs, on the same grid.
+fn check_clean_run(root: &Path, scenarios: &Path) {
     let server = Server::start(&["--fail-rate", "0"]);
-    let cfg = config(root.path(), "clean.toml", &server.url);
-    let out_c = root.path().join("c");
-    let _ = bench(&scenarios, &cfg, &out_c, &METHODS, 1);
+    let cfg = config(root, "clean.toml", &server.url);
+    let out_c = root.join("c");
+    let _ = bench(scenarios, &cfg, &out_c, &METHODS, 1);
     let stderr_c = server.stop();
     let clean = lines(&out_c.join("results.jsonl"));
-    assert_eq!(clean.len(), grid / SEEDS as usize);
+    assert_eq!(clean.len(), SCENARIOS.len() * 2 * METHODS.len());
     assert!(result_fallbacks(&clean).is_empty(), "{:?}", result_fallbacks(&clean));
     let clean_repairs = transcript_repairs(&lines(&out_c.join("transcripts.jsonl")));
     assert!(clean_repairs.is_empty(), "{clean_repairs:?}");
     assert!(stderr_c.contains(" 0 faults"), "{stderr_c}");
+}
+
+#[test]
+fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_every_fallback_and_repeats_exactly() {
+    let t0 = Instant::now();
+    let root = tempfile::tempdir().unwrap();
+    let scenarios = scenario_dir(root.path());
+    let (log_a, log_b) = (root.path().join("a.log"), root.path().join("b.log"));
+    let (out_a, out_b) = (root.path().join("a"), root.path().join("b"));
+
+    // Two runs, each against a fresh server on the same port (the URL is in every results line).
+    let server = Server::start(&["--fail-rate", "0.3", "--seed", "1", "--log", log_a.to_str().unwrap()]);
+    let port = server.port();
+    let cfg = config(root.path(), "faults.toml", &server.url);
+    let (summary_a, _) = bench(&scenarios, &cfg, &out_a, &METHODS, SEEDS);
+    let stderr_a = server.stop();
+    let server =
+        Server::start(&["--fail-rate", "0.3", "--seed", "1", "--port", &port, "--log", log_b.to_str().unwrap()]);
+    let _ = bench(&scenarios, &cfg, &out_b, &METHODS, SEEDS);
+    let stderr_b = server.stop();
+    eprintln!("two runs in {:.1} s\n{stderr_a}\n{stderr_b}", t0.elapsed().as_secs_f64());
+
+    let results = lines(&out_a.join("results.jsonl"));
+    check_grid(&results);
+    // The same run twice: the same bytes.
+    for file in ["results.jsonl", "transcripts.jsonl"] {
+        let (a, b) = (std::fs::read(out_a.join(file)).unwrap(), std::fs::read(out_b.join(file)).unwrap());
+        assert!(a == b, "{file} differs between two runs with the same faults");
+    }
+    let faults = check_faults_injected(&log_a, &log_b, &stderr_a);
+    check_fallbacks_accounted(&results, &lines(&out_a.join("transcripts.jsonl")), &faults);
+    check_summary_table(&out_a, &summary_a, &results);
+    check_clean_run(root.path(), &scenarios);
     eprintln!("whole test {:.1} s", t0.elapsed().as_secs_f64());
 }
 

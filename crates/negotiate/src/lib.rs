@@ -13,8 +13,12 @@
 //!   CoLMDriver's single-intent negotiation to the full CoLMIN (LMin + ESRM + LDRM);
 //! - `search`: enumeration of joint intents under the evaluator ([`search`]).
 //!
-//! The model-driven methods talk to a [`colmin_llm::ChatModel`] per role; the default is the
-//! embedded rule-based model ([`embedded`]), which is not a language model.
+//! The model-driven methods talk to a [`colmin_llm::ChatModel`] per role ([`Backends`]); the
+//! default is the embedded rule-based model ([`embedded`]), which is not a language model. The
+//! crate speaks no HTTP, reads no files and runs no inference engine: servers, GGUF models and
+//! the record/replay cache are built from the configuration by `colmin-models`. Inside, the
+//! prompts are built and read back in [`prompts`], ESRM's rules are [`esrm`], and every
+//! deterministic draw hashes with [`hash`].
 //!
 //! ```
 //! let m = colmin_negotiate::coordinator("rule").unwrap();
