@@ -91,13 +91,16 @@ pub fn answer(system: &str, user: &str, schema_name: Option<&str>) -> Answer {
     }
 }
 
+/// The most candidates an answer is padded to (the negotiation asks for at most 8).
+const MAX_CANDIDATES: usize = 64;
+
 /// The embedded model's answer on what the prompt says, every vehicle following the rules.
 fn competent(view: &PromptView) -> Value {
     let rules = EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.0, ..EmbeddedParams::default() });
     let mut value = rules.answer(&view.context);
     if let RoleContext::Candidates { members, k, .. } = &view.context {
         let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
-        pad_candidates(&mut value, &ids, *k);
+        pad_candidates(&mut value, &ids, (*k).min(MAX_CANDIDATES));
     }
     value
 }
@@ -134,8 +137,8 @@ fn other(system: &str, user: &str) -> Value {
         .unwrap_or_else(|| json!({"ok": true}))
 }
 
-/// The competent answer spoilt as [`Fault::WrongIds`]: unknown vehicles, illegal intents,
-/// out-of-range values, in a form the negotiation can still repair.
+/// The competent answer spoilt as [`Fault::WrongIds`](crate::Fault::WrongIds): unknown
+/// vehicles, illegal intents, out-of-range values, in a form the negotiation can still repair.
 pub fn wrong_ids(role: Option<Role>, answer: &Value) -> Value {
     let mut v = answer.clone();
     let ghost = "ghost9";

@@ -1,6 +1,6 @@
 //! The one hash behind the negotiation's deterministic draws: 64-bit FNV-1a ([`fnv1a_from`]),
 //! from which the seed of a negotiation ([`negotiation_seed`]), the embedded model's draws
-//! ([`unit`]) and the fake server's body hashes ([`fnv1a`]) are made. The functions keep the
+//! ([`unit()`]) and the fake server's body hashes ([`fnv1a`]) are made. The functions keep the
 //! exact bits of the three hashes they replace (the benchmark's transcripts depend on them), as
 //! the tests check against those hashes written out.
 

@@ -394,6 +394,9 @@ pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
         vars.extend(body);
         let v = Vars(vars);
         let ids = read_ids(v.get("ids")?);
+        if ids.len() > MAX_DECODED_IDS {
+            return Err(format!("{} vehicles: more than a conflict group has", ids.len()));
+        }
         let context = match role {
             Role::Negotiator => negotiator(&v, &ids)?,
             Role::Candidates => candidates(&v, &ids)?,
@@ -410,6 +413,10 @@ pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
     }
     Err("the instructions are none of the roles'".into())
 }
+
+/// The most vehicles a decoded prompt may name (groups are a handful; the decoder reads prompts
+/// from anyone who can reach the fake server).
+pub const MAX_DECODED_IDS: usize = 64;
 
 /// The placeholders' values of a prompt.
 struct Vars<'a>(Vec<(&'a str, &'a str)>);

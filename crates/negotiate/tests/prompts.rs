@@ -157,6 +157,12 @@ fn every_prompt_of_a_negotiation_decodes_to_the_context_it_was_built_from() {
             assert_eq!(view.context, as_written(ctx, &ids), "{user}");
             // And the decoded context builds the same prompt again.
             assert_eq!(messages(&build(&view.context, &view.ids)), (system.clone(), user.clone()));
+            // Cut anywhere, or with a line doubled, it is an error or a context, never a panic.
+            for cut in (0..user.len()).step_by(7).filter(|&c| user.is_char_boundary(c)) {
+                let _ = decode(system, &user[..cut]);
+                let (head, tail) = user.split_at(cut);
+                let _ = decode(system, &format!("{head}\n- {head}{tail}"));
+            }
             decoded += 1;
         }
     }
@@ -171,6 +177,9 @@ fn what_is_not_a_negotiation_prompt_does_not_decode() {
     let (system, user) = messages(&build(&ctx, &["cav1".to_string()]));
     assert!(decode(&system, &user).is_ok());
     assert!(decode(&system, "The vehicles: cav1.").unwrap_err().contains("does not follow its template"));
+    let crowd: Vec<String> = (0..65).map(|i| format!("cav{i}")).collect();
+    let (system_c, user_c) = messages(&build(&ctx, &crowd));
+    assert!(decode(&system_c, &user_c).unwrap_err().contains("65 vehicles"));
     let bad = user.replace("0.50", "half");
     assert!(decode(&system, &bad).unwrap_err().contains("`half` is not a number"), "{bad}");
 }
