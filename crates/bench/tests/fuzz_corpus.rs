@@ -155,7 +155,7 @@ impl ChatModel for Recorder {
 }
 
 fn fnv1a(data: &[u8]) -> u64 {
-    data.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x100000001b3))
+    colmin_sim::rng::fnv1a(data)
 }
 
 /// `COLMIN_FUZZ_SEEDS=DIR cargo test -p colmin-bench --test fuzz_corpus -- --ignored`: runs the

@@ -1,23 +1,11 @@
-//! The one hash behind the negotiation's deterministic draws: 64-bit FNV-1a ([`fnv1a_from`]),
-//! from which the seed of a negotiation ([`negotiation_seed`]), the embedded model's draws
+//! The one hash behind the negotiation's deterministic draws: 64-bit FNV-1a ([`fnv1a_from`], from
+//! `colmin_sim::rng`, which derives its random streams with it too), from which the seed of a
+//! negotiation ([`negotiation_seed`]), the embedded model's draws
 //! ([`unit()`]) and the fake server's body hashes ([`fnv1a`]) are made. The functions keep the
 //! exact bits of the three hashes they replace (the benchmark's transcripts depend on them), as
 //! the tests check against those hashes written out.
 
-/// FNV-1a's offset basis.
-pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-/// FNV-1a's prime.
-pub const FNV_PRIME: u64 = 0x0100_0000_01b3;
-
-/// FNV-1a over `bytes`, continuing from the state `h`.
-pub fn fnv1a_from(h: u64, bytes: &[u8]) -> u64 {
-    bytes.iter().fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME))
-}
-
-/// FNV-1a of `bytes` (from the offset basis).
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    fnv1a_from(FNV_OFFSET, bytes)
-}
+pub use colmin_sim::rng::{fnv1a, fnv1a_from, FNV_OFFSET, FNV_PRIME};
 
 /// The seed of one negotiation: the method's seed, the time in whole milliseconds and the
 /// members' ids, hashed.

@@ -28,11 +28,7 @@ impl Rng {
     }
     /// A generator for a sub-stream, e.g. one scenario's traffic, derived from a seed and a tag.
     pub fn derived(seed: u64, tag: &str) -> Self {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in tag.bytes() {
-            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-        }
-        Self::new(seed ^ h.rotate_left(17))
+        Self::new(seed ^ fnv1a(tag.as_bytes()).rotate_left(17))
     }
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
@@ -77,6 +73,23 @@ impl Rng {
         self.spare_normal = Some(r * s);
         r * c
     }
+}
+
+/// FNV-1a's offset basis.
+pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+/// FNV-1a's prime.
+pub const FNV_PRIME: u64 = 0x0100_0000_01b3;
+
+/// 64-bit FNV-1a over `bytes`, continuing from the state `h`: the one hash behind colmin's
+/// deterministic draws (derived streams here, the negotiation's seeds and draws in
+/// `colmin_negotiate::hash`, the fake server's body hashes).
+pub fn fnv1a_from(h: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME))
+}
+
+/// 64-bit FNV-1a of `bytes` (from the offset basis).
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    fnv1a_from(FNV_OFFSET, bytes)
 }
 
 #[cfg(test)]

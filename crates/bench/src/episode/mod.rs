@@ -321,8 +321,3 @@ fn debug() -> bool {
 fn round3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
 }
-
-/// The joint plan of a record, by vehicle name (for display).
-pub fn plan_text(plan: &BTreeMap<String, SpeedIntent>) -> String {
-    plan.iter().map(|(k, v)| format!("{k}={}", v.as_str())).collect::<Vec<_>>().join(" ")
-}
