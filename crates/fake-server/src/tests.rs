@@ -7,6 +7,7 @@ use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Role};
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
 use colmin_negotiate::parse;
+use colmin_negotiate::prompts::all_pairs;
 use colmin_negotiate::prompts::{build, messages};
 use colmin_negotiate::protocol::{
     Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
@@ -54,16 +55,6 @@ fn seen_from(s: &SelfView) -> VehicleView {
         distance_to_conflict: s.distance_to_conflict,
         eta_s: s.eta_s,
     }
-}
-
-fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
-    let mut out = Vec::new();
-    for (i, a) in ids.iter().enumerate() {
-        for b in &ids[i + 1..] {
-            out.push((a.clone(), b.clone()));
-        }
-    }
-    out
 }
 
 fn safe(vehicle: &str) -> Proposal {

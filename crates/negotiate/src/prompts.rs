@@ -439,7 +439,9 @@ fn line<'a>(template: &'a str, text: &'a str) -> Result<Vars<'a>, String> {
     unrender(template, text).map(Vars).ok_or_else(|| format!("`{text}` does not follow `{template}`"))
 }
 
-fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
+/// Every pair of `ids`, in order (`(a, b)` with `a` listed before `b`): the conflict pairs a
+/// decoded prompt assumes when it names none.
+pub fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
     let mut out = Vec::new();
     for (i, a) in ids.iter().enumerate() {
         for b in &ids[i + 1..] {

@@ -5,6 +5,7 @@ use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse};
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
+use colmin_negotiate::prompts::all_pairs;
 use colmin_negotiate::prompts::{build, decode, messages};
 use colmin_negotiate::protocol::{SelfView, VehicleView};
 use colmin_negotiate::testing::crossing_group;
@@ -40,16 +41,6 @@ fn written(x: f64, d: usize) -> f64 {
 
 fn eta(distance: f64, speed: f64) -> f64 {
     (distance / speed.max(1.0) * 100.0).round() / 100.0
-}
-
-fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
-    let mut out = Vec::new();
-    for (i, a) in ids.iter().enumerate() {
-        for b in &ids[i + 1..] {
-            out.push((a.clone(), b.clone()));
-        }
-    }
-    out
 }
 
 fn written_self(s: &SelfView) -> SelfView {
