@@ -6,35 +6,9 @@ use std::sync::Arc;
 use colmin_llm::{ChatError, ChatModel, ChatRequest, Message, Role, ScriptedModel};
 use colmin_models::{request_key, CacheEntry, CachedModel};
 use colmin_openai::testserver::{FakeReply, FakeServer};
-use colmin_openai::{ServerConfig, ServerModel};
 use serde_json::{json, Value};
 
-const MODEL: &str = "test-model";
-
-/// A configuration for `url` with no API key, quick timeouts and tiny backoffs.
-fn config_for(url: &str) -> ServerConfig {
-    let mut c = ServerConfig::new(url, MODEL);
-    c.api_key_env = "COLMIN_TEST_KEY_THAT_IS_NEVER_SET".into();
-    c.timeout_s = 5.0;
-    c.max_retries = 2;
-    c.backoff_initial_s = 0.01;
-    c.backoff_max_s = 0.02;
-    c
-}
-
-fn model_for(server: &FakeServer) -> ServerModel {
-    ServerModel::new(config_for(&server.url())).unwrap()
-}
-
-fn request() -> ChatRequest {
-    ChatRequest::new(Role::Negotiator, vec![Message::system("You negotiate."), Message::user("cav1 and cav2 meet.")])
-}
-
-fn schema_request() -> ChatRequest {
-    let mut r = request();
-    r.response_schema = Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}));
-    r
-}
+use colmin_openai::testserver::{model_for, request, schema_request, MODEL};
 
 #[test]
 fn record_then_replay_without_the_server() {

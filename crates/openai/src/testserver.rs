@@ -546,6 +546,41 @@ fn reason(status: u16) -> &'static str {
     }
 }
 
+/// The model id the test helpers below configure.
+pub const MODEL: &str = "test-model";
+
+/// A configuration for `url` with no API key, quick timeouts and tiny backoffs (for tests).
+pub fn config_for(url: &str) -> crate::ServerConfig {
+    let mut c = crate::ServerConfig::new(url, MODEL);
+    c.api_key_env = "COLMIN_TEST_KEY_THAT_IS_NEVER_SET".into();
+    c.timeout_s = 5.0;
+    c.max_retries = 2;
+    c.backoff_initial_s = 0.01;
+    c.backoff_max_s = 0.02;
+    c
+}
+
+/// A client of `server` with [`config_for`]'s settings.
+///
+/// # Panics
+/// When the client cannot be built (a test's own setup failing).
+pub fn model_for(server: &FakeServer) -> crate::ServerModel {
+    crate::ServerModel::new(config_for(&server.url())).expect("a client of the test server")
+}
+
+/// A small negotiator request.
+pub fn request() -> colmin_llm::ChatRequest {
+    use colmin_llm::{ChatRequest, Message, Role};
+    ChatRequest::new(Role::Negotiator, vec![Message::system("You negotiate."), Message::user("cav1 and cav2 meet.")])
+}
+
+/// [`request`] with a JSON schema for its answer.
+pub fn schema_request() -> colmin_llm::ChatRequest {
+    let mut r = request();
+    r.response_schema = Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}));
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

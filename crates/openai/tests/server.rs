@@ -10,35 +10,10 @@ use colmin_llm::{
     count_prompt_tokens, count_tokens, ChatError, ChatModel, ChatRequest, Message, Role, SamplingParams, UsageSource,
 };
 use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
-use colmin_openai::{doctor, JsonMode, ServerConfig, ServerErrorKind, ServerModel};
+use colmin_openai::{doctor, JsonMode, ServerErrorKind, ServerModel};
 use serde_json::json;
 
-const MODEL: &str = "test-model";
-
-/// A configuration for `url` with no API key, quick timeouts and tiny backoffs.
-fn config_for(url: &str) -> ServerConfig {
-    let mut c = ServerConfig::new(url, MODEL);
-    c.api_key_env = "COLMIN_TEST_KEY_THAT_IS_NEVER_SET".into();
-    c.timeout_s = 5.0;
-    c.max_retries = 2;
-    c.backoff_initial_s = 0.01;
-    c.backoff_max_s = 0.02;
-    c
-}
-
-fn model_for(server: &FakeServer) -> ServerModel {
-    ServerModel::new(config_for(&server.url())).unwrap()
-}
-
-fn request() -> ChatRequest {
-    ChatRequest::new(Role::Negotiator, vec![Message::system("You negotiate."), Message::user("cav1 and cav2 meet.")])
-}
-
-fn schema_request() -> ChatRequest {
-    let mut r = request();
-    r.response_schema = Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}));
-    r
-}
+use colmin_openai::testserver::{config_for, model_for, request, schema_request, MODEL};
 
 /// A port nothing listens on.
 fn dead_url() -> String {
