@@ -167,8 +167,7 @@ fn write_model_answer_seeds() {
     let Some(out) = std::env::var_os("COLMIN_FUZZ_SEEDS").map(PathBuf::from) else {
         panic!("set COLMIN_FUZZ_SEEDS to the directory to write the seeds to")
     };
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let scenarios = colmin_bench::suite::load_dir(&dir).unwrap();
+    let scenarios = colmin_bench::suite::builtin().unwrap();
     let mut config = Config::default();
     config.negotiation.feedback = colmin_negotiate::params::FeedbackMode::Model;
     config.embedded.self_priority_bias = 0.6;

@@ -8,11 +8,9 @@ use colmin_bench::episode::{run_episode, run_episode_traced, EpisodeResult};
 use colmin_bench::trace::Trace;
 use colmin_drive::SpeedIntent;
 use colmin_sim::{Scenario, Traffic};
-use std::path::Path;
 
 fn scenario(name: &str) -> Scenario {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let all = colmin_bench::suite::load_dir(&dir).expect("the suite loads");
+    let all = colmin_bench::suite::builtin().expect("the suite loads");
     all.into_iter().find(|s| s.name() == name).expect("scenario in the suite")
 }
 

@@ -8,11 +8,9 @@ use colmin_negotiate::LatencyMode;
 use colmin_sim::scenario::ScenarioKind;
 use colmin_sim::{Scenario, Traffic};
 use std::collections::BTreeMap;
-use std::path::Path;
 
 fn suite() -> Vec<Scenario> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    colmin_bench::suite::load_dir(&dir).expect("the suite loads")
+    colmin_bench::suite::builtin().expect("the suite loads")
 }
 
 fn run(s: &Scenario, method: &str, traffic: Traffic) -> EpisodeResult {

@@ -26,7 +26,6 @@ use colmin_drive::SpeedIntent;
 use colmin_sim::{Route, Vec2};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use std::path::Path;
 use std::sync::LazyLock;
 
 /// `n` cases, or `PROPTEST_CASES` when set (for a longer local run).
@@ -36,8 +35,7 @@ fn cases(n: u32) -> u32 {
 
 /// Every CAV route of the shipped suite's 46 scenarios.
 static ROUTES: LazyLock<Vec<Route>> = LazyLock::new(|| {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let suite = colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let suite = colmin_sim::suite::builtin().unwrap_or_else(|e| panic!("{e}"));
     let routes: Vec<Route> = suite.into_iter().flat_map(|s| s.routes).collect();
     assert!(routes.len() > 100, "{} routes", routes.len());
     routes

@@ -28,7 +28,6 @@ use proptest::prelude::*;
 use proptest::sample::Index;
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
-use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, LazyLock};
 
@@ -42,8 +41,7 @@ fn cases(n: u32) -> u32 {
 
 /// The CAV routes of each scenario of the shipped suite.
 static SUITE: LazyLock<Vec<Vec<Route>>> = LazyLock::new(|| {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}")).into_iter().map(|s| s.routes).collect()
+    colmin_sim::suite::builtin().unwrap_or_else(|e| panic!("{e}")).into_iter().map(|s| s.routes).collect()
 });
 
 static PLANNER: LazyLock<PlannerParams> = LazyLock::new(PlannerParams::default);

@@ -24,7 +24,6 @@ use colmin_sim::scenario::Scenario;
 use colmin_sim::{ActorId, Traffic};
 use proptest::prelude::*;
 use proptest::sample::Index;
-use std::path::Path;
 use std::sync::LazyLock;
 
 /// `n` cases, or `PROPTEST_CASES` when set (for a longer local run).
@@ -38,8 +37,7 @@ fn cases(n: u32) -> u32 {
 /// The 46 scenarios of `scenarios/interdrive/`, loaded once, in name order, as the benchmark
 /// loads them.
 static SUITE: LazyLock<Vec<Scenario>> = LazyLock::new(|| {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    let suite = colmin_sim::suite::load_dir(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let suite = colmin_sim::suite::builtin().unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(suite.len(), 46, "the shipped suite");
     suite
 });

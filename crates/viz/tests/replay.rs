@@ -9,11 +9,9 @@ use colmin_sim::{Scenario, Traffic};
 use colmin_viz::palette;
 use colmin_viz::replay::{self, ReplayData};
 use colmin_viz::scene::{self, GifOptions, SceneOptions};
-use std::path::Path;
 
 fn scenario(name: &str) -> Scenario {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
-    colmin_bench::suite::find(&dir, name).expect("scenario")
+    colmin_bench::suite::Source::Builtin.find(name).expect("scenario")
 }
 
 fn traced(s: &Scenario, method: &str, traffic: Traffic) -> (EpisodeResult, Trace) {

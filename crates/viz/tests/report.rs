@@ -16,9 +16,8 @@ const LATENCY: [LatencyMode; 2] = [LatencyMode::Ideal, LatencyMode::Modelled];
 const RUNS: usize = METHODS.len() * LATENCY.len();
 
 fn bench(out: &Path) -> Vec<EpisodeResult> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive");
     let wanted = ["ic_straight_left_01", "ic_straight_straight_01", "lm_straight_right_01"];
-    let scenarios: Vec<_> = colmin_bench::suite::load_dir(&dir)
+    let scenarios: Vec<_> = colmin_bench::suite::builtin()
         .expect("the suite loads")
         .into_iter()
         .filter(|s| wanted.contains(&s.name()))
