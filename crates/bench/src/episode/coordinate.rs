@@ -100,8 +100,8 @@ impl Negotiations {
             keep_holding(agents, &members, t + hold_for);
             return;
         }
-        let all_members = members.clone();
-        let (members, silent) = self.drop_silent(members, coordinator.negotiates(), link, agents, t, hold_for);
+        let all_members = members;
+        let (members, silent) = self.drop_silent(&all_members, coordinator.negotiates(), link, agents, t, hold_for);
         let edges = edges_among(g, scene.active, &members);
         if edges.is_empty() {
             // Nobody left to negotiate with: the silent-partner rule alone applies.
@@ -148,23 +148,23 @@ impl Negotiations {
     /// did answer negotiate among themselves. Returns (who negotiates, who is silent).
     fn drop_silent(
         &mut self,
-        all_members: Vec<usize>,
+        all_members: &[usize],
         negotiates: bool,
         link: &mut V2xLink,
         agents: &mut [Agent],
         t: f64,
         hold_for: f64,
     ) -> (Vec<usize>, Vec<usize>) {
-        let mut members = all_members.clone();
+        let mut members = all_members.to_vec();
         if negotiates {
             members.retain(|_| !link.negotiation_lost());
         }
         let silent: Vec<usize> = all_members.iter().copied().filter(|k| !members.contains(k)).collect();
         if !silent.is_empty() {
             self.v2x_dropouts += silent.len();
-            self.cooldown.insert(all_members.clone(), t);
-            for &a in &all_members {
-                for &b in &all_members {
+            self.cooldown.insert(all_members.to_vec(), t);
+            for &a in all_members {
+                for &b in all_members {
                     if a != b && (silent.contains(&a) || silent.contains(&b)) {
                         let id = agents[b].actor;
                         agents[a].untrusted.retain(|&(x, _)| x != id);
@@ -372,14 +372,14 @@ mod tests {
         let mut n = Negotiations::new(LatencyMode::Ideal);
         let all_lost = V2xParams { negotiation_loss: 1.0, ..V2xParams::default() };
         let mut link = V2xLink::new(all_lost, 0, 0.2);
-        let (members, silent) = n.drop_silent(vec![0, 1, 2], true, &mut link, &mut agents, 3.0, 2.0);
+        let (members, silent) = n.drop_silent(&[0, 1, 2], true, &mut link, &mut agents, 3.0, 2.0);
         assert!(members.is_empty());
         assert_eq!((silent, n.v2x_dropouts), (vec![0, 1, 2], 3));
         assert_eq!(agents[0].untrusted, vec![(ActorId(1), 5.0), (ActorId(2), 5.0)]);
         assert_eq!(n.cooldown.get(&vec![0, 1, 2]), Some(&3.0));
         // A method that exchanges no messages loses none.
         let mut link = V2xLink::new(V2xParams { negotiation_loss: 1.0, ..V2xParams::default() }, 0, 0.2);
-        let (members, silent) = n.drop_silent(vec![0, 1], false, &mut link, &mut agents, 3.0, 2.0);
+        let (members, silent) = n.drop_silent(&[0, 1], false, &mut link, &mut agents, 3.0, 2.0);
         assert_eq!((members, silent), (vec![0, 1], vec![]));
     }
 
