@@ -155,9 +155,15 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
         }
         all.iter().map(|(k, v)| format!("{k} in {v} negotiations")).collect::<Vec<_>>().join(", ")
     });
-    let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs |");
-    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|");
+    let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs | evaluator safety: predicted / realised (mean abs. gap) |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|");
     for (m, st, wall) in rows {
+        let check = crate::episode::EvaluatorCheck::merge(
+            results.iter().filter(|r| r.traffic == traffic && r.label() == m).filter_map(|r| r.evaluator.as_ref()),
+        );
+        let gap = check.map_or("-".to_string(), |c| {
+            format!("{:.3} / {:.3} ({:.3})", c.predicted_safety, c.realised_safety, c.safety_abs_gap)
+        });
         let n = st.negotiations as f64;
         let fb = if st.fallbacks.is_empty() {
             "0".to_string()
@@ -166,7 +172,7 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
         };
         let _ = writeln!(
             out,
-            "| {m} | {} | {:.2} | {:.1} % | {:.2} | {:.0} | {:.1} | {:.2} | {fb} | {} |",
+            "| {m} | {} | {:.2} | {:.1} % | {:.2} | {:.0} | {:.1} | {:.2} | {fb} | {} | {gap} |",
             st.negotiations,
             st.rounds as f64 / n,
             100.0 * st.converged as f64 / n,

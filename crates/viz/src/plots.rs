@@ -948,6 +948,8 @@ mod tests {
                     min_safety: 1.0,
                     latency_s: 0.0,
                     silent: vec![],
+                    predicted: None,
+                    realised: None,
                     transcript: t,
                 })
                 .collect(),

@@ -5,6 +5,7 @@
 //! plans.
 
 use super::agent::{Agent, Hold};
+use super::realised::{PlanScores, Realised};
 use super::{round3, NegotiationRecord};
 use crate::config::Config;
 use colmin_drive::conflict::{detect_groups, ConflictEdge, ConflictGroup, ConflictParams};
@@ -43,6 +44,8 @@ pub(super) struct Negotiations {
     pub process: Option<NegotiationStats>,
     pub wall_s: f64,
     pub v2x_dropouts: usize,
+    /// The judge's watch on what each negotiated plan led to.
+    pub realised: Realised,
 }
 
 /// What a group's negotiation is run with, apart from the negotiations' own state.
@@ -56,8 +59,10 @@ pub(super) struct Scene<'a> {
 }
 
 impl Negotiations {
-    pub fn new(latency_mode: LatencyMode) -> Self {
+    pub fn new(latency_mode: LatencyMode, config: &Config) -> Self {
+        let planner = &config.drive.planner;
         Negotiations {
+            realised: Realised::new(planner.waypoints, planner.step_s, config.negotiation.efficiency_speed),
             latency_mode,
             cooldown: BTreeMap::new(),
             pending: Vec::new(),
@@ -120,7 +125,10 @@ impl Negotiations {
         let latency = self.latency_s(&c, wall, scene.config, link);
         // Not renegotiated before its plan has applied and the cool-down has passed.
         self.cooldown.insert(all_members, t + latency);
+        let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
         let (initial, executed) = apply_or_wait(agents, scene, &members, &c.plan, latency, hold_for);
+        let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
+        self.realised.watch(scene.world, self.records.len(), &ids);
         self.records.push(NegotiationRecord {
             time_s: round3(t),
             members: members.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
@@ -129,6 +137,8 @@ impl Negotiations {
             min_safety,
             latency_s: round3(latency),
             silent: silent.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
+            predicted: Some(predicted),
+            realised: None,
             transcript: c.transcript,
         });
         if latency > 0.0 {
@@ -220,26 +230,45 @@ fn edges_among(g: &ConflictGroup, active: &[usize], members: &[usize]) -> Vec<Co
 }
 
 /// The negotiation request: each member as it shows itself (an adversary's claim where it
-/// lies) with what it perceives.
+/// lies) with what it perceives. The group's first member hosts the negotiation: its own state
+/// is its own localisation; every other member's state is that member's broadcast as the host
+/// received it over V2X (with the link's delay and loss; a broadcast that did not arrive is
+/// replaced by the state the member sends with its negotiation message). The planner inputs
+/// the evaluator re-plans from follow that state: its arc length on the member's (shared) route
+/// and its speed, with the distance to its nearest obstacle and the objects it counts as the
+/// member reported them.
 fn request<'s>(
     scene: &'s Scene<'_>,
     agents: &'s [Agent],
     members: &[usize],
     edges: Vec<ConflictEdge>,
 ) -> NegotiationRequest<'s> {
+    let slot_of = |k: usize| scene.active.iter().position(|&x| x == k).unwrap_or(0);
+    let host = members.first().map(|&k| slot_of(k));
     let member = |k: usize| {
-        let a = scene.world.actor(agents[k].actor);
-        let mut pred = agents[k].prediction.unwrap_or_else(|| unreachable_prediction(a.speed));
+        let id = agents[k].actor;
+        let mut pred = agents[k].prediction.unwrap_or_else(|| unreachable_prediction(0.0));
         if let Some(claim) = agents[k].claim {
             pred.intent.speed = claim;
         }
-        let slot = scene.active.iter().position(|&x| x == k).unwrap_or(0);
+        let slot = slot_of(k);
+        let received = host.filter(|&h| h != slot).and_then(|h| scene.perception.merged(h).iter().find(|o| o.id == id));
+        let (pos, heading, speed) = match received {
+            Some(o) => {
+                let route = &scene.cavs[k].route.path;
+                let (from, to) = route.segments_between(pred.planner.s - RESYNC_M, pred.planner.s + RESYNC_M);
+                pred.planner.s = route.project_window(o.pos, from, to).s;
+                pred.planner.speed = o.speed;
+                (o.pos, o.heading, o.speed)
+            }
+            None => own_state(scene.world, id),
+        };
         Member {
-            vehicle: a.id,
+            vehicle: id,
             name: &scene.cavs[k].name,
-            pos: a.pos,
-            heading: a.heading,
-            speed: a.speed,
+            pos,
+            heading,
+            speed,
             intent: pred.intent,
             route: &scene.cavs[k].route,
             planner: pred.planner,
@@ -253,6 +282,48 @@ fn request<'s>(
         edges,
         planner: &scene.config.drive.planner,
     }
+}
+
+/// How far from its own last arc length a member's received position is looked for on its
+/// route, metres (a broadcast is at most a few control steps old).
+const RESYNC_M: f64 = 20.0;
+
+/// A CAV's state as its own localisation gives it (the simulator's exact pose: colmin models no
+/// localisation error), which it broadcasts and sends with its negotiation messages.
+fn own_state(world: &World, id: ActorId) -> (colmin_sim::Vec2, f64, f64) {
+    let a = world.actor(id);
+    (a.pos, a.heading, a.speed)
+}
+
+/// The joint plan by member name (what the evaluator scores): each member's negotiated intent, or
+/// its own where the plan leaves it out.
+fn executed_names(
+    agents: &[Agent],
+    scene: &Scene,
+    members: &[usize],
+    plan: &JointPlan,
+) -> colmin_negotiate::protocol::NamedPlan {
+    members
+        .iter()
+        .filter_map(|&k| {
+            let own = agents[k].prediction?.intent.speed;
+            Some((scene.cavs[k].name.clone(), plan.get(agents[k].actor).unwrap_or(own)))
+        })
+        .collect()
+}
+
+/// The evaluator's prediction of the executed plan, from what the negotiation received: the
+/// lowest pairwise safety among the members (near misses with other objects left out, as the
+/// realised check sees members only) and the efficiency.
+fn predicted_scores(
+    request: &NegotiationRequest,
+    plan: &colmin_negotiate::protocol::NamedPlan,
+    config: &Config,
+) -> PlanScores {
+    let e = colmin_negotiate::evaluator::Evaluator::new(request).evaluate(plan, &config.negotiation);
+    let safety =
+        e.pairwise.iter().filter(|p| !colmin_negotiate::esrm::is_obstacle(&p.b)).map(|p| p.safety).fold(1.0, f64::min);
+    PlanScores { safety, efficiency: (e.efficiency * 1e4).round() / 1e4 }
 }
 
 /// Each member's told and negotiated speed intents (by name); with no latency the plan applies
@@ -333,7 +404,7 @@ mod tests {
     fn a_pending_plan_applies_when_its_time_has_come_and_never_to_the_adversary() {
         let mut agents = vec![agent(0), agent(1), agent(2)];
         agents[2].adversary = true;
-        let mut n = Negotiations::new(LatencyMode::Modelled);
+        let mut n = Negotiations::new(LatencyMode::Modelled, &Config::default());
         let mut plan = JointPlan::default();
         for (id, i) in [(0, SpeedIntent::Faster), (1, SpeedIntent::Stop), (2, SpeedIntent::Stop)] {
             plan.0.insert(ActorId(id), i);
@@ -353,7 +424,7 @@ mod tests {
         let mut agents = vec![agent(0), agent(1)];
         agents[0].hold = Some(Hold { intent: SpeedIntent::Stop, until: 1.5 });
         agents[1].untrusted.push((ActorId(0), 1.2));
-        let mut n = Negotiations::new(LatencyMode::Ideal);
+        let mut n = Negotiations::new(LatencyMode::Ideal, &Config::default());
         let params = ConflictParams::default();
         assert!(!n.recently_negotiated(&[0, 1], 0.0, &params));
         n.cooldown.insert(vec![0, 1], 0.0);
@@ -369,7 +440,7 @@ mod tests {
     #[test]
     fn members_whose_messages_are_lost_drop_out_and_each_side_distrusts_the_other() {
         let mut agents = vec![agent(0), agent(1), agent(2)];
-        let mut n = Negotiations::new(LatencyMode::Ideal);
+        let mut n = Negotiations::new(LatencyMode::Ideal, &Config::default());
         let all_lost = V2xParams { negotiation_loss: 1.0, ..V2xParams::default() };
         let mut link = V2xLink::new(all_lost, 0, 0.2);
         let (members, silent) = n.drop_silent(&[0, 1, 2], true, &mut link, &mut agents, 3.0, 2.0);
@@ -405,13 +476,21 @@ mod tests {
         };
         let c = Coordination { plan: JointPlan::default(), transcript: serde_json::Value::Null, stats: Some(stats) };
         let perfect = V2xLink::new(V2xParams::default(), 0, 0.2);
-        assert_eq!(Negotiations::new(LatencyMode::Ideal).latency_s(&c, 0.3, &config, &perfect), 0.0);
-        assert_eq!(Negotiations::new(LatencyMode::Realtime).latency_s(&c, 0.3, &config, &perfect), 0.3);
+        assert_eq!(
+            Negotiations::new(LatencyMode::Ideal, &Config::default()).latency_s(&c, 0.3, &config, &perfect),
+            0.0
+        );
+        assert_eq!(
+            Negotiations::new(LatencyMode::Realtime, &Config::default()).latency_s(&c, 0.3, &config, &perfect),
+            0.3
+        );
         // 20,000 prompt tokens at 20,000/s, 120 answer tokens at 120/s, 2 calls at 0.05 s.
-        let modelled = Negotiations::new(LatencyMode::Modelled).latency_s(&c, 0.3, &config, &perfect);
+        let modelled =
+            Negotiations::new(LatencyMode::Modelled, &Config::default()).latency_s(&c, 0.3, &config, &perfect);
         assert!((modelled - 2.1).abs() < 1e-9, "{modelled}");
         let slow = V2xLink::new(V2xParams { negotiation_delay_s: 0.1, ..V2xParams::default() }, 0, 0.2);
-        let ideal_delayed = Negotiations::new(LatencyMode::Ideal).latency_s(&c, 0.3, &config, &slow);
+        let ideal_delayed =
+            Negotiations::new(LatencyMode::Ideal, &Config::default()).latency_s(&c, 0.3, &config, &slow);
         assert!((ideal_delayed - 0.4).abs() < 1e-9, "two rounds there and back: {ideal_delayed}");
     }
 }

@@ -21,6 +21,7 @@ mod agent;
 mod control;
 mod coordinate;
 mod intents;
+mod realised;
 mod score;
 
 use crate::config::Config;
@@ -34,6 +35,7 @@ use colmin_sim::observation::{ObservedObject, Perception, V2xLink};
 use colmin_sim::scenario::{Category, CavSlot, Episode, ScenarioKind};
 use colmin_sim::{ActorId, Scenario, Traffic, World};
 use coordinate::{Negotiations, Scene};
+pub use realised::{EvaluatorCheck, PlanScores};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -64,6 +66,13 @@ pub struct NegotiationRecord {
     /// the others negotiated without them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub silent: Vec<String>,
+    /// The evaluator's scores of the executed plan, from what the negotiation received.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predicted: Option<PlanScores>,
+    /// The same scores on what then happened: the members' true tracks over the planner's
+    /// horizon from the negotiation on (the judge's measurement).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realised: Option<PlanScores>,
     pub transcript: serde_json::Value,
 }
 
@@ -104,6 +113,10 @@ pub struct EpisodeResult {
     /// Process figures of the model-driven negotiations (absent for the other methods).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub process: Option<colmin_negotiate::NegotiationStats>,
+    /// The evaluator's predictions of the executed plans beside what then happened (absent
+    /// without negotiations).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evaluator: Option<EvaluatorCheck>,
     pub sim_time_s: f64,
     pub timeout_s: f64,
     #[serde(skip)]
@@ -169,7 +182,14 @@ pub fn run_episode_traced(
         tr.begin_frame(&world, &cav_names);
     }
     let (score, cav_results, collisions) = score::outcomes(&agents, &cavs, &config.leaderboard);
-    let n = state.negotiations;
+    let mut n = state.negotiations;
+    n.realised.finish();
+    for (r, scores) in std::mem::take(&mut n.realised.done) {
+        if let Some(rec) = n.records.get_mut(r) {
+            rec.realised = Some(scores);
+        }
+    }
+    let evaluator = EvaluatorCheck::over(n.records.iter().filter_map(|r| Some((r.predicted?, r.realised?))));
     Ok(EpisodeResult {
         scenario: scenario.name().to_string(),
         kind: scenario.kind(),
@@ -186,6 +206,7 @@ pub fn run_episode_traced(
         emergency_brakes: state.emergency_brakes,
         v2x_dropouts: n.v2x_dropouts,
         process: n.process,
+        evaluator,
         sim_time_s: round3(world.time()),
         timeout_s: round3(timeout_s),
         records: n.records,
@@ -217,7 +238,7 @@ impl LoopState {
             control_dt,
             link: V2xLink::new(config.v2x.clone(), seed, control_dt),
             perception: Perception::default(),
-            negotiations: Negotiations::new(config.latency.mode),
+            negotiations: Negotiations::new(config.latency.mode, config),
             relabelled: Vec::new(),
             active_ids: Vec::with_capacity(n_cavs),
             conflict_steps: 0,
@@ -246,6 +267,8 @@ impl ControlStep<'_> {
         mut trace: Option<&mut Trace>,
     ) {
         let (active, dp, t) = (self.active, &self.config.drive, self.t);
+        // The judge samples the members of the negotiations it is watching (truth, not seen by CAVs).
+        state.negotiations.realised.sample(world);
         // Observe: own sensor, and V2X messages from the other CAVs.
         state.active_ids.clear();
         state.active_ids.extend(active.iter().map(|&k| agents[k].actor));
