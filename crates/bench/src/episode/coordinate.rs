@@ -455,6 +455,56 @@ mod tests {
     }
 
     #[test]
+    fn the_request_takes_the_other_members_states_from_their_broadcasts_as_the_host_received_them() {
+        // Two CAVs of a suite route, driven for a second over a link that delays every message
+        // by 0.4 s: the host (the first member) knows itself exactly, the other only as it
+        // perceives it.
+        let config = Config::default();
+        let sc = colmin_sim::suite::Source::Builtin.find("ic_straight_straight_01").unwrap();
+        let colmin_sim::scenario::Episode { mut world, cavs, .. } =
+            sc.instantiate_with(colmin_sim::Traffic::None, 0, config.sim.clone()).unwrap();
+        let mut agents = super::super::agent::spawn(&world, &cavs, &config);
+        let ids: Vec<ActorId> = cavs.iter().map(|c| c.actor).collect();
+        let active: Vec<usize> = (0..cavs.len()).collect();
+        let delayed = V2xParams { observation_delay_s: 0.4, ..V2xParams::default() };
+        let mut link = V2xLink::new(delayed, 0, 0.2);
+        let mut perception = Perception::default();
+        let mut scratch = Vec::new();
+        for _ in 0..5 {
+            let t = world.time();
+            perception.update_over(&mut world, &ids, &config.sensor, &mut link, t);
+            super::super::intents::own_intents_and_plans(
+                &world,
+                &cavs,
+                &mut agents,
+                &active,
+                &perception,
+                &mut scratch,
+                &config.drive,
+                t,
+            );
+            for _ in 0..config.sim.control_period {
+                world.step();
+            }
+        }
+        let t = world.time();
+        perception.update_over(&mut world, &ids, &config.sensor, &mut link, t);
+        let scene = Scene { world: &world, cavs: &cavs, active: &active, perception: &perception, config: &config, t };
+        let r = request(&scene, &agents, &[0, 1], Vec::new());
+        let truth = |k: usize| world.actor(ids[k]).pos;
+        assert_eq!(r.members[0].pos, truth(0), "the host's own state is its own");
+        let received = perception.merged(0).iter().find(|o| o.id == ids[1]).unwrap();
+        assert_eq!(r.members[1].pos, received.pos);
+        assert_eq!(r.members[1].speed, received.speed);
+        // Its broadcast is 0.4 s old (moved on at its reported velocity), so the host's own noisy
+        // sensor view of it is what it has: not the truth.
+        assert_ne!(received.pos, truth(1));
+        // The evaluator re-plans from the received state: its arc length on the route.
+        let s_received = cavs[1].route.path.project(received.pos).s;
+        assert!((r.members[1].planner.s - s_received).abs() < 1e-6);
+    }
+
+    #[test]
     fn edges_among_the_members_left_are_reindexed_to_their_places() {
         // Active CAVs 4, 5, 7 (agent indices); 5 dropped out.
         let g =
