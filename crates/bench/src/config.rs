@@ -258,7 +258,7 @@ mod tests {
         std::fs::write(&p, "[models]\ndeep_reflection = \"gpt-9\"\n").unwrap();
         let e = Config::load(&p).unwrap_err().to_string();
         assert!(
-            e.contains("models.deep_reflection = `gpt-9`: unknown model (use \"embedded\", \"local:PATH.gguf\", a server table"),
+            e.contains("models.deep_reflection = `gpt-9`: unknown model (use \"embedded\", \"builtin:random\""),
             "{e}"
         );
         std::fs::write(&p, "[negotiation]\ncandidates = 0\n").unwrap();

@@ -20,6 +20,11 @@ pub struct TestKey {
     pub scenario: String,
     pub traffic: Traffic,
     pub method: String,
+    /// The model of every role when the benchmark runs the method under several models
+    /// (`--llm builtin:random,...`: `builtin:random`); left out of files for the configuration's
+    /// models (the embedded one by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     /// The latency mode the method's negotiations run under (left out of files when ideal).
     #[serde(default, skip_serializing_if = "LatencyMode::is_ideal")]
     pub latency: LatencyMode,
@@ -27,9 +32,9 @@ pub struct TestKey {
 }
 
 impl TestKey {
-    /// The method and its latency mode as tables show them ([`run_label`]).
+    /// The method, its model and its latency mode as tables show them ([`model_label`]).
     pub fn label(&self) -> String {
-        run_label(&self.method, self.latency)
+        model_label(&self.method, self.model.as_deref(), self.latency)
     }
 }
 
@@ -43,10 +48,54 @@ impl std::fmt::Display for TestKey {
 /// with `@MODE` when its negotiations take simulated time (`colmin@modelled`). A label for
 /// people: files keep the method and the mode as separate fields.
 pub fn run_label(method: &str, latency: LatencyMode) -> String {
-    if latency.is_ideal() {
-        method.to_string()
+    model_label(method, None, latency)
+}
+
+/// [`run_label`] of a method run under a model of the benchmark's model axis: the model's
+/// name without `builtin:` in brackets after the method (`colmin[random]`,
+/// `colmin[random]@modelled`). Display only: `--method colmin[random]` is refused.
+pub fn model_label(method: &str, model: Option<&str>, latency: LatencyMode) -> String {
+    let mut label = method.to_string();
+    if let Some(m) = model {
+        label.push_str(&format!("[{}]", m.strip_prefix("builtin:").unwrap_or(m)));
+    }
+    if !latency.is_ideal() {
+        label.push_str(&format!("@{}", latency.as_str()));
+    }
+    label
+}
+
+/// Whether a method asks models at all (`single`, `lmin`, `lmin+esrm`, `colmin`, with or
+/// without `/k=K`): the methods the model axis multiplies.
+pub fn uses_model(method: &str) -> bool {
+    matches!(colmin_negotiate::split_method(method).0, "single" | "lmin" | "lmin+esrm" | "colmin")
+}
+
+/// The models of the model axis `models` (`builtin:NAME`, or `embedded`) as tests name them:
+/// the embedded model as `None` (the configuration's models), the others as `builtin:NAME`,
+/// each once, in order.
+pub fn axis_models(models: &[String]) -> Vec<Option<String>> {
+    let mut out: Vec<Option<String>> = Vec::new();
+    for m in models {
+        let m = match colmin_models::config::builtin(m) {
+            Some("embedded") => None,
+            Some(b) => Some(format!("builtin:{b}")),
+            None => Some(m.clone()),
+        };
+        if !out.contains(&m) {
+            out.push(m);
+        }
+    }
+    out
+}
+
+/// The models a method runs under: each of the axis ([`axis_models`]) for a method that uses
+/// models, else (or with no axis) the configuration's alone (`None`).
+pub fn method_models(method: &str, models: &[String]) -> Vec<Option<String>> {
+    if models.is_empty() || !uses_model(method) {
+        vec![None]
     } else {
-        format!("{method}@{}", latency.as_str())
+        axis_models(models)
     }
 }
 
@@ -71,14 +120,15 @@ impl EpisodeResult {
             scenario: self.scenario.clone(),
             traffic: self.traffic,
             method: self.method.clone(),
+            model: self.model.clone(),
             latency: self.latency,
             seed: self.seed,
         }
     }
 
-    /// The method and its latency mode as tables show them ([`run_label`]).
+    /// The method, its model and its latency mode as tables show them ([`model_label`]).
     pub fn label(&self) -> String {
-        run_label(&self.method, self.latency)
+        model_label(&self.method, self.model.as_deref(), self.latency)
     }
 }
 
@@ -108,6 +158,10 @@ pub struct Manifest {
     pub colmin_version: String,
     pub config: Config,
     pub methods: Vec<String>,
+    /// The model axis: the models every model-driven method ran under (`builtin:NAME`, in the
+    /// order given; empty, and left out, when they ran under the configuration's models alone).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<String>,
     /// The latency modes each method ran under (each method once per mode).
     #[serde(default = "ideal_only")]
     pub latency: Vec<LatencyMode>,
@@ -119,9 +173,16 @@ pub struct Manifest {
 }
 
 impl Manifest {
-    /// The runs of the directory as tables name them: each method under each latency mode.
+    /// The runs of the directory as tables name them: each method under each of its models
+    /// and each latency mode.
     pub fn labels(&self) -> Vec<String> {
-        run_labels(&self.methods, &self.latency)
+        let mut out = Vec::new();
+        for m in &self.methods {
+            for model in method_models(m, &self.models) {
+                out.extend(self.latency.iter().map(|&l| model_label(m, model.as_deref(), l)));
+            }
+        }
+        out
     }
 }
 
@@ -428,6 +489,7 @@ mod tests {
             colmin_version: "x".into(),
             config: crate::config::Config::default(),
             methods: vec!["colmin".into()],
+            models: Vec::new(),
             latency: vec![colmin_negotiate::LatencyMode::Ideal],
             traffic: vec![Traffic::None],
             seeds: vec![0],
@@ -436,6 +498,47 @@ mod tests {
         };
         std::fs::write(&p, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
         assert_eq!(read_manifest(&p).unwrap(), Some(m));
+    }
+
+    #[test]
+    fn the_model_axis_labels_runs_and_keys_and_is_left_out_for_the_default_model() {
+        let key = |model: Option<&str>| TestKey {
+            scenario: "a".into(),
+            traffic: Traffic::None,
+            method: "colmin".into(),
+            model: model.map(str::to_string),
+            latency: LatencyMode::Ideal,
+            seed: 0,
+        };
+        let plain = serde_json::to_value(key(None)).unwrap();
+        assert!(plain.get("model").is_none(), "{plain}");
+        let random = serde_json::to_value(key(Some("builtin:random"))).unwrap();
+        assert_eq!(random["model"], "builtin:random");
+        assert_eq!(serde_json::from_value::<TestKey>(random).unwrap(), key(Some("builtin:random")));
+        assert_eq!(key(Some("builtin:random")).label(), "colmin[random]");
+        assert_eq!(model_label("colmin/k=2", Some("builtin:timid"), LatencyMode::Modelled), "colmin/k=2[timid]@modelled");
+        assert!(key(None) < key(Some("builtin:random")), "default runs first, as before");
+        // The axis multiplies the model-driven methods only; the embedded model is the default.
+        let axis: Vec<String> = ["builtin:embedded", "builtin:random", "embedded"].map(String::from).to_vec();
+        assert_eq!(axis_models(&axis), [None, Some("builtin:random".to_string())]);
+        assert_eq!(method_models("rule", &axis), [None]);
+        assert_eq!(method_models("lmin+esrm/k=2", &axis).len(), 2);
+        let mut m = Manifest {
+            colmin_version: "x".into(),
+            config: crate::config::Config::default(),
+            methods: vec!["none".into(), "colmin".into()],
+            models: axis,
+            latency: vec![LatencyMode::Ideal],
+            traffic: vec![Traffic::None],
+            seeds: vec![0],
+            scenarios: vec!["a".into()],
+            shard: None,
+        };
+        assert_eq!(m.labels(), ["none", "colmin", "colmin[random]"]);
+        m.models.clear();
+        let text = serde_json::to_string(&m).unwrap();
+        assert!(!text.contains("\"models\":["), "an axis-less manifest keeps its shape");
+        assert_eq!(parse_manifest(&text, Path::new("run.json")).unwrap().labels(), ["none", "colmin"]);
     }
 
     #[test]

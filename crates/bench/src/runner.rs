@@ -1,4 +1,4 @@
-//! The benchmark runner: every (scenario, traffic, method, seed) test, in parallel on a rayon
+//! The benchmark runner: every (scenario, traffic, method, model, latency, seed) test, in parallel on a rayon
 //! pool, each finished episode appended to `results.jsonl` as it ends; `resume` skips what a
 //! directory already holds; `shard` runs every N-th test; at the end the results are rewritten
 //! in canonical order (so the file does not depend on the thread count) and summarised.
@@ -19,6 +19,11 @@ use std::sync::Mutex;
 pub struct BenchSpec {
     pub scenarios: Vec<Scenario>,
     pub methods: Vec<String>,
+    /// The model axis: every model-driven method runs under each of these models in every
+    /// role (`--llm builtin:embedded,builtin:random`: each such method twice; `embedded` is the
+    /// configuration's models, whose runs keep the default key and label); the other methods
+    /// run once. Empty: the configuration's models alone ([`backends`](Self::backends)).
+    pub models: Vec<String>,
     /// The latency modes each method runs under (`--latency ideal,modelled`: each method
     /// twice); empty: the configuration's `[latency] mode` alone.
     pub latency: Vec<colmin_negotiate::LatencyMode>,
@@ -69,6 +74,8 @@ pub enum BenchError {
     Episode { key: String, message: String },
     #[error("merge: {0}")]
     Merge(String),
+    #[error("{0}")]
+    Model(String),
 }
 
 /// What a run did.
@@ -92,11 +99,29 @@ impl BenchSpec {
         }
     }
 
-    /// The configuration a test runs with: the spec's, under the test's latency mode.
+    /// The configuration a test runs with: the spec's, under the test's latency mode and, on
+    /// the model axis, with the test's model in every role.
     pub fn config_for(&self, key: &TestKey) -> Config {
         let mut c = self.config.clone();
         c.latency.mode = key.latency;
+        if let Some(m) = &key.model {
+            c.models = colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Named(m.clone()));
+        }
         c
+    }
+
+    /// The models of each model of the axis (the configuration's are [`backends`](Self::backends)),
+    /// built once for the run.
+    fn axis_backends(&self) -> Result<Vec<(String, colmin_negotiate::Backends)>, BenchError> {
+        let mut out = Vec::new();
+        for m in results::axis_models(&self.models).into_iter().flatten() {
+            let models = colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Named(m.clone()));
+            let b = models
+                .build(&self.config.embedded, &colmin_models::Recording::None)
+                .map_err(|e| BenchError::Model(format!("model axis: {e}")))?;
+            out.push((m, b));
+        }
+        Ok(out)
     }
 }
 
@@ -107,10 +132,12 @@ pub fn all_tests(spec: &BenchSpec) -> Vec<TestKey> {
     for s in &spec.scenarios {
         for &traffic in &spec.traffic {
             for m in &spec.methods {
-                for &latency in &modes {
-                    for &seed in &spec.seeds {
-                        let (scenario, method) = (s.name().to_string(), m.clone());
-                        v.push(TestKey { scenario, traffic, method, latency, seed });
+                for model in results::method_models(m, &spec.models) {
+                    for &latency in &modes {
+                        for &seed in &spec.seeds {
+                            let (scenario, method, model) = (s.name().to_string(), m.clone(), model.clone());
+                            v.push(TestKey { scenario, traffic, method, model, latency, seed });
+                        }
                     }
                 }
             }
@@ -133,6 +160,7 @@ fn manifest(spec: &BenchSpec) -> Manifest {
         colmin_version: env!("CARGO_PKG_VERSION").to_string(),
         config: spec.config.clone(),
         methods: spec.methods.clone(),
+        models: spec.models.clone(),
         latency: spec.latency_modes(),
         traffic: spec.traffic.clone(),
         seeds: spec.seeds.clone(),
@@ -159,6 +187,7 @@ pub fn run_bench(
     for m in &spec.methods {
         colmin_negotiate::coordinator(m)?;
     }
+    let axis = spec.axis_backends()?;
     let dir = &spec.out;
     let unwritable = |e: std::io::Error| BenchError::Unwritable(dir.display().to_string(), e);
     std::fs::create_dir_all(dir).map_err(unwritable)?;
@@ -217,12 +246,19 @@ pub fn run_bench(
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
         let scenario = by_name(&key.scenario)
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
-        let mut coord =
-            colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, &spec.backends)?;
+        let backends = match &key.model {
+            Some(m) => axis.iter().find(|(n, _)| n == m).map(|(_, b)| b).ok_or_else(|| BenchError::Episode {
+                key: key.to_string(),
+                message: format!("model {m} is not on the model axis"),
+            })?,
+            None => &spec.backends,
+        };
+        let mut coord = colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, backends)?;
         let mut trace = spec.on_trace.as_ref().map(|_| Trace::default());
         let config = spec.config_for(key);
-        let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &config, trace.as_mut())
+        let mut result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &config, trace.as_mut())
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
+        result.model = key.model.clone();
         let line = ResultLine { result, config };
         // The results line is the episode's commit record, written last: a run killed before it
         // reruns the episode on resume, and what it wrote before (a replay, a transcript, a
@@ -371,9 +407,16 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
             latency.push(*l);
         }
     }
+    let mut models: Vec<String> = Vec::new();
+    for m in manifests.iter().flat_map(|m| &m.models) {
+        if !models.contains(m) {
+            models.push(m.clone());
+        }
+    }
     let mut man = manifests[0].clone();
     man.shard = None;
     man.methods = methods;
+    man.models = models;
     man.latency = latency;
     results::write_atomic(&res_path, &results::to_jsonl(&all))?;
     results::write_atomic(&tr_path, &results::to_jsonl(&transcripts))?;

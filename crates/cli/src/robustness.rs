@@ -215,6 +215,7 @@ pub fn run(a: RobustnessArgs) -> Result<()> {
         let spec = BenchSpec {
             scenarios: all.clone(),
             methods: methods.clone(),
+            models: Vec::new(),
             latency: Vec::new(),
             traffic: a.traffic.settings(),
             seeds: (0..a.seeds).collect(),

@@ -1,12 +1,13 @@
 //! Building a run's models from its configuration: every role's [`ModelSpec`] becomes a
-//! [`ChatModel`] (the embedded rule-based model, an OpenAI-compatible server's client, or a GGUF
-//! model loaded in-process), optionally wrapped in the record/replay cache ([`Recording`]), and
+//! [`ChatModel`] (the embedded rule-based model, a built-in reference model, an
+//! OpenAI-compatible server's client, or a GGUF model loaded in-process), optionally wrapped in the record/replay cache ([`Recording`]), and
 //! the five go into the [`Backends`] every episode of the run shares.
 
 use crate::cache::CachedModel;
 use crate::config::{ModelSpec, ModelsConfig};
 use colmin_llm::ChatModel;
 use colmin_local::LocalModel;
+use colmin_negotiate::reference::{Behaviour, ReferenceModel};
 use colmin_negotiate::{Backends, EmbeddedModel, EmbeddedParams, RoleModels};
 use colmin_openai::ServerModel;
 use std::path::PathBuf;
@@ -25,7 +26,8 @@ pub enum Recording {
 
 impl ModelsConfig {
     /// Builds every role's model (`embedded` answers the roles whose model is the embedded one,
-    /// with `embedded`'s parameters); servers with the same settings share one client, and roles
+    /// with `embedded`'s parameters; the reference models answer in-process and are never
+    /// recorded, as the embedded one is not); servers with the same settings share one client, and roles
     /// with the same GGUF model share one loaded copy. The message of an error names the role.
     pub fn build(&self, embedded: &EmbeddedParams, recording: &Recording) -> Result<Backends, String> {
         self.validate()?;
@@ -54,7 +56,10 @@ impl Built {
         let key = match (spec.local(), spec) {
             (Some(c), _) => ModelSpec::Local(c),
             (None, ModelSpec::Server(_)) => spec.clone(),
-            _ => return Ok(self.embedded.clone()),
+            _ => match spec.builtin().and_then(Behaviour::parse) {
+                Some(b) => return Ok(Arc::new(ReferenceModel::new(b))),
+                None => return Ok(self.embedded.clone()),
+            },
         };
         if let Some((_, m)) = self.models.iter().find(|(k, _)| *k == key) {
             return Ok(m.clone());
@@ -86,5 +91,29 @@ impl Built {
             ModelSpec::Local(c) => LocalModel::name_for(c),
             ModelSpec::Named(n) => n.clone(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_models_are_selected_per_role_and_unknown_ones_refused_with_their_role() {
+        let models: ModelsConfig =
+            toml::from_str("negotiator = \"builtin:timid\"\ncandidates = \"builtin:random\"\nconsensus = \"builtin:embedded\"")
+                .unwrap();
+        let b = models.build(&EmbeddedParams::default(), &Recording::None).unwrap();
+        assert_eq!(b.models.negotiator.name(), "builtin:timid");
+        assert_eq!(b.models.candidates.name(), "builtin:random");
+        assert_eq!(b.models.consensus.name(), "embedded-rules", "builtin:embedded is the embedded model");
+        assert_eq!(b.models.deep.name(), "embedded-rules");
+        let all = ModelsConfig::all(ModelSpec::Named("builtin:aggressive".into()));
+        let b = all.build(&EmbeddedParams::default(), &Recording::None).unwrap();
+        assert!([&b.models.negotiator, &b.models.shallow, &b.models.deep].iter().all(|m| m.name() == "builtin:aggressive"));
+        assert_eq!(ModelSpec::Named("builtin:aggressive".into()).describe(), "builtin:aggressive");
+        let bad: ModelsConfig = toml::from_str("shallow_reflection = \"builtin:oracle\"").unwrap();
+        let e = bad.build(&EmbeddedParams::default(), &Recording::None).unwrap_err();
+        assert!(e.starts_with("models.shallow_reflection = `builtin:oracle`: unknown model"), "{e}");
     }
 }

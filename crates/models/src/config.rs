@@ -5,14 +5,15 @@
 use colmin_local::LocalConfig;
 use colmin_openai::ServerConfig;
 
-/// One role's model: `"embedded"` (the rule-based default), `"local:PATH.gguf"` (a GGUF model
-/// run in-process), an OpenAI-compatible server (a table with `base_url`, `model` and the
+/// One role's model: `"embedded"` (the rule-based default), a built-in reference model
+/// (`"builtin:random"`, `"builtin:aggressive"`, `"builtin:timid"`: [`colmin_negotiate::reference`];
+/// `"builtin:embedded"` is `"embedded"`), `"local:PATH.gguf"` (a GGUF model run in-process), an OpenAI-compatible server (a table with `base_url`, `model` and the
 /// client settings of [`ServerConfig`]), or a GGUF model with settings (a table with `gguf` and
 /// the settings of [`LocalConfig`]).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(untagged)]
 pub enum ModelSpec {
-    /// `"embedded"` or `"local:PATH.gguf"`.
+    /// `"embedded"`, `"builtin:NAME"` or `"local:PATH.gguf"`.
     Named(String),
     /// An OpenAI-compatible server.
     Server(ServerConfig),
@@ -36,6 +37,16 @@ impl ModelSpec {
         }
     }
 
+    /// The built-in model this names, by its name after `builtin:` (`embedded` for
+    /// `"embedded"` and `"builtin:embedded"`, `random`, `aggressive`, `timid`); `None` for any
+    /// other model.
+    pub fn builtin(&self) -> Option<&'static str> {
+        match self {
+            ModelSpec::Named(n) => builtin(n),
+            _ => None,
+        }
+    }
+
     /// The settings of a GGUF model, written either way (`"local:PATH"` or a `gguf` table).
     pub fn local(&self) -> Option<LocalConfig> {
         match self {
@@ -44,6 +55,22 @@ impl ModelSpec {
             ModelSpec::Server(_) => None,
         }
     }
+}
+
+/// The built-in models, by the name they take after `builtin:`.
+pub const BUILTIN: [&str; 4] = ["embedded", "random", "aggressive", "timid"];
+
+/// The built-in model `name` names (`"embedded"`, or `"builtin:"` and one of [`BUILTIN`]), as
+/// its name after `builtin:`; `None` for any other name.
+///
+/// ```
+/// assert_eq!(colmin_models::config::builtin("builtin:timid"), Some("timid"));
+/// assert_eq!(colmin_models::config::builtin("embedded"), Some("embedded"));
+/// assert_eq!(colmin_models::config::builtin("builtin:oracle"), None);
+/// ```
+pub fn builtin(name: &str) -> Option<&'static str> {
+    let short = if name == "embedded" { "embedded" } else { name.strip_prefix("builtin:")? };
+    BUILTIN.into_iter().find(|b| *b == short)
 }
 
 /// The model of each role (`[models]` in the configuration file).
@@ -93,10 +120,10 @@ impl ModelsConfig {
                 continue;
             }
             match spec {
-                ModelSpec::Named(n) if n == "embedded" => {}
+                ModelSpec::Named(n) if builtin(n).is_some() => {}
                 ModelSpec::Named(n) => {
                     return Err(format!(
-                    "models.{role} = `{n}`: unknown model (use \"embedded\", \"local:PATH.gguf\", a server table with base_url and model, or a table with gguf)"
+                    "models.{role} = `{n}`: unknown model (use \"embedded\", \"builtin:random\", \"builtin:aggressive\", \"builtin:timid\", \"local:PATH.gguf\", a server table with base_url and model, or a table with gguf)"
                 ))
                 }
                 ModelSpec::Server(c) => c.validate().map_err(|e| format!("models.{role}: {e}"))?,

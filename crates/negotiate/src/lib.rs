@@ -37,6 +37,7 @@ pub mod parse;
 pub mod perf;
 pub mod prompts;
 pub mod protocol;
+pub mod reference;
 pub mod schemas;
 pub mod search;
 #[cfg(any(test, feature = "test-support"))]

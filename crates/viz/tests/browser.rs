@@ -332,6 +332,7 @@ fn bench_dir(out: &Path) -> Vec<colmin_bench::episode::EpisodeResult> {
     let spec = BenchSpec {
         scenarios,
         methods: ["none", "single", "colmin"].map(String::from).to_vec(),
+        models: Vec::new(),
         latency: Vec::new(),
         traffic: vec![Traffic::None, Traffic::Participants],
         seeds: vec![0],

@@ -27,6 +27,7 @@ fn bench(out: &Path) -> Vec<EpisodeResult> {
     let spec = BenchSpec {
         scenarios,
         methods: METHODS.map(String::from).to_vec(),
+        models: Vec::new(),
         latency: LATENCY.to_vec(),
         traffic: vec![Traffic::None],
         seeds: vec![0],

@@ -83,6 +83,10 @@ pub struct EpisodeResult {
     pub category: Category,
     pub traffic: Traffic,
     pub method: String,
+    /// The model of the benchmark's model axis it ran under (`builtin:random`; set by the
+    /// runner, left out for the configuration's models).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
     /// The latency mode its negotiations ran under (`[latency] mode`; left out when ideal).
     #[serde(default, skip_serializing_if = "LatencyMode::is_ideal")]
     pub latency: LatencyMode,
@@ -176,6 +180,7 @@ pub fn run_episode_traced(
         category: scenario.kind().category(),
         traffic,
         method: coordinator.name().to_string(),
+        model: None,
         latency: config.latency.mode,
         seed,
         score,
