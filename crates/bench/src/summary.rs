@@ -15,8 +15,10 @@ use std::fmt::Write;
 pub struct MethodRow {
     /// The run's label ([`crate::results::run_label`]): the method, with `@MODE` under latency.
     pub method: String,
-    /// The method's name, and the latency mode it ran under.
+    /// The method's name, the model of the model axis it ran under (`None`: the
+    /// configuration's), and the latency mode it ran under.
     pub base: String,
+    pub model: Option<String>,
     pub latency: LatencyMode,
     pub total: CategoryFigures,
     pub ic: CategoryFigures,
@@ -45,6 +47,7 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
             Some(MethodRow {
                 method: m.clone(),
                 base: first.method.clone(),
+                model: first.model.clone(),
                 latency: first.latency,
                 total: fig(None),
                 ic: fig(Some(Category::IC)),
@@ -119,6 +122,7 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
         ablation_table(&mut out, &rs);
         candidate_table(&mut out, &rs, results, traffic);
         latency_table(&mut out, &rs);
+        model_table(&mut out, &rs);
         let _ = writeln!(out);
     }
     out
@@ -213,13 +217,18 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
     }
 }
 
+/// A row's method with its model, without its latency mode (`colmin[random]`).
+fn with_model(r: &MethodRow) -> String {
+    crate::results::model_label(&r.base, r.model.as_deref(), LatencyMode::Ideal)
+}
+
 /// The same methods under several latency modes (`--latency ideal,modelled`).
 fn latency_table(out: &mut String, rows: &[MethodRow]) {
-    let mut bases: Vec<&str> = Vec::new();
+    let mut bases: Vec<String> = Vec::new();
     let mut modes: Vec<LatencyMode> = Vec::new();
     for r in rows {
-        if !bases.contains(&r.base.as_str()) {
-            bases.push(&r.base);
+        if !bases.contains(&with_model(r)) {
+            bases.push(with_model(r));
         }
         if !modes.contains(&r.latency) {
             modes.push(r.latency);
@@ -236,11 +245,48 @@ fn latency_table(out: &mut String, rows: &[MethodRow]) {
             .iter()
             .map(|m| {
                 rows.iter()
-                    .find(|r| r.base == b && r.latency == *m)
+                    .find(|r| with_model(r) == b && r.latency == *m)
                     .map_or("–".to_string(), |r| format!("{:.2} / {}", r.total.ds, r.collisions))
             })
             .collect();
         let _ = writeln!(out, "| {b} | {} |", cells.join(" | "));
+    }
+}
+
+/// The model-driven methods under several models (`--llm builtin:embedded,builtin:random`):
+/// one row per method and latency mode, one column per model (`embedded` is the
+/// configuration's models), Total DS / collisions.
+fn model_table(out: &mut String, rows: &[MethodRow]) {
+    let driven: Vec<&MethodRow> = rows.iter().filter(|r| crate::results::uses_model(&r.base)).collect();
+    let mut models: Vec<Option<&str>> = Vec::new();
+    let mut runs: Vec<String> = Vec::new();
+    for r in &driven {
+        if !models.contains(&r.model.as_deref()) {
+            models.push(r.model.as_deref());
+        }
+        let run = crate::results::run_label(&r.base, r.latency);
+        if !runs.contains(&run) {
+            runs.push(run);
+        }
+    }
+    if models.len() < 2 {
+        return;
+    }
+    let name = |m: &Option<&str>| m.map_or("embedded", |m| m.strip_prefix("builtin:").unwrap_or(m)).to_string();
+    let _ = writeln!(out, "\nModels in every role (Total DS / collisions):\n");
+    let _ = writeln!(out, "| Method | {} |", models.iter().map(name).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(models.len()));
+    for run in runs {
+        let cells: Vec<String> = models
+            .iter()
+            .map(|m| {
+                driven
+                    .iter()
+                    .find(|r| crate::results::run_label(&r.base, r.latency) == run && r.model.as_deref() == *m)
+                    .map_or("–".to_string(), |r| format!("{:.2} / {}", r.total.ds, r.collisions))
+            })
+            .collect();
+        let _ = writeln!(out, "| {run} | {} |", cells.join(" | "));
     }
 }
 

@@ -180,8 +180,11 @@ impl NegotiationArgs {
 struct ModelArgs {
     /// The model of every role: an OpenAI-compatible server's base URL, e.g.
     /// http://127.0.0.1:8000/v1 (vLLM, SGLang, llama.cpp's server, Ollama, a hosted API), with
-    /// --model; or local:PATH.gguf, a GGUF model run in this process on the CPU, every answer
-    /// decoded under its JSON schema. Per role: [models] in --config.
+    /// --model; local:PATH.gguf, a GGUF model run in this process on the CPU, every answer
+    /// decoded under its JSON schema; or a built-in model: builtin:embedded (the default),
+    /// builtin:random, builtin:aggressive, builtin:timid (reference negotiators). bench takes a
+    /// comma list of built-in models and runs every model-driven method under each
+    /// (tables label the runs colmin[random], ...). Per role: [models] in --config.
     #[arg(long)]
     llm: Option<String>,
     /// The model id on that server, e.g. Qwen/Qwen2.5-3B-Instruct.
@@ -212,9 +215,54 @@ fn local_arg(spec: &str) -> Result<colmin_local::LocalConfig> {
     }
 }
 
+/// The built-in model `--llm` names (`builtin:NAME`, or `embedded`), as written in a
+/// configuration; `None` when it names no built-in model, an error for an unknown `builtin:`.
+fn builtin_arg(spec: &str) -> Result<Option<String>> {
+    match colmin_models::config::builtin(spec) {
+        Some(b) => Ok(Some(format!("builtin:{b}"))),
+        None if spec.starts_with("builtin:") => bail!(
+            "--llm {spec}: unknown built-in model (known: {})",
+            colmin_models::config::BUILTIN.map(|b| format!("builtin:{b}")).join(", ")
+        ),
+        None => Ok(None),
+    }
+}
+
 impl ModelArgs {
+    /// The model axis of `bench --llm builtin:A,builtin:B` (also of one built-in model): the
+    /// built-in models, in order; empty when --llm names no built-in model.
+    fn axis(&self) -> Result<Vec<String>> {
+        let Some(llm) = &self.llm else { return Ok(Vec::new()) };
+        let mut out = Vec::new();
+        for part in llm.split(',').map(str::trim) {
+            match builtin_arg(part)? {
+                Some(b) => out.push(b),
+                None if llm.contains(',') => {
+                    bail!("--llm {llm}: a list of models takes built-in models only (builtin:NAME); `{part}` is not one")
+                }
+                None => return Ok(Vec::new()),
+            }
+        }
+        if self.model.is_some() {
+            bail!("--model is for servers; a built-in model is named by --llm builtin:NAME alone")
+        }
+        Ok(out)
+    }
+
     /// Applies --llm/--model (every role on that server) to the configuration.
     fn apply(&self, c: &mut Config) -> Result<()> {
+        if let Some(spec) = &self.llm {
+            if spec.contains(',') {
+                bail!("--llm {spec}: a list of models is for `colmin bench`; name one model here")
+            }
+            if let Some(b) = builtin_arg(spec)? {
+                if self.model.is_some() {
+                    bail!("--model is for servers; a built-in model is named by --llm builtin:NAME alone")
+                }
+                c.models = colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Named(b));
+                return Ok(());
+            }
+        }
         match (&self.llm, &self.model) {
             (Some(spec), model) if spec.starts_with("local:") => {
                 if model.is_some() {
@@ -797,9 +845,23 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
         negotiation,
         models,
     } = a;
-    let (config, backends) = configure(load_config(config.as_deref())?, None, &negotiation, &models)?;
+    // A list of built-in models (`--llm builtin:embedded,builtin:random`) is the model axis:
+    // the configuration keeps the embedded model (the axis's `embedded` runs), every
+    // model-driven method runs under each.
+    let axis = models.axis()?;
+    let mut base = load_config(config.as_deref())?;
+    let models = if axis.is_empty() {
+        models
+    } else {
+        base.models = colmin_models::ModelsConfig::default();
+        ModelArgs { llm: None, ..models }
+    };
+    let (config, backends) = configure(base, None, &negotiation, &models)?;
     let methods = bench_methods(methods, &candidates);
     for m in &methods {
+        if m.contains('[') {
+            bail!("--method {m}: that is how tables label a method run under a model; choose the model with --llm (e.g. --llm builtin:random --method colmin)")
+        }
         colmin_negotiate::coordinator(m)?;
     }
     if seeds == 0 {
@@ -811,6 +873,7 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     let spec = BenchSpec {
         scenarios: all,
         methods: methods.clone(),
+        models: axis,
         latency: negotiation.latency_modes(),
         traffic: traffic.settings(),
         seeds: (0..seeds).collect(),
@@ -823,11 +886,12 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
         on_trace: replay_hook(replays, &out),
     };
     let total = runner::shard_tests(&spec).len();
+    let runs: usize = methods.iter().map(|m| results::method_models(m, &spec.models).len()).sum();
     eprintln!(
         "colmin bench: {} scenarios x {} traffic x {} methods x {} seeds = {} episodes{} -> {}",
         spec.scenarios.len(),
         spec.traffic.len(),
-        methods.len() * spec.latency_modes().len(),
+        runs * spec.latency_modes().len(),
         seeds,
         runner::all_tests(&spec).len(),
         shard.map(|(i, n)| format!(" (shard {i}/{n}: {total})")).unwrap_or_default(),
@@ -898,7 +962,9 @@ fn cmd_render(a: RenderCmdArgs) -> Result<()> {
         if config.is_some() || candidates.is_some() {
             bail!("--results takes the configuration of its line; --config and --candidates do not apply")
         }
-        let picked = render::select_line(path, &args, negotiation.one_latency())?;
+        let model = models.llm.as_deref().map(builtin_arg).transpose()?.flatten();
+        let model = model.map(|m| results::axis_models(&[m]).remove(0));
+        let picked = render::select_line(path, &args, negotiation.one_latency(), model.as_ref())?;
         let (config, backends) = configure(picked.config.clone(), None, &negotiation, &models)?;
         let s = source.find(&picked.result.scenario)?;
         let r = &picked.result;

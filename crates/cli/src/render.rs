@@ -83,8 +83,15 @@ impl RenderArgs {
 }
 
 /// The results line `args` select from a results file (or a directory holding results.jsonl);
-/// `latency` (`--latency MODE`) also filters, by the mode a line ran under.
-pub fn select_line(path: &Path, args: &RenderArgs, latency: Option<LatencyMode>) -> Result<ResultLine> {
+/// `latency` (`--latency MODE`) also filters, by the mode a line ran under, and `model`
+/// (`--llm builtin:NAME`), by the model of the benchmark's model axis it ran under (`None`
+/// inside: the configuration's models, as `builtin:embedded` selects).
+pub fn select_line(
+    path: &Path,
+    args: &RenderArgs,
+    latency: Option<LatencyMode>,
+    model: Option<&Option<String>>,
+) -> Result<ResultLine> {
     let file = if path.is_dir() { path.join("results.jsonl") } else { path.to_path_buf() };
     let read = results::read_jsonl::<ResultLine>(&file, false)?;
     if let Some(n) = args.line {
@@ -100,6 +107,7 @@ pub fn select_line(path: &Path, args: &RenderArgs, latency: Option<LatencyMode>)
         .filter(|l| args.traffic().is_none_or(|t| l.result.traffic == t))
         .filter(|l| args.method.as_ref().is_none_or(|m| &l.result.method == m))
         .filter(|l| latency.is_none_or(|m| l.result.latency == m))
+        .filter(|l| model.is_none_or(|m| l.result.model == *m))
         .filter(|l| args.seed.is_none_or(|s| l.result.seed == s))
         .collect();
     match matching.as_slice() {
@@ -112,7 +120,7 @@ pub fn select_line(path: &Path, args: &RenderArgs, latency: Option<LatencyMode>)
         many => {
             let shown: Vec<String> = many.iter().take(5).map(|l| format!("  {}", l.key())).collect();
             bail!(
-                "{} results in {} match{}; narrow it with SCENARIO, --traffic, --method, --latency, --seed or --line N:\n{}{}",
+                "{} results in {} match{}; narrow it with SCENARIO, --traffic, --method, --llm, --latency, --seed or --line N:\n{}{}",
                 many.len(),
                 file.display(),
                 describe_filter(args),
@@ -157,7 +165,10 @@ pub fn rerun(
 ) -> Result<ReplayData> {
     let mut coord = colmin_negotiate::coordinator_with(method, &config.methods(), seed, backends)?;
     let mut trace = Trace::default();
-    let r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
+    let mut r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
+    // The model axis's label is the benchmark's, not the episode's: the line's configuration
+    // already has its model in every role.
+    r.model = recorded.and_then(|rec| rec.model.clone());
     let note = recorded.and_then(|rec| {
         // Floats are read back exactly (serde_json's float_roundtrip), so a line and a re-run
         // that reproduces it serialise alike.

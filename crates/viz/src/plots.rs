@@ -179,7 +179,7 @@ pub fn candidate_curves(rows: &[MethodRow]) -> Vec<CandidateSeries> {
     let mut out: Vec<CandidateSeries> = Vec::new();
     for r in rows.iter().filter(|r| r.total.n > 0) {
         let (base, Some(k)) = colmin_negotiate::split_method(&r.base) else { continue };
-        let name = colmin_bench::results::run_label(base, r.latency);
+        let name = colmin_bench::results::model_label(base, r.model.as_deref(), r.latency);
         let i = match out.iter().position(|s| s.method == name) {
             Some(i) => i,
             None => {
@@ -229,10 +229,11 @@ fn mode_rank(m: LatencyMode) -> usize {
 pub fn latency_groups(rows: &[MethodRow]) -> Vec<LatencyGroup> {
     let mut out: Vec<LatencyGroup> = Vec::new();
     for r in rows.iter().filter(|r| r.total.n > 0) {
-        let i = match out.iter().position(|g| g.method == r.base) {
+        let method = colmin_bench::results::model_label(&r.base, r.model.as_deref(), LatencyMode::Ideal);
+        let i = match out.iter().position(|g| g.method == method) {
             Some(i) => i,
             None => {
-                out.push(LatencyGroup { method: r.base.clone(), bars: Vec::new() });
+                out.push(LatencyGroup { method, bars: Vec::new() });
                 out.len() - 1
             }
         };
@@ -798,6 +799,7 @@ mod tests {
         MethodRow {
             method: label.into(),
             base: base.into(),
+            model: None,
             latency,
             total: fig(4, ds),
             ic: fig(2, ds),
@@ -937,7 +939,7 @@ mod tests {
 
     fn line(method: &str, traffic: Traffic, transcripts: Vec<serde_json::Value>) -> TranscriptLine {
         TranscriptLine {
-            key: TestKey { scenario: "s".into(), traffic, method: method.into(), latency: Default::default(), seed: 0 },
+            key: TestKey { scenario: "s".into(), traffic, method: method.into(), model: None, latency: Default::default(), seed: 0 },
             negotiations: transcripts
                 .into_iter()
                 .map(|t| NegotiationRecord {

@@ -194,6 +194,7 @@ fn replay_file_names_are_safe_and_distinct() {
         scenario: "ic_chaos_01".into(),
         traffic: Traffic::Participants,
         method: m.into(),
+        model: None,
         latency: Default::default(),
         seed: 3,
     };
@@ -207,6 +208,7 @@ fn replay_file_names_are_safe_and_distinct() {
         scenario: "../../etc/passwd".into(),
         traffic: Traffic::None,
         method: "x".into(),
+        model: None,
         latency: Default::default(),
         seed: 0,
     };
