@@ -343,3 +343,61 @@ fn bench_runs_each_method_under_each_latency_mode_as_configuration() {
     let o = colmin(&[&args[..], &["--method", "colmin@modelled"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("unknown method `colmin@modelled`"), "{}", stderr(&o));
 }
+
+#[test]
+fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_renders_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("models");
+    let fx = fixtures().display().to_string();
+    let args = ["bench", "--scenarios", &fx, "--out", d.to_str().unwrap(), "--quiet", "--traffic", "none", "--seeds", "1"];
+    let models = ["--method", "none", "--method", "colmin", "--llm", "builtin:embedded,builtin:timid", "--replays", "none"];
+    let o = colmin(&[&args[..], &models].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(d.join("results.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let count = |method: &str, model: Option<&str>| {
+        lines.iter().filter(|l| l["method"] == method && l.get("model").and_then(|m| m.as_str()) == model).count()
+    };
+    // none once; colmin under the embedded model (the default line, no model field) and under timid.
+    let routes = count("none", None);
+    assert!(routes > 0 && count("none", Some("builtin:timid")) == 0);
+    assert_eq!((count("colmin", None), count("colmin", Some("builtin:timid"))), (routes, routes));
+    let timid = lines.iter().find(|l| l["model"] == "builtin:timid").unwrap();
+    assert_eq!(timid["config"]["models"]["negotiator"], "builtin:timid");
+    let plain = lines.iter().find(|l| l["method"] == "colmin" && l.get("model").is_none()).unwrap();
+    assert_eq!(plain["config"]["models"]["negotiator"], "embedded");
+    let summary = std::fs::read_to_string(d.join("summary.md")).unwrap();
+    assert!(summary.contains("| colmin[timid] |") && summary.contains("Models in every role"), "{summary}");
+    // Resuming finds every test done.
+    let o = colmin(&[&args[..], &models, &["--resume"]].concat());
+    assert!(o.status.success() && stderr(&o).contains("0 episodes run"), "{}", stderr(&o));
+    // render --results picks the model's line by --llm and reproduces it.
+    let page = dir.path().join("r.html");
+    let render = |llm: &str| {
+        colmin(&[
+            "render",
+            "fixture_cross",
+            "--results",
+            d.to_str().unwrap(),
+            "--scenarios",
+            &fx,
+            "--method",
+            "colmin",
+            "--llm",
+            llm,
+            "--out",
+            page.to_str().unwrap(),
+        ])
+    };
+    let o = render("builtin:timid");
+    assert!(o.status.success() && !stderr(&o).contains("differs"), "{}", stderr(&o));
+    assert!(render("builtin:embedded").status.success());
+    // The label is not a method; an unknown built-in model is refused by name.
+    let o = colmin(&[&args[..], &["--method", "colmin[timid]"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("choose the model with --llm"), "{}", stderr(&o));
+    let o = colmin(&[&args[..], &["--method", "colmin", "--llm", "builtin:oracle"]].concat());
+    assert!(!o.status.success() && stderr(&o).contains("unknown built-in model"), "{}", stderr(&o));
+}

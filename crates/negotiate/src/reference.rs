@@ -177,7 +177,7 @@ fn negotiator(b: Behaviour, me: &str, others: &[&str], k: usize, rng: &mut Rng) 
                 }
                 Behaviour::Random => {
                     let mine = pick(rng, &INTENTS);
-                    let theirs = others.iter().map(|_| pick(rng, &INTENTS)).collect();
+                    let theirs: Vec<SpeedIntent> = others.iter().map(|_| pick(rng, &INTENTS)).collect();
                     (mine, theirs, format!("I {}.", mine.as_str()))
                 }
             };
