@@ -516,7 +516,10 @@ mod tests {
         assert_eq!(random["model"], "builtin:random");
         assert_eq!(serde_json::from_value::<TestKey>(random).unwrap(), key(Some("builtin:random")));
         assert_eq!(key(Some("builtin:random")).label(), "colmin[random]");
-        assert_eq!(model_label("colmin/k=2", Some("builtin:timid"), LatencyMode::Modelled), "colmin/k=2[timid]@modelled");
+        assert_eq!(
+            model_label("colmin/k=2", Some("builtin:timid"), LatencyMode::Modelled),
+            "colmin/k=2[timid]@modelled"
+        );
         assert!(key(None) < key(Some("builtin:random")), "default runs first, as before");
         // The axis multiplies the model-driven methods only; the embedded model is the default.
         let axis: Vec<String> = ["builtin:embedded", "builtin:random", "embedded"].map(String::from).to_vec();

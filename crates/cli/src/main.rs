@@ -238,7 +238,9 @@ impl ModelArgs {
             match builtin_arg(part)? {
                 Some(b) => out.push(b),
                 None if llm.contains(',') => {
-                    bail!("--llm {llm}: a list of models takes built-in models only (builtin:NAME); `{part}` is not one")
+                    bail!(
+                        "--llm {llm}: a list of models takes built-in models only (builtin:NAME); `{part}` is not one"
+                    )
                 }
                 None => return Ok(Vec::new()),
             }

@@ -349,8 +349,10 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("models");
     let fx = fixtures().display().to_string();
-    let args = ["bench", "--scenarios", &fx, "--out", d.to_str().unwrap(), "--quiet", "--traffic", "none", "--seeds", "1"];
-    let models = ["--method", "none", "--method", "colmin", "--llm", "builtin:embedded,builtin:timid", "--replays", "none"];
+    let args =
+        ["bench", "--scenarios", &fx, "--out", d.to_str().unwrap(), "--quiet", "--traffic", "none", "--seeds", "1"];
+    let models =
+        ["--method", "none", "--method", "colmin", "--llm", "builtin:embedded,builtin:timid", "--replays", "none"];
     let o = colmin(&[&args[..], &models].concat());
     assert!(o.status.success(), "{}", stderr(&o));
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(d.join("results.jsonl"))

@@ -100,9 +100,10 @@ mod tests {
 
     #[test]
     fn builtin_models_are_selected_per_role_and_unknown_ones_refused_with_their_role() {
-        let models: ModelsConfig =
-            toml::from_str("negotiator = \"builtin:timid\"\ncandidates = \"builtin:random\"\nconsensus = \"builtin:embedded\"")
-                .unwrap();
+        let models: ModelsConfig = toml::from_str(
+            "negotiator = \"builtin:timid\"\ncandidates = \"builtin:random\"\nconsensus = \"builtin:embedded\"",
+        )
+        .unwrap();
         let b = models.build(&EmbeddedParams::default(), &Recording::None).unwrap();
         assert_eq!(b.models.negotiator.name(), "builtin:timid");
         assert_eq!(b.models.candidates.name(), "builtin:random");
@@ -110,7 +111,9 @@ mod tests {
         assert_eq!(b.models.deep.name(), "embedded-rules");
         let all = ModelsConfig::all(ModelSpec::Named("builtin:aggressive".into()));
         let b = all.build(&EmbeddedParams::default(), &Recording::None).unwrap();
-        assert!([&b.models.negotiator, &b.models.shallow, &b.models.deep].iter().all(|m| m.name() == "builtin:aggressive"));
+        assert!([&b.models.negotiator, &b.models.shallow, &b.models.deep]
+            .iter()
+            .all(|m| m.name() == "builtin:aggressive"));
         assert_eq!(ModelSpec::Named("builtin:aggressive".into()).describe(), "builtin:aggressive");
         let bad: ModelsConfig = toml::from_str("shallow_reflection = \"builtin:oracle\"").unwrap();
         let e = bad.build(&EmbeddedParams::default(), &Recording::None).unwrap_err();

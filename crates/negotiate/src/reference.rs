@@ -95,7 +95,7 @@ impl ReferenceModel {
         match &view.context {
             RoleContext::Negotiator { me, others, k, .. } => {
                 let others: Vec<&str> = others.iter().map(|o| o.id.as_str()).filter(|o| *o != me.id).collect();
-                negotiator(b, &me.id, &others, *k, &mut rng)
+                negotiator(b, &others, *k, &mut rng)
             }
             RoleContext::Candidates { members, k, .. } => {
                 let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
@@ -111,7 +111,10 @@ impl ReferenceModel {
 /// The seed of a request's draws: its sampling seed and its messages, hashed.
 pub fn request_seed(request: &ChatRequest) -> u64 {
     let start = request.sampling.seed.unwrap_or(0) ^ 0x5EED_F00D_2EF0_5EED;
-    request.messages.iter().fold(start, |h, m| fnv1a_from(fnv1a_from(h, m.role.as_str().as_bytes()), m.content.as_bytes()))
+    request
+        .messages
+        .iter()
+        .fold(start, |h, m| fnv1a_from(fnv1a_from(h, m.role.as_str().as_bytes()), m.content.as_bytes()))
 }
 
 impl ChatModel for ReferenceModel {
@@ -132,8 +135,10 @@ impl ChatModel for ReferenceModel {
             )));
         }
         let text = self.answer(&view, request_seed(request)).to_string();
-        let usage =
-            Usage { prompt_tokens: estimate_prompt_tokens(&request.messages), completion_tokens: estimate_tokens(&text) };
+        let usage = Usage {
+            prompt_tokens: estimate_prompt_tokens(&request.messages),
+            completion_tokens: estimate_tokens(&text),
+        };
         Ok(ChatResponse { text, usage, usage_source: UsageSource::Estimated, model: self.name.clone() })
     }
 }
@@ -155,7 +160,7 @@ fn plan_json<'a>(plan: impl IntoIterator<Item = (&'a str, SpeedIntent)>) -> Valu
     Value::Object(plan.into_iter().map(|(id, i)| (id.to_string(), json!(i.as_str()))).collect())
 }
 
-fn negotiator(b: Behaviour, me: &str, others: &[&str], k: usize, rng: &mut Rng) -> Value {
+fn negotiator(b: Behaviour, others: &[&str], k: usize, rng: &mut Rng) -> Value {
     let n = k.clamp(1, Strategy::ALL.len());
     let mut strategies = Strategy::ALL.to_vec();
     if b == Behaviour::Random {
@@ -240,10 +245,8 @@ fn candidates(b: Behaviour, ids: &[&str], k: usize, rng: &mut Rng) -> Value {
         Behaviour::Timid => (ordered_plans(ids, Stop, [Slower, Keep, Faster], k), "holds the most vehicles back"),
         Behaviour::Random => (random_plans(ids, k, rng), "a random plan"),
     };
-    let list: Vec<Value> = plans
-        .into_iter()
-        .map(|p| json!({"plan": plan_json(ids.iter().copied().zip(p)), "reason": reason}))
-        .collect();
+    let list: Vec<Value> =
+        plans.into_iter().map(|p| json!({"plan": plan_json(ids.iter().copied().zip(p)), "reason": reason})).collect();
     json!({ "candidates": list })
 }
 
@@ -266,9 +269,9 @@ fn consensus(b: Behaviour, plan: &NamedPlan, rng: &mut Rng) -> Value {
 fn shallow(b: Behaviour, ids: &[String], rng: &mut Rng) -> Value {
     let lines: Vec<String> = match b {
         Behaviour::Random if ids.is_empty() => Vec::new(),
-        Behaviour::Random => {
-            (0..rng.below(4)).map(|_| format!("{} should {}", ids[rng.below(ids.len())], pick(rng, &INTENTS).as_str())).collect()
-        }
+        Behaviour::Random => (0..rng.below(4))
+            .map(|_| format!("{} should {}", ids[rng.below(ids.len())], pick(rng, &INTENTS).as_str()))
+            .collect(),
         Behaviour::Aggressive => vec!["no vehicle needs to yield: every vehicle can keep going".into()],
         Behaviour::Timid => vec![format!("every vehicle should slow down or stop: {}", ids.join(", "))],
     };
@@ -294,9 +297,10 @@ fn deep(b: Behaviour, ids: &[String], max_chars: usize, rng: &mut Rng) -> Value 
         Behaviour::Aggressive => {
             ("the vehicles held back", "Nobody gives way: every vehicle keeps going at its own speed.".to_string())
         }
-        Behaviour::Timid => {
-            ("the vehicles pushed on", "Every vehicle gives way: each one stops until the others have passed.".to_string())
-        }
+        Behaviour::Timid => (
+            "the vehicles pushed on",
+            "Every vehicle gives way: each one stops until the others have passed.".to_string(),
+        ),
     };
     let rule: String = rule.chars().take(max_chars.clamp(20, 300)).collect();
     json!({"mistake": mistake, "new_rule": rule, "trend_analysis": "none"})
@@ -436,7 +440,8 @@ mod tests {
         let plan: NamedPlan = [("cav1".to_string(), Faster), ("cav2".to_string(), Stop)].into_iter().collect();
         let mut rng = Rng::new(0);
         assert_eq!(consensus(Behaviour::Aggressive, &plan, &mut rng)["score"], 50);
-        let go: NamedPlan = [("cav1".to_string(), Faster), ("cav2".to_string(), SpeedIntent::Keep)].into_iter().collect();
+        let go: NamedPlan =
+            [("cav1".to_string(), Faster), ("cav2".to_string(), SpeedIntent::Keep)].into_iter().collect();
         assert_eq!(consensus(Behaviour::Aggressive, &go, &mut rng)["score"], 100);
         assert_eq!(consensus(Behaviour::Timid, &go, &mut rng)["score"], 0);
     }
@@ -450,7 +455,8 @@ mod tests {
                 for b in Behaviour::ALL {
                     let v = candidates(b, &ids, k, &mut rng);
                     let list = v["candidates"].as_array().unwrap();
-                    let distinct: std::collections::BTreeSet<String> = list.iter().map(|c| c["plan"].to_string()).collect();
+                    let distinct: std::collections::BTreeSet<String> =
+                        list.iter().map(|c| c["plan"].to_string()).collect();
                     assert_eq!(distinct.len(), list.len(), "{b:?} k={k} {ids:?}");
                     assert_eq!(list.len(), k.min(possible), "{b:?} k={k} {ids:?}");
                 }

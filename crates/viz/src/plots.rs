@@ -939,7 +939,14 @@ mod tests {
 
     fn line(method: &str, traffic: Traffic, transcripts: Vec<serde_json::Value>) -> TranscriptLine {
         TranscriptLine {
-            key: TestKey { scenario: "s".into(), traffic, method: method.into(), model: None, latency: Default::default(), seed: 0 },
+            key: TestKey {
+                scenario: "s".into(),
+                traffic,
+                method: method.into(),
+                model: None,
+                latency: Default::default(),
+                seed: 0,
+            },
             negotiations: transcripts
                 .into_iter()
                 .map(|t| NegotiationRecord {
