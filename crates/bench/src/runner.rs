@@ -246,13 +246,7 @@ pub fn run_bench(
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
         let scenario = by_name(&key.scenario)
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
-        let backends = match &key.model {
-            Some(m) => axis.iter().find(|(n, _)| n == m).map(|(_, b)| b).ok_or_else(|| BenchError::Episode {
-                key: key.to_string(),
-                message: format!("model {m} is not on the model axis"),
-            })?,
-            None => &spec.backends,
-        };
+        let backends = backends_for(spec, &axis, key)?;
         let mut coord = colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, backends)?;
         let mut trace = spec.on_trace.as_ref().map(|_| Trace::default());
         let config = spec.config_for(key);
@@ -283,6 +277,20 @@ pub fn run_bench(
     let ran = pending.len();
     let (results, summary) = finalize(dir, &man)?;
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
+}
+
+/// The models a test runs with: its model's on the model axis (`axis`, built by
+/// `axis_backends`), else the configuration's.
+fn backends_for<'a>(
+    spec: &'a BenchSpec,
+    axis: &'a [(String, colmin_negotiate::Backends)],
+    key: &TestKey,
+) -> Result<&'a colmin_negotiate::Backends, BenchError> {
+    let Some(m) = &key.model else { return Ok(&spec.backends) };
+    axis.iter().find(|(n, _)| n == m).map(|(_, b)| b).ok_or_else(|| BenchError::Episode {
+        key: key.to_string(),
+        message: format!("model {m} is not on the model axis"),
+    })
 }
 
 /// The lines of finished tests, one per test, in canonical order: of several lines of a test (a
