@@ -376,6 +376,21 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
     // Resuming finds every test done.
     let o = colmin(&[&args[..], &models, &["--resume"]].concat());
     assert!(o.status.success() && stderr(&o).contains("0 episodes run"), "{}", stderr(&o));
+    // Two shards merge into the same results.
+    let shard = |i: &str| {
+        let sd = dir.path().join(format!("shard{i}"));
+        let mut a = args.to_vec();
+        a[4] = sd.to_str().unwrap();
+        let o = colmin(&[&a[..], &models, &["--shard", &format!("{i}/2")]].concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        sd.display().to_string()
+    };
+    let (s0, s1) = (shard("0"), shard("1"));
+    let merged = dir.path().join("merged");
+    let o = colmin(&["merge", &s0, &s1, "--out", merged.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let read = |d: &Path| std::fs::read_to_string(d.join("results.jsonl")).unwrap();
+    assert_eq!(read(&merged), read(&d));
     // render --results picks the model's line by --llm and reproduces it.
     let page = dir.path().join("r.html");
     let render = |llm: &str| {
