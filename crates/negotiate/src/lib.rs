@@ -15,7 +15,7 @@
 //!
 //! The model-driven methods talk to a [`colmin_llm::ChatModel`] per role ([`Backends`]); the
 //! default is the embedded rule-based model ([`embedded`]), which is not a language model; the
-//! reference negotiators `random`, `aggressive` and `timid` ([`reference`]) answer from the
+//! reference negotiators `random`, `aggressive` and `timid` ([`reference`](mod@reference)) answer from the
 //! prompt alone, as fixed points to place a language model against. The
 //! crate speaks no HTTP, reads no files and runs no inference engine: servers, GGUF models and
 //! the record/replay cache are built from the configuration by `colmin-models`. Inside, the
