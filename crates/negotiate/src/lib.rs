@@ -14,7 +14,9 @@
 //! - `search`: enumeration of joint intents under the evaluator ([`search`]).
 //!
 //! The model-driven methods talk to a [`colmin_llm::ChatModel`] per role ([`Backends`]); the
-//! default is the embedded rule-based model ([`embedded`]), which is not a language model. The
+//! default is the embedded rule-based model ([`embedded`]), which is not a language model; the
+//! reference negotiators `random`, `aggressive` and `timid` ([`reference`](mod@reference)) answer from the
+//! prompt alone, as fixed points to place a language model against. The
 //! crate speaks no HTTP, reads no files and runs no inference engine: servers, GGUF models and
 //! the record/replay cache are built from the configuration by `colmin-models`. Inside, the
 //! prompts are built and read back in [`prompts`], ESRM's rules are [`esrm`], and every
@@ -37,6 +39,7 @@ pub mod parse;
 pub mod perf;
 pub mod prompts;
 pub mod protocol;
+pub mod reference;
 pub mod schemas;
 pub mod search;
 #[cfg(any(test, feature = "test-support"))]
@@ -399,6 +402,9 @@ pub fn coordinator_with(
         other => return Err(UnknownMethod(other.to_string())),
     };
     let mut n = ModelNegotiation::new(variant, backends.models.clone(), config.negotiation.clone(), seed);
+    // The episode's seed reaches the models in every request's sampling seed, as a server or a
+    // reference model that draws reads it (the prompts say nothing of it).
+    n.sampling.seed = Some(seed);
     n.name = method.to_string();
     n.parallel_consensus = backends.parallel_consensus;
     Ok(Box::new(n))
