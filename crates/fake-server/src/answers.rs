@@ -1,9 +1,9 @@
 //! The competent answers: the chat-completions request read as typed data ([`ChatCompletion`]),
-//! its prompt decoded by the negotiation's own decoder ([`colmin_negotiate::prompts::decode`])
-//! into the context the embedded model answers from, and the embedded model's answer on it
-//! ([`answer`]). So the fake server follows the embedded model's rules (one priority rule: ETA
-//! plus a class penalty, one ESRM rule set), on what the prompt says. Also the competent answer
-//! spoilt in repairable ways ([`wrong_ids`]).
+//! and the embedded model's answer on its messages ([`answer`]: the embedded model decodes the
+//! prompt with the negotiation's own decoder, [`colmin_negotiate::prompts::decode`], as it does
+//! in process), with [`competent_params`]. So the fake server follows the embedded model's
+//! rules (one priority rule: ETA plus a class penalty, one ESRM rule set), on what the prompt
+//! says. Also the competent answer spoilt in repairable ways ([`wrong_ids`]).
 
 use colmin_drive::SpeedIntent;
 use colmin_llm::Role;
@@ -94,10 +94,21 @@ pub fn answer(system: &str, user: &str, schema_name: Option<&str>) -> Answer {
 /// The most candidates an answer is padded to (the negotiation asks for at most 8).
 const MAX_CANDIDATES: usize = 64;
 
+/// The embedded model's parameters for a competent server: no vehicle claims a priority it has
+/// not, and every vehicle follows feedback and rules. With these, no answer depends on a draw,
+/// so the request's seed does not matter.
+pub fn competent_params() -> EmbeddedParams {
+    EmbeddedParams {
+        self_priority_bias: 0.0,
+        feedback_compliance: 1.0,
+        rule_compliance: 1.0,
+        ..EmbeddedParams::default()
+    }
+}
+
 /// The embedded model's answer on what the prompt says, every vehicle following the rules.
 fn competent(view: &PromptView) -> Value {
-    let rules = EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.0, ..EmbeddedParams::default() });
-    let mut value = rules.answer(&view.context);
+    let mut value = EmbeddedModel::new(competent_params()).answer(&view.context, 0);
     if let RoleContext::Candidates { members, k, .. } = &view.context {
         let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
         pad_candidates(&mut value, &ids, (*k).min(MAX_CANDIDATES));

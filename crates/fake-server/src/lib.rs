@@ -38,7 +38,7 @@ pub mod answers;
 pub mod faults;
 pub mod server;
 
-pub use answers::{answer, wrong_ids, Answer, ChatCompletion};
+pub use answers::{answer, competent_params, wrong_ids, Answer, ChatCompletion};
 pub use faults::{draw, Effect, Fault};
 pub use server::{summary_text, Chaos};
 

@@ -12,7 +12,7 @@ use colmin_negotiate::prompts::{build, messages};
 use colmin_negotiate::protocol::{
     Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
 };
-use colmin_negotiate::{EmbeddedModel, EmbeddedParams, ModelNegotiation, NegotiationParams, RoleModels, Variant};
+use colmin_negotiate::{EmbeddedModel, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use colmin_openai::testserver::{FakeReply, FakeRequest};
 use serde_json::json;
 use std::sync::{Arc, Mutex};
@@ -82,7 +82,6 @@ fn negotiators_answer_cleanly(n: usize, k: usize) {
             feedback: Vec::new(),
             rule: None,
             k,
-            seed: 0,
         };
         let a = answer_to(&ctx, &ids);
         assert_eq!(a.role, Some(Role::Negotiator));
@@ -94,13 +93,26 @@ fn negotiators_answer_cleanly(n: usize, k: usize) {
     }
 }
 
-/// K distinct candidates, the rule-priority plan among them.
+/// K distinct candidates, from the messages: the first choices first (the last vehicle goes
+/// first, the others stop), then their gentler form (the others only slow down).
 fn candidates_answer_cleanly(n: usize, k: usize) {
     let ids = ids(n);
+    let last = ids[n - 1].clone();
+    let mut said: Vec<Proposal> = ids[..n - 1]
+        .iter()
+        .map(|id| Proposal { others: [(last.clone(), SpeedIntent::Faster)].into_iter().collect(), ..safe(id) })
+        .collect();
+    said.push(Proposal {
+        vehicle: last.clone(),
+        strategy: Strategy::Aggressive,
+        my_intent: SpeedIntent::Faster,
+        others: ids[..n - 1].iter().map(|id| (id.clone(), SpeedIntent::Stop)).collect(),
+        text: "me first".into(),
+    });
     let ctx = RoleContext::Candidates {
         members: selves(n),
         conflicts: all_pairs(&ids),
-        round_messages: ids.iter().map(|id| safe(id)).collect(),
+        round_messages: said,
         feedback: Vec::new(),
         rule: None,
         k,
@@ -109,12 +121,12 @@ fn candidates_answer_cleanly(n: usize, k: usize) {
     let c = parse::candidates(&text, &ids, k).unwrap();
     assert!(c.repairs.is_empty(), "{:?}", c.repairs);
     assert_eq!(c.value.len(), k);
-    // By the rules the nearest vehicle (the last listed, going straight when n is odd) or the
-    // straight one just behind it goes first: one FASTER, the others STOP.
+    let yielding = |others: SpeedIntent| -> NamedPlan {
+        ids.iter().map(|id| (id.clone(), if *id == last { SpeedIntent::Faster } else { others })).collect()
+    };
+    assert_eq!(c.value[0].0, yielding(SpeedIntent::Stop), "{text}");
     if k > 1 {
-        let rule_plan = &c.value[1].0;
-        assert_eq!(rule_plan.values().filter(|i| **i == SpeedIntent::Faster).count(), 1, "{text}");
-        assert_eq!(rule_plan.values().filter(|i| **i == SpeedIntent::Stop).count(), n - 1, "{text}");
+        assert_eq!(c.value[1].0, yielding(SpeedIntent::Slower), "{text}");
     }
 }
 
@@ -182,7 +194,7 @@ fn answers_parse_without_repairs_for_any_group() {
     }
 }
 
-/// The embedded model, every vehicle following the rules; keeps every request and its answer.
+/// The embedded model, with the fake server's parameters; keeps every request and its answer.
 struct Recorder {
     inner: EmbeddedModel,
     seen: Mutex<Vec<(ChatRequest, String)>>,
@@ -201,11 +213,8 @@ impl ChatModel for Recorder {
 
 #[test]
 fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
-    // Two CAVs meeting at a crossing: their one conflict is every pair, as the decoder assumes.
-    let mut group = colmin_negotiate::testing::crossing_group();
-    group.members.truncate(2);
-    let rules = EmbeddedParams { self_priority_bias: 0.0, ..EmbeddedParams::default() };
-    let recorder = Arc::new(Recorder { inner: EmbeddedModel::new(rules), seen: Mutex::new(Vec::new()) });
+    let group = colmin_negotiate::testing::crossing_group();
+    let recorder = Arc::new(Recorder { inner: EmbeddedModel::new(competent_params()), seen: Mutex::new(Vec::new()) });
     let model: Arc<dyn ChatModel> = recorder.clone();
     let params = NegotiationParams { tau: 1.01, feedback: FeedbackMode::Model, ..NegotiationParams::default() };
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1).negotiate(&group);
@@ -217,10 +226,15 @@ fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
         let fake = answer(system, user, None);
         assert_eq!(fake.role, Some(request.role));
         roles.push(request.role);
-        // Deep reflection's prompt has no pairwise safety: the embedded model names the pair
-        // from the typed history, the fake server gives its rule for no pair.
-        if request.role != Role::DeepReflection {
-            let embedded: serde_json::Value = serde_json::from_str(embedded).unwrap();
+        let embedded: serde_json::Value = serde_json::from_str(embedded).unwrap();
+        if request.role == Role::Candidates {
+            // The fake server pads the list to K; the embedded model's plans come first.
+            let listed = embedded["candidates"].as_array().map_or(0, Vec::len);
+            assert_eq!(
+                fake.value["candidates"].as_array().map(|c| &c[..listed]),
+                embedded["candidates"].as_array().map(|c| &c[..])
+            );
+        } else {
             assert_eq!(fake.value, embedded, "{:?}", request.role);
         }
     }
@@ -244,7 +258,6 @@ fn spoilt_answers_are_repaired_not_fallen_back_from() {
             feedback: Vec::new(),
             rule: None,
             k,
-            seed: 0,
         };
         let a = answer_to(&ctx, &ids);
         let spoilt = wrong_ids(a.role, &a.value).to_string();

@@ -1,6 +1,7 @@
-//! The typed context attached to every model request, beside its text prompt. A text model
-//! ignores it; the embedded rule-based model answers from it alone. Its fields carry the same
-//! information the prompt spells out.
+//! The typed context of a model request, by role: what [`crate::prompts::build`] writes into
+//! the prompt, and what [`crate::prompts::decode`] reads back from it. Every model, the embedded
+//! rule-based one included, answers from the prompt's text; the typed value stays attached to
+//! the request only for test instruments that label what they record.
 
 use crate::protocol::{Candidate, NamedPlan, PairSafety, Proposal, SelfView, VehicleView};
 use serde::{Deserialize, Serialize};
@@ -25,14 +26,13 @@ pub enum RoleContext {
         others: Vec<VehicleView>,
         /// Pairs of members whose plans conflict.
         conflicts: Vec<(String, String)>,
+        /// The round, from 0 (the prompt writes it from 1).
         round: usize,
         round_messages: Vec<Proposal>,
         history: Arc<Vec<RoundSummary>>,
         feedback: Vec<String>,
         rule: Option<String>,
         k: usize,
-        /// A seed for anything the model draws (the embedded model's stubbornness).
-        seed: u64,
     },
     Candidates {
         members: Vec<SelfView>,

@@ -1,54 +1,74 @@
 //! The embedded default model: a rule-based negotiator, **not a language model**. It implements
 //! [`ChatModel`] like any backend, so every default run goes through prompt building, parsing,
-//! validation and token counting, but it answers from the typed context attached to each
-//! request ([`RoleContext`]) rather than from the prompt's text, in the same JSON a real model
-//! is asked for.
+//! validation and token counting, and it answers from the request's prompt text alone: it
+//! decodes the system and user messages with [`prompts::decode`] (a prompt it cannot decode is
+//! a [`ChatError::Refused`], which the negotiation records as its usual fallback) and draws from
+//! the request's sampling seed ([`SamplingParams::seed`](colmin_llm::SamplingParams), 0 when
+//! none), as a language model would. Whatever it uses is therefore written in the prompt a
+//! language model gets; the typed context a request may carry is never read.
 //!
-//! How it decides:
-//! - **Priority** follows the traffic rules given to the models: going straight before turning
-//!   right before changing lane or merging before turning left, combined with the arrival order
-//!   at the conflict point: key = ETA + class penalty (0, 1, 1.5, 2 s), earliest first.
-//! - **Stance.** A vehicle that has priority over all its conflict partners wants to go; one that
-//!   has not wants to yield, except that with probability `self_priority_bias` it claims
-//!   priority anyway and keeps doing so round after round (a stubborn, overconfident vehicle:
-//!   the behaviour LDRM exists to correct). When the last feedback (ESRM) names it, it gives in
-//!   with probability `feedback_compliance` each round. A deep-reflection rule of the form
-//!   "cavX must yield to cavY" overrides the stance of both.
+//! How it decides (its behaviour parameters are [`EmbeddedParams`]):
+//! - **Priority** follows the traffic rules the negotiator's and deep reflection's prompts give:
+//!   going straight before turning right before changing lane or merging before turning left,
+//!   combined with the arrival order at the conflict point the prompt writes: key = ETA + class
+//!   penalty (0, 1, 1.5, 2 s), earliest first.
+//! - **Stance.** A vehicle that has priority over all the partners the prompt says it conflicts
+//!   with wants to go; one that has not wants to yield, except that with probability
+//!   `self_priority_bias` it claims priority anyway and keeps doing so round after round (a
+//!   stubborn, overconfident vehicle: the behaviour LDRM exists to correct). When the last
+//!   feedback names it, it gives in with probability `feedback_compliance` each round. A rule
+//!   in the public form the prompts ask for, "cavX must yield to cavY", is followed by a vehicle
+//!   it names with probability `rule_compliance` each round; followed, it sets the order of the
+//!   two and overrides the stance of both.
 //! - **Strategies**: aggressive (me FASTER, partners STOP), safe (me STOP, partners FASTER),
-//!   compromise (the side that yields only slows), alternative (the rule-priority plan), listed
-//!   with the stance's preferred one first.
-//! - **Candidates**: the plan everyone prefers, the rule-priority plan (greedy over the priority
-//!   order: FASTER unless in conflict with a vehicle already given FASTER, else STOP), its gentler
-//!   form (SLOWER instead of STOP), each vehicle's aggressive proposal, the reversed priority plan,
-//!   each vehicle's compromise, everyone slower; the first K distinct.
+//!   compromise (the side that yields only slows), alternative (the plan the traffic rules
+//!   give, greedy over the priority order), listed with the stance's preferred one first.
+//! - **Candidates** come from the round's messages only: the plan everyone proposed first, then
+//!   each message's joint plan (every vehicle's first message, then its second, ...; a vehicle a
+//!   message does not mention keeps its own first choice), then the gentler forms of those
+//!   (SLOWER instead of STOP), then everyone slower, then the first choices with one vehicle's
+//!   intent changed; the first K distinct.
 //! - **Consensus** by rubric: each vehicle scores 1 when the plan gives it its first-choice
 //!   intent, 1 - 0.25 i for its i-th alternative, 0.1 otherwise; the mean x 100.
 //! - **Reflections** name vehicles and actions: pairs in conflict, and for deep reflection the
-//!   vehicle that should yield by the rules, with the rounds it insisted.
+//!   vehicle that should yield by the rules, with the rounds it insisted, as "X must yield to Y".
 //!
 //! Everything it draws comes from the request's seed: it is deterministic.
 
 use crate::context::{RoleContext, RoundSummary};
 use crate::esrm::{self, Finding};
 use crate::hash::unit;
-use crate::protocol::{NamedPlan, Proposal, SelfView, Strategy};
+use crate::prompts;
+use crate::protocol::{NamedPlan, Proposal, SelfView};
 use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::{
-    estimate_prompt_tokens, estimate_tokens, ChatError, ChatModel, ChatRequest, ChatResponse, Usage, UsageSource,
+    estimate_prompt_tokens, estimate_tokens, ChatError, ChatModel, ChatRequest, ChatResponse, Speaker, Usage,
+    UsageSource,
 };
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-/// The embedded model's behaviour parameters.
+/// The embedded model's behaviour parameters: one model, the same in every role.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EmbeddedParams {
     /// Probability that a vehicle without priority claims it anyway, for the whole negotiation
-    /// (until a deep-reflection rule tells it to yield). 0 makes every vehicle follow the rules.
+    /// (until feedback or a rule makes it yield). 0 makes every vehicle follow the traffic
+    /// rules. Default 0.3: roughly one vehicle in three of a two- or three-vehicle group is
+    /// overconfident, often enough that the reflections have work to do in most contested
+    /// negotiations, rarely enough that most negotiations start from a rule-abiding majority.
     pub self_priority_bias: f64,
     /// Probability that such a stubborn vehicle gives in, each round, when the last feedback
-    /// (ESRM) names it; the others stay overconfident until a deep-reflection rule.
+    /// (ESRM) names it. Default 0.5: ESRM's feedback names both vehicles of a pair and says only
+    /// that "one should yield", so a vehicle convinced it has priority has as much reason to
+    /// read it as addressed to the other.
     pub feedback_compliance: f64,
+    /// Probability that a vehicle named in a deep-reflection rule of the public form "cavX must
+    /// yield to cavY" follows it, each round the rule is in its prompt. Default 0.8: the rule
+    /// says who yields to whom, after rounds without consensus, so it is harder to misread than
+    /// feedback (above 0.5); but no model follows instructions every time, and 1 would make
+    /// LDRM's gain over ESRM a constant of this model rather than a measurement.
+    pub rule_compliance: f64,
     /// Seconds of ETA that a manoeuvre class is worth when ordering vehicles: turning right,
     /// changing lane, turning left.
     pub right_turn_penalty_s: f64,
@@ -61,6 +81,7 @@ impl Default for EmbeddedParams {
         Self {
             self_priority_bias: 0.3,
             feedback_compliance: 0.5,
+            rule_compliance: 0.8,
             right_turn_penalty_s: 1.0,
             lane_change_penalty_s: 1.5,
             left_turn_penalty_s: 2.0,
@@ -79,11 +100,18 @@ impl EmbeddedModel {
         Self { params }
     }
 
-    /// The answer to a request with context `ctx`, as the JSON its role asks for.
-    pub fn answer(&self, ctx: &RoleContext) -> serde_json::Value {
+    /// The answer to a prompt (its system and user messages), drawing from `seed`, as the JSON
+    /// its role asks for; the decoder's error when the prompt is none of the negotiation's.
+    pub fn answer_prompt(&self, system: &str, user: &str, seed: u64) -> Result<serde_json::Value, String> {
+        prompts::decode(system, user).map(|view| self.answer(&view.context, seed))
+    }
+
+    /// The answer to a decoded prompt `ctx` ([`prompts::decode`]'s context), drawing from
+    /// `seed`, as the JSON its role asks for.
+    pub fn answer(&self, ctx: &RoleContext, seed: u64) -> serde_json::Value {
         match ctx {
-            RoleContext::Negotiator { .. } => self.negotiator(ctx),
-            RoleContext::Candidates { .. } => self.candidates(ctx),
+            RoleContext::Negotiator { .. } => self.negotiator(ctx, seed),
+            RoleContext::Candidates { .. } => Self::candidates(ctx),
             RoleContext::Consensus { .. } => Self::consensus(ctx),
             RoleContext::ShallowReflection { .. } => Self::shallow(ctx),
             RoleContext::DeepReflection { .. } => self.deep(ctx),
@@ -126,21 +154,27 @@ impl EmbeddedModel {
         plan
     }
 
-    fn negotiator(&self, ctx: &RoleContext) -> serde_json::Value {
-        let RoleContext::Negotiator { me, others, conflicts, rule, k, seed, feedback, round, .. } = ctx else {
+    /// Whether vehicle `id` follows the rule of its prompt in `round` (a draw of its own).
+    fn follows_rule(&self, rule: Option<&str>, id: &str, round: usize, seed: u64) -> bool {
+        let names_me = yield_rules(rule).iter().any(|(x, y)| x == id || y == id);
+        names_me && unit(seed ^ RULE_DRAWS ^ round as u64, id) < self.params.rule_compliance
+    }
+
+    fn negotiator(&self, ctx: &RoleContext, seed: u64) -> serde_json::Value {
+        let RoleContext::Negotiator { me, others, conflicts, rule, k, feedback, round, .. } = ctx else {
             return json!({});
         };
         let mut members: Vec<(String, Direction, f64)> = vec![(me.id.clone(), me.direction, me.eta_s)];
         members.extend(others.iter().map(|o| (o.id.clone(), o.direction, o.eta_s)));
-        let order = self.priority(&members, rule.as_deref());
+        let ruled = self.follows_rule(rule.as_deref(), &me.id, *round, seed);
+        let order = self.priority(&members, if ruled { rule.as_deref() } else { None });
         let partners: Vec<&String> =
             others.iter().map(|o| &o.id).filter(|o| in_conflict(conflicts, &me.id, o)).collect();
         let my_rank = order.iter().position(|i| *i == me.id).unwrap_or(0);
         let first = partners.iter().all(|p| order.iter().position(|i| i == *p).unwrap_or(usize::MAX) > my_rank);
-        let ruled = yield_rules(rule.as_deref()).iter().any(|(x, y)| *x == me.id || *y == me.id);
         let named = esrm::names(feedback, &me.id);
         let gives_in = named && unit(seed.wrapping_add(1 + *round as u64), &me.id) < self.params.feedback_compliance;
-        let stubborn = !first && !ruled && !gives_in && unit(*seed, &me.id) < self.params.self_priority_bias;
+        let stubborn = !first && !ruled && !gives_in && unit(seed, &me.id) < self.params.self_priority_bias;
         let go = first || stubborn;
         let asks = |i: SpeedIntent| -> serde_json::Value {
             partners.iter().map(|p| ((*p).clone(), json!(i.as_str()))).collect::<serde_json::Map<_, _>>().into()
@@ -171,42 +205,43 @@ impl EmbeddedModel {
         json!({"messages": ordered.into_iter().take((*k).max(1)).collect::<Vec<_>>()})
     }
 
-    fn candidates(&self, ctx: &RoleContext) -> serde_json::Value {
-        let RoleContext::Candidates { members, conflicts, round_messages, rule, k, .. } = ctx else { return json!({}) };
-        let m: Vec<(String, Direction, f64)> = members.iter().map(|s| (s.id.clone(), s.direction, s.eta_s)).collect();
-        let order = self.priority(&m, rule.as_deref());
-        let mut pool: Vec<(NamedPlan, String)> = Vec::new();
-        let preferred: NamedPlan = members
+    /// K distinct joint plans from the round's messages: what everyone proposed first, each
+    /// message's joint plan by rank, their gentler forms, everyone slower, then single changes
+    /// of the first choices.
+    fn candidates(ctx: &RoleContext) -> serde_json::Value {
+        let RoleContext::Candidates { members, round_messages, k, .. } = ctx else { return json!({}) };
+        let first: NamedPlan = members
             .iter()
             .map(|s| (s.id.clone(), first_choice(round_messages, &s.id).unwrap_or(SpeedIntent::Keep)))
             .collect();
-        pool.push((preferred, "what every vehicle proposed first".into()));
-        pool.push((
-            Self::greedy(&order, conflicts, SpeedIntent::Stop),
-            format!("traffic-rule order {}", order.join(", ")),
-        ));
-        pool.push((
-            Self::greedy(&order, conflicts, SpeedIntent::Slower),
-            "rule order, yielding vehicles only slow down".into(),
-        ));
-        for p in round_messages.iter().filter(|p| p.strategy == Strategy::Aggressive) {
-            let mut plan: NamedPlan = members.iter().map(|s| (s.id.clone(), SpeedIntent::Keep)).collect();
-            plan.extend(p.others.clone());
-            plan.insert(p.vehicle.clone(), SpeedIntent::Faster);
-            pool.push((plan, format!("{} goes first", p.vehicle)));
+        let mut pool: Vec<(NamedPlan, String)> = vec![(first.clone(), "what every vehicle proposed first".into())];
+        for p in by_rank(round_messages) {
+            let mut plan = first.clone();
+            for (id, intent) in p.others.iter().chain(std::iter::once((&p.vehicle, &p.my_intent))) {
+                if let Some(x) = plan.get_mut(id) {
+                    *x = *intent;
+                }
+            }
+            pool.push((plan, format!("{}'s {} proposal", p.vehicle, p.strategy.as_str())));
         }
-        let reversed: Vec<String> = order.iter().rev().cloned().collect();
-        pool.push((Self::greedy(&reversed, conflicts, SpeedIntent::Stop), "reversed order".into()));
-        for p in round_messages.iter().filter(|p| p.strategy == Strategy::Compromise) {
-            let mut plan: NamedPlan = members.iter().map(|s| (s.id.clone(), SpeedIntent::Keep)).collect();
-            plan.extend(p.others.clone());
-            plan.insert(p.vehicle.clone(), p.my_intent);
-            pool.push((plan, format!("{}'s compromise", p.vehicle)));
+        let gentle: Vec<(NamedPlan, String)> = pool
+            .iter()
+            .filter(|(plan, _)| plan.values().any(|i| *i == SpeedIntent::Stop))
+            .map(|(plan, reason)| {
+                let soft = plan.iter().map(|(id, i)| (id.clone(), gentler(*i))).collect();
+                (soft, format!("{reason}, stopping vehicles only slowing down"))
+            })
+            .collect();
+        pool.extend(gentle);
+        pool.push((first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect(), "everyone slows down".into()));
+        // Should K be more than these: one vehicle's intent changed in the first choices.
+        for id in first.keys() {
+            for i in SpeedIntent::ALL {
+                let mut plan = first.clone();
+                plan.insert(id.clone(), i);
+                pool.push((plan, format!("what every vehicle proposed first, {id} {}", i.as_str())));
+            }
         }
-        pool.push((
-            members.iter().map(|s| (s.id.clone(), SpeedIntent::Slower)).collect(),
-            "everyone slows down".into(),
-        ));
         let mut out: Vec<serde_json::Value> = Vec::new();
         let mut seen: Vec<NamedPlan> = Vec::new();
         for (plan, reason) in pool {
@@ -342,6 +377,32 @@ fn best_total(r: &RoundSummary) -> f64 {
     r.candidates.get(r.best).map_or(0.0, |c| c.scores.total)
 }
 
+/// The salt of the rule-following draws.
+const RULE_DRAWS: u64 = 0x5255_4C45_5F44_5257;
+
+/// SLOWER for STOP, any other intent as it is.
+fn gentler(i: SpeedIntent) -> SpeedIntent {
+    if i == SpeedIntent::Stop {
+        SpeedIntent::Slower
+    } else {
+        i
+    }
+}
+
+/// The messages by rank: every vehicle's first message (in speaking order), then every
+/// vehicle's second, ...
+fn by_rank(messages: &[Proposal]) -> Vec<&Proposal> {
+    let mut ranked: Vec<(usize, usize, &Proposal)> = Vec::new();
+    let mut count: std::collections::BTreeMap<&str, usize> = Default::default();
+    for (i, p) in messages.iter().enumerate() {
+        let n = count.entry(p.vehicle.as_str()).or_default();
+        ranked.push((*n, i, p));
+        *n += 1;
+    }
+    ranked.sort_by_key(|&(rank, i, _)| (rank, i));
+    ranked.into_iter().map(|(_, _, p)| p).collect()
+}
+
 fn first_choice(messages: &[Proposal], id: &str) -> Option<SpeedIntent> {
     messages.iter().find(|p| p.vehicle == id).map(|p| p.my_intent)
 }
@@ -371,26 +432,15 @@ impl ChatModel for EmbeddedModel {
     fn name(&self) -> &str {
         "embedded-rules"
     }
+    /// Answers from the prompt's text (the first system message, the last user message) and
+    /// the request's sampling seed; the typed and JSON contexts are not read.
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
-        // The in-process value when there is one; else the JSON form (a recorded request).
-        let owned: RoleContext;
-        let ctx: &RoleContext = match request.typed.as_ref().and_then(|t| t.get::<RoleContext>()) {
-            Some(c) => c,
-            None => {
-                owned = request
-                    .context
-                    .clone()
-                    .ok_or_else(|| {
-                        ChatError::Refused("the embedded model needs the typed context of the request".into())
-                    })
-                    .and_then(|c| {
-                        serde_json::from_value(c)
-                            .map_err(|e| ChatError::BadResponse(format!("unreadable context: {e}")))
-                    })?;
-                &owned
-            }
-        };
-        let text = self.answer(ctx).to_string();
+        let system = request.messages.iter().find(|m| m.role == Speaker::System).map_or("", |m| m.content.as_str());
+        let user = request.last_user_text().unwrap_or_default();
+        let value = self
+            .answer_prompt(system, user, request.sampling.seed.unwrap_or(0))
+            .map_err(|e| ChatError::Refused(format!("the embedded model reads negotiation prompts only: {e}")))?;
+        let text = value.to_string();
         let usage = Usage {
             prompt_tokens: estimate_prompt_tokens(&request.messages),
             completion_tokens: estimate_tokens(&text),
@@ -402,6 +452,7 @@ impl ChatModel for EmbeddedModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::protocol::{Strategy, VehicleView};
 
     #[test]
     fn yield_rules_are_read_from_the_rule_text() {
@@ -411,6 +462,92 @@ mod tests {
         );
         assert!(yield_rules(Some("everyone should be nice")).is_empty());
         assert!(yield_rules(None).is_empty());
+    }
+
+    fn me(id: &str, direction: Direction, eta_s: f64) -> SelfView {
+        SelfView {
+            id: id.into(),
+            speed: 5.0,
+            intent: SpeedIntent::Keep,
+            direction,
+            distance_to_conflict: 5.0 * eta_s,
+            eta_s,
+        }
+    }
+
+    fn proposal(vehicle: &str, strategy: Strategy, mine: SpeedIntent, other: (&str, SpeedIntent)) -> Proposal {
+        let others = [(other.0.to_string(), other.1)].into_iter().collect();
+        Proposal { vehicle: vehicle.into(), strategy, my_intent: mine, others, text: String::new() }
+    }
+
+    fn plans(answer: &serde_json::Value) -> Vec<NamedPlan> {
+        let list = answer["candidates"].as_array().cloned().unwrap_or_default();
+        list.iter().map(|c| serde_json::from_value(c["plan"].clone()).unwrap()).collect()
+    }
+
+    #[test]
+    fn candidates_are_the_messages_plans_not_the_rule_priority_plan() {
+        use SpeedIntent::*;
+        // Both offer to slow for the other: nobody proposed that one goes and the other stops.
+        let said = vec![
+            proposal("cav1", Strategy::Compromise, Slower, ("cav2", Keep)),
+            proposal("cav2", Strategy::Compromise, Slower, ("cav1", Keep)),
+        ];
+        let ctx = RoleContext::Candidates {
+            members: vec![me("cav1", Direction::GoStraight, 2.0), me("cav2", Direction::TurnLeft, 2.0)],
+            conflicts: vec![("cav1".into(), "cav2".into())],
+            round_messages: said,
+            feedback: Vec::new(),
+            rule: Some("cav2 must yield to cav1".into()),
+            k: 4,
+        };
+        let got = plans(&EmbeddedModel::default().answer(&ctx, 0));
+        let plan = |a, b| -> NamedPlan { [("cav1".to_string(), a), ("cav2".to_string(), b)].into_iter().collect() };
+        assert_eq!(got.len(), 4);
+        assert_eq!(got[..3], [plan(Slower, Slower), plan(Slower, Keep), plan(Keep, Slower)]);
+        assert!(!got.contains(&plan(Faster, Stop)), "{got:?}");
+        assert!(!got.contains(&plan(Faster, Slower)), "{got:?}");
+    }
+
+    /// The first strategy cav1 (straight, with priority) proposes under `rule`.
+    fn first_strategy(params: EmbeddedParams, rule: &str, seed: u64) -> String {
+        let other = me("cav2", Direction::TurnLeft, 2.0);
+        let ctx = RoleContext::Negotiator {
+            me: me("cav1", Direction::GoStraight, 2.0),
+            others: vec![VehicleView {
+                id: other.id,
+                distance: 10.0,
+                sector: "left".into(),
+                heading: crate::protocol::RelHeading::CrossingFromLeft,
+                speed: other.speed,
+                intent: other.intent,
+                direction: other.direction,
+                distance_to_conflict: other.distance_to_conflict,
+                eta_s: other.eta_s,
+            }],
+            conflicts: vec![("cav1".into(), "cav2".into())],
+            round: 2,
+            round_messages: Vec::new(),
+            history: Default::default(),
+            feedback: Vec::new(),
+            rule: Some(rule.into()),
+            k: 4,
+        };
+        let a = EmbeddedModel::new(params).answer(&ctx, seed);
+        a["messages"][0]["strategy"].as_str().unwrap_or_default().to_string()
+    }
+
+    #[test]
+    fn a_rule_in_the_public_form_is_followed_with_the_rule_compliance() {
+        let with = |rule_compliance| EmbeddedParams { self_priority_bias: 0.0, rule_compliance, ..Default::default() };
+        let rule = "cav1 must yield to cav2 (told so).";
+        assert_eq!(first_strategy(with(1.0), rule, 7), "safe");
+        assert_eq!(first_strategy(with(0.0), rule, 7), "aggressive");
+        // Not in the public form: not a rule the negotiator reads.
+        assert_eq!(first_strategy(with(1.0), "cav1 should let cav2 pass", 7), "aggressive");
+        // At 0.8, over many negotiations (seeds), about 80 % follow it.
+        let followed = (0..400).filter(|&s| first_strategy(with(0.8), rule, s) == "safe").count();
+        assert!((280..360).contains(&followed), "{followed} of 400");
     }
 
     #[test]

@@ -137,8 +137,6 @@ struct Negotiation<'m> {
     conflicts: Vec<(String, String)>,
     /// Speaking order: indices into `selves`.
     order: Vec<usize>,
-    /// The seed of the models' draws in this negotiation.
-    seed: u64,
     rounds: Vec<Round>,
     history: Arc<Vec<RoundSummary>>,
     /// The best plan so far.
@@ -171,14 +169,13 @@ impl<'m> Negotiation<'m> {
             ids,
             conflicts,
             order,
-            seed,
             rounds: Vec::new(),
             history: Arc::new(Vec::new()),
             best: None,
             feedback: Vec::new(),
             rule: None,
             overconfident: Vec::new(),
-            calls: Calls { m, acc: Accounting::default(), repairs: Vec::new(), round: 0 },
+            calls: Calls { m, seed, acc: Accounting::default(), repairs: Vec::new(), round: 0 },
         }
     }
 
@@ -254,7 +251,6 @@ impl<'m> Negotiation<'m> {
                 feedback: self.feedback.clone(),
                 rule: self.rule.clone(),
                 k: self.k,
-                seed: self.seed,
             };
             let parsed = self
                 .calls
@@ -453,6 +449,8 @@ impl<'m> Negotiation<'m> {
 /// repairs and fallbacks.
 struct Calls<'m> {
     m: &'m ModelNegotiation,
+    /// The negotiation's seed, sent as every request's sampling seed.
+    seed: u64,
     acc: Accounting,
     repairs: Vec<Repair>,
     /// The round the calls are made in.
@@ -461,7 +459,9 @@ struct Calls<'m> {
 
 impl Calls<'_> {
     /// The request of `role` with context `ctx` in a group with vehicle ids `ids`: the prompt
-    /// built from the context, the typed context itself, the role's schemas.
+    /// built from the context, the negotiation's seed as the sampling seed (what the embedded
+    /// model draws from; a server that honours seeds gets it too), the role's schemas, and the
+    /// typed context, which no model reads (test instruments label what they record with it).
     fn request(&self, role: Role, ctx: RoleContext, ids: &[String]) -> ChatRequest {
         let constraint_schema =
             if self.m.models.get(role).constrains_output() { Some(crate::schemas::constrained(&ctx)) } else { None };
@@ -469,7 +469,7 @@ impl Calls<'_> {
         ChatRequest {
             role,
             messages: vec![Message::system(system), Message::user(user)],
-            sampling: self.m.sampling.clone(),
+            sampling: SamplingParams { seed: Some(self.seed), ..self.m.sampling.clone() },
             context: None,
             typed: Some(TypedContext::new(ctx)),
             response_schema: Some(crate::schemas::schema(role)),

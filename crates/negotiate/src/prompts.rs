@@ -1,7 +1,7 @@
 //! The prompts, both ways: [`build`] writes a request's prompt from its role's context, and
-//! [`decode`] reads a prompt back into that context ([`PromptView`]), so a model that sees
-//! only text (the fault-injecting fake server) answers from the same facts the embedded model
-//! gets typed.
+//! [`decode`] reads a prompt back into that context ([`PromptView`]). The built-in models (the
+//! embedded rule-based model, the fault-injecting fake server) answer from the decoded prompt,
+//! so whatever they use is in the text a language model gets.
 //!
 //! The templates, one per role, are text files in `prompts/` at the repository root, embedded
 //! into the binary. `{{name}}` placeholders are filled from the round's data ([`render`]); the
@@ -14,7 +14,6 @@ use crate::context::{RoleContext, RoundSummary};
 use crate::protocol::{
     Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
 };
-use crate::NegotiationParams;
 use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::Role;
 use std::sync::Arc;
@@ -120,12 +119,13 @@ pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'
 // The lines inside the placeholders' values.
 
 /// Another member, in the negotiator's prompt.
-const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), heading {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point";
+const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), heading {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at its speed)";
 /// The asking vehicle's direction, in the negotiator's prompt.
-const MY_DIRECTION: &str = "{{direction}}, {{to_conflict}} m to the conflict point";
-/// A member, in the evaluator's situation.
-const SITUATION_LINE: &str =
-    "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point";
+const MY_DIRECTION: &str = "{{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at this speed)";
+/// A member, in the evaluator's and the deep reflection's situation.
+const SITUATION_LINE: &str = "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at its speed)";
+/// A pair of members whose paths conflict.
+const CONFLICT_LINE: &str = "- {{a}} and {{b}}";
 /// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
 const PROPOSAL_LINE: &str = "- {{vehicle}} [{{strategy}}]: {{intents}}: \"{{text}}\"";
 /// What a message asks of the others, after its own intent.
@@ -138,6 +138,10 @@ const ROUND_LINE: &str = "Round {{n}}:";
 const PLAN_LINE: &str = "  plan {{n}}: {{plan}} -> S {{safety}} E {{efficiency}} C {{consensus}} total {{total}}";
 /// The mark of a round's best candidate.
 const BEST: &str = " (best)";
+/// The pairwise safety of a round's best candidate in the history (the pairs joined by `, `).
+const BEST_PAIRS_LINE: &str = "  pairwise safety of plan {{n}}: {{pairs}}";
+/// A pair's safety in [`BEST_PAIRS_LINE`].
+const PAIR_ENTRY: &str = "{{a}} and {{b}} {{safety}}";
 /// A round's feedback in the history (the lines joined by `; `).
 const FEEDBACK_LINE: &str = "  feedback: {{feedback}}";
 
@@ -204,6 +208,11 @@ pub fn history_text(h: &[RoundSummary]) -> String {
             }
             s.push('\n');
         }
+        if let Some(c) = r.candidates.get(r.best).filter(|c| !c.scores.pairwise.is_empty()) {
+            let pairs = c.scores.pairwise.iter().map(pair_entry).collect::<Vec<_>>().join(", ");
+            s.push_str(&render(BEST_PAIRS_LINE, &[("n", (r.best + 1).to_string()), ("pairs", pairs)]));
+            s.push('\n');
+        }
         if !r.feedback.is_empty() {
             s.push_str(&render(FEEDBACK_LINE, &[("feedback", r.feedback.join("; "))]));
             s.push('\n');
@@ -232,6 +241,7 @@ fn other_line(o: &VehicleView) -> String {
             ("intent", o.intent.as_str().into()),
             ("direction", o.direction.as_str().into()),
             ("to_conflict", format!("{:.1}", o.distance_to_conflict)),
+            ("eta", format!("{:.2}", o.eta_s)),
         ],
     )
 }
@@ -245,12 +255,26 @@ fn situation_line(s: &SelfView) -> String {
             ("intent", s.intent.as_str().into()),
             ("direction", s.direction.as_str().into()),
             ("to_conflict", format!("{:.1}", s.distance_to_conflict)),
+            ("eta", format!("{:.2}", s.eta_s)),
         ],
     )
 }
 
 fn pair_line(p: &PairSafety) -> String {
     render(PAIR_LINE, &[("a", p.a.clone()), ("b", p.b.clone()), ("safety", format!("{:.2}", p.safety))])
+}
+
+fn pair_entry(p: &PairSafety) -> String {
+    render(PAIR_ENTRY, &[("a", p.a.clone()), ("b", p.b.clone()), ("safety", format!("{:.2}", p.safety))])
+}
+
+/// The conflicting pairs, one line each (`(none)` when there are none).
+fn conflicts_text(conflicts: &[(String, String)]) -> String {
+    if conflicts.is_empty() {
+        return NONE.into();
+    }
+    let line = |(a, b): &(String, String)| render(CONFLICT_LINE, &[("a", a.clone()), ("b", b.clone())]);
+    conflicts.iter().map(line).collect::<Vec<_>>().join("\n")
 }
 
 fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
@@ -261,26 +285,31 @@ fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
 // Building.
 
 /// The prompt of a request with context `ctx` in a group with vehicle ids `ids` (in order).
+/// Everything the context holds is written, except the reasons and analyses of the history's
+/// plans and the pairwise safety of a round's plans other than its best.
 pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
     let ids = ids.join(", ");
     let rule = |r: &Option<String>| r.clone().unwrap_or_else(|| NONE.into());
     match ctx {
-        RoleContext::Negotiator { me, others, round_messages, history, feedback, rule: r, k, .. } => {
+        RoleContext::Negotiator { me, others, conflicts, round, round_messages, history, feedback, rule: r, k } => {
             let direction = render(
                 MY_DIRECTION,
                 &[
                     ("direction", me.direction.as_str().into()),
                     ("to_conflict", format!("{:.1}", me.distance_to_conflict)),
+                    ("eta", format!("{:.2}", me.eta_s)),
                 ],
             );
             render(
                 template(Role::Negotiator),
                 &[
                     ("vehicle", me.id.clone()),
+                    ("round", (round + 1).to_string()),
                     ("speed", format!("{:.1}", me.speed)),
                     ("intent", me.intent.as_str().into()),
                     ("direction", direction),
                     ("others", joined(others, other_line)),
+                    ("conflicts", conflicts_text(conflicts)),
                     ("round_messages", proposals_text(round_messages)),
                     ("history", history_text(history)),
                     ("feedback", lines_or(feedback, NONE)),
@@ -290,11 +319,12 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
                 ],
             )
         }
-        RoleContext::Candidates { members, round_messages, feedback, rule: r, k, .. } => render(
+        RoleContext::Candidates { members, conflicts, round_messages, feedback, rule: r, k } => render(
             template(Role::Candidates),
             &[
                 ("ids", ids),
                 ("situation", joined(members, situation_line)),
+                ("conflicts", conflicts_text(conflicts)),
                 ("round_messages", proposals_text(round_messages)),
                 ("feedback", lines_or(feedback, NONE)),
                 ("rule", rule(r)),
@@ -320,7 +350,7 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
             tau,
             pairwise,
             pair_threshold,
-            ..
+            efficiency_threshold,
         } => render(
             template(Role::ShallowReflection),
             &[
@@ -333,13 +363,17 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
                 ("tau", format!("{tau:.2}")),
                 ("pairwise", joined(pairwise, pair_line)),
                 ("pair_threshold", pair_threshold.to_string()),
+                ("efficiency_threshold", efficiency_threshold.to_string()),
             ],
         ),
-        RoleContext::DeepReflection { history, max_chars, .. } => render(
+        RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } => render(
             template(Role::DeepReflection),
             &[
                 ("ids", ids),
                 ("rounds", history.len().to_string()),
+                ("situation", joined(members, situation_line)),
+                ("conflicts", conflicts_text(conflicts)),
+                ("pair_threshold", pair_threshold.to_string()),
                 ("history", history_text(history)),
                 ("max_chars", max_chars.to_string()),
             ],
@@ -352,13 +386,11 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
 
 /// A prompt read back: its role's context and the group's ids.
 ///
-/// What a prompt does not say is filled in, the same for every prompt: which pairs conflict
-/// (every pair of the group), the seed (0), the members' state in deep reflection (the ids only:
-/// speed 0, KEEP, following the lane), ETAs (from the distance and the speed written, as the
-/// negotiation computes them), the reasons, analyses and pairwise safety of the history's plans
-/// (none), and the efficiency threshold and ESRM's pair threshold where the prompt does not state
-/// them (the defaults). Numbers have the precision the prompt writes them with, and a feedback
-/// line of the history that holds `; ` comes back as two.
+/// A prompt says everything its context holds but what no model is asked to read: the reasons
+/// and analyses of the history's plans (empty when decoded) and the pairwise safety of a round's
+/// plans other than its best (none). Numbers have the precision the prompt writes them with
+/// (speeds and distances 0.1, times and scores 0.01), and a feedback line of the history that
+/// holds `; ` comes back as two.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PromptView {
     /// The group's vehicle ids, in the order the prompt lists them.
@@ -398,8 +430,8 @@ pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
             return Err(format!("{} vehicles: more than a conflict group has", ids.len()));
         }
         let context = match role {
-            Role::Negotiator => negotiator(&v, &ids)?,
-            Role::Candidates => candidates(&v, &ids)?,
+            Role::Negotiator => negotiator(&v)?,
+            Role::Candidates => candidates(&v)?,
             Role::Consensus => RoleContext::Consensus {
                 plan: read_plan(v.get("plan")?)?,
                 round_messages: read_proposals(v.get("round_messages")?)?,
@@ -407,7 +439,7 @@ pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
                 efficiency: v.number("efficiency")?,
             },
             Role::ShallowReflection => shallow_reflection(&v)?,
-            Role::DeepReflection => deep_reflection(&v, &ids)?,
+            Role::DeepReflection => deep_reflection(&v)?,
         };
         return Ok(PromptView { ids, context });
     }
@@ -439,8 +471,7 @@ fn line<'a>(template: &'a str, text: &'a str) -> Result<Vars<'a>, String> {
     unrender(template, text).map(Vars).ok_or_else(|| format!("`{text}` does not follow `{template}`"))
 }
 
-/// Every pair of `ids`, in order (`(a, b)` with `a` listed before `b`): the conflict pairs a
-/// decoded prompt assumes when it names none.
+/// Every pair of `ids`, in order (`(a, b)` with `a` listed before `b`).
 pub fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
     let mut out = Vec::new();
     for (i, a) in ids.iter().enumerate() {
@@ -449,11 +480,6 @@ pub fn all_pairs(ids: &[String]) -> Vec<(String, String)> {
         }
     }
     out
-}
-
-/// The ETA the negotiation computes from a distance and a speed (1 m/s at least).
-fn eta(distance: f64, speed: f64) -> f64 {
-    (distance / speed.max(1.0) * 100.0).round() / 100.0
 }
 
 fn read_ids(text: &str) -> Vec<String> {
@@ -554,16 +580,41 @@ fn read_proposal(text: &str) -> Result<Proposal, String> {
 }
 
 fn read_self(v: &Vars) -> Result<SelfView, String> {
-    let speed: f64 = v.number("speed")?;
-    let to_conflict: f64 = v.number("to_conflict")?;
     Ok(SelfView {
         id: v.get("id")?.to_string(),
-        speed,
+        speed: v.number("speed")?,
         intent: read_intent(v.get("intent")?)?,
         direction: read_direction(v.get("direction")?)?,
-        distance_to_conflict: to_conflict,
-        eta_s: eta(to_conflict, speed),
+        distance_to_conflict: v.number("to_conflict")?,
+        eta_s: v.number("eta")?,
     })
+}
+
+fn read_situation(text: &str) -> Result<Vec<SelfView>, String> {
+    text.lines().map(|l| line(SITUATION_LINE, l).and_then(|s| read_self(&s))).collect()
+}
+
+fn read_conflicts(text: &str) -> Result<Vec<(String, String)>, String> {
+    if text == NONE {
+        return Ok(Vec::new());
+    }
+    text.lines()
+        .map(|l| {
+            let v = line(CONFLICT_LINE, l)?;
+            Ok((v.get("a")?.to_string(), v.get("b")?.to_string()))
+        })
+        .collect()
+}
+
+/// The pairs of a [`BEST_PAIRS_LINE`]: `a and b 0.42, ...`.
+fn read_pair_entries(text: &str) -> Result<Vec<PairSafety>, String> {
+    text.split(", ")
+        .map(|e| {
+            let (pair, safety) = e.rsplit_once(' ').ok_or_else(|| format!("`{e}` is not `a and b SAFETY`"))?;
+            let (a, b) = pair.split_once(" and ").ok_or_else(|| format!("`{e}` is not `a and b SAFETY`"))?;
+            Ok(PairSafety { a: a.to_string(), b: b.to_string(), safety: number(safety, "a pair's safety")? })
+        })
+        .collect()
 }
 
 fn read_other(text: &str) -> Result<VehicleView, String> {
@@ -591,8 +642,12 @@ fn read_history(text: &str) -> Result<Vec<RoundSummary>, String> {
     if text == FIRST_ROUND {
         return Ok(rounds);
     }
-    let structure =
-        |l: &&str| is_plan_line(l) || unrender(FEEDBACK_LINE, l).is_some() || unrender(ROUND_LINE, l).is_some();
+    let structure = |l: &&str| {
+        is_plan_line(l)
+            || unrender(BEST_PAIRS_LINE, l).is_some()
+            || unrender(FEEDBACK_LINE, l).is_some()
+            || unrender(ROUND_LINE, l).is_some()
+    };
     let mut lines = text.lines().peekable();
     // Each round: its header, its messages, its plans, its feedback.
     while let Some(header) = lines.next() {
@@ -614,6 +669,12 @@ fn read_history(text: &str) -> Result<Vec<RoundSummary>, String> {
             }
             round.candidates.push(history_plan(l.strip_suffix(BEST).unwrap_or(l))?);
         }
+        if let Some(l) = lines.next_if(|l| unrender(BEST_PAIRS_LINE, l).is_some()) {
+            let v = line(BEST_PAIRS_LINE, l)?;
+            let n: usize = v.number("n")?;
+            let c = n.checked_sub(1).and_then(|i| round.candidates.get_mut(i)).ok_or("pairs of no plan")?;
+            c.scores.pairwise = read_pair_entries(v.get("pairs")?)?;
+        }
         if let Some(l) = lines.next_if(|l| unrender(FEEDBACK_LINE, l).is_some()) {
             round.feedback = line(FEEDBACK_LINE, l)?.get("feedback")?.split("; ").map(str::to_string).collect();
         }
@@ -634,43 +695,35 @@ fn history_plan(text: &str) -> Result<Candidate, String> {
     })
 }
 
-fn negotiator(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
+fn negotiator(v: &Vars) -> Result<RoleContext, String> {
     let d = line(MY_DIRECTION, v.get("direction")?)?;
-    let speed: f64 = v.number("speed")?;
-    let to_conflict: f64 = d.number("to_conflict")?;
     let me = SelfView {
         id: v.get("vehicle")?.to_string(),
-        speed,
+        speed: v.number("speed")?,
         intent: read_intent(v.get("intent")?)?,
         direction: read_direction(d.get("direction")?)?,
-        distance_to_conflict: to_conflict,
-        eta_s: eta(to_conflict, speed),
+        distance_to_conflict: d.number("to_conflict")?,
+        eta_s: d.number("eta")?,
     };
     let others = v.get("others")?.lines().map(read_other).collect::<Result<Vec<_>, _>>()?;
-    let history = read_history(v.get("history")?)?;
+    let round: usize = v.number("round")?;
     Ok(RoleContext::Negotiator {
         me,
         others,
-        conflicts: all_pairs(ids),
-        round: history.len(),
+        conflicts: read_conflicts(v.get("conflicts")?)?,
+        round: round.checked_sub(1).ok_or("round 0")?,
         round_messages: read_proposals(v.get("round_messages")?)?,
-        history: Arc::new(history),
+        history: Arc::new(read_history(v.get("history")?)?),
         feedback: read_lines(v.get("feedback")?, NONE),
         rule: read_rule(v.get("rule")?),
         k: v.number("k")?,
-        seed: 0,
     })
 }
 
-fn candidates(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
-    let members = v
-        .get("situation")?
-        .lines()
-        .map(|l| line(SITUATION_LINE, l).and_then(|s| read_self(&s)))
-        .collect::<Result<_, _>>()?;
+fn candidates(v: &Vars) -> Result<RoleContext, String> {
     Ok(RoleContext::Candidates {
-        members,
-        conflicts: all_pairs(ids),
+        members: read_situation(v.get("situation")?)?,
+        conflicts: read_conflicts(v.get("conflicts")?)?,
         round_messages: read_proposals(v.get("round_messages")?)?,
         feedback: read_lines(v.get("feedback")?, NONE),
         rule: read_rule(v.get("rule")?),
@@ -696,28 +749,17 @@ fn shallow_reflection(v: &Vars) -> Result<RoleContext, String> {
         tau: v.number("tau")?,
         pairwise,
         pair_threshold: v.number("pair_threshold")?,
-        efficiency_threshold: NegotiationParams::default().esrm_efficiency_threshold,
+        efficiency_threshold: v.number("efficiency_threshold")?,
     })
 }
 
-fn deep_reflection(v: &Vars, ids: &[String]) -> Result<RoleContext, String> {
-    let members = ids
-        .iter()
-        .map(|id| SelfView {
-            id: id.clone(),
-            speed: 0.0,
-            intent: SpeedIntent::Keep,
-            direction: Direction::FollowLane,
-            distance_to_conflict: 0.0,
-            eta_s: 0.0,
-        })
-        .collect();
+fn deep_reflection(v: &Vars) -> Result<RoleContext, String> {
     Ok(RoleContext::DeepReflection {
-        members,
-        conflicts: all_pairs(ids),
+        members: read_situation(v.get("situation")?)?,
+        conflicts: read_conflicts(v.get("conflicts")?)?,
         history: Arc::new(read_history(v.get("history")?)?),
         max_chars: v.number("max_chars")?,
-        pair_threshold: NegotiationParams::default().esrm_pair_threshold,
+        pair_threshold: v.number("pair_threshold")?,
     })
 }
 

@@ -1,21 +1,19 @@
 //! The prompt decoder is the inverse of the prompt builder: every prompt a negotiation sends,
 //! decoded, gives back the context it was built from, as far as the prompt states it.
 
-use colmin_drive::{Direction, SpeedIntent};
-use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse};
+use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, TypedContext};
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
-use colmin_negotiate::prompts::all_pairs;
 use colmin_negotiate::prompts::{build, decode, messages};
-use colmin_negotiate::protocol::{SelfView, VehicleView};
+use colmin_negotiate::protocol::{PairSafety, SelfView, VehicleView};
 use colmin_negotiate::testing::crossing_group;
 use colmin_negotiate::{EmbeddedModel, EmbeddedParams, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use std::sync::{Arc, Mutex};
 
-/// The embedded model; keeps every request's messages and typed context.
+/// The embedded model; keeps every request (with its typed context) and its answer.
 struct Spy {
     inner: EmbeddedModel,
-    seen: Mutex<Vec<(String, String, RoleContext)>>,
+    seen: Mutex<Vec<(ChatRequest, RoleContext, String)>>,
 }
 
 impl ChatModel for Spy {
@@ -29,8 +27,9 @@ impl ChatModel for Spy {
             .and_then(|t| t.get::<RoleContext>())
             .cloned()
             .ok_or(ChatError::Refused("untyped".into()))?;
-        self.seen.lock().unwrap().push((r.messages[0].content.clone(), r.messages[1].content.clone(), ctx));
-        self.inner.chat(r)
+        let answer = self.inner.chat(r)?;
+        self.seen.lock().unwrap().push((r.clone(), ctx, answer.text.clone()));
+        Ok(answer)
     }
 }
 
@@ -39,28 +38,44 @@ fn written(x: f64, d: usize) -> f64 {
     format!("{x:.d$}").parse().unwrap()
 }
 
-fn eta(distance: f64, speed: f64) -> f64 {
-    (distance / speed.max(1.0) * 100.0).round() / 100.0
-}
-
 fn written_self(s: &SelfView) -> SelfView {
-    let (speed, d) = (written(s.speed, 1), written(s.distance_to_conflict, 1));
-    SelfView { speed, distance_to_conflict: d, eta_s: eta(d, speed), ..s.clone() }
+    SelfView {
+        speed: written(s.speed, 1),
+        distance_to_conflict: written(s.distance_to_conflict, 1),
+        eta_s: written(s.eta_s, 2),
+        ..s.clone()
+    }
 }
 
 fn written_other(o: &VehicleView) -> VehicleView {
-    let (speed, d) = (written(o.speed, 1), written(o.distance_to_conflict, 1));
-    VehicleView { distance: written(o.distance, 1), speed, distance_to_conflict: d, eta_s: eta(d, speed), ..o.clone() }
+    VehicleView {
+        distance: written(o.distance, 1),
+        speed: written(o.speed, 1),
+        distance_to_conflict: written(o.distance_to_conflict, 1),
+        eta_s: written(o.eta_s, 2),
+        ..o.clone()
+    }
 }
 
-/// The history as its text keeps it: no reasons, analyses or pairwise safety, scores to 2 decimals.
+fn written_pairs(pairs: &mut [PairSafety]) {
+    for p in pairs {
+        p.safety = written(p.safety, 2);
+    }
+}
+
+/// The history as its text keeps it: no reasons or analyses, the pairwise safety of the best
+/// plan only, scores to 2 decimals.
 fn written_history(h: &[RoundSummary]) -> Arc<Vec<RoundSummary>> {
     let rounds = h.iter().map(|r| {
         let mut r = r.clone();
-        for c in &mut r.candidates {
+        for (i, c) in r.candidates.iter_mut().enumerate() {
             c.reason.clear();
             c.analysis.clear();
-            c.scores.pairwise.clear();
+            if i == r.best {
+                written_pairs(&mut c.scores.pairwise);
+            } else {
+                c.scores.pairwise.clear();
+            }
             for x in [&mut c.scores.safety, &mut c.scores.efficiency, &mut c.scores.consensus, &mut c.scores.total] {
                 *x = written(*x, 2);
             }
@@ -70,70 +85,45 @@ fn written_history(h: &[RoundSummary]) -> Arc<Vec<RoundSummary>> {
     Arc::new(rounds.collect())
 }
 
-/// What the decoder should give back for a prompt built from `ctx` (see `PromptView`).
-fn as_written(ctx: &RoleContext, ids: &[String]) -> RoleContext {
-    let defaults = NegotiationParams::default();
+/// What the decoder should give back for a prompt built from `ctx`: the same context, numbers
+/// to the precision the prompt writes them with, the history as its text keeps it. Nothing is
+/// filled in: a field the prompt does not write fails the comparison.
+fn as_written(ctx: &RoleContext) -> RoleContext {
     let mut ctx = ctx.clone();
     match &mut ctx {
-        RoleContext::Negotiator { me, others, conflicts, history, seed, .. } => {
+        RoleContext::Negotiator { me, others, history, .. } => {
             *me = written_self(me);
             *others = others.iter().map(written_other).collect();
-            *conflicts = all_pairs(ids);
             *history = written_history(history);
-            *seed = 0;
         }
-        RoleContext::Candidates { members, conflicts, .. } => {
+        RoleContext::Candidates { members, .. } => {
             *members = members.iter().map(written_self).collect();
-            *conflicts = all_pairs(ids);
         }
         RoleContext::Consensus { safety, efficiency, .. } => {
             *safety = written(*safety, 2);
             *efficiency = written(*efficiency, 2);
         }
-        RoleContext::ShallowReflection {
-            safety,
-            efficiency,
-            consensus,
-            total,
-            tau,
-            pairwise,
-            efficiency_threshold,
-            ..
-        } => {
+        RoleContext::ShallowReflection { safety, efficiency, consensus, total, tau, pairwise, .. } => {
             for x in [safety, efficiency, consensus, total, tau] {
                 *x = written(*x, 2);
             }
-            for p in pairwise {
-                p.safety = written(p.safety, 2);
-            }
-            *efficiency_threshold = defaults.esrm_efficiency_threshold;
+            written_pairs(pairwise);
         }
-        RoleContext::DeepReflection { members, conflicts, history, pair_threshold, .. } => {
-            for m in members {
-                *m = SelfView {
-                    id: m.id.clone(),
-                    speed: 0.0,
-                    intent: SpeedIntent::Keep,
-                    direction: Direction::FollowLane,
-                    distance_to_conflict: 0.0,
-                    eta_s: 0.0,
-                };
-            }
-            *conflicts = all_pairs(ids);
+        RoleContext::DeepReflection { members, history, .. } => {
+            *members = members.iter().map(written_self).collect();
             *history = written_history(history);
-            *pair_threshold = defaults.esrm_pair_threshold;
         }
     }
     ctx
 }
 
-#[test]
-fn every_prompt_of_a_negotiation_decodes_to_the_context_it_was_built_from() {
+/// Every request of a CoLMIN negotiation (model feedback) and a single-intent one (rule
+/// feedback) of the crossing group, with stubborn vehicles and tau out of reach: every role,
+/// feedback and rules in the prompts.
+fn requests() -> Vec<(ChatRequest, RoleContext, String)> {
     let group = crossing_group();
-    let ids: Vec<String> = group.members.iter().map(|m| m.name.to_string()).collect();
-    let mut decoded = 0;
+    let mut out = Vec::new();
     for (variant, feedback) in [(Variant::Colmin, FeedbackMode::Model), (Variant::Single, FeedbackMode::Rules)] {
-        // Stubborn vehicles, tau out of reach: every role, feedback and rules in the prompts.
         let spy = Arc::new(Spy {
             inner: EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.9, ..Default::default() }),
             seen: Mutex::new(Vec::new()),
@@ -142,22 +132,61 @@ fn every_prompt_of_a_negotiation_decodes_to_the_context_it_was_built_from() {
         let params = NegotiationParams { tau: 1.01, feedback, ..Default::default() };
         let t = ModelNegotiation::new(variant, RoleModels::all(model), params, 1).negotiate(&group);
         assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
-        for (system, user, ctx) in spy.seen.lock().unwrap().iter() {
-            let view = decode(system, user).unwrap_or_else(|e| panic!("{e}:\n{system}\n{user}"));
-            assert_eq!(view.ids, ids);
-            assert_eq!(view.context, as_written(ctx, &ids), "{user}");
-            // And the decoded context builds the same prompt again.
-            assert_eq!(messages(&build(&view.context, &view.ids)), (system.clone(), user.clone()));
-            // Cut anywhere, or with a line doubled, it is an error or a context, never a panic.
-            for cut in (0..user.len()).step_by(7).filter(|&c| user.is_char_boundary(c)) {
-                let _ = decode(system, &user[..cut]);
-                let (head, tail) = user.split_at(cut);
-                let _ = decode(system, &format!("{head}\n- {head}{tail}"));
-            }
-            decoded += 1;
+        out.extend(spy.seen.lock().unwrap().drain(..));
+    }
+    out
+}
+
+#[test]
+fn every_prompt_of_a_negotiation_decodes_to_the_context_it_was_built_from() {
+    let group = crossing_group();
+    let ids: Vec<String> = group.members.iter().map(|m| m.name.to_string()).collect();
+    let seen = requests();
+    for role in Role::ALL {
+        assert!(seen.iter().any(|(r, _, _)| r.role == role), "{role:?} was never asked");
+    }
+    let with_rule = seen.iter().filter(|(_, c, _)| matches!(c, RoleContext::Negotiator { rule: Some(_), .. }));
+    assert!(with_rule.count() > 0, "no prompt carried a rule");
+    for (request, ctx, _) in &seen {
+        let (system, user) = (&request.messages[0].content, &request.messages[1].content);
+        let view = decode(system, user).unwrap_or_else(|e| panic!("{e}:\n{system}\n{user}"));
+        assert_eq!(view.ids, ids);
+        assert_eq!(view.context, as_written(ctx), "{user}");
+        // And the decoded context builds the same prompt again.
+        assert_eq!(messages(&build(&view.context, &view.ids)), (system.clone(), user.clone()));
+        // Cut anywhere, or with a line doubled, it is an error or a context, never a panic.
+        for cut in (0..user.len()).step_by(7).filter(|&c| user.is_char_boundary(c)) {
+            let _ = decode(system, &user[..cut]);
+            let (head, tail) = user.split_at(cut);
+            let _ = decode(system, &format!("{head}\n- {head}{tail}"));
         }
     }
-    assert!(decoded > 20, "{decoded} prompts");
+    assert!(seen.len() > 20, "{} prompts", seen.len());
+}
+
+#[test]
+fn the_embedded_model_answers_from_the_prompt_and_the_seed_only() {
+    let model = EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.9, ..Default::default() });
+    // A context of another role and group, to attach as garbage.
+    let garbage =
+        RoleContext::Consensus { plan: Default::default(), round_messages: Vec::new(), safety: 0.0, efficiency: 0.0 };
+    for (request, ctx, answer) in requests() {
+        let seed = request.sampling.seed.expect("the negotiation sets the sampling seed");
+        let mut bare = request.clone();
+        bare.typed = None;
+        bare.context = None;
+        let mut wrong = request.clone();
+        wrong.typed = Some(TypedContext::new(garbage.clone()));
+        wrong.context = Some(serde_json::json!({"role": "consensus"}));
+        for r in [&bare, &wrong] {
+            assert_eq!(model.chat(r).unwrap().text, answer, "{:?}", request.role);
+        }
+        // The same as on the context the prompt was built from, to its printed precision.
+        assert_eq!(model.answer(&as_written(&ctx), seed).to_string(), answer, "{:?}", request.role);
+    }
+    // Without a negotiation prompt there is nothing to answer from.
+    let e = model.chat(&ChatRequest::new(Role::Consensus, vec![Message::user("hello")])).unwrap_err();
+    assert!(matches!(e, ChatError::Refused(m) if m.contains("negotiation prompts only")));
 }
 
 #[test]
