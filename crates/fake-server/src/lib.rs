@@ -8,11 +8,12 @@
 //! server) with a handler, [`Chaos`], that
 //! - lists its one model on `GET /v1/models` and answers a request for any other model with a
 //!   404, as real servers do;
-//! - reads each chat request as typed data ([`ChatCompletion`]), decodes its prompt with the
-//!   negotiation's own decoder back into the context the prompt was built from, and answers as
-//!   the embedded model does on that context, every vehicle following the traffic rules
-//!   ([`answer`]): the priority of ETA plus a manoeuvre-class penalty, ESRM's rule set, K
-//!   distinct candidates; a 0 % fail rate gives a run without a fallback or a repair;
+//! - reads each chat request as typed data ([`ChatCompletion`]) and answers as the embedded
+//!   model does on its messages (it decodes the prompt with the negotiation's own decoder, as in
+//!   process), every vehicle following the traffic rules, feedback and rules
+//!   ([`answer`], [`competent_params`]): the priority of ETA plus a manoeuvre-class penalty,
+//!   ESRM's rule set, K distinct candidates; a 0 % fail rate gives a run without a fallback or
+//!   a repair;
 //! - for a fraction `--fail-rate` of the chat calls injects one of the [`Fault`]s instead.
 //!
 //! # The draw

@@ -54,9 +54,9 @@ use serde_json::json;
 pub struct EmbeddedParams {
     /// Probability that a vehicle without priority claims it anyway, for the whole negotiation
     /// (until feedback or a rule makes it yield). 0 makes every vehicle follow the traffic
-    /// rules. Default 0.3: roughly one vehicle in three of a two- or three-vehicle group is
-    /// overconfident, often enough that the reflections have work to do in most contested
-    /// negotiations, rarely enough that most negotiations start from a rule-abiding majority.
+    /// rules. Default 0.3: three in ten vehicles that should yield claim priority, often enough
+    /// that the reflections have work in many contested negotiations, rarely enough that most
+    /// negotiations start from vehicles that follow the rules.
     pub self_priority_bias: f64,
     /// Probability that such a stubborn vehicle gives in, each round, when the last feedback
     /// (ESRM) names it. Default 0.5: ESRM's feedback names both vehicles of a pair and says only
@@ -92,10 +92,12 @@ impl Default for EmbeddedParams {
 /// The rule-based model.
 #[derive(Debug, Clone, Default)]
 pub struct EmbeddedModel {
+    /// Its behaviour.
     pub params: EmbeddedParams,
 }
 
 impl EmbeddedModel {
+    /// The model with these parameters.
     pub fn new(params: EmbeddedParams) -> Self {
         Self { params }
     }

@@ -203,3 +203,202 @@ fn what_is_not_a_negotiation_prompt_does_not_decode() {
     let bad = user.replace("0.50", "half");
     assert!(decode(&system, &bad).unwrap_err().contains("`half` is not a number"), "{bad}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// Random contexts of every role.
+
+mod random {
+    use super::*;
+    use colmin_drive::{Direction, SpeedIntent};
+    use colmin_negotiate::protocol::{Candidate, NamedPlan, Proposal, RelHeading, Scores, Strategy as Kind};
+    use proptest::prelude::*;
+
+    const IDS: [&str; 4] = ["cav1", "cav2", "cav3", "cav4"];
+
+    fn ids() -> Vec<String> {
+        IDS.map(String::from).to_vec()
+    }
+
+    fn intent() -> impl Strategy<Value = SpeedIntent> {
+        prop::sample::select(SpeedIntent::ALL.to_vec())
+    }
+
+    fn direction() -> impl Strategy<Value = Direction> {
+        prop::sample::select(vec![
+            Direction::TurnLeft,
+            Direction::TurnRight,
+            Direction::GoStraight,
+            Direction::FollowLane,
+            Direction::ChangeLaneLeft,
+            Direction::ChangeLaneRight,
+        ])
+    }
+
+    fn id() -> impl Strategy<Value = String> {
+        prop::sample::select(ids())
+    }
+
+    fn self_view(id: String) -> impl Strategy<Value = SelfView> {
+        (0.0..20.0f64, intent(), direction(), 0.0..120.0f64, 0.0..60.0f64).prop_map(
+            move |(speed, intent, d, to, eta)| SelfView {
+                id: id.clone(),
+                speed,
+                intent,
+                direction: d,
+                distance_to_conflict: to,
+                eta_s: eta,
+            },
+        )
+    }
+
+    fn members() -> impl Strategy<Value = Vec<SelfView>> {
+        IDS.iter().map(|i| self_view(i.to_string())).collect::<Vec<_>>()
+    }
+
+    fn other(me: SelfView) -> impl Strategy<Value = VehicleView> {
+        let sectors = ["front", "front-left", "left", "rear-left", "rear", "rear-right", "right", "front-right"];
+        let headings =
+            vec![RelHeading::Same, RelHeading::Opposite, RelHeading::CrossingFromLeft, RelHeading::CrossingFromRight];
+        (0.0..80.0f64, prop::sample::select(sectors.to_vec()), prop::sample::select(headings)).prop_map(
+            move |(distance, sector, heading)| VehicleView {
+                id: me.id.clone(),
+                distance,
+                sector: sector.into(),
+                heading,
+                speed: me.speed,
+                intent: me.intent,
+                direction: me.direction,
+                distance_to_conflict: me.distance_to_conflict,
+                eta_s: me.eta_s,
+            },
+        )
+    }
+
+    fn plan() -> impl Strategy<Value = NamedPlan> {
+        prop::collection::btree_map(id(), intent(), 0..=4)
+    }
+
+    fn proposal() -> impl Strategy<Value = Proposal> {
+        let strategies = prop::sample::select(Kind::ALL.to_vec());
+        (id(), strategies, intent(), plan(), "[a-z ,.!]{0,16}").prop_map(|(vehicle, strategy, mine, others, text)| {
+            Proposal { vehicle, strategy, my_intent: mine, others, text }
+        })
+    }
+
+    fn proposals() -> impl Strategy<Value = Vec<Proposal>> {
+        prop::collection::vec(proposal(), 0..5)
+    }
+
+    fn pairs() -> impl Strategy<Value = Vec<PairSafety>> {
+        let b = prop_oneof![id(), Just("obstacle#0".to_string())];
+        prop::collection::vec((id(), b, 0.0..1.0f64).prop_map(|(a, b, safety)| PairSafety { a, b, safety }), 0..4)
+    }
+
+    fn conflicts() -> impl Strategy<Value = Vec<(String, String)>> {
+        prop::collection::vec((id(), id()), 0..4)
+    }
+
+    fn feedback() -> impl Strategy<Value = Vec<String>> {
+        prop::collection::vec("[a-z][a-z0-9 ,]{0,20}", 0..3)
+    }
+
+    fn rule() -> impl Strategy<Value = Option<String>> {
+        prop::option::of("cav[1-4] must yield to cav[1-4][a-z ()]{0,12}\\.")
+    }
+
+    fn scores() -> impl Strategy<Value = Scores> {
+        (0.0..1.0f64, 0.0..1.0f64, 0.0..1.0f64, 0.0..1.0f64, pairs()).prop_map(|(s, e, c, t, pairwise)| Scores {
+            safety: s,
+            efficiency: e,
+            consensus: c,
+            total: t,
+            pairwise,
+        })
+    }
+
+    fn history() -> impl Strategy<Value = Arc<Vec<RoundSummary>>> {
+        let candidate = (plan(), scores()).prop_map(|(plan, scores)| Candidate {
+            plan,
+            reason: String::new(),
+            scores,
+            analysis: String::new(),
+        });
+        let round = (proposals(), prop::collection::vec(candidate, 1..4), any::<prop::sample::Index>(), feedback());
+        prop::collection::vec(round, 0..3).prop_map(|rounds| {
+            let rounds = rounds.into_iter().enumerate().map(|(index, (proposals, candidates, best, feedback))| {
+                RoundSummary { index, best: best.index(candidates.len()), proposals, candidates, feedback }
+            });
+            Arc::new(rounds.collect())
+        })
+    }
+
+    fn negotiator() -> impl Strategy<Value = RoleContext> {
+        let others = members().prop_flat_map(|m| m[1..].iter().cloned().map(other).collect::<Vec<_>>());
+        (members(), others, conflicts(), proposals(), history(), feedback(), rule(), 1..=8usize).prop_map(
+            |(m, others, conflicts, round_messages, history, feedback, rule, k)| RoleContext::Negotiator {
+                me: m[0].clone(),
+                others,
+                conflicts,
+                round: history.len(),
+                round_messages,
+                history,
+                feedback,
+                rule,
+                k,
+            },
+        )
+    }
+
+    fn context() -> impl Strategy<Value = RoleContext> {
+        let candidates = (members(), conflicts(), proposals(), feedback(), rule(), 1..=8usize).prop_map(
+            |(members, conflicts, round_messages, feedback, rule, k)| RoleContext::Candidates {
+                members,
+                conflicts,
+                round_messages,
+                feedback,
+                rule,
+                k,
+            },
+        );
+        let consensus = (plan(), proposals(), 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, m, safety, efficiency)| {
+            RoleContext::Consensus { plan, round_messages: m, safety, efficiency }
+        });
+        let shallow = (plan(), scores(), 0.5..1.0f64, 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, s, tau, pt, et)| {
+            RoleContext::ShallowReflection {
+                plan,
+                safety: s.safety,
+                efficiency: s.efficiency,
+                consensus: s.consensus,
+                total: s.total,
+                tau,
+                pairwise: s.pairwise,
+                pair_threshold: pt,
+                efficiency_threshold: et,
+            }
+        });
+        let deep = (members(), conflicts(), history(), 20..400usize, 0.0..1.0f64).prop_map(
+            |(members, conflicts, history, max_chars, pair_threshold)| RoleContext::DeepReflection {
+                members,
+                conflicts,
+                history,
+                max_chars,
+                pair_threshold,
+            },
+        );
+        prop_oneof![negotiator(), candidates, consensus, shallow, deep]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// Any context of any role, built into a prompt and decoded, comes back as written:
+        /// a field the prompt does not write would come back different.
+        #[test]
+        fn any_context_decodes_to_itself_as_written(ctx in context()) {
+            let (system, user) = messages(&build(&ctx, &ids()));
+            let view = decode(&system, &user).map_err(|e| TestCaseError::fail(format!("{e}:\n{user}")))?;
+            prop_assert_eq!(view.ids, ids());
+            prop_assert_eq!(view.context, as_written(&ctx), "{}", user);
+        }
+    }
+}
