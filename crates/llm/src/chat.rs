@@ -2,8 +2,9 @@
 //!
 //! Every backend (OpenAI-compatible servers, in-process GGUF inference, the record/replay cache,
 //! the embedded rule-based model, the scripted test model) implements [`ChatModel`]. A [`ChatRequest`] names the negotiation [`Role`] it is made for, so
-//! a deployment can route each role to its own model, and may carry a typed JSON `context` for
-//! backends that answer from data rather than from the prompt text.
+//! a deployment can route each role to its own model, and may carry the typed data behind its
+//! prompt, which no model reads (every model, the embedded one included, answers from the
+//! messages): test instruments label what they record with it.
 
 use std::fmt;
 use std::ops::{Add, AddAssign};
@@ -148,8 +149,8 @@ impl Default for SamplingParams {
     }
 }
 
-/// A chat request: messages, the role, sampling, and an optional typed context (JSON) that a
-/// backend which does not read text (the embedded rule-based model) answers from.
+/// A chat request: messages, the role, sampling, and optionally the typed data behind the
+/// prompt (for test instruments; no model answers from it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ChatRequest {
     /// The negotiation role this request is made for.
@@ -159,11 +160,11 @@ pub struct ChatRequest {
     /// How to sample the answer.
     #[serde(default)]
     pub sampling: SamplingParams,
-    /// Typed data behind the prompt, for backends that answer from data rather than text.
+    /// Typed data behind the prompt, as JSON (no model reads it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub context: Option<serde_json::Value>,
-    /// The same data as an in-process value, shared without copying or serialising (what the
-    /// embedded model reads on the hot path); never serialised.
+    /// The same data as an in-process value, shared without copying or serialising (what test
+    /// instruments read to label a request); never serialised.
     #[serde(skip)]
     pub typed: Option<TypedContext>,
     /// The JSON schema the answer must follow, for servers that constrain their output to one
