@@ -402,9 +402,6 @@ pub fn coordinator_with(
         other => return Err(UnknownMethod(other.to_string())),
     };
     let mut n = ModelNegotiation::new(variant, backends.models.clone(), config.negotiation.clone(), seed);
-    // The episode's seed reaches the models in every request's sampling seed, as a server or a
-    // reference model that draws reads it (the prompts say nothing of it).
-    n.sampling.seed = Some(seed);
     n.name = method.to_string();
     n.parallel_consensus = backends.parallel_consensus;
     Ok(Box::new(n))
