@@ -16,6 +16,7 @@
 
 pub mod config;
 pub mod episode;
+pub mod free_flow;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod results;

@@ -5,12 +5,13 @@
 
 use crate::config::Config;
 use crate::episode::{run_episode_traced, EpisodeResult};
+use crate::free_flow::{self, FreeFlow};
 use crate::results::{self, Manifest, ResultLine, ResultsError, TestKey, TimingLine, TranscriptLine};
 use crate::summary;
 use crate::trace::Trace;
 use colmin_sim::{Scenario, Traffic};
 use rayon::prelude::*;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -214,6 +215,7 @@ pub fn run_bench(
         .num_threads(spec.jobs)
         .build()
         .map_err(|e| BenchError::Episode { key: "thread pool".into(), message: e.to_string() })?;
+    let free = free_flows(spec, &pending, &pool)?;
     let run_one = |key: &&TestKey| -> Result<(), BenchError> {
         let scenario = by_name(&key.scenario)
             .ok_or_else(|| BenchError::Episode { key: key.to_string(), message: "scenario vanished".into() })?;
@@ -221,8 +223,11 @@ pub fn run_bench(
             colmin_negotiate::coordinator_with(&key.method, &spec.config.methods(), key.seed, &spec.backends)?;
         let mut trace = spec.on_trace.as_ref().map(|_| Trace::default());
         let config = spec.config_for(key);
-        let result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &config, trace.as_mut())
+        let mut result = run_episode_traced(scenario, key.traffic, coord.as_mut(), key.seed, &config, trace.as_mut())
             .map_err(|e| BenchError::Episode { key: key.to_string(), message: e.to_string() })?;
+        if let Some(ff) = free.get(&key.scenario) {
+            free_flow::score_time_loss(&mut result, ff);
+        }
         let line = ResultLine { result, config };
         // The results line is the episode's commit record, written last: a run killed before it
         // reruns the episode on resume, and what it wrote before (a replay, a transcript, a
@@ -247,6 +252,27 @@ pub fn run_bench(
     let ran = pending.len();
     let (results, summary) = finalize(dir, &man)?;
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
+}
+
+/// The free-flow drives of every scenario with a pending test, each computed once (they depend
+/// on neither the method nor the seed), in parallel on the run's pool.
+fn free_flows(
+    spec: &BenchSpec,
+    pending: &[&TestKey],
+    pool: &rayon::ThreadPool,
+) -> Result<BTreeMap<String, Vec<FreeFlow>>, BenchError> {
+    let names: Vec<&str> = pending.iter().map(|k| k.scenario.as_str()).collect::<BTreeSet<_>>().into_iter().collect();
+    pool.install(|| {
+        names
+            .par_iter()
+            .filter_map(|n| spec.scenarios.iter().find(|s| s.name() == *n))
+            .map(|s| {
+                free_flow::free_flow(s, &spec.config)
+                    .map(|f| (s.name().to_string(), f))
+                    .map_err(|e| BenchError::Episode { key: format!("{} free flow", s.name()), message: e.to_string() })
+            })
+            .collect()
+    })
 }
 
 /// The lines of finished tests, one per test, in canonical order: of several lines of a test (a

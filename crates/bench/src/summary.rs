@@ -1,11 +1,15 @@
 //! The benchmark summary in the paper's layout: one row per method, Total, IC, LM and LC, each
 //! with DS, RC, IS and SR (category figures are means over routes, REFERENCE section 3), one table
-//! per traffic setting, and a second table of what happened (collisions, timeouts, blocked,
-//! negotiations).
+//! per traffic setting, a second table of what happened (collisions, timeouts, blocked,
+//! negotiations) and a third of the delay (time loss against the free-flow drive, mean speed,
+//! stops, as SUMO's tripinfo reports them). Every figure comes with its 95 % interval over the
+//! episodes (routes × seeds) as samples ([`colmin_sim::metrics::Estimate`]), written by
+//! [`fmt_estimate`]: `97.30 ± 1.20` (Student's t), `0.80 [0.62, 0.91]` (Wilson's, for a share),
+//! `100.00 (n = 1)` where a cell has one episode.
 
 use crate::episode::EpisodeResult;
 use colmin_negotiate::LatencyMode;
-use colmin_sim::metrics::{category_figures, CategoryFigures, RouteStatus};
+use colmin_sim::metrics::{category_figures, CategoryFigures, Estimate, RouteStatus};
 use colmin_sim::scenario::Category;
 use colmin_sim::Traffic;
 use std::fmt::Write;
@@ -23,11 +27,64 @@ pub struct MethodRow {
     pub lm: CategoryFigures,
     pub lc: CategoryFigures,
     pub collisions: usize,
+    /// Counted collisions per route, with its interval.
+    pub collisions_per_route: Estimate,
     pub routes_with_collision: usize,
     pub timeouts: usize,
     pub blocked: usize,
     pub negotiations: usize,
+    /// The delay figures, Total, IC, LM and LC (the order of the category figures).
+    pub delay: [DelayFigures; 4],
 }
+
+/// The delay figures of a set of routes: each route's figure is the mean over its CAVs, and the
+/// estimates are over routes (episodes).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DelayFigures {
+    /// Time loss per CAV, seconds: time on the route minus the free-flow time to where it got.
+    /// Routes without free-flow drives are left out.
+    pub time_loss_s: Estimate,
+    /// Mean speed on the route, m/s.
+    pub mean_speed_mps: Estimate,
+    /// Halts per CAV (speed below 0.1 m/s after moving).
+    pub stops: Estimate,
+}
+
+/// A route's delay: the mean over its CAVs of time loss (`None` where no CAV has one), mean
+/// speed and stops.
+pub fn route_delay(r: &EpisodeResult) -> (Option<f64>, f64, f64) {
+    let n = r.cavs.len().max(1) as f64;
+    let losses: Vec<f64> = r.cavs.iter().filter_map(|c| c.time_loss_s).collect();
+    let loss = (!losses.is_empty()).then(|| losses.iter().sum::<f64>() / losses.len() as f64);
+    let speed = r.cavs.iter().map(|c| c.outcome.mean_speed_mps).sum::<f64>() / n;
+    let stops = r.cavs.iter().map(|c| c.outcome.stops as f64).sum::<f64>() / n;
+    (loss, speed, stops)
+}
+
+/// The delay figures of `routes`.
+pub fn delay_figures(routes: &[&EpisodeResult]) -> DelayFigures {
+    let d: Vec<_> = routes.iter().map(|r| route_delay(r)).collect();
+    DelayFigures {
+        time_loss_s: Estimate::mean_of(&d.iter().filter_map(|x| x.0).collect::<Vec<_>>()),
+        mean_speed_mps: Estimate::mean_of(&d.iter().map(|x| x.1).collect::<Vec<_>>()),
+        stops: Estimate::mean_of(&d.iter().map(|x| x.2).collect::<Vec<_>>()),
+    }
+}
+
+/// A figure with its interval, `decimals` after the point: `97.30 ± 1.20` for a symmetric
+/// interval, `0.80 [0.62, 0.91]` for an asymmetric one (Wilson's), `100.00 (n = 1)` for a single
+/// sample, `–` for none.
+pub fn fmt_estimate(e: &Estimate, decimals: usize) -> String {
+    match e.n {
+        0 => "–".to_string(),
+        1 => format!("{:.*} (n = 1)", decimals, e.mean),
+        _ if e.symmetric() => format!("{:.*} ± {:.*}", decimals, e.mean, decimals, e.half_width()),
+        _ => format!("{:.*} [{:.*}, {:.*}]", decimals, e.mean, decimals, e.ci.lo, decimals, e.ci.hi),
+    }
+}
+
+/// What the intervals of every table are, for a line under a heading.
+pub const INTERVALS_NOTE: &str = "Each figure: its mean ± the half-width of its 95 % interval over episodes (routes × seeds) as samples (Student's t); SR (a share of routes) with Wilson's interval [low, high]; per-negotiation figures (convergence included) as ratios, with the episodes as samples; `n = 1` where a cell has one episode.";
 
 /// Figures for each run (labels as [`crate::results::run_label`] makes them, in `methods`
 /// order) under `traffic`.
@@ -37,10 +94,10 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
         .filter_map(|m| {
             let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
             let first = rs.first()?;
-            let fig = |c: Option<Category>| {
-                let scores: Vec<_> = rs.iter().filter(|r| c.is_none_or(|c| r.category == c)).map(|r| r.score).collect();
-                category_figures(&scores)
-            };
+            let of = |c: Option<Category>| rs.iter().copied().filter(move |r| c.is_none_or(|c| r.category == c));
+            let fig = |c: Option<Category>| category_figures(&of(c).map(|r| r.score).collect::<Vec<_>>());
+            let delay = |c: Option<Category>| delay_figures(&of(c).collect::<Vec<_>>());
+            let cats = [None, Some(Category::IC), Some(Category::LM), Some(Category::LC)];
             let cav_status = |s: RouteStatus| rs.iter().flat_map(|r| &r.cavs).filter(|c| c.outcome.status == s).count();
             Some(MethodRow {
                 method: m.clone(),
@@ -51,20 +108,24 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
                 lm: fig(Some(Category::LM)),
                 lc: fig(Some(Category::LC)),
                 collisions: rs.iter().map(|r| r.collisions).sum(),
+                collisions_per_route: Estimate::mean_of(&rs.iter().map(|r| r.collisions as f64).collect::<Vec<_>>()),
                 routes_with_collision: rs.iter().filter(|r| r.collisions > 0).count(),
                 timeouts: cav_status(RouteStatus::Timeout),
                 blocked: cav_status(RouteStatus::Blocked),
                 negotiations: rs.iter().map(|r| r.negotiations).sum(),
+                delay: cats.map(delay),
             })
         })
         .collect()
 }
 
+/// DS, RC, IS and SR with their intervals, each as a Markdown cell.
 fn cells(f: &CategoryFigures) -> String {
     if f.n == 0 {
         return " – | – | – | – |".to_string();
     }
-    format!(" {:.2} | {:.2} | {:.3} | {:.2} |", f.ds, f.rc, f.is, f.sr)
+    let [ds, rc, is, sr] = f.estimates();
+    format!(" {} | {} | {} | {} |", fmt_estimate(&ds, 2), fmt_estimate(&rc, 2), fmt_estimate(&is, 3), fmt_estimate(&sr, 2))
 }
 
 /// The summary as Markdown.
@@ -92,29 +153,11 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
         let _ = writeln!(out, "## {title} ({n} routes per method)\n");
         let _ = writeln!(
             out,
-            "DS and RC in %, IS in (0, 1], SR as a share of routes; category figures are means over routes.\n"
+            "DS and RC in %, IS in (0, 1], SR as a share of routes; category figures are means over routes.\n{INTERVALS_NOTE}\n"
         );
-        let _ = writeln!(
-            out,
-            "| Method | Total DS | RC | IS | SR | IC DS | RC | IS | SR | LM DS | RC | IS | SR | LC DS | RC | IS | SR |"
-        );
-        let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-        for r in &rs {
-            let _ =
-                writeln!(out, "| {} |{}{}{}{}", r.method, cells(&r.total), cells(&r.ic), cells(&r.lm), cells(&r.lc));
-        }
-        let _ = writeln!(
-            out,
-            "\n| Method | collisions | routes with a collision | CAVs timed out | CAVs blocked | negotiations |"
-        );
-        let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|");
-        for r in &rs {
-            let _ = writeln!(
-                out,
-                "| {} | {} | {} / {} | {} | {} | {} |",
-                r.method, r.collisions, r.routes_with_collision, r.total.n, r.timeouts, r.blocked, r.negotiations
-            );
-        }
+        score_table(&mut out, &rs);
+        events_table(&mut out, &rs);
+        delay_table(&mut out, &rs);
         process_table(&mut out, results, traffic, methods);
         ablation_table(&mut out, &rs);
         candidate_table(&mut out, &rs, results, traffic);
@@ -124,23 +167,75 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
     out
 }
 
-/// Process-level figures of the model-driven methods, per negotiation.
+/// The paper's table: DS, RC, IS and SR, Total, IC, LM and LC.
+fn score_table(out: &mut String, rs: &[MethodRow]) {
+    let _ = writeln!(
+        out,
+        "| Method | Total DS | RC | IS | SR | IC DS | RC | IS | SR | LM DS | RC | IS | SR | LC DS | RC | IS | SR |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for r in rs {
+        let _ = writeln!(out, "| {} |{}{}{}{}", r.method, cells(&r.total), cells(&r.ic), cells(&r.lm), cells(&r.lc));
+    }
+}
+
+/// What happened: collisions, timeouts, blocked CAVs, negotiations.
+fn events_table(out: &mut String, rs: &[MethodRow]) {
+    let _ = writeln!(
+        out,
+        "\n| Method | collisions | collisions per route | routes with a collision | CAVs timed out | CAVs blocked | negotiations |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    for r in rs {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} / {} | {} | {} | {} |",
+            r.method,
+            r.collisions,
+            fmt_estimate(&r.collisions_per_route, 2),
+            r.routes_with_collision,
+            r.total.n,
+            r.timeouts,
+            r.blocked,
+            r.negotiations
+        );
+    }
+}
+
+/// The delay: time loss per CAV (Total, IC, LM, LC), mean speed and stops per CAV.
+fn delay_table(out: &mut String, rs: &[MethodRow]) {
+    let _ = writeln!(
+        out,
+        "\nDelay, per CAV (means over each route's CAVs, then over routes): time loss = time on the route − its free-flow time (driven alone) to where it got, s; mean speed = route progress / time on the route, m/s; stops = halts below 0.1 m/s after moving.\n"
+    );
+    let _ = writeln!(out, "| Method | Total time loss, s | IC | LM | LC | mean speed, m/s | stops |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    for r in rs {
+        let [t, ic, lm, lc] = r.delay.map(|d| fmt_estimate(&d.time_loss_s, 2));
+        let d = &r.delay[0];
+        let _ = writeln!(
+            out,
+            "| {} | {t} | {ic} | {lm} | {lc} | {} | {} |",
+            r.method,
+            fmt_estimate(&d.mean_speed_mps, 2),
+            fmt_estimate(&d.stops, 2)
+        );
+    }
+}
+
+/// Process-level figures of the model-driven methods, per negotiation: each a ratio over the
+/// episodes ([`Estimate::ratio`]), convergence a share of the negotiations.
 fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, methods: &[String]) {
     let mut rows = Vec::new();
     for m in methods {
         let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
         let mut st = colmin_negotiate::NegotiationStats::default();
-        let mut any = false;
-        let mut wall = 0.0;
-        for r in &rs {
-            if let Some(p) = &r.process {
-                st.add(p);
-                any = true;
-            }
-            wall += r.negotiation_wall_s;
+        let per_episode = process_of(&rs);
+        for (p, _) in &per_episode {
+            st.add(p);
         }
-        if any && st.negotiations > 0 {
-            rows.push((m.clone(), st, wall));
+        if !per_episode.is_empty() && st.negotiations > 0 {
+            rows.push((m.clone(), st, per_episode));
         }
     }
     if rows.is_empty() {
@@ -157,8 +252,10 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
     });
     let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|");
-    for (m, st, wall) in rows {
-        let n = st.negotiations as f64;
+    for (m, st, eps) in rows {
+        let ratio = |y: &dyn Fn(&Stats, f64) -> f64| per_negotiation(&eps, y);
+        let share = ratio(&|p, _| p.converged as f64);
+        let convergence = Estimate { mean: 100.0 * share.mean, ci: scale(share.ci, 100.0), ..share };
         let fb = if st.fallbacks.is_empty() {
             "0".to_string()
         } else {
@@ -166,17 +263,34 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
         };
         let _ = writeln!(
             out,
-            "| {m} | {} | {:.2} | {:.1} % | {:.2} | {:.0} | {:.1} | {:.2} | {fb} | {} |",
+            "| {m} | {} | {} | {} % | {} | {} | {} | {} | {fb} | {} |",
             st.negotiations,
-            st.rounds as f64 / n,
-            100.0 * st.converged as f64 / n,
-            st.overconfident as f64 / n,
-            (st.prompt_tokens + st.completion_tokens) as f64 / n,
-            st.calls as f64 / n,
-            1000.0 * wall / n,
+            fmt_estimate(&ratio(&|p, _| p.rounds as f64), 2),
+            fmt_estimate(&convergence, 1),
+            fmt_estimate(&ratio(&|p, _| p.overconfident as f64), 2),
+            fmt_estimate(&ratio(&|p, _| (p.prompt_tokens + p.completion_tokens) as f64), 0),
+            fmt_estimate(&ratio(&|p, _| p.calls as f64), 1),
+            fmt_estimate(&ratio(&|_, w| 1000.0 * w), 2),
             st.repairs
         );
     }
+}
+
+type Stats = colmin_negotiate::NegotiationStats;
+
+/// The process figures of the episodes that have them, with their wall time coordinating.
+fn process_of<'a>(rs: &[&'a EpisodeResult]) -> Vec<(&'a Stats, f64)> {
+    rs.iter().filter_map(|r| r.process.as_ref().map(|p| (p, r.negotiation_wall_s))).collect()
+}
+
+/// A figure per negotiation, `Σ y / Σ negotiations` over the episodes, with its interval
+/// (episodes as samples); `y` reads an episode's process figures and its wall time.
+fn per_negotiation(eps: &[(&Stats, f64)], y: &dyn Fn(&Stats, f64) -> f64) -> Estimate {
+    Estimate::ratio(&eps.iter().map(|(p, w)| (y(p, *w), p.negotiations as f64)).collect::<Vec<_>>())
+}
+
+fn scale(i: colmin_sim::metrics::Interval, k: f64) -> colmin_sim::metrics::Interval {
+    colmin_sim::metrics::Interval { lo: i.lo * k, hi: i.hi * k }
 }
 
 /// The candidate-count ablation: methods run as `NAME/k=K`.
@@ -195,20 +309,15 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
     let _ = writeln!(out, "| Method | K | DS | RC | IS | SR | rounds per negotiation | tokens per negotiation |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|");
     for (r, base, k) in ks {
-        let mut st = colmin_negotiate::NegotiationStats::default();
-        for e in results.iter().filter(|e| e.traffic == traffic && e.label() == r.method) {
-            if let Some(p) = &e.process {
-                st.add(p);
-            }
-        }
-        let n = st.negotiations.max(1) as f64;
+        let rs: Vec<&EpisodeResult> = results.iter().filter(|e| e.traffic == traffic && e.label() == r.method).collect();
+        let eps = process_of(&rs);
         let base = crate::results::run_label(base, r.latency);
         let _ = writeln!(
             out,
-            "| {base} | {k} |{} {:.2} | {:.0} |",
+            "| {base} | {k} |{} {} | {} |",
             cells(&r.total),
-            st.rounds as f64 / n,
-            (st.prompt_tokens + st.completion_tokens) as f64 / n
+            fmt_estimate(&per_negotiation(&eps, &|p, _| p.rounds as f64), 2),
+            fmt_estimate(&per_negotiation(&eps, &|p, _| (p.prompt_tokens + p.completion_tokens) as f64), 0)
         );
     }
 }
@@ -237,7 +346,9 @@ fn latency_table(out: &mut String, rows: &[MethodRow]) {
             .map(|m| {
                 rows.iter()
                     .find(|r| r.base == b && r.latency == *m)
-                    .map_or("–".to_string(), |r| format!("{:.2} / {}", r.total.ds, r.collisions))
+                    .map_or("–".to_string(), |r| {
+                        format!("{} / {}", fmt_estimate(&r.total.estimates()[0], 2), r.collisions)
+                    })
             })
             .collect();
         let _ = writeln!(out, "| {b} | {} |", cells.join(" | "));
@@ -267,5 +378,18 @@ fn ablation_table(out: &mut String, rows: &[MethodRow]) {
     let _ = writeln!(out, "|---|---:|---:|---:|---:|");
     for (label, r) in present {
         let _ = writeln!(out, "| {label} |{}", cells(&r.total));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn estimates_print_with_their_interval_or_n_1() {
+        assert_eq!(fmt_estimate(&Estimate::mean_of(&[2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]), 2), "5.00 ± 1.79");
+        assert_eq!(fmt_estimate(&Estimate::mean_of(&[97.25]), 1), "97.2 (n = 1)");
+        assert_eq!(fmt_estimate(&Estimate::proportion(8, 10), 2), "0.80 [0.49, 0.94]");
+        assert_eq!(fmt_estimate(&Estimate::default(), 2), "–");
     }
 }

@@ -594,12 +594,15 @@ fn infraction_text(i: &Infraction) -> String {
 fn print_result(r: &EpisodeResult) {
     for c in &r.cavs {
         let inf: Vec<String> = c.outcome.infractions.iter().map(infraction_text).collect();
+        let loss = c.time_loss_s.map_or("–".to_string(), |l| format!("{l:.2} s"));
         println!(
-            "{}: {:<9} RC {:6.2}  penalty {:.3}  {}",
+            "{}: {:<9} RC {:6.2}  penalty {:.3}  time loss {loss}  {:.1} m/s  {} stops  {}",
             c.name,
             format!("{:?}", c.outcome.status).to_lowercase(),
             c.outcome.route_completion,
             c.penalty,
+            c.outcome.mean_speed_mps,
+            c.outcome.stops,
             if inf.is_empty() { "no infractions".to_string() } else { inf.join("; ") }
         );
     }
@@ -725,8 +728,9 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     println!("running: method {method}, traffic {}, seed {seed}", traffic.as_str());
     let t0 = Instant::now();
-    let r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
+    let mut r = run_episode(&s, traffic, coord.as_mut(), seed, &config)?;
     let wall = t0.elapsed().as_secs_f64();
+    colmin_bench::free_flow::score_time_loss(&mut r, &colmin_bench::free_flow::free_flow(&s, &config)?);
     print_result(&r);
     if transcript {
         for n in &r.records {

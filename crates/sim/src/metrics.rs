@@ -39,6 +39,19 @@ pub const MIN_ROUTE_LENGTH_M: f64 = 1e-6;
 /// floating-point rounding.
 const BLOCKED_TIME_SLACK_S: f64 = 1e-6;
 
+/// A CAV slower than this, in m/s, is halting, for the stop count of [`CavOutcome::stops`]:
+/// 0.1, SUMO's halting threshold (the `waitingCount` of its tripinfo output).
+pub const HALTING_SPEED_MPS: f64 = 0.1;
+
+/// Spacing of the progress profile a [`RouteMonitor`] keeps ([`RouteMonitor::profile`]): a point
+/// each time the route progress has grown this many metres, plus the route's last moment.
+/// Linear interpolation between points 0.25 m apart errs by far less than a control step.
+pub const PROFILE_STEP_M: f64 = 0.25;
+
+/// A profile point is also kept at the first progress after this many seconds without one, so
+/// that the end of a halt is dated to the step, not interpolated across it.
+pub const PROFILE_GAP_S: f64 = 0.5;
+
 /// All leaderboard constants. The defaults are the CARLA leaderboard / InterDrive values of
 /// REFERENCE.md section 3.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -275,6 +288,18 @@ pub struct RouteMonitor {
     status: RouteStatus,
     /// When the route ended, if it has.
     end_time_s: Option<f64>,
+    /// Time of the last step seen, seconds.
+    last_time_s: f64,
+    /// Whether the CAV has been at or above [`HALTING_SPEED_MPS`] since its last halt began (or
+    /// since the start): the next step below it begins a new halt.
+    moving: bool,
+    /// Halts counted so far.
+    stops: usize,
+    /// Time spent halting (below [`HALTING_SPEED_MPS`] after moving), seconds.
+    halted_s: f64,
+    /// `(time, largest progress)` each time the progress grew [`PROFILE_STEP_M`], and when the
+    /// route ended.
+    profile: Vec<(f64, f64)>,
 }
 
 impl RouteMonitor {
@@ -292,6 +317,11 @@ impl RouteMonitor {
             last_collision_time_by_actor: BTreeMap::new(),
             status: RouteStatus::Running,
             end_time_s: None,
+            last_time_s: 0.0,
+            moving: false,
+            stops: 0,
+            halted_s: 0.0,
+            profile: Vec::new(),
         }
     }
 
@@ -342,6 +372,15 @@ impl RouteMonitor {
         let len = self.effective_length_m();
         if s.progress_m.is_finite() {
             self.max_progress_m = self.max_progress_m.max(s.progress_m.clamp(0.0, len));
+        }
+        if s.time_s.is_finite() {
+            self.last_time_s = s.time_s;
+        }
+        self.count_halt(s.speed_mps, s.dt_s);
+        let (t, m) = (self.last_time_s, self.max_progress_m);
+        let due = |&(tp, p): &(f64, f64)| m >= p + PROFILE_STEP_M || (m > p && t - tp >= PROFILE_GAP_S);
+        if self.profile.last().is_none_or(due) {
+            self.profile.push((t, m));
         }
         if !s.in_route_lanes {
             self.outside_lanes_m += non_negative(s.moved_m);
@@ -460,12 +499,18 @@ impl RouteMonitor {
         if pct > 0.0 {
             infractions.push(Infraction::OutsideRouteLanes { pct });
         }
+        let on_route_s = self.end_time_s.unwrap_or(self.last_time_s);
+        let mean_speed_mps = if on_route_s > 0.0 { self.max_progress_m / on_route_s } else { 0.0 };
         CavOutcome {
             route_length_m: self.route_length_m,
             route_completion: self.route_completion(),
             status: self.status,
             end_time_s: self.end_time_s,
             infractions,
+            progress_m: self.max_progress_m,
+            mean_speed_mps,
+            stops: self.stops,
+            halted_s: (self.halted_s * 1000.0).round() / 1000.0,
         }
     }
 
@@ -477,6 +522,42 @@ impl RouteMonitor {
         self.status = status;
         self.end_time_s = Some(time_s);
         self.infractions.extend(infraction);
+        if self.profile.last().is_none_or(|&(t, p)| t != time_s || p != self.max_progress_m) {
+            self.profile.push((time_s, self.max_progress_m));
+        }
+    }
+
+    /// SUMO's halt count: a step below [`HALTING_SPEED_MPS`] after the CAV was at or above it
+    /// begins one halt; standing at the start is not one. Every step of a halt (`dt_s` long)
+    /// adds to the halted time. A non-finite speed changes nothing.
+    fn count_halt(&mut self, speed_mps: f64, dt_s: f64) {
+        if !speed_mps.is_finite() {
+            return;
+        }
+        if speed_mps >= HALTING_SPEED_MPS {
+            self.moving = true;
+            return;
+        }
+        if self.moving {
+            self.moving = false;
+            self.stops += 1;
+        }
+        if self.stops > 0 {
+            self.halted_s += non_negative(dt_s);
+        }
+    }
+
+    /// The route progress over time: `(time s, largest progress m)`, a point each time the
+    /// progress grew [`PROFILE_STEP_M`] (or grew at all [`PROFILE_GAP_S`] after the last point)
+    /// and one when the route ended; non-decreasing in both. The
+    /// time at which a free-flow drive first reached an arc length is read from it.
+    pub fn profile(&self) -> &[(f64, f64)] {
+        &self.profile
+    }
+
+    /// Halts so far (see [`CavOutcome::stops`]).
+    pub fn stops(&self) -> usize {
+        self.stops
     }
 }
 
@@ -493,6 +574,21 @@ pub struct CavOutcome {
     pub end_time_s: Option<f64>,
     /// All counted infractions.
     pub infractions: Vec<Infraction>,
+    /// The largest route progress reached, metres (at least `completion_fraction` of the route
+    /// once completed: the completion rule ends a route short of its end).
+    #[serde(default)]
+    pub progress_m: f64,
+    /// Mean speed on the route, m/s: `progress_m` over the time on the route (its end time, or
+    /// the last step's), as SUMO's tripinfo reports route length over duration.
+    #[serde(default)]
+    pub mean_speed_mps: f64,
+    /// Halts: times its speed fell below [`HALTING_SPEED_MPS`] after moving, once per halt
+    /// (SUMO's `waitingCount`); standing still at the spawn is not one.
+    #[serde(default)]
+    pub stops: usize,
+    /// Seconds spent in those halts (SUMO's `waitingTime`, without the wait at the spawn).
+    #[serde(default)]
+    pub halted_s: f64,
 }
 
 impl CavOutcome {
@@ -528,7 +624,8 @@ pub fn route_score(cavs: &[CavOutcome], p: &LeaderboardParams) -> RouteScore {
     RouteScore { rc, is, ds, success: ds > p.success_ds }
 }
 
-/// The figures the paper reports for a category (or the total) of routes.
+/// The figures the paper reports for a category (or the total) of routes, each with its 95 %
+/// interval over the routes ([`CategoryIntervals`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct CategoryFigures {
     /// Number of routes.
@@ -541,22 +638,170 @@ pub struct CategoryFigures {
     pub is: f64,
     /// Success rate: share of successful routes, 0..=1 (the paper writes 0.80).
     pub sr: f64,
+    /// The 95 % intervals of the four figures.
+    #[serde(default)]
+    pub ci: CategoryIntervals,
 }
 
-/// Category figures: means over routes of DS, RC and IS, and SR = share of successful routes.
-/// The mean DS is not the mean RC × the mean IS. No routes -> all zeros with n = 0.
+/// The 95 % intervals of a [`CategoryFigures`]: Student's t over the routes for DS, RC and IS,
+/// Wilson's for SR (a proportion). With fewer than two routes each is the figure itself.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct CategoryIntervals {
+    pub ds: Interval,
+    pub rc: Interval,
+    pub is: Interval,
+    pub sr: Interval,
+}
+
+impl CategoryFigures {
+    /// DS, RC, IS and SR as estimates with their intervals, in that order.
+    pub fn estimates(&self) -> [Estimate; 4] {
+        let e = |mean, ci| Estimate { n: self.n, mean, ci };
+        [e(self.ds, self.ci.ds), e(self.rc, self.ci.rc), e(self.is, self.ci.is), e(self.sr, self.ci.sr)]
+    }
+}
+
+/// Category figures: means over routes of DS, RC and IS, and SR = share of successful routes,
+/// each with its 95 % interval ([`Estimate::mean_of`], [`Estimate::proportion`]). The mean DS is
+/// not the mean RC × the mean IS. No routes -> all zeros with n = 0.
 pub fn category_figures(routes: &[RouteScore]) -> CategoryFigures {
     if routes.is_empty() {
         return CategoryFigures::default();
     }
     let n = routes.len();
-    let mean = |f: fn(&RouteScore) -> f64| routes.iter().map(f).sum::<f64>() / n as f64;
+    let of = |f: fn(&RouteScore) -> f64| Estimate::mean_of(&routes.iter().map(f).collect::<Vec<_>>());
+    let (ds, rc, is) = (of(|r| r.ds), of(|r| r.rc), of(|r| r.is));
+    let sr = Estimate::proportion(routes.iter().filter(|r| r.success).count(), n);
     CategoryFigures {
         n,
-        ds: mean(|r| r.ds),
-        rc: mean(|r| r.rc),
-        is: mean(|r| r.is),
-        sr: routes.iter().filter(|r| r.success).count() as f64 / n as f64,
+        ds: ds.mean,
+        rc: rc.mean,
+        is: is.mean,
+        sr: sr.mean,
+        ci: CategoryIntervals { ds: ds.ci, rc: rc.ci, is: is.ci, sr: sr.ci },
+    }
+}
+
+/// A closed interval, `lo..=hi`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Interval {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// A figure estimated from `n` samples, with its 95 % interval. With fewer than two samples the
+/// interval is the figure itself: there is no spread to estimate (a table then says `n = 1`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Estimate {
+    /// Number of samples (episodes: routes × seeds).
+    pub n: usize,
+    /// The figure: a mean, a proportion or a ratio.
+    pub mean: f64,
+    /// Its 95 % interval.
+    pub ci: Interval,
+}
+
+/// Standard normal 0.975 quantile.
+const Z_975: f64 = 1.959_963_984_540_054;
+
+/// Student's t 0.975 quantiles for 1 to 30 degrees of freedom.
+const T_975: [f64; 30] = [
+    12.706_204_736, 4.302_652_730, 3.182_446_305, 2.776_445_105, 2.570_581_836, 2.446_911_851, 2.364_624_252,
+    2.306_004_135, 2.262_157_163, 2.228_138_852, 2.200_985_160, 2.178_812_830, 2.160_368_656, 2.144_786_688,
+    2.131_449_546, 2.119_905_299, 2.109_815_578, 2.100_922_040, 2.093_024_054, 2.085_963_447, 2.079_613_845,
+    2.073_873_068, 2.068_657_610, 2.063_898_562, 2.059_538_553, 2.055_529_439, 2.051_830_516, 2.048_407_142,
+    2.045_229_642, 2.042_272_456,
+];
+
+/// Student's t 0.975 quantile with `df` degrees of freedom (`df` >= 1): the table up to 30, above
+/// it the Cornish-Fisher expansion around the normal quantile (within 1e-6 from 30 on).
+pub fn t_975(df: usize) -> f64 {
+    if let Some(t) = df.checked_sub(1).and_then(|k| T_975.get(k)) {
+        return *t;
+    }
+    let (z, v) = (Z_975, df.max(1) as f64);
+    let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+    let g1 = (z3 + z) / 4.0;
+    let g2 = (5.0 * z5 + 16.0 * z3 + 3.0 * z) / 96.0;
+    let g3 = (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / 384.0;
+    let g4 = (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / 92160.0;
+    z + g1 / v + g2 / v.powi(2) + g3 / v.powi(3) + g4 / v.powi(4)
+}
+
+impl Estimate {
+    /// A figure without an interval (fewer than two samples, or no spread to estimate).
+    fn point(n: usize, mean: f64) -> Estimate {
+        Estimate { n, mean, ci: Interval { lo: mean, hi: mean } }
+    }
+
+    /// The mean of `xs` and its t-interval: mean ± t(0.975, n − 1) · s / √n, `s` the sample
+    /// standard deviation. Non-finite samples are left out; none -> 0 with n = 0.
+    pub fn mean_of(xs: &[f64]) -> Estimate {
+        let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+        let n = v.len();
+        if n == 0 {
+            return Estimate::default();
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        if n < 2 {
+            return Estimate::point(n, mean);
+        }
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let half = t_975(n - 1) * (var / n as f64).sqrt();
+        Estimate { n, mean, ci: Interval { lo: mean - half, hi: mean + half } }
+    }
+
+    /// The proportion `k / n` and its Wilson score interval (z = 1.96), which stays inside
+    /// [0, 1] and is not degenerate at 0 or 1. `n` = 0 -> 0 with n = 0; `k` is capped at `n`.
+    pub fn proportion(k: usize, n: usize) -> Estimate {
+        if n == 0 {
+            return Estimate::default();
+        }
+        let (nf, p) = (n as f64, k.min(n) as f64 / n as f64);
+        if n < 2 {
+            return Estimate::point(n, p);
+        }
+        let z2 = Z_975 * Z_975;
+        let denom = 1.0 + z2 / nf;
+        let centre = (p + z2 / (2.0 * nf)) / denom;
+        let half = Z_975 / denom * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt();
+        Estimate { n, mean: p, ci: Interval { lo: (centre - half).max(0.0), hi: (centre + half).min(1.0) } }
+    }
+
+    /// A ratio of sums, `Σy / Σx` (a figure per negotiation, from episodes of several
+    /// negotiations each), with the episodes as samples: the t-interval of the ratio
+    /// estimator, half-width t(0.975, n − 1) · √(Σ(y − R·x)² / (n − 1) / n) / mean x. Only
+    /// pairs with `x` > 0 are samples; none -> 0 with n = 0.
+    pub fn ratio(pairs: &[(f64, f64)]) -> Estimate {
+        let v: Vec<(f64, f64)> = pairs.iter().copied().filter(|&(y, x)| y.is_finite() && x.is_finite() && x > 0.0).collect();
+        let n = v.len();
+        if n == 0 {
+            return Estimate::default();
+        }
+        let (sy, sx) = v.iter().fold((0.0, 0.0), |(a, b), &(y, x)| (a + y, b + x));
+        let r = sy / sx;
+        if n < 2 {
+            return Estimate::point(n, r);
+        }
+        let nf = n as f64;
+        let s2 = v.iter().map(|&(y, x)| (y - r * x).powi(2)).sum::<f64>() / (nf - 1.0);
+        let half = t_975(n - 1) * (s2 / nf).sqrt() / (sx / nf);
+        Estimate { n, mean: r, ci: Interval { lo: r - half, hi: r + half } }
+    }
+
+    /// Whether it has an interval: two samples or more.
+    pub fn has_interval(&self) -> bool {
+        self.n >= 2
+    }
+
+    /// The half-width of a symmetric interval (the larger side of an asymmetric one).
+    pub fn half_width(&self) -> f64 {
+        (self.ci.hi - self.mean).max(self.mean - self.ci.lo)
+    }
+
+    /// Whether the interval is symmetric about the figure (a t-interval; Wilson's is not).
+    pub fn symmetric(&self) -> bool {
+        ((self.ci.hi - self.mean) - (self.mean - self.ci.lo)).abs() <= 1e-9 * (1.0 + self.mean.abs())
     }
 }
 
@@ -618,6 +863,10 @@ mod tests {
             status: RouteStatus::Completed,
             end_time_s: None,
             infractions,
+            progress_m: rc,
+            mean_speed_mps: 0.0,
+            stops: 0,
+            halted_s: 0.0,
         }
     }
 
@@ -921,7 +1170,8 @@ mod tests {
         let s = route_score(&[], &p());
         assert_eq!(s, RouteScore { rc: 0.0, is: 1.0, ds: 0.0, success: false });
         let f = category_figures(&[]);
-        assert_eq!(f, CategoryFigures { n: 0, ds: 0.0, rc: 0.0, is: 0.0, sr: 0.0 });
+        assert_eq!(f, CategoryFigures::default());
+        assert_eq!(f.n, 0);
     }
 
     #[test]
@@ -970,5 +1220,127 @@ mod tests {
         assert_eq!(a.observe(&p(), &s), RouteStatus::Completed);
         assert_eq!(b.step(&p(), 4.0, 0.1, 49.9, 0.1, 0.2, 3.0, 0.3, true), RouteStatus::Completed);
         assert_eq!(a.outcome(), b.outcome());
+    }
+
+    /// One step at `speed` m/s, 0.05 s long, at `t` with `progress` m done of 100 m.
+    fn at_speed(m: &mut RouteMonitor, t: f64, progress: f64, speed: f64) {
+        m.step(&p(), t, 0.05, progress, 0.2, 100.0 - progress, speed, speed * 0.05, true);
+    }
+
+    #[test]
+    fn a_halt_is_counted_once_however_long_and_the_wait_at_the_spawn_is_none() {
+        let mut m = RouteMonitor::new(100.0);
+        let mut t = 0.0;
+        let mut s = 0.0;
+        let mut drive = |m: &mut RouteMonitor, steps: usize, speed: f64| {
+            for _ in 0..steps {
+                t += 0.05;
+                s += speed * 0.05;
+                at_speed(m, t, s, speed);
+            }
+        };
+        // Standing at the spawn for 1 s: no halt.
+        drive(&mut m, 20, 0.0);
+        assert_eq!(m.stops(), 0);
+        // Moving, then 2 s below 0.1 m/s (0.05 and 0.0 m/s): one halt.
+        drive(&mut m, 40, 5.0);
+        drive(&mut m, 20, 0.05);
+        drive(&mut m, 20, 0.0);
+        assert_eq!(m.stops(), 1);
+        // Moving again, then halting again: two.
+        drive(&mut m, 10, 0.1);
+        drive(&mut m, 10, 0.09);
+        assert_eq!(m.stops(), 2);
+        let o = m.outcome();
+        assert_eq!(o.stops, 2);
+        // 2 s + 0.5 s halted; the spawn's 1 s is not counted.
+        assert!(close(o.halted_s, 2.5), "{}", o.halted_s);
+        // 10 m + 0.05 m + 0.05 m + 0.045 m in 6 s.
+        assert!((o.progress_m - 10.145).abs() < 1e-9, "{}", o.progress_m);
+        assert!((o.mean_speed_mps - 10.145 / 6.0).abs() < 1e-9, "{}", o.mean_speed_mps);
+    }
+
+    #[test]
+    fn the_profile_dates_progress_every_quarter_metre_and_the_end_of_a_halt() {
+        let mut m = RouteMonitor::new(100.0);
+        // 1 m/s for 2 s: a point at 0.05 m, then every 0.25 m.
+        for k in 1..=40 {
+            at_speed(&mut m, k as f64 * 0.05, k as f64 * 0.05, 1.0);
+        }
+        // Standing 3 s at 2 m, then 0.01 m more: dated at once (3 s without a point).
+        for k in 41..=100 {
+            at_speed(&mut m, k as f64 * 0.05, 2.0, 0.0);
+        }
+        at_speed(&mut m, 5.05, 2.01, 0.2);
+        let p = m.profile().to_vec();
+        assert_eq!(p.first().copied(), Some((0.05, 0.05)));
+        assert!(p.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1), "{p:?}");
+        assert!(p.windows(2).all(|w| w[1].1 - w[0].1 <= PROFILE_STEP_M + 0.05 + 1e-9), "{p:?}");
+        assert!((p[p.len() - 1].0 - 5.05).abs() < 1e-9 && (p[p.len() - 1].1 - 2.01).abs() < 1e-9, "{p:?}");
+        // The route's end is the last point.
+        m.timeout(6.0);
+        assert_eq!(m.profile().last().copied(), Some((6.0, 2.01)));
+    }
+
+    #[test]
+    fn t_interval_matches_the_textbook() {
+        // Mean 5, s = 2.1381, t(0.975, 7) = 2.3646: 5 ± 1.7875.
+        let e = Estimate::mean_of(&[2.0, 4.0, 4.0, 4.0, 5.0, 5.0, 7.0, 9.0]);
+        assert_eq!(e.n, 8);
+        assert!(close(e.mean, 5.0));
+        assert!((e.half_width() - 1.787_488).abs() < 1e-5, "{e:?}");
+        assert!(e.symmetric() && e.has_interval());
+        // One sample: the figure itself, no interval; none: zero with n = 0.
+        let one = Estimate::mean_of(&[3.0]);
+        assert_eq!((one.n, one.mean, one.ci.lo, one.ci.hi), (1, 3.0, 3.0, 3.0));
+        assert!(!one.has_interval());
+        assert_eq!(Estimate::mean_of(&[]).n, 0);
+        // Non-finite samples are left out.
+        assert_eq!(Estimate::mean_of(&[1.0, f64::NAN, 3.0]).n, 2);
+    }
+
+    #[test]
+    fn t_quantiles_match_the_tables() {
+        for (df, t) in [(1, 12.7062), (2, 4.3027), (10, 2.2281), (30, 2.0423), (40, 2.0211), (60, 2.0003), (120, 1.9799)] {
+            assert!((t_975(df) - t).abs() < 1e-4, "df {df}: {} vs {t}", t_975(df));
+        }
+        // Towards the normal quantile for many degrees of freedom.
+        assert!((t_975(100_000) - 1.96).abs() < 1e-3);
+    }
+
+    #[test]
+    fn wilson_interval_matches_the_textbook() {
+        // 8 of 10: 0.80, Wilson (0.4902, 0.9433); 0 of 10: (0, 0.2775), not degenerate.
+        let e = Estimate::proportion(8, 10);
+        assert!(close(e.mean, 0.8));
+        assert!((e.ci.lo - 0.4902).abs() < 1e-4 && (e.ci.hi - 0.9433).abs() < 1e-4, "{e:?}");
+        assert!(!e.symmetric());
+        let z = Estimate::proportion(0, 10);
+        assert!(z.ci.lo.abs() < 1e-12 && (z.ci.hi - 0.2775).abs() < 1e-4, "{z:?}");
+        let all = Estimate::proportion(10, 10);
+        assert!((all.ci.hi - 1.0).abs() < 1e-12 && (all.ci.lo - 0.7225).abs() < 1e-4, "{all:?}");
+        assert_eq!(Estimate::proportion(0, 0), Estimate::default());
+    }
+
+    #[test]
+    fn ratio_interval_uses_the_episodes_as_samples() {
+        // Σy / Σx = 16 / 6; residuals (0.33, -1.33, 1): half-width 4.3027 · 0.6245 / 2 = 1.4928.
+        let e = Estimate::ratio(&[(3.0, 1.0), (4.0, 2.0), (9.0, 3.0), (5.0, 0.0)]);
+        assert_eq!(e.n, 3);
+        assert!((e.mean - 16.0 / 6.0).abs() < 1e-12);
+        assert!((e.half_width() - 1.492_781).abs() < 1e-5, "{e:?}");
+        // Proportional pairs: no spread.
+        let p = Estimate::ratio(&[(2.0, 1.0), (4.0, 2.0)]);
+        assert!(close(p.mean, 2.0) && close(p.half_width(), 0.0));
+    }
+
+    #[test]
+    fn category_figures_carry_their_intervals() {
+        let f = category_figures(&[score(100.0, 1.0, true), score(50.0, 1.0, false), score(90.0, 1.0, false)]);
+        let [ds, _, is, sr] = f.estimates();
+        assert!(close(ds.mean, 80.0) && ds.has_interval() && ds.ci.lo < 80.0 && ds.ci.hi > 80.0);
+        // No spread in IS: a zero-width interval.
+        assert!(close(is.ci.lo, 1.0) && close(is.ci.hi, 1.0));
+        assert_eq!(sr, Estimate::proportion(1, 3));
     }
 }

@@ -444,6 +444,10 @@ fn cav_outcome() -> impl Strategy<Value = CavOutcome> {
             status,
             end_time_s: None,
             infractions,
+            progress_m: route_completion,
+            mean_speed_mps: 0.0,
+            stops: 0,
+            halted_s: 0.0,
         })
 }
 

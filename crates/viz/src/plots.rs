@@ -10,7 +10,11 @@
 //! - [`candidate_curves`]: DS (Total) against the candidate count K, for methods run as
 //!   `NAME/k=K` with two K or more;
 //! - [`latency_groups`]: DS (Total) of each method without and with negotiation latency
-//!   (`NAME` or `NAME@ideal` beside `NAME@modelled` / `NAME@realtime`).
+//!   (`NAME` or `NAME@ideal` beside `NAME@modelled` / `NAME@realtime`);
+//! - [`delay_chart`]: the time loss per CAV of every method in every category.
+//!
+//! Bars of means carry whiskers: their 95 % intervals over the routes (as in `summary.md`),
+//! where a bar has two routes or more.
 //!
 //! [`figures`] makes every figure a directory supports; the same data gives the same bytes.
 
@@ -19,7 +23,7 @@ use crate::replay::escape as esc;
 use colmin_bench::episode::EpisodeResult;
 use colmin_bench::summary::{self, MethodRow};
 use colmin_negotiate::LatencyMode;
-use colmin_sim::metrics::CategoryFigures;
+use colmin_sim::metrics::Estimate;
 use colmin_sim::Traffic;
 use std::fmt::Write;
 use std::path::Path;
@@ -58,6 +62,14 @@ pub struct BarChart {
     pub groups: Vec<String>,
     pub series: Vec<String>,
     pub values: Vec<Vec<Option<f64>>>,
+    /// `errors[group][series]`: the 95 % interval of the value, drawn as a whisker; empty (or
+    /// `None`) where there is none.
+    pub errors: Vec<Vec<Option<(f64, f64)>>>,
+}
+
+/// The interval of an estimate, where it has one, multiplied by `k`.
+fn whisker(e: &Estimate, k: f64) -> Option<(f64, f64)> {
+    e.has_interval().then_some((k * e.ci.lo, k * e.ci.hi))
 }
 
 /// The category bars of one traffic setting: four panels, DS, RC, IS × 100, SR × 100, each with
@@ -75,24 +87,25 @@ pub struct MetricBars {
 /// so every panel reads 0–100; a category without routes has no bar.
 pub fn metric_bars(rows: &[MethodRow], traffic: Traffic) -> MetricBars {
     let methods: Vec<String> = rows.iter().map(|r| r.method.clone()).collect();
-    type Pick = fn(&CategoryFigures) -> f64;
-    let metrics: [(&str, &str, Pick); 4] = [
-        ("Driving score DS", "DS (%)", |f| f.ds),
-        ("Route completion RC", "RC (%)", |f| f.rc),
-        ("Infraction score IS × 100", "IS × 100", |f| 100.0 * f.is),
-        ("Success rate SR × 100", "SR (% of routes)", |f| 100.0 * f.sr),
+    let metrics: [(&str, &str, usize, f64); 4] = [
+        ("Driving score DS", "DS (%)", 0, 1.0),
+        ("Route completion RC", "RC (%)", 1, 1.0),
+        ("Infraction score IS × 100", "IS × 100", 2, 100.0),
+        ("Success rate SR × 100", "SR (% of routes)", 3, 100.0),
     ];
+    let pick = |c: usize, m: usize| -> Vec<Option<Estimate>> {
+        rows.iter().map(|r| Some(categories(r)[c]).filter(|f| f.n > 0).map(|f| f.estimates()[m])).collect()
+    };
     let panels = metrics
         .iter()
-        .map(|(title, y_label, pick)| BarChart {
+        .map(|&(title, y_label, m, k)| BarChart {
             title: title.to_string(),
             y_label: y_label.to_string(),
             y_max: 100.0,
             groups: CATEGORIES.iter().map(|c| c.to_string()).collect(),
             series: methods.clone(),
-            values: (0..4)
-                .map(|c| rows.iter().map(|r| Some(categories(r)[c]).filter(|f| f.n > 0).map(pick)).collect())
-                .collect(),
+            values: (0..4).map(|c| pick(c, m).iter().map(|e| e.map(|e| k * e.mean)).collect()).collect(),
+            errors: (0..4).map(|c| pick(c, m).iter().map(|e| e.and_then(|e| whisker(&e, k))).collect()).collect(),
         })
         .collect();
     MetricBars { traffic, methods, routes: rows.iter().map(|r| r.total.n).max().unwrap_or(0), panels }
@@ -267,7 +280,38 @@ pub fn latency_chart(groups: &[LatencyGroup], traffic: Traffic) -> BarChart {
             .iter()
             .map(|g| modes.iter().map(|m| g.bars.iter().find(|b| b.mode == *m).map(|b| b.ds)).collect())
             .collect(),
+        errors: Vec::new(),
     }
+}
+
+/// The time loss per CAV (Total, IC, LM, LC) of every method of `rows`, with its intervals; the
+/// axis runs to the largest upper end, rounded up to a multiple of 5 s. `None` when no route has
+/// a time loss (results made before free-flow drives, or episodes run outside the runner).
+pub fn delay_chart(rows: &[MethodRow], traffic: Traffic) -> Option<BarChart> {
+    let est = |c: usize| -> Vec<Option<Estimate>> {
+        rows.iter().map(|r| Some(r.delay[c].time_loss_s).filter(|e| e.n > 0)).collect()
+    };
+    let values: Vec<Vec<Option<f64>>> = (0..4).map(|c| est(c).iter().map(|e| e.map(|e| e.mean)).collect()).collect();
+    let errors: Vec<Vec<Option<(f64, f64)>>> =
+        (0..4).map(|c| est(c).iter().map(|e| e.and_then(|e| whisker(&e, 1.0))).collect()).collect();
+    let top = values
+        .iter()
+        .flatten()
+        .flatten()
+        .chain(errors.iter().flatten().flatten().map(|(_, hi)| hi))
+        .fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+    if !top.is_finite() {
+        return None;
+    }
+    Some(BarChart {
+        title: format!("Time loss per CAV by category, {}", traffic_title(traffic)),
+        y_label: "time loss (s)".into(),
+        y_max: (top.max(0.0) / 5.0).ceil().max(1.0) * 5.0,
+        groups: CATEGORIES.iter().map(|c| c.to_string()).collect(),
+        series: rows.iter().map(|r| r.method.clone()).collect(),
+        values,
+        errors,
+    })
 }
 
 fn mode_label(m: LatencyMode) -> &'static str {
@@ -471,8 +515,17 @@ fn bar_panel(c: &mut Canvas, a: Area, chart: &BarChart, colours: &[&str], value_
             let y = a.y(*v, chart.y_max).min(a.bottom - 1.5);
             let fill = colours.get(s).copied().unwrap_or(AXIS);
             c.rect(x + bw * 0.06, y, bw * 0.88, a.bottom - y, &format!(r#"fill="{fill}""#));
+            let err = chart.errors.get(g).and_then(|e| e.get(s)).copied().flatten();
+            if let Some((lo, hi)) = err {
+                let (xm, cap) = (x + bw / 2.0, (bw * 0.2).min(6.0));
+                let (ylo, yhi) = (a.y(lo, chart.y_max), a.y(hi, chart.y_max));
+                c.line(xm, ylo, xm, yhi, AXIS, 1.2);
+                c.line(xm - cap, yhi, xm + cap, yhi, AXIS, 1.2);
+                c.line(xm - cap, ylo, xm + cap, ylo, AXIS, 1.2);
+            }
             if value_labels {
-                c.text(x + bw / 2.0, y - 4.0, 10.0, "middle", "", &format!("{v:.1}"));
+                let top = err.map_or(y, |(_, hi)| y.min(a.y(hi, chart.y_max)));
+                c.text(x + bw / 2.0, top - 4.0, 10.0, "middle", "", &format!("{v:.1}"));
             }
         }
         if row.iter().all(Option::is_none) {
@@ -490,7 +543,10 @@ pub fn metric_bars_svg(m: &MetricBars, colours: &[&str]) -> String {
     c.title(
         width,
         &format!("DS, RC, IS and SR by category, {}", traffic_title(m.traffic)),
-        &format!("{} routes per method; means over routes; IS and SR × 100, so every panel reads 0–100", m.routes),
+        &format!(
+            "{} routes per method; means over routes with their 95 % intervals; IS and SR × 100, so every panel reads 0–100",
+            m.routes
+        ),
     );
     for (i, p) in m.panels.iter().enumerate() {
         let (x0, y0) = (gap + (i % 2) as f64 * (pw + gap), 58.0 + (i / 2) as f64 * (ph + 10.0));
@@ -670,7 +726,24 @@ pub fn figures(results: &[EpisodeResult], rounds: &RoundData, methods: &[String]
     out.extend(rows.iter().filter_map(|(t, _)| rounds_figure(*t, rounds, methods)));
     out.extend(rows.iter().filter_map(|(t, rs)| candidates_figure(*t, rs, methods)));
     out.extend(rows.iter().filter_map(|(t, rs)| latency_figure(*t, rs)));
+    out.extend(rows.iter().filter_map(|(t, rs)| delay_figure(*t, rs)));
     out
+}
+
+/// The time-loss bars of one traffic setting, when its routes have time losses.
+fn delay_figure(t: Traffic, rs: &[MethodRow]) -> Option<Figure> {
+    let chart = delay_chart(rs, t)?;
+    let desc: Vec<String> =
+        rs.iter().map(|r| format!("{} {}", r.method, summary::fmt_estimate(&r.delay[0].time_loss_s, 2))).collect();
+    Some(Figure {
+        name: format!("delay_{}", t.as_str()),
+        title: chart.title.clone(),
+        caption: format!(
+            "Time loss per CAV: its time on the route minus the time the same CAV takes to get as far driven              alone (its free-flow drive), as SUMO reports it; means over each route's CAVs, then over routes,              with their 95 % intervals. Total: {}.",
+            desc.join("; ")
+        ),
+        svg: bar_chart_svg(&chart, "seconds lost against driving alone; whiskers: 95 % intervals over routes"),
+    })
 }
 
 /// The metric bars of one traffic setting's summary rows.
@@ -683,7 +756,8 @@ fn metrics_figure(t: Traffic, rs: &[MethodRow], methods: &[String]) -> Figure {
         caption: format!(
             "The figures of summary.md as bars: driving score, route completion, infraction score and \
              success rate of each method, for all routes (Total) and per category (IC, LM, LC); means over \
-             routes, {} routes per method. IS and SR are multiplied by 100 so that every panel reads 0–100.",
+             routes, {} routes per method, whiskers their 95 % intervals (Wilson's for SR). IS and SR are \
+             multiplied by 100 so that every panel reads 0–100.",
             m.routes
         ),
         svg: metric_bars_svg(&m, &colours),
@@ -783,10 +857,11 @@ pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, LoadError> {
 mod tests {
     use super::*;
     use colmin_bench::episode::NegotiationRecord;
+    use colmin_sim::metrics::CategoryFigures;
     use colmin_bench::results::{TestKey, TranscriptLine};
 
     fn fig(n: usize, ds: f64) -> CategoryFigures {
-        CategoryFigures { n, ds, rc: ds, is: ds / 100.0, sr: if ds > 50.0 { 1.0 } else { 0.0 } }
+        CategoryFigures { n, ds, rc: ds, is: ds / 100.0, sr: if ds > 50.0 { 1.0 } else { 0.0 }, ..Default::default() }
     }
 
     /// A row by its label: `NAME` (ideal) or `NAME@MODE`.
@@ -804,10 +879,12 @@ mod tests {
             lm: fig(2, ds),
             lc: fig(0, 0.0),
             collisions: 1,
+            collisions_per_route: Estimate::mean_of(&[1.0, 0.0, 0.0, 0.0]),
             routes_with_collision: 1,
             timeouts: 0,
             blocked: 0,
             negotiations: 3,
+            delay: Default::default(),
         }
     }
 

@@ -1,6 +1,7 @@
 //! `report.html` for a benchmark directory: one self-contained page (inline styles, the figures
 //! inline as SVG, no network) with the run's header, the tables of `summary.md` (built from the
-//! same [`summary::rows`], with the same rounding), every figure of [`crate::plots`] (also written
+//! same [`summary::rows`], with the same rounding and 95 % intervals: scores, events, delay), the
+//! figures of every route (DS and time loss per method, over its seeds), every figure of [`crate::plots`] (also written
 //! to `plots/NAME.svg` and `plots/NAME.png`), what to run for the figures that are absent, and
 //! every failed route (a collision, or a CAV that did not complete its route) with a link into
 //! its replay when `replays/` holds one, or the command that makes it.
@@ -206,11 +207,16 @@ a.replay-link { white-space: nowrap; }
 "#;
 
 fn cells(f: &CategoryFigures) -> [String; 4] {
-    // The rounding of summary.md.
+    // The rounding and intervals of summary.md.
     if f.n == 0 {
         return ["–", "–", "–", "–"].map(String::from);
     }
-    [format!("{:.2}", f.ds), format!("{:.2}", f.rc), format!("{:.3}", f.is), format!("{:.2}", f.sr)]
+    let [ds, rc, is, sr] = f.estimates();
+    [fmt(&ds, 2), fmt(&rc, 2), fmt(&is, 3), fmt(&sr, 2)]
+}
+
+fn fmt(e: &colmin_sim::metrics::Estimate, decimals: usize) -> String {
+    summary::fmt_estimate(e, decimals)
 }
 
 fn routes_per_method(results: &[EpisodeResult], traffic: Traffic) -> usize {
@@ -264,15 +270,17 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
     let _ = writeln!(
         out,
         "<table class=\"events\" data-traffic=\"{t}\">\n<thead><tr><th>Method</th><th>collisions</th>\
-         <th>routes with a collision</th><th>CAVs timed out</th><th>CAVs blocked</th><th>negotiations</th></tr></thead>\n<tbody>"
+         <th>collisions per route</th><th>routes with a collision</th><th>CAVs timed out</th><th>CAVs blocked</th>\
+         <th>negotiations</th></tr></thead>\n<tbody>"
     );
     for r in rows {
         let _ = writeln!(
             out,
-            "<tr><td>{}</td><td class=\"n\">{}</td><td class=\"n\">{} / {}</td><td class=\"n\">{}</td>\
-             <td class=\"n\">{}</td><td class=\"n\">{}</td></tr>",
+            "<tr><td>{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{} / {}</td>\
+             <td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td></tr>",
             escape(&r.method),
             r.collisions,
+            fmt(&r.collisions_per_route, 2),
             r.routes_with_collision,
             r.total.n,
             r.timeouts,
@@ -281,6 +289,64 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
         );
     }
     let _ = writeln!(out, "</tbody></table>");
+    delay_table(out, traffic, rows);
+    route_table(out, results, traffic, rows);
+}
+
+/// The delay per CAV, as summary.md's third table.
+fn delay_table(out: &mut String, traffic: Traffic, rows: &[MethodRow]) {
+    let _ = writeln!(
+        out,
+        "<p class=\"meta\">Delay, per CAV (means over each route's CAVs, then over routes): time loss = time on the \
+         route − its free-flow time (driven alone) to where it got, s; mean speed = route progress / time on the \
+         route, m/s; stops = halts below 0.1 m/s after moving.</p>\n\
+         <table class=\"delay\" data-traffic=\"{}\">\n<thead><tr><th>Method</th><th>Total time loss, s</th><th>IC</th>\
+         <th>LM</th><th>LC</th><th>mean speed, m/s</th><th>stops</th></tr></thead>\n<tbody>",
+        traffic.as_str()
+    );
+    for r in rows {
+        let _ = write!(out, "<tr><td>{}</td>", escape(&r.method));
+        let d = &r.delay[0];
+        let figures = r.delay.iter().map(|d| fmt(&d.time_loss_s, 2)).chain([fmt(&d.mean_speed_mps, 2), fmt(&d.stops, 2)]);
+        for c in figures {
+            let _ = write!(out, "<td class=\"n\">{c}</td>");
+        }
+        let _ = writeln!(out, "</tr>");
+    }
+    let _ = writeln!(out, "</tbody></table>");
+}
+
+/// Every route's DS and time loss per method, over its seeds (folded away: one row a route).
+fn route_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &[MethodRow]) {
+    let mut scenarios: Vec<&str> = results.iter().filter(|r| r.traffic == traffic).map(|r| r.scenario.as_str()).collect();
+    scenarios.sort_unstable();
+    scenarios.dedup();
+    let seeds = results.iter().filter(|r| r.traffic == traffic).map(|r| r.seed).collect::<std::collections::BTreeSet<_>>();
+    let _ = writeln!(
+        out,
+        "<details class=\"routes\"><summary>Per route: DS and time loss per CAV (s) of each method, over {} seed{} \
+         (mean ± half-width of the 95 % interval; n = 1: one episode)</summary>\n\
+         <table class=\"routes\" data-traffic=\"{}\">\n<thead><tr><th rowspan=\"2\">Route</th>",
+        seeds.len(),
+        if seeds.len() == 1 { "" } else { "s" },
+        traffic.as_str()
+    );
+    for r in rows {
+        let _ = write!(out, "<th class=\"cat\" colspan=\"2\">{}</th>", escape(&r.method));
+    }
+    let _ = writeln!(out, "</tr>\n<tr>{}</tr></thead>\n<tbody>", "<th class=\"cat\">DS</th><th>time loss</th>".repeat(rows.len()));
+    for sc in scenarios {
+        let _ = write!(out, "<tr><td>{}</td>", escape(sc));
+        for r in rows {
+            let eps: Vec<&EpisodeResult> =
+                results.iter().filter(|e| e.traffic == traffic && e.scenario == sc && e.label() == r.method).collect();
+            let ds = colmin_sim::metrics::Estimate::mean_of(&eps.iter().map(|e| e.score.ds).collect::<Vec<_>>());
+            let loss = summary::delay_figures(&eps).time_loss_s;
+            let _ = write!(out, "<td class=\"n first\">{}</td><td class=\"n\">{}</td>", fmt(&ds, 2), fmt(&loss, 2));
+        }
+        let _ = writeln!(out, "</tr>");
+    }
+    let _ = writeln!(out, "</tbody></table></details>");
 }
 
 fn seeds_text(seeds: &[u64]) -> String {

@@ -41,7 +41,8 @@ fn bench(out: &Path) -> Vec<EpisodeResult> {
     run_bench(&spec, &|_, _, _| {}).expect("the benchmark runs").results
 }
 
-/// The cells of the first two tables under each `## ` heading of summary.md.
+/// The cells of the first three tables (scores, events, delay) under each `## ` heading of
+/// summary.md.
 fn summary_tables(md: &str) -> Vec<Vec<Vec<String>>> {
     let mut out = Vec::new();
     for section in md.split("\n## ").skip(1) {
@@ -56,7 +57,7 @@ fn summary_tables(md: &str) -> Vec<Vec<Vec<String>>> {
                 current.clear();
             }
         }
-        out.extend(tables.into_iter().take(2));
+        out.extend(tables.into_iter().take(3));
     }
     out
 }
@@ -125,7 +126,7 @@ fn the_report_of_a_small_benchmark() {
 }
 
 fn every_figure_is_written_as_svg_and_png(dir: &Path, first: &report::ReportSummary) {
-    assert_eq!(first.figures, ["metrics_none", "rounds_none", "candidates_none", "latency_none"]);
+    assert_eq!(first.figures, ["metrics_none", "rounds_none", "candidates_none", "latency_none", "delay_none"]);
     assert!(first.absent.is_empty(), "{:?}", first.absent);
     assert_eq!(first.files.len(), 8);
     let figs = colmin_viz::plots::figures_for_dir(dir).unwrap();
@@ -162,11 +163,19 @@ fn the_tables_are_summary_md_cell_for_cell(dir: &Path, page: &str) {
     let want = summary_tables(&md);
     let metrics = html_tables(page, "metrics");
     let events = html_tables(page, "events");
-    assert_eq!(want.len(), 2);
+    let delay = html_tables(page, "delay");
+    assert_eq!(want.len(), 3);
     assert_eq!(metrics.len(), 1);
     assert_eq!(metrics[0], want[0]);
     assert_eq!(events[0], want[1]);
+    assert_eq!(delay[0], want[2]);
     assert_eq!(metrics[0].len(), RUNS);
+    // Three routes per run (Total), two IC, one LM: intervals where there are two or more.
+    for row in &metrics[0] {
+        assert!(row[1..9].iter().all(|c| !c.contains("n = 1")), "{row:?}");
+        assert!(row[9].ends_with("(n = 1)"), "{row:?}");
+    }
+    assert!(delay[0].iter().all(|row| row[1].contains(" ± ")), "{:?}", delay[0]);
 }
 
 /// `failed[0]` has a replay; the others do not.

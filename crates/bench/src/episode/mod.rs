@@ -44,6 +44,15 @@ pub struct CavResult {
     #[serde(flatten)]
     pub outcome: CavOutcome,
     pub penalty: f64,
+    /// Seconds lost against its free-flow drive (SUMO's `timeLoss`; see
+    /// [`crate::free_flow::FreeFlow::time_loss`]); absent where no free-flow drive was run
+    /// (an episode run outside the benchmark runner).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_loss_s: Option<f64>,
+    /// Its route progress over time, `(s, m)` ([`colmin_sim::metrics::RouteMonitor::profile`]):
+    /// what a free-flow drive is read from. Not serialised.
+    #[serde(skip)]
+    pub profile: Vec<(f64, f64)>,
 }
 
 /// One negotiation of an episode.

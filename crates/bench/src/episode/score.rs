@@ -74,6 +74,7 @@ pub(super) fn outcomes(
     lb: &LeaderboardParams,
 ) -> (RouteScore, Vec<CavResult>, usize) {
     let outcomes: Vec<CavOutcome> = agents.iter().map(|a| a.monitor.outcome()).collect();
+    let profiles = agents.iter().map(|a| a.monitor.profile().to_vec());
     let score = route_score(&outcomes, lb);
     let collisions = outcomes
         .iter()
@@ -82,7 +83,14 @@ pub(super) fn outcomes(
     let results = outcomes
         .into_iter()
         .zip(cavs)
-        .map(|(o, c)| CavResult { name: c.name.clone(), penalty: o.penalty(lb), outcome: o })
+        .zip(profiles)
+        .map(|((o, c), profile)| CavResult {
+            name: c.name.clone(),
+            penalty: o.penalty(lb),
+            outcome: o,
+            time_loss_s: None,
+            profile,
+        })
         .collect();
     (score, results, collisions)
 }
