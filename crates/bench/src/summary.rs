@@ -125,7 +125,13 @@ fn cells(f: &CategoryFigures) -> String {
         return " – | – | – | – |".to_string();
     }
     let [ds, rc, is, sr] = f.estimates();
-    format!(" {} | {} | {} | {} |", fmt_estimate(&ds, 2), fmt_estimate(&rc, 2), fmt_estimate(&is, 3), fmt_estimate(&sr, 2))
+    format!(
+        " {} | {} | {} | {} |",
+        fmt_estimate(&ds, 2),
+        fmt_estimate(&rc, 2),
+        fmt_estimate(&is, 3),
+        fmt_estimate(&sr, 2)
+    )
 }
 
 /// The summary as Markdown.
@@ -309,7 +315,8 @@ fn candidate_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResul
     let _ = writeln!(out, "| Method | K | DS | RC | IS | SR | rounds per negotiation | tokens per negotiation |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|");
     for (r, base, k) in ks {
-        let rs: Vec<&EpisodeResult> = results.iter().filter(|e| e.traffic == traffic && e.label() == r.method).collect();
+        let rs: Vec<&EpisodeResult> =
+            results.iter().filter(|e| e.traffic == traffic && e.label() == r.method).collect();
         let eps = process_of(&rs);
         let base = crate::results::run_label(base, r.latency);
         let _ = writeln!(
@@ -344,11 +351,9 @@ fn latency_table(out: &mut String, rows: &[MethodRow]) {
         let cells: Vec<String> = modes
             .iter()
             .map(|m| {
-                rows.iter()
-                    .find(|r| r.base == b && r.latency == *m)
-                    .map_or("–".to_string(), |r| {
-                        format!("{} / {}", fmt_estimate(&r.total.estimates()[0], 2), r.collisions)
-                    })
+                rows.iter().find(|r| r.base == b && r.latency == *m).map_or("–".to_string(), |r| {
+                    format!("{} / {}", fmt_estimate(&r.total.estimates()[0], 2), r.collisions)
+                })
             })
             .collect();
         let _ = writeln!(out, "| {b} | {} |", cells.join(" | "));

@@ -857,8 +857,8 @@ pub fn figures_for_dir(dir: &Path) -> Result<Vec<Figure>, LoadError> {
 mod tests {
     use super::*;
     use colmin_bench::episode::NegotiationRecord;
-    use colmin_sim::metrics::CategoryFigures;
     use colmin_bench::results::{TestKey, TranscriptLine};
+    use colmin_sim::metrics::CategoryFigures;
 
     fn fig(n: usize, ds: f64) -> CategoryFigures {
         CategoryFigures { n, ds, rc: ds, is: ds / 100.0, sr: if ds > 50.0 { 1.0 } else { 0.0 }, ..Default::default() }

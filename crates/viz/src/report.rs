@@ -307,7 +307,8 @@ fn delay_table(out: &mut String, traffic: Traffic, rows: &[MethodRow]) {
     for r in rows {
         let _ = write!(out, "<tr><td>{}</td>", escape(&r.method));
         let d = &r.delay[0];
-        let figures = r.delay.iter().map(|d| fmt(&d.time_loss_s, 2)).chain([fmt(&d.mean_speed_mps, 2), fmt(&d.stops, 2)]);
+        let figures =
+            r.delay.iter().map(|d| fmt(&d.time_loss_s, 2)).chain([fmt(&d.mean_speed_mps, 2), fmt(&d.stops, 2)]);
         for c in figures {
             let _ = write!(out, "<td class=\"n\">{c}</td>");
         }
@@ -318,10 +319,12 @@ fn delay_table(out: &mut String, traffic: Traffic, rows: &[MethodRow]) {
 
 /// Every route's DS and time loss per method, over its seeds (folded away: one row a route).
 fn route_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &[MethodRow]) {
-    let mut scenarios: Vec<&str> = results.iter().filter(|r| r.traffic == traffic).map(|r| r.scenario.as_str()).collect();
+    let mut scenarios: Vec<&str> =
+        results.iter().filter(|r| r.traffic == traffic).map(|r| r.scenario.as_str()).collect();
     scenarios.sort_unstable();
     scenarios.dedup();
-    let seeds = results.iter().filter(|r| r.traffic == traffic).map(|r| r.seed).collect::<std::collections::BTreeSet<_>>();
+    let seeds =
+        results.iter().filter(|r| r.traffic == traffic).map(|r| r.seed).collect::<std::collections::BTreeSet<_>>();
     let _ = writeln!(
         out,
         "<details class=\"routes\"><summary>Per route: DS and time loss per CAV (s) of each method, over {} seed{} \
@@ -334,7 +337,11 @@ fn route_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, ro
     for r in rows {
         let _ = write!(out, "<th class=\"cat\" colspan=\"2\">{}</th>", escape(&r.method));
     }
-    let _ = writeln!(out, "</tr>\n<tr>{}</tr></thead>\n<tbody>", "<th class=\"cat\">DS</th><th>time loss</th>".repeat(rows.len()));
+    let _ = writeln!(
+        out,
+        "</tr>\n<tr>{}</tr></thead>\n<tbody>",
+        "<th class=\"cat\">DS</th><th>time loss</th>".repeat(rows.len())
+    );
     for sc in scenarios {
         let _ = write!(out, "<tr><td>{}</td>", escape(sc));
         for r in rows {
@@ -459,6 +466,13 @@ pub fn absent_notes(figures: &[Figure], has_results: bool) -> Vec<String> {
         out.push(
             "The latency comparison needs each method run ideal and with latency: \
              `colmin bench --latency ideal,modelled`."
+                .into(),
+        );
+    }
+    if !has("delay_") {
+        out.push(
+            "The time-loss figure needs results with each CAV's time loss, which `colmin bench` records against \
+             the free-flow drives (results made before them have none): run the benchmark again."
                 .into(),
         );
     }

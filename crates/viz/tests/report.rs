@@ -128,7 +128,7 @@ fn the_report_of_a_small_benchmark() {
 fn every_figure_is_written_as_svg_and_png(dir: &Path, first: &report::ReportSummary) {
     assert_eq!(first.figures, ["metrics_none", "rounds_none", "candidates_none", "latency_none", "delay_none"]);
     assert!(first.absent.is_empty(), "{:?}", first.absent);
-    assert_eq!(first.files.len(), 8);
+    assert_eq!(first.files.len(), 10);
     let figs = colmin_viz::plots::figures_for_dir(dir).unwrap();
     assert_eq!(figs.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), first.figures);
     for name in &first.figures {
