@@ -3,13 +3,14 @@
 //! per traffic setting, a second table of what happened (collisions, timeouts, blocked,
 //! negotiations) and a third of the delay (time loss against the free-flow drive, mean speed,
 //! stops, as SUMO's tripinfo reports them). Every figure comes with its 95 % interval over the
-//! episodes (routes × seeds) as samples ([`colmin_sim::metrics::Estimate`]), written by
+//! episodes (routes × seeds), clustered by route ([`by_route`]: a route's seeds are not
+//! independent samples; without participants they often repeat one outcome), written by
 //! [`fmt_estimate`]: `97.30 ± 1.20` (Student's t), `0.80 [0.62, 0.91]` (Wilson's, for a share),
 //! `100.00 (n = 1)` where a cell has one episode.
 
 use crate::episode::EpisodeResult;
 use colmin_negotiate::LatencyMode;
-use colmin_sim::metrics::{category_figures, CategoryFigures, Estimate, RouteStatus};
+use colmin_sim::metrics::{category_figures_by_route, CategoryFigures, Estimate, RouteStatus};
 use colmin_sim::scenario::Category;
 use colmin_sim::Traffic;
 use std::fmt::Write;
@@ -61,13 +62,29 @@ pub fn route_delay(r: &EpisodeResult) -> (Option<f64>, f64, f64) {
     (loss, speed, stops)
 }
 
-/// The delay figures of `routes`.
+/// The episodes of `rs` grouped by route (scenario and traffic; one episode per seed in each),
+/// the clusters of every interval: seeds that repeat a route's outcome add no confidence.
+pub fn by_route<'a>(rs: &[&'a EpisodeResult]) -> Vec<Vec<&'a EpisodeResult>> {
+    let mut groups: std::collections::BTreeMap<(&str, Traffic), Vec<&EpisodeResult>> = Default::default();
+    for r in rs {
+        groups.entry((r.scenario.as_str(), r.traffic)).or_default().push(*r);
+    }
+    groups.into_values().collect()
+}
+
+/// A figure of every episode, clustered by route ([`Estimate::mean_clustered`]); episodes for
+/// which `f` has none are left out.
+pub fn clustered(groups: &[Vec<&EpisodeResult>], f: impl Fn(&EpisodeResult) -> Option<f64>) -> Estimate {
+    Estimate::mean_clustered(&groups.iter().map(|g| g.iter().filter_map(|r| f(r)).collect()).collect::<Vec<Vec<f64>>>())
+}
+
+/// The delay figures of `routes`, clustered by route.
 pub fn delay_figures(routes: &[&EpisodeResult]) -> DelayFigures {
-    let d: Vec<_> = routes.iter().map(|r| route_delay(r)).collect();
+    let groups = by_route(routes);
     DelayFigures {
-        time_loss_s: Estimate::mean_of(&d.iter().filter_map(|x| x.0).collect::<Vec<_>>()),
-        mean_speed_mps: Estimate::mean_of(&d.iter().map(|x| x.1).collect::<Vec<_>>()),
-        stops: Estimate::mean_of(&d.iter().map(|x| x.2).collect::<Vec<_>>()),
+        time_loss_s: clustered(&groups, |r| route_delay(r).0),
+        mean_speed_mps: clustered(&groups, |r| Some(route_delay(r).1)),
+        stops: clustered(&groups, |r| Some(route_delay(r).2)),
     }
 }
 
@@ -84,7 +101,7 @@ pub fn fmt_estimate(e: &Estimate, decimals: usize) -> String {
 }
 
 /// What the intervals of every table are, for a line under a heading.
-pub const INTERVALS_NOTE: &str = "Each figure: its mean ± the half-width of its 95 % interval over episodes (routes × seeds) as samples (Student's t); SR (a share of routes) with Wilson's interval [low, high]; per-negotiation figures (convergence included) as ratios, with the episodes as samples; `n = 1` where a cell has one episode.";
+pub const INTERVALS_NOTE: &str = "Each figure: its mean over episodes (routes × seeds) ± the half-width of its 95 % interval (Student's t), clustered by route (a route's seeds count as one sample where they repeat its outcome); SR (a share of routes) with Wilson's interval [low, high]; per-negotiation figures (convergence included) as ratios over the routes; `n = 1` where a cell has one episode.";
 
 /// Figures for each run (labels as [`crate::results::run_label`] makes them, in `methods`
 /// order) under `traffic`.
@@ -95,7 +112,12 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
             let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
             let first = rs.first()?;
             let of = |c: Option<Category>| rs.iter().copied().filter(move |r| c.is_none_or(|c| r.category == c));
-            let fig = |c: Option<Category>| category_figures(&of(c).map(|r| r.score).collect::<Vec<_>>());
+            let fig = |c: Option<Category>| {
+                let groups = by_route(&of(c).collect::<Vec<_>>());
+                category_figures_by_route(
+                    &groups.iter().map(|g| g.iter().map(|r| r.score).collect()).collect::<Vec<_>>(),
+                )
+            };
             let delay = |c: Option<Category>| delay_figures(&of(c).collect::<Vec<_>>());
             let cats = [None, Some(Category::IC), Some(Category::LM), Some(Category::LC)];
             let cav_status = |s: RouteStatus| rs.iter().flat_map(|r| &r.cavs).filter(|c| c.outcome.status == s).count();
@@ -108,7 +130,7 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
                 lm: fig(Some(Category::LM)),
                 lc: fig(Some(Category::LC)),
                 collisions: rs.iter().map(|r| r.collisions).sum(),
-                collisions_per_route: Estimate::mean_of(&rs.iter().map(|r| r.collisions as f64).collect::<Vec<_>>()),
+                collisions_per_route: clustered(&by_route(&rs), |r| Some(r.collisions as f64)),
                 routes_with_collision: rs.iter().filter(|r| r.collisions > 0).count(),
                 timeouts: cav_status(RouteStatus::Timeout),
                 blocked: cav_status(RouteStatus::Blocked),
@@ -230,14 +252,14 @@ fn delay_table(out: &mut String, rs: &[MethodRow]) {
 }
 
 /// Process-level figures of the model-driven methods, per negotiation: each a ratio over the
-/// episodes ([`Estimate::ratio`]), convergence a share of the negotiations.
+/// episodes, clustered by route ([`Estimate::ratio`]), convergence a share of the negotiations.
 fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, methods: &[String]) {
     let mut rows = Vec::new();
     for m in methods {
         let rs: Vec<&EpisodeResult> = results.iter().filter(|r| r.traffic == traffic && r.label() == *m).collect();
         let mut st = colmin_negotiate::NegotiationStats::default();
         let per_episode = process_of(&rs);
-        for (p, _) in &per_episode {
+        for (p, _, _) in &per_episode {
             st.add(p);
         }
         if !per_episode.is_empty() && st.negotiations > 0 {
@@ -284,15 +306,23 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
 
 type Stats = colmin_negotiate::NegotiationStats;
 
-/// The process figures of the episodes that have them, with their wall time coordinating.
-fn process_of<'a>(rs: &[&'a EpisodeResult]) -> Vec<(&'a Stats, f64)> {
-    rs.iter().filter_map(|r| r.process.as_ref().map(|p| (p, r.negotiation_wall_s))).collect()
+/// The process figures of the episodes that have them, with their wall time coordinating and
+/// their route.
+fn process_of<'a>(rs: &[&'a EpisodeResult]) -> Vec<(&'a Stats, f64, &'a str)> {
+    rs.iter().filter_map(|r| r.process.as_ref().map(|p| (p, r.negotiation_wall_s, r.scenario.as_str()))).collect()
 }
 
-/// A figure per negotiation, `Σ y / Σ negotiations` over the episodes, with its interval
-/// (episodes as samples); `y` reads an episode's process figures and its wall time.
-fn per_negotiation(eps: &[(&Stats, f64)], y: &dyn Fn(&Stats, f64) -> f64) -> Estimate {
-    Estimate::ratio(&eps.iter().map(|(p, w)| (y(p, *w), p.negotiations as f64)).collect::<Vec<_>>())
+/// A figure per negotiation, `Σ y / Σ negotiations` over the episodes, with its interval (the
+/// ratio estimator, routes as clusters); `y` reads an episode's process figures and its wall
+/// time.
+fn per_negotiation(eps: &[(&Stats, f64, &str)], y: &dyn Fn(&Stats, f64) -> f64) -> Estimate {
+    let mut by: std::collections::BTreeMap<&str, (f64, f64)> = Default::default();
+    for (p, w, route) in eps {
+        let e = by.entry(*route).or_default();
+        e.0 += y(p, *w);
+        e.1 += p.negotiations as f64;
+    }
+    Estimate::ratio(&by.into_values().collect::<Vec<_>>())
 }
 
 fn scale(i: colmin_sim::metrics::Interval, k: f64) -> colmin_sim::metrics::Interval {

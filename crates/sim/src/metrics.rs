@@ -665,13 +665,26 @@ impl CategoryFigures {
 /// each with its 95 % interval ([`Estimate::mean_of`], [`Estimate::proportion`]). The mean DS is
 /// not the mean RC × the mean IS. No routes -> all zeros with n = 0.
 pub fn category_figures(routes: &[RouteScore]) -> CategoryFigures {
-    if routes.is_empty() {
+    let groups: Vec<Vec<RouteScore>> = routes.iter().map(|r| vec![*r]).collect();
+    category_figures_by_route(&groups)
+}
+
+/// [`category_figures`] of episodes grouped by route (`groups[g]`: the episodes of one route,
+/// one per seed): the figures are means over all episodes, their intervals clustered by route
+/// ([`Estimate::mean_clustered`], [`Estimate::proportion_clustered`]), so that seeds that
+/// repeat a route's outcome do not narrow them.
+pub fn category_figures_by_route(groups: &[Vec<RouteScore>]) -> CategoryFigures {
+    let n: usize = groups.iter().map(Vec::len).sum();
+    if n == 0 {
         return CategoryFigures::default();
     }
-    let n = routes.len();
-    let of = |f: fn(&RouteScore) -> f64| Estimate::mean_of(&routes.iter().map(f).collect::<Vec<_>>());
+    let of = |f: fn(&RouteScore) -> f64| {
+        Estimate::mean_clustered(&groups.iter().map(|g| g.iter().map(f).collect()).collect::<Vec<Vec<f64>>>())
+    };
     let (ds, rc, is) = (of(|r| r.ds), of(|r| r.rc), of(|r| r.is));
-    let sr = Estimate::proportion(routes.iter().filter(|r| r.success).count(), n);
+    let sr = Estimate::proportion_clustered(
+        &groups.iter().map(|g| g.iter().map(|r| r.success).collect()).collect::<Vec<Vec<bool>>>(),
+    );
     CategoryFigures {
         n,
         ds: ds.mean,
@@ -699,6 +712,16 @@ pub struct Estimate {
     pub mean: f64,
     /// Its 95 % interval.
     pub ci: Interval,
+}
+
+/// Wilson's score interval (z = 1.96) of a share `p` over `n` samples (`n` > 0, not
+/// necessarily whole: an effective sample size).
+fn wilson(p: f64, n: f64) -> Interval {
+    let z2 = Z_975 * Z_975;
+    let denom = 1.0 + z2 / n;
+    let centre = (p + z2 / (2.0 * n)) / denom;
+    let half = Z_975 / denom * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+    Interval { lo: (centre - half).max(0.0), hi: (centre + half).min(1.0) }
 }
 
 /// Standard normal 0.975 quantile.
@@ -782,15 +805,55 @@ impl Estimate {
         if n == 0 {
             return Estimate::default();
         }
-        let (nf, p) = (n as f64, k.min(n) as f64 / n as f64);
+        let p = k.min(n) as f64 / n as f64;
         if n < 2 {
             return Estimate::point(n, p);
         }
-        let z2 = Z_975 * Z_975;
-        let denom = 1.0 + z2 / nf;
-        let centre = (p + z2 / (2.0 * nf)) / denom;
-        let half = Z_975 / denom * (p * (1.0 - p) / nf + z2 / (4.0 * nf * nf)).sqrt();
-        Estimate { n, mean: p, ci: Interval { lo: (centre - half).max(0.0), hi: (centre + half).min(1.0) } }
+        Estimate { n, mean: p, ci: wilson(p, n as f64) }
+    }
+
+    /// A proportion over samples grouped in clusters (`groups[g]`: one route's episodes): the
+    /// share of all samples, with Wilson's interval at the effective sample size of the
+    /// clustering (Kish: `p(1 − p)` over the cluster-robust variance of the share), between the
+    /// number of clusters and of samples; the number of clusters where the share is 0 or 1.
+    /// One sample per cluster: [`Estimate::proportion`].
+    pub fn proportion_clustered(groups: &[Vec<bool>]) -> Estimate {
+        let n: usize = groups.iter().map(Vec::len).sum();
+        let k: usize = groups.iter().flatten().filter(|&&b| b).count();
+        let g = groups.iter().filter(|v| !v.is_empty()).count();
+        if n < 2 || g == n || g < 2 {
+            return Estimate::proportion(k, n);
+        }
+        let p = k as f64 / n as f64;
+        let pairs: Vec<(f64, f64)> =
+            groups.iter().map(|v| (v.iter().filter(|&&b| b).count() as f64, v.len() as f64)).collect();
+        let var = (Estimate::ratio(&pairs).half_width() / t_975(g - 1)).powi(2);
+        let n_eff = if p <= 0.0 || p >= 1.0 {
+            g as f64
+        } else if var > 0.0 {
+            (p * (1.0 - p) / var).clamp(g as f64, n as f64)
+        } else {
+            n as f64
+        };
+        Estimate { n, mean: p, ci: wilson(p, n_eff) }
+    }
+
+    /// The mean of samples grouped in clusters (`groups[g]`: one route's episodes, one per
+    /// seed), with the cluster-robust t-interval: the ratio estimator of Σ samples / count over
+    /// the clusters ([`Estimate::ratio`]), t with (clusters − 1) degrees of freedom. Seeds that
+    /// repeat a route's outcome then add no confidence; one sample per cluster gives exactly
+    /// [`Estimate::mean_of`], and so does a single cluster (its samples are then the only
+    /// replication). Non-finite samples are left out.
+    pub fn mean_clustered(groups: &[Vec<f64>]) -> Estimate {
+        if groups.iter().filter(|v| v.iter().any(|x| x.is_finite())).count() < 2 {
+            return Estimate::mean_of(&groups.iter().flatten().copied().collect::<Vec<_>>());
+        }
+        let pairs: Vec<(f64, f64)> = groups
+            .iter()
+            .map(|v| v.iter().filter(|x| x.is_finite()).fold((0.0, 0.0), |(s, c), x| (s + x, c + 1.0)))
+            .collect();
+        let n = pairs.iter().map(|p| p.1 as usize).sum();
+        Estimate { n, ..Estimate::ratio(&pairs) }
     }
 
     /// A ratio of sums, `Σy / Σx` (a figure per negotiation, from episodes of several
@@ -1360,6 +1423,35 @@ mod tests {
         // Proportional pairs: no spread.
         let p = Estimate::ratio(&[(2.0, 1.0), (4.0, 2.0)]);
         assert!(close(p.mean, 2.0) && close(p.half_width(), 0.0));
+    }
+
+    #[test]
+    fn clustered_intervals_count_routes_not_repeated_seeds() {
+        // Three routes, each seen twice with the same outcome: the interval is that of the three
+        // route values, not of six samples.
+        let once = Estimate::mean_of(&[10.0, 20.0, 60.0]);
+        let twice = Estimate::mean_clustered(&[vec![10.0, 10.0], vec![20.0, 20.0], vec![60.0, 60.0]]);
+        assert_eq!(twice.n, 6);
+        assert!(close(twice.mean, once.mean) && (twice.half_width() - once.half_width()).abs() < 1e-9, "{twice:?}");
+        assert!(Estimate::mean_of(&[10.0, 10.0, 20.0, 20.0, 60.0, 60.0]).half_width() < once.half_width());
+        // One sample per cluster: the plain t-interval.
+        let single = Estimate::mean_clustered(&[vec![2.0], vec![4.0], vec![9.0]]);
+        let plain = Estimate::mean_of(&[2.0, 4.0, 9.0]);
+        assert!(close(single.mean, plain.mean) && (single.half_width() - plain.half_width()).abs() < 1e-9);
+        // A share repeated per route: Wilson's interval over the routes (8 of 10), not 16 of 20.
+        let routes: Vec<Vec<bool>> = (0..10).map(|i| vec![i < 8, i < 8]).collect();
+        let p = Estimate::proportion_clustered(&routes);
+        let by_route = Estimate::proportion(8, 10);
+        assert!(
+            close(p.mean, 0.8) && (p.ci.lo - by_route.ci.lo).abs() < 1e-9 && (p.ci.hi - by_route.ci.hi).abs() < 1e-9
+        );
+        // Every route half successful: no spread between routes, as sure as 20 samples.
+        let mixed: Vec<Vec<bool>> = (0..10).map(|_| vec![true, false]).collect();
+        assert_eq!(Estimate::proportion_clustered(&mixed), Estimate::proportion(10, 20));
+        // One route: its seeds are the samples.
+        assert_eq!(Estimate::proportion_clustered(&[vec![true, false, true]]), Estimate::proportion(2, 3));
+        let one = Estimate::mean_clustered(&[vec![1.0, 2.0, 6.0]]);
+        assert_eq!(one, Estimate::mean_of(&[1.0, 2.0, 6.0]));
     }
 
     #[test]
