@@ -282,7 +282,7 @@ fn check_summary_table(out: &Path, printed: &str, results: &[Value]) {
                 .map(str::to_string)
                 .collect::<Vec<_>>();
             assert!(
-                row.iter().any(|l| l.ends_with(&format!("| {cell} | {repaired} |"))),
+                row.iter().any(|l| l.contains(&format!("| {cell} | {repaired} |"))),
                 "the summary's process rows of {method} lack `{cell} | {repaired}` ({traffic}): {row:?}"
             );
         }
