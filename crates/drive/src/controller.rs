@@ -205,7 +205,7 @@ mod tests {
         let r = Route::build(&m, "h_0", 0.0, &[], None).unwrap();
         let pp = PlannerParams::default();
         let mut c = Controller::new(ControllerParams::default());
-        let input = PlannerInput { s: 0.0, speed: 4.0, d_min: 50.0, n_objects: 1 };
+        let input = PlannerInput { s: 0.0, speed: 4.0, d_min: 50.0, n_objects: 1, leader: None };
         let fast = plan(&r, &input, SpeedIntent::Faster, &pp);
         let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &fast, 0.2, true);
         assert_eq!(out.control.throttle, 0.75);
@@ -219,7 +219,7 @@ mod tests {
         assert!(out.control.steer > 0.0);
         // Standing still with a STOP plan: the 100th step below 0.2 m/s starts a 12-step push.
         let mut c = Controller::new(ControllerParams::default());
-        let standing = PlannerInput { s: 0.0, speed: 0.0, d_min: 50.0, n_objects: 1 };
+        let standing = PlannerInput { s: 0.0, speed: 0.0, d_min: 50.0, n_objects: 1, leader: None };
         let stop = plan(&r, &standing, SpeedIntent::Stop, &pp);
         let pushes: Vec<bool> =
             (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing).collect();

@@ -15,7 +15,7 @@
 //!
 //! let map = highway(&HighwayParams::default()).unwrap();
 //! let route = Route::build(&map, "h_0", 0.0, &[], None).unwrap();
-//! let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 20.0, n_objects: 3 };
+//! let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 20.0, n_objects: 3, leader: None };
 //! let stop = plan(&route, &input, SpeedIntent::Stop, &PlannerParams::default());
 //! assert_eq!(stop.speeds[3], 0.0); // -10 m/s^2 from 8 m/s
 //! assert_eq!(intent_accel(SpeedIntent::Keep, 20.0, 3), 0.0);

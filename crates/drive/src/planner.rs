@@ -1,6 +1,10 @@
 //! The intent-conditioned waypoint planner (REFERENCE section 2): 20 waypoints at 0.2 s along
 //! the route, with the acceleration a = 0.5 a_dis + 0.5 a_den given by the intent's bounds, the
 //! distance to the nearest obstacle and the number of objects nearby; speed capped at 8 m/s.
+//! A plan respects the vehicle ahead in the path: it never goes past where that vehicle could
+//! be if it braked at [`PlannerParams::leader_brake`] from the speed the CAV perceives, less
+//! [`PlannerParams::leader_margin`] (so a follower's KEEP plan does not drive through its
+//! leader's SLOWER plan, and the car ahead is not a conflict to negotiate).
 
 use crate::intent::SpeedIntent;
 use colmin_sim::{Route, Vec2};
@@ -16,11 +20,35 @@ pub struct PlannerParams {
     pub step_s: f64,
     /// Speed cap: 8 m/s.
     pub speed_cap: f64,
+    /// Deceleration the vehicle ahead is assumed to brake at, m/s^2 (the predictor's comfort
+    /// braking, and more than the SLOWER plans of a lightly crowded road).
+    pub leader_brake: f64,
+    /// Bumper-to-bumper distance a plan keeps behind where the vehicle ahead could be, metres.
+    pub leader_margin: f64,
 }
 
 impl Default for PlannerParams {
     fn default() -> Self {
-        Self { waypoints: 20, step_s: 0.2, speed_cap: 8.0 }
+        Self { waypoints: 20, step_s: 0.2, speed_cap: 8.0, leader_brake: 5.0, leader_margin: 1.0 }
+    }
+}
+
+/// The vehicle ahead in the path, as the CAV perceives it (own sensor and V2X).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Leader {
+    /// Bumper-to-bumper gap along the path, metres.
+    pub gap: f64,
+    /// Its speed along the path, m/s.
+    pub speed: f64,
+}
+
+impl Leader {
+    /// How far ahead of the CAV's position now its rear bumper can be at time `t` at the
+    /// earliest, braking at `brake` until it stands: gap + v t - brake t^2 / 2.
+    pub fn reach(&self, t: f64, brake: f64) -> f64 {
+        let v = self.speed.max(0.0);
+        let t = if brake > 0.0 { t.min(v / brake) } else { t };
+        self.gap + v * t - 0.5 * brake.max(0.0) * t * t
     }
 }
 
@@ -34,6 +62,9 @@ pub struct PlannerInput {
     pub d_min: f64,
     /// Number of perceived objects nearby.
     pub n_objects: usize,
+    /// The vehicle ahead in the path that the plan stays behind, if any.
+    #[serde(default)]
+    pub leader: Option<Leader>,
 }
 
 /// A plan: waypoints at `step_s`, with the speed reached at each.
@@ -43,6 +74,10 @@ pub struct Plan {
     pub speeds: Vec<f64>,
     /// Route arc length of each waypoint.
     pub s: Vec<f64>,
+    /// Heading of the route at each waypoint (empty for a plan not made by the planner:
+    /// conflict detection then takes headings from successive waypoints).
+    #[serde(default)]
+    pub headings: Vec<f64>,
 }
 
 impl Plan {
@@ -72,24 +107,49 @@ pub fn plan_into(route: &Route, input: &PlannerInput, intent: SpeedIntent, param
     out.points.clear();
     out.speeds.clear();
     out.s.clear();
+    out.headings.clear();
     let a = intent_accel(intent, input.d_min, input.n_objects);
     let mut v = input.speed.clamp(0.0, params.speed_cap.max(input.speed));
     let mut s = input.s;
     let len = route.length();
-    for _ in 0..params.waypoints {
+    for k in 0..params.waypoints {
         let v_next = (v + a * params.step_s).clamp(0.0, params.speed_cap);
         s += 0.5 * (v + v_next) * params.step_s;
         v = v_next;
+        let (s_k, v_k) = behind_leader(input, params, k, s, v, out.s.last().copied());
         // Past the route's end the vehicle keeps going straight on.
-        let p = if s <= len {
-            route.path.point_at(s)
+        let (p, h) = if s_k <= len {
+            (route.path.point_at(s_k), route.path.heading_at(s_k))
         } else {
-            route.path.end() + Vec2::from_angle(route.path.heading_at(len)) * (s - len)
+            let h = route.path.heading_at(len);
+            (route.path.end() + Vec2::from_angle(h) * (s_k - len), h)
         };
         out.points.push(p);
-        out.speeds.push(v);
-        out.s.push(s);
+        out.speeds.push(v_k);
+        out.s.push(s_k);
+        out.headings.push(h);
     }
+}
+
+/// The `k`-th waypoint's arc length and speed, `s` and `v` on a free road, kept behind where
+/// the leader could be (never going backwards from the previous waypoint's `prev`).
+fn behind_leader(
+    input: &PlannerInput,
+    params: &PlannerParams,
+    k: usize,
+    s: f64,
+    v: f64,
+    prev: Option<f64>,
+) -> (f64, f64) {
+    let Some(leader) = input.leader else { return (s, v) };
+    let t = (k + 1) as f64 * params.step_s;
+    let cap = input.s + leader.reach(t, params.leader_brake) - params.leader_margin;
+    if s <= cap {
+        return (s, v);
+    }
+    let floor = prev.unwrap_or(input.s);
+    let leader_v = (leader.speed - params.leader_brake * t).max(0.0);
+    (cap.max(floor), v.min(leader_v))
 }
 
 /// [`plan_into`] into a new plan.
@@ -121,7 +181,7 @@ mod tests {
     fn waypoints_follow_the_route_with_the_intents_speed_profile() {
         let m = highway(&HighwayParams::default()).unwrap();
         let r = Route::build(&m, "h_1", 10.0, &[], None).unwrap();
-        let input = PlannerInput { s: 0.0, speed: 6.0, d_min: 50.0, n_objects: 1 };
+        let input = PlannerInput { s: 0.0, speed: 6.0, d_min: 50.0, n_objects: 1, leader: None };
         let p = plan(&r, &input, SpeedIntent::Faster, &PlannerParams::default());
         assert_eq!(p.points.len(), 20);
         // +5 m/s^2 from 6 m/s reaches the 8 m/s cap at the 2nd waypoint.
@@ -132,5 +192,27 @@ mod tests {
         let st = plan(&r, &input, SpeedIntent::Stop, &PlannerParams::default());
         // From 6 m/s at -10 m/s^2: 4, 2, 0 -> 0.2*(5 + 3 + 1) = 1.8 m, then stands.
         assert!((st.s[19] - 1.8).abs() < 1e-9 && st.speeds[2] == 0.0);
+        assert!(p.headings.iter().all(|h| h.abs() < 1e-9), "east along the highway");
+    }
+
+    #[test]
+    fn a_plan_stays_behind_where_the_vehicle_ahead_could_be_if_it_braked() {
+        let m = highway(&HighwayParams::default()).unwrap();
+        let r = Route::build(&m, "h_1", 10.0, &[], None).unwrap();
+        let params = PlannerParams::default();
+        // 8 m/s behind a leader 10 m ahead at 8 m/s: braking at 5 m/s^2 it stands after 6.4 m.
+        let leader = Leader { gap: 10.0, speed: 8.0 };
+        let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 15.0, n_objects: 1, leader: Some(leader) };
+        let p = plan(&r, &input, SpeedIntent::Keep, &params);
+        let free = plan(&r, &PlannerInput { leader: None, ..input }, SpeedIntent::Keep, &params);
+        for k in 0..20 {
+            let t = (k + 1) as f64 * params.step_s;
+            assert!(p.s[k] <= leader.reach(t, params.leader_brake) - params.leader_margin + 1e-9, "{k}");
+            assert!(p.s[k] <= free.s[k] && (k == 0 || p.s[k] >= p.s[k - 1]));
+        }
+        assert!((p.s[19] - (10.0 + 6.4 - 1.0)).abs() < 1e-9 && p.speeds[19] == 0.0);
+        // Far enough ahead, nothing changes.
+        let far = PlannerInput { leader: Some(Leader { gap: 60.0, speed: 8.0 }), ..input };
+        assert_eq!(plan(&r, &far, SpeedIntent::Keep, &params), free);
     }
 }

@@ -6,7 +6,7 @@
 //! within 2 s when the ego gets there: those have no one to negotiate with.
 
 use crate::intent::{Direction, Intent, SpeedIntent};
-use crate::planner::PlannerInput;
+use crate::planner::{Leader, PlannerInput};
 use colmin_sim::observation::ObservedObject;
 use colmin_sim::route::ManeuverKind;
 use colmin_sim::{ActorKind, Route, Vec2};
@@ -60,6 +60,9 @@ pub struct PathObstacle {
     pub kind: ActorKind,
     pub gap: f64,
     pub speed: f64,
+    /// Found where it is now (not at a predicted position of a traffic participant crossing
+    /// the path): the vehicle or obstacle ahead that the plan stays behind.
+    pub now: bool,
 }
 
 /// What the predictor found, with the planner's inputs.
@@ -134,7 +137,7 @@ pub fn path_obstacle(
             let along = if follow && tp == 0.0 { o.speed * dh.cos() } else { 0.0 };
             let gap = ahead - (ego.length + o.length) / 2.0;
             if best.is_none_or(|b| gap < b.gap) {
-                best = Some(PathObstacle { id: o.id, kind: o.kind, gap, speed: along });
+                best = Some(PathObstacle { id: o.id, kind: o.kind, gap, speed: along, now: tp == 0.0 });
             }
         }
     }
@@ -196,8 +199,9 @@ pub fn predict(route: &Route, ego: &Ego, objects: &[ObservedObject], p: &Predict
             n += 1;
         }
     }
+    let leader = obstacle.filter(|o| o.now).map(|o| Leader { gap: o.gap, speed: o.speed });
     let planner =
-        PlannerInput { s: ego.s, speed: v, d_min: if d_min.is_finite() { d_min } else { 50.0 }, n_objects: n };
+        PlannerInput { s: ego.s, speed: v, d_min: if d_min.is_finite() { d_min } else { 50.0 }, n_objects: n, leader };
     Prediction { intent: Intent { speed, direction }, obstacle, planner }
 }
 
@@ -235,10 +239,16 @@ mod tests {
         assert_eq!(predict(&r, &ego, &stopped, &p).intent.speed, SpeedIntent::Stop);
         // A slower leader 12 m ahead: slow down.
         let slow = [obj(1, ActorKind::Vehicle, 14.0, 0.0, 0.0, 3.0)];
-        assert_eq!(predict(&r, &ego, &slow, &p).intent.speed, SpeedIntent::Slower);
+        let pred = predict(&r, &ego, &slow, &p);
+        assert_eq!(pred.intent.speed, SpeedIntent::Slower);
+        // The plan stays behind it: 14 m centre to centre is 9.1 m bumper to bumper.
+        let leader = pred.planner.leader.expect("a leader");
+        assert!((leader.gap - 9.1).abs() < 1e-9 && (leader.speed - 3.0).abs() < 1e-9);
         // The same car in the next lane does not matter.
         let beside = [obj(1, ActorKind::Vehicle, 9.0, 3.8, 0.0, 0.0)];
-        assert_eq!(predict(&r, &ego, &beside, &p).intent.speed, SpeedIntent::Faster);
+        let pred = predict(&r, &ego, &beside, &p);
+        assert_eq!(pred.intent.speed, SpeedIntent::Faster);
+        assert_eq!(pred.planner.leader, None);
     }
 
     #[test]

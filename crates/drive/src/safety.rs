@@ -212,7 +212,7 @@ mod tests {
         let m = highway(&HighwayParams::default()).unwrap();
         let r = Route::build(&m, "h_0", 0.0, &[], None).unwrap();
         let start = r.path.point_at(10.0);
-        let input = PlannerInput { s: 10.0, speed, d_min: 50.0, n_objects: 1 };
+        let input = PlannerInput { s: 10.0, speed, d_min: 50.0, n_objects: 1, leader: None };
         let p = plan(&r, &input, SpeedIntent::Keep, &PlannerParams::default());
         let ego = EgoPose { pos: start, heading: r.path.heading_at(10.0), speed, length: 4.9, width: 2.1 };
         (ego, p)

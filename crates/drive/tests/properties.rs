@@ -85,7 +85,7 @@ fn case() -> impl Strategy<Value = Case> {
         .prop_map(|(route, start, speed, d_min, n_objects, intent, params)| Case {
             route,
             start,
-            input: PlannerInput { s: 0.0, speed, d_min, n_objects },
+            input: PlannerInput { s: 0.0, speed, d_min, n_objects, leader: None },
             intent,
             params,
         })

@@ -422,7 +422,7 @@ mod tests {
         let r1 = Route::build(&m, "s_in_0", 65.0, &straight, None).unwrap();
         let r2 = Route::build(&m, "e_in_0", 50.0, &straight, None).unwrap();
         let pp = PlannerParams::default();
-        let inp = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 1 };
+        let inp = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 1, leader: None };
         let (p1, p2) = (plan(&r1, &inp, SpeedIntent::Keep, &pp), plan(&r2, &inp, SpeedIntent::Keep, &pp));
         let ap = closest_approach(&p1, &p2).unwrap();
         let edge = ConflictEdge { i: 0, j: 1, safety: colmin_drive::conflict::pairwise_safety(ap.d_min), approach: ap };

@@ -53,7 +53,7 @@ pub fn measure_with(
         .map(|l| Route::build(&m, l, 60.0, &straight, None).expect("straight routes exist on the default junction"))
         .collect();
     let pp = PlannerParams::default();
-    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3 };
+    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3, leader: None };
     let plans: Vec<_> = routes.iter().map(|r| plan(r, &input, SpeedIntent::Keep, &pp)).collect();
     let names = ["cav1", "cav2", "cav3", "cav4"];
     let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };

@@ -21,7 +21,7 @@ pub fn crossing_group() -> NegotiationRequest<'static> {
         .map(|(l, o)| &*Box::leak(Box::new(Route::build(&m, l, *o, &straight, None).unwrap())))
         .collect();
     let pp: &'static PlannerParams = Box::leak(Box::new(PlannerParams::default()));
-    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 2 };
+    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 50.0, n_objects: 2, leader: None };
     let plans: Vec<&'static Plan> =
         routes.iter().map(|r| &*Box::leak(Box::new(plan(r, &input, SpeedIntent::Keep, pp)))).collect();
     let names = ["cav1", "cav2", "cav3"];

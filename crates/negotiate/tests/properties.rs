@@ -109,7 +109,7 @@ impl Group {
         for (&c, m) in picked.iter().zip(&spec.members) {
             let route = cavs[c].clone();
             let s = m.start * route.length();
-            let input = PlannerInput { s, speed: m.speed, d_min: m.d_min, n_objects: m.n_objects };
+            let input = PlannerInput { s, speed: m.speed, d_min: m.d_min, n_objects: m.n_objects, leader: None };
             let intent = Intent { speed: m.intent, direction: Direction::from_maneuver(route.maneuver_near(s, 20.0)) };
             g.plans.push(plan(&route, &input, m.intent, &PLANNER));
             g.routes.push(route);

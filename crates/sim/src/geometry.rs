@@ -253,6 +253,14 @@ pub fn cubic_bezier(p0: Vec2, p1: Vec2, p2: Vec2, p3: Vec2, n: usize) -> Vec<Vec
         .collect()
 }
 
+/// Distance from `p` to the segment from `a` to `b`.
+pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
+    let ab = b - a;
+    let len_sq = ab.norm_sq();
+    let t = if len_sq > 0.0 { ((p - a).dot(ab) / len_sq).clamp(0.0, 1.0) } else { 0.0 };
+    p.dist(a + ab * t)
+}
+
 /// An oriented box: centre, heading (with its unit vector), half extents along and across the
 /// heading.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -302,6 +310,40 @@ impl Obb {
         }
         true
     }
+    /// Signed clearance between two boxes: the shortest distance between their outlines when
+    /// they are apart, and minus the penetration depth (the least overlap along the four
+    /// separating axes) when they overlap; 0 when they touch.
+    pub fn clearance(&self, o: &Obb) -> f64 {
+        let d = o.center - self.center;
+        let (fa, fb) = (self.axis, o.axis);
+        let (ea, la) = (fa * self.half_length, fa.perp() * self.half_width);
+        let (eb, lb) = (fb * o.half_length, fb.perp() * o.half_width);
+        let mut least_overlap = f64::INFINITY;
+        for ax in [fa, fa.perp(), fb, fb.perp()] {
+            let ra = ea.dot(ax).abs() + la.dot(ax).abs();
+            let rb = eb.dot(ax).abs() + lb.dot(ax).abs();
+            let overlap = ra + rb - d.dot(ax).abs();
+            if overlap < 0.0 {
+                least_overlap = overlap;
+                break;
+            }
+            least_overlap = least_overlap.min(overlap);
+        }
+        if least_overlap >= 0.0 {
+            return -least_overlap;
+        }
+        // Apart: the nearest pair of outline points is a corner of one box and an edge of the other.
+        let (ca, cb) = (self.corners(), o.corners());
+        let mut best = f64::INFINITY;
+        for (corners, edges) in [(&ca, &cb), (&cb, &ca)] {
+            for &p in corners.iter() {
+                for k in 0..4 {
+                    best = best.min(point_segment_distance(p, edges[k], edges[(k + 1) % 4]));
+                }
+            }
+        }
+        best
+    }
     /// Whether a point lies inside the box.
     pub fn contains(&self, p: Vec2) -> bool {
         let f = self.axis;
@@ -344,6 +386,25 @@ mod tests {
         let a = boxed(0.0, 0.0, 0.0);
         let b = boxed(4.6, 2.6, std::f64::consts::FRAC_PI_4);
         assert_eq!(a.intersects(&b), b.intersects(&a));
+    }
+
+    #[test]
+    fn clearance_is_the_gap_between_outlines_and_minus_the_penetration_when_they_overlap() {
+        // Neighbouring 3.5 m lanes: 3.5 - 2.1 = 1.4 m between the sides.
+        assert!((boxed(0.0, 0.0, 0.0).clearance(&boxed(1.0, 3.5, 0.0)) - 1.4).abs() < 1e-9);
+        // Nose to tail, 1 m apart.
+        assert!((boxed(0.0, 0.0, 0.0).clearance(&boxed(5.9, 0.0, 0.0)) - 1.0).abs() < 1e-9);
+        // Overlapping by 0.5 m nose to tail, and touching.
+        assert!((boxed(0.0, 0.0, 0.0).clearance(&boxed(4.4, 0.0, 0.0)) + 0.5).abs() < 1e-9);
+        assert!(boxed(0.0, 0.0, 0.0).clearance(&boxed(4.9, 0.0, 0.0)).abs() < 1e-9);
+        // Corner to corner: the distance between the two nearest corners.
+        let b = boxed(4.9 + 3.0, 2.1 + 4.0, 0.0);
+        assert!((boxed(0.0, 0.0, 0.0).clearance(&b) - 5.0).abs() < 1e-9);
+        // Rotated: a perpendicular car 1 m short of the other's side, either way round.
+        let t = boxed(0.0, 1.05 + 2.45 + 1.0, std::f64::consts::FRAC_PI_2);
+        let a = boxed(0.0, 0.0, 0.0);
+        assert!((a.clearance(&t) - 1.0).abs() < 1e-9 && (t.clearance(&a) - 1.0).abs() < 1e-9);
+        assert_eq!(a.clearance(&t) < 0.0, a.intersects(&t));
     }
 
     #[test]

@@ -292,7 +292,7 @@ fn unreachable_prediction(speed: f64) -> Prediction {
     Prediction {
         intent: colmin_drive::Intent { speed: SpeedIntent::Stop, direction: colmin_drive::Direction::FollowLane },
         obstacle: None,
-        planner: colmin_drive::planner::PlannerInput { s: 0.0, speed, d_min: 50.0, n_objects: 0 },
+        planner: colmin_drive::planner::PlannerInput { s: 0.0, speed, d_min: 50.0, n_objects: 0, leader: None },
     }
 }
 
