@@ -13,11 +13,21 @@ use colmin_sim::route::RouteTracker;
 use colmin_sim::scenario::CavSlot;
 use colmin_sim::{ActorId, ActorKind, Vec2, World};
 
-/// A negotiated speed intent that caps the CAV's own until `until`.
+/// A negotiated speed intent that caps the CAV's own until `until`, and after that for as long
+/// as the CAV's own plan would still conflict with the others' current plans, up to `limit`.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Hold {
     pub intent: SpeedIntent,
     pub until: f64,
+    /// When the hold ends whatever the conflict (nobody waits forever).
+    pub limit: f64,
+}
+
+impl Hold {
+    /// A hold of `intent` until `until`, extended while unresolved by at most `max_extension_s`.
+    pub fn new(intent: SpeedIntent, until: f64, max_extension_s: f64) -> Hold {
+        Hold { intent, until, limit: until + max_extension_s.max(0.0) }
+    }
 }
 
 /// One CAV's driving stack.

@@ -69,14 +69,14 @@ impl Negotiations {
     }
 
     /// Stage "apply": negotiations that have finished in simulated time by `t` take effect.
-    pub fn apply_arrived(&mut self, agents: &mut [Agent], t: f64) {
+    pub fn apply_arrived(&mut self, agents: &mut [Agent], t: f64, params: &ConflictParams) {
         self.pending.retain(|p| {
             if p.apply_at > t + 1e-9 {
                 return true;
             }
             for &k in &p.members {
                 if let Some(i) = p.plan.get(agents[k].actor).filter(|_| !agents[k].adversary) {
-                    agents[k].hold = Some(Hold { intent: i, until: t + p.hold_for });
+                    agents[k].hold = Some(Hold::new(i, t + p.hold_for, params.hold_max_extension_s));
                 }
             }
             false
@@ -200,6 +200,7 @@ fn keep_holding(agents: &mut [Agent], members: &[usize], until: f64) {
     for &k in members {
         if let Some(h) = agents[k].hold.as_mut() {
             h.until = h.until.max(until);
+            h.limit = h.limit.max(h.until);
         }
         for (id, u) in agents[k].untrusted.iter_mut() {
             if ids.contains(id) {
@@ -278,7 +279,7 @@ fn apply_or_wait(
         executed.insert(name.clone(), negotiated);
         if latency <= 0.0 && !agents[k].adversary {
             let ag = &mut agents[k];
-            ag.hold = Some(Hold { intent: negotiated, until: t + hold_for });
+            ag.hold = Some(Hold::new(negotiated, t + hold_for, dp.conflict.hold_max_extension_s));
             ag.intent = negotiated.min(own);
             plan_into(&scene.cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
         }
@@ -339,9 +340,9 @@ mod tests {
             plan.0.insert(ActorId(id), i);
         }
         n.pending.push(Pending { apply_at: 1.0, members: vec![0, 1, 2], plan, hold_for: 2.0 });
-        n.apply_arrived(&mut agents, 0.8);
+        n.apply_arrived(&mut agents, 0.8, &ConflictParams::default());
         assert!(agents.iter().all(|a| a.hold.is_none()) && n.pending.len() == 1, "not yet");
-        n.apply_arrived(&mut agents, 1.0);
+        n.apply_arrived(&mut agents, 1.0, &ConflictParams::default());
         assert!(n.pending.is_empty());
         let held: Vec<Option<(SpeedIntent, f64)>> =
             agents.iter().map(|a| a.hold.map(|h| (h.intent, h.until))).collect();
@@ -351,7 +352,7 @@ mod tests {
     #[test]
     fn a_group_is_not_renegotiated_within_its_cool_down_or_while_pending_and_keeps_its_holds() {
         let mut agents = vec![agent(0), agent(1)];
-        agents[0].hold = Some(Hold { intent: SpeedIntent::Stop, until: 1.5 });
+        agents[0].hold = Some(Hold::new(SpeedIntent::Stop, 1.5, 0.0));
         agents[1].untrusted.push((ActorId(0), 1.2));
         let mut n = Negotiations::new(LatencyMode::Ideal);
         let params = ConflictParams::default();

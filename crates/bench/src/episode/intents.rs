@@ -1,10 +1,14 @@
 //! Stage "intent -> plan": each running CAV predicts its own intent from what it perceives
 //! (its sensor and V2X messages, never the world's truth), caps it by a negotiated plan it
 //! holds, and plans the waypoints for the result. An adversary that lies also plans what it
-//! claims, which is what the others are shown.
+//! claims, which is what the others are shown. A hold whose time is up ends only when the
+//! conflict it was made for is resolved: the CAV's own plan, without the hold, must not conflict
+//! with the plans the other CAVs show now; until then it is re-checked every control step, up
+//! to the hold's limit.
 
 use super::agent::Agent;
-use colmin_drive::planner::plan_into;
+use colmin_drive::conflict::in_conflict;
+use colmin_drive::planner::{plan_into, Plan};
 use colmin_drive::predictor::{predict, Ego};
 use colmin_drive::DriveParams;
 use colmin_sim::observation::{ObservedObject, Perception};
@@ -24,6 +28,7 @@ pub(super) fn own_intents_and_plans(
     dp: &DriveParams,
     t: f64,
 ) {
+    let mut expiring: Vec<usize> = Vec::new();
     for (slot, &k) in active.iter().enumerate() {
         let a = world.actor(agents[k].actor);
         let ego =
@@ -32,10 +37,16 @@ pub(super) fn own_intents_and_plans(
         let seen = agents[k].seen(perception.merged(slot), scratch);
         let pred = predict(&cavs[k].route, &ego, seen, &dp.predictor);
         let ag = &mut agents[k];
-        if ag.hold.as_ref().is_some_and(|h| h.until <= t) {
+        let own = pred.intent.speed;
+        // A hold that no longer holds the CAV back ends at once; one whose time is up and
+        // that still does is released below if its conflict is resolved.
+        if ag.hold.is_some_and(|h| h.until <= t && (h.intent >= own || h.limit <= t)) {
             ag.hold = None;
         }
-        let intent = ag.hold.as_ref().map_or(pred.intent.speed, |h| h.intent.min(pred.intent.speed));
+        if ag.hold.is_some_and(|h| h.until <= t) {
+            expiring.push(k);
+        }
+        let intent = ag.hold.as_ref().map_or(own, |h| h.intent.min(own));
         if super::debug() {
             debug_line(world, &cavs[k].name, ag.s, a.speed, &pred, intent, t);
         }
@@ -47,6 +58,27 @@ pub(super) fn own_intents_and_plans(
             plan_into(&cavs[k].route, &pred.planner, claim, &dp.planner, &mut p);
             ag.claimed = Some(p);
         }
+    }
+    release_resolved(cavs, agents, active, &expiring, dp);
+}
+
+/// Releases each of the `expiring` holds (agent indices, in order) whose CAV's own plan would
+/// conflict with none of the plans the other `active` CAVs show now, and re-plans that CAV; the
+/// others keep their holds, to be checked again at the next control step.
+fn release_resolved(cavs: &[CavSlot], agents: &mut [Agent], active: &[usize], expiring: &[usize], dp: &DriveParams) {
+    let mut own_plan = Plan::default();
+    for &k in expiring {
+        let Some(pred) = agents[k].prediction else { continue };
+        plan_into(&cavs[k].route, &pred.planner, pred.intent.speed, &dp.planner, &mut own_plan);
+        let unresolved =
+            active.iter().any(|&j| j != k && in_conflict(&own_plan, agents[j].shown_plan(), &dp.conflict));
+        if unresolved {
+            continue;
+        }
+        let ag = &mut agents[k];
+        ag.hold = None;
+        ag.intent = pred.intent.speed;
+        std::mem::swap(&mut ag.plan, &mut own_plan);
     }
 }
 

@@ -254,7 +254,7 @@ impl ControlStep<'_> {
             tr.begin_frame(world, self.cav_names);
         }
         // Apply: negotiations that have finished in simulated time now take effect.
-        state.negotiations.apply_arrived(agents, t);
+        state.negotiations.apply_arrived(agents, t, &dp.conflict);
         // Intent and plan.
         intents::own_intents_and_plans(
             world,
