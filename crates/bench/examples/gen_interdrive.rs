@@ -2,18 +2,20 @@
 //! `scenarios/interdrive/` (REFERENCE section 3).
 //!
 //! ```text
-//! cargo run -p colmin-sim --example gen_interdrive            # writes the files
-//! cargo run -p colmin-sim --example gen_interdrive -- --check # only compares with what is there
-//! cargo run -p colmin-sim --example gen_interdrive -- --out DIR --verbose  # elsewhere, every pair
+//! cargo run --release -p colmin-bench --example gen_interdrive            # writes the files
+//! cargo run --release -p colmin-bench --example gen_interdrive -- --check # only compares
+//! cargo run --release -p colmin-bench --example gen_interdrive -- --out DIR --verbose  # elsewhere
 //! ```
 //!
 //! Each route is designed here as a list of CAVs (spawn lane, speed, route commands) where some
 //! spawn offsets (or spawn speeds) are not written by hand but solved: the CAVs of a conflicting
-//! pair get the offset that makes their estimated arrival times at the conflict point match,
-//! using the same kinematic estimate as `crates/sim/tests/interdrive_suite.rs`: accelerate at
-//! 3 m/s^2 from the spawn speed to 8 m/s, 5 m/s from 15 m before a left or right junction turn
-//! to its end (changing speed at 3 m/s^2), and no one else on the road. Without coordination the
-//! CAVs of such a pair meet at the conflict point.
+//! pair get the offset that makes their arrival times at the conflict point match, each CAV
+//! timed by driving it ALONE through the closed loop (`colmin_bench`'s episode with the default
+//! configuration, method `none`, no other CAV and no traffic participants), from the time its
+//! centre first reaches the conflict point's arc length on its route. The kinematic estimate of
+//! `colmin_sim::design` (3 m/s^2 to 8 m/s, 5 m/s through junction turns) is only the start: in
+//! the closed loop left turners reach their conflicts 0.7 to 1.5 s before it. Without
+//! coordination the CAVs of such a pair meet at the conflict point.
 //!
 //! The conflict point of two routes is where the first route first comes within 1.5 m of the
 //! second (merging and lane changes), or, for crossings, the closest approach in the first
@@ -24,13 +26,17 @@
 //! neighbouring lanes must spawn 5 m apart, so a lane-change pair cannot be timed exactly: one
 //! spawns just behind the other and faster, and the solver takes the speed closest to a match.
 //! Every designed pair must come out within 0.3 s (checked on the file as written, after
-//! rounding); nothing is written unless every design passes.
+//! rounding, in the closed loop); nothing is written unless every design passes.
 
+use colmin_bench::config::Config;
+use colmin_bench::episode::run_episode_traced;
+use colmin_bench::trace::Trace;
 use colmin_sim::builders::{HighwayParams, JunctionParams, OnRampParams};
-use colmin_sim::design::{arrival_time, first_conflict, Conflict, Mode, TURN_LOOKAHEAD};
+use colmin_sim::design::{first_conflict, Conflict, Mode, TURN_LOOKAHEAD};
 use colmin_sim::map::{Map, Turn};
 use colmin_sim::route::{ManeuverKind, Route, RouteCommand, Side};
 use colmin_sim::scenario::{MapSpec, Scenario, ScenarioKind};
+use colmin_sim::{ActorKind, Traffic, Vec2};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -43,10 +49,63 @@ const MAX_DESIGN_GAP: f64 = 0.3;
 /// How much later the straight CAV of a straight_right route reaches the merge than the turner.
 const STRAIGHT_RIGHT_LEAD: f64 = 0.15;
 
-/// Estimated arrival times of two CAVs at their routes' first conflict: (conflict, t_a, t_b).
-fn arrival_gap(ra: &Route, va: f64, rb: &Route, vb: f64, mode: Mode) -> Option<(Conflict, f64, f64)> {
+/// Closed-loop arrival times of two CAVs at their routes' first conflict: (conflict, t_a, t_b).
+fn arrival_gap(spec: &MapSpec, map: &Map, a: &Cav, b: &Cav, mode: Mode) -> Option<(Conflict, f64, f64)> {
+    let (ra, rb) = (a.route(map)?, b.route(map)?);
     let c = first_conflict(&ra.path, &rb.path, mode)?;
-    Some((c, arrival_time(ra, va, c.s_a), arrival_time(rb, vb, c.s_b)))
+    Some((c, time_at(&solo_profile(spec, map, a)?, c.s_a)?, time_at(&solo_profile(spec, map, b)?, c.s_b)?))
+}
+
+/// A solo drive's route progress: `(t, arc length)` per control step, non-decreasing.
+type Profile = std::rc::Rc<Vec<(f64, f64)>>;
+
+thread_local! {
+    /// Solo drives already run, by the scenario text that describes them.
+    static SOLO: std::cell::RefCell<std::collections::HashMap<String, Profile>> = Default::default();
+}
+
+/// `cav` driven alone through the closed loop (default configuration, method `none`, seed 0):
+/// its centre's arc length on its route at every control step.
+fn solo_profile(spec: &MapSpec, map: &Map, cav: &Cav) -> Option<Profile> {
+    let len = cav.length(map)?;
+    let mut text = format!(
+        "name = \"solo\"\nkind = \"straight_straight\"\ndescription = \"solo\"\n\n[map]\n{}\n\n[[cav]]\n",
+        map_toml(spec).trim_end()
+    );
+    let _ = writeln!(text, "lane = \"{}\"\noffset = {}\nspeed = {}", cav.lane, fmt_f(cav.offset), fmt_f(cav.speed));
+    let cmds = cav.commands();
+    if !cmds.is_empty() {
+        let _ = writeln!(text, "route = {}", route_toml(&cmds));
+    }
+    let _ = writeln!(text, "length = {}", fmt_f(len));
+    if let Some(p) = SOLO.with(|c| c.borrow().get(&text).cloned()) {
+        return Some(p);
+    }
+    let scenario = Scenario::from_toml_str(&text, "solo").ok()?;
+    let mut none = colmin_negotiate::coordinator("none").ok()?;
+    let mut trace = Trace::default();
+    run_episode_traced(&scenario, Traffic::None, none.as_mut(), 0, &Config::default(), Some(&mut trace)).ok()?;
+    let id = trace.actors.iter().find(|a| a.kind == ActorKind::Cav)?.id;
+    let route = &scenario.routes[0];
+    let mut profile: Vec<(f64, f64)> = Vec::with_capacity(trace.frames.len());
+    for f in &trace.frames {
+        let Some(a) = f.actors.iter().find(|a| a.id == id) else { continue };
+        let here = route.path.project(Vec2::new(a.x, a.y)).s.max(profile.last().map_or(0.0, |p| p.1));
+        profile.push((f.t, here));
+    }
+    let profile = Profile::new(profile);
+    SOLO.with(|c| c.borrow_mut().insert(text, profile.clone()));
+    Some(profile)
+}
+
+/// When a profile first reaches arc length `s`, interpolated between control steps.
+fn time_at(profile: &[(f64, f64)], s: f64) -> Option<f64> {
+    let k = profile.iter().position(|&(_, p)| p >= s)?;
+    let (t1, s1) = profile[k];
+    match k.checked_sub(1).map(|j| profile[j]) {
+        Some((t0, s0)) if s1 > s0 => Some(t0 + (t1 - t0) * (s - s0) / (s1 - s0)),
+        _ => Some(t1),
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -274,9 +333,7 @@ fn resolve(d: &Design, map: &Map) -> (Vec<Cav>, Vec<Pair>) {
         }
         let other = |j: usize| cavs[j].as_ref().expect("resolved before");
         let gap_with = |cav: &Cav, with: &Cav, mode: Mode, lead: f64| -> Option<f64> {
-            let ra = with.route(map)?;
-            let rb = cav.route(map)?;
-            let (_, ta, tb) = arrival_gap(&ra, with.speed, &rb, cav.speed, mode)?;
+            let (_, ta, tb) = arrival_gap(&d.map, map, with, cav, mode)?;
             Some(tb - ta - lead)
         };
         match c.place {
@@ -1109,9 +1166,7 @@ fn generate(d: &Design, name: &str) -> Generated {
     let mut gaps = Vec::new();
     let mut header = String::new();
     for p in &pairs {
-        let (ra, rb) = (&scenario.routes[p.a], &scenario.routes[p.b]);
-        let (va, vb) = (scenario.file.cav[p.a].speed, scenario.file.cav[p.b].speed);
-        let (c, ta, tb) = arrival_gap(ra, va, rb, vb, p.mode)
+        let (c, ta, tb) = arrival_gap(&d.map, &map, &cavs[p.a], &cavs[p.b], p.mode)
             .unwrap_or_else(|| panic!("{name}: cav{} and cav{} do not meet", p.a + 1, p.b + 1));
         assert!(
             (tb - ta).abs() < MAX_DESIGN_GAP,
@@ -1122,7 +1177,7 @@ fn generate(d: &Design, name: &str) -> Generated {
         let what = if p.mode == Mode::Crossing { "cross" } else { "meet" };
         let _ = writeln!(
             header,
-            "# cav{} and cav{} {what} at ({:.1}, {:.1}): estimated arrival {ta:.2} s and {tb:.2} s (gap {:.2} s).",
+            "# cav{} and cav{} {what} at ({:.1}, {:.1}): arrival {ta:.2} s and {tb:.2} s (gap {:.2} s).",
             p.a + 1,
             p.b + 1,
             c.point.x,
@@ -1132,9 +1187,9 @@ fn generate(d: &Design, name: &str) -> Generated {
         gaps.push((p.a, p.b, ta, tb));
     }
     let text = format!(
-        "# Generated by `cargo run -p colmin-sim --example gen_interdrive` (crates/sim/examples/gen_interdrive.rs);\n\
+        "# Generated by `cargo run --release -p colmin-bench --example gen_interdrive` (crates/bench/examples/gen_interdrive.rs);\n\
          # edit and rerun the generator rather than this file.\n\
-         # Arrival estimate: from the spawn speed at 3 m/s^2 to 8 m/s (5 m/s from 15 m before a junction turn).\n\
+         # Arrival times: each CAV driven alone through the closed loop (method none, default configuration).\n\
          {header}\n{body}"
     );
     Generated { name: name.to_string(), kind: d.kind, text, gaps }
