@@ -1,7 +1,9 @@
-//! Designing benchmark routes: the kinematic arrival-time estimate and the conflict-point search
-//! that the InterDrive suite's generator (`cargo run -p colmin-sim --example gen_interdrive`)
-//! times its routes with, and that the suite's tests check them by. The estimate accelerates at
-//! 3 m/s^2 to the driving stack's 8 m/s cruise speed (5 m/s from 15 m before a junction turn).
+//! Designing benchmark routes: the conflict-point search that the InterDrive suite's generator
+//! (`cargo run --release -p colmin-bench --example gen_interdrive`) times its routes at, and a
+//! kinematic arrival-time estimate that the suite's tests check them by. The estimate accelerates
+//! at 3 m/s^2 to the driving stack's 8 m/s cruise speed (5 m/s from 15 m before a junction
+//! turn); the generator itself times each CAV by driving it alone through the closed loop, which
+//! the estimate only approximates (left turners arrive 0.7 to 1.5 s earlier in the loop).
 
 use crate::geometry::{wrap_angle, Polyline};
 use crate::route::{ManeuverKind, Route};
