@@ -98,11 +98,10 @@ pub fn plan_headings(p: &Plan) -> Vec<f64> {
     if p.headings.len() == p.points.len() {
         return p.headings.clone();
     }
-    let n = p.points.len();
-    let mut h: Vec<Option<f64>> = vec![None; n];
-    for k in 0..n {
-        h[k] = p.points[k + 1..].iter().find(|q| q.dist_sq(p.points[k]) > 1e-6).map(|&q| (q - p.points[k]).angle());
-    }
+    let pts = &p.points;
+    let mut h: Vec<Option<f64>> = (0..pts.len())
+        .map(|k| pts[k + 1..].iter().find(|q| q.dist_sq(pts[k]) > 1e-6).map(|&q| (q - pts[k]).angle()))
+        .collect();
     let mut last = h.iter().rev().find_map(|x| *x).unwrap_or(0.0);
     // Standing still at the end: the heading it arrived with.
     for x in h.iter_mut().rev() {
@@ -272,12 +271,13 @@ mod tests {
         // Car 0 east along y = 0, car 1 north along x = 10: both at (10, 0) at step 10.
         let a = line(0.0, 0.0, 1.0, 0.0);
         let b = line(10.0, -10.0, 0.0, 1.0);
-        // Car 2 in the next lane (3.8 m), 10 m behind: it passes car 1's path after it; car 3 far away.
-        let c = line(-10.0, 3.8, 1.0, 0.0);
+        // Car 2 in the next lane (3.8 m), 15 m behind: it passes car 1's path 0.8 s after its
+        // rear has gone (10 m behind, its nose would come within 0.5 m of car 1's side); car 3 far away.
+        let c = line(-15.0, 3.8, 1.0, 0.0);
         let d = line(100.0, 100.0, 1.0, 0.0);
         let groups = detect_groups(&[Some(&a), Some(&b), Some(&c), Some(&d), None], &ConflictParams::default());
         assert_eq!(groups.len(), 1);
-        assert_eq!(groups[0].members, vec![0, 1]);
+        assert_eq!(groups[0].members, vec![0, 1], "{:?}", groups[0].edges);
         let e = groups[0].worst_edge().unwrap();
         assert_eq!(e.approach.index, 9);
         // Their bodies overlap by 3.5 m (the half length plus the half width of each).

@@ -79,7 +79,7 @@ fn case() -> impl Strategy<Value = Case> {
         prop_oneof![
             3 => Just(PlannerParams::default()),
             1 => (1..40usize, 0.01..0.5f64, 0.0..20.0f64)
-                .prop_map(|(waypoints, step_s, speed_cap)| PlannerParams { waypoints, step_s, speed_cap }),
+                .prop_map(|(waypoints, step_s, speed_cap)| PlannerParams { waypoints, step_s, speed_cap, ..PlannerParams::default() }),
         ],
     )
         .prop_map(|(route, start, speed, d_min, n_objects, intent, params)| Case {
