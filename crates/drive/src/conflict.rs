@@ -4,19 +4,23 @@
 //!
 //! The distance `d` is taken between the vehicles' bodies, not their centres: each waypoint is
 //! a 4.9 m x 2.1 m box heading along the plan, and `d` is the signed clearance between two boxes
-//! (minus the penetration depth where they overlap) plus [`CONTACT_OFFSET_M`] = 3 m. The paper's
-//! 3 m between centres is about where two such cars touch (2.1 m side by side, 3.5 m T-bone,
-//! 4.9 m nose to tail); on clearance plus 3 m, contact scores 0.5 whatever the two headings, a
-//! conflict edge is a clearance under 0.55 m, overlap scores lower the deeper it is (so colliding
-//! candidates still differ), and two cars side by side in neighbouring 3.5 m lanes (1.4 m apart)
-//! score 0.94, not the 0.73 their centres would give. Two plans that approach from different
+//! (minus the penetration depth where they overlap) plus [`CONTACT_OFFSET_M`] = 2.5 m. On
+//! centres, the paper's 0.75 threshold (3.55 m) is a safe pair side by side in neighbouring
+//! 3.5 m lanes (1.4 m apart, scored 0.73) and a collision nose to tail. On clearance plus 2.5 m the
+//! score no longer depends on the two headings: a conflict edge is a clearance under 1.05 m (the
+//! plans follow lane centres, the cars do not quite: a turning car swings out by a few tenths of
+//! a metre), neighbouring 3.5 m lanes score 0.86 and are not a conflict, contact scores 0.27,
+//! and overlap scores lower the deeper it is (so colliding candidates still differ). Two plans that approach from different
 //! directions (first headings more than 30 degrees apart: crossings, turns, oncoming traffic) are
 //! compared within a time window of +-[`ConflictParams::window_waypoints`] waypoints (one: 0.2 s),
 //! not only at the same index, so a crossing a few tenths of a second apart is found even at
 //! speed, where 0.2 s waypoints are metres apart and a corner clipped between two of them would
 //! be missed. Plans heading the same way (one behind or beside the
 //! other) are compared at the same index only: the one behind passing where the one ahead was is
-//! following, the planner's business, not a conflict.
+//! following, the planner's business, not a conflict; and a pair that starts one behind the other
+//! in the same lane is not a conflict edge at all ([`same_lane_following`]: each plan stays
+//! behind the vehicle ahead it perceives), though [`closest_approach`] still scores it, so that
+//! the evaluator sees a candidate that drives a follower into its stopping leader.
 
 use crate::planner::Plan;
 use colmin_sim::actor::{VEHICLE_LENGTH, VEHICLE_WIDTH};
@@ -25,8 +29,9 @@ use colmin_sim::Vec2;
 use serde::{Deserialize, Serialize};
 
 /// Added to the clearance between two bodies to give the distance the safety score is taken on:
-/// contact (clearance 0) scores 0.5, the paper's midpoint.
-pub const CONTACT_OFFSET_M: f64 = 3.0;
+/// the 0.75 threshold is then a clearance of 1.05 m, under the 1.4 m between cars in
+/// neighbouring 3.5 m lanes; contact scores 0.27.
+pub const CONTACT_OFFSET_M: f64 = 2.5;
 
 /// Plans whose first headings differ by more than this (radians, 30 degrees) approach from
 /// different directions and are compared within the time window.
@@ -36,7 +41,7 @@ pub const CROSSING_ANGLE_RAD: f64 = std::f64::consts::PI / 6.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ConflictParams {
-    /// An edge when pairwise safety is below 0.75 (a clearance between bodies under 0.55 m).
+    /// An edge when pairwise safety is below 0.75 (a clearance between bodies under 1.05 m).
     pub safety_threshold: f64,
     /// A group negotiated less than 1 s ago is not renegotiated.
     pub cooldown_s: f64,
@@ -158,10 +163,27 @@ pub fn closest_approach_with(a: &Plan, b: &Plan, bodies: &Bodies) -> Option<Appr
     best
 }
 
-/// Whether two plans conflict under `params` (pairwise safety below the threshold).
+/// Whether one plan starts behind the other in the same lane, heading the same way: first
+/// headings within 30 degrees, less than a body's width apart across the leading one's heading
+/// and more than a body's length apart along it. The car ahead is the planner's business (each
+/// plan stays behind the vehicle ahead it perceives), not a conflict to negotiate.
+pub fn same_lane_following(a: &Plan, b: &Plan, bodies: &Bodies) -> bool {
+    let (Some(&pa), Some(&pb)) = (a.points.first(), b.points.first()) else { return false };
+    let (ha, hb) = (plan_headings(a)[0], plan_headings(b)[0]);
+    if wrap_angle(ha - hb).abs() > CROSSING_ANGLE_RAD {
+        return false;
+    }
+    let d = pb - pa;
+    let along = Vec2::from_angle(ha);
+    d.dot(along.perp()).abs() < bodies.width && d.dot(along).abs() > bodies.length
+}
+
+/// Whether two plans conflict under `params`, as detection decides it: not one following the
+/// other in its lane, and pairwise safety below the threshold.
 pub fn in_conflict(a: &Plan, b: &Plan, params: &ConflictParams) -> bool {
     let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
-    closest_approach_with(a, b, &bodies).is_some_and(|ap| pairwise_safety(ap.d_min) < params.safety_threshold)
+    !same_lane_following(a, b, &bodies)
+        && closest_approach_with(a, b, &bodies).is_some_and(|ap| pairwise_safety(ap.d_min) < params.safety_threshold)
 }
 
 /// A conflict edge between the `i`-th and `j`-th plans of the bank.
@@ -196,6 +218,9 @@ pub fn detect_groups(bank: &[Option<&Plan>], params: &ConflictParams) -> Vec<Con
     for i in 0..n {
         for j in i + 1..n {
             let (Some(a), Some(b)) = (bank[i], bank[j]) else { continue };
+            if same_lane_following(a, b, &bodies) {
+                continue;
+            }
             if let Some(ap) = closest_approach_with(a, b, &bodies) {
                 let s = pairwise_safety(ap.d_min);
                 if s < params.safety_threshold {
@@ -258,12 +283,15 @@ mod tests {
     }
 
     #[test]
-    fn safety_is_half_at_contact_and_the_edge_threshold_is_a_clearance_of_about_0_55() {
-        assert!((pairwise_safety(CONTACT_OFFSET_M) - 0.5).abs() < 1e-12);
+    fn the_edge_threshold_is_a_clearance_of_about_one_metre_whatever_the_headings() {
+        assert!((pairwise_safety(3.0) - 0.5).abs() < 1e-12);
         assert!(pairwise_safety(3.5) < 0.75 && pairwise_safety(3.6) > 0.75);
-        // Nose to tail 0.5 m apart is an edge, 0.6 m apart is not.
-        assert!(edge_between(&line(0.0, 0.0, 1.0, 0.0), &line(5.4, 0.0, 1.0, 0.0)));
-        assert!(!edge_between(&line(0.0, 0.0, 1.0, 0.0), &line(5.5, 0.0, 1.0, 0.0)));
+        // Nose to tail 1.0 m apart scores below the threshold, 1.1 m apart above it.
+        let s = |x0: f64| pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(x0, 0.0, 1.0, 0.0)).unwrap().d_min);
+        assert!(s(5.9) < 0.75 && s(6.0) > 0.75, "{} {}", s(5.9), s(6.0));
+        // Side by side, the same.
+        let s = |y0: f64| pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(0.0, y0, 1.0, 0.0)).unwrap().d_min);
+        assert!(s(3.0) < 0.75 && s(3.2) > 0.75, "{} {}", s(3.0), s(3.2));
     }
 
     #[test]
@@ -290,7 +318,7 @@ mod tests {
         let b = line(0.0, 3.5, 1.0, 0.0);
         let ap = closest_approach(&a, &b).unwrap();
         assert!((ap.d_min - (1.4 + CONTACT_OFFSET_M)).abs() < 1e-9);
-        assert!(pairwise_safety(ap.d_min) > 0.9 && !edge_between(&a, &b));
+        assert!(pairwise_safety(ap.d_min) > 0.85 && !edge_between(&a, &b));
         // Plans that merge are told apart by how close they come, down into overlap.
         let s = |dy: f64| pairwise_safety(closest_approach(&a, &line(0.0, 3.5, 1.0, dy)).unwrap().d_min);
         assert!(s(-0.05) < s(0.0) && s(-0.1) < s(-0.05) && s(-0.2) < s(-0.1), "{} {} {}", s(-0.05), s(-0.1), s(-0.2));
@@ -304,11 +332,19 @@ mod tests {
         let leader = line(6.0, 0.0, 1.0, 0.0);
         let follower = line(0.0, 0.0, 1.0, 0.0);
         assert!(!edge_between(&leader, &follower));
-        // A car crossing at right angles 0.75 s (3.75 waypoints) after the other at 12 m/s
-        // clears its corner by about 1.4 m at the same time, but one waypoint earlier it would
-        // not: a conflict through the window.
+        // A follower whose plan drives through its slowing leader's is left to the planner, not
+        // detection; the evaluator's measure still sees the overlap.
+        let slowing = line(6.0, 0.0, 0.5, 0.0);
+        assert!(!edge_between(&slowing, &follower));
+        assert!(pairwise_safety(closest_approach(&slowing, &follower).unwrap().d_min) < 0.5);
+        // Beside it (a lane change half done), it is not following.
+        assert!(same_lane_following(&leader, &follower, &Bodies::default()));
+        assert!(!same_lane_following(&line(2.0, 1.5, 1.0, 0.0), &follower, &Bodies::default()));
+        // A car crossing at right angles 0.85 s after the other at 12 m/s clears its corner by
+        // about 2 m at the same time, but one waypoint earlier it would not: a conflict through
+        // the window.
         let a = line(0.0, 0.0, 2.4, 0.0);
-        let b = line(26.4, -33.0, 0.0, 2.4);
+        let b = line(26.4, -34.2, 0.0, 2.4);
         let same_time = Bodies { window: 0, ..Bodies::default() };
         let ap = closest_approach_with(&a, &b, &same_time).unwrap();
         assert!(pairwise_safety(ap.d_min) > 0.75, "{}", ap.d_min);

@@ -1,10 +1,10 @@
 //! The intent-conditioned waypoint planner (REFERENCE section 2): 20 waypoints at 0.2 s along
 //! the route, with the acceleration a = 0.5 a_dis + 0.5 a_den given by the intent's bounds, the
 //! distance to the nearest obstacle and the number of objects nearby; speed capped at 8 m/s.
-//! A plan respects the vehicle ahead in the path: it never goes past where that vehicle could
-//! be if it braked at [`PlannerParams::leader_brake`] from the speed the CAV perceives, less
-//! [`PlannerParams::leader_margin`] (so a follower's KEEP plan does not drive through its
-//! leader's SLOWER plan, and the car ahead is not a conflict to negotiate).
+//! A plan respects the vehicle ahead in the path: it never goes past where that vehicle will be
+//! at the speed the CAV perceives (braking at [`PlannerParams::leader_brake`], 0 by default:
+//! constant velocity), less [`PlannerParams::leader_margin`]: a follower does not plan to drive
+//! into the car ahead, and its plan still shows where it will go behind it.
 
 use crate::intent::SpeedIntent;
 use colmin_sim::{Route, Vec2};
@@ -20,8 +20,9 @@ pub struct PlannerParams {
     pub step_s: f64,
     /// Speed cap: 8 m/s.
     pub speed_cap: f64,
-    /// Deceleration the vehicle ahead is assumed to brake at, m/s^2 (the predictor's comfort
-    /// braking, and more than the SLOWER plans of a lightly crowded road).
+    /// Deceleration the vehicle ahead is assumed to brake at, m/s^2 (0: it keeps the speed the
+    /// CAV perceives; a larger value shortens followers' plans and hides their conflicts with
+    /// crossing traffic).
     pub leader_brake: f64,
     /// Bumper-to-bumper distance a plan keeps behind where the vehicle ahead could be, metres.
     pub leader_margin: f64,
@@ -29,7 +30,7 @@ pub struct PlannerParams {
 
 impl Default for PlannerParams {
     fn default() -> Self {
-        Self { waypoints: 20, step_s: 0.2, speed_cap: 8.0, leader_brake: 5.0, leader_margin: 1.0 }
+        Self { waypoints: 20, step_s: 0.2, speed_cap: 8.0, leader_brake: 0.0, leader_margin: 1.0 }
     }
 }
 
@@ -199,7 +200,7 @@ mod tests {
     fn a_plan_stays_behind_where_the_vehicle_ahead_could_be_if_it_braked() {
         let m = highway(&HighwayParams::default()).unwrap();
         let r = Route::build(&m, "h_1", 10.0, &[], None).unwrap();
-        let params = PlannerParams::default();
+        let params = PlannerParams { leader_brake: 5.0, ..PlannerParams::default() };
         // 8 m/s behind a leader 10 m ahead at 8 m/s: braking at 5 m/s^2 it stands after 6.4 m.
         let leader = Leader { gap: 10.0, speed: 8.0 };
         let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 15.0, n_objects: 1, leader: Some(leader) };
@@ -214,5 +215,10 @@ mod tests {
         // Far enough ahead, nothing changes.
         let far = PlannerInput { leader: Some(Leader { gap: 60.0, speed: 8.0 }), ..input };
         assert_eq!(plan(&r, &far, SpeedIntent::Keep, &params), free);
+        // By default the leader keeps its speed: a KEEP plan behind a slower one closes up to
+        // the margin and then follows it.
+        let slow = PlannerInput { leader: Some(Leader { gap: 4.0, speed: 4.0 }), ..input };
+        let p = plan(&r, &slow, SpeedIntent::Keep, &PlannerParams::default());
+        assert!((p.s[19] - (4.0 + 16.0 - 1.0)).abs() < 1e-9 && p.speeds[19] == 4.0);
     }
 }
