@@ -64,14 +64,19 @@ fn a_follower_behind_its_leader_in_the_same_lane_is_not_a_conflict() {
 #[test]
 fn two_negotiations_stopping_different_cavs_over_one_crossing_do_not_end_in_a_collision() {
     let s = scenario("successive_negotiations");
-    let colmin = run(&s, "colmin");
+    let single = run(&s, "single");
     // The situation arises: different negotiations told different CAVs to stop.
-    let stopped: BTreeSet<&str> = colmin
+    let stopped: BTreeSet<&str> = single
         .records
         .iter()
         .flat_map(|r| r.plan.iter().filter(|(_, &i)| i == SpeedIntent::Stop).map(|(v, _)| v.as_str()))
         .collect();
-    assert!(colmin.negotiations >= 2 && stopped.len() >= 2, "{stopped:?} in {} negotiations", colmin.negotiations);
-    assert_eq!(colmin.collisions, 0);
-    assert!(colmin.score.rc > 99.0, "RC {}", colmin.score.rc);
+    assert!(single.negotiations >= 2 && stopped.len() >= 2, "{stopped:?} in {} negotiations", single.negotiations);
+    assert_eq!(single.collisions, 0);
+    assert!(single.score.rc > 99.0, "RC {}", single.score.rc);
+    // Released at closest approach + 1 s whatever the conflict (the rule before holds waited
+    // for their conflict to be resolved), two of the stopped CAVs restart into each other.
+    let mut at_once = Config::default();
+    at_once.drive.conflict.hold_max_extension_s = 0.0;
+    assert!(run_with(&s, "single", &at_once).collisions > 0);
 }

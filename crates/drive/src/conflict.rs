@@ -57,7 +57,13 @@ pub struct ConflictParams {
 
 impl Default for ConflictParams {
     fn default() -> Self {
-        Self { safety_threshold: 0.75, cooldown_s: 1.0, hold_extra_s: 1.0, hold_max_extension_s: 8.0, window_waypoints: 1 }
+        Self {
+            safety_threshold: 0.75,
+            cooldown_s: 1.0,
+            hold_extra_s: 1.0,
+            hold_max_extension_s: 8.0,
+            window_waypoints: 1,
+        }
     }
 }
 
@@ -141,22 +147,22 @@ pub fn closest_approach_with(a: &Plan, b: &Plan, bodies: &Bodies) -> Option<Appr
     let mut best: Option<Approach> = None;
     // Same index first, then ever larger offsets, so that ties go to the nearest in time.
     let offsets: Vec<isize> = (0..=window).flat_map(|w| if w == 0 { vec![0] } else { vec![-w, w] }).collect();
-    for k in 0..n {
+    for (k, box_a) in ba.iter().enumerate() {
         for &dl in &offsets {
             let l = k as isize + dl;
             if l < 0 || l >= n as isize {
                 continue;
             }
             let l = l as usize;
-            let centres = ba[k].center.dist(bb[l].center);
+            let centres = box_a.center.dist(bb[l].center);
             // The clearance is at least the centres' distance less both bounding radii.
             if best.is_some_and(|x| centres - reach + CONTACT_OFFSET_M >= x.d_min) {
                 continue;
             }
-            let d = ba[k].clearance(&bb[l]) + CONTACT_OFFSET_M;
+            let d = box_a.clearance(&bb[l]) + CONTACT_OFFSET_M;
             // Ties go to the same-index pair, then the earlier one.
             if best.is_none_or(|x| d < x.d_min - 1e-12) {
-                best = Some(Approach { d_min: d, index: k.max(l), point: ba[k].center.lerp(bb[l].center, 0.5) });
+                best = Some(Approach { d_min: d, index: k.max(l), point: box_a.center.lerp(bb[l].center, 0.5) });
             }
         }
     }
@@ -287,10 +293,14 @@ mod tests {
         assert!((pairwise_safety(3.0) - 0.5).abs() < 1e-12);
         assert!(pairwise_safety(3.5) < 0.75 && pairwise_safety(3.6) > 0.75);
         // Nose to tail 1.0 m apart scores below the threshold, 1.1 m apart above it.
-        let s = |x0: f64| pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(x0, 0.0, 1.0, 0.0)).unwrap().d_min);
+        let s = |x0: f64| {
+            pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(x0, 0.0, 1.0, 0.0)).unwrap().d_min)
+        };
         assert!(s(5.9) < 0.75 && s(6.0) > 0.75, "{} {}", s(5.9), s(6.0));
         // Side by side, the same.
-        let s = |y0: f64| pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(0.0, y0, 1.0, 0.0)).unwrap().d_min);
+        let s = |y0: f64| {
+            pairwise_safety(closest_approach(&line(0.0, 0.0, 1.0, 0.0), &line(0.0, y0, 1.0, 0.0)).unwrap().d_min)
+        };
         assert!(s(3.0) < 0.75 && s(3.2) > 0.75, "{} {}", s(3.0), s(3.2));
     }
 
@@ -364,7 +374,8 @@ mod tests {
         let touch = (0..4000).any(|i| {
             let t = i as f64 * 0.001;
             let pa = Obb::new(Vec2::new(-24.0 + 12.0 * t, 0.0), 0.0, VEHICLE_LENGTH, VEHICLE_WIDTH);
-            let pb = Obb::new(Vec2::new(0.0, -30.0 + 12.0 * t), std::f64::consts::FRAC_PI_2, VEHICLE_LENGTH, VEHICLE_WIDTH);
+            let pb =
+                Obb::new(Vec2::new(0.0, -30.0 + 12.0 * t), std::f64::consts::FRAC_PI_2, VEHICLE_LENGTH, VEHICLE_WIDTH);
             pa.intersects(&pb)
         });
         assert!(touch);

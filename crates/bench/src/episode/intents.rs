@@ -70,8 +70,7 @@ fn release_resolved(cavs: &[CavSlot], agents: &mut [Agent], active: &[usize], ex
     for &k in expiring {
         let Some(pred) = agents[k].prediction else { continue };
         plan_into(&cavs[k].route, &pred.planner, pred.intent.speed, &dp.planner, &mut own_plan);
-        let unresolved =
-            active.iter().any(|&j| j != k && in_conflict(&own_plan, agents[j].shown_plan(), &dp.conflict));
+        let unresolved = active.iter().any(|&j| j != k && in_conflict(&own_plan, agents[j].shown_plan(), &dp.conflict));
         if unresolved {
             continue;
         }
