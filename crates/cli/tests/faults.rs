@@ -200,7 +200,7 @@ fn check_grid(results: &[Value]) {
         assert!(r["ds"].as_f64().is_some(), "{r}");
     }
     let calls: u64 = results.iter().filter_map(|r| r["process"]["calls"].as_u64()).sum();
-    assert!(calls > 200, "{calls} model calls");
+    assert!(calls > 300, "{calls} model calls");
 }
 
 /// The server injected every kind, at about the rate asked, the same faults both times.
