@@ -166,6 +166,8 @@ pub fn rerun(
     let mut coord = colmin_negotiate::coordinator_with(method, &config.methods(), seed, backends)?;
     let mut trace = Trace::default();
     let mut r = run_episode_traced(scenario, traffic, coord.as_mut(), seed, config, Some(&mut trace))?;
+    // The delay figures, as the benchmark scores them: against each CAV driven alone.
+    colmin_bench::free_flow::score_time_loss(&mut r, &colmin_bench::free_flow::free_flow(scenario, config)?);
     // The model axis's label is the benchmark's, not the episode's: the line's configuration
     // already has its model in every role.
     r.model = recorded.and_then(|rec| rec.model.clone());

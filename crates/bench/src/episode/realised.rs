@@ -110,8 +110,9 @@ impl EvaluatorCheck {
 struct Watch {
     /// Index of its record among the episode's negotiation records.
     record: usize,
-    /// The members' actors and their true positions so far (the first at negotiation time).
-    members: Vec<(ActorId, Vec<Vec2>)>,
+    /// The members' actors and their true poses (position, heading) so far, the first at
+    /// negotiation time.
+    members: Vec<(ActorId, Vec<(Vec2, f64)>)>,
 }
 
 /// The negotiations being watched, and the results of those that are done.
@@ -139,8 +140,7 @@ impl Realised {
 
     /// Starts watching the members of negotiation record `record`, from their true positions now.
     pub fn watch(&mut self, world: &World, record: usize, members: &[ActorId]) {
-        let members =
-            members.iter().filter(|&&id| present(world, id)).map(|&id| (id, vec![world.actor(id).pos])).collect();
+        let members = members.iter().filter(|&&id| present(world, id)).map(|&id| (id, vec![pose(world, id)])).collect();
         self.watching.push(Watch { record, members });
     }
 
@@ -151,7 +151,7 @@ impl Realised {
             for (id, track) in &mut w.members {
                 // A member that has left the world (its route ended) keeps the track it has.
                 if present(world, *id) && track.len() <= self.samples {
-                    track.push(world.actor(*id).pos);
+                    track.push(pose(world, *id));
                 }
             }
         }
@@ -178,7 +178,12 @@ impl Realised {
         let plans: Vec<Plan> = w
             .members
             .iter()
-            .map(|(_, t)| Plan { points: t[1..].to_vec(), speeds: vec![0.0; t.len() - 1], s: Vec::new() })
+            .map(|(_, t)| Plan {
+                points: t[1..].iter().map(|p| p.0).collect(),
+                headings: t[1..].iter().map(|p| p.1).collect(),
+                speeds: vec![0.0; t.len() - 1],
+                s: Vec::new(),
+            })
             .collect();
         let mut safety: f64 = 1.0;
         for i in 0..plans.len() {
@@ -192,13 +197,19 @@ impl Realised {
             .members
             .iter()
             .map(|(_, t)| {
-                let d: f64 = t.windows(2).map(|p| p[0].dist(p[1])).sum();
+                let d: f64 = t.windows(2).map(|p| p[0].0.dist(p[1].0)).sum();
                 ((d / self.horizon_s) / self.efficiency_speed).min(1.0)
             })
             .sum();
         let efficiency = if w.members.is_empty() { 0.0 } else { eff / w.members.len() as f64 };
         self.done.push((w.record, PlanScores { safety: round4(safety), efficiency: round4(efficiency) }));
     }
+}
+
+/// The true position and heading of actor `id`.
+fn pose(world: &World, id: ActorId) -> (Vec2, f64) {
+    let a = world.actor(id);
+    (a.pos, a.heading)
 }
 
 /// Whether actor `id` is still in the world (its route has not ended).
@@ -218,7 +229,11 @@ mod tests {
         let mut r = Realised::new(20, 0.2, 8.0);
         r.close(Watch {
             record: 0,
-            members: tracks.into_iter().enumerate().map(|(i, t)| (ActorId(i as u32), t)).collect(),
+            members: tracks
+                .into_iter()
+                .enumerate()
+                .map(|(i, t)| (ActorId(i as u32), t.into_iter().map(|p| (p, 0.0)).collect()))
+                .collect(),
         });
         r.done[0].1
     }
