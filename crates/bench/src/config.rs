@@ -210,11 +210,15 @@ impl Config {
         }
         self.v2x.validate()?;
         self.drive.aeb.validate()?;
-        if !(0.0..=1.0).contains(&self.embedded.self_priority_bias) {
-            return Err(format!(
-                "embedded.self_priority_bias = {}: must be in [0, 1]",
-                self.embedded.self_priority_bias
-            ));
+        let e = &self.embedded;
+        for (name, p) in [
+            ("self_priority_bias", e.self_priority_bias),
+            ("feedback_compliance", e.feedback_compliance),
+            ("rule_compliance", e.rule_compliance),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(format!("embedded.{name} = {p}: must be in [0, 1]"));
+            }
         }
         self.check_finite()
     }
@@ -308,6 +312,8 @@ mod tests {
             ("[sensor]\nrange = 0.0\n", "sensor.range = 0: must be in (0, 1000]"),
             ("[sensor]\npos_noise = -0.5\n", "sensor.pos_noise = -0.5: must be in [0, 10]"),
             ("[sensor]\ndropout = 2.0\n", "sensor.dropout = 2: must be in [0, 1]"),
+            ("[embedded]\nrule_compliance = 1.5\n", "embedded.rule_compliance = 1.5: must be in [0, 1]"),
+            ("[embedded]\nfeedback_compliance = -0.1\n", "embedded.feedback_compliance = -0.1: must be in [0, 1]"),
             ("[drive.aeb]\nbrake_decel = 0.0\n", "drive.aeb.brake_decel = 0: must be in (0, 50]"),
             ("[drive.aeb]\nhorizon_s = -1.0\n", "drive.aeb.horizon_s = -1: must be in [0, 60]"),
             ("[v2x]\nmax_age_s = nan\n", "v2x.max_age_s = NaN: must be in [0, 60]"),

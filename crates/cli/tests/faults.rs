@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::time::Instant;
 
-const SCENARIOS: [&str; 3] = ["ic_straight_left_01", "lm_neighbour_lane_01", "ic_opposite_lane_01"];
+const SCENARIOS: [&str; 4] = ["ic_straight_left_01", "lm_neighbour_lane_01", "ic_opposite_lane_01", "ic_chaos_01"];
 const METHODS: [&str; 2] = ["colmin", "single"];
 const SEEDS: u64 = 2;
 /// The client's retries: a retryable fault on attempt MAX_RETRIES + 1 is a fallback.

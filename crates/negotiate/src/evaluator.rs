@@ -1,13 +1,17 @@
 //! The evaluator's scoring (REFERENCE section 1): every candidate joint plan is planned into
 //! waypoints for every group member by the driving stack's planner, so safety and efficiency
 //! come from trajectories, not from text.
-//! - pairwise safety s_ij = 1 / (1 + exp(-2 (d_min - 3))), d_min the minimum distance between
-//!   same-index waypoints; members are also checked against the objects the group perceives
-//!   (at constant velocity), where a plan passes one closer than 3 m; S = the minimum;
+//! - pairwise safety s_ij = 1 / (1 + exp(-2 (d - 3))) of the members' planned bodies, with the
+//!   conflict detection's distance d (`colmin_drive::conflict::closest_approach`: body clearance
+//!   plus 2.5 m, crossing plans also compared a waypoint apart); members are also checked
+//!   against the objects the group perceives (at constant velocity, as points), where a plan
+//!   passes one's centre closer than 3 m, with the sigmoid on that centre distance; S = the
+//!   minimum;
 //! - efficiency E = mean over members of (path length / horizon) / 8 m/s, capped at 1.
 //!
 //! A member executes the more careful of its planned and its own intent (see the episode loop),
-//! so that is what is planned here.
+//! so that is what is planned here, from the member's state as the negotiation received it. The
+//! episode's judge scores what then happened the same way (`colmin_bench`'s evaluator check).
 
 use crate::params::NegotiationParams;
 use crate::protocol::{NamedPlan, PairSafety, RelHeading, SelfView, VehicleView};
