@@ -194,6 +194,7 @@ pub fn markdown(results: &[EpisodeResult], methods: &[String], header: &str) -> 
         candidate_table(&mut out, &rs, results, traffic);
         latency_table(&mut out, &rs);
         model_table(&mut out, &rs);
+        paired_model_table(&mut out, &rs, results, traffic);
         let _ = writeln!(out);
     }
     out
@@ -465,6 +466,69 @@ fn model_table(out: &mut String, rows: &[MethodRow]) {
             })
             .collect();
         let _ = writeln!(out, "| {run} | {} |", cells.join(" | "));
+    }
+}
+
+/// Each model against the first one listed (`--llm builtin:embedded,builtin:random`: random
+/// against embedded), paired by route: both ran the same routes and seeds, so each route's
+/// difference of its means over the seeds is one sample, and the interval is the t-interval of
+/// those differences over the routes. Sharper than comparing the two models' own intervals,
+/// which also hold how much the routes differ from each other.
+fn paired_model_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeResult], traffic: Traffic) {
+    let driven: Vec<&MethodRow> = rows.iter().filter(|r| crate::results::uses_model(&r.base)).collect();
+    let Some(first) = driven.first().map(|r| r.model.clone()) else { return };
+    let others: Vec<&MethodRow> = driven.iter().copied().filter(|r| r.model != first).collect();
+    if others.is_empty() {
+        return;
+    }
+    // A run's routes: (scenario) -> (mean DS, mean time loss) over its seeds.
+    let per_route = |label: &str| {
+        let mut by: std::collections::BTreeMap<&str, Vec<(f64, Option<f64>)>> = Default::default();
+        for r in results.iter().filter(|r| r.traffic == traffic && r.label() == label) {
+            by.entry(r.scenario.as_str()).or_default().push((r.score.ds, route_delay(r).0));
+        }
+        by.into_iter()
+            .map(|(k, v)| {
+                let ds = v.iter().map(|x| x.0).sum::<f64>() / v.len() as f64;
+                let tl: Vec<f64> = v.iter().filter_map(|x| x.1).collect();
+                (k, (ds, (!tl.is_empty()).then(|| tl.iter().sum::<f64>() / tl.len() as f64)))
+            })
+            .collect::<std::collections::BTreeMap<&str, (f64, Option<f64>)>>()
+    };
+    let name = |m: &Option<String>| {
+        m.as_deref().map_or("embedded", |m| m.strip_prefix("builtin:").unwrap_or(m)).to_string()
+    };
+    let _ = writeln!(
+        out,
+        "\nEach model against {} (paired by route: the difference of each route's means over the seeds, t-interval over the routes; an interval that excludes 0 separates them):\n",
+        name(&first)
+    );
+    let _ = writeln!(out, "| Method | model | Δ DS | Δ time loss per CAV, s | routes |");
+    let _ = writeln!(out, "|---|---|---:|---:|---:|");
+    for r in others {
+        let Some(reference) = driven.iter().find(|x| x.base == r.base && x.latency == r.latency && x.model == first)
+        else {
+            continue;
+        };
+        let (a, b) = (per_route(&r.method), per_route(&reference.method));
+        let mut d_ds = Vec::new();
+        let mut d_tl = Vec::new();
+        for (route, (ds, tl)) in &a {
+            let Some((ds0, tl0)) = b.get(route) else { continue };
+            d_ds.push(ds - ds0);
+            if let (Some(x), Some(y)) = (tl, tl0) {
+                d_tl.push(x - y);
+            }
+        }
+        let run = crate::results::run_label(&r.base, r.latency);
+        let _ = writeln!(
+            out,
+            "| {run} | {} | {} | {} | {} |",
+            name(&r.model),
+            fmt_estimate(&Estimate::mean_of(&d_ds), 2),
+            fmt_estimate(&Estimate::mean_of(&d_tl), 2),
+            d_ds.len()
+        );
     }
 }
 

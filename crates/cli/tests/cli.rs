@@ -373,6 +373,10 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
     assert_eq!(plain["config"]["models"]["negotiator"], "embedded");
     let summary = std::fs::read_to_string(d.join("summary.md")).unwrap();
     assert!(summary.contains("| colmin[timid] |") && summary.contains("Models in every role"), "{summary}");
+    // timid against embedded, paired over every route the two ran.
+    assert!(summary.contains("Each model against embedded (paired by route"), "{summary}");
+    let pair = summary.lines().find(|l| l.starts_with("| colmin | timid |")).unwrap_or_default();
+    assert!(pair.ends_with(&format!("| {routes} |")), "{pair}");
     // Resuming finds every test done.
     let o = colmin(&[&args[..], &models, &["--resume"]].concat());
     assert!(o.status.success() && stderr(&o).contains("0 episodes run"), "{}", stderr(&o));
