@@ -495,9 +495,8 @@ fn paired_model_table(out: &mut String, rows: &[MethodRow], results: &[EpisodeRe
             })
             .collect::<std::collections::BTreeMap<&str, (f64, Option<f64>)>>()
     };
-    let name = |m: &Option<String>| {
-        m.as_deref().map_or("embedded", |m| m.strip_prefix("builtin:").unwrap_or(m)).to_string()
-    };
+    let name =
+        |m: &Option<String>| m.as_deref().map_or("embedded", |m| m.strip_prefix("builtin:").unwrap_or(m)).to_string();
     let _ = writeln!(
         out,
         "\nEach model against {} (paired by route: the difference of each route's means over the seeds, t-interval over the routes; an interval that excludes 0 separates them):\n",
