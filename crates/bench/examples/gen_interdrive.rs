@@ -10,8 +10,9 @@
 //! Each route is designed here as a list of CAVs (spawn lane, speed, route commands) where some
 //! spawn offsets (or spawn speeds) are not written by hand but solved: the CAVs of a conflicting
 //! pair get the offset that makes their arrival times at the conflict point match, each CAV
-//! timed by driving it ALONE through the closed loop (`colmin_bench`'s episode with the default
-//! configuration, method `none`, no other CAV and no traffic participants), from the time its
+//! timed by driving it ALONE through the closed loop (`colmin_bench::free_flow`, the benchmark's
+//! free-flow drive: default configuration, method `none`, no other CAV and no traffic
+//! participants, the reference of its time-loss figures), from the time its
 //! centre first reaches the conflict point's arc length on its route. The kinematic estimate of
 //! `colmin_sim::design` (3 m/s^2 to 8 m/s, 5 m/s through junction turns) is only the start: in
 //! the closed loop left turners reach their conflicts 0.7 to 1.5 s before it. Without
@@ -29,14 +30,12 @@
 //! rounding, in the closed loop); nothing is written unless every design passes.
 
 use colmin_bench::config::Config;
-use colmin_bench::episode::run_episode_traced;
-use colmin_bench::trace::Trace;
+use colmin_bench::free_flow::{free_flow, FreeFlow};
 use colmin_sim::builders::{HighwayParams, JunctionParams, OnRampParams};
 use colmin_sim::design::{first_conflict, Conflict, Mode, TURN_LOOKAHEAD};
 use colmin_sim::map::{Map, Turn};
 use colmin_sim::route::{ManeuverKind, Route, RouteCommand, Side};
 use colmin_sim::scenario::{MapSpec, Scenario, ScenarioKind};
-use colmin_sim::{ActorKind, Traffic, Vec2};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -53,20 +52,18 @@ const STRAIGHT_RIGHT_LEAD: f64 = 0.15;
 fn arrival_gap(spec: &MapSpec, map: &Map, a: &Cav, b: &Cav, mode: Mode) -> Option<(Conflict, f64, f64)> {
     let (ra, rb) = (a.route(map)?, b.route(map)?);
     let c = first_conflict(&ra.path, &rb.path, mode)?;
-    Some((c, time_at(&solo_profile(spec, map, a)?, c.s_a)?, time_at(&solo_profile(spec, map, b)?, c.s_b)?))
+    Some((c, solo_drive(spec, map, a)?.time_at(c.s_a)?, solo_drive(spec, map, b)?.time_at(c.s_b)?))
 }
-
-/// A solo drive's route progress: `(t, arc length)` per control step, non-decreasing.
-type Profile = std::rc::Rc<Vec<(f64, f64)>>;
 
 thread_local! {
     /// Solo drives already run, by the scenario text that describes them.
-    static SOLO: std::cell::RefCell<std::collections::HashMap<String, Profile>> = Default::default();
+    static SOLO: std::cell::RefCell<std::collections::HashMap<String, std::rc::Rc<FreeFlow>>> = Default::default();
 }
 
-/// `cav` driven alone through the closed loop (default configuration, method `none`, seed 0):
-/// its centre's arc length on its route at every control step.
-fn solo_profile(spec: &MapSpec, map: &Map, cav: &Cav) -> Option<Profile> {
+/// `cav` driven alone through the closed loop: the benchmark's own free-flow drive
+/// ([`colmin_bench::free_flow::free_flow`], default configuration), the same reference its
+/// time-loss figures use, so the suite is timed by the drive it is scored against.
+fn solo_drive(spec: &MapSpec, map: &Map, cav: &Cav) -> Option<std::rc::Rc<FreeFlow>> {
     let len = cav.length(map)?;
     let mut text = format!(
         "name = \"solo\"\nkind = \"straight_straight\"\ndescription = \"solo\"\n\n[map]\n{}\n\n[[cav]]\n",
@@ -82,30 +79,9 @@ fn solo_profile(spec: &MapSpec, map: &Map, cav: &Cav) -> Option<Profile> {
         return Some(p);
     }
     let scenario = Scenario::from_toml_str(&text, "solo").ok()?;
-    let mut none = colmin_negotiate::coordinator("none").ok()?;
-    let mut trace = Trace::default();
-    run_episode_traced(&scenario, Traffic::None, none.as_mut(), 0, &Config::default(), Some(&mut trace)).ok()?;
-    let id = trace.actors.iter().find(|a| a.kind == ActorKind::Cav)?.id;
-    let route = &scenario.routes[0];
-    let mut profile: Vec<(f64, f64)> = Vec::with_capacity(trace.frames.len());
-    for f in &trace.frames {
-        let Some(a) = f.actors.iter().find(|a| a.id == id) else { continue };
-        let here = route.path.project(Vec2::new(a.x, a.y)).s.max(profile.last().map_or(0.0, |p| p.1));
-        profile.push((f.t, here));
-    }
-    let profile = Profile::new(profile);
-    SOLO.with(|c| c.borrow_mut().insert(text, profile.clone()));
-    Some(profile)
-}
-
-/// When a profile first reaches arc length `s`, interpolated between control steps.
-fn time_at(profile: &[(f64, f64)], s: f64) -> Option<f64> {
-    let k = profile.iter().position(|&(_, p)| p >= s)?;
-    let (t1, s1) = profile[k];
-    match k.checked_sub(1).map(|j| profile[j]) {
-        Some((t0, s0)) if s1 > s0 => Some(t0 + (t1 - t0) * (s - s0) / (s1 - s0)),
-        _ => Some(t1),
-    }
+    let drive = std::rc::Rc::new(free_flow(&scenario, &Config::default()).ok()?.into_iter().next()?);
+    SOLO.with(|c| c.borrow_mut().insert(text, drive.clone()));
+    Some(drive)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -567,10 +543,13 @@ fn chaos() -> Vec<Design> {
              cav2 comes straight south, cav3 straight west, cav4 straight north, cav5 turns \
 right from n_in_0, cav6 follows cav3 and turns right",
             vec![
-                cav("s_in_1", zone(13.0), 5.0).left(),
-                cav("n_in_1", m(0), 7.0).straight(),
-                cav("e_in_0", m(1), 6.0).straight(),
-                cav("s_in_0", m(2), 7.5).straight(),
+                // Timed backwards from cav4: from the outer lane, even at the stop line and
+                // 8 m/s it reaches the north-east crossing 2 s in, later than a chain started
+                // from the turner in its turn zone can wait for it.
+                cav("s_in_1", m(1), 5.0).left(),
+                cav("n_in_1", m(2), 7.0).straight(),
+                cav("e_in_0", m(3), 8.0).straight(),
+                cav("s_in_0", Place::At(78.0), 8.0).straight(),
                 cav("n_in_0", zone(10.0), 5.0).right(),
                 cav("e_in_0", Place::Rel(2, -13.0), 6.0).right(),
             ],
@@ -619,7 +598,7 @@ the south and the east, all meeting inside the junction",
                 cav("e_in_1", Place::At(42.0), 7.0).straight(),
                 cav("n_in_1", m(0), 6.0).straight(),
                 cav("s_in_1", zone(12.0), 4.8).left(),
-                cav("w_in_1", zone(8.0), 5.0).left(),
+                cav("w_in_1", zone(3.0), 5.0).left(),
                 cav("w_in_0", m(2), 6.5).straight(),
                 cav("s_in_0", zone(8.0), 4.6).right(),
                 cav("e_in_0", zone(10.0), 5.0).right(),
