@@ -847,7 +847,7 @@ cav4 drives in m_1",
             vec![
                 cav("ramp", Place::At(40.0), 4.5).end(End::AtX(130.0)),
                 cav("m_0_pre", m(0, -0.2), 6.5).end(End::AtX(130.0)),
-                cav("m_0_pre", Place::Rel(1, -12.0), 6.5).end(End::AtX(130.0)),
+                cav("m_0_pre", Place::Rel(1, -11.0), 6.5).end(End::AtX(130.0)),
                 cav("m_1_pre", Place::Rel(1, 7.0), 7.5).end(End::AtX(130.0)),
             ],
         ),

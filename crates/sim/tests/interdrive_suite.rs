@@ -2,7 +2,9 @@
 //! `cargo run --release -p colmin-bench --example gen_interdrive`): the benchmark's 46 routes with their
 //! per-type counts (REFERENCE section 3), the relation each type promises checked on the route
 //! geometry, and the timing that makes each route a coordination problem: some conflicting pair
-//! of CAVs reaches its conflict point at nearly the same time when each keeps its own intent.
+//! of CAVs reaches its conflict point at nearly the same time when each keeps its own intent
+//! (the closed-loop arrival times the generator wrote in each file's header; the closed loop
+//! itself is run in crates/bench/tests/suite.rs).
 
 use colmin_sim::route::{ManeuverKind, Route};
 use colmin_sim::scenario::{Category, Scenario, ScenarioKind};
@@ -10,11 +12,11 @@ use colmin_sim::{LaneId, Traffic, Vec2};
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 
-// The kinematic estimate and the conflict point the generator used: colmin_sim::design.
-use colmin_sim::design::{arrival_time, first_conflict, Mode};
+// The conflict point the generator used: colmin_sim::design.
+use colmin_sim::design::{first_conflict, Mode};
 
-/// An acceptable estimated arrival-time gap for a route's conflicting pair, seconds.
-const MAX_ARRIVAL_GAP: f64 = 1.0;
+/// The largest closed-loop arrival-time gap the generator accepts for a designed pair, seconds.
+const MAX_ARRIVAL_GAP: f64 = 0.3;
 
 // ---------------------------------------------------------------------------------------------
 
@@ -165,8 +167,8 @@ fn changes_lane(r: &Route) -> bool {
     r.maneuvers.iter().any(|m| matches!(m.kind, ManeuverKind::ChangeLeft | ManeuverKind::ChangeRight))
 }
 
-/// The relation a type promises, and its conflicting pairs: (i, j, |arrival gap|, point).
-fn conflicting_pairs(s: &Scenario) -> Vec<(usize, usize, f64, Vec2)> {
+/// The relation a type promises, and its conflicting pairs: (i, j, point).
+fn conflicting_pairs(s: &Scenario) -> Vec<(usize, usize, Vec2)> {
     let mut out = Vec::new();
     let n = s.routes.len();
     for i in 0..n {
@@ -194,9 +196,7 @@ fn conflicting_pairs(s: &Scenario) -> Vec<(usize, usize, f64, Vec2)> {
                         continue;
                     }
                 }
-                let ti = arrival_time(ri, s.file.cav[i].speed, c.s_a);
-                let tj = arrival_time(rj, s.file.cav[j].speed, c.s_b);
-                out.push((i, j, (ti - tj).abs(), c.point));
+                out.push((i, j, c.point));
             }
         }
     }
@@ -216,19 +216,40 @@ fn every_route_has_its_types_relation_and_a_conflict_reached_at_nearly_the_same_
             Category::LC => "a lane-changing route coming within 1.5 m of another CAV's route",
         };
         assert!(!pairs.is_empty(), "{}: no {what}", l.stem);
-        let best = pairs.iter().min_by(|a, b| a.2.total_cmp(&b.2)).expect("non-empty");
+        // The designed pairs' closed-loop timing, from the header, where the pair is one of the
+        // type's relation.
+        let timed: Vec<(usize, usize, f64)> = header_timings(&l.text)
+            .into_iter()
+            .filter(|&(a, b, _)| pairs.iter().any(|&(i, j, _)| (i, j) == (a, b) || (i, j) == (b, a)))
+            .collect();
+        let best = timed.iter().min_by(|a, b| a.2.total_cmp(&b.2));
+        let Some(&(a, b, gap)) = best else { panic!("{}: no timed pair of its type's relation in the header", l.stem) };
         assert!(
-            best.2 < MAX_ARRIVAL_GAP,
-            "{}: the best-timed conflict (cav{} and cav{} at ({:.1}, {:.1})) is {:.2} s apart",
+            gap < MAX_ARRIVAL_GAP,
+            "{}: the best-timed conflict (cav{} and cav{}) is {gap:.2} s apart",
             l.stem,
-            best.0 + 1,
-            best.1 + 1,
-            best.3.x,
-            best.3.y,
-            best.2
+            a + 1,
+            b + 1
         );
-        println!("{:<30} cav{} and cav{}: {:.2} s", l.stem, best.0 + 1, best.1 + 1, best.2);
+        println!("{:<30} cav{} and cav{}: {gap:.2} s", l.stem, a + 1, b + 1);
     }
+}
+
+/// The header's timed pairs, `# cavA and cavB cross|meet at (x, y): arrival TA s and TB s ...`:
+/// (a, b, |TA - TB|), CAV indices from 0.
+fn header_timings(text: &str) -> Vec<(usize, usize, f64)> {
+    let cav = |w: &str| w.strip_prefix("cav")?.parse::<usize>().ok()?.checked_sub(1);
+    text.lines()
+        .take_while(|line| line.starts_with('#'))
+        .filter_map(|line| {
+            let words: Vec<&str> = line.trim_start_matches('#').split_whitespace().collect();
+            let (a, b) = (cav(words.first()?)?, cav(words.get(2)?)?);
+            let k = words.iter().position(|w| *w == "arrival")?;
+            let ta: f64 = words.get(k + 1)?.parse().ok()?;
+            let tb: f64 = words.get(k + 4)?.parse().ok()?;
+            Some((a, b, (ta - tb).abs()))
+        })
+        .collect()
 }
 
 #[test]
