@@ -29,7 +29,7 @@ fn adversarial(mode: AdversaryMode, aeb: bool) -> Config {
 #[test]
 fn each_kind_of_unsafe_partner_causes_a_crash_that_emergency_braking_prevents() {
     for (mode, name) in [
-        (AdversaryMode::FalseIntent, "ic_straight_left_01"),
+        (AdversaryMode::FalseIntent, "ic_straight_straight_01"),
         (AdversaryMode::IgnorePlan, "lm_highway_merge_01"),
         (AdversaryMode::ClaimPriority, "lc_change_right_straight_03"),
     ] {
@@ -102,7 +102,7 @@ fn lost_negotiation_messages_fall_back_to_the_silent_partner_rule() {
     let mut lossy = Config::default();
     lossy.v2x.negotiation_loss = 1.0;
     // Nobody can be reached: no negotiation, every attempt recorded as drop-outs.
-    let s = scenario("ic_straight_straight_02");
+    let s = scenario("ic_straight_straight_01");
     let r = run(&s, "colmin", &lossy);
     assert_eq!(r.negotiations, 0);
     assert!(r.v2x_dropouts >= 2, "{}", r.v2x_dropouts);
@@ -114,7 +114,7 @@ fn lost_negotiation_messages_fall_back_to_the_silent_partner_rule() {
     let none = run(&s, "none", &lossy);
     assert_eq!(none.v2x_dropouts, 0);
     // The rule alone does not save every crossing; with the emergency-braking layer it does.
-    let s = scenario("ic_straight_left_01");
+    let s = scenario("ic_straight_straight_02");
     assert!(run(&s, "colmin", &lossy).collisions > 0);
     lossy.drive.aeb.enabled = true;
     assert_eq!(run(&s, "colmin", &lossy).collisions, 0);

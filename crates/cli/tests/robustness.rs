@@ -17,7 +17,7 @@ fn study(out: &Path, extra: &[&str]) -> Output {
         "--scenarios",
         s.as_str(),
         "--filter",
-        "ic_straight_left_01",
+        "ic_straight_straight_01",
         "--traffic",
         "none",
         "--method",
