@@ -198,34 +198,7 @@ pub fn run_bench(
     let _ = std::fs::remove_file(&probe);
 
     let man = manifest(spec);
-    let mut repaired = false;
-    let mut done: BTreeSet<TestKey> = BTreeSet::new();
-    if res_path.exists() || man_path.exists() {
-        if !spec.resume {
-            return Err(BenchError::Exists(dir.display().to_string()));
-        }
-        if let Some(old) = results::read_manifest(&man_path)? {
-            if old.config != man.config {
-                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
-            }
-            if old.shard != man.shard {
-                return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "shard" });
-            }
-        }
-        let mut mismatch = false;
-        repaired = results::for_each_jsonl::<ResultLine>(&res_path, true, |l, _, _| {
-            mismatch |= l.config != spec.config_for(&l.key());
-            done.insert(l.key());
-            Ok(())
-        })?;
-        if mismatch {
-            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
-        }
-        // Transcripts and timings are checked and repaired one line at a time, by their keys
-        // (the transcripts are the bulk of a run: they are not held in memory).
-        repaired |= results::for_each_jsonl::<TestKey>(&tr_path, true, |_, _, _| Ok(()))?;
-        repaired |= results::for_each_jsonl::<TestKey>(&timings_path(dir), true, |_, _, _| Ok(()))?;
-    }
+    let (done, repaired) = already_done(spec, &man)?;
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
 
     let tests = shard_tests(spec);
@@ -282,6 +255,44 @@ pub fn run_bench(
     let ran = pending.len();
     let (results, summary) = finalize(dir, &man)?;
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
+}
+
+/// What a results directory already holds, when the run resumes it: the tests done, and whether
+/// a torn last line was repaired. A directory that holds results and is not resumed, or was made
+/// with another configuration or shard, is an error.
+fn already_done(spec: &BenchSpec, man: &Manifest) -> Result<(BTreeSet<TestKey>, bool), BenchError> {
+    let dir = &spec.out;
+    let (res_path, tr_path, man_path, _) = paths(dir);
+    let mut repaired = false;
+    let mut done: BTreeSet<TestKey> = BTreeSet::new();
+    if !(res_path.exists() || man_path.exists()) {
+        return Ok((done, repaired));
+    }
+    if !spec.resume {
+        return Err(BenchError::Exists(dir.display().to_string()));
+    }
+    if let Some(old) = results::read_manifest(&man_path)? {
+        if old.config != man.config {
+            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+        }
+        if old.shard != man.shard {
+            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "shard" });
+        }
+    }
+    let mut mismatch = false;
+    repaired = results::for_each_jsonl::<ResultLine>(&res_path, true, |l, _, _| {
+        mismatch |= l.config != spec.config_for(&l.key());
+        done.insert(l.key());
+        Ok(())
+    })?;
+    if mismatch {
+        return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+    }
+    // Transcripts and timings are checked and repaired one line at a time, by their keys (the
+    // transcripts are the bulk of a run: they are not held in memory).
+    repaired |= results::for_each_jsonl::<TestKey>(&tr_path, true, |_, _, _| Ok(()))?;
+    repaired |= results::for_each_jsonl::<TestKey>(&timings_path(dir), true, |_, _, _| Ok(()))?;
+    Ok((done, repaired))
 }
 
 /// The models a test runs with: its model's on the model axis (`axis`, built by
