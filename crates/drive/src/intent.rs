@@ -57,6 +57,16 @@ pub enum Direction {
 }
 
 impl Direction {
+    /// Every direction, in declaration order.
+    pub const ALL: [Direction; 6] = [
+        Direction::TurnLeft,
+        Direction::TurnRight,
+        Direction::GoStraight,
+        Direction::FollowLane,
+        Direction::ChangeLaneLeft,
+        Direction::ChangeLaneRight,
+    ];
+
     /// From the route's manoeuvre near the vehicle. A ramp merge joins the lane to its left, so
     /// it is the CARLA command for it, a change to the left lane (and merging yields to straight
     /// traffic under the rules given to the negotiators).

@@ -490,17 +490,8 @@ fn read_intent(text: &str) -> Result<SpeedIntent, String> {
     SpeedIntent::parse(text).ok_or_else(|| format!("`{text}` is not a speed intent"))
 }
 
-const DIRECTIONS: [Direction; 6] = [
-    Direction::TurnLeft,
-    Direction::TurnRight,
-    Direction::GoStraight,
-    Direction::FollowLane,
-    Direction::ChangeLaneLeft,
-    Direction::ChangeLaneRight,
-];
-
 fn read_direction(text: &str) -> Result<Direction, String> {
-    DIRECTIONS.into_iter().find(|d| d.as_str() == text).ok_or_else(|| format!("`{text}` is not a direction"))
+    Direction::ALL.into_iter().find(|d| d.as_str() == text).ok_or_else(|| format!("`{text}` is not a direction"))
 }
 
 fn read_heading(text: &str) -> Result<RelHeading, String> {

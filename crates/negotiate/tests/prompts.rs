@@ -224,14 +224,7 @@ mod random {
     }
 
     fn direction() -> impl Strategy<Value = Direction> {
-        prop::sample::select(vec![
-            Direction::TurnLeft,
-            Direction::TurnRight,
-            Direction::GoStraight,
-            Direction::FollowLane,
-            Direction::ChangeLaneLeft,
-            Direction::ChangeLaneRight,
-        ])
+        prop::sample::select(Direction::ALL.to_vec())
     }
 
     fn id() -> impl Strategy<Value = String> {

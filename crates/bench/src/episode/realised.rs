@@ -42,67 +42,62 @@ pub struct EvaluatorCheck {
 impl EvaluatorCheck {
     /// The check over `(predicted, realised)` pairs; `None` when there are none.
     pub fn over(pairs: impl IntoIterator<Item = (PlanScores, PlanScores)>) -> Option<EvaluatorCheck> {
-        let mut sums = [0.0f64; 6];
-        let mut n = 0usize;
-        for (p, r) in pairs {
-            n += 1;
-            for (acc, x) in sums.iter_mut().zip([
-                p.safety,
-                r.safety,
-                (p.safety - r.safety).abs(),
-                p.efficiency,
-                r.efficiency,
-                (p.efficiency - r.efficiency).abs(),
-            ]) {
-                *acc += x;
-            }
-        }
-        (n > 0).then(|| {
-            let m = |k: usize| round4(sums[k] / n as f64);
-            EvaluatorCheck {
-                n,
-                predicted_safety: m(0),
-                realised_safety: m(1),
-                safety_abs_gap: m(2),
-                predicted_efficiency: m(3),
-                realised_efficiency: m(4),
-                efficiency_abs_gap: m(5),
-            }
-        })
+        let singles: Vec<EvaluatorCheck> = pairs
+            .into_iter()
+            .map(|(p, r)| {
+                EvaluatorCheck::from_means(
+                    1,
+                    [
+                        p.safety,
+                        r.safety,
+                        (p.safety - r.safety).abs(),
+                        p.efficiency,
+                        r.efficiency,
+                        (p.efficiency - r.efficiency).abs(),
+                    ],
+                )
+            })
+            .collect();
+        EvaluatorCheck::merge(&singles)
     }
-}
 
-impl EvaluatorCheck {
-    /// Several episodes' checks as one, each weighted by its number of negotiations.
+    /// Several checks as one, each weighted by its number of negotiations.
     pub fn merge<'a>(checks: impl IntoIterator<Item = &'a EvaluatorCheck>) -> Option<EvaluatorCheck> {
         let mut sums = [0.0f64; 6];
         let mut n = 0usize;
         for c in checks {
             n += c.n;
-            let w = c.n as f64;
-            for (acc, x) in sums.iter_mut().zip([
-                c.predicted_safety,
-                c.realised_safety,
-                c.safety_abs_gap,
-                c.predicted_efficiency,
-                c.realised_efficiency,
-                c.efficiency_abs_gap,
-            ]) {
-                *acc += w * x;
+            for (acc, x) in sums.iter_mut().zip(c.means()) {
+                *acc += c.n as f64 * x;
             }
         }
-        (n > 0).then(|| {
-            let m = |k: usize| round4(sums[k] / n as f64);
-            EvaluatorCheck {
-                n,
-                predicted_safety: m(0),
-                realised_safety: m(1),
-                safety_abs_gap: m(2),
-                predicted_efficiency: m(3),
-                realised_efficiency: m(4),
-                efficiency_abs_gap: m(5),
-            }
-        })
+        (n > 0).then(|| EvaluatorCheck::from_means(n, sums.map(|s| round4(s / n as f64))))
+    }
+
+    /// The six means, in field order.
+    fn means(&self) -> [f64; 6] {
+        [
+            self.predicted_safety,
+            self.realised_safety,
+            self.safety_abs_gap,
+            self.predicted_efficiency,
+            self.realised_efficiency,
+            self.efficiency_abs_gap,
+        ]
+    }
+
+    fn from_means(n: usize, m: [f64; 6]) -> EvaluatorCheck {
+        let [predicted_safety, realised_safety, safety_abs_gap, predicted_efficiency, realised_efficiency, efficiency_abs_gap] =
+            m;
+        EvaluatorCheck {
+            n,
+            predicted_safety,
+            realised_safety,
+            safety_abs_gap,
+            predicted_efficiency,
+            realised_efficiency,
+            efficiency_abs_gap,
+        }
     }
 }
 
