@@ -129,7 +129,9 @@ pub fn conditions(loss: &[f64], aeb: AebArg) -> Vec<Condition> {
 #[derive(Default, Clone, Copy)]
 pub struct Cell {
     pub routes: usize,
-    pub ds: f64,
+    /// DS, its mean over the episodes with its 95 % interval clustered by route (as the
+    /// summary's).
+    pub ds: colmin_sim::metrics::Estimate,
     pub collisions: usize,
     pub routes_with_collision: usize,
     pub emergency_brakes: usize,
@@ -138,17 +140,21 @@ pub struct Cell {
 
 pub fn cells(results: &[EpisodeResult]) -> BTreeMap<String, Cell> {
     let mut m: BTreeMap<String, Cell> = BTreeMap::new();
+    let mut by_method: BTreeMap<&str, Vec<&EpisodeResult>> = BTreeMap::new();
     for r in results {
+        by_method.entry(r.method.as_str()).or_default().push(r);
         let c = m.entry(r.method.clone()).or_default();
         c.routes += 1;
-        c.ds += r.score.ds;
         c.collisions += r.collisions;
         c.routes_with_collision += usize::from(r.collisions > 0);
         c.emergency_brakes += r.emergency_brakes;
         c.dropouts += r.v2x_dropouts;
     }
-    for c in m.values_mut() {
-        c.ds /= c.routes.max(1) as f64;
+    for (method, rs) in by_method {
+        if let Some(c) = m.get_mut(method) {
+            let groups = colmin_bench::summary::by_route(&rs);
+            c.ds = colmin_bench::summary::clustered(&groups, |r| Some(r.score.ds));
+        }
     }
     m
 }
@@ -166,7 +172,9 @@ pub fn table(rows: &[(String, BTreeMap<String, Cell>)], methods: &[String], head
             let _ = writeln!(s, "| {label} | {} |", v.join(" | "));
         }
     };
-    section(&mut s, "Driving score (DS, mean over routes)", &|c| format!("{:.2}", c.ds));
+    section(&mut s, "Driving score (DS, mean over routes ± its 95 % interval, clustered by route)", &|c| {
+        colmin_bench::summary::fmt_estimate(&c.ds, 2)
+    });
     s.push('\n');
     section(&mut s, "Collisions (counted per CAV; routes with one in brackets)", &|c| {
         format!("{} ({}/{})", c.collisions, c.routes_with_collision, c.routes)

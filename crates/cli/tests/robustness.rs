@@ -70,7 +70,7 @@ fn the_study_runs_every_condition_and_its_table_says_what_the_runs_say() {
     assert_ne!(lying[1], "0 (0/1)", "{md}");
     assert_eq!(row(&md, "Collisions", "adversary: false intent, AEB on")[1], "0 (0/1)", "{md}");
     assert_eq!(row(&md, "Collisions", "clean")[1], "0 (0/1)");
-    assert_eq!(row(&md, "Driving score", "clean")[1], "100.00");
+    assert_eq!(row(&md, "Driving score", "clean")[1], "100.00 (n = 1)");
     // Cells are the runs' own figures.
     let line = std::fs::read_to_string(out.join("false_intent/results.jsonl")).unwrap();
     let colmin: serde_json::Value = line
@@ -80,7 +80,7 @@ fn the_study_runs_every_condition_and_its_table_says_what_the_runs_say() {
         .unwrap();
     assert_eq!(
         row(&md, "Driving score", "adversary: false intent")[1],
-        format!("{:.2}", colmin["ds"].as_f64().unwrap())
+        format!("{:.2} (n = 1)", colmin["ds"].as_f64().unwrap())
     );
     // The configuration of each run says its condition.
     let run: serde_json::Value =
