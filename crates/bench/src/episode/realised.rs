@@ -142,6 +142,9 @@ impl Realised {
     /// Samples every watched member still in the world (call once per control step, before the
     /// stages), and closes the watches that have their horizon's worth.
     pub fn sample(&mut self, world: &World) {
+        if self.watching.is_empty() {
+            return;
+        }
         for w in &mut self.watching {
             for (id, track) in &mut w.members {
                 // A member that has left the world (its route ended) keeps the track it has.
