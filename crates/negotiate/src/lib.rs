@@ -112,6 +112,10 @@ pub struct NegotiationRequest<'a> {
     /// Conflict edges, with `i` and `j` indexing `members`.
     pub edges: Vec<ConflictEdge>,
     pub planner: &'a PlannerParams,
+    /// How long the plan stays useful, seconds from `time` (the loop sets it to the time left
+    /// to the worst conflict's closest approach): a model call that cannot answer within it is
+    /// not waited for. `None`: no limit beyond the backends' own timeouts.
+    pub budget_s: Option<f64>,
 }
 
 impl NegotiationRequest<'_> {
@@ -449,6 +453,7 @@ mod tests {
             members: vec![member(0, "cav1", r1, p1), member(1, "cav2", r2, p2)],
             edges: vec![edge],
             planner: &pp,
+            budget_s: None,
         };
         let out = NearestGoesFirst::default().coordinate(&req).unwrap();
         assert_eq!(out.plan.get(ActorId(0)), Some(SpeedIntent::Faster));

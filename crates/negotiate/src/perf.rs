@@ -71,7 +71,7 @@ pub fn measure_with(
             }
         }
     }
-    let request = NegotiationRequest { time: 1.0, members, edges, planner: &pp };
+    let request = NegotiationRequest { time: 1.0, members, edges, planner: &pp, budget_s: None };
     let mut params = NegotiationParams { candidates, ..Default::default() };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
     params.tau = 1.01;

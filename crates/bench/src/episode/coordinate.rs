@@ -277,11 +277,15 @@ fn request<'s>(
             observation: scene.perception.merged(slot),
         }
     };
+    let planner = &scene.config.drive.planner;
+    // The plan is of use until the earliest closest approach among the conflicts.
+    let budget_s = edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min);
     NegotiationRequest {
         time: scene.t,
         members: members.iter().map(|&k| member(k)).collect(),
         edges,
-        planner: &scene.config.drive.planner,
+        planner,
+        budget_s,
     }
 }
 
