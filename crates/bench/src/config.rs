@@ -112,6 +112,15 @@ pub struct LatencyParams {
     pub mode: colmin_negotiate::LatencyMode,
     /// Prompt tokens processed per second (prefill).
     pub prefill_tokens_per_s: f64,
+    /// Prompt tokens per second of a prefix the server's cache already holds (a role's system
+    /// message after its first call: `NegotiationStats::critical_cached_prompt_tokens`). Default
+    /// 100,000, five times `prefill_tokens_per_s`: Anthropic's published prompt-caching
+    /// figures (the announcement of 14 August 2024, "Prompt caching with Claude") give a
+    /// 100,000-token cached prompt 2.4 s to the first token against 11.5 s uncached, 4.8 times
+    /// faster, and those 2.4 s include the rest of the call, so the ratio bounds a cached
+    /// token's cost from above; vLLM's and SGLang's prefix caches skip the cached tokens'
+    /// prefill in the same way.
+    pub cached_prefill_tokens_per_s: f64,
     /// Completion tokens generated per second (decode, one sequence).
     pub decode_tokens_per_s: f64,
     /// Fixed cost of one model call (scheduling, network), seconds.
@@ -123,16 +132,25 @@ impl Default for LatencyParams {
         Self {
             mode: colmin_negotiate::LatencyMode::Ideal,
             prefill_tokens_per_s: 20_000.0,
+            cached_prefill_tokens_per_s: default_cached_prefill(),
             decode_tokens_per_s: 120.0,
             per_call_s: 0.05,
         }
     }
 }
 
+fn default_cached_prefill() -> f64 {
+    100_000.0
+}
+
 impl LatencyParams {
-    /// Modelled seconds for a negotiation's critical path.
+    /// Modelled seconds for a negotiation's critical path: its prompt tokens at the prefill
+    /// rate, the cached prefix among them at the cached rate, its completion tokens at the
+    /// decode rate, and the fixed cost of each call.
     pub fn modelled_s(&self, st: &colmin_negotiate::NegotiationStats) -> f64 {
-        st.critical_prompt_tokens as f64 / self.prefill_tokens_per_s.max(1e-9)
+        let cached = st.critical_cached_prompt_tokens.min(st.critical_prompt_tokens);
+        (st.critical_prompt_tokens - cached) as f64 / self.prefill_tokens_per_s.max(1e-9)
+            + cached as f64 / self.cached_prefill_tokens_per_s.max(1e-9)
             + st.critical_completion_tokens as f64 / self.decode_tokens_per_s.max(1e-9)
             + st.critical_calls as f64 * self.per_call_s
     }
@@ -202,6 +220,7 @@ impl Config {
         self.models.validate()?;
         let l = &self.latency;
         if !(l.prefill_tokens_per_s > 0.0
+            && l.cached_prefill_tokens_per_s > 0.0
             && l.decode_tokens_per_s > 0.0
             && l.per_call_s >= 0.0
             && l.per_call_s.is_finite())
@@ -274,6 +293,28 @@ mod tests {
         }
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
+    }
+
+    #[test]
+    fn a_cached_prefix_costs_its_tokens_at_the_cached_rate() {
+        let l = LatencyParams::default();
+        let st = |cached| colmin_negotiate::NegotiationStats {
+            critical_prompt_tokens: 3_000,
+            critical_cached_prompt_tokens: cached,
+            critical_completion_tokens: 240,
+            critical_calls: 4,
+            ..Default::default()
+        };
+        let full = 3_000.0 / 20_000.0 + 240.0 / 120.0 + 4.0 * 0.05;
+        assert!((l.modelled_s(&st(0)) - full).abs() < 1e-12);
+        // 2,000 of the 3,000 prompt tokens cached: they cost 2,000 / 100,000 s, not 2,000 / 20,000.
+        let cached = 1_000.0 / 20_000.0 + 2_000.0 / 100_000.0 + 240.0 / 120.0 + 4.0 * 0.05;
+        assert!((l.modelled_s(&st(2_000)) - cached).abs() < 1e-12);
+        assert!((full - l.modelled_s(&st(2_000)) - 0.08).abs() < 1e-12, "0.1 s of prefill becomes 0.02 s");
+        // More cached tokens than prompt tokens (a bad count) cost no more than the prompt.
+        assert!(l.modelled_s(&st(9_000)) <= full);
+        let e = Config::from_toml_str("[latency]\ncached_prefill_tokens_per_s = 0\n").unwrap_err();
+        assert!(e.contains("latency"), "{e}");
     }
 
     /// Found by the `config` fuzz target (fuzz/regressions/config/): `nan` or `inf` in a field

@@ -172,7 +172,7 @@ fn write_model_answer_seeds() {
     config.negotiation.feedback = colmin_negotiate::params::FeedbackMode::Model;
     config.embedded.self_priority_bias = 0.6;
     let recorder = Recorder { inner: EmbeddedModel::new(config.embedded.clone()), out };
-    let backends = Backends { models: RoleModels::all(Arc::new(recorder)), parallel_consensus: false };
+    let backends = Backends { models: RoleModels::all(Arc::new(recorder)) };
     for s in scenarios.iter().filter(|s| s.name().ends_with("_01")) {
         for method in ["single", "lmin+esrm", "colmin"] {
             for traffic in [Traffic::None, Traffic::Participants] {

@@ -187,7 +187,9 @@ pub fn wrong_ids(role: Option<Role>, answer: &Value) -> Value {
             }
         }
         Some(Role::Consensus) => {
-            v["score"] = json!("140");
+            if let Some(first) = v.get_mut("scores").and_then(Value::as_array_mut).and_then(|l| l.first_mut()) {
+                first["score"] = json!("140");
+            }
         }
         Some(Role::ShallowReflection) => {
             v = json!({"feedback": [format!("vehicles {ghost} and cav0 may conflict: one should yield"), 7]});

@@ -10,7 +10,7 @@ use colmin_negotiate::parse;
 use colmin_negotiate::prompts::all_pairs;
 use colmin_negotiate::prompts::{build, messages};
 use colmin_negotiate::protocol::{
-    Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
+    Candidate, JudgedPlan, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
 };
 use colmin_negotiate::{EmbeddedModel, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use colmin_openai::testserver::{FakeReply, FakeRequest};
@@ -78,7 +78,7 @@ fn negotiators_answer_cleanly(n: usize, k: usize) {
             conflicts: all_pairs(&ids),
             round: 0,
             round_messages: group[..i].iter().map(|s| safe(&s.id)).collect(),
-            history: Arc::new(Vec::new()),
+            best_so_far: None,
             feedback: Vec::new(),
             rule: None,
             k,
@@ -135,11 +135,13 @@ fn reflections_answer_cleanly(n: usize) {
     let ids = ids(n);
     let said: Vec<Proposal> = ids.iter().map(|id| safe(id)).collect();
     let all_stop: NamedPlan = ids.iter().map(|id| (id.clone(), SpeedIntent::Stop)).collect();
-    let ctx =
-        RoleContext::Consensus { plan: all_stop.clone(), round_messages: said.clone(), safety: 1.0, efficiency: 0.5 };
-    let c = parse::consensus(&answer_to(&ctx, &ids).value.to_string()).unwrap();
+    let all_go: NamedPlan = ids.iter().map(|id| (id.clone(), SpeedIntent::Faster)).collect();
+    let judged = |plan: &NamedPlan| JudgedPlan { plan: plan.clone(), safety: 1.0, efficiency: 0.5 };
+    let ctx = RoleContext::Consensus { plans: vec![judged(&all_stop), judged(&all_go)], round_messages: said.clone() };
+    let c = parse::consensus_scores(&answer_to(&ctx, &ids).value.to_string(), 2).unwrap();
     assert!(c.repairs.is_empty());
-    assert_eq!(c.value.0, 1.0, "every vehicle gets its first choice");
+    assert_eq!(c.value[0].as_ref().map(|s| s.0), Some(1.0), "every vehicle gets its first choice");
+    assert_eq!(c.value[1].as_ref().map(|s| s.0), Some(0.1), "every vehicle is given what it did not propose");
     let pair = |safety| vec![PairSafety { a: ids[0].clone(), b: ids[1].clone(), safety }];
     for (efficiency, safety, expected) in [(0.9, 0.42, 1), (0.3, 0.9, 1), (0.9, 0.9, 0), (0.3, 0.42, 2)] {
         let ctx = RoleContext::ShallowReflection {
@@ -254,7 +256,7 @@ fn spoilt_answers_are_repaired_not_fallen_back_from() {
             conflicts: all_pairs(&ids),
             round: 0,
             round_messages: Vec::new(),
-            history: Arc::new(Vec::new()),
+            best_so_far: None,
             feedback: Vec::new(),
             rule: None,
             k,
@@ -275,8 +277,8 @@ fn spoilt_answers_are_repaired_not_fallen_back_from() {
         let c = parse::candidates(&wrong_ids(a.role, &a.value).to_string(), &ids, k).unwrap();
         assert!(c.repairs.iter().any(|r| r.contains("illegal intent")), "{:?}", c.repairs);
     }
-    let spoilt = wrong_ids(Some(Role::Consensus), &json!({"analysis": "a", "score": 50}));
-    assert_eq!(parse::consensus(&spoilt.to_string()).unwrap().repairs.len(), 2);
+    let spoilt = wrong_ids(Some(Role::Consensus), &json!({"scores": [{"analysis": "a", "score": 50}]}));
+    assert_eq!(parse::consensus_scores(&spoilt.to_string(), 1).unwrap().repairs.len(), 2);
     let deep = json!({"mistake": "m", "new_rule": "r", "trend_analysis": "t"});
     let g = parse::guidance(&wrong_ids(Some(Role::DeepReflection), &deep).to_string(), 300).unwrap();
     assert!(g.repairs.iter().any(|r| r.contains("rule cut")));
@@ -295,7 +297,7 @@ fn prompts_that_are_not_the_negotiations_get_the_probes_object_or_ok() {
     assert_eq!(answer("hello", "", None).role, None);
     // The instructions of a role with a state that does not follow its template.
     let (system, _) = messages(&build(
-        &RoleContext::Consensus { plan: NamedPlan::new(), round_messages: Vec::new(), safety: 1.0, efficiency: 1.0 },
+        &RoleContext::Consensus { plans: Vec::new(), round_messages: Vec::new() },
         &ids(2),
     ));
     assert_eq!(answer(&system, "garbage", None).value, json!({"ok": true}));

@@ -39,7 +39,7 @@ impl ModelsConfig {
             shallow: built.pick("shallow_reflection", &self.shallow_reflection, recording)?,
             deep: built.pick("deep_reflection", &self.deep_reflection, recording)?,
         };
-        Ok(Backends { models, parallel_consensus: matches!(self.consensus, ModelSpec::Server(_)) })
+        Ok(Backends { models })
     }
 }
 

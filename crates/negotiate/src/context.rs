@@ -3,11 +3,12 @@
 //! rule-based one included, answers from the prompt's text; the typed value stays attached to
 //! the request only for test instruments that label what they record.
 
-use crate::protocol::{Candidate, NamedPlan, PairSafety, Proposal, SelfView, VehicleView};
+use crate::protocol::{Candidate, JudgedPlan, NamedPlan, PairSafety, Proposal, SelfView, VehicleView};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-/// A round as remembered in later prompts.
+/// A round as deep reflection remembers it: its messages, its best plan (the one candidate
+/// kept, `best` 0) with its scores, its feedback.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RoundSummary {
     pub index: usize,
@@ -28,8 +29,12 @@ pub enum RoleContext {
         conflicts: Vec<(String, String)>,
         /// The round, from 0 (the prompt writes it from 1).
         round: usize,
+        /// The messages of the round's earlier speakers.
         round_messages: Vec<Proposal>,
-        history: Arc<Vec<RoundSummary>>,
+        /// The history as the negotiators get it: the best plan of the rounds so far, with its
+        /// scores and its pairwise safety (`None` in the first round).
+        best_so_far: Option<Candidate>,
+        /// ESRM's feedback on the last round.
         feedback: Vec<String>,
         rule: Option<String>,
         k: usize,
@@ -42,11 +47,12 @@ pub enum RoleContext {
         rule: Option<String>,
         k: usize,
     },
+    /// One call scores every candidate of the round.
     Consensus {
-        plan: NamedPlan,
+        /// The round's candidates in order, with their planned safety and efficiency.
+        plans: Vec<JudgedPlan>,
+        /// The round's messages as the judge reads them: the intents, without the free text.
         round_messages: Vec<Proposal>,
-        safety: f64,
-        efficiency: f64,
     },
     ShallowReflection {
         plan: NamedPlan,

@@ -25,11 +25,14 @@
 //!   give, greedy over the priority order), listed with the stance's preferred one first.
 //! - **Candidates** come from the round's messages only: the plan everyone proposed first, then
 //!   each message's joint plan (every vehicle's first message, then its second, ...; a vehicle a
-//!   message does not mention keeps its own first choice), then the gentler forms of those
+//!   message does not mention keeps its own first choice), each followed by its gentler form
 //!   (SLOWER instead of STOP), then everyone slower, then the first choices with one vehicle's
 //!   intent changed; the first K distinct.
-//! - **Consensus** by rubric: each vehicle scores 1 when the plan gives it its first-choice
-//!   intent, 1 - 0.25 i for its i-th alternative, 0.1 otherwise; the mean x 100.
+//! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
+//!   plan gives it its first-choice intent, 1 - 0.05 i for its i-th alternative (an intent it
+//!   proposed: the rubric's 81-100 band), 0.1 for an intent it did not offer; the mean x 100.
+//! - **Messages are short** (at most 80 characters), since later speakers and the candidates
+//!   call quote them.
 //! - **Reflections** name vehicles and actions: pairs in conflict, and for deep reflection the
 //!   vehicle that should yield by the rules, with the rounds it insisted, as "X must yield to Y".
 //!
@@ -185,20 +188,20 @@ impl EmbeddedModel {
         let mine_alt = greedy.get(&me.id).copied().unwrap_or(SpeedIntent::Keep);
         let alt_asks: serde_json::Map<String, serde_json::Value> =
             partners.iter().filter_map(|p| greedy.get(*p).map(|i| ((*p).clone(), json!(i.as_str())))).collect();
-        let names = partners.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" and ");
+        let names = short_names(&partners);
         let aggressive = json!({"strategy": "aggressive", "my_intent": "FASTER", "others": asks(SpeedIntent::Stop),
-            "text": format!("I will go first through the conflict point; {names}, please stop.")});
+            "text": format!("I go first; {names}, stop.")});
         let safe = json!({"strategy": "safe", "my_intent": "STOP", "others": asks(SpeedIntent::Faster),
-            "text": format!("I will yield and stop; {names}, go ahead.")});
+            "text": format!("I stop; {names}, go first.")});
         let compromise = if go {
             json!({"strategy": "compromise", "my_intent": "KEEP", "others": asks(SpeedIntent::Slower),
-                "text": format!("I keep my speed; {names}, please slow down a little.")})
+                "text": format!("I keep my speed; {names}, slow down.")})
         } else {
             json!({"strategy": "compromise", "my_intent": "SLOWER", "others": asks(SpeedIntent::Keep),
-                "text": format!("I will slow down; {names}, keep your speed.")})
+                "text": format!("I slow down; {names}, keep your speed.")})
         };
         let alternative = json!({"strategy": "alternative", "my_intent": mine_alt.as_str(), "others": alt_asks,
-            "text": format!("By the traffic rules the order is {}.", order.join(", "))});
+            "text": short_text(format!("Rule order: {}.", order.join(", ")), "Rule order as the traffic rules give.")});
         let ordered = if go {
             vec![aggressive, compromise, alternative, safe]
         } else {
@@ -216,7 +219,19 @@ impl EmbeddedModel {
             .iter()
             .map(|s| (s.id.clone(), first_choice(round_messages, &s.id).unwrap_or(SpeedIntent::Keep)))
             .collect();
-        let mut pool: Vec<(NamedPlan, String)> = vec![(first.clone(), "what every vehicle proposed first".into())];
+        // Each plan followed by its gentler form (who stops only slows): the pair spans one
+        // order of passing at two costs, so K plans cover both orders early.
+        let mut pool: Vec<(NamedPlan, String)> = Vec::new();
+        let mut push = |plan: NamedPlan, reason: String| {
+            if plan.values().any(|i| *i == SpeedIntent::Stop) {
+                let soft = plan.iter().map(|(id, i)| (id.clone(), gentler(*i))).collect();
+                pool.push((plan, reason.clone()));
+                pool.push((soft, format!("{reason}, slowing not stopping")));
+            } else {
+                pool.push((plan, reason));
+            }
+        };
+        push(first.clone(), "everyone's first choice".into());
         for p in by_rank(round_messages) {
             let mut plan = first.clone();
             for (id, intent) in p.others.iter().chain(std::iter::once((&p.vehicle, &p.my_intent))) {
@@ -224,24 +239,15 @@ impl EmbeddedModel {
                     *x = *intent;
                 }
             }
-            pool.push((plan, format!("{}'s {} proposal", p.vehicle, p.strategy.as_str())));
+            push(plan, format!("{}'s {}", p.vehicle, p.strategy.as_str()));
         }
-        let gentle: Vec<(NamedPlan, String)> = pool
-            .iter()
-            .filter(|(plan, _)| plan.values().any(|i| *i == SpeedIntent::Stop))
-            .map(|(plan, reason)| {
-                let soft = plan.iter().map(|(id, i)| (id.clone(), gentler(*i))).collect();
-                (soft, format!("{reason}, stopping vehicles only slowing down"))
-            })
-            .collect();
-        pool.extend(gentle);
-        pool.push((first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect(), "everyone slows down".into()));
+        pool.push((first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect(), "everyone slows".into()));
         // Should K be more than these: one vehicle's intent changed in the first choices.
         for id in first.keys() {
             for i in SpeedIntent::ALL {
                 let mut plan = first.clone();
                 plan.insert(id.clone(), i);
-                pool.push((plan, format!("what every vehicle proposed first, {id} {}", i.as_str())));
+                pool.push((plan, format!("first choices, {id} {}", i.as_str())));
             }
         }
         let mut out: Vec<serde_json::Value> = Vec::new();
@@ -261,28 +267,11 @@ impl EmbeddedModel {
         json!({"candidates": out})
     }
 
+    /// One score per plan, in order, by the rubric on the round's messages.
     fn consensus(ctx: &RoleContext) -> serde_json::Value {
-        let RoleContext::Consensus { plan, round_messages, .. } = ctx else { return json!({}) };
-        let mut total = 0.0;
-        let mut notes = Vec::new();
-        for (id, intent) in plan {
-            let mine: Vec<&Proposal> = round_messages.iter().filter(|p| p.vehicle == *id).collect();
-            let s = match mine.iter().position(|p| p.my_intent == *intent) {
-                Some(0) => 1.0,
-                Some(i) => 1.0 - 0.25 * i as f64,
-                None if mine.is_empty() => 0.5,
-                None => 0.1,
-            };
-            if s < 0.5 {
-                notes.push(format!("{id} is given {} but did not propose it", intent.as_str()));
-            }
-            total += s;
-        }
-        // An integer 0..=100, as the schema asks.
-        let score: i64 = if plan.is_empty() { 0 } else { (100.0 * total / plan.len() as f64).round() as i64 };
-        let analysis =
-            if notes.is_empty() { "every vehicle proposed or accepted its part".to_string() } else { notes.join("; ") };
-        json!({"analysis": analysis, "score": score})
+        let RoleContext::Consensus { plans, round_messages } = ctx else { return json!({}) };
+        let scores: Vec<serde_json::Value> = plans.iter().map(|p| consensus_of(&p.plan, round_messages)).collect();
+        json!({"scores": scores})
     }
 
     fn shallow(ctx: &RoleContext) -> serde_json::Value {
@@ -377,6 +366,58 @@ fn direction_reason(s: &SelfView) -> &'static str {
 
 fn best_total(r: &RoundSummary) -> f64 {
     r.candidates.get(r.best).map_or(0.0, |c| c.scores.total)
+}
+
+/// The rubric's score of one plan: each vehicle 1 when the plan gives it its first-choice
+/// intent, 1 - 0.05 i for its i-th alternative (an intent it proposed itself: the rubric's
+/// "matches what every vehicle proposed or accepted", 81-100), 0.5 when it said nothing, 0.1
+/// otherwise (an intent it did not offer: refused); the mean x 100, with a few words on who
+/// would object.
+fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Value {
+    let mut total = 0.0;
+    let mut objects: Vec<&str> = Vec::new();
+    for (id, intent) in plan {
+        let mine: Vec<&Proposal> = round_messages.iter().filter(|p| p.vehicle == *id).collect();
+        let s = match mine.iter().position(|p| p.my_intent == *intent) {
+            Some(0) => 1.0,
+            Some(i) => 1.0 - ALTERNATIVE_STEP * i as f64,
+            None if mine.is_empty() => 0.5,
+            None => 0.1,
+        };
+        if s < 0.5 {
+            objects.push(id);
+        }
+        total += s;
+    }
+    // An integer 0..=100, as the schema asks.
+    let score: i64 = if plan.is_empty() { 0 } else { (100.0 * total / plan.len() as f64).round() as i64 };
+    let analysis =
+        if objects.is_empty() { "all proposed or accepted".to_string() } else { format!("{} object", objects.join(", ")) };
+    json!({"analysis": analysis, "score": score})
+}
+
+/// What each later alternative a vehicle proposed costs its consensus score (its fourth
+/// strategy still scores 0.85, inside the rubric's 81-100 band of what it proposed).
+const ALTERNATIVE_STEP: f64 = 0.05;
+
+/// The partners as a message names them: `cav2 and cav3`, or `all of you` when that would not
+/// fit a short message.
+fn short_names(partners: &[&String]) -> String {
+    let names = partners.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" and ");
+    if names.chars().count() > 40 {
+        "all of you".to_string()
+    } else {
+        names
+    }
+}
+
+/// `text`, or `instead` when `text` is longer than a message may be.
+fn short_text(text: String, instead: &str) -> String {
+    if text.chars().count() <= crate::parse::MESSAGE_CHARS {
+        text
+    } else {
+        instead.to_string()
+    }
 }
 
 /// The salt of the rule-following draws.
@@ -530,7 +571,7 @@ mod tests {
             conflicts: vec![("cav1".into(), "cav2".into())],
             round: 2,
             round_messages: Vec::new(),
-            history: Default::default(),
+            best_so_far: None,
             feedback: Vec::new(),
             rule: Some(rule.into()),
             k: 4,

@@ -154,6 +154,12 @@ pub struct NegotiationStats {
     pub critical_completion_tokens: u64,
     #[serde(default)]
     pub critical_calls: u64,
+    /// Prompt tokens a prefix cache holds, of every call and of the critical path's (part of
+    /// the prompt tokens above; which calls count as hitting: [`lmin`]).
+    #[serde(default)]
+    pub cached_prompt_tokens: u64,
+    #[serde(default)]
+    pub critical_cached_prompt_tokens: u64,
     /// Fallbacks by role.
     pub fallbacks: std::collections::BTreeMap<String, u64>,
     /// Repairs (fixed answers, not fallbacks).
@@ -176,6 +182,8 @@ impl NegotiationStats {
         self.critical_prompt_tokens += o.critical_prompt_tokens;
         self.critical_completion_tokens += o.critical_completion_tokens;
         self.critical_calls += o.critical_calls;
+        self.cached_prompt_tokens += o.cached_prompt_tokens;
+        self.critical_cached_prompt_tokens += o.critical_cached_prompt_tokens;
         self.repairs += o.repairs;
         for (k, v) in &o.fallbacks {
             *self.fallbacks.entry(k.clone()).or_default() += v;
@@ -285,21 +293,18 @@ pub struct MethodConfig {
 #[derive(Clone)]
 pub struct Backends {
     pub models: RoleModels,
-    /// Whether the consensus model is a server (its K calls of a round then go out together).
-    pub parallel_consensus: bool,
 }
 
 impl std::fmt::Debug for Backends {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "Backends {{ negotiator: {}, candidates: {}, consensus: {}, shallow: {}, deep: {}, parallel_consensus: {} }}",
+            "Backends {{ negotiator: {}, candidates: {}, consensus: {}, shallow: {}, deep: {} }}",
             self.models.negotiator.name(),
             self.models.candidates.name(),
             self.models.consensus.name(),
             self.models.shallow.name(),
             self.models.deep.name(),
-            self.parallel_consensus
         )
     }
 }
@@ -308,7 +313,7 @@ impl Backends {
     /// The embedded model for every role.
     pub fn embedded(params: &EmbeddedParams) -> Backends {
         let m: std::sync::Arc<dyn colmin_llm::ChatModel> = std::sync::Arc::new(EmbeddedModel::new(params.clone()));
-        Backends { models: RoleModels::all(m), parallel_consensus: false }
+        Backends { models: RoleModels::all(m) }
     }
 }
 
@@ -407,7 +412,6 @@ pub fn coordinator_with(
     };
     let mut n = ModelNegotiation::new(variant, backends.models.clone(), config.negotiation.clone(), seed);
     n.name = method.to_string();
-    n.parallel_consensus = backends.parallel_consensus;
     Ok(Box::new(n))
 }
 

@@ -2,15 +2,26 @@
 //! variant of the same loop.
 //!
 //! A round: the members speak in order (ascending sum of distances to the others), each
-//! proposing K strategies while seeing the round's earlier messages, the history, the last
-//! feedback and any deep-reflection rule; the evaluator turns the round into K distinct joint
-//! plans; each plan is planned into waypoints for every member and scored for safety and
-//! efficiency; the consensus model scores each plan under a fixed rubric; the total is
-//! wS S + wE E + wC C. The best plan so far is kept across rounds; the negotiation stops when it
-//! reaches tau or after R_max rounds, and the best plan is executed either way. Without
-//! consensus, ESRM turns the scores into feedback for the next round; once the negotiation goes
-//! beyond k rounds, LDRM makes one call per round over the whole history and its rule goes into
-//! the following prompts.
+//! proposing K strategies while seeing the round's earlier messages, the best plan so far with
+//! its scores (the history as the negotiators get it), the last feedback and any
+//! deep-reflection rule; the evaluator turns the round into K distinct joint plans; each plan
+//! is planned into waypoints for every member and scored for safety and efficiency; one
+//! consensus call scores all K plans under a fixed rubric; the total is wS S + wE E + wC C. The
+//! best plan so far is kept across rounds; the negotiation stops when it reaches tau or after
+//! R_max rounds, and the best plan is executed either way. Without consensus, ESRM turns the
+//! scores into feedback for the next round (by rules by default: no call); once the
+//! negotiation goes beyond k rounds, LDRM makes one call per round over the history (each
+//! round's messages, best plan and feedback) and its rule goes into the following prompts. The
+//! sequential calls of a round are N + 2 (N members), plus LDRM's one.
+//!
+//! **Cached prompt prefixes.** Each role's system message is the same bytes in every call of
+//! that role (its instructions; everything variable is in the user message), so a server's
+//! prefix cache (vLLM's automatic prefix caching, SGLang's radix cache, llama.cpp's slots) or
+//! the in-process KV reuse holds it after the first call. The accounting counts a call's system
+//! message as cached on every call of its role after the role's first call on this coordinator
+//! (one per episode and method: its models serve the episode's negotiations one after another),
+//! so the count is deterministic whatever runs beside it; the first call of each role pays the
+//! whole prompt.
 
 use crate::context::{RoleContext, RoundSummary};
 use crate::evaluator::{views, Evaluation, Evaluator};
@@ -18,13 +29,13 @@ use crate::hash::negotiation_seed;
 use crate::params::{FeedbackMode, NegotiationParams};
 use crate::parse;
 use crate::protocol::{
-    Accounting, Candidate, Guidance, NamedPlan, Proposal, Repair, Round, Scores, SelfView, Strategy, Transcript,
-    VehicleView,
+    Accounting, Candidate, Guidance, JudgedPlan, NamedPlan, Proposal, Repair, Round, Scores, SelfView, Strategy,
+    Transcript, VehicleView,
 };
 use crate::{esrm, prompts, Coordination, Coordinator, NegotiationRequest};
 use colmin_drive::{JointPlan, SpeedIntent};
 use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, TypedContext};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 pub use crate::esrm::rule_feedback;
 
@@ -89,9 +100,9 @@ pub struct ModelNegotiation {
     pub sampling: SamplingParams,
     /// Seed for the models' draws, mixed with the time and members of each negotiation.
     pub seed: u64,
-    /// Send the K consensus calls of a round at once (for server models, so that the server
-    /// batches them); answers are taken in candidate order either way.
-    pub parallel_consensus: bool,
+    /// The roles called so far on this coordinator, with their system message's tokens: a
+    /// later call of the role finds that prefix cached (see the module docs).
+    warm: Mutex<[Option<u64>; 5]>,
 }
 
 impl ModelNegotiation {
@@ -105,7 +116,7 @@ impl ModelNegotiation {
             models,
             sampling: SamplingParams::default(),
             seed,
-            parallel_consensus: false,
+            warm: Mutex::new([None; 5]),
         }
     }
 
@@ -247,7 +258,7 @@ impl<'m> Negotiation<'m> {
                 conflicts: self.conflicts.clone(),
                 round: r,
                 round_messages: proposals.clone(),
-                history: self.history.clone(),
+                best_so_far: self.best.clone(),
                 feedback: self.feedback.clone(),
                 rule: self.rule.clone(),
                 k: self.k,
@@ -300,8 +311,9 @@ impl<'m> Negotiation<'m> {
         }
     }
 
-    /// Every plan's scores: planned safety and efficiency, then consensus (0 when the answer
-    /// cannot be used), and the weighted total.
+    /// Every plan's scores: planned safety and efficiency, then consensus from one call for all
+    /// the plans (0 for a plan the answer gives no usable score, recorded), and the weighted
+    /// total.
     fn score(
         &mut self,
         plans: Vec<(NamedPlan, String)>,
@@ -310,34 +322,33 @@ impl<'m> Negotiation<'m> {
     ) -> Vec<Candidate> {
         let p = &self.m.params;
         let evals: Vec<Evaluation> = plans.iter().map(|(plan, _)| evaluator.evaluate(plan, p)).collect();
-        let requests: Vec<ChatRequest> = plans
-            .iter()
-            .zip(&evals)
-            .map(|((plan, _), ev)| {
-                let ctx = RoleContext::Consensus {
-                    plan: plan.clone(),
-                    round_messages: proposals.to_vec(),
-                    safety: ev.safety,
-                    efficiency: ev.efficiency,
-                };
-                self.calls.request(Role::Consensus, ctx, &self.ids)
-            })
-            .collect();
-        let (answers, concurrent) = self.calls.consensus(&requests);
-        let mut candidates: Vec<Candidate> = Vec::with_capacity(plans.len());
-        for (((plan, reason), ev), answer) in plans.into_iter().zip(evals).zip(answers) {
-            let parsed = self.calls.absorb(Role::Consensus, answer, None, !concurrent).map(|t| parse::consensus(&t));
-            let (consensus, analysis) = match parsed {
-                Some(Ok(c)) => {
-                    self.calls.repaired(Role::Consensus, None, c.repairs);
-                    c.value
-                }
-                Some(Err(e)) => {
-                    self.calls.fallback(Role::Consensus, None, format!("unusable answer ({e}): consensus 0"));
-                    (0.0, String::new())
-                }
-                None => (0.0, String::new()),
-            };
+        let ctx = RoleContext::Consensus {
+            plans: plans
+                .iter()
+                .zip(&evals)
+                .map(|((plan, _), ev)| JudgedPlan { plan: plan.clone(), safety: ev.safety, efficiency: ev.efficiency })
+                .collect(),
+            round_messages: proposals.iter().map(|p| Proposal { text: String::new(), ..p.clone() }).collect(),
+        };
+        let n = plans.len();
+        let parsed = self.calls.call(Role::Consensus, ctx, &self.ids, None).map(|t| parse::consensus_scores(&t, n));
+        let scores: Vec<Option<(f64, String)>> = match parsed {
+            Some(Ok(c)) => {
+                self.calls.repaired(Role::Consensus, None, c.repairs);
+                c.value
+            }
+            Some(Err(e)) => {
+                self.calls.fallback(Role::Consensus, None, format!("unusable answer ({e}): consensus 0"));
+                vec![Some((0.0, String::new())); n]
+            }
+            None => vec![Some((0.0, String::new())); n],
+        };
+        let mut candidates: Vec<Candidate> = Vec::with_capacity(n);
+        for (i, (((plan, reason), ev), score)) in plans.into_iter().zip(evals).zip(scores).enumerate() {
+            let (consensus, analysis) = score.unwrap_or_else(|| {
+                self.calls.fallback(Role::Consensus, None, format!("no usable score for plan {}: consensus 0", i + 1));
+                (0.0, String::new())
+            });
             let total = p.total(ev.safety, ev.efficiency, consensus);
             let scores =
                 Scores { safety: ev.safety, efficiency: ev.efficiency, consensus, total, pairwise: ev.pairwise };
@@ -415,8 +426,8 @@ impl<'m> Negotiation<'m> {
         Arc::make_mut(&mut self.history).push(RoundSummary {
             index: r,
             proposals,
-            candidates,
-            best,
+            candidates: candidates.get(best).cloned().into_iter().collect(),
+            best: 0,
             feedback: feedback.to_vec(),
         });
     }
@@ -480,57 +491,47 @@ impl Calls<'_> {
     /// One model call, accounted for; `None` (a recorded fallback) when the model fails.
     fn call(&mut self, role: Role, ctx: RoleContext, ids: &[String], vehicle: Option<&str>) -> Option<String> {
         let req = self.request(role, ctx, ids);
+        let cached = self.cached_prefix(role, &req);
         let answer = self.m.models.get(role).chat(&req);
-        self.absorb(role, answer, vehicle, true)
+        self.absorb(role, answer, vehicle, cached)
     }
 
-    /// The consensus calls of a round, whose answers are in candidate order. They do not depend
-    /// on each other: with a server model (`parallel_consensus`) they go out together, and the
-    /// batch is one step of the critical path (true is returned then).
-    fn consensus(&mut self, requests: &[ChatRequest]) -> (Vec<Result<ChatResponse, ChatError>>, bool) {
-        let model = self.m.models.get(Role::Consensus);
-        let concurrent = self.m.parallel_consensus && requests.len() > 1;
-        if !concurrent {
-            return (requests.iter().map(|r| model.chat(r)).collect(), false);
+    /// The prompt tokens of `req` a prefix cache holds: its system message, once an earlier
+    /// call of `role` on this coordinator has sent it (0 on the role's first call).
+    fn cached_prefix(&self, role: Role, req: &ChatRequest) -> u64 {
+        let i = Role::ALL.iter().position(|r| *r == role).unwrap_or(0);
+        let mut warm = self.m.warm.lock().unwrap_or_else(|p| p.into_inner());
+        match warm[i] {
+            Some(tokens) => tokens,
+            None => {
+                let system = req.messages.first().map_or("", |m| m.content.as_str());
+                warm[i] = Some(colmin_llm::estimate_tokens(system));
+                0
+            }
         }
-        let answers: Vec<Result<ChatResponse, ChatError>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = requests.iter().map(|r| scope.spawn(move || model.chat(r))).collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().unwrap_or_else(|_| Err(ChatError::BadResponse("the consensus call panicked".into()))))
-                .collect()
-        });
-        // Its longest prompt and its longest answer (a batching server prefills the prompts
-        // together and decodes the answers in lockstep), one call.
-        let ok = || answers.iter().filter_map(|a| a.as_ref().ok());
-        self.acc.critical_calls += 1;
-        self.acc.critical_prompt_tokens += ok().map(|r| r.usage.prompt_tokens).max().unwrap_or(0);
-        self.acc.critical_completion_tokens += ok().map(|r| r.usage.completion_tokens).max().unwrap_or(0);
-        (answers, true)
     }
 
-    /// Accounts for one answer; `None` (recorded) when the model failed. `critical` is false
-    /// for a call that ran concurrently with others (its batch's critical path is accounted
-    /// apart).
+    /// Accounts for one answer (every call is on the critical path: the calls of a
+    /// negotiation are sequential), `cached` of its prompt tokens held by a prefix cache;
+    /// `None` (recorded) when the model failed.
     fn absorb(
         &mut self,
         role: Role,
         answer: Result<ChatResponse, ChatError>,
         vehicle: Option<&str>,
-        critical: bool,
+        cached: u64,
     ) -> Option<String> {
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
-        if critical {
-            self.acc.critical_calls += 1;
-        }
+        self.acc.critical_calls += 1;
         match answer {
             Ok(r) => {
+                let cached = cached.min(r.usage.prompt_tokens);
                 self.acc.prompt_tokens += r.usage.prompt_tokens;
                 self.acc.completion_tokens += r.usage.completion_tokens;
-                if critical {
-                    self.acc.critical_prompt_tokens += r.usage.prompt_tokens;
-                    self.acc.critical_completion_tokens += r.usage.completion_tokens;
-                }
+                self.acc.cached_prompt_tokens += cached;
+                self.acc.critical_prompt_tokens += r.usage.prompt_tokens;
+                self.acc.critical_completion_tokens += r.usage.completion_tokens;
+                self.acc.critical_cached_prompt_tokens += cached;
                 let src = r.usage_source.as_str();
                 if self.acc.usage_source.is_empty() {
                     self.acc.usage_source = src.to_string();
@@ -603,6 +604,8 @@ impl Coordinator for ModelNegotiation {
             critical_prompt_tokens: t.accounting.critical_prompt_tokens,
             critical_completion_tokens: t.accounting.critical_completion_tokens,
             critical_calls: t.accounting.critical_calls,
+            cached_prompt_tokens: t.accounting.cached_prompt_tokens,
+            critical_cached_prompt_tokens: t.accounting.critical_cached_prompt_tokens,
             fallbacks: t.accounting.fallbacks.clone(),
             repairs: t.repairs.iter().filter(|r| !r.fallback).count() as u64,
             usage_sources: if t.accounting.usage_source.is_empty() {

@@ -16,6 +16,24 @@ pub struct Parsed<T> {
     pub repairs: Vec<String>,
 }
 
+/// The most characters of the free text a negotiator writes (a message's text) and that later
+/// prompts quote; longer text is cut there, and the cut recorded as a repair.
+pub const MESSAGE_CHARS: usize = 80;
+
+/// The most characters kept of a candidate's reason or a consensus analysis (never quoted in a
+/// later prompt, kept in the transcript).
+pub const NOTE_CHARS: usize = 120;
+
+/// `s` cut to `max` characters; a repair names `what` when it was longer.
+fn capped(s: &str, max: usize, what: &str, repairs: &mut Vec<String>) -> String {
+    let s = s.trim();
+    if s.chars().count() <= max {
+        return s.to_string();
+    }
+    repairs.push(format!("{what}: text cut to {max} characters"));
+    s.chars().take(max).collect()
+}
+
 fn extract(text: &str) -> Result<(Value, Vec<String>), String> {
     let e = colmin_llm::extract_json(text).map_err(|e| e.to_string())?;
     Ok((e.value, e.repairs))
@@ -86,7 +104,7 @@ pub fn proposals(text: &str, vehicle: &str, ids: &[String], k: usize) -> Result<
         }
         let mut asks = plan_of(m.get("others").unwrap_or(&Value::Null), &others, None, &what, &mut repairs);
         asks.remove(vehicle);
-        let text = m.get("text").and_then(Value::as_str).unwrap_or("").chars().take(400).collect();
+        let text = capped(m.get("text").and_then(Value::as_str).unwrap_or(""), MESSAGE_CHARS, &what, &mut repairs);
         out.push(Proposal { vehicle: vehicle.to_string(), strategy, my_intent, others: asks, text });
     }
     if out.is_empty() {
@@ -113,7 +131,7 @@ pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<(Na
             repairs.push(format!("{what}: same as an earlier candidate, dropped"));
             continue;
         }
-        let reason = c.get("reason").and_then(Value::as_str).unwrap_or("").chars().take(300).collect();
+        let reason = c.get("reason").and_then(Value::as_str).unwrap_or("").chars().take(NOTE_CHARS).collect();
         out.push((plan, reason));
     }
     if out.is_empty() {
@@ -128,9 +146,15 @@ pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<(Na
     Ok(Parsed { value: out, repairs })
 }
 
-/// The consensus score, 0 to 1, and the analysis.
+/// The consensus score, 0 to 1, and the analysis, of a single `{"analysis", "score"}` answer.
 pub fn consensus(text: &str) -> Result<Parsed<(f64, String)>, String> {
     let (v, mut repairs) = extract(text)?;
+    let value = score_of(&v, &mut repairs)?;
+    Ok(Parsed { value, repairs })
+}
+
+/// One `{"analysis", "score"}` object: the score 0 to 1 (clamped from 0 to 100) and the analysis.
+fn score_of(v: &Value, repairs: &mut Vec<String>) -> Result<(f64, String), String> {
     let raw = v.get("score").ok_or("no `score`")?;
     let score = match raw {
         Value::Number(n) => n.as_f64().ok_or("score is not a number")?,
@@ -147,8 +171,46 @@ pub fn consensus(text: &str) -> Result<Parsed<(f64, String)>, String> {
     if clamped != score {
         repairs.push(format!("score {score} clamped to {clamped}"));
     }
-    let analysis = v.get("analysis").and_then(Value::as_str).unwrap_or("").chars().take(400).collect();
-    Ok(Parsed { value: (clamped / 100.0, analysis), repairs })
+    let analysis = v.get("analysis").and_then(Value::as_str).unwrap_or("").chars().take(NOTE_CHARS).collect();
+    Ok((clamped / 100.0, analysis))
+}
+
+/// The consensus call's answer for `n` plans: `{"scores": [{"analysis", "score"}, ...]}` in the
+/// plans' order (a bare list too; a single object is plan 1's). Each plan's score, `None` where
+/// the answer has none or an unusable one (the caller falls back for that plan, recorded; the
+/// reasons are in the repairs); an error when no plan has a score.
+pub fn consensus_scores(text: &str, n: usize) -> Result<Parsed<Vec<Option<(f64, String)>>>, String> {
+    let (v, mut repairs) = extract(text)?;
+    let single = v.get("score").is_some().then(|| vec![v.clone()]);
+    let list = match v.get("scores").and_then(Value::as_array).or_else(|| v.as_array()) {
+        Some(list) => list.clone(),
+        None => single.ok_or("no `scores` list")?,
+    };
+    if list.len() > n {
+        repairs.push(format!("{} scores for {n} plans, kept the first {n}", list.len()));
+    }
+    let mut out: Vec<Option<(f64, String)>> = Vec::with_capacity(n);
+    for i in 0..n {
+        let what = format!("plan {}", i + 1);
+        let Some(item) = list.get(i) else {
+            repairs.push(format!("{what}: no score"));
+            out.push(None);
+            continue;
+        };
+        let mut own = Vec::new();
+        match score_of(item, &mut own) {
+            Ok(x) => out.push(Some(x)),
+            Err(e) => {
+                repairs.push(format!("{what}: {e}"));
+                out.push(None);
+            }
+        }
+        repairs.extend(own.into_iter().map(|r| format!("{what}: {r}")));
+    }
+    if out.iter().all(Option::is_none) {
+        return Err(format!("no usable score for any of the {n} plans"));
+    }
+    Ok(Parsed { value: out, repairs })
 }
 
 /// Shallow reflection's feedback lines.
@@ -230,6 +292,31 @@ mod tests {
         assert_eq!(c.repairs.len(), 2);
         assert!(consensus(r#"{"score": "high"}"#).is_err());
         assert!(consensus(r#"{"analysis": "no score"}"#).is_err());
+    }
+
+    #[test]
+    fn one_consensus_answer_scores_every_plan_and_a_missing_score_is_none() {
+        let text = r#"{"scores": [{"analysis": "ok", "score": 90}, {"analysis": "x", "score": "high"}]}"#;
+        let c = consensus_scores(text, 3).unwrap();
+        assert_eq!(c.value, [Some((0.9, "ok".to_string())), None, None]);
+        assert!(c.repairs.iter().any(|r| r.starts_with("plan 2: score `high`")), "{:?}", c.repairs);
+        assert!(c.repairs.iter().any(|r| r == "plan 3: no score"), "{:?}", c.repairs);
+        // A single object is plan 1's; too many scores are cut; none usable is an error.
+        assert_eq!(consensus_scores(r#"{"score": 50}"#, 2).unwrap().value, [Some((0.5, String::new())), None]);
+        let many = consensus_scores(r#"[{"score": 10}, {"score": 20}, {"score": 30}]"#, 2).unwrap();
+        assert_eq!(many.value.len(), 2);
+        assert!(many.repairs[0].contains("kept the first 2"));
+        assert!(consensus_scores(r#"{"scores": [{"analysis": "no score"}]}"#, 1).is_err());
+        assert!(consensus_scores("no json", 1).is_err());
+    }
+
+    #[test]
+    fn a_long_message_text_is_cut_and_recorded() {
+        let long = "y".repeat(200);
+        let text = format!(r#"{{"messages": [{{"strategy": "safe", "my_intent": "STOP", "text": "{long}"}}]}}"#);
+        let p = proposals(&text, "cav1", &ids(), 4).unwrap();
+        assert_eq!(p.value[0].text.chars().count(), MESSAGE_CHARS);
+        assert!(p.repairs.iter().any(|r| r.contains("text cut to 80")), "{:?}", p.repairs);
     }
 
     #[test]

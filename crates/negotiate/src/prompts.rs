@@ -12,7 +12,7 @@
 
 use crate::context::{RoleContext, RoundSummary};
 use crate::protocol::{
-    Candidate, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
+    Candidate, JudgedPlan, NamedPlan, PairSafety, Proposal, RelHeading, Scores, SelfView, Strategy, VehicleView,
 };
 use colmin_drive::{Direction, SpeedIntent};
 use colmin_llm::Role;
@@ -128,6 +128,15 @@ const SITUATION_LINE: &str = "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}
 const CONFLICT_LINE: &str = "- {{a}} and {{b}}";
 /// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
 const PROPOSAL_LINE: &str = "- {{vehicle}} [{{strategy}}]: {{intents}}: \"{{text}}\"";
+/// A message of a round as the consensus call reads it: the intents, not the text.
+const INTENTS_LINE: &str = "- {{vehicle}} [{{strategy}}]: {{intents}}";
+/// A plan for the consensus call to score, with its planned scores.
+const JUDGED_LINE: &str = "- plan {{n}}: {{plan}} (safety {{safety}}, efficiency {{efficiency}})";
+/// The best plan so far, in the negotiator's prompt.
+const BEST_SO_FAR_LINE: &str =
+    "{{plan}}: safety {{safety}}, efficiency {{efficiency}}, consensus {{consensus}}, total {{total}}";
+/// Its pairwise safety (the pairs joined by `, `), on the next line when it has any.
+const BEST_SO_FAR_PAIRS: &str = "pairwise safety: {{pairs}}";
 /// What a message asks of the others, after its own intent.
 const ASKS: &str = ", asks ";
 /// A pair's safety, in the shallow reflection's prompt.
@@ -165,17 +174,76 @@ pub fn proposals_text(ps: &[Proposal]) -> String {
     ps.iter().map(proposal_line).collect::<Vec<_>>().join("\n")
 }
 
-fn proposal_line(p: &Proposal) -> String {
+fn intents(p: &Proposal) -> String {
     let asks = if p.others.is_empty() { String::new() } else { format!("{ASKS}{}", plan_text(&p.others)) };
+    format!("{}{asks}", p.my_intent.as_str())
+}
+
+fn proposal_line(p: &Proposal) -> String {
     render(
         PROPOSAL_LINE,
         &[
             ("vehicle", p.vehicle.clone()),
             ("strategy", p.strategy.as_str().into()),
-            ("intents", format!("{}{asks}", p.my_intent.as_str())),
+            ("intents", intents(p)),
             ("text", p.text.clone()),
         ],
     )
+}
+
+/// A round's messages without their text, as the consensus call reads them.
+fn intents_text(ps: &[Proposal]) -> String {
+    if ps.is_empty() {
+        return NO_MESSAGE.into();
+    }
+    let line = |p: &Proposal| {
+        render(
+            INTENTS_LINE,
+            &[("vehicle", p.vehicle.clone()), ("strategy", p.strategy.as_str().into()), ("intents", intents(p))],
+        )
+    };
+    ps.iter().map(line).collect::<Vec<_>>().join("\n")
+}
+
+/// The plans the consensus call scores, one line each, numbered from 1.
+fn judged_text(plans: &[JudgedPlan]) -> String {
+    if plans.is_empty() {
+        return NONE.into();
+    }
+    let line = |(i, p): (usize, &JudgedPlan)| {
+        render(
+            JUDGED_LINE,
+            &[
+                ("n", (i + 1).to_string()),
+                ("plan", plan_text(&p.plan)),
+                ("safety", format!("{:.2}", p.safety)),
+                ("efficiency", format!("{:.2}", p.efficiency)),
+            ],
+        )
+    };
+    plans.iter().enumerate().map(line).collect::<Vec<_>>().join("\n")
+}
+
+/// The best plan so far with its scores and pairwise safety (`(first round)` before any).
+fn best_so_far_text(best: &Option<Candidate>) -> String {
+    let Some(c) = best else { return FIRST_ROUND.into() };
+    let sc = &c.scores;
+    let mut s = render(
+        BEST_SO_FAR_LINE,
+        &[
+            ("plan", plan_text(&c.plan)),
+            ("safety", format!("{:.2}", sc.safety)),
+            ("efficiency", format!("{:.2}", sc.efficiency)),
+            ("consensus", format!("{:.2}", sc.consensus)),
+            ("total", format!("{:.2}", sc.total)),
+        ],
+    );
+    if !sc.pairwise.is_empty() {
+        let pairs = sc.pairwise.iter().map(pair_entry).collect::<Vec<_>>().join(", ");
+        s.push('\n');
+        s.push_str(&render(BEST_SO_FAR_PAIRS, &[("pairs", pairs)]));
+    }
+    s
 }
 
 /// The rounds so far: each round's messages, its candidate plans with their scores, its
@@ -236,7 +304,7 @@ fn other_line(o: &VehicleView) -> String {
             ("id", o.id.clone()),
             ("distance", format!("{:.1}", o.distance)),
             ("sector", o.sector.clone()),
-            ("heading", format!("{:?}", o.heading)),
+            ("heading", o.heading.as_str().into()),
             ("speed", format!("{:.1}", o.speed)),
             ("intent", o.intent.as_str().into()),
             ("direction", o.direction.as_str().into()),
@@ -286,12 +354,13 @@ fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
 
 /// The prompt of a request with context `ctx` in a group with vehicle ids `ids` (in order).
 /// Everything the context holds is written, except the reasons and analyses of the history's
-/// plans and the pairwise safety of a round's plans other than its best.
+/// plans (and of the best plan so far) and the pairwise safety of a round's plans other than its
+/// best; the consensus prompt writes the round's messages without their text.
 pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
     let ids = ids.join(", ");
     let rule = |r: &Option<String>| r.clone().unwrap_or_else(|| NONE.into());
     match ctx {
-        RoleContext::Negotiator { me, others, conflicts, round, round_messages, history, feedback, rule: r, k } => {
+        RoleContext::Negotiator { me, others, conflicts, round, round_messages, best_so_far, feedback, rule: r, k } => {
             let direction = render(
                 MY_DIRECTION,
                 &[
@@ -311,7 +380,7 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
                     ("others", joined(others, other_line)),
                     ("conflicts", conflicts_text(conflicts)),
                     ("round_messages", proposals_text(round_messages)),
-                    ("history", history_text(history)),
+                    ("best_so_far", best_so_far_text(best_so_far)),
                     ("feedback", lines_or(feedback, NONE)),
                     ("rule", rule(r)),
                     ("k", k.to_string()),
@@ -331,15 +400,9 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
                 ("k", k.to_string()),
             ],
         ),
-        RoleContext::Consensus { plan, round_messages, safety, efficiency } => render(
+        RoleContext::Consensus { plans, round_messages } => render(
             template(Role::Consensus),
-            &[
-                ("ids", ids),
-                ("round_messages", proposals_text(round_messages)),
-                ("plan", plan_text(plan)),
-                ("safety", format!("{safety:.2}")),
-                ("efficiency", format!("{efficiency:.2}")),
-            ],
+            &[("ids", ids), ("round_messages", intents_text(round_messages)), ("plans", judged_text(plans))],
         ),
         RoleContext::ShallowReflection {
             plan,
@@ -433,10 +496,8 @@ pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
             Role::Negotiator => negotiator(&v)?,
             Role::Candidates => candidates(&v)?,
             Role::Consensus => RoleContext::Consensus {
-                plan: read_plan(v.get("plan")?)?,
-                round_messages: read_proposals(v.get("round_messages")?)?,
-                safety: v.number("safety")?,
-                efficiency: v.number("efficiency")?,
+                plans: read_judged(v.get("plans")?)?,
+                round_messages: read_intents(v.get("round_messages")?)?,
             },
             Role::ShallowReflection => shallow_reflection(&v)?,
             Role::DeepReflection => deep_reflection(&v)?,
@@ -495,10 +556,7 @@ fn read_direction(text: &str) -> Result<Direction, String> {
 }
 
 fn read_heading(text: &str) -> Result<RelHeading, String> {
-    [RelHeading::Same, RelHeading::Opposite, RelHeading::CrossingFromLeft, RelHeading::CrossingFromRight]
-        .into_iter()
-        .find(|h| format!("{h:?}") == text)
-        .ok_or_else(|| format!("`{text}` is not a relative heading"))
+    RelHeading::ALL.into_iter().find(|h| h.as_str() == text).ok_or_else(|| format!("`{text}` is not a relative heading"))
 }
 
 fn read_rule(text: &str) -> Option<String> {
@@ -558,8 +616,7 @@ fn read_proposals(text: &str) -> Result<Vec<Proposal>, String> {
 
 fn read_proposal(text: &str) -> Result<Proposal, String> {
     let v = line(PROPOSAL_LINE, text)?;
-    let intents = v.get("intents")?;
-    let (mine, asks) = intents.split_once(ASKS).unwrap_or((intents, ""));
+    let (mine, asks) = split_intents(v.get("intents")?);
     let strategy = v.get("strategy")?;
     Ok(Proposal {
         vehicle: v.get("vehicle")?.to_string(),
@@ -568,6 +625,77 @@ fn read_proposal(text: &str) -> Result<Proposal, String> {
         others: read_plan(asks)?,
         text: v.get("text")?.to_string(),
     })
+}
+
+/// The messages of [`intents_text`] (their text is empty).
+fn read_intents(text: &str) -> Result<Vec<Proposal>, String> {
+    if text == NO_MESSAGE {
+        return Ok(Vec::new());
+    }
+    text.lines()
+        .map(|l| {
+            let v = line(INTENTS_LINE, l)?;
+            let strategy = v.get("strategy")?;
+            let (mine, asks) = split_intents(v.get("intents")?);
+            Ok(Proposal {
+                vehicle: v.get("vehicle")?.to_string(),
+                strategy: Strategy::parse(strategy).ok_or_else(|| format!("`{strategy}` is not a strategy"))?,
+                my_intent: read_intent(mine)?,
+                others: read_plan(asks)?,
+                text: String::new(),
+            })
+        })
+        .collect()
+}
+
+fn split_intents(intents: &str) -> (&str, &str) {
+    intents.split_once(ASKS).unwrap_or((intents, ""))
+}
+
+/// The plans of [`judged_text`], numbered from 1 in order.
+fn read_judged(text: &str) -> Result<Vec<JudgedPlan>, String> {
+    if text == NONE {
+        return Ok(Vec::new());
+    }
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let v = line(JUDGED_LINE, l)?;
+            if v.number::<usize>("n")? != i + 1 {
+                return Err(format!("`{l}` is not plan {}", i + 1));
+            }
+            Ok(JudgedPlan {
+                plan: read_plan(v.get("plan")?)?,
+                safety: v.number("safety")?,
+                efficiency: v.number("efficiency")?,
+            })
+        })
+        .collect()
+}
+
+/// The best plan so far of [`best_so_far_text`].
+fn read_best_so_far(text: &str) -> Result<Option<Candidate>, String> {
+    if text == FIRST_ROUND {
+        return Ok(None);
+    }
+    let (head, pairs) = match text.split_once('\n') {
+        Some((head, pairs)) => (head, Some(line(BEST_SO_FAR_PAIRS, pairs)?.get("pairs")?)),
+        None => (text, None),
+    };
+    let v = line(BEST_SO_FAR_LINE, head)?;
+    let pairwise = pairs.map(read_pair_entries).transpose()?.unwrap_or_default();
+    Ok(Some(Candidate {
+        plan: read_plan(v.get("plan")?)?,
+        reason: String::new(),
+        scores: Scores {
+            safety: v.number("safety")?,
+            efficiency: v.number("efficiency")?,
+            consensus: v.number("consensus")?,
+            total: v.number("total")?,
+            pairwise,
+        },
+        analysis: String::new(),
+    }))
 }
 
 fn read_self(v: &Vars) -> Result<SelfView, String> {
@@ -704,7 +832,7 @@ fn negotiator(v: &Vars) -> Result<RoleContext, String> {
         conflicts: read_conflicts(v.get("conflicts")?)?,
         round: round.checked_sub(1).ok_or("round 0")?,
         round_messages: read_proposals(v.get("round_messages")?)?,
-        history: Arc::new(read_history(v.get("history")?)?),
+        best_so_far: read_best_so_far(v.get("best_so_far")?)?,
         feedback: read_lines(v.get("feedback")?, NONE),
         rule: read_rule(v.get("rule")?),
         k: v.number("k")?,

@@ -64,6 +64,22 @@ pub enum RelHeading {
     CrossingFromRight,
 }
 
+impl RelHeading {
+    /// Every bin.
+    pub const ALL: [RelHeading; 4] =
+        [RelHeading::Same, RelHeading::Opposite, RelHeading::CrossingFromLeft, RelHeading::CrossingFromRight];
+
+    /// The bin in the protocol's words, as the prompts write it (`crossing from the left`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RelHeading::Same => "same direction",
+            RelHeading::Opposite => "opposite direction",
+            RelHeading::CrossingFromLeft => "crossing from the left",
+            RelHeading::CrossingFromRight => "crossing from the right",
+        }
+    }
+}
+
 /// What a vehicle knows of another member of the group.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VehicleView {
@@ -123,6 +139,15 @@ pub struct Candidate {
     pub analysis: String,
 }
 
+/// A candidate joint plan as the consensus call judges it: the plan and the evaluator's
+/// planned safety and efficiency.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JudgedPlan {
+    pub plan: NamedPlan,
+    pub safety: f64,
+    pub efficiency: f64,
+}
+
 /// Deep reflection's answer (LDRM).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Guidance {
@@ -176,6 +201,13 @@ pub struct Accounting {
     pub critical_completion_tokens: u64,
     #[serde(default)]
     pub critical_calls: u64,
+    /// Prompt tokens a prefix cache holds (a role's system message on every call of that role
+    /// after its first on the coordinator's models, see [`crate::lmin`]), of all calls and of
+    /// the critical path's; they are part of the prompt tokens above.
+    #[serde(default)]
+    pub cached_prompt_tokens: u64,
+    #[serde(default)]
+    pub critical_cached_prompt_tokens: u64,
 }
 
 /// The transcript of a whole negotiation.

@@ -101,7 +101,10 @@ impl ReferenceModel {
                 let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
                 candidates(b, &ids, *k, &mut rng)
             }
-            RoleContext::Consensus { plan, .. } => consensus(b, plan, &mut rng),
+            RoleContext::Consensus { plans, .. } => {
+                let scores: Vec<Value> = plans.iter().map(|p| consensus(b, &p.plan, &mut rng)).collect();
+                json!({ "scores": scores })
+            }
             RoleContext::ShallowReflection { .. } => shallow(b, ids, &mut rng),
             RoleContext::DeepReflection { max_chars, .. } => deep(b, ids, *max_chars, &mut rng),
         }
@@ -250,6 +253,7 @@ fn candidates(b: Behaviour, ids: &[&str], k: usize, rng: &mut Rng) -> Value {
     json!({ "candidates": list })
 }
 
+/// The score of one plan.
 fn consensus(b: Behaviour, plan: &NamedPlan, rng: &mut Rng) -> Value {
     let n = plan.len().max(1) as f64;
     let going = plan.values().filter(|i| matches!(i, SpeedIntent::Keep | SpeedIntent::Faster)).count();

@@ -47,8 +47,13 @@ pub fn schema(role: Role) -> Value {
         }),
         Role::Consensus => json!({
             "type": "object",
-            "properties": {"analysis": {"type": "string"}, "score": {"type": "integer", "minimum": 0, "maximum": 100}},
-            "required": ["analysis", "score"],
+            "properties": {"scores": {"type": "array", "items": {
+                "type": "object",
+                "properties": {"analysis": {"type": "string"}, "score": {"type": "integer", "minimum": 0, "maximum": 100}},
+                "required": ["analysis", "score"],
+                "additionalProperties": false
+            }}},
+            "required": ["scores"],
             "additionalProperties": false
         }),
         Role::ShallowReflection => json!({
@@ -70,8 +75,9 @@ pub fn schema(role: Role) -> Value {
     }
 }
 
-/// The most characters of a free-text field in a [`constrained`] answer (a vehicle's message,
-/// a reason, an analysis, one feedback item).
+/// The most characters of a free-text field in a [`constrained`] answer (a reason, an analysis,
+/// one feedback item); a vehicle's message is bounded tighter, by
+/// [`MESSAGE_CHARS`](crate::parse::MESSAGE_CHARS), since later prompts quote it.
 pub const TEXT_CHARS: usize = 120;
 
 fn text(max: usize) -> Value {
@@ -103,7 +109,7 @@ pub fn constrained(ctx: &crate::context::RoleContext) -> Value {
             let ids: Vec<&str> = others.iter().map(|o| o.id.as_str()).filter(|id| *id != me.id).collect();
             let message = |strategy: Value| {
                 strict(
-                    json!({"strategy": strategy, "my_intent": intent(), "others": plan_over(&ids), "text": text(TEXT_CHARS)}),
+                    json!({"strategy": strategy, "my_intent": intent(), "others": plan_over(&ids), "text": text(crate::parse::MESSAGE_CHARS)}),
                     &["strategy", "my_intent", "others", "text"],
                 )
             };
@@ -125,10 +131,14 @@ pub fn constrained(ctx: &crate::context::RoleContext) -> Value {
                 &["candidates"],
             )
         }
-        C::Consensus { .. } => strict(
-            json!({"analysis": text(TEXT_CHARS), "score": {"type": "integer", "minimum": 0, "maximum": 100}}),
-            &["analysis", "score"],
-        ),
+        C::Consensus { plans, .. } => {
+            let n = plans.len().max(1);
+            let item = strict(
+                json!({"analysis": text(TEXT_CHARS), "score": {"type": "integer", "minimum": 0, "maximum": 100}}),
+                &["analysis", "score"],
+            );
+            strict(json!({"scores": {"type": "array", "items": item, "minItems": n, "maxItems": n}}), &["scores"])
+        }
         C::ShallowReflection { .. } => strict(
             json!({"feedback": {"type": "array", "items": text(TEXT_CHARS), "minItems": 1, "maxItems": 3}}),
             &["feedback"],
@@ -154,7 +164,7 @@ mod tests {
         for (role, key) in [
             (Role::Negotiator, "messages"),
             (Role::Candidates, "candidates"),
-            (Role::Consensus, "score"),
+            (Role::Consensus, "scores"),
             (Role::ShallowReflection, "feedback"),
             (Role::DeepReflection, "new_rule"),
         ] {

@@ -25,9 +25,11 @@ fn embedded(variant: Variant, bias: f64) -> ModelNegotiation {
 const PROPOSAL: &str = r#"{"messages": [{"strategy": "safe", "my_intent": "STOP", "text": "after you"}]}"#;
 const CANDIDATES: &str = r#"{"candidates": [{"plan": {"cav1": "FASTER", "cav2": "STOP", "cav3": "KEEP"}}, {"plan": {"cav1": "STOP", "cav2": "FASTER", "cav3": "KEEP"}}]}"#;
 
-/// A scripted model that answers every role with the same texts, consensus `score`.
+/// A scripted model that answers every role with the same texts, consensus `score` for both
+/// candidates.
 fn fixed(score: u32) -> Arc<ScriptedModel> {
-    let consensus = format!(r#"{{"analysis": "ok", "score": {score}}}"#);
+    let one = format!(r#"{{"analysis": "ok", "score": {score}}}"#);
+    let consensus = format!(r#"{{"scores": [{one}, {one}]}}"#);
     Arc::new(ScriptedModel::from_fn("fixed", move |r| {
         Ok(match r.role {
             Role::Negotiator => PROPOSAL.to_string(),
@@ -215,50 +217,34 @@ fn the_same_request_gives_the_same_transcript() {
 }
 
 #[test]
-fn the_consensus_calls_of_a_round_go_out_together_when_asked_and_give_the_same_transcript() {
-    use std::sync::atomic::{AtomicUsize, Ordering};
+fn one_consensus_call_scores_a_round_and_each_roles_prefix_is_cached_after_its_first_call() {
     let req = crossing_group();
-    let make = || {
-        let now = Arc::new(AtomicUsize::new(0));
-        let peak = Arc::new(AtomicUsize::new(0));
-        let (n2, p2) = (now.clone(), peak.clone());
-        let model = Arc::new(ScriptedModel::from_fn("slow", move |r| {
-            Ok(match r.role {
-                Role::Negotiator => PROPOSAL.to_string(),
-                Role::Candidates => CANDIDATES.to_string(),
-                Role::Consensus => {
-                    let c = n2.fetch_add(1, Ordering::SeqCst) + 1;
-                    p2.fetch_max(c, Ordering::SeqCst);
-                    std::thread::sleep(std::time::Duration::from_millis(100));
-                    n2.fetch_sub(1, Ordering::SeqCst);
-                    r#"{"analysis": "ok", "score": 95}"#.to_string()
-                }
-                _ => "{}".to_string(),
-            })
-        }));
-        (model, peak)
+    let model = fixed(0);
+    let n = scripted_negotiation(model.clone(), Variant::Colmin);
+    let t = n.negotiate(&req);
+    let a = &t.accounting;
+    let rounds = t.rounds.len() as u64;
+    assert_eq!(rounds, 3);
+    assert_eq!(a.calls.get("consensus"), Some(&rounds), "one consensus call per round");
+    assert!(t.rounds.iter().all(|r| r.candidates.len() == 2 && r.candidates[0].scores.consensus == 0.0));
+    assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
+    assert_eq!(a.critical_calls, a.calls.values().sum::<u64>(), "the calls are sequential");
+    // Every call of a role has the same system message; after its first call it is cached.
+    let requests = model.requests();
+    let system = |role: Role| {
+        let of: Vec<String> =
+            requests.iter().filter(|r| r.role == role).map(|r| r.messages[0].content.clone()).collect();
+        assert!(of.windows(2).all(|w| w[0] == w[1]), "{role:?}: the system message varies");
+        (of.len() as u64, of.first().map_or(0, |s| colmin_llm::estimate_tokens(s)))
     };
-    let (m1, peak1) = make();
-    let sequential = scripted_negotiation(m1, Variant::Lmin).negotiate(&req);
-    assert_eq!(peak1.load(Ordering::SeqCst), 1);
-    let (m2, peak2) = make();
-    let mut n = scripted_negotiation(m2, Variant::Lmin);
-    n.parallel_consensus = true;
-    let parallel = n.negotiate(&req);
-    assert_eq!(peak2.load(Ordering::SeqCst), 2, "both candidates' consensus calls at once");
-    // The same negotiation, but a batch of concurrent calls is one step of the critical path.
-    let (mut seq, mut par) = (sequential, parallel);
-    let (s, p) = (std::mem::take(&mut seq.accounting), std::mem::take(&mut par.accounting));
-    assert_eq!(serde_json::to_string(&seq).unwrap(), serde_json::to_string(&par).unwrap());
-    let (k, rounds) = (2, seq.rounds.len() as u64);
-    assert!(rounds >= 1);
-    let calls = s.calls.values().sum::<u64>();
-    assert_eq!((&p.calls, p.prompt_tokens, p.completion_tokens), (&s.calls, s.prompt_tokens, s.completion_tokens));
-    assert_eq!(s.critical_calls, calls, "sequential calls are all on the critical path");
-    assert_eq!(p.critical_calls, calls - rounds * (k - 1), "each round's K consensus calls count once");
-    assert!(p.critical_prompt_tokens < s.critical_prompt_tokens);
-    assert!(p.critical_completion_tokens < s.critical_completion_tokens);
-    assert!(p.critical_completion_tokens > 0);
+    let per_role: Vec<(u64, u64)> = Role::ALL.iter().map(|r| system(*r)).collect();
+    let after_first: u64 = per_role.iter().map(|(calls, tokens)| calls.saturating_sub(1) * tokens).sum();
+    assert_eq!((a.cached_prompt_tokens, a.critical_cached_prompt_tokens), (after_first, after_first));
+    assert!(a.cached_prompt_tokens > 0 && a.cached_prompt_tokens < a.prompt_tokens);
+    // The next negotiation on the same coordinator finds every role's prefix cached.
+    let again = n.negotiate(&req).accounting;
+    let every: u64 = per_role.iter().map(|(calls, tokens)| calls * tokens).sum();
+    assert_eq!(again.cached_prompt_tokens, every);
 }
 
 /// The embedded model behind a check of every answer against the schema its request carries.
@@ -301,6 +287,7 @@ fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request
     }
     // The checker itself rejects what does not fit.
     let s = colmin_negotiate::schemas::schema(Role::Consensus);
-    assert!(conforms(&serde_json::json!({"analysis": "x", "score": 101}), &s, "$").is_err());
-    assert!(conforms(&serde_json::json!({"analysis": "x", "score": 50, "extra": 1}), &s, "$").is_err());
+    assert!(conforms(&serde_json::json!({"scores": [{"analysis": "x", "score": 50}]}), &s, "$").is_ok());
+    assert!(conforms(&serde_json::json!({"scores": [{"analysis": "x", "score": 101}]}), &s, "$").is_err());
+    assert!(conforms(&serde_json::json!({"scores": [{"analysis": "x", "score": 50, "extra": 1}]}), &s, "$").is_err());
 }

@@ -5,7 +5,7 @@ use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role,
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
 use colmin_negotiate::prompts::{build, decode, messages};
-use colmin_negotiate::protocol::{PairSafety, SelfView, VehicleView};
+use colmin_negotiate::protocol::{Candidate, JudgedPlan, PairSafety, SelfView, VehicleView};
 use colmin_negotiate::testing::crossing_group;
 use colmin_negotiate::{EmbeddedModel, EmbeddedParams, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use std::sync::{Arc, Mutex};
@@ -63,6 +63,18 @@ fn written_pairs(pairs: &mut [PairSafety]) {
     }
 }
 
+/// A candidate as a prompt writes it: no reason or analysis, scores and pairs to 2 decimals.
+fn written_candidate(c: &Candidate) -> Candidate {
+    let mut c = c.clone();
+    c.reason.clear();
+    c.analysis.clear();
+    written_pairs(&mut c.scores.pairwise);
+    for x in [&mut c.scores.safety, &mut c.scores.efficiency, &mut c.scores.consensus, &mut c.scores.total] {
+        *x = written(*x, 2);
+    }
+    c
+}
+
 /// The history as its text keeps it: no reasons or analyses, the pairwise safety of the best
 /// plan only, scores to 2 decimals.
 fn written_history(h: &[RoundSummary]) -> Arc<Vec<RoundSummary>> {
@@ -91,17 +103,22 @@ fn written_history(h: &[RoundSummary]) -> Arc<Vec<RoundSummary>> {
 fn as_written(ctx: &RoleContext) -> RoleContext {
     let mut ctx = ctx.clone();
     match &mut ctx {
-        RoleContext::Negotiator { me, others, history, .. } => {
+        RoleContext::Negotiator { me, others, best_so_far, .. } => {
             *me = written_self(me);
             *others = others.iter().map(written_other).collect();
-            *history = written_history(history);
+            *best_so_far = best_so_far.as_ref().map(written_candidate);
         }
         RoleContext::Candidates { members, .. } => {
             *members = members.iter().map(written_self).collect();
         }
-        RoleContext::Consensus { safety, efficiency, .. } => {
-            *safety = written(*safety, 2);
-            *efficiency = written(*efficiency, 2);
+        RoleContext::Consensus { plans, round_messages } => {
+            for p in plans {
+                p.safety = written(p.safety, 2);
+                p.efficiency = written(p.efficiency, 2);
+            }
+            for m in round_messages {
+                m.text.clear();
+            }
         }
         RoleContext::ShallowReflection { safety, efficiency, consensus, total, tau, pairwise, .. } => {
             for x in [safety, efficiency, consensus, total, tau] {
@@ -168,8 +185,7 @@ fn every_prompt_of_a_negotiation_decodes_to_the_context_it_was_built_from() {
 fn the_embedded_model_answers_from_the_prompt_and_the_seed_only() {
     let model = EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.9, ..Default::default() });
     // A context of another role and group, to attach as garbage.
-    let garbage =
-        RoleContext::Consensus { plan: Default::default(), round_messages: Vec::new(), safety: 0.0, efficiency: 0.0 };
+    let garbage = RoleContext::Consensus { plans: Vec::new(), round_messages: Vec::new() };
     for (request, ctx, answer) in requests() {
         let seed = request.sampling.seed.expect("the negotiation sets the sampling seed");
         let mut bare = request.clone();
@@ -192,8 +208,8 @@ fn the_embedded_model_answers_from_the_prompt_and_the_seed_only() {
 #[test]
 fn what_is_not_a_negotiation_prompt_does_not_decode() {
     assert!(decode("You are a helpful assistant.", "hi").unwrap_err().contains("none of the roles"));
-    let ctx =
-        RoleContext::Consensus { plan: Default::default(), round_messages: Vec::new(), safety: 1.0, efficiency: 0.5 };
+    let one = JudgedPlan { plan: Default::default(), safety: 1.0, efficiency: 0.5 };
+    let ctx = RoleContext::Consensus { plans: vec![one], round_messages: Vec::new() };
     let (system, user) = messages(&build(&ctx, &["cav1".to_string()]));
     assert!(decode(&system, &user).is_ok());
     assert!(decode(&system, "The vehicles: cav1.").unwrap_err().contains("does not follow its template"));
@@ -210,7 +226,7 @@ fn what_is_not_a_negotiation_prompt_does_not_decode() {
 mod random {
     use super::*;
     use colmin_drive::{Direction, SpeedIntent};
-    use colmin_negotiate::protocol::{Candidate, NamedPlan, Proposal, RelHeading, Scores, Strategy as Kind};
+    use colmin_negotiate::protocol::{NamedPlan, Proposal, RelHeading, Scores, Strategy as Kind};
     use proptest::prelude::*;
 
     const IDS: [&str; 4] = ["cav1", "cav2", "cav3", "cav4"];
@@ -250,8 +266,7 @@ mod random {
 
     fn other(me: SelfView) -> impl Strategy<Value = VehicleView> {
         let sectors = ["front", "front-left", "left", "rear-left", "rear", "rear-right", "right", "front-right"];
-        let headings =
-            vec![RelHeading::Same, RelHeading::Opposite, RelHeading::CrossingFromLeft, RelHeading::CrossingFromRight];
+        let headings = RelHeading::ALL.to_vec();
         (0.0..80.0f64, prop::sample::select(sectors.to_vec()), prop::sample::select(headings)).prop_map(
             move |(distance, sector, heading)| VehicleView {
                 id: me.id.clone(),
@@ -309,14 +324,17 @@ mod random {
         })
     }
 
-    fn history() -> impl Strategy<Value = Arc<Vec<RoundSummary>>> {
-        let candidate = (plan(), scores()).prop_map(|(plan, scores)| Candidate {
+    fn candidate() -> impl Strategy<Value = Candidate> {
+        (plan(), scores()).prop_map(|(plan, scores)| Candidate {
             plan,
             reason: String::new(),
             scores,
             analysis: String::new(),
-        });
-        let round = (proposals(), prop::collection::vec(candidate, 1..4), any::<prop::sample::Index>(), feedback());
+        })
+    }
+
+    fn history() -> impl Strategy<Value = Arc<Vec<RoundSummary>>> {
+        let round = (proposals(), prop::collection::vec(candidate(), 1..4), any::<prop::sample::Index>(), feedback());
         prop::collection::vec(round, 0..3).prop_map(|rounds| {
             let rounds = rounds.into_iter().enumerate().map(|(index, (proposals, candidates, best, feedback))| {
                 RoundSummary { index, best: best.index(candidates.len()), proposals, candidates, feedback }
@@ -327,14 +345,15 @@ mod random {
 
     fn negotiator() -> impl Strategy<Value = RoleContext> {
         let others = members().prop_flat_map(|m| m[1..].iter().cloned().map(other).collect::<Vec<_>>());
-        (members(), others, conflicts(), proposals(), history(), feedback(), rule(), 1..=8usize).prop_map(
-            |(m, others, conflicts, round_messages, history, feedback, rule, k)| RoleContext::Negotiator {
+        let best = prop::option::of(candidate());
+        (members(), others, conflicts(), proposals(), (0..3usize, best), feedback(), rule(), 1..=8usize).prop_map(
+            |(m, others, conflicts, round_messages, (round, best_so_far), feedback, rule, k)| RoleContext::Negotiator {
                 me: m[0].clone(),
                 others,
                 conflicts,
-                round: history.len(),
+                round,
                 round_messages,
-                history,
+                best_so_far,
                 feedback,
                 rule,
                 k,
@@ -353,9 +372,10 @@ mod random {
                 k,
             },
         );
-        let consensus = (plan(), proposals(), 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, m, safety, efficiency)| {
-            RoleContext::Consensus { plan, round_messages: m, safety, efficiency }
-        });
+        let judged = (plan(), 0.0..1.0f64, 0.0..1.0f64)
+            .prop_map(|(plan, safety, efficiency)| JudgedPlan { plan, safety, efficiency });
+        let consensus = (prop::collection::vec(judged, 0..5), proposals())
+            .prop_map(|(plans, round_messages)| RoleContext::Consensus { plans, round_messages });
         let shallow = (plan(), scores(), 0.5..1.0f64, 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, s, tau, pt, et)| {
             RoleContext::ShallowReflection {
                 plan,

@@ -169,8 +169,6 @@ struct Settings {
     params: NegotiationParams,
     seed: u64,
     bias: f64,
-    /// The K consensus calls of a round sent at once (as for a server model).
-    parallel: bool,
 }
 
 fn settings() -> impl Strategy<Value = Settings> {
@@ -183,9 +181,8 @@ fn settings() -> impl Strategy<Value = Settings> {
         any::<bool>(),
         any::<u64>(),
         0.0..=1.0f64,
-        any::<bool>(),
     )
-        .prop_map(|(variant, k, max_rounds, tau, deep_after, model_feedback, seed, bias, parallel)| {
+        .prop_map(|(variant, k, max_rounds, tau, deep_after, model_feedback, seed, bias)| {
             let params = NegotiationParams {
                 candidates: k,
                 max_rounds,
@@ -194,7 +191,7 @@ fn settings() -> impl Strategy<Value = Settings> {
                 feedback: if model_feedback { FeedbackMode::Model } else { FeedbackMode::Rules },
                 ..NegotiationParams::default()
             };
-            Settings { variant, params, seed, bias, parallel }
+            Settings { variant, params, seed, bias }
         })
 }
 
@@ -309,7 +306,15 @@ impl Shaped {
                     self.plans.iter().enumerate().map(|(k, p)| json!({"plan": p, "reason": text(k)})).collect();
                 json!({ key("candidates", "plans"): c })
             }
-            Role::Consensus => json!({"analysis": text(0), key("score", "rating"): self.number}),
+            Role::Consensus => {
+                let one = json!({"analysis": text(0), key("score", "rating"): self.number});
+                // One score per plan (as many as the answer has plans), or a lone object.
+                if self.plans.len() % 2 == 0 {
+                    json!({ key("scores", "ratings"): vec![one; self.plans.len()] })
+                } else {
+                    one
+                }
+            }
             Role::ShallowReflection => {
                 if self.texts.len() == 1 {
                     json!({ key("feedback", "feedbacks"): text(0) })
@@ -547,9 +552,7 @@ fn check_coordination(
 }
 
 fn negotiation(s: &Settings, models: RoleModels) -> ModelNegotiation {
-    let mut n = ModelNegotiation::new(s.variant, models, s.params.clone(), s.seed);
-    n.parallel_consensus = s.parallel;
-    n
+    ModelNegotiation::new(s.variant, models, s.params.clone(), s.seed)
 }
 
 fn embedded(bias: f64) -> Arc<dyn ChatModel> {

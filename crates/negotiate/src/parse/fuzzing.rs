@@ -5,7 +5,7 @@
 //! replaced, as a model server's text would be). Each panics only when the parser breaks one of
 //! its promises, which is what the fuzzer looks for.
 
-use super::{candidates as parse_candidates, consensus as parse_consensus, feedback as parse_feedback};
+use super::{candidates as parse_candidates, consensus as parse_consensus, consensus_scores, feedback as parse_feedback};
 use super::{guidance as parse_guidance, proposals as parse_proposals};
 use std::collections::BTreeSet;
 
@@ -75,15 +75,26 @@ pub fn candidates(data: &[u8]) {
     }
 }
 
-/// [`super::consensus`] of the whole input.
+/// [`super::consensus`] and [`super::consensus_scores`] (for 1 to 8 plans) of the whole input.
 pub fn consensus(data: &[u8]) {
-    match parse_consensus(&text(data)) {
-        Ok(c) => {
-            let (score, analysis) = &c.value;
-            assert!(score.is_finite() && (0.0..=1.0).contains(score), "score {score}");
-            assert!(analysis.chars().count() <= 400);
-        }
+    let text = text(data);
+    let check = |(score, analysis): &(f64, String)| {
+        assert!(score.is_finite() && (0.0..=1.0).contains(score), "score {score}");
+        assert!(analysis.chars().count() <= 400);
+    };
+    match parse_consensus(&text) {
+        Ok(c) => check(&c.value),
         Err(e) => check_err(&e),
+    }
+    for n in 1..=8 {
+        match consensus_scores(&text, n) {
+            Ok(c) => {
+                assert_eq!(c.value.len(), n, "{} scores for {n} plans", c.value.len());
+                assert!(c.value.iter().any(Option::is_some), "no score, yet no error");
+                c.value.iter().flatten().for_each(check);
+            }
+            Err(e) => check_err(&e),
+        }
     }
 }
 
