@@ -119,11 +119,11 @@ pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'
 // The lines inside the placeholders' values.
 
 /// Another member, in the negotiator's prompt.
-const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), heading {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at its speed)";
+const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
 /// The asking vehicle's direction, in the negotiator's prompt.
-const MY_DIRECTION: &str = "{{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at this speed)";
+const MY_DIRECTION: &str = "{{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at this speed";
 /// A member, in the evaluator's and the deep reflection's situation.
-const SITUATION_LINE: &str = "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, {{to_conflict}} m to the conflict point ({{eta}} s at its speed)";
+const SITUATION_LINE: &str = "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
 /// A pair of members whose paths conflict.
 const CONFLICT_LINE: &str = "- {{a}} and {{b}}";
 /// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
