@@ -296,10 +296,8 @@ fn prompts_that_are_not_the_negotiations_get_the_probes_object_or_ok() {
     assert_eq!((named.role, named.value), (Some(Role::Consensus), json!({"ok": true})));
     assert_eq!(answer("hello", "", None).role, None);
     // The instructions of a role with a state that does not follow its template.
-    let (system, _) = messages(&build(
-        &RoleContext::Consensus { plans: Vec::new(), round_messages: Vec::new() },
-        &ids(2),
-    ));
+    let (system, _) =
+        messages(&build(&RoleContext::Consensus { plans: Vec::new(), round_messages: Vec::new() }, &ids(2)));
     assert_eq!(answer(&system, "garbage", None).value, json!({"ok": true}));
 }
 

@@ -71,7 +71,10 @@ fn reads_cleanly(role: Role, text: &str, schema: &serde_json::Value, speaker: &s
             .into_iter()
             .filter(|r| !r.contains("same as an earlier candidate") && !r.contains("distinct candidates"))
             .collect(),
-        Role::Consensus => colmin_negotiate::parse::consensus(text)?.repairs,
+        Role::Consensus => {
+            let n = schema["properties"]["scores"]["minItems"].as_u64().unwrap_or(1) as usize;
+            colmin_negotiate::parse::consensus_scores(text, n)?.repairs
+        }
         Role::ShallowReflection => colmin_negotiate::parse::feedback(text)?.repairs,
         Role::DeepReflection => colmin_negotiate::parse::guidance(text, 300)?.repairs,
     };

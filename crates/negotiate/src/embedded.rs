@@ -391,8 +391,11 @@ fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Va
     }
     // An integer 0..=100, as the schema asks.
     let score: i64 = if plan.is_empty() { 0 } else { (100.0 * total / plan.len() as f64).round() as i64 };
-    let analysis =
-        if objects.is_empty() { "all proposed or accepted".to_string() } else { format!("{} object", objects.join(", ")) };
+    let analysis = if objects.is_empty() {
+        "all proposed or accepted".to_string()
+    } else {
+        format!("{} object", objects.join(", "))
+    };
     json!({"analysis": analysis, "score": score})
 }
 

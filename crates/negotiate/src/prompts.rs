@@ -123,7 +123,8 @@ const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), {{heading}
 /// The asking vehicle's direction, in the negotiator's prompt.
 const MY_DIRECTION: &str = "{{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at this speed";
 /// A member, in the evaluator's and the deep reflection's situation.
-const SITUATION_LINE: &str = "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
+const SITUATION_LINE: &str =
+    "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
 /// A pair of members whose paths conflict.
 const CONFLICT_LINE: &str = "- {{a}} and {{b}}";
 /// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
@@ -556,7 +557,10 @@ fn read_direction(text: &str) -> Result<Direction, String> {
 }
 
 fn read_heading(text: &str) -> Result<RelHeading, String> {
-    RelHeading::ALL.into_iter().find(|h| h.as_str() == text).ok_or_else(|| format!("`{text}` is not a relative heading"))
+    RelHeading::ALL
+        .into_iter()
+        .find(|h| h.as_str() == text)
+        .ok_or_else(|| format!("`{text}` is not a relative heading"))
 }
 
 fn read_rule(text: &str) -> Option<String> {

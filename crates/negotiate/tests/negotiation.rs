@@ -144,10 +144,13 @@ fn deep_reflection_runs_exactly_after_k_rounds_and_its_rule_reaches_the_next_pro
     for (n, r) in prompts.iter().enumerate() {
         let text = r.last_user_text().unwrap_or("");
         assert_eq!(text.contains("cav2 must yield to cav1."), n >= 6, "prompt {n}");
-        // The feedback of the round before reaches rounds 2 and 3, and so does the history.
+        // The feedback of the round before reaches rounds 2 and 3, and so does the best plan so
+        // far with its scores (not the earlier rounds' messages).
         assert_eq!(text.contains("- cav1 and cav2 may conflict"), n >= 3, "prompt {n}");
-        assert_eq!(text.contains("Round 1:\n- cav1 [safe]: STOP"), n >= 3, "prompt {n}");
-        assert_eq!(text.contains("Round 2:"), n >= 6, "prompt {n}");
+        let best = t.rounds[0].candidates[t.rounds[0].best].plan.clone();
+        let best = colmin_negotiate::prompts::plan_text(&best) + ": safety ";
+        assert_eq!(text.contains(&best), n >= 3, "prompt {n}");
+        assert!(!text.contains("Round 1:"), "prompt {n}");
     }
     // The deep reflection sees the whole history.
     let deep = &model.requests_for(Role::DeepReflection)[0];

@@ -372,8 +372,11 @@ mod random {
                 k,
             },
         );
-        let judged = (plan(), 0.0..1.0f64, 0.0..1.0f64)
-            .prop_map(|(plan, safety, efficiency)| JudgedPlan { plan, safety, efficiency });
+        let judged = (plan(), 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, safety, efficiency)| JudgedPlan {
+            plan,
+            safety,
+            efficiency,
+        });
         let consensus = (prop::collection::vec(judged, 0..5), proposals())
             .prop_map(|(plans, round_messages)| RoleContext::Consensus { plans, round_messages });
         let shallow = (plan(), scores(), 0.5..1.0f64, 0.0..1.0f64, 0.0..1.0f64).prop_map(|(plan, s, tau, pt, et)| {

@@ -5,7 +5,9 @@
 //! replaced, as a model server's text would be). Each panics only when the parser breaks one of
 //! its promises, which is what the fuzzer looks for.
 
-use super::{candidates as parse_candidates, consensus as parse_consensus, consensus_scores, feedback as parse_feedback};
+use super::{
+    candidates as parse_candidates, consensus as parse_consensus, consensus_scores, feedback as parse_feedback,
+};
 use super::{guidance as parse_guidance, proposals as parse_proposals};
 use std::collections::BTreeSet;
 
