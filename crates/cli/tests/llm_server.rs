@@ -143,7 +143,7 @@ fn a_competent_server_negotiates_the_crossing_without_fallbacks() {
 fn broken_answers_and_server_errors_are_repaired_or_recorded_fallbacks_and_the_episode_completes() {
     let n = Arc::new(AtomicUsize::new(0));
     let n2 = n.clone();
-    let judged = Arc::new(AtomicUsize::new(0));
+    let failing: Arc<std::sync::Mutex<Option<String>>> = Default::default();
     let server = FakeServer::start(move |r| {
         let k = n2.fetch_add(1, Ordering::SeqCst);
         match role(r) {
@@ -152,9 +152,11 @@ fn broken_answers_and_server_errors_are_repaired_or_recorded_fallbacks_and_the_e
             "negotiator" if k % 3 == 1 => FakeReply::chat("I'd rather not answer in JSON."),
             "negotiator" => FakeReply::chat(""),
             "candidates" => FakeReply::chat("{\"candidates\": [{\"plan\": {\"cav1\": \"FASTER\"}}, {\"plan\": {\"cav1\": \"FASTER\", \"cav2\": \"TELEPORT\"}}]}"),
-            // Consensus: a 500 on every other call (retried, then a fallback), an endless
-            // answer on the others.
-            "consensus" if judged.fetch_add(1, Ordering::SeqCst).is_multiple_of(2) => FakeReply::status(500, "internal error"),
+            // Consensus: a 500 every time for the first prompt (retried, then a fallback), an
+            // endless answer for the others.
+            "consensus" if *failing.lock().unwrap().get_or_insert_with(|| prompt(r)) == prompt(r) => {
+                FakeReply::status(500, "internal error")
+            }
             "consensus" => FakeReply::chat(&"x".repeat(5000)),
             _ => FakeReply::chat("{\"feedback\": [\"cav1 and cav2 may conflict\"]}"),
         }
