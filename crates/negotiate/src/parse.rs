@@ -146,6 +146,9 @@ pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<(Na
     Ok(Parsed { value: out, repairs })
 }
 
+/// A plan's consensus score, 0 to 1, and the analysis.
+pub type Score = (f64, String);
+
 /// The consensus score, 0 to 1, and the analysis, of a single `{"analysis", "score"}` answer.
 pub fn consensus(text: &str) -> Result<Parsed<(f64, String)>, String> {
     let (v, mut repairs) = extract(text)?;
@@ -179,7 +182,7 @@ fn score_of(v: &Value, repairs: &mut Vec<String>) -> Result<(f64, String), Strin
 /// plans' order (a bare list too; a single object is plan 1's). Each plan's score, `None` where
 /// the answer has none or an unusable one (the caller falls back for that plan, recorded; the
 /// reasons are in the repairs); an error when no plan has a score.
-pub fn consensus_scores(text: &str, n: usize) -> Result<Parsed<Vec<Option<(f64, String)>>>, String> {
+pub fn consensus_scores(text: &str, n: usize) -> Result<Parsed<Vec<Option<Score>>>, String> {
     let (v, mut repairs) = extract(text)?;
     let single = v.get("score").is_some().then(|| vec![v.clone()]);
     let list = match v.get("scores").and_then(Value::as_array).or_else(|| v.as_array()) {
@@ -189,7 +192,7 @@ pub fn consensus_scores(text: &str, n: usize) -> Result<Parsed<Vec<Option<(f64, 
     if list.len() > n {
         repairs.push(format!("{} scores for {n} plans, kept the first {n}", list.len()));
     }
-    let mut out: Vec<Option<(f64, String)>> = Vec::with_capacity(n);
+    let mut out: Vec<Option<Score>> = Vec::with_capacity(n);
     for i in 0..n {
         let what = format!("plan {}", i + 1);
         let Some(item) = list.get(i) else {

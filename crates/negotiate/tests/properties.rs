@@ -309,7 +309,7 @@ impl Shaped {
             Role::Consensus => {
                 let one = json!({"analysis": text(0), key("score", "rating"): self.number});
                 // One score per plan (as many as the answer has plans), or a lone object.
-                if self.plans.len() % 2 == 0 {
+                if self.plans.len().is_multiple_of(2) {
                     json!({ key("scores", "ratings"): vec![one; self.plans.len()] })
                 } else {
                     one
