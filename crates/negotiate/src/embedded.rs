@@ -29,8 +29,8 @@
 //!   (SLOWER instead of STOP), then everyone slower, then the first choices with one vehicle's
 //!   intent changed; the first K distinct.
 //! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
-//!   plan gives it its first-choice intent, 1 - 0.05 i for its i-th alternative (an intent it
-//!   proposed: the rubric's 81-100 band), 0.1 for an intent it did not offer; the mean x 100.
+//!   plan gives it its first-choice intent, 1 - 0.25 i for its i-th alternative, 0.1 for an
+//!   intent it did not offer; the mean x 100.
 //! - **Messages are short** (at most 80 characters), since later speakers and the candidates
 //!   call quote them.
 //! - **Reflections** name vehicles and actions: pairs in conflict, and for deep reflection the
@@ -369,10 +369,8 @@ fn best_total(r: &RoundSummary) -> f64 {
 }
 
 /// The rubric's score of one plan: each vehicle 1 when the plan gives it its first-choice
-/// intent, 1 - 0.05 i for its i-th alternative (an intent it proposed itself: the rubric's
-/// "matches what every vehicle proposed or accepted", 81-100), 0.5 when it said nothing, 0.1
-/// otherwise (an intent it did not offer: refused); the mean x 100, with a few words on who
-/// would object.
+/// intent, 1 - 0.25 i for its i-th alternative, 0.5 when it said nothing, 0.1 otherwise (an
+/// intent it did not offer: refused); the mean x 100, with a few words on who would object.
 fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Value {
     let mut total = 0.0;
     let mut objects: Vec<&str> = Vec::new();
@@ -399,9 +397,11 @@ fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Va
     json!({"analysis": analysis, "score": score})
 }
 
-/// What each later alternative a vehicle proposed costs its consensus score (its fourth
-/// strategy still scores 0.85, inside the rubric's 81-100 band of what it proposed).
-const ALTERNATIVE_STEP: f64 = 0.05;
+/// What each later alternative a vehicle proposed costs its consensus score. 0.05 (every
+/// proposed intent inside the rubric's 81-100 band) converged more often (58.2 % against
+/// 53.7 %, colmin, seeds 0-4, no participants) but let efficiency pick among unsafe plans on
+/// the chaos routes: 10 collisions against none; see docs/performance.md.
+const ALTERNATIVE_STEP: f64 = 0.25;
 
 /// The partners as a message names them: `cav2 and cav3`, or `all of you` when that would not
 /// fit a short message.
