@@ -36,6 +36,12 @@ pub struct MethodRow {
     pub timeouts: usize,
     pub blocked: usize,
     pub negotiations: usize,
+    /// Counted collisions of CAVs while a negotiation they were members of was pending.
+    pub pending_collisions: usize,
+    /// Negotiations whose final plan arrived too late to apply.
+    pub late_plans: usize,
+    /// Negotiations whose final plan the arrival check refused.
+    pub refused_plans: usize,
     /// The delay figures, Total, IC, LM and LC (the order of the category figures).
     pub delay: [DelayFigures; 4],
 }
@@ -138,6 +144,9 @@ pub fn rows(results: &[EpisodeResult], traffic: Traffic, methods: &[String]) -> 
                 timeouts: cav_status(RouteStatus::Timeout),
                 blocked: cav_status(RouteStatus::Blocked),
                 negotiations: rs.iter().map(|r| r.negotiations).sum(),
+                pending_collisions: rs.iter().map(|r| r.pending_collisions).sum(),
+                late_plans: rs.iter().map(|r| r.late_plans).sum(),
+                refused_plans: rs.iter().map(|r| r.refused_plans).sum(),
                 delay: cats.map(delay),
             })
         })
@@ -212,17 +221,19 @@ fn score_table(out: &mut String, rs: &[MethodRow]) {
     }
 }
 
-/// What happened: collisions, timeouts, blocked CAVs, negotiations.
+/// What happened: collisions, timeouts, blocked CAVs, negotiations, and of those the
+/// collisions while a negotiation was pending and the plans not executed (too late to apply,
+/// refused by the arrival check).
 fn events_table(out: &mut String, rs: &[MethodRow]) {
     let _ = writeln!(
         out,
-        "\n| Method | collisions | collisions per route | routes with a collision | CAVs timed out | CAVs blocked | negotiations |"
+        "\n| Method | collisions | collisions per route | routes with a collision | CAVs timed out | CAVs blocked | negotiations | collisions while pending | plans too late / refused |"
     );
-    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in rs {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} / {} | {} | {} | {} |",
+            "| {} | {} | {} | {} / {} | {} | {} | {} | {} | {} / {} |",
             r.method,
             r.collisions,
             fmt_estimate(&r.collisions_per_route, 2),
@@ -230,7 +241,10 @@ fn events_table(out: &mut String, rs: &[MethodRow]) {
             r.total.n,
             r.timeouts,
             r.blocked,
-            r.negotiations
+            r.negotiations,
+            r.pending_collisions,
+            r.late_plans,
+            r.refused_plans
         );
     }
 }
@@ -285,6 +299,7 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
     });
     let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs | evaluator safety: predicted / realised | evaluator safety, mean abs. gap |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
+    let mut reasons = Vec::new();
     for (m, st, eps) in rows {
         let ratio = |y: &dyn Fn(&Stats, f64) -> f64| per_negotiation(&eps, y);
         let share = ratio(&|p, _| p.converged as f64);
@@ -307,6 +322,13 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
             fmt_estimate(&ratio(&|_, w| 1000.0 * w), 2),
             st.repairs
         );
+        let report = FallbackReport::of(results.iter().filter(|r| r.traffic == traffic && r.label() == m));
+        reasons.push((m, report));
+    }
+    for (m, report) in reasons {
+        for (i, line) in report.lines().iter().enumerate() {
+            let _ = writeln!(out, "{}{line}", if i == 0 { format!("\nFallbacks of {m}: ") } else { String::new() });
+        }
     }
 }
 
@@ -554,6 +576,65 @@ fn ablation_table(out: &mut String, rows: &[MethodRow]) {
     let _ = writeln!(out, "|---|---:|---:|---:|---:|");
     for (label, r) in present {
         let _ = writeln!(out, "| {label} |{}", cells(&r.total));
+    }
+}
+
+/// The model calls that fell back over a set of episodes, and why: what `colmin run` and
+/// `colmin bench` print on stderr and the summary lists under the process table.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FallbackReport {
+    pub calls: u64,
+    pub fallbacks: u64,
+    pub negotiations: u64,
+    /// Negotiations whose every call fell back.
+    pub all_failed: u64,
+    /// Fallbacks by role and reason ([`colmin_negotiate::reason_class`]).
+    pub reasons: std::collections::BTreeMap<String, u64>,
+}
+
+impl FallbackReport {
+    /// Sums the episodes' process figures.
+    pub fn of<'a>(results: impl IntoIterator<Item = &'a EpisodeResult>) -> FallbackReport {
+        let mut st = colmin_negotiate::NegotiationStats::default();
+        for r in results {
+            if let Some(p) = &r.process {
+                st.add(p);
+            }
+        }
+        FallbackReport {
+            calls: st.calls,
+            fallbacks: st.fallbacks.values().sum(),
+            negotiations: st.negotiations,
+            all_failed: st.all_failed,
+            reasons: st.fallback_reasons,
+        }
+    }
+
+    /// Whether every model call fell back (and there was at least one).
+    pub fn all_failed(&self) -> bool {
+        self.calls > 0 && self.fallbacks >= self.calls
+    }
+
+    /// The report as lines: a headline, then one line per reason, most frequent first; none
+    /// when no call fell back.
+    pub fn lines(&self) -> Vec<String> {
+        if self.fallbacks == 0 {
+            return Vec::new();
+        }
+        let head = if self.all_failed() {
+            format!(
+                "every model call fell back ({} of {} calls, {} negotiations): no plan was negotiated; the groups kept their interim plans",
+                self.fallbacks, self.calls, self.negotiations
+            )
+        } else {
+            format!(
+                "{} of {} model calls fell back; in {} of {} negotiations every call did (those kept their interim plans)",
+                self.fallbacks, self.calls, self.all_failed, self.negotiations
+            )
+        };
+        let mut reasons: Vec<(&String, &u64)> = self.reasons.iter().collect();
+        reasons.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+        std::iter::once(head).chain(reasons.into_iter().map(|(k, v)| format!("  {v} x {k}"))).collect()
     }
 }
 

@@ -374,6 +374,9 @@ struct RunArgs {
     /// Print every negotiation's transcript, round by round.
     #[arg(long)]
     transcript: bool,
+    /// Fail (exit status 1, results still written) when any model call fell back.
+    #[arg(long)]
+    strict: bool,
     /// Candidate strategies per vehicle and joint plans per round, K (default 4).
     #[arg(long)]
     candidates: Option<usize>,
@@ -424,6 +427,9 @@ struct BenchArgs {
     /// Which episodes get a replay page in OUT/replays/ (linked from report.html).
     #[arg(long, value_enum, default_value = "failed")]
     replays: ReplaysArg,
+    /// Fail (exit status 1, results still written) when any model call fell back.
+    #[arg(long)]
+    strict: bool,
     #[command(flatten)]
     negotiation: NegotiationArgs,
     #[command(flatten)]
@@ -657,8 +663,9 @@ fn print_result(r: &EpisodeResult) {
         );
     }
     for n in r.records.iter().take(12) {
+        let not = n.not_executed.as_deref().map(|w| format!(" (not executed: {w})")).unwrap_or_default();
         println!(
-            "negotiation at {:.1} s [{}], min safety {:.2}: {} -> {}",
+            "negotiation at {:.1} s [{}], min safety {:.2}: {} -> {}{not}",
             n.time_s,
             n.members.join(", "),
             n.min_safety,
@@ -668,6 +675,12 @@ fn print_result(r: &EpisodeResult) {
     }
     if r.records.len() > 12 {
         println!("... {} negotiations in all", r.records.len());
+    }
+    if r.pending_collisions + r.late_plans + r.refused_plans > 0 {
+        println!(
+            "{} collisions while a negotiation was pending; {} plans too late to apply, {} refused at arrival",
+            r.pending_collisions, r.late_plans, r.refused_plans
+        );
     }
     println!(
         "route: DS {:.2}  RC {:.2}  IS {:.3}  success {}  ({} collisions, {} negotiations, {:.1} s simulated of {:.1} s timeout)",
@@ -754,6 +767,7 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         scenarios,
         no_map,
         transcript,
+        strict,
         candidates,
         negotiation,
         models,
@@ -789,6 +803,7 @@ fn cmd_run(a: RunArgs) -> Result<()> {
     }
     println!("wall time {:.3} s ({:.3} s negotiating)", wall, r.negotiation_wall_s);
     let all_transcripts: String = r.records.iter().map(|n| n.transcript.to_string()).collect();
+    let fallbacks = colmin_bench::summary::FallbackReport::of([&r]);
     if let Some(dir) = out {
         let key = r.key();
         let tl = TranscriptLine { key, negotiations: r.records.clone() };
@@ -798,6 +813,18 @@ fn cmd_run(a: RunArgs) -> Result<()> {
         println!("wrote {} and {}", dir.join("results.jsonl").display(), dir.join("transcripts.jsonl").display());
     }
     check_replay(models.replay.is_some(), &all_transcripts)?;
+    report_fallbacks(&fallbacks, strict)
+}
+
+/// Says on stderr how many model calls fell back and why; with `--strict`, any fallback is an
+/// error (the results are written before).
+fn report_fallbacks(report: &colmin_bench::summary::FallbackReport, strict: bool) -> Result<()> {
+    for line in report.lines() {
+        eprintln!("{line}");
+    }
+    if strict && report.fallbacks > 0 {
+        bail!("--strict: {} of {} model calls fell back", report.fallbacks, report.calls);
+    }
     Ok(())
 }
 
@@ -848,6 +875,7 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
         quiet,
         candidates,
         replays,
+        strict,
         negotiation,
         models,
     } = a;
@@ -926,7 +954,7 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     write_report(&out)?;
     let transcripts = std::fs::read_to_string(runner::paths(&out).1).unwrap_or_default();
     check_replay(models.replay.is_some(), &transcripts)?;
-    Ok(())
+    report_fallbacks(&colmin_bench::summary::FallbackReport::of(&outcome.results), strict)
 }
 
 /// `colmin doctor`.

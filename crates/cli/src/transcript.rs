@@ -1,6 +1,7 @@
 //! A negotiation transcript as readable text, round by round: who spoke in which order and what
 //! they proposed, the candidate joint plans with S, E, C and total, the feedback, the deep
-//! reflection's rule, and the plan executed.
+//! reflection's rule, when each plan arrived and whether it was applied, the interim plan, and
+//! the plan executed (or why it was not).
 
 use colmin_bench::episode::NegotiationRecord;
 use colmin_negotiate::protocol::{NamedPlan, Transcript};
@@ -56,10 +57,22 @@ pub fn render(n: &NegotiationRecord) -> String {
             let _ = writeln!(out, "   feedback: {f}");
         }
     }
+    for a in &n.arrivals {
+        let which = a.round.map_or("the final plan".to_string(), |r| format!("round {r}'s best plan"));
+        let what = a.refused.as_deref().map_or("applied".to_string(), |w| format!("not applied: {w}"));
+        let _ = writeln!(out, "   at {:.2} s {which} arrived: {what}", a.time_s);
+    }
+    if !n.interim.is_empty() {
+        let interim: Vec<String> = n.interim.iter().map(|(k, v)| format!("{k} {}", v.as_str())).collect();
+        let _ = writeln!(out, "   interim plan: {}", interim.join(", "));
+    }
+    let verdict = match &n.not_executed {
+        Some(why) => format!("-> not executed ({why}): {}", plan(&t.chosen)),
+        None => format!("-> executed: {}", plan(&t.chosen)),
+    };
     let _ = writeln!(
         out,
-        "-> executed: {} (total {:.3}, {}); {} model calls, {} + {} tokens ({})",
-        plan(&t.chosen),
+        "{verdict} (total {:.3}, {}); {} model calls, {} + {} tokens ({})",
         t.chosen_scores.total,
         if t.converged { "converged" } else { "best so far, no consensus" },
         t.accounting.calls.values().sum::<u64>(),

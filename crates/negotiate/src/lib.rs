@@ -47,7 +47,7 @@ pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
-pub use params::NegotiationParams;
+pub use params::{ApplyMode, Interim, NegotiationParams};
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};
@@ -133,6 +133,25 @@ pub struct Coordination {
     pub transcript: serde_json::Value,
     /// Process figures of a model-driven negotiation.
     pub stats: Option<NegotiationStats>,
+    /// The best plan so far at the end of each round, with the figures accumulated up to then
+    /// (what an anytime negotiation applies round by round); empty for methods without rounds.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rounds: Vec<RoundPlan>,
+}
+
+/// The best plan so far when one round of a negotiation ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RoundPlan {
+    /// The round's index (0 for the first).
+    pub round: usize,
+    pub plan: JointPlan,
+    /// The negotiation's figures from its start to this round's end (its critical path gives
+    /// the round's arrival time in modelled latency).
+    pub stats: NegotiationStats,
+    /// Wall seconds from the negotiation's start to this round's end (realtime latency; not
+    /// reproducible, never written to results).
+    #[serde(skip)]
+    pub wall_s: f64,
 }
 
 /// Process figures of one negotiation (summed over an episode's negotiations in its results).
@@ -161,28 +180,40 @@ pub struct NegotiationStats {
     /// Negotiations by how their token counts were obtained (`server`, `counted`, `estimated`).
     #[serde(default)]
     pub usage_sources: std::collections::BTreeMap<String, u64>,
+    /// Fallbacks by role and reason (`negotiator: model error: timed out`; numbers and quoted
+    /// details left out, so that alike failures count together).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub fallback_reasons: std::collections::BTreeMap<String, u64>,
+    /// Negotiations in which every model call fell back (their answers could not be used).
+    #[serde(default, skip_serializing_if = "is_zero_u64")]
+    pub all_failed: u64,
 }
 
-impl NegotiationStats {
-    /// Adds another negotiation's figures.
-    pub fn add(&mut self, o: &NegotiationStats) {
-        self.negotiations += o.negotiations;
-        self.rounds += o.rounds;
-        self.converged += o.converged;
-        self.overconfident += o.overconfident;
-        self.prompt_tokens += o.prompt_tokens;
-        self.completion_tokens += o.completion_tokens;
-        self.calls += o.calls;
-        self.critical_prompt_tokens += o.critical_prompt_tokens;
-        self.critical_completion_tokens += o.critical_completion_tokens;
-        self.critical_calls += o.critical_calls;
-        self.repairs += o.repairs;
-        for (k, v) in &o.fallbacks {
-            *self.fallbacks.entry(k.clone()).or_default() += v;
+fn is_zero_u64(x: &u64) -> bool {
+    *x == 0
+}
+
+/// A fallback's reason with its details left out: the text before the first `(`, quote or
+/// `{`, with every run of digits written `N` (`model error: timed out after 3.2 s` becomes
+/// `model error: timed out after N.N s`), at most 80 characters, so that alike failures are
+/// counted together.
+pub fn reason_class(reason: &str) -> String {
+    let end = reason.find(['(', '"', '`', '{']).unwrap_or(reason.len());
+    let mut s = String::new();
+    for c in reason[..end].chars().take(80) {
+        if c.is_ascii_digit() {
+            if !s.ends_with('N') {
+                s.push('N');
+            }
+        } else {
+            s.push(c);
         }
-        for (k, v) in &o.usage_sources {
-            *self.usage_sources.entry(k.clone()).or_default() += v;
-        }
+    }
+    let s = s.trim_end_matches([' ', ':', ',', ';', '-']).trim_start();
+    if s.is_empty() {
+        "unknown".into()
+    } else {
+        s.to_string()
     }
 }
 
@@ -263,7 +294,7 @@ impl Coordinator for NearestGoesFirst {
             "distances": request.members.iter().zip(&dists).map(|(m, d)| serde_json::json!({"vehicle": m.name, "distance_m": (d * 100.0).round() / 100.0})).collect::<Vec<_>>(),
             "first": request.members[first].name,
         });
-        Some(Coordination { plan, transcript, stats: None })
+        Some(Coordination { plan, transcript, stats: None, rounds: Vec::new() })
     }
 }
 

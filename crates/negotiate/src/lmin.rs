@@ -112,6 +112,12 @@ impl ModelNegotiation {
     /// Runs the negotiation for a group and returns its transcript: rounds until the best plan
     /// so far reaches tau, the single-intent variant has no feedback left, or R_max rounds.
     pub fn negotiate(&self, request: &NegotiationRequest) -> Transcript {
+        self.negotiate_by_rounds(request).0
+    }
+
+    /// [`negotiate`](Self::negotiate), with the best plan so far and the figures so far at the
+    /// end of each round (by vehicle name), for an anytime negotiation.
+    pub fn negotiate_by_rounds(&self, request: &NegotiationRequest) -> (Transcript, Vec<RoundSnapshot>) {
         let mut n = Negotiation::start(self, request);
         let mut evaluator = Evaluator::new(request);
         for r in 0..self.params.max_rounds {
@@ -119,7 +125,54 @@ impl ModelNegotiation {
                 break;
             }
         }
-        n.finish()
+        let snapshots = std::mem::take(&mut n.snapshots);
+        (n.finish(), snapshots)
+    }
+}
+
+/// The best plan so far when a round ended, and the negotiation's figures up to then.
+#[derive(Debug, Clone)]
+pub struct RoundSnapshot {
+    pub round: usize,
+    pub plan: NamedPlan,
+    pub stats: crate::NegotiationStats,
+    /// Wall seconds since the negotiation started.
+    pub wall_s: f64,
+}
+
+/// A negotiation's process figures from its accounting and repairs so far.
+fn stats_of(
+    acc: &Accounting,
+    repairs: &[Repair],
+    rounds: usize,
+    converged: bool,
+    overconfident: usize,
+) -> crate::NegotiationStats {
+    let calls: u64 = acc.calls.values().sum();
+    let mut fallback_reasons = std::collections::BTreeMap::new();
+    for r in repairs.iter().filter(|r| r.fallback) {
+        *fallback_reasons.entry(format!("{}: {}", r.role, crate::reason_class(&r.reason))).or_default() += 1;
+    }
+    crate::NegotiationStats {
+        negotiations: 1,
+        rounds: rounds as u64,
+        converged: u64::from(converged),
+        overconfident: overconfident as u64,
+        prompt_tokens: acc.prompt_tokens,
+        completion_tokens: acc.completion_tokens,
+        calls,
+        critical_prompt_tokens: acc.critical_prompt_tokens,
+        critical_completion_tokens: acc.critical_completion_tokens,
+        critical_calls: acc.critical_calls,
+        fallbacks: acc.fallbacks.clone(),
+        repairs: repairs.iter().filter(|r| !r.fallback).count() as u64,
+        usage_sources: if acc.usage_source.is_empty() {
+            Default::default()
+        } else {
+            [(acc.usage_source.clone(), 1)].into_iter().collect()
+        },
+        fallback_reasons,
+        all_failed: u64::from(calls > 0 && acc.fallbacks.values().sum::<u64>() >= calls),
     }
 }
 
@@ -147,6 +200,9 @@ struct Negotiation<'m> {
     rule: Option<String>,
     overconfident: Vec<String>,
     calls: Calls<'m>,
+    /// The best plan so far at each round's end (for an anytime negotiation).
+    snapshots: Vec<RoundSnapshot>,
+    started: std::time::Instant,
 }
 
 impl<'m> Negotiation<'m> {
@@ -176,6 +232,8 @@ impl<'m> Negotiation<'m> {
             rule: None,
             overconfident: Vec::new(),
             calls: Calls { m, seed, acc: Accounting::default(), repairs: Vec::new(), round: 0 },
+            snapshots: Vec::new(),
+            started: std::time::Instant::now(),
         }
     }
 
@@ -419,6 +477,13 @@ impl<'m> Negotiation<'m> {
             best,
             feedback: feedback.to_vec(),
         });
+        if let Some(b) = &self.best {
+            let converged = b.scores.total >= self.m.params.tau;
+            let stats =
+                stats_of(&self.calls.acc, &self.calls.repairs, self.rounds.len(), converged, self.overconfident.len());
+            let wall_s = self.started.elapsed().as_secs_f64();
+            self.snapshots.push(RoundSnapshot { round: r, plan: b.plan.clone(), stats, wall_s });
+        }
     }
 
     /// The transcript: the best plan so far is executed (every member's own intent when no
@@ -585,33 +650,23 @@ impl Coordinator for ModelNegotiation {
         &self.name
     }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
-        let t = self.negotiate(request);
-        let mut plan = JointPlan::default();
-        for m in &request.members {
-            if let Some(i) = t.chosen.get(m.name) {
-                plan.0.insert(m.vehicle, *i);
+        let (t, snapshots) = self.negotiate_by_rounds(request);
+        let joint = |named: &NamedPlan| {
+            let mut plan = JointPlan::default();
+            for m in &request.members {
+                if let Some(i) = named.get(m.name) {
+                    plan.0.insert(m.vehicle, *i);
+                }
             }
-        }
-        let stats = crate::NegotiationStats {
-            negotiations: 1,
-            rounds: t.rounds.len() as u64,
-            converged: u64::from(t.converged),
-            overconfident: t.overconfident.len() as u64,
-            prompt_tokens: t.accounting.prompt_tokens,
-            completion_tokens: t.accounting.completion_tokens,
-            calls: t.accounting.calls.values().sum(),
-            critical_prompt_tokens: t.accounting.critical_prompt_tokens,
-            critical_completion_tokens: t.accounting.critical_completion_tokens,
-            critical_calls: t.accounting.critical_calls,
-            fallbacks: t.accounting.fallbacks.clone(),
-            repairs: t.repairs.iter().filter(|r| !r.fallback).count() as u64,
-            usage_sources: if t.accounting.usage_source.is_empty() {
-                Default::default()
-            } else {
-                [(t.accounting.usage_source.clone(), 1)].into_iter().collect()
-            },
+            plan
         };
+        let plan = joint(&t.chosen);
+        let stats = stats_of(&t.accounting, &t.repairs, t.rounds.len(), t.converged, t.overconfident.len());
+        let rounds = snapshots
+            .into_iter()
+            .map(|s| crate::RoundPlan { round: s.round, plan: joint(&s.plan), stats: s.stats, wall_s: s.wall_s })
+            .collect();
         let transcript = serde_json::to_value(&t).unwrap_or(serde_json::Value::Null);
-        Some(Coordination { plan, transcript, stats: Some(stats) })
+        Some(Coordination { plan, transcript, stats: Some(stats), rounds })
     }
 }

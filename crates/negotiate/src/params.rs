@@ -13,6 +13,54 @@ pub enum FeedbackMode {
     Model,
 }
 
+/// What a conflict group's members drive from the moment the group is detected until its
+/// negotiated plan takes effect, and what they keep when the plan is refused or never comes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Interim {
+    /// The rule-priority order (the `rule` baseline: nearest the conflict point goes, the
+    /// others stop), computed by each member alone from what it knows (the default).
+    #[default]
+    Rule,
+    /// Every member stops (yields) until the plan arrives.
+    Yield,
+    /// Every member keeps its own intent (colmin before issue 16).
+    Own,
+}
+
+impl Interim {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Interim::Rule => "rule",
+            Interim::Yield => "yield",
+            Interim::Own => "own",
+        }
+    }
+}
+
+/// When a negotiation's plan takes effect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ApplyMode {
+    /// The final plan, when the whole negotiation has ended (the default).
+    #[default]
+    Final,
+    /// Each round's best plan so far, when that round ends (anytime negotiation); later rounds
+    /// refine it.
+    EachRound,
+}
+
+impl ApplyMode {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ApplyMode::Final => "final",
+            ApplyMode::EachRound => "each_round",
+        }
+    }
+}
+
 /// Negotiation parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -40,6 +88,11 @@ pub struct NegotiationParams {
     /// Speed that makes efficiency 1 (path length / horizon / 8 m/s, capped at 1).
     pub efficiency_speed: f64,
     pub feedback: FeedbackMode,
+    /// What the members drive while the negotiation runs and when its plan is refused
+    /// (`rule`, `yield`, `own`).
+    pub interim: Interim,
+    /// When the plan takes effect (`final`, `each_round`).
+    pub apply: ApplyMode,
 }
 
 impl Default for NegotiationParams {
@@ -57,6 +110,8 @@ impl Default for NegotiationParams {
             rule_max_chars: 300,
             efficiency_speed: 8.0,
             feedback: FeedbackMode::Rules,
+            interim: Interim::default(),
+            apply: ApplyMode::default(),
         }
     }
 }

@@ -83,6 +83,6 @@ impl Coordinator for Search {
             "safety": safety,
             "efficiency": efficiency,
         });
-        Some(Coordination { plan: joint, transcript, stats: None })
+        Some(Coordination { plan: joint, transcript, stats: None, rounds: Vec::new() })
     }
 }

@@ -886,6 +886,9 @@ mod tests {
             timeouts: 0,
             blocked: 0,
             negotiations: 3,
+            pending_collisions: 0,
+            late_plans: 0,
+            refused_plans: 0,
             delay: Default::default(),
         }
     }
@@ -1034,6 +1037,9 @@ mod tests {
                     min_safety: 1.0,
                     latency_s: 0.0,
                     silent: vec![],
+                    interim: Default::default(),
+                    arrivals: vec![],
+                    not_executed: None,
                     predicted: None,
                     realised: None,
                     transcript: t,

@@ -1,18 +1,28 @@
-//! Stages "detect" and "coordinate": conflict groups on the planning bank, and for each group
+//! Stages "coordinate" and "apply": conflict groups on the planning bank, and for each group
 //! that was not negotiated moments ago, a negotiation among the members whose messages get
-//! through. Its plan applies at once (ideal latency) or when the negotiation has run its time in
-//! simulated time (`Negotiations::apply_arrived`); until then the vehicles keep their own
-//! plans.
+//! through. From the moment a group is detected its members drive an interim plan
+//! (`negotiation.interim`; by default the rule-priority order that each member computes alone
+//! from what it knows), which no message can make unsafe. A negotiated plan (the final one, or
+//! also each round's best so far with `negotiation.apply = "each_round"`) takes effect when it
+//! arrives in simulated time, in the first control step before whose next world frame it
+//! arrives (at once in the ideal mode), and only if it passes the arrival check
+//! ([`Negotiations::apply_arrived`]); otherwise the members keep the interim plan and the record
+//! says why.
 
 use super::agent::{Agent, Hold};
 use super::realised::{PlanScores, Realised};
-use super::{round3, NegotiationRecord};
+use super::{round3, ArrivalRecord, NegotiationRecord};
 use crate::config::Config;
-use colmin_drive::conflict::{detect_groups, ConflictEdge, ConflictGroup, ConflictParams};
+use colmin_drive::conflict::{closest_approach, detect_groups, ConflictEdge, ConflictGroup, ConflictParams};
 use colmin_drive::planner::plan_into;
 use colmin_drive::predictor::Prediction;
 use colmin_drive::{JointPlan, SpeedIntent};
-use colmin_negotiate::{Coordination, Coordinator, LatencyMode, Member, NegotiationRequest, NegotiationStats};
+use colmin_negotiate::evaluator::Evaluator;
+use colmin_negotiate::protocol::NamedPlan;
+use colmin_negotiate::{
+    ApplyMode, Coordination, Coordinator, Interim, LatencyMode, Member, NearestGoesFirst, NegotiationRequest,
+    NegotiationStats,
+};
 use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::scenario::CavSlot;
 use colmin_sim::{ActorId, World};
@@ -26,17 +36,60 @@ pub(super) fn detect(agents: &[Agent], active: &[usize], params: &ConflictParams
     detect_groups(&bank, params)
 }
 
-/// A negotiated plan waiting for its negotiation to finish in simulated time.
-struct Pending {
-    apply_at: f64,
-    members: Vec<usize>,
+/// One plan of a negotiation on its way to the members: the final plan, or a round's best so
+/// far (anytime negotiation).
+#[derive(Debug, Clone)]
+struct Arrival {
+    /// Simulated time it arrives.
+    at: f64,
+    /// The round whose best plan it is; `None` for the negotiation's final plan.
+    round: Option<usize>,
     plan: JointPlan,
+    /// Every model call up to it fell back: its plan is not a negotiated one.
+    all_failed: bool,
+}
+
+/// A negotiation whose plans are still on their way.
+struct Pending {
+    /// Its record in `Negotiations::records`.
+    record: usize,
+    members: Vec<usize>,
+    /// In ascending time; the last is the final plan.
+    arrivals: Vec<Arrival>,
+    /// The worst conflict's closest approach as the negotiation started: a plan arriving later
+    /// comes too late (the conflict has been decided under the interim plan).
+    deadline: f64,
+    /// The hold time the group was detected with (for a plan applied in the control step the
+    /// negotiation started in, whose state it was detected on).
     hold_for: f64,
+    /// When the negotiation started.
+    started: f64,
+}
+
+/// Why an arriving plan was not executed.
+#[derive(Debug, Clone, PartialEq)]
+enum Refusal {
+    /// After its conflict's closest approach, or after the episode ended.
+    Late(String),
+    /// Unsafe on the states at arrival, or no usable model answer behind it.
+    Unsafe(String),
+    /// Its group has broken up.
+    Gone(String),
+}
+
+impl Refusal {
+    fn text(&self) -> &str {
+        match self {
+            Refusal::Late(w) | Refusal::Unsafe(w) | Refusal::Gone(w) => w,
+        }
+    }
 }
 
 /// What the episode's negotiations have done and what is still under way.
 pub(super) struct Negotiations {
     latency_mode: LatencyMode,
+    interim: Interim,
+    apply: ApplyMode,
     /// When each group (by member indices) was last negotiated, or when its plan applies.
     cooldown: BTreeMap<Vec<usize>, f64>,
     pending: Vec<Pending>,
@@ -44,6 +97,12 @@ pub(super) struct Negotiations {
     pub process: Option<NegotiationStats>,
     pub wall_s: f64,
     pub v2x_dropouts: usize,
+    /// Negotiations whose final plan arrived too late to apply (after its conflict's closest
+    /// approach, or after the episode ended).
+    pub late_plans: usize,
+    /// Negotiations whose final plan the arrival check refused (unsafe at arrival, or every
+    /// model call fell back).
+    pub refused_plans: usize,
     /// The judge's watch on what each negotiated plan led to.
     pub realised: Realised,
 }
@@ -64,31 +123,73 @@ impl Negotiations {
         Negotiations {
             realised: Realised::new(planner.waypoints, planner.step_s, config.negotiation.efficiency_speed),
             latency_mode,
+            interim: config.negotiation.interim,
+            apply: config.negotiation.apply,
             cooldown: BTreeMap::new(),
             pending: Vec::new(),
             records: Vec::new(),
             process: None,
             wall_s: 0.0,
             v2x_dropouts: 0,
+            late_plans: 0,
+            refused_plans: 0,
         }
     }
 
-    /// Stage "apply": negotiations that have finished in simulated time by `t` take effect.
-    pub fn apply_arrived(&mut self, agents: &mut [Agent], t: f64, params: &ConflictParams) {
-        self.pending.retain(|p| {
-            if p.apply_at > t + 1e-9 {
-                return true;
-            }
-            for &k in &p.members {
-                if let Some(i) = p.plan.get(agents[k].actor).filter(|_| !agents[k].adversary) {
-                    agents[k].hold = Some(Hold::new(i, t + p.hold_for, params.hold_max_extension_s));
-                }
-            }
-            false
-        });
+    /// Whether agent `k` is a member of a negotiation whose final plan is still on its way.
+    pub fn is_pending(&self, k: usize) -> bool {
+        self.pending.iter().any(|p| p.members.contains(&k))
     }
 
-    /// Stage "coordinate" for one conflict group (members index `scene.active`).
+    /// Stage "apply": the plans that arrive before the next world frame go through the arrival
+    /// check and, if they pass it, take effect (held and re-planned). Run after the stage
+    /// "intent, plan", so that the check sees this control step's states.
+    pub fn apply_arrived(&mut self, scene: &Scene, agents: &mut [Agent]) {
+        let due = scene.t + scene.config.sim.dt - 1e-9;
+        let mut kept = Vec::with_capacity(self.pending.len());
+        for mut p in std::mem::take(&mut self.pending) {
+            let n_due = p.arrivals.iter().take_while(|a| a.at < due).count();
+            // Of the plans that arrive within one control step, the latest is the one to use.
+            if let Some(a) = p.arrivals.drain(..n_due).last() {
+                let outcome = arrive(scene, agents, &p, &a);
+                self.note(&p, &a, outcome.err());
+            }
+            if !p.arrivals.is_empty() {
+                kept.push(p);
+            }
+        }
+        self.pending = kept;
+    }
+
+    /// The episode has ended at `t_end`: the plans still on their way never arrived.
+    pub fn finish(&mut self, t_end: f64) {
+        for mut p in std::mem::take(&mut self.pending) {
+            for a in std::mem::take(&mut p.arrivals) {
+                let why = format!("the episode ended at {t_end:.1} s, before it arrived at {:.1} s", a.at);
+                self.note(&p, &a, Some(Refusal::Late(why)));
+            }
+        }
+    }
+
+    /// Writes an arrival's outcome into its negotiation's record, and counts a final plan that
+    /// was refused or came too late.
+    fn note(&mut self, p: &Pending, a: &Arrival, refusal: Option<Refusal>) {
+        let Some(rec) = self.records.get_mut(p.record) else { return };
+        let why = refusal.as_ref().map(|r| r.text().to_string());
+        rec.arrivals.push(ArrivalRecord { time_s: round3(a.at), round: a.round.map(|r| r + 1), refused: why.clone() });
+        if a.round.is_none() {
+            rec.not_executed = why;
+            match refusal {
+                Some(Refusal::Late(_)) => self.late_plans += 1,
+                Some(Refusal::Unsafe(_)) => self.refused_plans += 1,
+                _ => {}
+            }
+        }
+    }
+
+    /// Stage "coordinate" for one conflict group (members index `scene.active`): the interim
+    /// plan, the negotiation, its record, and its plans on their way (applied at once when
+    /// they arrive within this world frame).
     pub fn coordinate_group(
         &mut self,
         g: &ConflictGroup,
@@ -113,7 +214,11 @@ impl Negotiations {
             return;
         }
         let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
-        let request = request(scene, agents, &members, edges);
+        let interim = match coordinator.negotiates() {
+            true => interim_plan(self.interim, scene, agents, &members, &edges),
+            false => JointPlan::default(),
+        };
+        let request = request(scene, agents, &members, 0, edges);
         let t0 = std::time::Instant::now();
         let c = coordinator.coordinate(&request);
         let wall = t0.elapsed().as_secs_f64();
@@ -122,29 +227,38 @@ impl Negotiations {
         if let Some(st) = &c.stats {
             self.process.get_or_insert_with(Default::default).add(st);
         }
-        let latency = self.latency_s(&c, wall, scene.config, link);
+        let arrivals = self.arrivals(&c, wall, scene.config, link, t);
+        let latency = arrivals.last().map_or(0.0, |a| a.at - t);
         // Not renegotiated before its plan has applied and the cool-down has passed.
         self.cooldown.insert(all_members, t + latency);
         let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
-        let (initial, executed) = apply_or_wait(agents, scene, &members, &c.plan, latency, hold_for);
+        let deadline = t + request.budget_s.unwrap_or(f64::INFINITY);
+        drop(request);
+        if !interim.0.is_empty() {
+            hold(agents, scene, &members, &interim, hold_for);
+        }
         let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
         self.realised.watch(scene.world, self.records.len(), &ids);
+        let (initial, negotiated) = told_and_negotiated(agents, scene, &members, &c.plan);
         self.records.push(NegotiationRecord {
             time_s: round3(t),
             members: members.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
             initial,
-            plan: executed,
+            plan: negotiated,
             min_safety,
             latency_s: round3(latency),
             silent: silent.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
+            interim: named(agents, scene, &members, &interim),
+            arrivals: Vec::new(),
+            not_executed: None,
             predicted: Some(predicted),
             realised: None,
             transcript: c.transcript,
         });
-        if latency > 0.0 {
-            // Until it has run its time, the vehicles keep their previous plans.
-            self.pending.push(Pending { apply_at: t + latency, members, plan: c.plan, hold_for });
-        }
+        let record = self.records.len() - 1;
+        self.pending.push(Pending { record, members, arrivals, deadline, hold_for, started: t });
+        // A plan that arrives within this world frame takes effect in this control step.
+        self.apply_arrived(scene, agents);
     }
 
     /// Whether the group was negotiated moments ago, or has a negotiation under way.
@@ -186,21 +300,144 @@ impl Negotiations {
         (members, silent)
     }
 
+    /// The negotiation's plans on their way, in ascending time: with `apply = "each_round"`
+    /// each round's best plan so far (but the last round's, which is the final plan), then the
+    /// final plan; each arrives after its latency from `t`.
+    fn arrivals(&self, c: &Coordination, wall: f64, config: &Config, link: &V2xLink, t: f64) -> Vec<Arrival> {
+        let mut out = Vec::new();
+        if self.apply == ApplyMode::EachRound {
+            for r in c.rounds.iter().take(c.rounds.len().saturating_sub(1)) {
+                out.push(Arrival {
+                    at: t + self.latency_of(Some(&r.stats), r.wall_s, config, link),
+                    round: Some(r.round),
+                    plan: r.plan.clone(),
+                    all_failed: r.stats.all_failed > 0,
+                });
+            }
+        }
+        out.push(Arrival {
+            at: t + self.latency_s(c, wall, config, link),
+            round: None,
+            plan: c.plan.clone(),
+            all_failed: c.stats.as_ref().is_some_and(|s| s.all_failed > 0),
+        });
+        out
+    }
+
     /// Simulated seconds the negotiation takes, by the latency mode, plus the V2X delay of each
     /// round's messages there and back.
     fn latency_s(&self, c: &Coordination, wall: f64, config: &Config, link: &V2xLink) -> f64 {
+        self.latency_of(c.stats.as_ref(), wall, config, link)
+    }
+
+    /// [`latency_s`](Self::latency_s) of a negotiation up to the point `stats` and `wall`
+    /// (wall seconds) describe.
+    fn latency_of(&self, stats: Option<&NegotiationStats>, wall: f64, config: &Config, link: &V2xLink) -> f64 {
         let mut latency = match self.latency_mode {
             LatencyMode::Ideal => 0.0,
             LatencyMode::Realtime => wall,
-            LatencyMode::Modelled => c.stats.as_ref().map_or(0.0, |st| config.latency.modelled_s(st)),
+            LatencyMode::Modelled => stats.map_or(0.0, |st| config.latency.modelled_s(st)),
         };
         let delay = link.params().negotiation_delay_s;
         if delay > 0.0 {
-            let rounds = c.stats.as_ref().map_or(1, |st| st.rounds.max(1));
+            let rounds = stats.map_or(1, |st| st.rounds.max(1));
             latency += 2.0 * delay * rounds as f64;
         }
         latency
     }
+}
+
+/// The arrival check of plan `a` of negotiation `p`, and the plan's application when it passes.
+/// The plan must arrive before its conflict's closest approach and come from a negotiation with
+/// at least one usable model answer; the members still driving, re-planned under it from the
+/// host's view now (a fresh request, the negotiate crate's evaluator), must be safe (lowest
+/// safety among members and the objects they perceive at least the conflict threshold) or
+/// safer than under the plan they hold now (the interim plan, or an earlier round's). It then
+/// holds until the closest approach of the members' own plans as they stand now, plus
+/// `hold_extra_s` (in the control step the negotiation started in: the hold it was detected
+/// with).
+fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Result<(), Refusal> {
+    let members: Vec<usize> =
+        p.members.iter().copied().filter(|k| scene.active.contains(k) && agents[*k].running()).collect();
+    if members.len() < 2 {
+        return Err(Refusal::Gone("fewer than two of its members are still driving".into()));
+    }
+    if a.at > p.deadline + 1e-9 {
+        let late = a.at - p.deadline;
+        return Err(Refusal::Late(format!("arrived {late:.2} s after its conflict's closest approach: too late")));
+    }
+    if a.all_failed {
+        return Err(Refusal::Unsafe("every model call fell back: no negotiated plan".into()));
+    }
+    let hold_for = {
+        let request = request(scene, agents, &members, 0, Vec::new());
+        let mut ev = Evaluator::new(&request);
+        let params = &scene.config.negotiation;
+        let plan = ev.evaluate(&executed_names(agents, scene, &members, &a.plan), params);
+        let held = ev.evaluate(&held_names(agents, scene, &members), params);
+        let threshold = scene.config.drive.conflict.safety_threshold;
+        if plan.safety < threshold && plan.safety <= held.safety {
+            return Err(Refusal::Unsafe(format!(
+                "unsafe at arrival: safety {:.2} is below {threshold:.2} and no better than the held plan's {:.2}",
+                plan.safety, held.safety
+            )));
+        }
+        if scene.t - p.started < 1e-9 {
+            p.hold_for
+        } else {
+            ev.evaluate(&NamedPlan::new(), params);
+            own_hold_time(&ev, members.len(), scene.config)
+        }
+    };
+    hold(agents, scene, &members, &a.plan, hold_for);
+    Ok(())
+}
+
+/// The hold time from the members' plans of the evaluator's last evaluation: the time of the
+/// closest approach among them (by distance) plus `hold_extra_s`.
+fn own_hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
+    let dp = &config.drive;
+    let mut worst: Option<colmin_drive::conflict::Approach> = None;
+    for i in 0..n {
+        for j in i + 1..n {
+            if let Some(a) = closest_approach(ev.member_plan(i), ev.member_plan(j)) {
+                if worst.is_none_or(|w| a.d_min < w.d_min) {
+                    worst = Some(a);
+                }
+            }
+        }
+    }
+    let index = worst.map_or(0, |a| a.index);
+    (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s
+}
+
+/// The interim plan of a group: what its members drive until a negotiated plan takes effect,
+/// and keep when none does. `rule`: each member, alone, takes the `rule` baseline's order on a
+/// request it hosts itself (its own state, the others' as it received them) and drives its own
+/// place in it; `yield`: everyone stops; `own`: no plan (every member keeps its own intent).
+fn interim_plan(
+    mode: Interim,
+    scene: &Scene,
+    agents: &[Agent],
+    members: &[usize],
+    edges: &[ConflictEdge],
+) -> JointPlan {
+    let mut plan = JointPlan::default();
+    for (host, &k) in members.iter().enumerate() {
+        let id = agents[k].actor;
+        let intent = match mode {
+            Interim::Own => continue,
+            Interim::Yield => Some(SpeedIntent::Stop),
+            Interim::Rule => {
+                let own_view = request(scene, agents, members, host, edges.to_vec());
+                NearestGoesFirst::default().coordinate(&own_view).and_then(|c| c.plan.get(id))
+            }
+        };
+        if let Some(i) = intent {
+            plan.0.insert(id, i);
+        }
+    }
+    plan
 }
 
 /// Negotiated moments ago: keep the plan while the conflict persists, and keep clear of
@@ -231,8 +468,8 @@ fn edges_among(g: &ConflictGroup, active: &[usize], members: &[usize]) -> Vec<Co
 }
 
 /// The negotiation request: each member as it shows itself (an adversary's claim where it
-/// lies) with what it perceives. The group's first member hosts the negotiation: its own state
-/// is its own localisation; every other member's state is that member's broadcast as the host
+/// lies) with what it perceives. The member at `host` (a position in `members`; the group's
+/// first member for the negotiation itself) hosts it: its own state is its own localisation; every other member's state is that member's broadcast as the host
 /// received it over V2X (with the link's delay and loss; a broadcast that did not arrive is
 /// replaced by the state the member sends with its negotiation message). The planner inputs
 /// the evaluator re-plans from follow that state: its arc length on the member's (shared) route
@@ -242,10 +479,11 @@ fn request<'s>(
     scene: &'s Scene<'_>,
     agents: &'s [Agent],
     members: &[usize],
+    host: usize,
     edges: Vec<ConflictEdge>,
 ) -> NegotiationRequest<'s> {
     let slot_of = |k: usize| scene.active.iter().position(|&x| x == k).unwrap_or(0);
-    let host = members.first().map(|&k| slot_of(k));
+    let host = members.get(host).map(|&k| slot_of(k));
     let member = |k: usize| {
         let id = agents[k].actor;
         let mut pred = agents[k].prediction.unwrap_or_else(|| unreachable_prediction(0.0));
@@ -331,35 +569,61 @@ fn predicted_scores(
     PlanScores { safety, efficiency: (e.efficiency * 1e4).round() / 1e4 }
 }
 
-/// Each member's told and negotiated speed intents (by name); with no latency the plan applies
-/// at once: its intent held for `hold_for`, capped by its own, and re-planned.
-fn apply_or_wait(
-    agents: &mut [Agent],
+/// Each member's intent in the plan it holds now (capped by its own; its own where it holds
+/// none), by name: what it drives if an arriving plan is refused.
+fn held_names(agents: &[Agent], scene: &Scene, members: &[usize]) -> NamedPlan {
+    members
+        .iter()
+        .filter_map(|&k| {
+            let own = agents[k].prediction?.intent.speed;
+            let held = agents[k].hold.map_or(own, |h| h.intent.min(own));
+            Some((scene.cavs[k].name.clone(), held))
+        })
+        .collect()
+}
+
+/// The intents `plan` gives the members, by name.
+fn named(agents: &[Agent], scene: &Scene, members: &[usize], plan: &JointPlan) -> BTreeMap<String, SpeedIntent> {
+    members.iter().filter_map(|&k| Some((scene.cavs[k].name.clone(), plan.get(agents[k].actor)?))).collect()
+}
+
+/// Each member's told and negotiated speed intents (by name): what the negotiation was told (an
+/// adversary's claim, not its own intent) and what the plan gives it (its own where the plan
+/// leaves it out).
+fn told_and_negotiated(
+    agents: &[Agent],
     scene: &Scene,
     members: &[usize],
     plan: &JointPlan,
-    latency: f64,
-    hold_for: f64,
 ) -> (BTreeMap<String, SpeedIntent>, BTreeMap<String, SpeedIntent>) {
-    let (t, dp) = (scene.t, &scene.config.drive);
     let mut initial = BTreeMap::new();
-    let mut executed = BTreeMap::new();
+    let mut negotiated = BTreeMap::new();
     for &k in members {
         let Some(pred) = agents[k].prediction else { continue };
         let own = pred.intent.speed;
-        let negotiated = plan.get(agents[k].actor).unwrap_or(own);
-        // What the negotiation was told: an adversary's claim, not its own intent.
         let name = &scene.cavs[k].name;
         initial.insert(name.clone(), agents[k].claim.unwrap_or(own));
-        executed.insert(name.clone(), negotiated);
-        if latency <= 0.0 && !agents[k].adversary {
-            let ag = &mut agents[k];
-            ag.hold = Some(Hold::new(negotiated, t + hold_for, dp.conflict.hold_max_extension_s));
-            ag.intent = negotiated.min(own);
-            plan_into(&scene.cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
-        }
+        negotiated.insert(name.clone(), plan.get(agents[k].actor).unwrap_or(own));
     }
-    (initial, executed)
+    (initial, negotiated)
+}
+
+/// Each member (but the adversary, which ignores plans) holds its intent in `plan` (its own
+/// where the plan leaves it out) for `hold_for` from now, capped by its own, and is re-planned.
+fn hold(agents: &mut [Agent], scene: &Scene, members: &[usize], plan: &JointPlan, hold_for: f64) {
+    let (t, dp) = (scene.t, &scene.config.drive);
+    for &k in members {
+        let Some(pred) = agents[k].prediction else { continue };
+        if agents[k].adversary {
+            continue;
+        }
+        let own = pred.intent.speed;
+        let intent = plan.get(agents[k].actor).unwrap_or(own);
+        let ag = &mut agents[k];
+        ag.hold = Some(Hold::new(intent, t + hold_for, dp.conflict.hold_max_extension_s));
+        ag.intent = intent.min(own);
+        plan_into(&scene.cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
+    }
 }
 
 /// A prediction for a vehicle that somehow has none yet (cannot happen after the first control
@@ -406,25 +670,6 @@ mod tests {
     }
 
     #[test]
-    fn a_pending_plan_applies_when_its_time_has_come_and_never_to_the_adversary() {
-        let mut agents = vec![agent(0), agent(1), agent(2)];
-        agents[2].adversary = true;
-        let mut n = Negotiations::new(LatencyMode::Modelled, &Config::default());
-        let mut plan = JointPlan::default();
-        for (id, i) in [(0, SpeedIntent::Faster), (1, SpeedIntent::Stop), (2, SpeedIntent::Stop)] {
-            plan.0.insert(ActorId(id), i);
-        }
-        n.pending.push(Pending { apply_at: 1.0, members: vec![0, 1, 2], plan, hold_for: 2.0 });
-        n.apply_arrived(&mut agents, 0.8, &ConflictParams::default());
-        assert!(agents.iter().all(|a| a.hold.is_none()) && n.pending.len() == 1, "not yet");
-        n.apply_arrived(&mut agents, 1.0, &ConflictParams::default());
-        assert!(n.pending.is_empty());
-        let held: Vec<Option<(SpeedIntent, f64)>> =
-            agents.iter().map(|a| a.hold.map(|h| (h.intent, h.until))).collect();
-        assert_eq!(held, vec![Some((SpeedIntent::Faster, 3.0)), Some((SpeedIntent::Stop, 3.0)), None]);
-    }
-
-    #[test]
     fn a_group_is_not_renegotiated_within_its_cool_down_or_while_pending_and_keeps_its_holds() {
         let mut agents = vec![agent(0), agent(1)];
         agents[0].hold = Some(Hold::new(SpeedIntent::Stop, 1.5, 0.0));
@@ -435,7 +680,8 @@ mod tests {
         n.cooldown.insert(vec![0, 1], 0.0);
         assert!(n.recently_negotiated(&[0, 1], params.cooldown_s - 0.01, &params));
         assert!(!n.recently_negotiated(&[0, 1], params.cooldown_s, &params));
-        n.pending.push(Pending { apply_at: 9.0, members: vec![1], plan: JointPlan::default(), hold_for: 1.0 });
+        let never = Arrival { at: 9.0, round: None, plan: JointPlan::default(), all_failed: false };
+        n.pending.push(Pending { record: 0, members: vec![1], arrivals: vec![never], deadline: 9.0, hold_for: 1.0, started: 0.0 });
         assert!(n.recently_negotiated(&[1, 2], 5.0, &params), "a member's negotiation is under way");
         keep_holding(&mut agents, &[0, 1], 4.0);
         assert_eq!(agents[0].hold.map(|h| h.until), Some(4.0));
@@ -529,7 +775,12 @@ mod tests {
             critical_calls: 2,
             ..Default::default()
         };
-        let c = Coordination { plan: JointPlan::default(), transcript: serde_json::Value::Null, stats: Some(stats) };
+        let c = Coordination {
+            plan: JointPlan::default(),
+            transcript: serde_json::Value::Null,
+            stats: Some(stats),
+            rounds: Vec::new(),
+        };
         let perfect = V2xLink::new(V2xParams::default(), 0, 0.2);
         assert_eq!(
             Negotiations::new(LatencyMode::Ideal, &Config::default()).latency_s(&c, 0.3, &config, &perfect),
@@ -547,5 +798,278 @@ mod tests {
         let ideal_delayed =
             Negotiations::new(LatencyMode::Ideal, &Config::default()).latency_s(&c, 0.3, &config, &slow);
         assert!((ideal_delayed - 0.4).abs() < 1e-9, "two rounds there and back: {ideal_delayed}");
+    }
+
+    /// A coordinator that answers every group with fixed intents (by member order) and figures,
+    /// and with the given earlier rounds' plans (intents, figures).
+    struct Stub {
+        intents: Vec<SpeedIntent>,
+        stats: NegotiationStats,
+        rounds: Vec<(Vec<SpeedIntent>, NegotiationStats)>,
+    }
+
+    fn joint(request: &NegotiationRequest, intents: &[SpeedIntent]) -> JointPlan {
+        JointPlan(request.members.iter().zip(intents).map(|(m, &i)| (m.vehicle, i)).collect())
+    }
+
+    impl Coordinator for Stub {
+        fn name(&self) -> &str {
+            "stub"
+        }
+        fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
+            let mut rounds: Vec<colmin_negotiate::RoundPlan> = self
+                .rounds
+                .iter()
+                .enumerate()
+                .map(|(r, (i, st))| colmin_negotiate::RoundPlan {
+                    round: r,
+                    plan: joint(request, i),
+                    stats: st.clone(),
+                    wall_s: 0.0,
+                })
+                .collect();
+            let last = rounds.len();
+            rounds.push(colmin_negotiate::RoundPlan {
+                round: last,
+                plan: joint(request, &self.intents),
+                stats: self.stats.clone(),
+                wall_s: 0.0,
+            });
+            let plan = joint(request, &self.intents);
+            Some(Coordination { plan, transcript: serde_json::Value::Null, stats: Some(self.stats.clone()), rounds })
+        }
+    }
+
+    /// Figures whose modelled latency (120 completion tokens/s by default) is `s` seconds.
+    fn taking(s: f64) -> NegotiationStats {
+        NegotiationStats { negotiations: 1, rounds: 1, critical_completion_tokens: (s * 120.0) as u64, ..Default::default() }
+    }
+
+    /// The two CAVs of `ic_straight_straight_01` driven to their first conflict.
+    struct Crossing {
+        world: World,
+        cavs: Vec<CavSlot>,
+        agents: Vec<Agent>,
+        perception: Perception,
+        link: V2xLink,
+        active: Vec<usize>,
+        config: Config,
+    }
+
+    impl Crossing {
+        fn new(config: Config) -> (Crossing, ConflictGroup) {
+            let sc = colmin_sim::suite::Source::Builtin.find("ic_straight_straight_01").unwrap();
+            let colmin_sim::scenario::Episode { world, cavs, .. } =
+                sc.instantiate_with(colmin_sim::Traffic::None, 0, config.sim.clone()).unwrap();
+            let agents = super::super::agent::spawn(&world, &cavs, &config);
+            let active = (0..cavs.len()).collect();
+            let link = V2xLink::new(V2xParams::default(), 0, 0.2);
+            let mut c = Crossing { world, cavs, agents, perception: Perception::default(), link, active, config };
+            for _ in 0..40 {
+                c.perceive_and_plan();
+                if let Some(g) = detect(&c.agents, &c.active, &c.config.drive.conflict).into_iter().next() {
+                    return (c, g);
+                }
+                c.step();
+            }
+            panic!("no conflict detected");
+        }
+
+        fn perceive_and_plan(&mut self) {
+            let t = self.world.time();
+            let ids: Vec<ActorId> = self.cavs.iter().map(|c| c.actor).collect();
+            self.perception.update_over(&mut self.world, &ids, &self.config.sensor, &mut self.link, t);
+            super::super::intents::own_intents_and_plans(
+                &self.world,
+                &self.cavs,
+                &mut self.agents,
+                &self.active,
+                &self.perception,
+                &mut Vec::new(),
+                &self.config.drive,
+                t,
+            );
+        }
+
+        /// One control period of the world (the CAVs' controls as they were), then this control
+        /// step's perception, intents and plans.
+        fn step(&mut self) {
+            for _ in 0..self.config.sim.control_period {
+                self.world.step();
+            }
+        }
+
+        fn coordinate(&mut self, n: &mut Negotiations, g: &ConflictGroup, c: &mut dyn Coordinator) {
+            let t = self.world.time();
+            let scene = Scene {
+                world: &self.world,
+                cavs: &self.cavs,
+                active: &self.active,
+                perception: &self.perception,
+                config: &self.config,
+                t,
+            };
+            n.coordinate_group(g, &scene, &mut self.agents, c, &mut self.link);
+        }
+
+        /// The next control step's stages up to "apply".
+        fn next_step(&mut self, n: &mut Negotiations) {
+            self.step();
+            self.perceive_and_plan();
+            let t = self.world.time();
+            let scene = Scene {
+                world: &self.world,
+                cavs: &self.cavs,
+                active: &self.active,
+                perception: &self.perception,
+                config: &self.config,
+                t,
+            };
+            n.apply_arrived(&scene, &mut self.agents);
+        }
+
+        fn held(&self) -> Vec<Option<SpeedIntent>> {
+            self.agents.iter().map(|a| a.hold.map(|h| h.intent)).collect()
+        }
+    }
+
+    fn modelled(interim: Interim, apply: ApplyMode) -> Config {
+        let mut config = Config::default();
+        config.latency.mode = LatencyMode::Modelled;
+        config.negotiation.interim = interim;
+        config.negotiation.apply = apply;
+        config
+    }
+
+    #[test]
+    fn while_a_negotiation_is_pending_its_members_hold_the_interim_plan() {
+        use SpeedIntent::{Faster, Stop};
+        for (interim, want) in [
+            (Interim::Rule, None),
+            (Interim::Yield, Some(vec![Some(Stop), Some(Stop)])),
+            (Interim::Own, Some(vec![None, None])),
+        ] {
+            let (mut x, g) = Crossing::new(modelled(interim, ApplyMode::Final));
+            let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+            let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+            x.coordinate(&mut n, &g, &mut stub);
+            assert!(n.is_pending(0) && n.is_pending(1), "{interim:?}: the plan is 10 s away");
+            let held = x.held();
+            match want {
+                Some(w) => assert_eq!(held, w, "{interim:?}"),
+                None => {
+                    // The rule order: one goes, the other stops, each computed by the member alone.
+                    let mut h: Vec<SpeedIntent> = held.iter().map(|h| h.expect("held")).collect();
+                    h.sort();
+                    assert_eq!(h, vec![Stop, Faster]);
+                    assert_eq!(n.records[0].interim.len(), 2);
+                    let stopper = held.iter().position(|h| *h == Some(Stop)).unwrap();
+                    assert_eq!(x.agents[stopper].intent, Stop, "re-planned at once");
+                }
+            }
+            // Still pending a control step later, the holds are kept.
+            x.next_step(&mut n);
+            assert_eq!(x.held(), held, "{interim:?}");
+            assert!(n.records[0].arrivals.is_empty());
+        }
+    }
+
+    #[test]
+    fn an_arriving_plan_that_is_no_longer_safe_is_refused_with_its_reason() {
+        use SpeedIntent::Faster;
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(0.25), rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        let interim = x.held();
+        x.next_step(&mut n);
+        x.next_step(&mut n);
+        let r = &n.records[0];
+        let why = r.not_executed.as_deref().unwrap_or("");
+        assert!(why.starts_with("unsafe at arrival"), "{why}");
+        assert_eq!((r.arrivals.len(), n.refused_plans, n.late_plans), (1, 1, 0));
+        assert_eq!(x.held(), interim, "the interim plan is kept");
+        assert!(!n.is_pending(0));
+    }
+
+    #[test]
+    fn each_round_applies_round_1s_plan_before_the_final_one() {
+        use SpeedIntent::{Faster, Stop};
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::EachRound));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Stop], stats: taking(10.0), rounds: vec![(vec![Stop, Stop], taking(0.25))] };
+        x.coordinate(&mut n, &g, &mut stub);
+        x.next_step(&mut n);
+        x.next_step(&mut n);
+        assert_eq!(x.held(), vec![Some(Stop), Some(Stop)], "round 1's plan took effect");
+        let r = &n.records[0];
+        assert_eq!(r.arrivals, vec![ArrivalRecord { time_s: r.arrivals[0].time_s, round: Some(1), refused: None }]);
+        assert!(n.is_pending(0), "the final plan is still on its way");
+        // With `final`, nothing takes effect before the final plan.
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        x.coordinate(&mut n, &g, &mut stub);
+        let interim = x.held();
+        x.next_step(&mut n);
+        x.next_step(&mut n);
+        assert_eq!(x.held(), interim);
+    }
+
+    #[test]
+    fn a_negotiation_whose_every_call_fell_back_keeps_the_interim_plan_even_in_ideal_mode() {
+        use SpeedIntent::Keep;
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        x.config.latency.mode = LatencyMode::Ideal;
+        let mut n = Negotiations::new(LatencyMode::Ideal, &x.config);
+        let stats = NegotiationStats { all_failed: 1, ..taking(0.0) };
+        let mut stub = Stub { intents: vec![Keep, Keep], stats, rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        let r = &n.records[0];
+        assert!(r.not_executed.as_deref().unwrap_or("").contains("every model call fell back"), "{r:?}");
+        let interim: Vec<Option<SpeedIntent>> = x.cavs.iter().map(|c| r.interim.get(&c.name).copied()).collect();
+        assert_eq!(x.held(), interim);
+        assert!(x.held().iter().all(|h| *h != Some(Keep)), "{:?}", x.held());
+        assert_eq!(n.refused_plans, 1);
+    }
+
+    #[test]
+    fn the_counters_count_collisions_while_pending_and_plans_that_never_arrived_in_time() {
+        use SpeedIntent::Keep;
+        let sc = colmin_sim::suite::Source::Builtin.find("ic_straight_straight_01").unwrap();
+        let run = |interim| {
+            let config = modelled(interim, ApplyMode::Final);
+            let mut stub = Stub { intents: vec![Keep, Keep], stats: taking(1000.0), rounds: Vec::new() };
+            super::super::run_episode(&sc, colmin_sim::Traffic::None, &mut stub, 0, &config).unwrap()
+        };
+        let own = run(Interim::Own);
+        assert!(own.collisions > 0 && own.pending_collisions == own.collisions, "{own:?}");
+        assert_eq!(own.late_plans, own.negotiations);
+        let rule = run(Interim::Rule);
+        assert_eq!((rule.collisions, rule.pending_collisions), (0, 0));
+        assert!(rule.late_plans >= 1);
+        assert!(rule.records[0].not_executed.as_deref().unwrap_or("").contains("episode ended"));
+    }
+
+    #[test]
+    fn a_model_whose_every_answer_is_garbage_gets_rule_level_safety() {
+        let sc = colmin_sim::suite::Source::Builtin.find("ic_straight_straight_01").unwrap();
+        let garbage: std::sync::Arc<dyn colmin_llm::ChatModel> =
+            std::sync::Arc::new(colmin_llm::ScriptedModel::from_fn("garbage", |_| Ok("}{ not an answer".into())));
+        let config = Config::default();
+        let models = colmin_negotiate::RoleModels::all(garbage);
+        let mut colmin = colmin_negotiate::ModelNegotiation::new(
+            colmin_negotiate::Variant::Colmin,
+            models,
+            config.negotiation.clone(),
+            0,
+        );
+        let r = super::super::run_episode(&sc, colmin_sim::Traffic::None, &mut colmin, 0, &config).unwrap();
+        let st = r.process.clone().unwrap();
+        assert!(st.all_failed > 0 && st.all_failed == st.negotiations, "{st:?}");
+        assert!(st.fallback_reasons.keys().any(|k| k.starts_with("negotiator: unusable answer")), "{st:?}");
+        assert_eq!(r.collisions, 0, "the interim (rule) plan, not all KEEP");
+        let mut none = colmin_negotiate::NoCoordination::default();
+        let n = super::super::run_episode(&sc, colmin_sim::Traffic::None, &mut none, 0, &config).unwrap();
+        assert!(n.collisions > 0, "the route collides without coordination");
     }
 }

@@ -5,13 +5,13 @@
 //! | stage | where | reads | writes |
 //! |---|---|---|---|
 //! | observe | `Perception::update_over` (colmin-sim) | the world, through each CAV's sensor and the V2X link | each CAV's own and merged observation |
-//! | apply | `coordinate::Negotiations::apply_arrived` | negotiations finished in simulated time | the members' held intents |
 //! | intent, plan | `intents::own_intents_and_plans` | each CAV's observation, its held intent | its own intent, prediction and plan |
+//! | apply | `coordinate::Negotiations::apply_arrived` | plans arriving in simulated time; the host's view now (the arrival check) | the members' held intents and plans; the record |
 //! | detect | `coordinate::detect` | the plans the CAVs show | conflict groups |
-//! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | a joint plan, applied now or pending; a record |
+//! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | the interim plan, held at once; a joint plan (and with `each_round` each round's), applied now if it arrives within the world frame, else pending; a record |
 //! | control, safety layer | `control::control_all` | each CAV's plan, its own sensor | the controls |
 //! | step | `World::step` (colmin-sim) | the controls | the world |
-//! | score | `score::monitor_step` | the world's truth (the judge only) | the leaderboard monitors |
+//! | score | `score::monitor_step` | the world's truth (the judge only) | the leaderboard monitors; collisions while a negotiation was pending |
 //! | trace | `record_links`, `record_cavs`, `control::mark_aeb` | the stages' outputs | the optional [`Trace`] |
 //!
 //! A negotiated speed intent caps the CAV's own intent for its hold time: it can make a CAV
@@ -65,7 +65,7 @@ pub struct NegotiationRecord {
     /// Initial speed intent of each member, as the negotiation was told it (an adversary's
     /// claim where it lies).
     pub initial: BTreeMap<String, SpeedIntent>,
-    /// The joint plan executed.
+    /// The negotiated joint plan: executed unless `not_executed` says why not.
     pub plan: BTreeMap<String, SpeedIntent>,
     pub min_safety: f64,
     /// Simulated seconds the negotiation took (0 in the ideal mode); its plan applied then.
@@ -75,6 +75,18 @@ pub struct NegotiationRecord {
     /// the others negotiated without them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub silent: Vec<String>,
+    /// The interim plan the members drove from the negotiation's start until a plan took
+    /// effect, and kept where none did (empty with `negotiation.interim = "own"`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub interim: BTreeMap<String, SpeedIntent>,
+    /// Each plan's arrival (each round's with `negotiation.apply = "each_round"`, then the
+    /// final one) and why it was refused, if it was.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub arrivals: Vec<ArrivalRecord>,
+    /// Why the final plan was not executed (too late, unsafe at arrival, every call fell back,
+    /// the episode ended first); `None` when it was, or has not arrived yet.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub not_executed: Option<String>,
     /// The evaluator's scores of the executed plan, from what the negotiation received.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub predicted: Option<PlanScores>,
@@ -83,6 +95,19 @@ pub struct NegotiationRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub realised: Option<PlanScores>,
     pub transcript: serde_json::Value,
+}
+
+/// One arrival of a negotiated plan at its members.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArrivalRecord {
+    /// Simulated time of arrival.
+    pub time_s: f64,
+    /// The round (from 1) whose best plan so far it is; `None` for the final plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub round: Option<usize>,
+    /// Why it was not applied; `None` when it took effect.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -123,6 +148,18 @@ pub struct EpisodeResult {
     /// Times a CAV dropped out of a negotiation because its messages were lost (V2X loss).
     #[serde(default, skip_serializing_if = "is_zero_count")]
     pub v2x_dropouts: usize,
+    /// Counted collisions of a CAV while a negotiation it was a member of was pending (its
+    /// final plan still on its way).
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub pending_collisions: usize,
+    /// Negotiations whose final plan arrived too late to apply (after its conflict's closest
+    /// approach, or after the episode ended): not executed.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub late_plans: usize,
+    /// Negotiations whose final plan the arrival check refused (unsafe on the states at
+    /// arrival, or every model call fell back): not executed, the interim plan kept.
+    #[serde(default, skip_serializing_if = "is_zero_count")]
+    pub refused_plans: usize,
     /// Process figures of the model-driven negotiations (absent for the other methods).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub process: Option<colmin_negotiate::NegotiationStats>,
@@ -188,7 +225,8 @@ pub fn run_episode_traced(
             step.run(&mut world, &mut agents, &mut state, coordinator, trace.as_deref_mut());
         }
         world.step();
-        score::monitor_step(&world, &cavs, &mut agents, &active, &config.leaderboard, config.sim.dt);
+        let collided = score::monitor_step(&world, &cavs, &mut agents, &active, &config.leaderboard, config.sim.dt);
+        state.pending_collisions += collided.iter().filter(|&&k| state.negotiations.is_pending(k)).count();
         score::remove_finished(&mut world, &agents, &active);
     }
     if let Some(tr) = trace {
@@ -196,6 +234,7 @@ pub fn run_episode_traced(
     }
     let (score, cav_results, collisions) = score::outcomes(&agents, &cavs, &config.leaderboard);
     let mut n = state.negotiations;
+    n.finish(world.time());
     n.realised.finish();
     for (r, scores) in std::mem::take(&mut n.realised.done) {
         if let Some(rec) = n.records.get_mut(r) {
@@ -219,6 +258,9 @@ pub fn run_episode_traced(
         negotiations: n.records.len(),
         emergency_brakes: state.emergency_brakes,
         v2x_dropouts: n.v2x_dropouts,
+        pending_collisions: state.pending_collisions,
+        late_plans: n.late_plans,
+        refused_plans: n.refused_plans,
         process: n.process,
         evaluator,
         sim_time_s: round3(world.time()),
@@ -241,6 +283,8 @@ struct LoopState {
     active_ids: Vec<ActorId>,
     conflict_steps: usize,
     emergency_brakes: usize,
+    /// Counted collisions of CAVs with a negotiation pending.
+    pending_collisions: usize,
 }
 
 impl LoopState {
@@ -257,6 +301,7 @@ impl LoopState {
             active_ids: Vec::with_capacity(n_cavs),
             conflict_steps: 0,
             emergency_brakes: 0,
+            pending_collisions: 0,
         }
     }
 }
@@ -290,8 +335,6 @@ impl ControlStep<'_> {
         if let Some(tr) = trace.as_deref_mut() {
             tr.begin_frame(world, self.cav_names);
         }
-        // Apply: negotiations that have finished in simulated time now take effect.
-        state.negotiations.apply_arrived(agents, t, &dp.conflict);
         // Intent and plan.
         intents::own_intents_and_plans(
             world,
@@ -303,13 +346,15 @@ impl ControlStep<'_> {
             dp,
             t,
         );
+        // Apply: plans that arrive now in simulated time take effect if still safe.
+        let scene = Scene { world, cavs: self.cavs, active, perception: &state.perception, config: self.config, t };
+        state.negotiations.apply_arrived(&scene, agents);
         // Detect, and coordinate each conflict group.
         let groups = coordinate::detect(agents, active, &dp.conflict);
         record_links(trace.as_deref_mut(), &groups, active);
         if !groups.is_empty() {
             state.conflict_steps += 1;
         }
-        let scene = Scene { world, cavs: self.cavs, active, perception: &state.perception, config: self.config, t };
         for g in &groups {
             state.negotiations.coordinate_group(g, &scene, agents, coordinator, &mut state.link);
         }

@@ -18,7 +18,7 @@ fn collision_target(kind: ActorKind) -> CollisionTarget {
 }
 
 /// Feeds every `active` CAV's monitor with the step that just ended (`dt` long), including its
-/// contacts.
+/// contacts; returns the CAVs (agent indices) with a newly counted collision.
 pub(super) fn monitor_step(
     world: &World,
     cavs: &[CavSlot],
@@ -26,8 +26,9 @@ pub(super) fn monitor_step(
     active: &[usize],
     lb: &LeaderboardParams,
     dt: f64,
-) {
+) -> Vec<usize> {
     let t = world.time();
+    let mut collided = Vec::new();
     for &k in active {
         let ag = &mut agents[k];
         let a = world.actor(ag.actor);
@@ -45,10 +46,13 @@ pub(super) fn monitor_step(
             if let Some(k) = active.iter().copied().find(|&k| agents[k].actor == me) {
                 let o = world.actor(other);
                 let p = world.actor(me).pos.lerp(o.pos, 0.5);
-                agents[k].monitor.collision(lb, t, other.0, collision_target(o.kind), p.x, p.y);
+                if agents[k].monitor.collision(lb, t, other.0, collision_target(o.kind), p.x, p.y) {
+                    collided.push(k);
+                }
             }
         }
     }
+    collided
 }
 
 /// Takes the CAVs whose routes have ended out of the world.
