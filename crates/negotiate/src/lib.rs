@@ -217,6 +217,33 @@ pub fn reason_class(reason: &str) -> String {
     }
 }
 
+impl NegotiationStats {
+    /// Adds another negotiation's figures.
+    pub fn add(&mut self, o: &NegotiationStats) {
+        self.negotiations += o.negotiations;
+        self.rounds += o.rounds;
+        self.converged += o.converged;
+        self.overconfident += o.overconfident;
+        self.prompt_tokens += o.prompt_tokens;
+        self.completion_tokens += o.completion_tokens;
+        self.calls += o.calls;
+        self.critical_prompt_tokens += o.critical_prompt_tokens;
+        self.critical_completion_tokens += o.critical_completion_tokens;
+        self.critical_calls += o.critical_calls;
+        self.repairs += o.repairs;
+        for (k, v) in &o.fallbacks {
+            *self.fallbacks.entry(k.clone()).or_default() += v;
+        }
+        for (k, v) in &o.usage_sources {
+            *self.usage_sources.entry(k.clone()).or_default() += v;
+        }
+        for (k, v) in &o.fallback_reasons {
+            *self.fallback_reasons.entry(k.clone()).or_default() += v;
+        }
+        self.all_failed += o.all_failed;
+    }
+}
+
 /// A coordination method: a group goes in, a joint plan (or nothing: keep own intents) comes out.
 pub trait Coordinator: Send {
     /// The method's name, as on the command line.

@@ -204,6 +204,9 @@ impl Negotiations {
         let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
         if self.recently_negotiated(&members, t, &dp.conflict) {
             keep_holding(agents, &members, t + hold_for);
+            if coordinator.negotiates() {
+                self.interim_for_newcomers(g, scene, agents, &members, hold_for);
+            }
             return;
         }
         let all_members = members;
@@ -229,10 +232,11 @@ impl Negotiations {
         }
         let arrivals = self.arrivals(&c, wall, scene.config, link, t);
         let latency = arrivals.last().map_or(0.0, |a| a.at - t);
-        // Not renegotiated before its plan has applied and the cool-down has passed.
-        self.cooldown.insert(all_members, t + latency);
-        let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
         let deadline = t + request.budget_s.unwrap_or(f64::INFINITY);
+        // Not renegotiated before its plan has applied (or can no longer apply: its conflict's
+        // closest approach has passed) and the cool-down has passed.
+        self.cooldown.insert(all_members, (t + latency).min(deadline));
+        let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
         drop(request);
         if !interim.0.is_empty() {
             hold(agents, scene, &members, &interim, hold_for);
@@ -261,10 +265,33 @@ impl Negotiations {
         self.apply_arrived(scene, agents);
     }
 
-    /// Whether the group was negotiated moments ago, or has a negotiation under way.
+    /// A group that is not negotiated now because some of its members have a negotiation under
+    /// way: its members that hold no plan and are in no pending negotiation (newcomers to the
+    /// conflict) drive the group's interim plan meanwhile.
+    fn interim_for_newcomers(
+        &self,
+        g: &ConflictGroup,
+        scene: &Scene,
+        agents: &mut [Agent],
+        members: &[usize],
+        hold_for: f64,
+    ) {
+        let newcomers: Vec<usize> =
+            members.iter().copied().filter(|&k| agents[k].hold.is_none() && !self.is_pending(k)).collect();
+        if newcomers.is_empty() || self.interim == Interim::Own || newcomers.len() == members.len() {
+            return;
+        }
+        let edges = edges_among(g, scene.active, members);
+        let plan = interim_plan(self.interim, scene, agents, members, &edges);
+        hold(agents, scene, &newcomers, &plan, hold_for);
+    }
+
+    /// Whether the group was negotiated moments ago, or has a negotiation under way whose plan
+    /// can still apply (one past its conflict's closest approach no longer blocks a new one: the
+    /// group then gets a fresh interim plan from the state as it is).
     fn recently_negotiated(&self, members: &[usize], t: f64, params: &ConflictParams) -> bool {
         self.cooldown.get(members).is_some_and(|&t0| t - t0 < params.cooldown_s - 1e-9)
-            || self.pending.iter().any(|p| p.members.iter().any(|m| members.contains(m)))
+            || self.pending.iter().any(|p| p.deadline > t - 1e-9 && p.members.iter().any(|m| members.contains(m)))
     }
 
     /// V2X loss: members whose messages do not get through drop out of the negotiation. Each
