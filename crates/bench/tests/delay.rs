@@ -91,7 +91,12 @@ impl Coordinator for StopUntil {
         for m in &request.members {
             plan.0.insert(m.vehicle, if m.name == self.cav { SpeedIntent::Stop } else { SpeedIntent::Keep });
         }
-        Some(Coordination { plan, transcript: serde_json::json!({ "method": "stop-until" }), stats: None, rounds: Vec::new() })
+        Some(Coordination {
+            plan,
+            transcript: serde_json::json!({ "method": "stop-until" }),
+            stats: None,
+            rounds: Vec::new(),
+        })
     }
 }
 

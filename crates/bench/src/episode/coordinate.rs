@@ -708,7 +708,14 @@ mod tests {
         assert!(n.recently_negotiated(&[0, 1], params.cooldown_s - 0.01, &params));
         assert!(!n.recently_negotiated(&[0, 1], params.cooldown_s, &params));
         let never = Arrival { at: 9.0, round: None, plan: JointPlan::default(), all_failed: false };
-        n.pending.push(Pending { record: 0, members: vec![1], arrivals: vec![never], deadline: 9.0, hold_for: 1.0, started: 0.0 });
+        n.pending.push(Pending {
+            record: 0,
+            members: vec![1],
+            arrivals: vec![never],
+            deadline: 9.0,
+            hold_for: 1.0,
+            started: 0.0,
+        });
         assert!(n.recently_negotiated(&[1, 2], 5.0, &params), "a member's negotiation is under way");
         keep_holding(&mut agents, &[0, 1], 4.0);
         assert_eq!(agents[0].hold.map(|h| h.until), Some(4.0));
@@ -869,7 +876,12 @@ mod tests {
 
     /// Figures whose modelled latency (120 completion tokens/s by default) is `s` seconds.
     fn taking(s: f64) -> NegotiationStats {
-        NegotiationStats { negotiations: 1, rounds: 1, critical_completion_tokens: (s * 120.0) as u64, ..Default::default() }
+        NegotiationStats {
+            negotiations: 1,
+            rounds: 1,
+            critical_completion_tokens: (s * 120.0) as u64,
+            ..Default::default()
+        }
     }
 
     /// The two CAVs of `ic_straight_straight_01` driven to their first conflict.
@@ -1024,7 +1036,8 @@ mod tests {
         use SpeedIntent::{Faster, Stop};
         let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::EachRound));
         let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
-        let mut stub = Stub { intents: vec![Faster, Stop], stats: taking(10.0), rounds: vec![(vec![Stop, Stop], taking(0.25))] };
+        let mut stub =
+            Stub { intents: vec![Faster, Stop], stats: taking(10.0), rounds: vec![(vec![Stop, Stop], taking(0.25))] };
         x.coordinate(&mut n, &g, &mut stub);
         x.next_step(&mut n);
         x.next_step(&mut n);
