@@ -97,6 +97,13 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     let st = slow.process.as_ref().unwrap();
     assert!(first.latency_s > 1.0, "{}", first.latency_s);
     assert!(st.critical_completion_tokens > 0 && st.critical_calls > 0);
-    // While it runs the CAVs keep their own intents: on this route they meet and collide.
-    assert!(slow.collisions > ideal.collisions, "{} vs {}", slow.collisions, ideal.collisions);
+    // While it runs the members drive the interim plan (the rule order, each computing it
+    // alone): no collision. Keeping their own intents instead (`interim = "own"`, colmin
+    // before issue 16), they meet and collide on this route.
+    assert_eq!((slow.collisions, slow.pending_collisions), (0, 0));
+    cfg.negotiation.interim = colmin_negotiate::Interim::Own;
+    let mut c = colmin_negotiate::coordinator_with("colmin", &cfg.methods(), 0, &backends).unwrap();
+    let own = run_episode(s, Traffic::None, c.as_mut(), 0, &cfg).unwrap();
+    assert!(own.collisions > ideal.collisions, "{} vs {}", own.collisions, ideal.collisions);
+    assert_eq!(own.pending_collisions, own.collisions);
 }
