@@ -433,18 +433,32 @@ struct BenchArgs {
 /// The arguments of `colmin doctor`.
 #[derive(clap::Args)]
 struct DoctorArgs {
-    /// The server's base URL, e.g. http://127.0.0.1:8000/v1.
+    /// The server's base URL, e.g. http://127.0.0.1:8000/v1 (every role's model; overrides
+    /// --config's [models]).
     #[arg(long)]
-    llm: String,
+    llm: Option<String>,
     /// The model id to probe (default: the first the server lists).
     #[arg(long)]
     model: Option<String>,
     /// Name of the environment variable that holds the API key (default OPENAI_API_KEY).
     #[arg(long)]
     api_key_env: Option<String>,
-    /// Per-request timeout, seconds.
-    #[arg(long, default_value_t = 20.0)]
-    timeout: f64,
+    /// Per-request timeout, seconds (default 20 with --llm; with --config, the configured one).
+    #[arg(long)]
+    timeout: Option<f64>,
+    /// The configuration a run will use: each role's model in its [models] section is checked
+    /// as the run will use it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Structured output for every server: auto, off, required, json_schema, json_object,
+    /// guided_json (overrides the configured json_mode).
+    #[arg(long)]
+    json_mode: Option<String>,
+    /// Measure the latency profile of the negotiator's server (time to first token, prefill
+    /// and decode rates, cached-prefix prefill where the server reports cached tokens) and
+    /// write it to this file as a TOML [latency] section.
+    #[arg(long)]
+    write_latency: Option<PathBuf>,
 }
 
 /// The arguments of `colmin render`.
@@ -929,35 +943,103 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// `colmin doctor`.
+/// `colmin doctor`: every role's model as the run would use it, one line per role; the
+/// first problem is the command's error (printed once).
 fn cmd_doctor(a: DoctorArgs) -> Result<()> {
-    let DoctorArgs { llm, model, api_key_env, timeout } = a;
-    let mut sc = colmin_openai::ServerConfig::new(&llm, model.as_deref().unwrap_or(""));
-    if let Some(k) = api_key_env {
-        sc.api_key_env = k;
+    let models = doctor_models(&a)?;
+    let mut servers: Vec<(colmin_openai::ServerConfig, Vec<colmin_llm::Role>)> = Vec::new();
+    let mut lines = Vec::new();
+    for (role, (name, spec)) in colmin_llm::Role::ALL.into_iter().zip(models.roles()) {
+        match spec {
+            colmin_models::ModelSpec::Server(c) => match servers.iter_mut().find(|(k, _)| k == c) {
+                Some((_, roles)) => roles.push(role),
+                None => servers.push((c.clone(), vec![role])),
+            },
+            other => lines.push(format!("ok      {name:<18} {} (in process: nothing to reach)", other.describe())),
+        }
     }
-    sc.timeout_s = timeout;
-    if model.is_none() {
-        // Probe the first model the server lists.
-        let probe = colmin_openai::ServerConfig { model: "probe".into(), ..sc.clone() };
-        if let Ok(m) = colmin_openai::ServerModel::new(probe) {
-            if let Ok(list) = m.list_models() {
-                if let Some(first) = list.first() {
-                    sc.model = first.clone();
-                }
+    let mut problems = Vec::new();
+    for (config, roles) in &servers {
+        let report = colmin_openai::doctor_roles(config, roles);
+        print!("{report}");
+        let form = report.form().map_or("not known", colmin_openai::OutputForm::as_str);
+        match report.problem() {
+            None => lines.extend(roles.iter().map(|r| {
+                format!("ok      {:<18} {} at {} (structured output {form})", r.as_str(), config.model, config.base())
+            })),
+            Some(p) => problems.push(format!("{}: {p}", roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(", "))),
+        }
+    }
+    for line in &lines {
+        println!("{line}");
+    }
+    if let Some(first) = problems.first() {
+        let more = if problems.len() > 1 { format!(" (and {} more servers failed)", problems.len() - 1) } else { String::new() };
+        bail!("{first}{more}");
+    }
+    if let Some(path) = &a.write_latency {
+        let Some((config, _)) = servers.first() else { bail!("--write-latency: no role's model is a server") };
+        let profile = colmin_openai::profile(config).map_err(|e| anyhow::anyhow!("measuring the latency profile: {e}"))?;
+        std::fs::write(path, profile.to_toml(&format!("{} at {}", config.model, config.base())))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "latency {:.0} prefill tokens/s, {:.1} decode tokens/s, {:.3} s per call, first token {:.3} s, cached prefill {}: written to {}",
+            profile.prefill_tokens_per_s,
+            profile.decode_tokens_per_s,
+            profile.per_call_s,
+            profile.first_token_s,
+            profile.cached_prefill_tokens_per_s.map_or("not reported".into(), |c| format!("{c:.0} tokens/s")),
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The models `colmin doctor` checks: --config's [models], every role replaced by --llm's
+/// server when given, with --timeout, --api-key-env and --json-mode applied to every server.
+fn doctor_models(a: &DoctorArgs) -> Result<colmin_models::ModelsConfig> {
+    let mut models = match (&a.config, &a.llm) {
+        (_, Some(llm)) => {
+            let mut sc = colmin_openai::ServerConfig::new(llm, a.model.as_deref().unwrap_or(""));
+            sc.timeout_s = 20.0;
+            if a.model.is_none() {
+                sc.model = first_listed_model(&sc);
+            }
+            colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Server(sc))
+        }
+        (Some(path), None) => load_config(Some(path))?.models,
+        (None, None) => bail!("name a server (--llm URL) or the configuration a run will use (--config FILE)"),
+    };
+    let json_mode = match a.json_mode.as_deref() {
+        Some(m) => Some(colmin_openai::JsonMode::parse(m).with_context(|| {
+            format!("--json-mode {m}: expected auto, off, required, json_schema, json_object or guided_json")
+        })?),
+        None => None,
+    };
+    for spec in models.roles_mut() {
+        if let colmin_models::ModelSpec::Server(c) = spec {
+            if let Some(k) = &a.api_key_env {
+                c.api_key_env = k.clone();
+            }
+            if let Some(t) = a.timeout {
+                c.timeout_s = t;
+            }
+            if let Some(m) = json_mode {
+                c.json_mode = m;
             }
         }
-        if sc.model.is_empty() {
-            sc.model = "unknown".into();
-        }
     }
-    let report = colmin_openai::doctor(&sc);
-    print!("{report}");
-    if let Some(p) = report.problem() {
-        bail!("{p}");
-    }
-    println!("ok: {} at {} answers every role", sc.model, sc.base_url);
-    Ok(())
+    Ok(models)
+}
+
+/// The first model the server at `sc` lists (`unknown` when it lists none or cannot be asked).
+fn first_listed_model(sc: &colmin_openai::ServerConfig) -> String {
+    let probe = colmin_openai::ServerConfig { model: "probe".into(), ..sc.clone() };
+    colmin_openai::ServerModel::new(probe)
+        .ok()
+        .and_then(|m| m.list_models().ok())
+        .and_then(|list| list.into_iter().next())
+        .unwrap_or_else(|| "unknown".into())
 }
 
 /// `colmin render`.

@@ -176,6 +176,12 @@ pub struct ChatRequest {
     /// GGUF backend); derived from the prompt's data, so never serialised.
     #[serde(skip)]
     pub constraint_schema: Option<serde_json::Value>,
+    /// When the answer stops being useful (the negotiation's time budget, counted from its
+    /// start): a backend that cannot answer by then gives up, retries nothing past it and
+    /// cancels what it sent ([`ChatError::Timeout`]). `None`: only the backend's own timeouts.
+    /// An in-process instant, never serialised.
+    #[serde(skip)]
+    pub deadline: Option<std::time::Instant>,
 }
 
 /// Typed data attached to a request in-process: any `Send + Sync` value, shared by reference
@@ -217,6 +223,7 @@ impl ChatRequest {
             typed: None,
             response_schema: None,
             constraint_schema: None,
+            deadline: None,
         }
     }
 
@@ -230,6 +237,17 @@ impl ChatRequest {
     pub fn with_context(mut self, context: serde_json::Value) -> Self {
         self.context = Some(context);
         self
+    }
+
+    /// The same request answering by `deadline` at the latest.
+    pub fn with_deadline(mut self, deadline: Option<std::time::Instant>) -> Self {
+        self.deadline = deadline;
+        self
+    }
+
+    /// The time left until the deadline (zero once it has passed); `None` without one.
+    pub fn time_left(&self) -> Option<std::time::Duration> {
+        self.deadline.map(|d| d.saturating_duration_since(std::time::Instant::now()))
     }
 
     /// The content of the last user message, if any.
@@ -286,15 +304,21 @@ pub enum UsageSource {
     Estimated,
     /// Counted with a real BPE tokenizer on the client (the server reported none).
     Counted,
+    /// The server reported counts that cannot be true (more completion tokens than
+    /// `max_tokens`, a prompt count far from the prompt's own): they were discarded and the
+    /// tokens counted on the client instead.
+    #[serde(rename = "server_implausible")]
+    Implausible,
 }
 
 impl UsageSource {
-    /// The name used in results: `server`, `estimated` or `counted`.
+    /// The name used in results: `server`, `estimated`, `counted` or `server_implausible`.
     pub fn as_str(self) -> &'static str {
         match self {
             UsageSource::Server => "server",
             UsageSource::Estimated => "estimated",
             UsageSource::Counted => "counted",
+            UsageSource::Implausible => "server_implausible",
         }
     }
 }

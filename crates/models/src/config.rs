@@ -112,6 +112,17 @@ impl ModelsConfig {
         ]
     }
 
+    /// The five roles' models, mutably, in [`ModelsConfig::roles`]' order.
+    pub fn roles_mut(&mut self) -> [&mut ModelSpec; 5] {
+        [
+            &mut self.negotiator,
+            &mut self.candidates,
+            &mut self.consensus,
+            &mut self.shallow_reflection,
+            &mut self.deep_reflection,
+        ]
+    }
+
     /// Checks every role's model; the message names the role.
     pub fn validate(&self) -> Result<(), String> {
         for (role, spec) in self.roles() {

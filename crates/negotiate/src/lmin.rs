@@ -175,7 +175,7 @@ impl<'m> Negotiation<'m> {
             feedback: Vec::new(),
             rule: None,
             overconfident: Vec::new(),
-            calls: Calls { m, seed, acc: Accounting::default(), repairs: Vec::new(), round: 0 },
+            calls: Calls { m, seed, acc: Accounting::default(), repairs: Vec::new(), round: 0, deadline: deadline(request) },
         }
     }
 
@@ -455,6 +455,15 @@ struct Calls<'m> {
     repairs: Vec<Repair>,
     /// The round the calls are made in.
     round: usize,
+    /// When the plan stops being useful: the request's `budget_s` from the negotiation's start
+    /// (every request carries it; a server's client waits and retries no longer).
+    deadline: Option<std::time::Instant>,
+}
+
+/// The negotiation's deadline: `budget_s` from now.
+fn deadline(request: &NegotiationRequest) -> Option<std::time::Instant> {
+    let budget = request.budget_s.filter(|b| b.is_finite() && *b >= 0.0)?;
+    std::time::Duration::try_from_secs_f64(budget).ok().and_then(|b| std::time::Instant::now().checked_add(b))
 }
 
 impl Calls<'_> {
@@ -474,6 +483,7 @@ impl Calls<'_> {
             typed: Some(TypedContext::new(ctx)),
             response_schema: Some(crate::schemas::schema(role)),
             constraint_schema,
+            deadline: self.deadline,
         }
     }
 

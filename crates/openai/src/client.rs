@@ -58,17 +58,20 @@
 //! (which are scrubbed of it even where a server echoes it back) or caches.
 
 use std::fmt;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::time::{Duration, SystemTime};
+use std::time::{Duration, Instant, SystemTime};
 
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
 use colmin_llm::{
     count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens, ChatError, ChatModel, ChatRequest,
-    ChatResponse, Usage, UsageSource,
+    ChatResponse, Speaker, Usage, UsageSource,
 };
+
+pub use crate::forms::{JsonMode, OutputForm};
+use crate::forms::{format_refused, plausible_usage, FormState, Refusal};
 
 /// The largest response body a [`ServerModel`] reads (4 MiB).
 pub const MAX_RESPONSE_BYTES: u64 = 4 * 1024 * 1024;
@@ -76,28 +79,17 @@ pub const MAX_RESPONSE_BYTES: u64 = 4 * 1024 * 1024;
 /// How much of a server's error body goes into an error message, in characters.
 const SNIPPET_CHARS: usize = 300;
 
-/// Whether to ask the server for schema-constrained JSON (`response_format` with a JSON schema).
+/// Where a request's system message goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum JsonMode {
-    /// Send it with requests that have a schema; if the server rejects it, stop sending it.
+pub enum SystemMode {
+    /// Sent as a `system` message.
     #[default]
-    Auto,
-    /// Never send it (the prompt still asks for JSON in words).
-    Off,
-    /// Always send it; a server that rejects it is an error.
-    Required,
-}
-
-impl JsonMode {
-    /// The configuration name: `auto`, `off` or `required`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            JsonMode::Auto => "auto",
-            JsonMode::Off => "off",
-            JsonMode::Required => "required",
-        }
-    }
+    Keep,
+    /// Folded into the first user turn (system text, a blank line, the user's text), as Gemma's
+    /// own template does: for servers whose chat template drops system messages (for instance
+    /// llama-cpp-python's `gemma` chat format).
+    Fold,
 }
 
 /// How to reach an OpenAI-compatible server, and how patiently. It holds the *name* of the
@@ -134,14 +126,27 @@ pub struct ServerConfig {
     pub retry_after_max_s: f64,
     /// The most requests of one [`ServerModel`] on the wire at once (default 8).
     pub max_in_flight: usize,
-    /// Whether to ask for schema-constrained JSON (default [`JsonMode::Auto`]).
+    /// Whether, and in which form, to ask for schema-constrained JSON (default
+    /// [`JsonMode::Auto`]: the forms in turn, see [`crate::forms`]).
     pub json_mode: JsonMode,
+    /// Where the system message goes (default [`SystemMode::Keep`]; `"fold"` for servers whose
+    /// template drops system messages).
+    pub system: SystemMode,
+    /// Whether to ask for a streamed answer (`stream: true`, read as server-sent events; default
+    /// false). A server that stops generating only when a *streamed* request's connection closes
+    /// (llama-cpp-python) needs it for an abandoned request to be cancelled; a server that
+    /// answers with a plain completion anyway is read as usual.
+    pub stream: bool,
+    /// Whether a request's deadline (the negotiation's time budget) bounds its wait and retries
+    /// (default true); false: only `timeout_s` and `max_retries` do.
+    pub follow_budget: bool,
 }
 
 impl Default for ServerConfig {
     /// `http://127.0.0.1:8000/v1`, no model (it must be set), key in `$OPENAI_API_KEY`, the
     /// request's own sampling, 60 s timeout, 4 retries with backoff 0.5 s doubling to 8 s,
-    /// `Retry-After` up to 60 s, 8 requests in flight, JSON mode auto.
+    /// `Retry-After` up to 60 s, 8 requests in flight, JSON mode auto, system messages kept, no
+    /// streaming, the request's deadline followed.
     fn default() -> Self {
         ServerConfig {
             base_url: "http://127.0.0.1:8000/v1".into(),
@@ -158,6 +163,9 @@ impl Default for ServerConfig {
             retry_after_max_s: 60.0,
             max_in_flight: 8,
             json_mode: JsonMode::Auto,
+            system: SystemMode::Keep,
+            stream: false,
+            follow_budget: true,
         }
     }
 }
@@ -358,10 +366,6 @@ impl Drop for Permit<'_> {
     }
 }
 
-const JSON_UNKNOWN: u8 = 0;
-const JSON_SUPPORTED: u8 = 1;
-const JSON_UNSUPPORTED: u8 = 2;
-
 type Sleep = dyn Fn(Duration) + Send + Sync;
 
 /// A [`ChatModel`] served by an OpenAI-compatible HTTP server (see the [module docs](self)).
@@ -371,7 +375,7 @@ pub struct ServerModel {
     base: String,
     agent: ureq::Agent,
     gate: Gate,
-    json_support: AtomicU8,
+    forms: FormState,
     sleep: Arc<Sleep>,
     /// Calls in a row that ended with the server unreachable (see [`FAIL_FAST_AFTER`]).
     unreachable_streak: std::sync::atomic::AtomicU32,
@@ -398,12 +402,28 @@ impl fmt::Debug for ServerModel {
     }
 }
 
+/// How long one answer took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timing {
+    /// When the first content of a streamed answer came, from the request's start (`None`: the
+    /// answer was not streamed).
+    pub first_token: Option<Duration>,
+    /// The whole exchange.
+    pub elapsed: Duration,
+    /// The prompt tokens the server says it took from its cache.
+    pub cached_tokens: Option<u64>,
+}
+
 /// What came back from one HTTP exchange.
 struct HttpAnswer {
     status: u16,
     body: String,
     retry_after: Option<String>,
     location: Option<String>,
+    /// When a streamed answer's first content came, from the request's start.
+    first_token: Option<Duration>,
+    /// How long the exchange took.
+    elapsed: Duration,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -437,7 +457,7 @@ impl ServerModel {
             base: config.base().to_string(),
             agent: agent_config.into(),
             gate: Gate::new(config.max_in_flight),
-            json_support: AtomicU8::new(JSON_UNKNOWN),
+            forms: FormState::default(),
             sleep: Arc::new(std::thread::sleep),
             unreachable_streak: std::sync::atomic::AtomicU32::new(0),
             config,
@@ -456,14 +476,22 @@ impl ServerModel {
         &self.config
     }
 
-    /// Whether the server accepted `response_format` with a JSON schema: `None` until a request
-    /// with a schema has been answered, then `Some(true)` or `Some(false)`.
+    /// Whether the server constrains answers to a schema: `None` until a request with a schema
+    /// has been answered, then whether the form it was answered in constrains
+    /// ([`ServerModel::output_form`]).
     pub fn json_mode_supported(&self) -> Option<bool> {
-        match self.json_support.load(Ordering::SeqCst) {
-            JSON_SUPPORTED => Some(true),
-            JSON_UNSUPPORTED => Some(false),
-            _ => None,
-        }
+        self.forms.accepted().map(OutputForm::constrains)
+    }
+
+    /// The structured-output form the server last answered a request with a schema in (`None`
+    /// until one was; [`OutputForm::None`] when it took none of the forms `json_mode` allows).
+    pub fn output_form(&self) -> Option<OutputForm> {
+        self.forms.accepted()
+    }
+
+    /// The forms the server refused by name.
+    pub fn refused_forms(&self) -> Vec<OutputForm> {
+        self.forms.refused()
     }
 
     /// The ids of the models the server lists (`GET {base}/models`), retried like a chat
@@ -476,10 +504,10 @@ impl ServerModel {
     pub fn list_models_detailed(&self) -> Result<Vec<String>, ServerError> {
         let key = self.api_key_checked()?;
         let url = format!("{}/models", self.base);
-        let result = self.retry(|retry| {
+        let result = self.retry(None, |retry| {
             let answer = {
                 let _permit = self.gate.acquire();
-                self.exchange(&url, None, key.as_deref(), retry)?
+                self.exchange(&url, None, key.as_deref(), retry, None)?
             };
             if !(200..300).contains(&answer.status) {
                 return Err(self.status_error(&answer, &url, Endpoint::Models));
@@ -493,63 +521,97 @@ impl ServerModel {
     pub fn chat_detailed(&self, request: &ChatRequest) -> Result<ChatResponse, ServerError> {
         let key = self.api_key_checked()?;
         let url = format!("{}/chat/completions", self.base);
-        let mode = self.config.json_mode;
-        let mut use_schema = request.response_schema.is_some()
-            && match mode {
-                JsonMode::Off => false,
-                JsonMode::Required => true,
-                JsonMode::Auto => self.json_mode_supported() != Some(false),
+        let deadline = if self.config.follow_budget { request.deadline } else { None };
+        let result = self.retry(deadline, |retry| self.attempt(request, &url, key.as_deref(), retry, deadline));
+        result.map(|(response, _)| response).map_err(|e| e.redacted(key.as_deref()))
+    }
+
+    /// [`ServerModel::chat_detailed`] with how long the answer took (`deadline`s are not
+    /// followed, nothing is retried): what [`crate::doctor::profile`] measures with.
+    pub fn chat_timed(&self, request: &ChatRequest) -> Result<(ChatResponse, Timing), ServerError> {
+        let key = self.api_key_checked()?;
+        let url = format!("{}/chat/completions", self.base);
+        self.attempt(request, &url, key.as_deref(), 0, None).map_err(|e| e.redacted(key.as_deref()))
+    }
+
+    /// One attempt of a chat call: in the form the server takes (the next one at once when it
+    /// refuses one, see [`crate::forms`]).
+    fn attempt(
+        &self,
+        request: &ChatRequest,
+        url: &str,
+        key: Option<&str>,
+        retry: u32,
+        deadline: Option<Instant>,
+    ) -> Result<(ChatResponse, Timing), ServerError> {
+        let forms = self.config.json_mode.forms();
+        // Forms refused in this call without a reason: blamed only once another form works.
+        let (mut skip, mut suspects) = (0u8, 0u8);
+        loop {
+            let form = match &request.response_schema {
+                None => OutputForm::None,
+                Some(_) => self.forms.next(forms, skip).ok_or_else(|| self.no_form_left(url))?,
             };
-        // A 400/422 that did not name the schema: it is the schema's fault only if the request
-        // then succeeds without it.
-        let mut suspect_schema = false;
-        let result = self.retry(|retry| loop {
-            let body = self.request_body(request, use_schema);
-            let bytes = serde_json::to_vec(&body).map_err(|e| {
+            let bytes = serde_json::to_vec(&self.request_body(request, form)).map_err(|e| {
                 ServerError::new(ServerErrorKind::InvalidConfig, None, format!("unencodable request: {e}"))
             })?;
             let answer = {
                 let _permit = self.gate.acquire();
-                self.exchange(&url, Some(&bytes), key.as_deref(), retry)?
+                self.exchange(url, Some(&bytes), key, retry, deadline)?
             };
             if (200..300).contains(&answer.status) {
-                let response = self.parse_completion(&answer.body, request)?;
-                if use_schema {
-                    self.json_support.store(JSON_SUPPORTED, Ordering::SeqCst);
-                } else if suspect_schema {
-                    self.json_support.store(JSON_UNSUPPORTED, Ordering::SeqCst);
+                let (response, cached_tokens) = self.parse_completion(&answer.body, request)?;
+                if request.response_schema.is_some() {
+                    self.forms.answered(form, suspects);
                 }
-                return Ok(response);
+                let timing = Timing { first_token: answer.first_token, elapsed: answer.elapsed, cached_tokens };
+                return Ok((response, timing));
             }
-            if use_schema && schema_rejected(answer.status, &answer.body) {
-                if mode == JsonMode::Required {
-                    if mentions_schema(&answer.body) {
-                        self.json_support.store(JSON_UNSUPPORTED, Ordering::SeqCst);
-                    }
-                    return Err(ServerError::new(
-                        ServerErrorKind::Rejected,
-                        Some(answer.status),
-                        format!(
-                            "json_mode = \"required\", so the request carried response_format (json_schema), and {url} \
-                             rejected it: {} {}: {}. If the server cannot constrain output to a JSON schema, set \
-                             json_mode = \"auto\" or \"off\"",
-                            answer.status,
-                            reason(answer.status),
-                            snippet(&answer.body)
-                        ),
-                    ));
-                }
-                use_schema = false;
-                if mentions_schema(&answer.body) {
-                    self.json_support.store(JSON_UNSUPPORTED, Ordering::SeqCst);
-                } else {
-                    suspect_schema = true;
-                }
-                continue;
+            let refusal = if form.constrains() { format_refused(answer.status, &answer.body) } else { None };
+            let Some(refusal) = refusal else {
+                return Err(self.status_error(&answer, url, Endpoint::Chat));
+            };
+            skip |= FormState::bit(form);
+            match refusal {
+                Refusal::Named => self.forms.refuse(form),
+                Refusal::Suspect => suspects |= FormState::bit(form),
             }
-            return Err(self.status_error(&answer, &url, Endpoint::Chat));
-        });
-        result.map_err(|e| e.redacted(key.as_deref()))
+            if self.forms.next(forms, skip).is_none() && self.config.json_mode != JsonMode::Auto {
+                return Err(self.form_refused(form, &answer, url));
+            }
+        }
+    }
+
+    /// The error when `json_mode` allows no form the server has not refused.
+    fn no_form_left(&self, url: &str) -> ServerError {
+        let refused: Vec<&str> = self.forms.refused().into_iter().map(OutputForm::as_str).collect();
+        ServerError::new(
+            ServerErrorKind::Rejected,
+            None,
+            format!(
+                "json_mode = \"{}\", and {url} refused every structured-output form it allows ({}); set \
+                 json_mode = \"auto\" (which falls back to none) or \"off\"",
+                self.config.json_mode.as_str(),
+                if refused.is_empty() { "none known".to_string() } else { refused.join(", ") }
+            ),
+        )
+    }
+
+    /// The error when the last form `json_mode` allows was refused.
+    fn form_refused(&self, form: OutputForm, answer: &HttpAnswer, url: &str) -> ServerError {
+        ServerError::new(
+            ServerErrorKind::Rejected,
+            Some(answer.status),
+            format!(
+                "json_mode = \"{}\", so the request carried a schema as {}, and {url} rejected it: {} {}: {}. If \
+                 the server cannot constrain output to a JSON schema, set json_mode = \"auto\" or \"off\"",
+                self.config.json_mode.as_str(),
+                form.as_str(),
+                answer.status,
+                reason(answer.status),
+                snippet(&answer.body)
+            ),
+        )
     }
 
     /// The API key, if set; an error if it cannot go into a header.
@@ -570,45 +632,80 @@ impl ServerModel {
         Ok(key.map(|k| k.trim().to_string()))
     }
 
-    /// The JSON body of a chat request.
-    fn request_body(&self, request: &ChatRequest, with_schema: bool) -> Value {
+    /// The JSON body of a chat request, its schema in `form`: the request's tightest schema
+    /// (its [`constraint_schema`](ChatRequest::constraint_schema), else its
+    /// [`response_schema`](ChatRequest::response_schema)).
+    fn request_body(&self, request: &ChatRequest, form: OutputForm) -> Value {
         let c = &self.config;
         let s = &request.sampling;
-        let messages: Vec<Value> =
-            request.messages.iter().map(|m| json!({"role": m.role.as_str(), "content": m.content})).collect();
+        let messages: Vec<Value> = self
+            .messages(request)
+            .into_iter()
+            .map(|(role, content)| json!({"role": role.as_str(), "content": content}))
+            .collect();
         let mut body = json!({
             "model": c.model,
             "messages": messages,
             "temperature": c.temperature.unwrap_or(s.temperature),
             "top_p": c.top_p.unwrap_or(s.top_p),
-            "max_tokens": c.max_tokens.unwrap_or(s.max_tokens),
-            "stream": false,
+            "max_tokens": self.max_tokens(request),
+            "stream": c.stream,
         });
         if let Some(seed) = c.seed.or(s.seed) {
             body["seed"] = json!(seed);
         }
-        if with_schema {
-            if let Some(schema) = &request.response_schema {
-                body["response_format"] = json!({
-                    "type": "json_schema",
-                    "json_schema": {"name": request.role.as_str(), "schema": schema, "strict": true}
-                });
-            }
+        if c.stream {
+            body["stream_options"] = json!({"include_usage": true});
+        }
+        if let Some(schema) = request.constraint_schema.as_ref().or(request.response_schema.as_ref()) {
+            form.apply(&mut body, request.role.as_str(), schema);
         }
         body
     }
 
+    /// The `max_tokens` a request is sent with.
+    fn max_tokens(&self, request: &ChatRequest) -> u32 {
+        self.config.max_tokens.unwrap_or(request.sampling.max_tokens)
+    }
+
+    /// The messages as sent: with [`SystemMode::Fold`], the system text goes at the head of the
+    /// first user turn (a user turn of its own when there is none).
+    fn messages<'r>(&self, request: &'r ChatRequest) -> Vec<(Speaker, std::borrow::Cow<'r, str>)> {
+        use std::borrow::Cow;
+        let all = request.messages.iter().map(|m| (m.role, Cow::Borrowed(m.content.as_str())));
+        if self.config.system == SystemMode::Keep {
+            return all.collect();
+        }
+        let system: Vec<&str> =
+            request.messages.iter().filter(|m| m.role == Speaker::System).map(|m| m.content.as_str()).collect();
+        let mut out: Vec<(Speaker, Cow<str>)> = all.filter(|(role, _)| *role != Speaker::System).collect();
+        if system.is_empty() {
+            return out;
+        }
+        let head = system.join("\n\n");
+        match out.iter_mut().find(|(role, _)| *role == Speaker::User) {
+            Some((_, content)) => *content = Cow::Owned(format!("{head}\n\n{content}")),
+            None => out.insert(0, (Speaker::User, Cow::Owned(head))),
+        }
+        out
+    }
+
     /// One HTTP exchange: GET when `body` is `None`, else POST of JSON; `retry` is how many
-    /// attempts of the same call came before (sent as [`RETRY_HEADER`]).
+    /// attempts of the same call came before (sent as [`RETRY_HEADER`]). It waits at most
+    /// `timeout_s`, and never past `deadline`: then the connection is closed, which tells the
+    /// server that nobody waits for the answer any more.
     fn exchange(
         &self,
         url: &str,
         body: Option<&[u8]>,
         key: Option<&str>,
         retry: u32,
+        deadline: Option<Instant>,
     ) -> Result<HttpAnswer, ServerError> {
+        let (wait, budgeted) = self.wait(deadline).ok_or_else(|| out_of_budget(url, None))?;
         let auth = key.map(|k| format!("Bearer {k}"));
         let retry = retry.to_string();
+        let started = Instant::now();
         let sent = match body {
             None => {
                 let mut req =
@@ -616,7 +713,7 @@ impl ServerModel {
                 if let Some(auth) = &auth {
                     req = req.header("authorization", auth);
                 }
-                req.call()
+                req.config().timeout_global(Some(wait)).build().call()
             }
             Some(bytes) => {
                 let mut req = self
@@ -628,26 +725,60 @@ impl ServerModel {
                 if let Some(auth) = &auth {
                     req = req.header("authorization", auth);
                 }
-                req.send(bytes)
+                req.config().timeout_global(Some(wait)).build().send(bytes)
             }
         };
-        let mut response = sent.map_err(|e| self.transport_error(e, url))?;
+        let timed_out = |e: ServerError| {
+            if budgeted && e.kind == ServerErrorKind::Timeout {
+                out_of_budget(url, Some(started.elapsed()))
+            } else {
+                e
+            }
+        };
+        let mut response = sent.map_err(|e| timed_out(self.transport_error(e, url)))?;
         let status = response.status().as_u16();
         let header =
             |name: &str| response.headers().get(name).and_then(|v| v.to_str().ok()).map(|v| v.trim().to_string());
         let (retry_after, location) = (header("retry-after"), header("location"));
+        let streamed = header("content-type").is_some_and(|v| v.to_ascii_lowercase().contains("text/event-stream"));
         // A body announced over the limit is refused before it is read: at once, and the same
         // way however fast it would have come (reading it could race with the timeout).
         if header("content-length").and_then(|v| v.parse::<u64>().ok()).is_some_and(|n| n > MAX_RESPONSE_BYTES) {
             return Err(too_large(url));
         }
-        let bytes = response
-            .body_mut()
-            .with_config()
-            .limit(MAX_RESPONSE_BYTES)
-            .read_to_vec()
-            .map_err(|e| self.transport_error(e, url))?;
-        Ok(HttpAnswer { status, body: String::from_utf8_lossy(&bytes).into_owned(), retry_after, location })
+        let reader = response.body_mut().with_config().limit(MAX_RESPONSE_BYTES).reader();
+        let (body, first_token) = if streamed {
+            crate::stream::read_events(reader, started).map_err(|e| timed_out(self.io_error(e, url)))?
+        } else {
+            let mut bytes = Vec::new();
+            std::io::Read::read_to_end(&mut { reader }, &mut bytes).map_err(|e| timed_out(self.io_error(e, url)))?;
+            (String::from_utf8_lossy(&bytes).into_owned(), None)
+        };
+        Ok(HttpAnswer { status, body, retry_after, location, first_token, elapsed: started.elapsed() })
+    }
+
+    /// How long an exchange may wait: `timeout_s`, cut to what is left before `deadline`
+    /// (true then); `None` once the deadline has passed.
+    fn wait(&self, deadline: Option<Instant>) -> Option<(Duration, bool)> {
+        let timeout = Duration::try_from_secs_f64(self.config.timeout_s).unwrap_or(Duration::from_secs(60));
+        match deadline {
+            None => Some((timeout, false)),
+            Some(d) => {
+                let left = d.saturating_duration_since(Instant::now());
+                (!left.is_zero()).then_some((timeout.min(left), left <= timeout))
+            }
+        }
+    }
+
+    /// An I/O error reading a body (ureq wraps its own errors in one) as a [`ServerError`].
+    fn io_error(&self, e: std::io::Error, url: &str) -> ServerError {
+        if e.get_ref().is_some_and(|inner| inner.is::<ureq::Error>()) {
+            if let Some(Ok(inner)) = e.into_inner().map(|inner| inner.downcast::<ureq::Error>()) {
+                return self.transport_error(*inner, url);
+            }
+            return ServerError::new(ServerErrorKind::Unreachable, None, format!("reading the answer from {url} failed"));
+        }
+        self.transport_error(ureq::Error::Io(e), url)
     }
 
     /// A ureq error as a [`ServerError`].
@@ -730,8 +861,9 @@ impl ServerModel {
         error
     }
 
-    /// Reads a chat completion.
-    fn parse_completion(&self, body: &str, request: &ChatRequest) -> Result<ChatResponse, ServerError> {
+    /// Reads a chat completion, and the cached prompt tokens its usage reports
+    /// (`usage.prompt_tokens_details.cached_tokens`), if any.
+    fn parse_completion(&self, body: &str, request: &ChatRequest) -> Result<(ChatResponse, Option<u64>), ServerError> {
         let bad = |msg: String| ServerError::new(ServerErrorKind::BadResponse, None, msg);
         let value: Value =
             serde_json::from_str(body).map_err(|e| bad(format!("the answer is not JSON ({e}): {}", snippet(body))))?;
@@ -763,28 +895,41 @@ impl ServerModel {
             let completion_tokens = token_count(u.get("completion_tokens")?)?;
             Some(Usage { prompt_tokens, completion_tokens })
         });
-        let (usage, usage_source) = match reported.filter(|u| u.total() > 0) {
-            Some(usage) => (usage, UsageSource::Server),
-            None => match (count_prompt_tokens(&request.messages), count_tokens(&text)) {
-                (Some(prompt_tokens), Some(completion_tokens)) => {
-                    (Usage { prompt_tokens, completion_tokens }, UsageSource::Counted)
-                }
-                _ => (
-                    Usage {
-                        prompt_tokens: estimate_prompt_tokens(&request.messages),
-                        completion_tokens: estimate_tokens(&text),
-                    },
-                    UsageSource::Estimated,
-                ),
-            },
-        };
+        let (usage, usage_source) = self.usage(reported.filter(|u| u.total() > 0), request, &text);
         let model = value
             .get("model")
             .and_then(Value::as_str)
             .filter(|m| !m.trim().is_empty())
             .unwrap_or(&self.config.model)
             .to_string();
-        Ok(ChatResponse { text, usage, usage_source, model })
+        let cached = value.pointer("/usage/prompt_tokens_details/cached_tokens").and_then(token_count);
+        Ok((ChatResponse { text, usage, usage_source, model }, cached))
+    }
+
+    /// The usage of an answer: the server's `reported` counts when they can be true of the
+    /// request ([`plausible_usage`]), else counted on the client ([`UsageSource::Counted`], or
+    /// [`UsageSource::Implausible`] when the server's counts were discarded).
+    fn usage(&self, reported: Option<Usage>, request: &ChatRequest, text: &str) -> (Usage, UsageSource) {
+        let estimate = estimate_prompt_tokens(&request.messages);
+        let discarded = match reported {
+            Some(usage) => match plausible_usage(&usage, self.max_tokens(request), estimate) {
+                Ok(()) => return (usage, UsageSource::Server),
+                Err(_) => true,
+            },
+            None => false,
+        };
+        let (usage, source) = match (count_prompt_tokens(&request.messages), count_tokens(text)) {
+            (Some(prompt_tokens), Some(completion_tokens)) => {
+                (Usage { prompt_tokens, completion_tokens }, UsageSource::Counted)
+            }
+            _ => (Usage { prompt_tokens: estimate, completion_tokens: estimate_tokens(text) }, UsageSource::Estimated),
+        };
+        (usage, if discarded { UsageSource::Implausible } else { source })
+    }
+
+    /// The wait before the retry after `attempts` attempts that ended with `e`.
+    fn delay(&self, e: &ServerError, attempts: u32) -> Duration {
+        e.retry_after.unwrap_or_else(|| self.backoff(attempts.saturating_sub(1)))
     }
 
     /// The delay before retry number `retry` (0 for the first): deterministic, doubling, capped.
@@ -795,8 +940,12 @@ impl ServerModel {
     }
 
     /// Runs `attempt` (given the number of attempts before it) until it succeeds, fails for
-    /// good, or the retries are spent.
-    fn retry<T>(&self, mut attempt: impl FnMut(u32) -> Result<T, ServerError>) -> Result<T, ServerError> {
+    /// good, the retries are spent, or the next one would start after `deadline`.
+    fn retry<T>(
+        &self,
+        deadline: Option<Instant>,
+        mut attempt: impl FnMut(u32) -> Result<T, ServerError>,
+    ) -> Result<T, ServerError> {
         let mut attempts = 0u32;
         let dead = self.unreachable_streak.load(Ordering::SeqCst) >= FAIL_FAST_AFTER;
         let max_retries = if dead { 0 } else { self.config.max_retries };
@@ -807,9 +956,12 @@ impl ServerModel {
                     self.unreachable_streak.store(0, Ordering::SeqCst);
                     return Ok(value);
                 }
-                Err(e) if e.is_retryable() && attempts <= max_retries => {
-                    let delay = e.retry_after.unwrap_or_else(|| self.backoff(attempts - 1));
-                    (self.sleep)(delay);
+                Err(e)
+                    if e.is_retryable()
+                        && attempts <= max_retries
+                        && deadline.is_none_or(|d| Instant::now() + self.delay(&e, attempts) < d) =>
+                {
+                    (self.sleep)(self.delay(&e, attempts));
                 }
                 Err(mut e) => {
                     if e.kind == ServerErrorKind::Unreachable {
@@ -839,6 +991,12 @@ impl ChatModel for ServerModel {
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         self.chat_detailed(request).map_err(ChatError::from)
     }
+
+    /// True: the server is sent each request's tightest schema (its `constraint_schema`), in
+    /// the form it takes.
+    fn constrains_output(&self) -> bool {
+        true
+    }
 }
 
 /// A token count: a non-negative integer (or an integral float, as some servers send).
@@ -864,6 +1022,13 @@ fn parse_model_list(body: &str) -> Result<Vec<String>, ServerError> {
         .collect())
 }
 
+/// The error of a call that cannot be answered before its deadline (the negotiation's time
+/// budget): a timeout whose message says so; `waited` is how long the last attempt waited.
+fn out_of_budget(url: &str, waited: Option<Duration>) -> ServerError {
+    let waited = waited.map(|w| format!(" (waited {:.1} s; the connection was closed)", w.as_secs_f64())).unwrap_or_default();
+    ServerError::new(ServerErrorKind::Timeout, None, format!("no answer within the budget from {url}{waited}"))
+}
+
 /// The error of an answer over [`MAX_RESPONSE_BYTES`] (announced, or found reading it).
 fn too_large(url: &str) -> ServerError {
     ServerError::new(
@@ -871,22 +1036,6 @@ fn too_large(url: &str) -> ServerError {
         None,
         format!("the answer from {url} is too large (over {} MiB)", MAX_RESPONSE_BYTES / (1024 * 1024)),
     )
-}
-
-/// Whether a 4xx answer to a request with `response_format` may be the server rejecting it.
-fn schema_rejected(status: u16, body: &str) -> bool {
-    match status {
-        400 | 422 => true,
-        401 | 403 | 404 | 408 | 429 => false,
-        400..=499 => mentions_schema(body),
-        _ => false,
-    }
-}
-
-/// Whether an error body talks about `response_format` or JSON schemas.
-fn mentions_schema(body: &str) -> bool {
-    let lower = body.to_ascii_lowercase();
-    ["response_format", "json_schema", "not supported", "unsupported"].iter().any(|w| lower.contains(w))
 }
 
 /// The message of an OpenAI-style (or FastAPI-style) error body.
@@ -1046,12 +1195,6 @@ mod tests {
         let long = "é".repeat(1000);
         let cut = snippet(&long);
         assert_eq!(cut.chars().count(), SNIPPET_CHARS + 3);
-        assert!(schema_rejected(400, "context too long"));
-        assert!(schema_rejected(422, ""));
-        assert!(schema_rejected(409, "response_format is not supported"));
-        assert!(!schema_rejected(409, "busy"));
-        assert!(!schema_rejected(401, "response_format"));
-        assert!(!schema_rejected(500, "response_format"));
     }
 
     #[test]
@@ -1071,7 +1214,7 @@ mod tests {
         let model = ServerModel::new(c).unwrap();
         let mut req = ChatRequest::new(colmin_llm::Role::Consensus, vec![colmin_llm::Message::user("q")]);
         req.response_schema = Some(json!({"type": "object"}));
-        let body = model.request_body(&req, true);
+        let body = model.request_body(&req, OutputForm::JsonSchema);
         assert_eq!(body["temperature"], json!(0.7));
         assert_eq!(body["top_p"], json!(1.0));
         assert_eq!(body["max_tokens"], json!(256));
@@ -1079,7 +1222,7 @@ mod tests {
         assert_eq!(body["messages"], json!([{"role": "user", "content": "q"}]));
         assert_eq!(body["response_format"]["json_schema"]["name"], json!("consensus"));
         assert_eq!(body["response_format"]["json_schema"]["strict"], json!(true));
-        let plain = model.request_body(&req, false);
+        let plain = model.request_body(&req, OutputForm::None);
         assert!(plain.get("response_format").is_none());
     }
 

@@ -4,9 +4,12 @@
 //! It lists the server's models (`GET /models`), then sends each [`Role`] a tiny probe (a
 //! prompt asking for `{"ok": true}`, with a tiny JSON schema), timing it and checking that the
 //! answer is JSON ([`extract_json`]) and whether the server took the schema
-//! (`response_format`). Failures are retried at most once (whatever `max_retries` says), and
-//! the probes are skipped when the listing shows the server is unreachable or refuses the key,
-//! so a dead server is diagnosed in seconds.
+//! (and in which structured-output form, [`crate::forms`]). Failures are retried at most once
+//! (whatever `max_retries` says), and the probes are skipped when the listing shows the server
+//! is unreachable or refuses the key, so a dead server is diagnosed in seconds. The report's
+//! [`Display`](fmt::Display) is its detail lines; [`DoctorReport::problem`] is the one line
+//! that says what is wrong (the command-line tool prints it once, as its error).
+//! [`crate::profile()`] measures a server's latency profile.
 //!
 //! ```
 //! use colmin_openai::testserver::{FakeReply, FakeServer};
@@ -28,7 +31,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use crate::client::{ServerConfig, ServerError, ServerErrorKind, ServerModel};
+use crate::client::{OutputForm, ServerConfig, ServerError, ServerErrorKind, ServerModel};
 use colmin_llm::{extract_json, ChatRequest, Message, Role, SamplingParams, Usage, UsageSource};
 
 /// What one probe got back.
@@ -55,9 +58,11 @@ pub struct Probe {
     pub latency_ms: f64,
     /// The answer, or why there was none.
     pub outcome: Result<ProbeAnswer, ServerError>,
-    /// Whether the server accepted `response_format` with a JSON schema, as known after this
-    /// probe (`None`: not known; `json_mode = "off"` never sends it).
+    /// Whether the server constrains answers to a schema, as known after this probe (`None`:
+    /// not known; `json_mode = "off"` never sends one).
     pub json_mode: Option<bool>,
+    /// The structured-output form the server answered in, as known after this probe.
+    pub form: Option<OutputForm>,
 }
 
 /// What [`doctor`] found.
@@ -108,8 +113,14 @@ fn millis(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1000.0
 }
 
-/// Checks the server `config` points at (see the [module docs](self)).
+/// Checks the server `config` points at for every role (see the [module docs](self)).
 pub fn doctor(config: &ServerConfig) -> DoctorReport {
+    doctor_roles(config, &Role::ALL)
+}
+
+/// Checks the server `config` points at for `roles` (one probe each, in that order): what a
+/// run's configuration uses it for.
+pub fn doctor_roles(config: &ServerConfig, roles: &[Role]) -> DoctorReport {
     let mut report = DoctorReport {
         base_url: config.base().to_string(),
         model: config.model.clone(),
@@ -140,7 +151,7 @@ pub fn doctor(config: &ServerConfig) -> DoctorReport {
     if hopeless {
         return report;
     }
-    for role in Role::ALL {
+    for &role in roles {
         let request = probe_request(role);
         let start = Instant::now();
         let outcome = model.chat_detailed(&request).map(|r| ProbeAnswer {
@@ -150,7 +161,13 @@ pub fn doctor(config: &ServerConfig) -> DoctorReport {
             usage_source: r.usage_source,
             model: r.model,
         });
-        report.probes.push(Probe { role, latency_ms: millis(start), outcome, json_mode: model.json_mode_supported() });
+        report.probes.push(Probe {
+            role,
+            latency_ms: millis(start),
+            outcome,
+            json_mode: model.json_mode_supported(),
+            form: model.output_form(),
+        });
     }
     report
 }
@@ -171,6 +188,11 @@ impl DoctorReport {
             Some(Ok(list)) => Some(list),
             _ => None,
         }
+    }
+
+    /// The structured-output form the server answered the probes in (the last probe's).
+    pub fn form(&self) -> Option<OutputForm> {
+        self.probes.iter().rev().find_map(|p| p.form)
     }
 
     /// Every error met, the listing's first.
@@ -272,10 +294,9 @@ impl fmt::Display for DoctorReport {
             writeln!(f, "probes  skipped")?;
         }
         for p in &self.probes {
-            let json_mode = match p.json_mode {
-                Some(true) => "json schema accepted",
-                Some(false) => "json schema not supported",
-                None => "json schema not tried",
+            let json_mode = match p.form {
+                Some(form) => format!("structured output {}", form.as_str()),
+                None => "structured output not tried".to_string(),
             };
             match &p.outcome {
                 Ok(a) => writeln!(
@@ -297,10 +318,7 @@ impl fmt::Display for DoctorReport {
                 }
             }
         }
-        match self.problem() {
-            Some(problem) => write!(f, "problem {problem}"),
-            None => write!(f, "ok      every role answered with JSON"),
-        }
+        Ok(())
     }
 }
 

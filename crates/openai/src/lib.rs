@@ -28,11 +28,15 @@
 
 pub mod client;
 pub mod doctor;
+pub mod forms;
+pub mod profile;
+mod stream;
 #[cfg(any(test, feature = "test-support"))]
 pub mod testserver;
 
 pub use client::{
-    JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
+    JsonMode, OutputForm, ServerConfig, SystemMode, Timing, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
     RETRY_HEADER,
 };
-pub use doctor::{doctor, probe_request, DoctorReport, Probe, ProbeAnswer, PROBE_MARKER};
+pub use profile::{profile, LatencyProfile};
+pub use doctor::{doctor, doctor_roles, probe_request, DoctorReport, Probe, ProbeAnswer, PROBE_MARKER};

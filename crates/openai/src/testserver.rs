@@ -546,6 +546,83 @@ fn reason(status: u16) -> &'static str {
     }
 }
 
+/// How a real server family takes (or refuses) each structured-output form, imitated with the
+/// error bodies those servers send ([`Dialect::judge`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dialect {
+    /// OpenAI, vLLM, SGLang, llama.cpp's `llama-server`: `json_schema` constrains; an unknown
+    /// parameter (`guided_json`) is a 400.
+    OpenAi,
+    /// llama-cpp-python 0.3.x's server: a `response_format` type other than `text` or
+    /// `json_object` fails its request validation, which it answers with a 500 naming the field
+    /// (the body 0.3.38 sends, less its file path);
+    /// `json_object` with a `schema` constrains; unknown parameters are ignored.
+    LlamaCppPython,
+    /// An older vLLM: `response_format` of type `json_schema` is a 400, `guided_json`
+    /// constrains.
+    GuidedJsonOnly,
+    /// A minimal FastAPI server without structured output: any `response_format` or
+    /// `guided_json` is a 422 naming it.
+    Plain,
+}
+
+impl Dialect {
+    /// What this dialect makes of a chat request's body: `Ok(true)` when it answers under the
+    /// schema, `Ok(false)` when it answers unconstrained, `Err` with the refusal it sends.
+    pub fn judge(self, body: &Value) -> Result<bool, FakeReply> {
+        let kind = body.get("response_format").and_then(|f| f.get("type")).and_then(Value::as_str);
+        let has_schema = body.get("response_format").and_then(|f| f.get("schema")).is_some();
+        let guided = body.get("guided_json").is_some();
+        match self {
+            Dialect::OpenAi => match (kind, guided) {
+                (_, true) => Err(FakeReply::Json {
+                    status: 400,
+                    body: json!({"error": {"message": "Unrecognized request argument supplied: guided_json", "type": "invalid_request_error", "param": null, "code": null}}),
+                    headers: Vec::new(),
+                    delay: Duration::ZERO,
+                }),
+                (Some("json_schema"), _) => Ok(true),
+                _ => Ok(false),
+            },
+            Dialect::LlamaCppPython => match kind {
+                Some("json_object") => Ok(has_schema),
+                None | Some("text") => Ok(false),
+                Some(other) => Err(FakeReply::Json {
+                    status: 500,
+                    body: json!({"error": {
+                        "message": format!("1 validation error:\n  {{'type': 'literal_error', 'loc': ('body', 'response_format', 'type'), 'msg': \"Input should be 'text' or 'json_object'\", 'input': '{other}', 'ctx': {{'expected': \"'text' or 'json_object'\"}}}}\n\n  File \"llama_cpp/server/app.py\", line 376, in create_chat_completion\n    POST /v1/chat/completions"),
+                        "type": "internal_server_error", "param": null, "code": null
+                    }}),
+                    headers: Vec::new(),
+                    delay: Duration::ZERO,
+                }),
+            },
+            Dialect::GuidedJsonOnly => match (kind, guided) {
+                (Some("json_schema"), _) => Err(FakeReply::Json {
+                    status: 400,
+                    body: json!({"object": "error", "message": "response_format json_schema is not supported; use guided_json", "type": "BadRequestError", "code": 400}),
+                    headers: Vec::new(),
+                    delay: Duration::ZERO,
+                }),
+                (_, true) => Ok(true),
+                _ => Ok(false),
+            },
+            Dialect::Plain => {
+                let field = if kind.is_some() { Some("response_format") } else { guided.then_some("guided_json") };
+                match field {
+                    Some(field) => Err(FakeReply::Json {
+                        status: 422,
+                        body: json!({"detail": [{"loc": ["body", field], "msg": "extra fields not permitted", "type": "value_error.extra"}]}),
+                        headers: Vec::new(),
+                        delay: Duration::ZERO,
+                    }),
+                    None => Ok(false),
+                }
+            }
+        }
+    }
+}
+
 /// The model id the test helpers below configure.
 pub const MODEL: &str = "test-model";
 

@@ -10,7 +10,8 @@ use colmin_llm::{
     count_prompt_tokens, count_tokens, ChatError, ChatModel, ChatRequest, Message, Role, SamplingParams, UsageSource,
 };
 use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
-use colmin_openai::{doctor, JsonMode, ServerErrorKind, ServerModel};
+use colmin_openai::testserver::Dialect;
+use colmin_openai::{doctor, JsonMode, OutputForm, ServerErrorKind, ServerModel};
 use serde_json::json;
 
 use colmin_openai::testserver::{config_for, model_for, request, schema_request, MODEL};
@@ -126,58 +127,116 @@ fn json_schema_is_sent_and_acceptance_remembered() {
     );
 }
 
-fn rejecting_server(message: &'static str, status: u16) -> FakeServer {
-    FakeServer::start(move |req| {
+/// A server of `dialect` that answers `{"go": true}` (whether constrained or not is recorded).
+fn dialect_server(dialect: Dialect) -> (FakeServer, Arc<Mutex<Vec<bool>>>) {
+    let constrained = Arc::new(Mutex::new(Vec::new()));
+    let seen = Arc::clone(&constrained);
+    let server = FakeServer::start(move |req| {
+        if req.path == "/v1/models" {
+            return FakeReply::models(&[MODEL]);
+        }
+        match dialect.judge(&req.body) {
+            Ok(c) => {
+                seen.lock().unwrap().push(c);
+                FakeReply::chat("{\"go\": true}")
+            }
+            Err(refusal) => refusal,
+        }
+    });
+    (server, constrained)
+}
+
+/// The structured-output form of each chat request a server got.
+fn forms_sent(server: &FakeServer) -> Vec<&'static str> {
+    chat_requests(server)
+        .iter()
+        .map(|r| match r.body.get("response_format").and_then(|f| f["type"].as_str()) {
+            Some("json_schema") => "json_schema",
+            Some("json_object") => "json_object",
+            _ if r.body.get("guided_json").is_some() => "guided_json",
+            _ => "none",
+        })
+        .collect()
+}
+
+#[test]
+fn each_dialect_gets_the_form_it_takes_once_negotiated() {
+    use OutputForm::*;
+    for (dialect, form, first_call) in [
+        (Dialect::OpenAi, JsonSchema, vec!["json_schema"]),
+        (Dialect::LlamaCppPython, JsonObject, vec!["json_schema", "json_object"]),
+        (Dialect::GuidedJsonOnly, GuidedJson, vec!["json_schema", "guided_json"]),
+        (Dialect::Plain, None, vec!["json_schema", "json_object", "guided_json", "none"]),
+    ] {
+        let (server, constrained) = dialect_server(dialect);
+        let model = model_for(&server);
+        let mut req = schema_request();
+        req.constraint_schema = Some(json!({"type": "object", "required": ["go"], "additionalProperties": false}));
+        model.chat(&req).unwrap();
+        model.chat(&req).unwrap();
+        assert_eq!(model.output_form(), Some(form), "{dialect:?}");
+        assert_eq!(model.json_mode_supported(), Some(form != None));
+        let mut expected = first_call.clone();
+        expected.push(form.as_str());
+        assert_eq!(forms_sent(&server), expected, "{dialect:?}: refusals not retried as faults, the form remembered");
+        assert_eq!(*constrained.lock().unwrap(), [form != None; 2], "{dialect:?}");
+        // The tight per-request schema is what the server gets.
+        let last = chat_requests(&server).pop().unwrap().body;
+        let sent = last.get("guided_json").or(last["response_format"].get("schema"));
+        let sent = sent.or(last["response_format"]["json_schema"].get("schema"));
+        assert_eq!(sent.cloned(), (form != None).then(|| req.constraint_schema.clone().unwrap()), "{dialect:?}");
+    }
+}
+
+#[test]
+fn a_400_without_a_reason_is_blamed_on_a_form_only_once_another_works() {
+    let server = FakeServer::start(|req| {
         if req.body.get("response_format").is_some() {
-            FakeReply::status(status, message)
+            FakeReply::status(422, "bad request")
         } else {
             FakeReply::chat("{\"go\": true}")
         }
-    })
-}
-
-#[test]
-fn rejected_json_schema_is_remembered_and_dropped() {
-    let server = rejecting_server("response_format json_schema is not supported by this server", 400);
-    let model = model_for(&server);
-    let r = model.chat(&schema_request()).unwrap();
-    assert_eq!(r.text, "{\"go\": true}");
-    assert_eq!(model.json_mode_supported(), Some(false));
-    model.chat(&schema_request()).unwrap();
-    let seen = chat_requests(&server);
-    let with_format: Vec<bool> = seen.iter().map(|r| r.body.get("response_format").is_some()).collect();
-    assert_eq!(with_format, [true, false, false], "retried at once without it, then never sent again");
-}
-
-#[test]
-fn a_400_without_a_reason_is_blamed_on_the_schema_once_the_plain_request_works() {
-    let server = rejecting_server("bad request", 422);
+    });
     let model = model_for(&server);
     model.chat(&schema_request()).unwrap();
-    assert_eq!(model.json_mode_supported(), Some(false));
-    // A 400 that is not about the schema: the schema is not blamed.
+    assert_eq!(model.output_form(), Some(OutputForm::GuidedJson));
+    assert_eq!(model.refused_forms(), [OutputForm::JsonSchema, OutputForm::JsonObject]);
+    // A 400 that is about nothing of the kind: no form is blamed.
     let server = FakeServer::start(|_| FakeReply::status(400, "context length exceeded"));
     let model = model_for(&server);
     let e = model.chat(&schema_request()).unwrap_err();
     assert!(matches!(&e, ChatError::Refused(m) if m.contains("context length exceeded")), "{e}");
-    assert_eq!(model.json_mode_supported(), None);
-    assert_eq!(server.requests().len(), 2);
+    assert_eq!(model.output_form(), None);
+    assert!(model.refused_forms().is_empty());
+    assert_eq!(server.requests().len(), 4, "each form once, then the error");
 }
 
 #[test]
-fn required_json_mode_fails_clearly() {
-    let server = rejecting_server("unknown field response_format", 400);
+fn required_and_forced_json_modes_fail_clearly() {
+    let (server, _) = dialect_server(Dialect::Plain);
     let mut c = config_for(&server.url());
     c.json_mode = JsonMode::Required;
-    let model = ServerModel::new(c).unwrap();
+    let model = ServerModel::new(c.clone()).unwrap();
     let e = model.chat(&schema_request()).unwrap_err();
     let ChatError::Refused(message) = &e else { panic!("{e:?}") };
-    assert!(message.contains("required") && message.contains("response_format"), "{message}");
-    assert!(message.contains("unknown field response_format"), "{message}");
-    assert_eq!(server.requests().len(), 1, "not retried");
-    assert_eq!(model.json_mode_supported(), Some(false));
+    assert!(message.contains("required") && message.contains("guided_json"), "{message}");
+    assert_eq!(forms_sent(&server), ["json_schema", "json_object", "guided_json"], "not retried");
+    assert_eq!(model.json_mode_supported(), None);
+    // Then at once, sending nothing.
+    assert!(model.chat(&schema_request()).is_err());
+    assert_eq!(chat_requests(&server).len(), 3);
     // Without a schema there is nothing to require.
     assert!(model.chat(&request()).is_ok());
+    // A forced form is the only one sent.
+    let (server, _) = dialect_server(Dialect::LlamaCppPython);
+    c = config_for(&server.url());
+    c.json_mode = JsonMode::JsonObject;
+    let model = ServerModel::new(c.clone()).unwrap();
+    model.chat(&schema_request()).unwrap();
+    assert_eq!(forms_sent(&server), ["json_object"]);
+    c.json_mode = JsonMode::JsonSchema;
+    let e = ServerModel::new(c).unwrap().chat(&schema_request()).unwrap_err().to_string();
+    assert!(e.contains("json_schema") && e.contains("500") && e.contains("response_format"), "{e}");
 }
 
 #[test]
@@ -559,20 +618,12 @@ fn doctor_on_a_model_that_does_not_write_json() {
 
 #[test]
 fn doctor_without_json_mode_support() {
-    let server = FakeServer::start(|req| {
-        if req.path == "/v1/models" {
-            FakeReply::models(&[MODEL])
-        } else if req.body.get("response_format").is_some() {
-            FakeReply::status(400, "response_format is not supported")
-        } else {
-            FakeReply::chat_no_usage("{\"ok\": true}")
-        }
-    });
+    let (server, _) = dialect_server(Dialect::Plain);
     let report = doctor(&config_for(&server.url()));
     assert_eq!(report.problem(), None, "{report}");
     assert!(report.probes.iter().all(|p| p.json_mode == Some(false)));
-    assert!(report.to_string().contains("not supported"));
-    assert_eq!(chat_requests(&server).len(), 6, "only the first probe tried the schema");
+    assert!(report.to_string().contains("structured output none"), "{report}");
+    assert_eq!(chat_requests(&server).len(), 8, "only the first probe tried the forms");
 }
 
 #[test]
@@ -608,4 +659,79 @@ fn after_three_unreachable_calls_a_dead_server_is_tried_once_per_call_without_ba
         assert!(m.chat(&request()).is_err());
     }
     assert_eq!(m.chat(&request()).unwrap().text, "back");
+}
+
+#[test]
+fn a_deadline_bounds_the_wait_and_the_retries_and_the_server_sees_the_disconnect() {
+    let server = FakeServer::start(|_| FakeReply::Stall);
+    let mut c = config_for(&server.url());
+    (c.timeout_s, c.max_retries) = (5.0, 4);
+    let model = ServerModel::new(c.clone()).unwrap();
+    let t0 = Instant::now();
+    let req = schema_request().with_deadline(Some(t0 + Duration::from_millis(300)));
+    let e = model.chat(&req).unwrap_err();
+    let waited = t0.elapsed();
+    assert!(matches!(&e, ChatError::Timeout(m) if m.contains("no answer within the budget")), "{e}");
+    assert!(waited >= Duration::from_millis(300) && waited < Duration::from_secs(2), "{waited:?}");
+    assert_eq!(chat_requests(&server).len(), 1, "no retry past the deadline");
+    // The abandoned request's connection is closed: the server sees it go.
+    let t1 = Instant::now();
+    while server.open_connections() > 0 && t1.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(server.open_connections(), 0, "the server still holds the abandoned request");
+    // A deadline already past sends nothing.
+    let e = model.chat(&schema_request().with_deadline(Some(Instant::now()))).unwrap_err();
+    assert!(e.to_string().contains("within the budget"), "{e}");
+    assert_eq!(chat_requests(&server).len(), 1);
+    // follow_budget = false: only timeout_s counts.
+    c.follow_budget = false;
+    c.timeout_s = 0.5;
+    c.max_retries = 0;
+    let t0 = Instant::now();
+    let e = ServerModel::new(c).unwrap().chat(&req).unwrap_err();
+    assert!(matches!(&e, ChatError::Timeout(m) if !m.contains("budget")), "{e}");
+    assert!(t0.elapsed() >= Duration::from_millis(450));
+}
+
+#[test]
+fn impossible_usage_is_discarded_and_streamed_answers_are_read() {
+    let server = FakeServer::start(|req| {
+        if req.body["stream"] == json!(true) {
+            let events = "data: {\"choices\":[{\"delta\":{\"content\":\"{\\\"go\\\": \"}}]}\n\n\
+                          data: {\"choices\":[{\"delta\":{\"content\":\"true}\"},\"finish_reason\":\"stop\"}]}\n\n\
+                          data: [DONE]\n\n";
+            return FakeReply::Raw {
+                status: 200,
+                body: events.into(),
+                headers: vec![("Content-Type".into(), "text/event-stream".into())],
+                delay: Duration::ZERO,
+            };
+        }
+        FakeReply::json(json!({
+            "choices": [{"message": {"content": "{\"go\": true}"}}],
+            "usage": {"prompt_tokens": 12, "completion_tokens": 72_750_145}
+        }))
+    });
+    let model = model_for(&server);
+    let r = model.chat(&request()).unwrap();
+    assert_eq!(r.usage_source, UsageSource::Implausible);
+    assert_eq!(Some(r.usage.completion_tokens), count_tokens("{\"go\": true}"));
+    let mut c = config_for(&server.url());
+    c.stream = true;
+    let r = ServerModel::new(c).unwrap().chat(&request()).unwrap();
+    assert_eq!(r.text, "{\"go\": true}");
+    assert_eq!(r.usage_source, UsageSource::Counted);
+}
+
+#[test]
+fn folded_system_text_leads_the_first_user_turn() {
+    let server = FakeServer::start(|_| FakeReply::chat("{}"));
+    let mut c = config_for(&server.url());
+    c.system = colmin_openai::SystemMode::Fold;
+    ServerModel::new(c).unwrap().chat(&request()).unwrap();
+    assert_eq!(
+        server.requests()[0].body["messages"],
+        json!([{"role": "user", "content": "You negotiate.\n\ncav1 and cav2 meet."}])
+    );
 }

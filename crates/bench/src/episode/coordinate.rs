@@ -278,8 +278,12 @@ fn request<'s>(
         }
     };
     let planner = &scene.config.drive.planner;
-    // The plan is of use until the earliest closest approach among the conflicts.
-    let budget_s = edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min);
+    // The plan is of use until the earliest closest approach among the conflicts. A model
+    // call's wall-clock deadline follows it only where wall time is the negotiation's time
+    // (`realtime`): `ideal` and `modelled` runs stay reproducible against any server.
+    let realtime = scene.config.latency.mode == LatencyMode::Realtime;
+    let budget_s =
+        edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min).filter(|_| realtime);
     NegotiationRequest {
         time: scene.t,
         members: members.iter().map(|&k| member(k)).collect(),
