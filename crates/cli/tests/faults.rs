@@ -346,7 +346,7 @@ fn the_fake_server_lists_its_model_refuses_others_and_passes_doctor() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("ok: m1"));
+    assert!(String::from_utf8_lossy(&o.stdout).lines().any(|l| l.starts_with("ok ") && l.contains("m1 at")));
     let o = Command::new(env!("CARGO_BIN_EXE_colmin"))
         .args(["doctor", "--llm", &server.url, "--model", "other", "--timeout", "5"])
         .output()

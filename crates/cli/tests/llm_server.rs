@@ -293,7 +293,7 @@ fn doctor_reports_a_good_server_and_names_the_problem_of_a_bad_one() {
     let o = colmin(&["doctor", "--llm", &server.url(), "--model", "test-model"], &[]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{out}\n{err}");
-    assert!(out.contains("ok: test-model"), "{out}");
+    assert_eq!(out.lines().filter(|l| l.starts_with("ok ") && l.contains("test-model at")).count(), 5, "{out}");
     let o = colmin(&["doctor", "--llm", &server.url(), "--model", "no-such-model"], &[]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("no-such-model"), "{}", text(&o).1);

@@ -71,6 +71,8 @@ use colmin_llm::{
 };
 
 pub use crate::forms::{JsonMode, OutputForm};
+pub use crate::endpoints::BaseUrls;
+use crate::endpoints::Endpoints;
 use crate::forms::{format_refused, plausible_usage, FormState, Refusal};
 
 /// The largest response body a [`ServerModel`] reads (4 MiB).
@@ -98,8 +100,10 @@ pub enum SystemMode {
 #[serde(default, deny_unknown_fields)]
 pub struct ServerConfig {
     /// The API's base URL, up to and including the version: `http://127.0.0.1:8000/v1`
-    /// (a trailing slash is fine). `http` or `https`.
-    pub base_url: String,
+    /// (a trailing slash is fine), `http` or `https`; or a list of the base URLs of equivalent
+    /// servers, which share the load (fewest requests in flight, in turn; a retry fails over to
+    /// another one). What the client learns of structured output holds for all of them.
+    pub base_url: BaseUrls,
     /// The model id the server knows, e.g. `Qwen/Qwen2.5-3B-Instruct`.
     pub model: String,
     /// The name of the environment variable holding the API key (default `OPENAI_API_KEY`);
@@ -149,7 +153,7 @@ impl Default for ServerConfig {
     /// streaming, the request's deadline followed.
     fn default() -> Self {
         ServerConfig {
-            base_url: "http://127.0.0.1:8000/v1".into(),
+            base_url: BaseUrls::One("http://127.0.0.1:8000/v1".into()),
             model: String::new(),
             api_key_env: "OPENAI_API_KEY".into(),
             temperature: None,
@@ -173,12 +177,12 @@ impl Default for ServerConfig {
 impl ServerConfig {
     /// The default configuration for `model` at `base_url`.
     pub fn new(base_url: impl Into<String>, model: impl Into<String>) -> Self {
-        ServerConfig { base_url: base_url.into(), model: model.into(), ..ServerConfig::default() }
+        ServerConfig { base_url: BaseUrls::One(base_url.into()), model: model.into(), ..ServerConfig::default() }
     }
 
-    /// The base URL without trailing slashes.
+    /// The (first) base URL without trailing slashes.
     pub fn base(&self) -> &str {
-        self.base_url.trim().trim_end_matches('/')
+        self.base_url.first()
     }
 
     /// Whether the API key's variable is set to something non-empty (the value is not
@@ -190,22 +194,18 @@ impl ServerConfig {
     /// Checks the configuration: an `http`/`https` URL with a host, a model, positive finite
     /// times, at least one request in flight.
     pub fn validate(&self) -> Result<(), String> {
-        let base = self.base();
-        let lower = base.to_ascii_lowercase();
-        let rest = if let Some(rest) = lower.strip_prefix("http://") {
-            rest
-        } else if let Some(rest) = lower.strip_prefix("https://") {
-            rest
-        } else {
-            return Err(format!("base_url `{base}` must start with http:// or https://"));
-        };
-        let host = rest.split(['/', '?', '#']).next().unwrap_or_default();
-        if host.is_empty() || host.starts_with(':') {
-            return Err(format!("base_url `{base}` has no host"));
+        let urls = self.base_url.all();
+        if urls.is_empty() {
+            return Err("base_url is an empty list: name at least one server".into());
         }
-        if base.chars().any(|c| c.is_whitespace() || c.is_control()) {
-            return Err(format!("base_url `{base}` contains whitespace"));
+        for base in urls {
+            validate_url(base)?;
         }
+        self.validate_settings()
+    }
+
+    /// The checks of everything but the URLs.
+    fn validate_settings(&self) -> Result<(), String> {
         if self.model.trim().is_empty() {
             return Err("model is empty: name the model id the server serves".into());
         }
@@ -231,6 +231,26 @@ impl ServerConfig {
         }
         Ok(())
     }
+}
+
+/// Checks one base URL: `http`/`https` with a host, no whitespace.
+fn validate_url(base: &str) -> Result<(), String> {
+    let lower = base.to_ascii_lowercase();
+    let rest = if let Some(rest) = lower.strip_prefix("http://") {
+        rest
+    } else if let Some(rest) = lower.strip_prefix("https://") {
+        rest
+    } else {
+        return Err(format!("base_url `{base}` must start with http:// or https://"));
+    };
+    let host = rest.split(['/', '?', '#']).next().unwrap_or_default();
+    if host.is_empty() || host.starts_with(':') {
+        return Err(format!("base_url `{base}` has no host"));
+    }
+    if base.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        return Err(format!("base_url `{base}` contains whitespace"));
+    }
+    Ok(())
 }
 
 /// The API key in `$name`, if set and not empty.
@@ -372,7 +392,7 @@ type Sleep = dyn Fn(Duration) + Send + Sync;
 /// `Send + Sync`: share one between threads (it bounds their concurrent requests).
 pub struct ServerModel {
     config: ServerConfig,
-    base: String,
+    endpoints: Endpoints,
     agent: ureq::Agent,
     gate: Gate,
     forms: FormState,
@@ -454,9 +474,9 @@ impl ServerModel {
             .max_redirects_will_error(false)
             .build();
         Ok(ServerModel {
-            base: config.base().to_string(),
+            endpoints: Endpoints::new(&config.base_url),
             agent: agent_config.into(),
-            gate: Gate::new(config.max_in_flight),
+            gate: Gate::new(config.max_in_flight.saturating_mul(config.base_url.all().len().max(1))),
             forms: FormState::default(),
             sleep: Arc::new(std::thread::sleep),
             unreachable_streak: std::sync::atomic::AtomicU32::new(0),
@@ -503,7 +523,7 @@ impl ServerModel {
     /// [`ServerModel::list_models`] with the detailed error.
     pub fn list_models_detailed(&self) -> Result<Vec<String>, ServerError> {
         let key = self.api_key_checked()?;
-        let url = format!("{}/models", self.base);
+        let url = format!("{}/models", self.endpoints.url(0));
         let result = self.retry(None, |retry| {
             let answer = {
                 let _permit = self.gate.acquire();
@@ -520,17 +540,26 @@ impl ServerModel {
     /// [`ChatModel::chat`] with the detailed error.
     pub fn chat_detailed(&self, request: &ChatRequest) -> Result<ChatResponse, ServerError> {
         let key = self.api_key_checked()?;
-        let url = format!("{}/chat/completions", self.base);
         let deadline = if self.config.follow_budget { request.deadline } else { None };
-        let result = self.retry(deadline, |retry| self.attempt(request, &url, key.as_deref(), retry, deadline));
+        // The endpoints that failed this call: a retry goes elsewhere while one is left.
+        let mut failed = Vec::new();
+        let result = self.retry(deadline, |retry| {
+            let lease = self.endpoints.pick(&failed);
+            let url = format!("{}/chat/completions", self.endpoints.url(lease.index));
+            let outcome = self.attempt(request, &url, key.as_deref(), retry, deadline);
+            if outcome.as_ref().is_err_and(ServerError::is_retryable) && self.endpoints.len() > 1 {
+                failed.push(lease.index);
+            }
+            outcome
+        });
         result.map(|(response, _)| response).map_err(|e| e.redacted(key.as_deref()))
     }
 
     /// [`ServerModel::chat_detailed`] with how long the answer took (`deadline`s are not
-    /// followed, nothing is retried): what [`crate::doctor::profile`] measures with.
+    /// followed, nothing is retried): what [`crate::profile()`] measures with (on the first endpoint).
     pub fn chat_timed(&self, request: &ChatRequest) -> Result<(ChatResponse, Timing), ServerError> {
         let key = self.api_key_checked()?;
-        let url = format!("{}/chat/completions", self.base);
+        let url = format!("{}/chat/completions", self.endpoints.url(0));
         self.attempt(request, &url, key.as_deref(), 0, None).map_err(|e| e.redacted(key.as_deref()))
     }
 

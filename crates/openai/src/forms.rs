@@ -238,17 +238,19 @@ pub fn names_format(body: &str) -> bool {
 const COMPLETION_SLACK: u64 = 4;
 
 /// Whether the usage a server reports can be true of a request: at most `max_tokens` (plus a
-/// little) completion tokens, and a prompt count within a factor 4 of the prompt's own estimate
-/// `prompt_estimate` (plus 512 tokens of chat template). `Err` says what is impossible.
+/// little) completion tokens, and at most 4 times the prompt's own estimate `prompt_estimate`
+/// (plus 512 tokens of chat template) prompt tokens. `Err` says what is impossible. (A count
+/// below the estimate is not refused: a tokenizer with a larger vocabulary, or a server that
+/// leaves out cached tokens, counts fewer; it is an inflated count that would swamp a sum.)
 pub fn plausible_usage(usage: &Usage, max_tokens: u32, prompt_estimate: u64) -> Result<(), String> {
     let cap = u64::from(max_tokens) + COMPLETION_SLACK;
     if usage.completion_tokens > cap {
         return Err(format!("{} completion tokens for max_tokens = {max_tokens}", usage.completion_tokens));
     }
-    let (low, high) = (prompt_estimate / 4, prompt_estimate.saturating_mul(4).saturating_add(512));
-    if usage.prompt_tokens < low || usage.prompt_tokens > high {
+    let high = prompt_estimate.saturating_mul(4).saturating_add(512);
+    if usage.prompt_tokens > high {
         return Err(format!(
-            "{} prompt tokens for a prompt of about {prompt_estimate} (expected {low} to {high})",
+            "{} prompt tokens for a prompt of about {prompt_estimate} (at most {high} expected)",
             usage.prompt_tokens
         ));
     }
@@ -316,6 +318,6 @@ mod tests {
         assert!(plausible_usage(&u(120, 260), 256, 100).is_ok(), "an end token over the cap is fine");
         assert!(plausible_usage(&u(120, 72_750_145), 256, 100).unwrap_err().contains("completion"));
         assert!(plausible_usage(&u(5_000_000, 10), 256, 100).unwrap_err().contains("prompt"));
-        assert!(plausible_usage(&u(3, 10), 256, 1000).is_err());
+        assert!(plausible_usage(&u(3, 10), 256, 1000).is_ok(), "fewer is possible");
     }
 }

@@ -28,6 +28,7 @@
 
 pub mod client;
 pub mod doctor;
+pub mod endpoints;
 pub mod forms;
 pub mod profile;
 mod stream;
@@ -35,7 +36,7 @@ mod stream;
 pub mod testserver;
 
 pub use client::{
-    JsonMode, OutputForm, ServerConfig, SystemMode, Timing, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
+    BaseUrls, JsonMode, OutputForm, ServerConfig, SystemMode, Timing, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
     RETRY_HEADER,
 };
 pub use profile::{profile, LatencyProfile};

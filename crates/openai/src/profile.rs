@@ -86,7 +86,7 @@ pub fn profile(config: &ServerConfig) -> Result<LatencyProfile, ServerError> {
     let model = ServerModel::build(c)?;
     let salt = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or(Duration::ZERO).as_nanos()
         as u64;
-    let mut run = |words: usize, salt: u64, max_tokens: u32| -> Result<(ChatResponse, Timing), ServerError> {
+    let run = |words: usize, salt: u64, max_tokens: u32| -> Result<(ChatResponse, Timing), ServerError> {
         model.chat_timed(&timed_request(filler(words, salt), max_tokens))
     };
     let (mut short, mut long, mut cached, mut decode) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());

@@ -558,8 +558,8 @@ pub enum Dialect {
     /// (the body 0.3.38 sends, less its file path);
     /// `json_object` with a `schema` constrains; unknown parameters are ignored.
     LlamaCppPython,
-    /// An older vLLM: `response_format` of type `json_schema` is a 400, `guided_json`
-    /// constrains.
+    /// An older vLLM: `response_format` of type `json_schema` is a 400, `json_object` is plain
+    /// JSON mode (the schema unread), `guided_json` constrains.
     GuidedJsonOnly,
     /// A minimal FastAPI server without structured output: any `response_format` or
     /// `guided_json` is a 422 naming it.

@@ -162,11 +162,13 @@ fn forms_sent(server: &FakeServer) -> Vec<&'static str> {
 #[test]
 fn each_dialect_gets_the_form_it_takes_once_negotiated() {
     use OutputForm::*;
-    for (dialect, form, first_call) in [
-        (Dialect::OpenAi, JsonSchema, vec!["json_schema"]),
-        (Dialect::LlamaCppPython, JsonObject, vec!["json_schema", "json_object"]),
-        (Dialect::GuidedJsonOnly, GuidedJson, vec!["json_schema", "guided_json"]),
-        (Dialect::Plain, None, vec!["json_schema", "json_object", "guided_json", "none"]),
+    // (An older vLLM takes `json_object` as plain JSON mode, the schema unread: auto stops
+    // there, and `json_mode = "guided_json"` is what reaches its schema support.)
+    for (dialect, form, first_call, schema_held) in [
+        (Dialect::OpenAi, JsonSchema, vec!["json_schema"], true),
+        (Dialect::LlamaCppPython, JsonObject, vec!["json_schema", "json_object"], true),
+        (Dialect::GuidedJsonOnly, JsonObject, vec!["json_schema", "json_object"], false),
+        (Dialect::Plain, None, vec!["json_schema", "json_object", "guided_json", "none"], false),
     ] {
         let (server, constrained) = dialect_server(dialect);
         let model = model_for(&server);
@@ -179,13 +181,18 @@ fn each_dialect_gets_the_form_it_takes_once_negotiated() {
         let mut expected = first_call.clone();
         expected.push(form.as_str());
         assert_eq!(forms_sent(&server), expected, "{dialect:?}: refusals not retried as faults, the form remembered");
-        assert_eq!(*constrained.lock().unwrap(), [form != None; 2], "{dialect:?}");
+        assert_eq!(*constrained.lock().unwrap(), [schema_held; 2], "{dialect:?}");
         // The tight per-request schema is what the server gets.
         let last = chat_requests(&server).pop().unwrap().body;
         let sent = last.get("guided_json").or(last["response_format"].get("schema"));
         let sent = sent.or(last["response_format"]["json_schema"].get("schema"));
         assert_eq!(sent.cloned(), (form != None).then(|| req.constraint_schema.clone().unwrap()), "{dialect:?}");
     }
+    let (server, constrained) = dialect_server(Dialect::GuidedJsonOnly);
+    let mut c = config_for(&server.url());
+    c.json_mode = JsonMode::GuidedJson;
+    ServerModel::new(c).unwrap().chat(&schema_request()).unwrap();
+    assert_eq!((forms_sent(&server), constrained.lock().unwrap().clone()), (vec!["guided_json"], vec![true]));
 }
 
 #[test]
@@ -568,7 +575,7 @@ fn doctor_on_a_good_server() {
         assert!(probe.latency_ms >= 0.0);
     }
     let text = report.to_string();
-    assert!(text.contains("2 listed") && text.contains("shallow_reflection") && text.contains("every role"), "{text}");
+    assert!(text.contains("2 listed") && text.contains("shallow_reflection") && text.contains("structured output json_schema"), "{text}");
     // Probes carry the schema.
     let probes = chat_requests(&server);
     assert_eq!(probes.len(), 5);
