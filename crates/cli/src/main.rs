@@ -967,19 +967,26 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
             None => lines.extend(roles.iter().map(|r| {
                 format!("ok      {:<18} {} at {} (structured output {form})", r.as_str(), config.model, config.base())
             })),
-            Some(p) => problems.push(format!("{}: {p}", roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(", "))),
+            Some(p) => {
+                problems.push(format!("{}: {p}", roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(", ")))
+            }
         }
     }
     for line in &lines {
         println!("{line}");
     }
     if let Some(first) = problems.first() {
-        let more = if problems.len() > 1 { format!(" (and {} more servers failed)", problems.len() - 1) } else { String::new() };
+        let more = if problems.len() > 1 {
+            format!(" (and {} more servers failed)", problems.len() - 1)
+        } else {
+            String::new()
+        };
         bail!("{first}{more}");
     }
     if let Some(path) = &a.write_latency {
         let Some((config, _)) = servers.first() else { bail!("--write-latency: no role's model is a server") };
-        let profile = colmin_openai::profile(config).map_err(|e| anyhow::anyhow!("measuring the latency profile: {e}"))?;
+        let profile =
+            colmin_openai::profile(config).map_err(|e| anyhow::anyhow!("measuring the latency profile: {e}"))?;
         std::fs::write(path, profile.to_toml(&format!("{} at {}", config.model, config.base())))
             .with_context(|| format!("writing {}", path.display()))?;
         println!(

@@ -175,7 +175,14 @@ impl<'m> Negotiation<'m> {
             feedback: Vec::new(),
             rule: None,
             overconfident: Vec::new(),
-            calls: Calls { m, seed, acc: Accounting::default(), repairs: Vec::new(), round: 0, deadline: deadline(request) },
+            calls: Calls {
+                m,
+                seed,
+                acc: Accounting::default(),
+                repairs: Vec::new(),
+                round: 0,
+                deadline: deadline(request),
+            },
         }
     }
 

@@ -70,10 +70,10 @@ use colmin_llm::{
     ChatResponse, Speaker, Usage, UsageSource,
 };
 
-pub use crate::forms::{JsonMode, OutputForm};
 pub use crate::endpoints::BaseUrls;
 use crate::endpoints::Endpoints;
 use crate::forms::{format_refused, plausible_usage, FormState, Refusal};
+pub use crate::forms::{JsonMode, OutputForm};
 
 /// The largest response body a [`ServerModel`] reads (4 MiB).
 pub const MAX_RESPONSE_BYTES: u64 = 4 * 1024 * 1024;
@@ -805,7 +805,11 @@ impl ServerModel {
             if let Some(Ok(inner)) = e.into_inner().map(|inner| inner.downcast::<ureq::Error>()) {
                 return self.transport_error(*inner, url);
             }
-            return ServerError::new(ServerErrorKind::Unreachable, None, format!("reading the answer from {url} failed"));
+            return ServerError::new(
+                ServerErrorKind::Unreachable,
+                None,
+                format!("reading the answer from {url} failed"),
+            );
         }
         self.transport_error(ureq::Error::Io(e), url)
     }
@@ -1054,7 +1058,8 @@ fn parse_model_list(body: &str) -> Result<Vec<String>, ServerError> {
 /// The error of a call that cannot be answered before its deadline (the negotiation's time
 /// budget): a timeout whose message says so; `waited` is how long the last attempt waited.
 fn out_of_budget(url: &str, waited: Option<Duration>) -> ServerError {
-    let waited = waited.map(|w| format!(" (waited {:.1} s; the connection was closed)", w.as_secs_f64())).unwrap_or_default();
+    let waited =
+        waited.map(|w| format!(" (waited {:.1} s; the connection was closed)", w.as_secs_f64())).unwrap_or_default();
     ServerError::new(ServerErrorKind::Timeout, None, format!("no answer within the budget from {url}{waited}"))
 }
 

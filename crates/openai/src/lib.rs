@@ -36,8 +36,8 @@ mod stream;
 pub mod testserver;
 
 pub use client::{
-    BaseUrls, JsonMode, OutputForm, ServerConfig, SystemMode, Timing, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
-    RETRY_HEADER,
+    BaseUrls, JsonMode, OutputForm, ServerConfig, ServerError, ServerErrorKind, ServerModel, SystemMode, Timing,
+    FAIL_FAST_AFTER, MAX_RESPONSE_BYTES, RETRY_HEADER,
 };
-pub use profile::{profile, LatencyProfile};
 pub use doctor::{doctor, doctor_roles, probe_request, DoctorReport, Probe, ProbeAnswer, PROBE_MARKER};
+pub use profile::{profile, LatencyProfile};

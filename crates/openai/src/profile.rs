@@ -84,8 +84,8 @@ pub fn profile(config: &ServerConfig) -> Result<LatencyProfile, ServerError> {
     let mut c = config.clone();
     (c.stream, c.max_retries, c.json_mode) = (true, 0, JsonMode::Off);
     let model = ServerModel::build(c)?;
-    let salt = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or(Duration::ZERO).as_nanos()
-        as u64;
+    let salt =
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or(Duration::ZERO).as_nanos() as u64;
     let run = |words: usize, salt: u64, max_tokens: u32| -> Result<(ChatResponse, Timing), ServerError> {
         model.chat_timed(&timed_request(filler(words, salt), max_tokens))
     };
@@ -131,7 +131,8 @@ mod tests {
             first_token_s: 0.05,
         };
         let text = p.to_toml("x");
-        assert!(text.contains("[latency]\nprefill_tokens_per_s = 2000.0\ndecode_tokens_per_s = 55.50\nper_call_s = 0.0200\n"));
+        assert!(text
+            .contains("[latency]\nprefill_tokens_per_s = 2000.0\ndecode_tokens_per_s = 55.50\nper_call_s = 0.0200\n"));
         assert!(!text.contains("\ncached_prefill_tokens_per_s ="), "{text}");
         assert_ne!(filler(5, 1), filler(5, 2));
     }

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use colmin_llm::{
     count_prompt_tokens, count_tokens, ChatError, ChatModel, ChatRequest, Message, Role, SamplingParams, UsageSource,
 };
-use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
 use colmin_openai::testserver::Dialect;
+use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
 use colmin_openai::{doctor, JsonMode, OutputForm, ServerErrorKind, ServerModel};
 use serde_json::json;
 
@@ -575,7 +575,12 @@ fn doctor_on_a_good_server() {
         assert!(probe.latency_ms >= 0.0);
     }
     let text = report.to_string();
-    assert!(text.contains("2 listed") && text.contains("shallow_reflection") && text.contains("structured output json_schema"), "{text}");
+    assert!(
+        text.contains("2 listed")
+            && text.contains("shallow_reflection")
+            && text.contains("structured output json_schema"),
+        "{text}"
+    );
     // Probes carry the schema.
     let probes = chat_requests(&server);
     assert_eq!(probes.len(), 5);

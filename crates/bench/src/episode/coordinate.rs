@@ -282,8 +282,7 @@ fn request<'s>(
     // call's wall-clock deadline follows it only where wall time is the negotiation's time
     // (`realtime`): `ideal` and `modelled` runs stay reproducible against any server.
     let realtime = scene.config.latency.mode == LatencyMode::Realtime;
-    let budget_s =
-        edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min).filter(|_| realtime);
+    let budget_s = edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min).filter(|_| realtime);
     NegotiationRequest {
         time: scene.t,
         members: members.iter().map(|&k| member(k)).collect(),
