@@ -28,11 +28,16 @@
 
 pub mod client;
 pub mod doctor;
+pub mod endpoints;
+pub mod forms;
+pub mod profile;
+mod stream;
 #[cfg(any(test, feature = "test-support"))]
 pub mod testserver;
 
 pub use client::{
-    JsonMode, ServerConfig, ServerError, ServerErrorKind, ServerModel, FAIL_FAST_AFTER, MAX_RESPONSE_BYTES,
-    RETRY_HEADER,
+    BaseUrls, JsonMode, OutputForm, ServerConfig, ServerError, ServerErrorKind, ServerModel, SystemMode, Timing,
+    FAIL_FAST_AFTER, MAX_RESPONSE_BYTES, RETRY_HEADER,
 };
-pub use doctor::{doctor, probe_request, DoctorReport, Probe, ProbeAnswer, PROBE_MARKER};
+pub use doctor::{doctor, doctor_roles, probe_request, DoctorReport, Probe, ProbeAnswer, PROBE_MARKER};
+pub use profile::{profile, LatencyProfile};

@@ -232,7 +232,7 @@ impl Negotiations {
         }
         let arrivals = self.arrivals(&c, wall, scene.config, link, t);
         let latency = arrivals.last().map_or(0.0, |a| a.at - t);
-        let deadline = t + request.budget_s.unwrap_or(f64::INFINITY);
+        let deadline = t + closest_approach_s(&request.edges, request.planner);
         // Not renegotiated before its plan has applied (or can no longer apply: its conflict's
         // closest approach has passed) and the cool-down has passed.
         self.cooldown.insert(all_members, (t + latency).min(deadline));
@@ -543,8 +543,11 @@ fn request<'s>(
         }
     };
     let planner = &scene.config.drive.planner;
-    // The plan is of use until the earliest closest approach among the conflicts.
-    let budget_s = edges.iter().map(|e| e.approach.index as f64 * planner.step_s).reduce(f64::min);
+    // The plan is of use until the earliest closest approach among the conflicts. A model
+    // call's wall-clock deadline follows it only where wall time is the negotiation's time
+    // (`realtime`): `ideal` and `modelled` runs stay reproducible against any server.
+    let realtime = scene.config.latency.mode == LatencyMode::Realtime;
+    let budget_s = Some(closest_approach_s(&edges, planner)).filter(|b| realtime && b.is_finite());
     NegotiationRequest {
         time: scene.t,
         members: members.iter().map(|&k| member(k)).collect(),
@@ -552,6 +555,12 @@ fn request<'s>(
         planner,
         budget_s,
     }
+}
+
+/// Seconds from now to the earliest closest approach among `edges` (infinite with none): how
+/// long a negotiated plan stays of use.
+fn closest_approach_s(edges: &[ConflictEdge], planner: &colmin_drive::planner::PlannerParams) -> f64 {
+    edges.iter().map(|e| e.approach.index as f64 * planner.step_s).fold(f64::INFINITY, f64::min)
 }
 
 /// How far from its own last arc length a member's received position is looked for on its
