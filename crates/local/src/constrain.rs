@@ -10,11 +10,11 @@ use llguidance::{Matcher, ParserFactory};
 use serde_json::Value;
 use toktrie::{TokEnv, TokRxInfo, TokTrie, TokenizerEnv};
 
-use crate::vocab::Vocab;
+use crate::vocab::{Encoder, Vocab};
 
 struct Env {
     trie: TokTrie,
-    tokenizer: Arc<tokenizers::Tokenizer>,
+    tokenizer: Arc<Encoder>,
 }
 
 impl TokenizerEnv for Env {
@@ -23,8 +23,8 @@ impl TokenizerEnv for Env {
     }
     fn tokenize_bytes(&self, s: &[u8]) -> Vec<u32> {
         let text = String::from_utf8_lossy(s);
-        match self.tokenizer.encode(text.as_ref(), false) {
-            Ok(enc) => enc.get_ids().to_vec(),
+        match self.tokenizer.encode_bare(text.as_ref()) {
+            Ok(ids) => ids,
             // The trie's greedy split is a valid (if not canonical) tokenisation.
             Err(_) => self.trie.greedy_tokenize(s),
         }

@@ -30,6 +30,7 @@
 //! ```
 
 pub mod constrain;
+pub mod spm;
 pub mod template;
 #[cfg(any(test, feature = "test-support"))]
 pub mod testing;

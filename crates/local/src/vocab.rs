@@ -1,5 +1,6 @@
 //! The tokenizer of a GGUF model: built from the file's own metadata (byte-level BPE, the
-//! `gpt2` tokenizer model of Qwen2/2.5/3, SmolLM and Llama 3), or read from a `tokenizer.json`
+//! `gpt2` tokenizer model of Qwen2/2.5/3, SmolLM and Llama 3; SentencePiece-style pieces, the
+//! `llama` tokenizer model of Gemma, see [`crate::spm`]), or read from a `tokenizer.json`
 //! beside the file (any Hugging Face tokenizer), plus the bytes of every token that the
 //! constrained decoder's token trie needs.
 
@@ -10,11 +11,39 @@ use std::sync::Arc;
 use candle_core::quantized::gguf_file;
 use serde_json::{json, Value};
 
+use crate::spm::{self, Spm};
 use crate::LocalError;
+
+/// What turns text into token ids.
+pub enum Encoder {
+    /// A Hugging Face tokenizer (byte-level BPE from the metadata, or a `tokenizer.json`).
+    Hf(tokenizers::Tokenizer),
+    /// SentencePiece-style pieces from the metadata (`tokenizer.ggml.model = "llama"`).
+    Spm(Spm),
+}
+
+impl Encoder {
+    /// The token ids of `text` (special-token names in it are read as text).
+    pub fn encode(&self, text: &str) -> Result<Vec<u32>, String> {
+        match self {
+            Encoder::Hf(t) => t.encode(text, false).map(|e| e.get_ids().to_vec()).map_err(|e| format!("tokenizer: {e}")),
+            Encoder::Spm(s) => Ok(s.encode(text)),
+        }
+    }
+
+    /// The token ids of a bare string, with no space prefix (what the constrained decoder asks
+    /// for when it tokenises a piece of an answer).
+    pub fn encode_bare(&self, text: &str) -> Result<Vec<u32>, String> {
+        match self {
+            Encoder::Hf(_) => self.encode(text),
+            Encoder::Spm(s) => Ok(s.encode_with(text, false)),
+        }
+    }
+}
 
 /// A model's vocabulary: the tokenizer, every token's bytes, and its special tokens.
 pub struct Vocab {
-    pub tokenizer: Arc<tokenizers::Tokenizer>,
+    pub tokenizer: Arc<Encoder>,
     /// Bytes of every token id (special tokens as `0xFF` followed by their text, the
     /// convention of `toktrie`), as many as the model has logits.
     pub token_bytes: Vec<Vec<u8>>,
@@ -68,7 +97,7 @@ fn tokenizer_json_from_gguf(ct: &gguf_file::Content) -> Result<Value, String> {
     let model = ct.metadata.get("tokenizer.ggml.model").and_then(|v| v.to_string().ok()).cloned().unwrap_or_default();
     if model != "gpt2" {
         return Err(format!(
-            "tokenizer model `{model}` in the metadata (only byte-level BPE, `gpt2`, is built from GGUF metadata; put the model's tokenizer.json beside the file)"
+            "tokenizer model `{model}` in the metadata (byte-level BPE, `gpt2`, and SentencePiece pieces, `llama`, are built from GGUF metadata; put the model's tokenizer.json beside the file)"
         ));
     }
     let tokens = strings(ct, "tokenizer.ggml.tokens")?;
@@ -108,6 +137,76 @@ fn unusable(id: usize) -> Vec<u8> {
     [&[toktrie::TokTrie::SPECIAL_TOKEN_MARKER][..], format!("<[unused {id}]>").as_bytes()].concat()
 }
 
+/// What [`Vocab::load`] reads before the checks common to every kind of tokenizer.
+struct Parts {
+    encoder: Encoder,
+    token_bytes: Vec<Vec<u8>>,
+    specials: HashMap<String, u32>,
+    source: String,
+}
+
+fn tokenizer_model(ct: &gguf_file::Content) -> String {
+    ct.metadata.get("tokenizer.ggml.model").and_then(|v| v.to_string().ok()).cloned().unwrap_or_default()
+}
+
+fn token_types(ct: &gguf_file::Content, n: usize) -> Vec<i32> {
+    match ct.metadata.get("tokenizer.ggml.token_type").map(|v| v.to_vec()) {
+        Some(Ok(items)) => items.iter().map(|x| x.to_i32().unwrap_or(spm::kind::NORMAL)).collect(),
+        _ => vec![spm::kind::NORMAL; n],
+    }
+}
+
+/// The SentencePiece-style vocabulary in a GGUF's metadata (`tokenizer.ggml.model = "llama"`).
+fn spm_parts(ct: &gguf_file::Content) -> Result<Parts, String> {
+    let tokens = strings(ct, "tokenizer.ggml.tokens")?;
+    let key = "tokenizer.ggml.scores";
+    let scores: Vec<f32> = match ct.metadata.get(key) {
+        Some(v) => v
+            .to_vec()
+            .map_err(|e| format!("metadata key `{key}`: {e}"))?
+            .iter()
+            .map(|x| x.to_f32().map_err(|e| format!("metadata key `{key}`: {e}")))
+            .collect::<Result<_, _>>()?,
+        None => return Err(format!("metadata key `{key}` is missing")),
+    };
+    let types = token_types(ct, tokens.len());
+    // llama.cpp's default for this tokenizer model is to add the prefix.
+    let prefix = ct.metadata.get("tokenizer.ggml.add_space_prefix").and_then(|v| v.to_bool().ok()).unwrap_or(true);
+    let encoder = Spm::new(&tokens, &scores, &types, prefix)?;
+    let mut specials = HashMap::new();
+    let mut token_bytes = Vec::with_capacity(tokens.len());
+    for (id, (piece, &kind)) in tokens.iter().zip(&types).enumerate() {
+        // Control, unknown and unused tokens are never text: specials, as `toktrie` marks them.
+        if matches!(kind, spm::kind::CONTROL | spm::kind::UNKNOWN | spm::kind::UNUSED) {
+            specials.insert(piece.clone(), id as u32);
+            token_bytes.push([&[toktrie::TokTrie::SPECIAL_TOKEN_MARKER][..], piece.as_bytes()].concat());
+        } else {
+            token_bytes.push(spm::piece_bytes(piece, kind));
+        }
+    }
+    Ok(Parts { encoder: Encoder::Spm(encoder), token_bytes, specials, source: "gguf metadata".into() })
+}
+
+/// A Hugging Face tokenizer: `doc` (a tokenizer.json) read from `source`.
+fn hf_parts(doc: Value, source: String) -> Result<Parts, String> {
+    let tok = tokenizers::Tokenizer::from_bytes(doc.to_string().as_bytes())
+        .map_err(|e| format!("tokenizer does not load: {e}"))?;
+    // llguidance asserts on some malformed vocabularies: a panic there is a load error.
+    let token_bytes =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| llguidance::token_bytes_from_tokenizer_json(&doc)))
+            .map_err(|_| "tokenizer has a token whose bytes cannot be read".to_string())?
+            .map_err(|e| format!("token bytes: {e}"))?;
+    let mut specials = HashMap::new();
+    if let Some(added) = doc["added_tokens"].as_array() {
+        for a in added {
+            if let (Some(id), Some(content)) = (a["id"].as_u64(), a["content"].as_str()) {
+                specials.insert(content.to_string(), id as u32);
+            }
+        }
+    }
+    Ok(Parts { encoder: Encoder::Hf(tok), token_bytes, specials, source })
+}
+
 impl Vocab {
     /// The vocabulary of the GGUF at `path`: from `tokenizer` (a tokenizer.json) when given, else
     /// from a `tokenizer.json` beside the file, else from the file's metadata. `n_logits` is the
@@ -119,28 +218,22 @@ impl Vocab {
         n_logits: usize,
     ) -> Result<Vocab, LocalError> {
         let beside = path.parent().map(|d| d.join("tokenizer.json")).filter(|p| p.is_file());
-        let (doc, source) = match tokenizer.map(Path::to_path_buf).or(beside) {
+        let parts = match tokenizer.map(Path::to_path_buf).or(beside) {
             Some(file) => {
                 let text =
                     std::fs::read_to_string(&file).map_err(|e| LocalError::Io { path: file.clone(), source: e })?;
                 let doc: Value = serde_json::from_str(&text)
                     .map_err(|e| LocalError::format(&file, format!("not a tokenizer.json: {e}")))?;
-                (doc, file.display().to_string())
+                hf_parts(doc, file.display().to_string()).map_err(|e| LocalError::format(&file, e))?
             }
+            None if tokenizer_model(ct) == "llama" => spm_parts(ct).map_err(|e| LocalError::format(path, e))?,
             None => {
-                (tokenizer_json_from_gguf(ct).map_err(|e| LocalError::format(path, e))?, "gguf metadata".to_string())
+                let doc = tokenizer_json_from_gguf(ct).map_err(|e| LocalError::format(path, e))?;
+                hf_parts(doc, "gguf metadata".into()).map_err(|e| LocalError::format(path, e))?
             }
         };
+        let Parts { encoder, mut token_bytes, specials, source } = parts;
         let bad = |e: String| LocalError::format(Path::new(&source), e);
-        let tok = tokenizers::Tokenizer::from_bytes(doc.to_string().as_bytes())
-            .map_err(|e| bad(format!("tokenizer does not load: {e}")))?;
-        // llguidance asserts on some malformed vocabularies: a panic there is a load error.
-        let bytes = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            llguidance::token_bytes_from_tokenizer_json(&doc)
-        }))
-        .map_err(|_| bad("tokenizer has a token whose bytes cannot be read".into()))?
-        .map_err(|e| bad(format!("token bytes: {e}")))?;
-        let mut token_bytes = bytes;
         if token_bytes.len() > n_logits {
             return Err(bad(format!(
                 "tokenizer has {} tokens but the model only {n_logits} logits",
@@ -155,14 +248,6 @@ impl Vocab {
                 *b = unusable(id);
             }
         }
-        let mut specials = HashMap::new();
-        if let Some(added) = doc["added_tokens"].as_array() {
-            for a in added {
-                if let (Some(id), Some(content)) = (a["id"].as_u64(), a["content"].as_str()) {
-                    specials.insert(content.to_string(), id as u32);
-                }
-            }
-        }
         let chat_template = ct.metadata.get("tokenizer.chat_template").and_then(|v| v.to_string().ok()).cloned();
         let by_name = |names: &[&str]| names.iter().find_map(|n| specials.get(*n).copied());
         let eos = token_id(ct, "tokenizer.ggml.eos_token_id")
@@ -170,14 +255,16 @@ impl Vocab {
             .or_else(|| by_name(&["<|im_end|>", "<|eot_id|>", "<end_of_turn>", "<|endoftext|>", "</s>"]))
             .ok_or_else(|| bad("no end-of-sequence token (tokenizer.ggml.eos_token_id)".into()))?;
         let bos = token_id(ct, "tokenizer.ggml.bos_token_id").filter(|&id| (id as usize) < n_logits);
-        Ok(Vocab { tokenizer: Arc::new(tok), token_bytes, specials, eos, bos, chat_template, source })
+        Ok(Vocab { tokenizer: Arc::new(encoder), token_bytes, specials, eos, bos, chat_template, source })
     }
 
     /// Token ids of plain text (special-token names in it are read as text, never as specials).
     pub fn encode(&self, text: &str) -> Result<Vec<u32>, String> {
-        let text = self.defuse(text);
-        let enc = self.tokenizer.encode(text.as_ref(), false).map_err(|e| format!("tokenizer: {e}"))?;
-        Ok(enc.get_ids().to_vec())
+        match self.tokenizer.as_ref() {
+            // Never reads a control token from text (only user-defined pieces): nothing to defuse.
+            Encoder::Spm(s) => Ok(s.encode(text)),
+            Encoder::Hf(_) => self.tokenizer.encode(&self.defuse(text)),
+        }
     }
 
     /// `text` with every special token's name broken by a space after its first character, so

@@ -183,7 +183,10 @@ fn a_tokenizer_json_beside_the_file_is_used_and_a_broken_one_is_a_clear_error() 
     let expected = from_gguf.vocab().encode(text).expect("encode");
 
     // The same vocabulary as a Hugging Face tokenizer.json beside the model.
-    let json = from_gguf.vocab().tokenizer.to_string(false).expect("serialise");
+    let colmin_local::vocab::Encoder::Hf(hf) = from_gguf.vocab().tokenizer.as_ref() else {
+        panic!("a byte-level BPE vocabulary is a Hugging Face tokenizer")
+    };
+    let json = hf.to_string(false).expect("serialise");
     std::fs::write(dir.path().join("tokenizer.json"), json).expect("write");
     let beside = LocalModel::load(&LocalConfig::new(&path)).expect("load with tokenizer.json");
     assert!(beside.vocab().source.ends_with("tokenizer.json"), "{}", beside.vocab().source);
