@@ -1,21 +1,29 @@
 #!/usr/bin/env python3
 """Compares colmin-local with llama.cpp (through llama-cpp-python) on one GGUF model.
 
-    cargo build --release --example logits
+    cargo build --release --examples    # or the test build: cargo test --workspace --no-run
     PY=/path/to/venv/bin/python   # with llama-cpp-python installed
     $PY scripts/compare-llamacpp.py MODEL.gguf [--dense]
 
-Runs target/release/examples/logits on the model (colmin's token ids of a few texts, and of a
+Runs target/{release,debug}/examples/logits on the model (colmin's token ids of a few texts, and of a
 chat prompt its top-10 next-token logits and a 20-token greedy continuation), does the same
 with llama.cpp, and prints: whether every text's ids are the same, the chat prompt's ids, the
 top-5 of both and the largest difference of their logits, and how many greedy tokens agree.
 Exits 1 when token ids or the top-5 differ.
 """
 import json
+import os
 import subprocess
 import sys
 
+import numpy as np
 from llama_cpp import Llama
+
+
+def last_logits(llm):
+    """The logits after the last token evaluated (llama.cpp's own buffer: llama-cpp-python only
+    copies them into `scores` with logits_all)."""
+    return np.ctypeslib.as_array(llm._ctx.get_logits(), shape=(llm.n_vocab(),)).copy()
 
 
 def main():
@@ -24,7 +32,10 @@ def main():
         sys.exit(__doc__)
     path = args[0]
     flags = [a for a in sys.argv[1:] if a.startswith("--")]
-    ours = json.loads(subprocess.check_output(["target/release/examples/logits", path, *flags]))
+    exe = next((e for e in ["target/release/examples/logits", "target/debug/examples/logits"] if os.path.exists(e)), None)
+    if exe is None:
+        sys.exit("build the example first: cargo build --release --examples (or cargo test --workspace --no-run)")
+    ours = json.loads(subprocess.check_output([exe, path, *flags]))
     llm = Llama(model_path=path, n_ctx=2048, logits_all=False, verbose=False, n_threads=2)
     ok = True
 
@@ -46,7 +57,7 @@ def main():
 
     llm.reset()
     llm.eval(ours["prompt_ids"])
-    logits = [float(x) for x in llm.scores[llm.n_tokens - 1]]
+    logits = [float(x) for x in last_logits(llm)]
     order = sorted(range(len(logits)), key=lambda i: -logits[i])
     their_top = [(i, logits[i]) for i in order[:10]]
     our_top = [(i, v) for i, v in ours["top"]]
@@ -60,7 +71,7 @@ def main():
 
     greedy = []
     for _ in range(len(ours["greedy"])):
-        nxt = int(llm.scores[llm.n_tokens - 1].argmax())
+        nxt = int(last_logits(llm).argmax())
         greedy.append(nxt)
         llm.eval([nxt])
     agree = next((k for k, (a, b) in enumerate(zip(greedy, ours["greedy"])) if a != b), len(greedy))

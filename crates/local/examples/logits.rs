@@ -33,8 +33,7 @@ fn main() {
     let config = LocalConfig { dense_prefill_mb: if dense { 2048 } else { 0 }, ..LocalConfig::new(&path) };
     let model = LocalModel::load(&config).expect("load");
     let vocab = model.vocab();
-    let texts: Vec<_> =
-        TEXTS.iter().map(|t| json!({"text": t, "ids": vocab.encode(t).expect("encode")})).collect();
+    let texts: Vec<_> = TEXTS.iter().map(|t| json!({"text": t, "ids": vocab.encode(t).expect("encode")})).collect();
     let messages = [
         Message::system("You negotiate right of way at a junction. Answer in JSON."),
         Message::user("cav1 comes from the south, cav2 from the east. Who goes first?"),

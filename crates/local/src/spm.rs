@@ -91,12 +91,7 @@ impl Spm {
     /// The vocabulary of `tokens` with their `scores` and llama.cpp token `types`.
     pub fn new(tokens: &[String], scores: &[f32], types: &[i32], add_space_prefix: bool) -> Result<Spm, String> {
         if scores.len() != tokens.len() || types.len() != tokens.len() {
-            return Err(format!(
-                "{} tokens but {} scores and {} token types",
-                tokens.len(),
-                scores.len(),
-                types.len()
-            ));
+            return Err(format!("{} tokens but {} scores and {} token types", tokens.len(), scores.len(), types.len()));
         }
         let mut ids = HashMap::with_capacity(tokens.len());
         let mut bytes = [None; 256];
@@ -186,7 +181,14 @@ impl Spm {
         fragments
     }
 
-    fn queue(&self, text: &str, symbols: &[Symbol], left: Option<usize>, right: Option<usize>, heap: &mut BinaryHeap<Bigram>) {
+    fn queue(
+        &self,
+        text: &str,
+        symbols: &[Symbol],
+        left: Option<usize>,
+        right: Option<usize>,
+        heap: &mut BinaryHeap<Bigram>,
+    ) {
         let (Some(l), Some(r)) = (left, right) else { return };
         let (a, b) = (symbols[l], symbols[r]);
         let joined = &text[a.start..b.start + b.len];
@@ -201,10 +203,8 @@ impl Spm {
         if text.is_empty() {
             return;
         }
-        let mut symbols: Vec<Symbol> = text
-            .char_indices()
-            .map(|(start, c)| Symbol { start, len: c.len_utf8(), prev: None, next: None })
-            .collect();
+        let mut symbols: Vec<Symbol> =
+            text.char_indices().map(|(start, c)| Symbol { start, len: c.len_utf8(), prev: None, next: None }).collect();
         let n = symbols.len();
         for (i, s) in symbols.iter_mut().enumerate() {
             s.prev = i.checked_sub(1);

@@ -234,7 +234,9 @@ pub fn tiny_spm_vocab() -> (Vec<String>, Vec<f32>, Vec<i32>) {
         types.push(1);
     }
     let mut scores = vec![0.0; tokens.len()];
-    for (i, piece) in ["ST", "OP", "STOP", "\u{2581}S", "av", "cav", "er", "in", "\u{2581}c", "\u{2581}cav"].iter().enumerate() {
+    for (i, piece) in
+        ["ST", "OP", "STOP", "\u{2581}S", "av", "cav", "er", "in", "\u{2581}c", "\u{2581}cav"].iter().enumerate()
+    {
         tokens.push(piece.to_string());
         types.push(1);
         scores.push(-(i as f32));
@@ -273,7 +275,10 @@ fn write_tiny_gemma3(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
         ("tokenizer.ggml.model".into(), s("llama")),
         ("tokenizer.ggml.tokens".into(), gguf_file::Value::Array(tokens.iter().map(|t| s(t)).collect())),
         ("tokenizer.ggml.scores".into(), gguf_file::Value::Array(scores.into_iter().map(f).collect())),
-        ("tokenizer.ggml.token_type".into(), gguf_file::Value::Array(types.into_iter().map(gguf_file::Value::I32).collect())),
+        (
+            "tokenizer.ggml.token_type".into(),
+            gguf_file::Value::Array(types.into_iter().map(gguf_file::Value::I32).collect()),
+        ),
         ("tokenizer.ggml.bos_token_id".into(), u(2)),
         ("tokenizer.ggml.eos_token_id".into(), u(1)),
         ("tokenizer.ggml.unknown_token_id".into(), u(3)),
@@ -285,7 +290,7 @@ fn write_tiny_gemma3(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
     let mut rng = Lcg(spec.seed);
     let q8 = |t: &Tensor| QTensor::quantize(t, GgmlDType::Q8_0);
     let f32t = |t: &Tensor| QTensor::quantize(t, GgmlDType::F32);
-    let mut norm = |rng: &mut Lcg, n: usize| -> candle_core::Result<QTensor> { f32t(&(rng.tensor(1, n, 0.3)? + 1.0)?) };
+    let norm = |rng: &mut Lcg, n: usize| -> candle_core::Result<QTensor> { f32t(&(rng.tensor(1, n, 0.3)? + 1.0)?) };
     let mut tensors: Vec<(String, QTensor)> = Vec::new();
     tensors.push(("token_embd.weight".into(), q8(&rng.tensor(vocab, spec.hidden, 0.5)?)?));
     if !spec.tied {

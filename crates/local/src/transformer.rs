@@ -518,11 +518,12 @@ impl Transformer {
         let x = &config.extra;
         let rotary = |e| format!("rotary tables: {e}");
         let rope = Rope::new(config.head_dim, config.rope_base, x.rope_scale, config.context).map_err(rotary)?;
-        let local_rope = if layers.iter().any(|l| l.sliding) && (x.rope_base_local != config.rope_base || x.rope_scale != 1.0) {
-            Some(Rope::new(config.head_dim, x.rope_base_local, 1.0, config.context).map_err(rotary)?)
-        } else {
-            None
-        };
+        let local_rope =
+            if layers.iter().any(|l| l.sliding) && (x.rope_base_local != config.rope_base || x.rope_scale != 1.0) {
+                Some(Rope::new(config.head_dim, x.rope_base_local, 1.0, config.context).map_err(rotary)?)
+            } else {
+                None
+            };
         Ok(Transformer {
             embed: candle_nn::Embedding::new(embed, hidden),
             layers,

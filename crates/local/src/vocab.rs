@@ -26,7 +26,9 @@ impl Encoder {
     /// The token ids of `text` (special-token names in it are read as text).
     pub fn encode(&self, text: &str) -> Result<Vec<u32>, String> {
         match self {
-            Encoder::Hf(t) => t.encode(text, false).map(|e| e.get_ids().to_vec()).map_err(|e| format!("tokenizer: {e}")),
+            Encoder::Hf(t) => {
+                t.encode(text, false).map(|e| e.get_ids().to_vec()).map_err(|e| format!("tokenizer: {e}"))
+            }
             Encoder::Spm(s) => Ok(s.encode(text)),
         }
     }
