@@ -37,6 +37,8 @@ fn oracle_logits(path: &std::path::Path, arch: Arch, tokens: &[u32], next: u32) 
         Arch::Qwen2 => run!(candle_transformers::models::quantized_qwen2::ModelWeights),
         Arch::Llama => run!(candle_transformers::models::quantized_llama::ModelWeights),
         Arch::Qwen3 => run!(candle_transformers::models::quantized_qwen3::ModelWeights),
+        // Its quantized_gemma3 uses SiLU where Gemma uses GELU: no oracle (see tests/gemma3.rs).
+        Arch::Gemma3 => panic!("no candle-transformers oracle for gemma3"),
     }
 }
 
