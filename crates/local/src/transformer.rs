@@ -148,7 +148,7 @@ impl Config {
         }
         let extra = match arch {
             Arch::Gemma3 => gemma3_extra(ct, n_layer, n_head, head_dim, hidden)?,
-            _ => Extra::default(),
+            _ => Extra { rope_scale: 1.0, ..Extra::default() },
         };
         Ok(Config { arch, n_layer, n_head, n_kv_head, head_dim, hidden, rms_eps, rope_base, context, extra })
     }
