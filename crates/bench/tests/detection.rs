@@ -78,5 +78,7 @@ fn two_negotiations_stopping_different_cavs_over_one_crossing_do_not_end_in_a_co
     // for their conflict to be resolved), two of the stopped CAVs restart into each other.
     let mut at_once = Config::default();
     at_once.drive.conflict.hold_max_extension_s = 0.0;
+    // (and the members driving their own intents while a plan is checked, as before issue 16)
+    at_once.negotiation.interim = colmin_negotiate::Interim::Own;
     assert!(run_with(&s, "single", &at_once).collisions > 0);
 }

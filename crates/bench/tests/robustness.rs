@@ -23,6 +23,9 @@ fn adversarial(mode: AdversaryMode, aeb: bool) -> Config {
     let mut c = Config::default();
     c.adversary.mode = mode;
     c.drive.aeb.enabled = aeb;
+    // Without the interim plan, so that the partner's lie reaches the road (the interim plan
+    // and the arrival check refuse a plan that is unsafe on the states at arrival).
+    c.negotiation.interim = colmin_negotiate::Interim::Own;
     c
 }
 

@@ -17,9 +17,9 @@ use crate::LocalError;
 /// What turns text into token ids.
 pub enum Encoder {
     /// A Hugging Face tokenizer (byte-level BPE from the metadata, or a `tokenizer.json`).
-    Hf(tokenizers::Tokenizer),
+    Hf(Box<tokenizers::Tokenizer>),
     /// SentencePiece-style pieces from the metadata (`tokenizer.ggml.model = "llama"`).
-    Spm(Spm),
+    Spm(Box<Spm>),
 }
 
 impl Encoder {
@@ -186,7 +186,7 @@ fn spm_parts(ct: &gguf_file::Content) -> Result<Parts, String> {
             token_bytes.push(spm::piece_bytes(piece, kind));
         }
     }
-    Ok(Parts { encoder: Encoder::Spm(encoder), token_bytes, specials, source: "gguf metadata".into() })
+    Ok(Parts { encoder: Encoder::Spm(Box::new(encoder)), token_bytes, specials, source: "gguf metadata".into() })
 }
 
 /// A Hugging Face tokenizer: `doc` (a tokenizer.json) read from `source`.
@@ -206,7 +206,7 @@ fn hf_parts(doc: Value, source: String) -> Result<Parts, String> {
             }
         }
     }
-    Ok(Parts { encoder: Encoder::Hf(tok), token_bytes, specials, source })
+    Ok(Parts { encoder: Encoder::Hf(Box::new(tok)), token_bytes, specials, source })
 }
 
 impl Vocab {

@@ -254,7 +254,7 @@ fn json_mode_off_never_sends_it() {
     let model = ServerModel::new(c).unwrap();
     model.chat(&schema_request()).unwrap();
     assert!(server.requests()[0].body.get("response_format").is_none());
-    assert_eq!(model.json_mode_supported(), None);
+    assert_eq!(model.json_mode_supported(), Some(false), "answered in no form: not constrained");
 }
 
 #[test]

@@ -272,13 +272,14 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
         out,
         "<table class=\"events\" data-traffic=\"{t}\">\n<thead><tr><th>Method</th><th>collisions</th>\
          <th>collisions per route</th><th>routes with a collision</th><th>CAVs timed out</th><th>CAVs blocked</th>\
-         <th>negotiations</th></tr></thead>\n<tbody>"
+         <th>negotiations</th><th>collisions while pending</th><th>plans too late / refused</th></tr></thead>\n<tbody>"
     );
     for r in rows {
         let _ = writeln!(
             out,
             "<tr><td>{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{} / {}</td>\
-             <td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td></tr>",
+             <td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td>\
+             <td class=\"n\">{} / {}</td></tr>",
             escape(&r.method),
             r.collisions,
             fmt(&r.collisions_per_route, 2),
@@ -286,7 +287,10 @@ fn tables(out: &mut String, results: &[EpisodeResult], traffic: Traffic, rows: &
             r.total.n,
             r.timeouts,
             r.blocked,
-            r.negotiations
+            r.negotiations,
+            r.pending_collisions,
+            r.late_plans,
+            r.refused_plans
         );
     }
     let _ = writeln!(out, "</tbody></table>");

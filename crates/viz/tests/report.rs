@@ -223,9 +223,9 @@ fn failures_link_into_their_replay_or_give_the_render_command(
 
     // Failures are grouped by method, in the run's order.
     let none_at = failures.find("<h3>none (").unwrap();
-    let modelled_at = failures.find("<h3>colmin@modelled (").expect("colmin with modelled latency fails");
+    let modelled_at = failures.find("<h3>none@modelled (").expect("none under modelled latency fails");
     assert!(none_at < modelled_at);
-    assert!(failed.iter().any(|r| r.method == "colmin" && r.latency == LatencyMode::Modelled));
+    assert!(failed.iter().any(|r| r.method == "none" && r.latency == LatencyMode::Modelled));
 }
 
 #[test]

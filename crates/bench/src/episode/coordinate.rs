@@ -103,6 +103,8 @@ pub(super) struct Negotiations {
     /// Negotiations whose final plan the arrival check refused (unsafe at arrival, or every
     /// model call fell back).
     pub refused_plans: usize,
+    /// When each member's interim plan was last computed.
+    interim_at: BTreeMap<usize, f64>,
     /// The judge's watch on what each negotiated plan led to.
     pub realised: Realised,
 }
@@ -133,6 +135,7 @@ impl Negotiations {
             v2x_dropouts: 0,
             late_plans: 0,
             refused_plans: 0,
+            interim_at: BTreeMap::new(),
         }
     }
 
@@ -150,7 +153,8 @@ impl Negotiations {
         for mut p in std::mem::take(&mut self.pending) {
             let n_due = p.arrivals.iter().take_while(|a| a.at < due).count();
             // Of the plans that arrive within one control step, the latest is the one to use.
-            if let Some(a) = p.arrivals.drain(..n_due).last() {
+            let latest = p.arrivals.drain(..n_due).next_back();
+            if let Some(a) = latest {
                 let outcome = arrive(scene, agents, &p, &a);
                 self.note(&p, &a, outcome.err());
             }
@@ -205,7 +209,7 @@ impl Negotiations {
         if self.recently_negotiated(&members, t, &dp.conflict) {
             keep_holding(agents, &members, t + hold_for);
             if coordinator.negotiates() {
-                self.interim_for_newcomers(g, scene, agents, &members, hold_for);
+                self.refresh_interim(g, scene, agents, &members, hold_for);
             }
             return;
         }
@@ -240,6 +244,9 @@ impl Negotiations {
         drop(request);
         if !interim.0.is_empty() {
             hold(agents, scene, &members, &interim, hold_for);
+            for &k in &members {
+                self.interim_at.insert(k, t);
+            }
         }
         let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
         self.realised.watch(scene.world, self.records.len(), &ids);
@@ -265,25 +272,37 @@ impl Negotiations {
         self.apply_arrived(scene, agents);
     }
 
-    /// A group that is not negotiated now because some of its members have a negotiation under
-    /// way: its members that hold no plan and are in no pending negotiation (newcomers to the
-    /// conflict) drive the group's interim plan meanwhile.
-    fn interim_for_newcomers(
-        &self,
+    /// While a member's negotiation is on its way, the group's interim plan is computed afresh
+    /// from the state as it is, once per cool-down (as the `rule` method would renegotiate
+    /// it), for the members still waiting and for newcomers that hold nothing; a member
+    /// holding a plan that has arrived keeps it.
+    fn refresh_interim(
+        &mut self,
         g: &ConflictGroup,
         scene: &Scene,
         agents: &mut [Agent],
         members: &[usize],
         hold_for: f64,
     ) {
-        let newcomers: Vec<usize> =
-            members.iter().copied().filter(|&k| agents[k].hold.is_none() && !self.is_pending(k)).collect();
-        if newcomers.is_empty() || self.interim == Interim::Own || newcomers.len() == members.len() {
+        if self.interim == Interim::Own || !members.iter().any(|&k| self.is_pending(k)) {
+            return;
+        }
+        let cooldown = scene.config.drive.conflict.cooldown_s;
+        let waiting: Vec<usize> = members
+            .iter()
+            .copied()
+            .filter(|&k| self.is_pending(k) || agents[k].hold.is_none())
+            .filter(|&k| self.interim_at.get(&k).is_none_or(|&t0| scene.t - t0 >= cooldown - 1e-9))
+            .collect();
+        if waiting.is_empty() || members.len() < 2 {
             return;
         }
         let edges = edges_among(g, scene.active, members);
         let plan = interim_plan(self.interim, scene, agents, members, &edges);
-        hold(agents, scene, &newcomers, &plan, hold_for);
+        hold(agents, scene, &waiting, &plan, hold_for);
+        for &k in &waiting {
+            self.interim_at.insert(k, scene.t);
+        }
     }
 
     /// Whether the group was negotiated moments ago, or has a negotiation under way whose plan
@@ -784,7 +803,7 @@ mod tests {
         let t = world.time();
         perception.update_over(&mut world, &ids, &config.sensor, &mut link, t);
         let scene = Scene { world: &world, cavs: &cavs, active: &active, perception: &perception, config: &config, t };
-        let r = request(&scene, &agents, &[0, 1], Vec::new());
+        let r = request(&scene, &agents, &[0, 1], 0, Vec::new());
         let truth = |k: usize| world.actor(ids[k]).pos;
         assert_eq!(r.members[0].pos, truth(0), "the host's own state is its own");
         let received = perception.merged(0).iter().find(|o| o.id == ids[1]).unwrap();
@@ -942,8 +961,23 @@ mod tests {
         /// One control period of the world (the CAVs' controls as they were), then this control
         /// step's perception, intents and plans.
         fn step(&mut self) {
+            let control_dt = self.config.sim.dt * self.config.sim.control_period as f64;
+            super::super::control::control_all(
+                &mut self.world,
+                &self.cavs,
+                &mut self.agents,
+                &self.active,
+                &self.perception,
+                &self.config.drive,
+                control_dt,
+                None,
+            );
             for _ in 0..self.config.sim.control_period {
                 self.world.step();
+                for (k, ag) in self.agents.iter_mut().enumerate() {
+                    let pos = self.world.actor(ag.actor).pos;
+                    ag.s = ag.tracker.project(&self.cavs[k].route, pos).s;
+                }
             }
         }
 
