@@ -1057,6 +1057,33 @@ mod tests {
     }
 
     #[test]
+    fn the_interim_plan_is_recomputed_once_per_cool_down_while_the_negotiation_is_pending() {
+        use SpeedIntent::Faster;
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        let t0 = x.world.time();
+        let until0 = x.agents[0].hold.map(|h| h.until).expect("held");
+        assert_eq!(n.interim_at.get(&0), Some(&t0));
+        // Within the cool-down the group's interim plan stands as it was computed.
+        x.next_step(&mut n);
+        x.coordinate(&mut n, &g, &mut stub);
+        assert_eq!(n.interim_at.get(&0), Some(&t0), "not recomputed within the cool-down");
+        assert_eq!(n.records.len(), 1, "no second negotiation while the first is pending");
+        // Once the cool-down has passed it is computed afresh from the state as it is, and held
+        // from then on.
+        while x.world.time() - t0 < x.config.drive.conflict.cooldown_s - 1e-9 {
+            x.next_step(&mut n);
+        }
+        x.coordinate(&mut n, &g, &mut stub);
+        let t1 = x.world.time();
+        assert!(n.is_pending(0) && n.records.len() == 1);
+        assert_eq!((n.interim_at.get(&0), n.interim_at.get(&1)), (Some(&t1), Some(&t1)));
+        assert!(x.agents[0].hold.map(|h| h.until).expect("held") > until0 + 0.5);
+    }
+
+    #[test]
     fn an_arriving_plan_that_is_no_longer_safe_is_refused_with_its_reason() {
         use SpeedIntent::Faster;
         let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
