@@ -201,25 +201,52 @@ fn is_zero_u64(x: &u64) -> bool {
 
 /// A fallback's reason with its details left out: the text before the first `(`, quote or
 /// `{`, with every run of digits written `N` (`model error: timed out after 3.2 s` becomes
-/// `model error: timed out after N.N s`), at most 80 characters, so that alike failures are
-/// counted together.
+/// `model error: timed out after N.N s`) except inside a URL, which names the server and is
+/// kept, at most 80 characters, so that alike failures are counted together.
 pub fn reason_class(reason: &str) -> String {
     let end = reason.find(['(', '"', '`', '{']).unwrap_or(reason.len());
     let mut s = String::new();
-    for c in reason[..end].chars().take(80) {
-        if c.is_ascii_digit() {
-            if !s.ends_with('N') {
+    for (i, word) in reason[..end].split(' ').enumerate() {
+        if i > 0 {
+            s.push(' ');
+        }
+        if word.contains("://") {
+            s.push_str(word);
+            continue;
+        }
+        for c in word.chars() {
+            if !c.is_ascii_digit() {
+                s.push(c);
+            } else if !s.ends_with('N') {
                 s.push('N');
             }
-        } else {
-            s.push(c);
         }
     }
+    let s: String = s.chars().take(80).collect();
     let s = s.trim_end_matches([' ', ':', ',', ';', '-']).trim_start();
     if s.is_empty() {
         "unknown".into()
     } else {
         s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod reason_class_tests {
+    use super::reason_class;
+
+    #[test]
+    fn a_reason_class_counts_alike_failures_together_and_keeps_the_server_url() {
+        assert_eq!(
+            reason_class("model error: timed out after 3.2 s (attempt 2)"),
+            "model error: timed out after N.N s"
+        );
+        assert_eq!(
+            reason_class("model error: no answer within the budget from http://127.0.0.1:8766/v1/chat"),
+            "model error: no answer within the budget from http://127.0.0.1:8766/v1/chat"
+        );
+        assert_eq!(reason_class("unusable answer {\"x\": 1}"), "unusable answer");
+        assert_eq!(reason_class("(nothing)"), "unknown");
     }
 }
 
