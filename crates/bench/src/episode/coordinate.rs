@@ -981,7 +981,8 @@ mod tests {
             }
         }
 
-        fn coordinate(&mut self, n: &mut Negotiations, g: &ConflictGroup, c: &mut dyn Coordinator) {
+        /// This control step's scene, beside the agents and the link it does not hold.
+        fn parts(&mut self) -> (Scene<'_>, &mut [Agent], &mut V2xLink) {
             let t = self.world.time();
             let scene = Scene {
                 world: &self.world,
@@ -991,23 +992,20 @@ mod tests {
                 config: &self.config,
                 t,
             };
-            n.coordinate_group(g, &scene, &mut self.agents, c, &mut self.link);
+            (scene, &mut self.agents, &mut self.link)
+        }
+
+        fn coordinate(&mut self, n: &mut Negotiations, g: &ConflictGroup, c: &mut dyn Coordinator) {
+            let (scene, agents, link) = self.parts();
+            n.coordinate_group(g, &scene, agents, c, link);
         }
 
         /// The next control step's stages up to "apply".
         fn next_step(&mut self, n: &mut Negotiations) {
             self.step();
             self.perceive_and_plan();
-            let t = self.world.time();
-            let scene = Scene {
-                world: &self.world,
-                cavs: &self.cavs,
-                active: &self.active,
-                perception: &self.perception,
-                config: &self.config,
-                t,
-            };
-            n.apply_arrived(&scene, &mut self.agents);
+            let (scene, agents, _) = self.parts();
+            n.apply_arrived(&scene, agents);
         }
 
         fn held(&self) -> Vec<Option<SpeedIntent>> {
