@@ -34,3 +34,6 @@ for b in 0 0.3 0.6 0.9; do
 done
 # Negotiations that take simulated time.
 run latency --method colmin --method rule --latency ideal,modelled
+# The reference negotiator against the embedded model under both latency modes.
+run latency-models --traffic none --method colmin --method single \
+  --llm builtin:embedded,builtin:random --latency ideal,modelled
