@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 fn suite() -> String {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive").display().to_string()
@@ -21,6 +21,11 @@ fn args(out: &Path) -> Vec<String> {
     v.extend(["--seeds", "2", "--jobs", "2", "--quiet", "--out"].map(String::from));
     v.push(out.display().to_string());
     v
+}
+
+/// The lines of a results file so far (0 when it does not exist yet).
+fn lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0)
 }
 
 fn files(dir: &Path) -> Vec<PathBuf> {
@@ -64,18 +69,25 @@ fn without_wall_ms(md: &str) -> String {
 fn a_benchmark_killed_at_random_moments_resumes_to_the_uninterrupted_results() {
     let d = tempfile::tempdir().unwrap();
     let (full, cut) = (d.path().join("full"), d.path().join("cut"));
-    let t0 = Instant::now();
     let o = Command::new(env!("CARGO_BIN_EXE_colmin")).args(args(&full)).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let whole = t0.elapsed();
-    // Kill points spread over the run's length, from a fixed seed (an LCG: the same points on
-    // every run of the test).
+    let total = lines(&full.join("results.jsonl"));
+    assert!(total >= 8, "the benchmark is long enough to be cut several times ({total} lines)");
+    // Kill points by progress, not by wall time (a loaded machine makes wall-time points land
+    // after the run's end): each try is killed once its results reach a line count drawn
+    // between the lines already there and the total, then after a jitter of 0-5 ms, so the kill
+    // lands at a random moment of writing the next episodes. The draws come from a fixed seed
+    // (an LCG: the same points on every run of the test).
     let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
     let mut kills = 0;
     let mut interrupted_lines = Vec::new();
     for attempt in 0..6 {
         x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        let frac = 0.1 + 0.8 * ((x >> 33) as f64 / (1u64 << 31) as f64);
+        let frac = (x >> 33) as f64 / (1u64 << 31) as f64;
+        let before = lines(&cut.join("results.jsonl"));
+        let left = total.saturating_sub(before);
+        let target = before + ((left as f64 * 0.8 * frac) as usize).min(left.saturating_sub(2));
+        let jitter = Duration::from_micros((x >> 20) % 5_000);
         let mut a = args(&cut);
         if attempt > 0 {
             a.push("--resume".into());
@@ -86,14 +98,20 @@ fn a_benchmark_killed_at_random_moments_resumes_to_the_uninterrupted_results() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        std::thread::sleep(whole.mul_f64(frac * 0.6));
+        let started = Instant::now();
+        while child.try_wait().unwrap().is_none()
+            && lines(&cut.join("results.jsonl")) < target
+            && started.elapsed() < Duration::from_secs(300)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(jitter);
         if child.try_wait().unwrap().is_none() {
             child.kill().unwrap(); // SIGKILL
             kills += 1;
         }
         child.wait().unwrap();
-        let n = std::fs::read_to_string(cut.join("results.jsonl")).map(|t| t.lines().count()).unwrap_or(0);
-        interrupted_lines.push(n);
+        interrupted_lines.push(lines(&cut.join("results.jsonl")));
     }
     assert!(
         kills >= 3,
