@@ -80,7 +80,8 @@ fn an_intent_left_out_is_the_predictors_and_waypoints_given_are_the_plan() {
     assert_eq!(a.members[0].own, colmin_drive::SpeedIntent::Stop, "{:?}", a.members[0]);
     // cav2 plans to stand where it is: no conflict left.
     let still: Vec<Value> = (0..20).map(|_| json!([1.75, -21.75])).collect();
-    let v = with(common::crossing_value(), "/members/1/waypoints", json!(still));
+    let mut v = common::crossing_value();
+    v["members"][1]["waypoints"] = json!(still);
     let a = negotiate_value(&v, &ctx()).unwrap();
     assert!(a.conflicts.is_empty() && a.negotiations.is_empty(), "{:?}", a.conflicts);
 }
