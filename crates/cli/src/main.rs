@@ -5,6 +5,7 @@ mod ascii;
 mod fake_server;
 mod render;
 mod robustness;
+mod serve;
 mod transcript;
 
 use anyhow::{bail, Context, Result};
@@ -346,6 +347,12 @@ enum Command {
     /// failing a fraction of the calls in every way the client handles (reproducibly): for
     /// reliability runs without a model. Prints its base URL; stops when stdin closes.
     FakeServer(fake_server::FakeServerArgs),
+    /// Serve the negotiation over HTTP/1.1 (JSON in, JSON out): POST /v1/negotiate takes a
+    /// conflict group as a simulator sees it, GET /health, GET /openapi.json (docs/serve.md).
+    Serve(serve::ServeArgs),
+    /// Negotiate one request file (the body `colmin serve` takes) in this process and print
+    /// the answer the service would give.
+    Negotiate(serve::NegotiateArgs),
 }
 /// The arguments of `colmin run`.
 #[derive(clap::Args)]
@@ -765,6 +772,8 @@ fn real_main() -> Result<()> {
         Command::Perf(a) if a.negotiation => perf_negotiation(a)?,
         Command::Perf(a) => perf_sim(a.steps),
         Command::FakeServer(args) => fake_server::run(args)?,
+        Command::Serve(args) => serve::serve(args)?,
+        Command::Negotiate(args) => serve::negotiate(args)?,
     }
     Ok(())
 }
