@@ -175,6 +175,10 @@ pub struct ConfigError {
 /// Largest configuration file read, bytes: anything bigger is not a hand-written configuration.
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
 
+/// The longest conflict lookahead (`drive.conflict.lookahead_s`), seconds (150 waypoints at the
+/// planner's 0.2 s per continued plan).
+pub const MAX_LOOKAHEAD_S: f64 = 30.0;
+
 impl Config {
     /// Reads a TOML configuration file; missing fields keep their defaults, unknown ones are errors.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
@@ -214,6 +218,10 @@ impl Config {
         let cap = self.drive.planner.speed_cap;
         if !(cap.is_finite() && cap > 0.0) {
             return Err(format!("drive.planner.speed_cap = {cap}: must be a positive number of m/s"));
+        }
+        let la = self.drive.conflict.lookahead_s;
+        if !(la.is_finite() && (0.0..=MAX_LOOKAHEAD_S).contains(&la)) {
+            return Err(format!("drive.conflict.lookahead_s = {la}: must be in [0, {MAX_LOOKAHEAD_S}] seconds"));
         }
         self.sensor.validate()?;
         self.negotiation.validate()?;
@@ -293,6 +301,19 @@ mod tests {
         }
         std::fs::write(&p, "[negotiation]\ntua = 0.9\n").unwrap();
         assert!(Config::load(&p).unwrap_err().to_string().contains("unknown field `tua`"));
+    }
+
+    #[test]
+    fn plans_apply_each_round_and_the_conflict_lookahead_is_off_by_default_and_bounded() {
+        let c = Config::default();
+        assert_eq!(c.negotiation.apply, colmin_negotiate::ApplyMode::EachRound);
+        assert_eq!(c.drive.conflict.lookahead_s, 0.0);
+        let on = Config::from_toml_str("[drive.conflict]\nlookahead_s = 8\n").unwrap();
+        assert_eq!(on.drive.conflict.lookahead_s, 8.0);
+        for bad in ["-1", "31"] {
+            let e = Config::from_toml_str(&format!("[drive.conflict]\nlookahead_s = {bad}\n")).unwrap_err();
+            assert!(e.contains("drive.conflict.lookahead_s"), "{e}");
+        }
     }
 
     #[test]

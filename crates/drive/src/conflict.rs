@@ -53,6 +53,17 @@ pub struct ConflictParams {
     /// Plans from different directions are compared within +- this many waypoints (1: 0.2 s at
     /// the planner's 0.2 s, so that nothing between two waypoints is missed).
     pub window_waypoints: usize,
+    /// How far ahead a conflict worth negotiating is looked for, seconds: beyond the planner's
+    /// horizon (20 waypoints at 0.2 s: 4 s), each CAV's shown plan is continued along its
+    /// route at its last planned speed, so that a negotiation that takes simulated time can
+    /// start early enough for its plan to arrive before the conflict. 0 (the default, the
+    /// paper's behaviour): the planner's horizon.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub lookahead_s: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for ConflictParams {
@@ -63,6 +74,7 @@ impl Default for ConflictParams {
             hold_extra_s: 1.0,
             hold_max_extension_s: 8.0,
             window_waypoints: 1,
+            lookahead_s: 0.0,
         }
     }
 }

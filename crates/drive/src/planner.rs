@@ -153,6 +153,33 @@ fn behind_leader(
     (cap.max(floor), v.min(leader_v))
 }
 
+/// `plan` continued along `route` at its last waypoint's speed to `waypoints` waypoints at
+/// `step_s` (unchanged where it has as many already; past the route's end straight on): where a
+/// vehicle will be beyond its planner's horizon if it keeps the speed it plans to reach, from
+/// what it broadcasts (its route and its plan).
+pub fn continued(route: &Route, plan: &Plan, waypoints: usize, step_s: f64) -> Plan {
+    let mut out = plan.clone();
+    let (Some(&s0), Some(&v)) = (plan.s.last(), plan.speeds.last()) else { return out };
+    let len = route.length();
+    let mut s = s0;
+    while out.points.len() < waypoints {
+        s += v * step_s;
+        let (p, h) = if s <= len {
+            (route.path.point_at(s), route.path.heading_at(s))
+        } else {
+            let h = route.path.heading_at(len);
+            (route.path.end() + Vec2::from_angle(h) * (s - len), h)
+        };
+        out.points.push(p);
+        out.speeds.push(v);
+        out.s.push(s);
+        if out.headings.len() + 1 == out.points.len() {
+            out.headings.push(h);
+        }
+    }
+    out
+}
+
 /// [`plan_into`] into a new plan.
 pub fn plan(route: &Route, input: &PlannerInput, intent: SpeedIntent, params: &PlannerParams) -> Plan {
     let mut p = Plan::default();

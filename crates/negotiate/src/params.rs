@@ -43,11 +43,12 @@ impl Interim {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ApplyMode {
-    /// The final plan, when the whole negotiation has ended (the default).
-    #[default]
+    /// The final plan, when the whole negotiation has ended.
     Final,
     /// Each round's best plan so far, when that round ends (anytime negotiation); later rounds
-    /// refine it.
+    /// refine it (the default: without latency, ideal mode and no V2X delay, every round's plan
+    /// arrives with the final one, and only the final one applies).
+    #[default]
     EachRound,
 }
 

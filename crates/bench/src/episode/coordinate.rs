@@ -13,15 +13,19 @@ use super::agent::{Agent, Hold};
 use super::realised::{PlanScores, Realised};
 use super::{round3, ArrivalRecord, NegotiationRecord};
 use crate::config::Config;
-use colmin_drive::conflict::{closest_approach, detect_groups, ConflictEdge, ConflictGroup, ConflictParams};
-use colmin_drive::planner::plan_into;
+use colmin_drive::conflict::{
+    closest_approach, closest_approach_with, detect_groups, in_conflict, pairwise_safety, Bodies, ConflictEdge,
+    ConflictGroup, ConflictParams,
+};
+use colmin_drive::planner::{continued, plan_into, PlannerParams};
 use colmin_drive::predictor::Prediction;
+use colmin_drive::DriveParams;
 use colmin_drive::{JointPlan, SpeedIntent};
+use colmin_negotiate::distance_to_point;
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
-    ApplyMode, Coordination, Coordinator, Interim, LatencyMode, Member, NearestGoesFirst, NegotiationRequest,
-    NegotiationStats,
+    ApplyMode, Coordination, Coordinator, Interim, LatencyMode, Member, NegotiationRequest, NegotiationStats,
 };
 use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::scenario::CavSlot;
@@ -29,11 +33,48 @@ use colmin_sim::{ActorId, World};
 use std::collections::BTreeMap;
 
 /// Conflict groups among the `active` CAVs, on the plans they show (an adversary's claim, not
-/// what it does). Members and edges index `active`.
-pub(super) fn detect(agents: &[Agent], active: &[usize], params: &ConflictParams) -> Vec<ConflictGroup> {
-    let bank: Vec<Option<&colmin_drive::planner::Plan>> =
+/// what it does). Members and edges index `active`. With `lookahead_s` beyond the planner's
+/// horizon the shown plans are first continued along each CAV's route at its last planned speed
+/// ([`lookahead_waypoints`]); an edge that the shown plans themselves also have keeps their
+/// approach, so a conflict within the planner's horizon is what it is without the lookahead,
+/// and an edge found only beyond it (a far group, [`is_far`]) has its approach there.
+pub(super) fn detect(agents: &[Agent], active: &[usize], cavs: &[CavSlot], dp: &DriveParams) -> Vec<ConflictGroup> {
+    let params = &dp.conflict;
+    let shown: Vec<Option<&colmin_drive::planner::Plan>> =
         active.iter().map(|&k| Some(agents[k].shown_plan())).collect();
-    detect_groups(&bank, params)
+    let n = lookahead_waypoints(dp);
+    if n <= dp.planner.waypoints {
+        return detect_groups(&shown, params);
+    }
+    let ahead: Vec<colmin_drive::planner::Plan> =
+        active.iter().map(|&k| continued(&cavs[k].route, agents[k].shown_plan(), n, dp.planner.step_s)).collect();
+    let bank: Vec<Option<&colmin_drive::planner::Plan>> = ahead.iter().map(Some).collect();
+    let mut groups = detect_groups(&bank, params);
+    let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
+    for g in &mut groups {
+        for e in &mut g.edges {
+            let (Some(a), Some(b)) = (shown[e.i], shown[e.j]) else { continue };
+            if let Some(ap) = closest_approach_with(a, b, &bodies).filter(|_| in_conflict(a, b, params)) {
+                e.approach = ap;
+                e.safety = pairwise_safety(ap.d_min);
+            }
+        }
+    }
+    groups
+}
+
+/// The waypoints conflicts are looked for over: the planner's, or as many as `lookahead_s`
+/// takes at the planner's step where that is more.
+pub(super) fn lookahead_waypoints(dp: &DriveParams) -> usize {
+    let n = (dp.conflict.lookahead_s / dp.planner.step_s - 1e-9).ceil();
+    dp.planner.waypoints.max(if n.is_finite() && n > 0.0 { n as usize } else { 0 })
+}
+
+/// Whether every conflict of the group lies beyond the planner's horizon (found only by the
+/// lookahead): its members' own plans do not conflict yet, and they keep driving them while its
+/// negotiation runs.
+fn is_far(g: &ConflictGroup, planner: &PlannerParams) -> bool {
+    !g.edges.is_empty() && g.edges.iter().all(|e| e.approach.index >= planner.waypoints)
 }
 
 /// One plan of a negotiation on its way to the members: the final plan, or a round's best so
@@ -103,8 +144,9 @@ pub(super) struct Negotiations {
     /// Negotiations whose final plan the arrival check refused (unsafe at arrival, or every
     /// model call fell back).
     pub refused_plans: usize,
-    /// When each member's interim plan was last computed.
-    interim_at: BTreeMap<usize, f64>,
+    /// When each member's interim plan was last computed, and the group (member indices) it
+    /// was computed with.
+    interim_at: BTreeMap<usize, (f64, Vec<usize>)>,
     /// The judge's watch on what each negotiated plan led to.
     pub realised: Realised,
 }
@@ -116,7 +158,16 @@ pub(super) struct Scene<'a> {
     pub active: &'a [usize],
     pub perception: &'a Perception,
     pub config: &'a Config,
+    /// The planner negotiations plan and score with: the driving stack's, over the lookahead
+    /// where `drive.conflict.lookahead_s` is longer than its horizon ([`negotiation_planner`]).
+    pub planner: &'a PlannerParams,
     pub t: f64,
+}
+
+/// The planner negotiations plan and score with under `dp`: the driving stack's, with as many
+/// waypoints as the conflict lookahead takes where that is more.
+pub(super) fn negotiation_planner(dp: &DriveParams) -> PlannerParams {
+    PlannerParams { waypoints: lookahead_waypoints(dp), ..dp.planner.clone() }
 }
 
 impl Negotiations {
@@ -204,12 +255,19 @@ impl Negotiations {
     ) {
         let (t, dp) = (scene.t, &scene.config.drive);
         let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
-        let worst = g.worst_edge().map_or(0, |e| e.approach.index);
+        // A far group (its conflicts found only by the lookahead) is negotiated early; its
+        // members keep their own plans, which do not conflict yet, until its conflict comes
+        // within the planner's horizon (then the group is near, and holds as any other).
+        let far = is_far(g, &dp.planner);
+        let near = g.edges.iter().filter(|e| far || e.approach.index < dp.planner.waypoints);
+        let worst = near.min_by(|a, b| a.safety.total_cmp(&b.safety)).map_or(0, |e| e.approach.index);
         let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
         if self.recently_negotiated(&members, t, &dp.conflict) {
-            keep_holding(agents, &members, t + hold_for);
-            if coordinator.negotiates() {
-                self.refresh_interim(g, scene, agents, &members, hold_for);
+            if !far {
+                keep_holding(agents, &members, t + hold_for);
+                if coordinator.negotiates() {
+                    self.refresh_interim(g, scene, agents, &members, hold_for);
+                }
             }
             return;
         }
@@ -221,7 +279,7 @@ impl Negotiations {
             return;
         }
         let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
-        let interim = match coordinator.negotiates() {
+        let interim = match coordinator.negotiates() && !far {
             true => interim_plan(self.interim, scene, agents, &members, &edges),
             false => JointPlan::default(),
         };
@@ -245,7 +303,7 @@ impl Negotiations {
         if !interim.0.is_empty() {
             hold(agents, scene, &members, &interim, hold_for);
             for &k in &members {
-                self.interim_at.insert(k, t);
+                self.interim_at.insert(k, (t, members.clone()));
             }
         }
         let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
@@ -273,9 +331,11 @@ impl Negotiations {
     }
 
     /// While a member's negotiation is on its way, the group's interim plan is computed afresh
-    /// from the state as it is, once per cool-down (as the `rule` method would renegotiate
-    /// it), for the members still waiting and for newcomers that hold nothing; a member
-    /// holding a plan that has arrived keeps it.
+    /// from the state as it is, for the members still waiting and for newcomers that hold
+    /// nothing: once per cool-down (as the `rule` method would renegotiate it), and at once for
+    /// a member whose group has gained a partner its interim plan was not computed with (a
+    /// newcomer the old order does not know could be released into it). A member holding a
+    /// plan that has arrived keeps it.
     fn refresh_interim(
         &mut self,
         g: &ConflictGroup,
@@ -292,7 +352,11 @@ impl Negotiations {
             .iter()
             .copied()
             .filter(|&k| self.is_pending(k) || agents[k].hold.is_none())
-            .filter(|&k| self.interim_at.get(&k).is_none_or(|&t0| scene.t - t0 >= cooldown - 1e-9))
+            .filter(|&k| {
+                self.interim_at.get(&k).is_none_or(|(t0, with)| {
+                    scene.t - t0 >= cooldown - 1e-9 || members.iter().any(|m| !with.contains(m))
+                })
+            })
             .collect();
         if waiting.is_empty() || members.len() < 2 {
             return;
@@ -301,7 +365,7 @@ impl Negotiations {
         let plan = interim_plan(self.interim, scene, agents, members, &edges);
         hold(agents, scene, &waiting, &plan, hold_for);
         for &k in &waiting {
-            self.interim_at.insert(k, scene.t);
+            self.interim_at.insert(k, (scene.t, members.to_vec()));
         }
     }
 
@@ -458,9 +522,10 @@ fn own_hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
 }
 
 /// The interim plan of a group: what its members drive until a negotiated plan takes effect,
-/// and keep when none does. `rule`: each member, alone, takes the `rule` baseline's order on a
-/// request it hosts itself (its own state, the others' as it received them) and drives its own
-/// place in it; `yield`: everyone stops; `own`: no plan (every member keeps its own intent).
+/// and keep when none does. `rule`: each member, alone, takes the rule-priority order on a
+/// request it hosts itself (its own state, the others' as it received them; [`interim_order`])
+/// and drives its own place in it; `yield`: everyone stops; `own`: no plan (every member keeps
+/// its own intent).
 fn interim_plan(
     mode: Interim,
     scene: &Scene,
@@ -476,7 +541,7 @@ fn interim_plan(
             Interim::Yield => Some(SpeedIntent::Stop),
             Interim::Rule => {
                 let own_view = request(scene, agents, members, host, edges.to_vec());
-                NearestGoesFirst::default().coordinate(&own_view).and_then(|c| c.plan.get(id))
+                interim_order(&own_view).and_then(|p| p.get(id))
             }
         };
         if let Some(i) = intent {
@@ -484,6 +549,39 @@ fn interim_plan(
         }
     }
     plan
+}
+
+/// The deceleration at which a CAV that can no longer stop before the conflict point is
+/// committed to it, m/s^2 (a firm brake, under the 8 m/s^2 the actuators allow).
+pub(super) const COMMITTED_DECEL: f64 = 5.0;
+
+/// Whether a member, as `request`'s host sees it, can no longer stop before `point` braking at
+/// [`COMMITTED_DECEL`]: its stopping distance at its speed exceeds its distance along its route
+/// to the point (a member past the point and still moving is committed too).
+fn committed(m: &Member, point: colmin_sim::Vec2) -> bool {
+    m.speed * m.speed / (2.0 * COMMITTED_DECEL) > distance_to_point(m, point)
+}
+
+/// The interim order of a request: the rule-priority order (the `rule` baseline's: the member
+/// nearest the worst conflict's point gets FASTER, the others STOP), except that a member
+/// committed to the point ([`committed`]) goes before any that is not; among the committed, and
+/// among the others, the nearest goes first. The `rule` baseline itself orders by distance
+/// alone: its plan applies at once, where an interim order is recomputed while a negotiation is
+/// on its way, and a late recomputation by distance can stop a committed CAV inside the
+/// junction and release another into it.
+fn interim_order(request: &NegotiationRequest) -> Option<JointPlan> {
+    let point = request.worst_edge()?.approach.point;
+    let key: Vec<(bool, f64)> =
+        request.members.iter().map(|m| (!committed(m, point), distance_to_point(m, point))).collect();
+    let first =
+        (0..key.len()).min_by(|&a, &b| key[a].0.cmp(&key[b].0).then(key[a].1.total_cmp(&key[b].1)).then(a.cmp(&b)))?;
+    let plan = request
+        .members
+        .iter()
+        .enumerate()
+        .map(|(k, m)| (m.vehicle, if k == first { SpeedIntent::Faster } else { SpeedIntent::Stop }))
+        .collect();
+    Some(JointPlan(plan))
 }
 
 /// Negotiated moments ago: keep the plan while the conflict persists, and keep clear of
@@ -561,7 +659,7 @@ fn request<'s>(
             observation: scene.perception.merged(slot),
         }
     };
-    let planner = &scene.config.drive.planner;
+    let planner = scene.planner;
     // The plan is of use until the earliest closest approach among the conflicts. A model
     // call's wall-clock deadline follows it only where wall time is the negotiation's time
     // (`realtime`): `ideal` and `modelled` runs stay reproducible against any server.
@@ -802,7 +900,16 @@ mod tests {
         }
         let t = world.time();
         perception.update_over(&mut world, &ids, &config.sensor, &mut link, t);
-        let scene = Scene { world: &world, cavs: &cavs, active: &active, perception: &perception, config: &config, t };
+        let planner = negotiation_planner(&config.drive);
+        let scene = Scene {
+            world: &world,
+            cavs: &cavs,
+            active: &active,
+            perception: &perception,
+            config: &config,
+            planner: &planner,
+            t,
+        };
         let r = request(&scene, &agents, &[0, 1], 0, Vec::new());
         let truth = |k: usize| world.actor(ids[k]).pos;
         assert_eq!(r.members[0].pos, truth(0), "the host's own state is its own");
@@ -912,7 +1019,8 @@ mod tests {
         }
     }
 
-    /// The two CAVs of `ic_straight_straight_01` driven to their first conflict.
+    /// The CAVs of a suite route (`ic_straight_straight_01`'s two by default) driven to their
+    /// first conflict.
     struct Crossing {
         world: World,
         cavs: Vec<CavSlot>,
@@ -921,20 +1029,27 @@ mod tests {
         link: V2xLink,
         active: Vec<usize>,
         config: Config,
+        planner: colmin_drive::planner::PlannerParams,
     }
 
     impl Crossing {
         fn new(config: Config) -> (Crossing, ConflictGroup) {
-            let sc = colmin_sim::suite::Source::Builtin.find("ic_straight_straight_01").unwrap();
+            Crossing::on("ic_straight_straight_01", config)
+        }
+
+        fn on(route: &str, config: Config) -> (Crossing, ConflictGroup) {
+            let sc = colmin_sim::suite::Source::Builtin.find(route).unwrap();
             let colmin_sim::scenario::Episode { world, cavs, .. } =
                 sc.instantiate_with(colmin_sim::Traffic::None, 0, config.sim.clone()).unwrap();
             let agents = super::super::agent::spawn(&world, &cavs, &config);
             let active = (0..cavs.len()).collect();
             let link = V2xLink::new(V2xParams::default(), 0, 0.2);
-            let mut c = Crossing { world, cavs, agents, perception: Perception::default(), link, active, config };
+            let planner = negotiation_planner(&config.drive);
+            let mut c =
+                Crossing { world, cavs, agents, perception: Perception::default(), link, active, config, planner };
             for _ in 0..40 {
                 c.perceive_and_plan();
-                if let Some(g) = detect(&c.agents, &c.active, &c.config.drive.conflict).into_iter().next() {
+                if let Some(g) = detect(&c.agents, &c.active, &c.cavs, &c.config.drive).into_iter().next() {
                     return (c, g);
                 }
                 c.step();
@@ -990,6 +1105,7 @@ mod tests {
                 active: &self.active,
                 perception: &self.perception,
                 config: &self.config,
+                planner: &self.planner,
                 t,
             };
             (scene, &mut self.agents, &mut self.link)
@@ -1063,11 +1179,11 @@ mod tests {
         x.coordinate(&mut n, &g, &mut stub);
         let t0 = x.world.time();
         let until0 = x.agents[0].hold.map(|h| h.until).expect("held");
-        assert_eq!(n.interim_at.get(&0), Some(&t0));
+        assert_eq!(n.interim_at.get(&0).map(|e| e.0), Some(t0));
         // Within the cool-down the group's interim plan stands as it was computed.
         x.next_step(&mut n);
         x.coordinate(&mut n, &g, &mut stub);
-        assert_eq!(n.interim_at.get(&0), Some(&t0), "not recomputed within the cool-down");
+        assert_eq!(n.interim_at.get(&0).map(|e| e.0), Some(t0), "not recomputed within the cool-down");
         assert_eq!(n.records.len(), 1, "no second negotiation while the first is pending");
         // Once the cool-down has passed it is computed afresh from the state as it is, and held
         // from then on.
@@ -1077,8 +1193,114 @@ mod tests {
         x.coordinate(&mut n, &g, &mut stub);
         let t1 = x.world.time();
         assert!(n.is_pending(0) && n.records.len() == 1);
-        assert_eq!((n.interim_at.get(&0), n.interim_at.get(&1)), (Some(&t1), Some(&t1)));
+        assert_eq!((n.interim_at.get(&0).map(|e| e.0), n.interim_at.get(&1).map(|e| e.0)), (Some(t1), Some(t1)));
         assert!(x.agents[0].hold.map(|h| h.until).expect("held") > until0 + 0.5);
+    }
+
+    #[test]
+    fn a_pending_group_that_gains_a_partner_gets_its_interim_plan_recomputed_at_once() {
+        use SpeedIntent::Faster;
+        // The three CAVs of `ic_opposite_lane_01`, in one group: its negotiation starts with
+        // the group of its first edge's two (as detection finds it when the third is further).
+        let (mut x, all) = Crossing::on("ic_opposite_lane_01", modelled(Interim::Rule, ApplyMode::Final));
+        assert_eq!((x.active.len(), all.members.len()), (3, 3), "{all:?}");
+        let first = all.edges[0];
+        let (a, b) = (first.i, first.j);
+        let c = (0..3).find(|&k| k != a && k != b).unwrap();
+        let g = ConflictGroup { members: vec![a, b], edges: vec![first] };
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        let t0 = x.world.time();
+        assert_eq!(n.interim_at.get(&a), Some(&(t0, vec![a, b])));
+        // A control step later, within the cool-down: the same group keeps its interim plan.
+        x.next_step(&mut n);
+        x.coordinate(&mut n, &g, &mut stub);
+        assert_eq!(n.interim_at.get(&a).map(|e| e.0), Some(t0));
+        // The group gains the third CAV (an edge to it, as detection would find it): the interim
+        // plan is computed afresh at once, with it, for the waiting members and the newcomer.
+        x.coordinate(&mut n, &all, &mut stub);
+        let t1 = x.world.time();
+        assert!(t1 - t0 < x.config.drive.conflict.cooldown_s - 1e-9);
+        for k in [a, b, c] {
+            assert_eq!(n.interim_at.get(&k), Some(&(t1, vec![0, 1, 2])), "member {k}");
+        }
+        assert!(x.agents[c].hold.is_some(), "the newcomer drives the group's interim plan");
+        assert_eq!(n.records.len(), 1, "no second negotiation while the first is pending");
+    }
+
+    #[test]
+    fn the_interim_order_sends_a_cav_that_can_no_longer_stop_first() {
+        use SpeedIntent::{Faster, Stop};
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let (scene, agents, _) = x.parts();
+        let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
+        let mut r = request(&scene, agents, &members, 0, g.edges.clone());
+        let point = r.worst_edge().unwrap().approach.point;
+        let d: Vec<f64> = r.members.iter().map(|m| distance_to_point(m, point)).collect();
+        let (near, far) = if d[0] <= d[1] { (0, 1) } else { (1, 0) };
+        let ids: Vec<ActorId> = r.members.iter().map(|m| m.vehicle).collect();
+        let order = |r: &NegotiationRequest| {
+            let p = interim_order(r).unwrap();
+            (p.get(ids[near]), p.get(ids[far]))
+        };
+        // Neither committed: the nearest goes first, as in the `rule` baseline.
+        r.members[near].speed = 0.0;
+        r.members[far].speed = 0.0;
+        assert_eq!(order(&r), (Some(Faster), Some(Stop)));
+        // The farther one too fast to stop before the point at 5 m/s^2: it goes first; the
+        // `rule` baseline still sends the nearest.
+        r.members[far].speed = (2.0 * COMMITTED_DECEL * d[far]).sqrt() + 0.1;
+        assert!(!committed(&r.members[near], point) && committed(&r.members[far], point));
+        assert_eq!(order(&r), (Some(Stop), Some(Faster)));
+        let rule = colmin_negotiate::NearestGoesFirst::default().coordinate(&r).unwrap().plan;
+        assert_eq!((rule.get(ids[near]), rule.get(ids[far])), (Some(Faster), Some(Stop)));
+        // Both committed: the nearer of them.
+        r.members[near].speed = (2.0 * COMMITTED_DECEL * d[near]).sqrt() + 0.1;
+        assert_eq!(order(&r), (Some(Faster), Some(Stop)));
+        // Just able to stop: not committed.
+        r.members[near].speed = 0.0;
+        r.members[far].speed = (2.0 * COMMITTED_DECEL * d[far]).sqrt() - 0.1;
+        assert_eq!(order(&r), (Some(Faster), Some(Stop)));
+    }
+
+    #[test]
+    fn a_conflict_beyond_the_planners_horizon_is_found_by_the_lookahead_and_negotiated_without_an_interim_plan() {
+        use SpeedIntent::Faster;
+        let mut config = modelled(Interim::Rule, ApplyMode::Final);
+        let (plain, g_plain) = Crossing::new(config.clone());
+        config.drive.conflict.lookahead_s = 8.0;
+        let (mut x, g) = Crossing::new(config);
+        let horizon = x.config.drive.planner.waypoints;
+        assert_eq!(x.planner.waypoints, 40);
+        // Found earlier, and only beyond the planner's horizon.
+        assert!(x.world.time() < plain.world.time() - 1.0, "{} vs {}", x.world.time(), plain.world.time());
+        assert!(is_far(&g, &x.config.drive.planner) && !is_far(&g_plain, &plain.config.drive.planner));
+        assert!(g.edges.iter().all(|e| e.approach.index >= horizon));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        assert!(n.is_pending(0) && n.is_pending(1));
+        assert_eq!(x.held(), vec![None, None], "its members keep their own plans");
+        assert!(n.records[0].interim.is_empty());
+        // Once the conflict is within the planner's horizon, the group is near: the waiting
+        // members drive the interim plan.
+        let mut g = g;
+        for _ in 0..60 {
+            x.next_step(&mut n);
+            if let Some(found) = detect(&x.agents, &x.active, &x.cavs, &x.config.drive)
+                .into_iter()
+                .next()
+                .filter(|g| !is_far(g, &x.config.drive.planner))
+            {
+                g = found;
+                break;
+            }
+        }
+        assert!(!is_far(&g, &x.config.drive.planner), "the conflict came within the horizon");
+        x.coordinate(&mut n, &g, &mut stub);
+        assert!(x.held().iter().all(|h| h.is_some()), "{:?}", x.held());
+        assert_eq!(n.records.len(), 1);
     }
 
     #[test]

@@ -7,8 +7,8 @@
 //! | observe | `Perception::update_over` (colmin-sim) | the world, through each CAV's sensor and the V2X link | each CAV's own and merged observation |
 //! | intent, plan | `intents::own_intents_and_plans` | each CAV's observation, its held intent | its own intent, prediction and plan |
 //! | apply | `coordinate::Negotiations::apply_arrived` | plans arriving in simulated time; the host's view now (the arrival check) | the members' held intents and plans; the record |
-//! | detect | `coordinate::detect` | the plans the CAVs show | conflict groups |
-//! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | the interim plan, held at once; a joint plan (and with `each_round` each round's), applied now if it arrives within the world frame, else pending; a record |
+//! | detect | `coordinate::detect` | the plans the CAVs show (continued along their routes with a lookahead) | conflict groups |
+//! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | the interim plan, held at once (recomputed while pending, at once when the group gains a partner); a joint plan (and with `each_round`, the default, each round's), applied now if it arrives within the world frame, else pending; a record |
 //! | control, safety layer | `control::control_all` | each CAV's plan, its own sensor | the controls |
 //! | step | `World::step` (colmin-sim) | the controls | the world |
 //! | score | `score::monitor_step` | the world's truth (the judge only) | the leaderboard monitors; collisions while a negotiation was pending |
@@ -278,6 +278,8 @@ struct LoopState {
     link: V2xLink,
     perception: Perception,
     negotiations: Negotiations,
+    /// The planner negotiations plan and score with ([`coordinate::negotiation_planner`]).
+    negotiation_planner: colmin_drive::planner::PlannerParams,
     /// Scratch for observations with untrusted partners relabelled.
     relabelled: Vec<ObservedObject>,
     active_ids: Vec<ActorId>,
@@ -297,6 +299,7 @@ impl LoopState {
             link: V2xLink::new(config.v2x.clone(), seed, control_dt),
             perception: Perception::default(),
             negotiations: Negotiations::new(config.latency.mode, config),
+            negotiation_planner: coordinate::negotiation_planner(&config.drive),
             relabelled: Vec::new(),
             active_ids: Vec::with_capacity(n_cavs),
             conflict_steps: 0,
@@ -347,10 +350,18 @@ impl ControlStep<'_> {
             t,
         );
         // Apply: plans that arrive now in simulated time take effect if still safe.
-        let scene = Scene { world, cavs: self.cavs, active, perception: &state.perception, config: self.config, t };
+        let scene = Scene {
+            world,
+            cavs: self.cavs,
+            active,
+            perception: &state.perception,
+            config: self.config,
+            planner: &state.negotiation_planner,
+            t,
+        };
         state.negotiations.apply_arrived(&scene, agents);
         // Detect, and coordinate each conflict group.
-        let groups = coordinate::detect(agents, active, &dp.conflict);
+        let groups = coordinate::detect(agents, active, self.cavs, dp);
         record_links(trace.as_deref_mut(), &groups, active);
         if !groups.is_empty() {
             state.conflict_steps += 1;

@@ -1,0 +1,67 @@
+//! Negotiating in real time on suite routes (issue 16): the interim plan keeps the members
+//! safe while a negotiation is on its way, whatever the decode rate, and anytime plans change
+//! nothing without latency.
+
+use colmin_bench::config::Config;
+use colmin_bench::episode::{run_episode, EpisodeResult};
+use colmin_negotiate::{ApplyMode, LatencyMode};
+use colmin_sim::Traffic;
+
+fn colmin(route: &str, seed: u64, config: &Config) -> EpisodeResult {
+    let s = colmin_sim::suite::Source::Builtin.find(route).expect("a suite route");
+    let backends = colmin_negotiate::Backends::embedded(&config.embedded);
+    let mut c = colmin_negotiate::coordinator_with("colmin", &config.methods(), seed, &backends).unwrap();
+    run_episode(&s, Traffic::None, c.as_mut(), seed, config).unwrap()
+}
+
+/// Modelled latency at `decode` completion tokens per second.
+fn modelled(decode: f64) -> Config {
+    let mut c = Config::default();
+    c.latency.mode = LatencyMode::Modelled;
+    c.latency.decode_tokens_per_s = decode;
+    c
+}
+
+#[test]
+fn at_twice_the_decode_rate_no_chaos_route_collides_while_a_negotiation_is_pending() {
+    // `ic_chaos_02` (eight CAVs): a group that gained a partner while its negotiation was
+    // pending kept an interim order computed without it, and two released CAVs met.
+    // `ic_chaos_04`: a late interim order by distance alone stopped a CAV that could no longer
+    // stop (8 m/s, 4 m from the point) inside the junction and released another into it.
+    let config = modelled(240.0);
+    for route in ["ic_chaos_02", "ic_chaos_04"] {
+        let r = colmin(route, 0, &config);
+        assert!(r.negotiations > 0 && r.records.iter().any(|n| n.latency_s > 0.5), "{route}");
+        assert_eq!((r.collisions, r.pending_collisions), (0, 0), "{route}");
+    }
+}
+
+#[test]
+fn without_latency_each_round_gives_exactly_what_final_gives() {
+    let mut each = Config::default();
+    assert_eq!(each.negotiation.apply, ApplyMode::EachRound, "the default");
+    each.latency.mode = LatencyMode::Ideal;
+    let mut last = each.clone();
+    last.negotiation.apply = ApplyMode::Final;
+    for route in ["ic_straight_straight_01", "ic_chaos_01"] {
+        let (a, b) = (colmin(route, 0, &each), colmin(route, 0, &last));
+        assert!(a.negotiations > 0);
+        // The results line and every negotiation's record (not the wall time it took).
+        let json = |r: &EpisodeResult| serde_json::to_string(r).unwrap();
+        assert_eq!(json(&a), json(&b), "{route}");
+        let records = |r: &EpisodeResult| serde_json::to_string(&r.records).unwrap();
+        assert_eq!(records(&a), records(&b), "{route}");
+    }
+}
+
+#[test]
+fn a_conflict_lookahead_starts_the_negotiation_earlier_and_stays_safe() {
+    let plain = modelled(120.0);
+    let mut ahead = plain.clone();
+    ahead.drive.conflict.lookahead_s = 8.0;
+    let route = "ic_straight_straight_01";
+    let (p, a) = (colmin(route, 0, &plain), colmin(route, 0, &ahead));
+    let (tp, ta) = (p.records[0].time_s, a.records[0].time_s);
+    assert!(ta < tp - 2.0, "first negotiation at {ta} s with the lookahead, {tp} s without");
+    assert_eq!((a.collisions, a.pending_collisions), (0, 0));
+}
