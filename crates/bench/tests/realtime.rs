@@ -65,3 +65,16 @@ fn a_conflict_lookahead_starts_the_negotiation_earlier_and_stays_safe() {
     assert!(ta < tp - 2.0, "first negotiation at {ta} s with the lookahead, {tp} s without");
     assert_eq!((a.collisions, a.pending_collisions), (0, 0));
 }
+
+#[test]
+fn at_four_times_the_decode_rate_an_in_time_plan_does_not_collide_on_the_opposite_lane_route() {
+    // Measured by an earlier version of the loop: at 480 completion tokens/s every seed of
+    // `ic_opposite_lane_01` collided after a plan that had passed the arrival check. On this
+    // loop it does not (none of seeds 0-4); kept as a regression check.
+    let config = modelled(480.0);
+    for seed in 0..5 {
+        let r = colmin("ic_opposite_lane_01", seed, &config);
+        assert!(r.records.iter().any(|n| n.arrivals.iter().any(|a| a.refused.is_none())), "seed {seed}");
+        assert_eq!(r.collisions, 0, "seed {seed}");
+    }
+}
