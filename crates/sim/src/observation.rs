@@ -107,8 +107,8 @@ pub struct V2xLink {
     rng: crate::rng::Rng,
     delay_steps: usize,
     /// Shared, not copied, by every receiver that got it.
-    sent: std::collections::BTreeMap<ActorId, std::collections::VecDeque<std::rc::Rc<Sent>>>,
-    received: std::collections::BTreeMap<(ActorId, ActorId), std::rc::Rc<Sent>>,
+    sent: std::collections::BTreeMap<ActorId, std::collections::VecDeque<std::sync::Arc<Sent>>>,
+    received: std::collections::BTreeMap<(ActorId, ActorId), std::sync::Arc<Sent>>,
 }
 
 impl V2xLink {
@@ -237,7 +237,7 @@ impl Perception {
         for (m, &sender) in cavs.iter().enumerate() {
             let state = broadcast_state(world, sender);
             let q = link.sent.entry(sender).or_default();
-            q.push_back(std::rc::Rc::new(Sent { time: now, state, objects: self.own[m].clone() }));
+            q.push_back(std::sync::Arc::new(Sent { time: now, state, objects: self.own[m].clone() }));
             while q.len() > link.delay_steps + 1 {
                 q.pop_front();
             }
@@ -251,7 +251,7 @@ impl Perception {
                 let arriving = link.sent.get(&sender).filter(|q| q.len() > link.delay_steps).and_then(|q| q.front());
                 if let Some(msg) = arriving {
                     if !(loss > 0.0 && link.rng.chance(loss)) {
-                        link.received.insert((receiver, sender), std::rc::Rc::clone(msg));
+                        link.received.insert((receiver, sender), std::sync::Arc::clone(msg));
                     }
                 }
             }

@@ -52,6 +52,9 @@ pub(super) struct Agent {
     /// CAVs this one could not negotiate with (V2X loss), treated as traffic participants
     /// (obstacles it predicts and keeps clear of) until the time given.
     pub untrusted: Vec<(ActorId, f64)>,
+    /// What drives it from outside ([`super::EpisodeRun::set_external`]), in place of its own
+    /// decision; `None` for its own driving stack.
+    pub external: Option<super::ExternalAction>,
 }
 
 impl Agent {
@@ -102,6 +105,7 @@ pub(super) fn spawn(world: &World, cavs: &[CavSlot], config: &Config) -> Vec<Age
             claim: None,
             claimed: None,
             untrusted: Vec::new(),
+            external: None,
         })
         .collect();
     if config.adversary.mode != AdversaryMode::None {

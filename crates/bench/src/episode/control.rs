@@ -1,6 +1,6 @@
 //! Stages "control" and "safety layer": each running CAV's controller tracks its plan, and the
 //! emergency-braking layer, which trusts no message (own sensor only), brakes when contact is
-//! imminent along the plan.
+//! imminent along the plan. A CAV driven from outside by a control takes that control as it is.
 
 use super::agent::Agent;
 use crate::trace::Trace;
@@ -29,6 +29,10 @@ pub(super) fn control_all(
     let mut braked = 0;
     for (slot, &k) in active.iter().enumerate() {
         let ag = &mut agents[k];
+        if let Some(super::ExternalAction::Control { accel, steer }) = ag.external {
+            world.set_control(ag.actor, super::ExternalAction::control(accel, steer));
+            continue;
+        }
         let a = world.actor(ag.actor);
         let clear = ag.prediction.and_then(|p| p.obstacle).is_none_or(|o| o.gap > PUSH_CLEARANCE_M);
         let step = control_dt.min(dp.planner.step_s);

@@ -29,10 +29,10 @@ use colmin_sim::{ActorId, World};
 use std::collections::BTreeMap;
 
 /// Conflict groups among the `active` CAVs, on the plans they show (an adversary's claim, not
-/// what it does). Members and edges index `active`.
+/// what it does); a CAV driven from outside is in none. Members and edges index `active`.
 pub(super) fn detect(agents: &[Agent], active: &[usize], params: &ConflictParams) -> Vec<ConflictGroup> {
     let bank: Vec<Option<&colmin_drive::planner::Plan>> =
-        active.iter().map(|&k| Some(agents[k].shown_plan())).collect();
+        active.iter().map(|&k| agents[k].external.is_none().then(|| agents[k].shown_plan())).collect();
     detect_groups(&bank, params)
 }
 
@@ -717,6 +717,7 @@ mod tests {
             claim: None,
             claimed: None,
             untrusted: Vec::new(),
+            external: None,
         }
     }
 

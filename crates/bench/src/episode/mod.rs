@@ -1,6 +1,8 @@
 //! One closed-loop episode: the world at 20 Hz, the driving stack at 5 Hz for every CAV, and
-//! the leaderboard monitors fed every step. [`run_episode_traced`] is the loop; each stage is a
-//! function of its own, with what it reads and writes in its signature:
+//! the leaderboard monitors fed every step. [`run_episode_traced`] runs the loop, [`EpisodeRun`]
+//! is the loop steppable from outside (frame by frame, or decision point by decision point,
+//! with CAVs driven by an [`ExternalAction`]); each stage is a function of its own, with what it
+//! reads and writes in its signature:
 //!
 //! | stage | where | reads | writes |
 //! |---|---|---|---|
@@ -9,6 +11,7 @@
 //! | apply | `coordinate::Negotiations::apply_arrived` | plans arriving in simulated time; the host's view now (the arrival check) | the members' held intents and plans; the record |
 //! | detect | `coordinate::detect` | the plans the CAVs show | conflict groups |
 //! | coordinate | `coordinate::Negotiations::coordinate_group` | a group: members' states, intents, plans, observations | the interim plan, held at once; a joint plan (and with `each_round` each round's), applied now if it arrives within the world frame, else pending; a record |
+//! | external | `external::override_intents` | each CAV driven from outside: its action | its intent and plan (no hold) |
 //! | control, safety layer | `control::control_all` | each CAV's plan, its own sensor | the controls |
 //! | step | `World::step` (colmin-sim) | the controls | the world |
 //! | score | `score::monitor_step` | the world's truth (the judge only) | the leaderboard monitors; collisions while a negotiation was pending |
@@ -20,8 +23,10 @@
 mod agent;
 mod control;
 mod coordinate;
+mod external;
 mod intents;
 mod realised;
+mod run;
 mod score;
 
 use crate::config::Config;
@@ -32,10 +37,11 @@ use colmin_drive::SpeedIntent;
 use colmin_negotiate::{Coordinator, LatencyMode};
 use colmin_sim::metrics::{CavOutcome, RouteScore};
 use colmin_sim::observation::{ObservedObject, Perception, V2xLink};
-use colmin_sim::scenario::{Category, CavSlot, Episode, ScenarioKind};
+use colmin_sim::scenario::{Category, CavSlot, ScenarioKind};
 use colmin_sim::{ActorId, Scenario, Traffic, World};
 use coordinate::{Negotiations, Scene};
 pub use realised::{EvaluatorCheck, PlanScores};
+pub use run::{CavProgress, EpisodeRun, ExternalAction};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -201,73 +207,12 @@ pub fn run_episode_traced(
     config: &Config,
     mut trace: Option<&mut Trace>,
 ) -> Result<EpisodeResult, colmin_sim::scenario::ScenarioError> {
-    let Episode { mut world, cavs, timeout_s } = scenario.instantiate_with(traffic, seed, config.sim.clone())?;
-    let mut agents = agent::spawn(&world, &cavs, config);
-    let mut state = LoopState::new(config, seed, agents.len());
-    let cav_names: Vec<(ActorId, &str)> = cavs.iter().map(|c| (c.actor, c.name.as_str())).collect();
+    let mut run = EpisodeRun::new(scenario, traffic, seed, config)?;
     if let Some(tr) = trace.as_deref_mut() {
-        *tr = Trace { dt: state.control_dt, ..Trace::default() };
+        *tr = run.new_trace();
     }
-    let mut active: Vec<usize> = Vec::with_capacity(agents.len());
-    loop {
-        let t = world.time();
-        active.clear();
-        active.extend((0..agents.len()).filter(|&k| agents[k].running()));
-        if active.is_empty() {
-            break;
-        }
-        if t >= timeout_s - 1e-9 {
-            score::time_out(&mut agents, &active, t);
-            break;
-        }
-        if world.frame().is_multiple_of(state.period) {
-            let step = ControlStep { cavs: &cavs, cav_names: &cav_names, active: &active, config, t };
-            step.run(&mut world, &mut agents, &mut state, coordinator, trace.as_deref_mut());
-        }
-        world.step();
-        let collided = score::monitor_step(&world, &cavs, &mut agents, &active, &config.leaderboard, config.sim.dt);
-        state.pending_collisions += collided.iter().filter(|&&k| state.negotiations.is_pending(k)).count();
-        score::remove_finished(&mut world, &agents, &active);
-    }
-    if let Some(tr) = trace {
-        tr.begin_frame(&world, &cav_names);
-    }
-    let (score, cav_results, collisions) = score::outcomes(&agents, &cavs, &config.leaderboard);
-    let mut n = state.negotiations;
-    n.finish(world.time());
-    n.realised.finish();
-    for (r, scores) in std::mem::take(&mut n.realised.done) {
-        if let Some(rec) = n.records.get_mut(r) {
-            rec.realised = Some(scores);
-        }
-    }
-    let evaluator = EvaluatorCheck::over(n.records.iter().filter_map(|r| Some((r.predicted?, r.realised?))));
-    Ok(EpisodeResult {
-        scenario: scenario.name().to_string(),
-        kind: scenario.kind(),
-        category: scenario.kind().category(),
-        traffic,
-        method: coordinator.name().to_string(),
-        model: None,
-        latency: config.latency.mode,
-        seed,
-        score,
-        cavs: cav_results,
-        collisions,
-        conflict_steps: state.conflict_steps,
-        negotiations: n.records.len(),
-        emergency_brakes: state.emergency_brakes,
-        v2x_dropouts: n.v2x_dropouts,
-        pending_collisions: state.pending_collisions,
-        late_plans: n.late_plans,
-        refused_plans: n.refused_plans,
-        process: n.process,
-        evaluator,
-        sim_time_s: round3(world.time()),
-        timeout_s: round3(timeout_s),
-        records: n.records,
-        negotiation_wall_s: n.wall_s,
-    })
+    while run.frame(coordinator, trace.as_deref_mut()) {}
+    Ok(run.finish(coordinator.name(), trace))
 }
 
 /// What the loop keeps from one control step to the next, besides the world and the agents.
@@ -316,8 +261,22 @@ struct ControlStep<'a> {
 }
 
 impl ControlStep<'_> {
-    /// The driving stack's stages, in order.
-    fn run(
+    /// The driving stack's first stage: the judge's sample, then each CAV observes.
+    fn perceive(&self, world: &mut World, agents: &[Agent], state: &mut LoopState, trace: Option<&mut Trace>) {
+        let (active, t) = (self.active, self.t);
+        // The judge samples the members of the negotiations it is watching (truth, not seen by CAVs).
+        state.negotiations.realised.sample(world);
+        // Observe: own sensor, and V2X messages from the other CAVs.
+        state.active_ids.clear();
+        state.active_ids.extend(active.iter().map(|&k| agents[k].actor));
+        state.perception.update_over(world, &state.active_ids, &self.config.sensor, &mut state.link, t);
+        if let Some(tr) = trace {
+            tr.begin_frame(world, self.cav_names);
+        }
+    }
+
+    /// The driving stack's stages after [`perceive`](Self::perceive), in order.
+    fn decide(
         &self,
         world: &mut World,
         agents: &mut [Agent],
@@ -326,15 +285,6 @@ impl ControlStep<'_> {
         mut trace: Option<&mut Trace>,
     ) {
         let (active, dp, t) = (self.active, &self.config.drive, self.t);
-        // The judge samples the members of the negotiations it is watching (truth, not seen by CAVs).
-        state.negotiations.realised.sample(world);
-        // Observe: own sensor, and V2X messages from the other CAVs.
-        state.active_ids.clear();
-        state.active_ids.extend(active.iter().map(|&k| agents[k].actor));
-        state.perception.update_over(world, &state.active_ids, &self.config.sensor, &mut state.link, t);
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.begin_frame(world, self.cav_names);
-        }
         // Intent and plan.
         intents::own_intents_and_plans(
             world,
@@ -358,6 +308,8 @@ impl ControlStep<'_> {
         for g in &groups {
             state.negotiations.coordinate_group(g, &scene, agents, coordinator, &mut state.link);
         }
+        // The CAVs driven from outside drive what they were told.
+        external::override_intents(self.cavs, agents, active, dp);
         record_cavs(trace.as_deref_mut(), agents, active);
         // Control, under the emergency-braking layer (own sensor only).
         let control_dt = state.control_dt;
