@@ -10,7 +10,7 @@ use crate::settings::{self, Args};
 use crate::world::{self, ActionKind, EnvCore, Settings, EGO, OBJ};
 use colmin_bench::episode::ExternalAction;
 use numpy::ndarray::Array;
-use numpy::{IntoPyArray, PyArray2, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyArray4, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyList;
 use rayon::prelude::*;
