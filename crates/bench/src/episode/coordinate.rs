@@ -33,22 +33,25 @@ use colmin_sim::{ActorId, World};
 use std::collections::BTreeMap;
 
 /// Conflict groups among the `active` CAVs, on the plans they show (an adversary's claim, not
-/// what it does). Members and edges index `active`. With `lookahead_s` beyond the planner's
+/// what it does); a CAV driven from outside is in none. Members and edges index `active`. With `lookahead_s` beyond the planner's
 /// horizon the shown plans are first continued along each CAV's route at its last planned speed
 /// ([`lookahead_waypoints`]); an edge that the shown plans themselves also have keeps their
 /// approach, so a conflict within the planner's horizon is what it is without the lookahead,
 /// and an edge found only beyond it (a far group, [`is_far`]) has its approach there.
 pub(super) fn detect(agents: &[Agent], active: &[usize], cavs: &[CavSlot], dp: &DriveParams) -> Vec<ConflictGroup> {
     let params = &dp.conflict;
+    let driven = |k: usize| agents[k].external.is_none();
     let shown: Vec<Option<&colmin_drive::planner::Plan>> =
-        active.iter().map(|&k| Some(agents[k].shown_plan())).collect();
+        active.iter().map(|&k| driven(k).then(|| agents[k].shown_plan())).collect();
     let n = lookahead_waypoints(dp);
     if n <= dp.planner.waypoints {
         return detect_groups(&shown, params);
     }
-    let ahead: Vec<colmin_drive::planner::Plan> =
-        active.iter().map(|&k| continued(&cavs[k].route, agents[k].shown_plan(), n, dp.planner.step_s)).collect();
-    let bank: Vec<Option<&colmin_drive::planner::Plan>> = ahead.iter().map(Some).collect();
+    let ahead: Vec<Option<colmin_drive::planner::Plan>> = active
+        .iter()
+        .map(|&k| driven(k).then(|| continued(&cavs[k].route, agents[k].shown_plan(), n, dp.planner.step_s)))
+        .collect();
+    let bank: Vec<Option<&colmin_drive::planner::Plan>> = ahead.iter().map(Option::as_ref).collect();
     let mut groups = detect_groups(&bank, params);
     let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
     for g in &mut groups {
@@ -815,6 +818,7 @@ mod tests {
             claim: None,
             claimed: None,
             untrusted: Vec::new(),
+            external: None,
         }
     }
 
