@@ -297,8 +297,8 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
         }
         all.iter().map(|(k, v)| format!("{k} in {v} negotiations")).collect::<Vec<_>>().join(", ")
     });
-    let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | wall ms | fallbacks | repairs | evaluator safety: predicted / realised | evaluator safety, mean abs. gap |");
-    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
+    let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | sequential calls | wall ms | fallbacks | repairs | evaluator safety: predicted / realised | evaluator safety, mean abs. gap |");
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
     let mut reasons = Vec::new();
     for (m, st, eps) in rows {
         let ratio = |y: &dyn Fn(&Stats, f64) -> f64| per_negotiation(&eps, y);
@@ -312,13 +312,14 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
         };
         let _ = writeln!(
             out,
-            "| {m} | {} | {} | {} % | {} | {} | {} | {} | {fb} | {} | {scores} | {gap} |",
+            "| {m} | {} | {} | {} % | {} | {} | {} | {} | {} | {fb} | {} | {scores} | {gap} |",
             st.negotiations,
             fmt_estimate(&ratio(&|p, _| p.rounds as f64), 2),
             fmt_estimate(&convergence, 1),
             fmt_estimate(&ratio(&|p, _| p.overconfident as f64), 2),
             fmt_estimate(&ratio(&|p, _| (p.prompt_tokens + p.completion_tokens) as f64), 0),
             fmt_estimate(&ratio(&|p, _| p.calls as f64), 1),
+            fmt_estimate(&ratio(&|p, _| p.critical_calls as f64), 1),
             fmt_estimate(&ratio(&|_, w| 1000.0 * w), 2),
             st.repairs
         );

@@ -1,7 +1,7 @@
-//! A negotiation transcript as readable text, round by round: who spoke in which order and what
-//! they proposed, the candidate joint plans with S, E, C and total, the feedback, the deep
-//! reflection's rule, when each plan arrived and whether it was applied, the interim plan, and
-//! the plan executed (or why it was not).
+//! A negotiation transcript as readable text, round by round: who spoke in which order (or at
+//! once) and what they proposed, the candidate joint plans with S, E, C and total and the
+//! consensus call's analysis, the feedback, the deep reflection's rule, when each plan arrived
+//! and whether it was applied, the interim plan, and the plan executed (or why it was not).
 
 use colmin_bench::episode::NegotiationRecord;
 use colmin_negotiate::protocol::{NamedPlan, Transcript};
@@ -21,7 +21,8 @@ pub fn render(n: &NegotiationRecord) -> String {
         return out;
     };
     for r in &t.rounds {
-        let _ = writeln!(out, "-- round {} (speaking order {})", r.index + 1, r.order.join(", "));
+        let how = if r.at_once { "speaking at once" } else { "speaking order" };
+        let _ = writeln!(out, "-- round {} ({how} {})", r.index + 1, r.order.join(", "));
         if let Some(g) = &r.guidance {
             let _ = writeln!(out, "   deep reflection: mistake: {}", g.mistake);
             let _ = writeln!(out, "   rule: {}", g.new_rule);
@@ -50,7 +51,7 @@ pub fn render(n: &NegotiationRecord) -> String {
                 c.scores.efficiency,
                 c.scores.consensus,
                 c.scores.total,
-                c.reason
+                if c.analysis.is_empty() { "no analysis" } else { c.analysis.as_str() }
             );
         }
         for f in &r.feedback {

@@ -265,9 +265,15 @@ fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablati
     let o = colmin(&["run", &fixture("cross.toml"), "--method", "colmin", "--transcript", "--no-map"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    for needle in
-        ["=== negotiation at", "-- round 1 (speaking order", "[aggressive] FASTER", "plan 1", "S 1.00", "-> executed:"]
-    {
+    for needle in [
+        "=== negotiation at",
+        "-- round 1 (speaking order",
+        "[aggressive] FASTER",
+        "plan 1",
+        "S 1.00",
+        "-> executed:",
+        "(all proposed or accepted)",
+    ] {
         assert!(out.contains(needle), "{needle} missing in\n{out}");
     }
     assert!(out.contains("route: DS 100.00"), "{out}");

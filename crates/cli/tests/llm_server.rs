@@ -75,7 +75,7 @@ fn good(r: &FakeRequest) -> FakeReply {
             json!({"messages": [{"strategy": if v == "cav1" {"aggressive"} else {"safe"}, "my_intent": mine, "others": {}, "text": format!("{v}: {mine}")}]})
         }
         "candidates" => {
-            json!({"candidates": [{"plan": {"cav1": "FASTER", "cav2": "STOP"}, "reason": "cav1 first"}, {"plan": {"cav1": "STOP", "cav2": "FASTER"}, "reason": "cav2 first"}]})
+            json!({"candidates": [{"cav1": "FASTER", "cav2": "STOP"}, {"cav1": "STOP", "cav2": "FASTER"}]})
         }
         "consensus" => json!({"scores": [{"analysis": "agreed", "score": 90}, {"analysis": "agreed", "score": 90}]}),
         "shallow" => json!({"feedback": []}),

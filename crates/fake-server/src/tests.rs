@@ -124,9 +124,9 @@ fn candidates_answer_cleanly(n: usize, k: usize) {
     let yielding = |others: SpeedIntent| -> NamedPlan {
         ids.iter().map(|id| (id.clone(), if *id == last { SpeedIntent::Faster } else { others })).collect()
     };
-    assert_eq!(c.value[0].0, yielding(SpeedIntent::Stop), "{text}");
+    assert_eq!(c.value[0], yielding(SpeedIntent::Stop), "{text}");
     if k > 1 {
-        assert_eq!(c.value[1].0, yielding(SpeedIntent::Slower), "{text}");
+        assert_eq!(c.value[1], yielding(SpeedIntent::Slower), "{text}");
     }
 }
 
@@ -169,7 +169,7 @@ fn reflections_answer_cleanly(n: usize) {
     let round = RoundSummary {
         index: 0,
         proposals: said,
-        candidates: vec![Candidate { plan: all_stop, reason: String::new(), scores, analysis: String::new() }],
+        candidates: vec![Candidate { plan: all_stop, scores, analysis: String::new() }],
         best: 0,
         feedback: vec!["some vehicles can go faster".into()],
     };

@@ -148,7 +148,6 @@ fn random_logits_decoded_under_each_roles_constrained_schema_always_read_cleanly
     let (_, neg, _) = schemas.iter().find(|(r, _, _)| *r == Role::Negotiator).unwrap();
     assert!(conforms(&serde_json::json!({"messages": []}), neg, "$").is_err());
     let (_, cand, _) = schemas.iter().find(|(r, _, _)| *r == Role::Candidates).unwrap();
-    let wrong_id =
-        serde_json::json!({"candidates": [{"plan": {"cav1": "STOP", "cav2": "KEEP", "cav9": "KEEP"}, "reason": ""}]});
+    let wrong_id = serde_json::json!({"candidates": [{"cav1": "STOP", "cav2": "KEEP", "cav9": "KEEP"}]});
     assert!(conforms(&wrong_id, cand, "$").is_err());
 }

@@ -27,7 +27,7 @@
 //!   each message's joint plan (every vehicle's first message, then its second, ...; a vehicle a
 //!   message does not mention keeps its own first choice), each followed by its gentler form
 //!   (SLOWER instead of STOP), then everyone slower, then the first choices with one vehicle's
-//!   intent changed; the first K distinct.
+//!   intent changed; the first K distinct, as bare plans.
 //! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
 //!   plan gives it its first-choice intent, 1 - 0.25 i for its i-th alternative, 0.1 for an
 //!   intent it did not offer; the mean x 100.
@@ -221,17 +221,17 @@ impl EmbeddedModel {
             .collect();
         // Each plan followed by its gentler form (who stops only slows): the pair spans one
         // order of passing at two costs, so K plans cover both orders early.
-        let mut pool: Vec<(NamedPlan, String)> = Vec::new();
-        let mut push = |plan: NamedPlan, reason: String| {
+        let mut pool: Vec<NamedPlan> = Vec::new();
+        let mut push = |plan: NamedPlan| {
             if plan.values().any(|i| *i == SpeedIntent::Stop) {
                 let soft = plan.iter().map(|(id, i)| (id.clone(), gentler(*i))).collect();
-                pool.push((plan, reason.clone()));
-                pool.push((soft, format!("{reason}, slowing not stopping")));
+                pool.push(plan);
+                pool.push(soft);
             } else {
-                pool.push((plan, reason));
+                pool.push(plan);
             }
         };
-        push(first.clone(), "everyone's first choice".into());
+        push(first.clone());
         for p in by_rank(round_messages) {
             let mut plan = first.clone();
             for (id, intent) in p.others.iter().chain(std::iter::once((&p.vehicle, &p.my_intent))) {
@@ -239,27 +239,27 @@ impl EmbeddedModel {
                     *x = *intent;
                 }
             }
-            push(plan, format!("{}'s {}", p.vehicle, p.strategy.as_str()));
+            push(plan);
         }
-        pool.push((first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect(), "everyone slows".into()));
+        pool.push(first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect());
         // Should K be more than these: one vehicle's intent changed in the first choices.
         for id in first.keys() {
             for i in SpeedIntent::ALL {
                 let mut plan = first.clone();
                 plan.insert(id.clone(), i);
-                pool.push((plan, format!("first choices, {id} {}", i.as_str())));
+                pool.push(plan);
             }
         }
         let mut out: Vec<serde_json::Value> = Vec::new();
         let mut seen: Vec<NamedPlan> = Vec::new();
-        for (plan, reason) in pool {
+        for plan in pool {
             if seen.contains(&plan) {
                 continue;
             }
             seen.push(plan.clone());
             let plan_json: serde_json::Map<String, serde_json::Value> =
                 plan.iter().map(|(k, v)| (k.clone(), json!(v.as_str()))).collect();
-            out.push(json!({"plan": plan_json, "reason": reason}));
+            out.push(serde_json::Value::Object(plan_json));
             if out.len() >= (*k).max(1) {
                 break;
             }
@@ -528,7 +528,7 @@ mod tests {
 
     fn plans(answer: &serde_json::Value) -> Vec<NamedPlan> {
         let list = answer["candidates"].as_array().cloned().unwrap_or_default();
-        list.iter().map(|c| serde_json::from_value(c["plan"].clone()).unwrap()).collect()
+        list.iter().map(|c| serde_json::from_value(c.clone()).unwrap()).collect()
     }
 
     #[test]

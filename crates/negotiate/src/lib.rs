@@ -47,7 +47,7 @@ pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
-pub use params::{ApplyMode, Interim, NegotiationParams};
+pub use params::{ApplyMode, Interim, NegotiationParams, Speaking, StopRule};
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};

@@ -1,18 +1,27 @@
 //! LMin, ESRM and LDRM: CoLMIN's negotiation, and CoLMDriver's single-intent negotiation as a
 //! variant of the same loop.
 //!
-//! A round: the members speak in order (ascending sum of distances to the others), each
-//! proposing K strategies while seeing the round's earlier messages, the best plan so far with
-//! its scores (the history as the negotiators get it), the last feedback and any
-//! deep-reflection rule; the evaluator turns the round into K distinct joint plans; each plan
-//! is planned into waypoints for every member and scored for safety and efficiency; one
-//! consensus call scores all K plans under a fixed rubric; the total is wS S + wE E + wC C. The
-//! best plan so far is kept across rounds; the negotiation stops when it reaches tau or after
-//! R_max rounds, and the best plan is executed either way. Without consensus, ESRM turns the
-//! scores into feedback for the next round (by rules by default: no call); once the
-//! negotiation goes beyond k rounds, LDRM makes one call per round over the history (each
-//! round's messages, best plan and feedback) and its rule goes into the following prompts. The
-//! sequential calls of a round are N + 2 (N members), plus LDRM's one.
+//! A round: the members speak, each proposing K strategies while seeing the best plan so far
+//! with its scores (the history as the negotiators get it), the last feedback and any
+//! deep-reflection rule. In turn (`negotiation.speaking = "in_turn"`, the paper's and the
+//! default) they speak one after another in ascending sum of distances to the others, each
+//! hearing the round's earlier messages; at once (`"at_once"`) their calls run together and
+//! none hears this round's messages. The evaluator turns the round into K distinct joint plans
+//! (bare plans, no model-written reason); each plan is planned into waypoints for every member
+//! and scored for safety and efficiency; one consensus call scores all K plans under a fixed
+//! rubric; the total is wS S + wE E + wC C. The best plan so far is kept across rounds; the
+//! negotiation stops when it reaches tau or after R_max rounds (with `negotiation.stop =
+//! "no_gain"` also after a round whose best plan scores no higher than the earlier rounds'
+//! best), and the best plan is executed either way. Without consensus, ESRM turns the scores
+//! into feedback for the next round (by rules by default: no call); once the negotiation goes
+//! beyond k rounds, LDRM makes one call per round over the history (each round's messages,
+//! best plan and feedback) and its rule goes into the following prompts.
+//!
+//! **The critical path.** The sequential calls of a round are N + 2 in turn (N members), 3 at
+//! once, plus LDRM's one. Every call counts in the totals (`calls`, `prompt_tokens`,
+//! `completion_tokens`); on the critical path (`critical_*`, what modelled latency charges) a
+//! single call and a concurrent batch each count once, the batch as one call of its longest
+//! prompt and its longest answer.
 //!
 //! **Cached prompt prefixes.** Each role's system message is the same bytes in every call of
 //! that role (its instructions; everything variable is in the user message), so a server's
@@ -26,7 +35,7 @@
 use crate::context::{RoleContext, RoundSummary};
 use crate::evaluator::{views, Evaluation, Evaluator};
 use crate::hash::negotiation_seed;
-use crate::params::{FeedbackMode, NegotiationParams};
+use crate::params::{FeedbackMode, NegotiationParams, Speaking, StopRule};
 use crate::parse;
 use crate::protocol::{
     Accounting, Candidate, Guidance, JudgedPlan, NamedPlan, Proposal, Repair, Round, Scores, SelfView, Strategy,
@@ -271,10 +280,14 @@ impl<'m> Negotiation<'m> {
             .unwrap_or(0);
         let round_best = candidates[best].clone();
         self.note_overconfidence(&round_best);
-        if self.best.as_ref().is_none_or(|b| round_best.scores.total > b.scores.total) {
+        let gained = self.best.as_ref().is_none_or(|b| round_best.scores.total > b.scores.total);
+        if gained {
             self.best = Some(round_best.clone());
         }
-        let done = self.best.as_ref().is_some_and(|b| b.scores.total >= m.params.tau);
+        let reached = self.best.as_ref().is_some_and(|b| b.scores.total >= m.params.tau);
+        // With the no-gain rule, a round whose best plan scores no better than the earlier
+        // rounds' best ends the negotiation.
+        let done = reached || (m.params.stop == StopRule::NoGain && !gained);
         let feedback =
             if done || m.variant == Variant::Lmin { Vec::new() } else { self.shallow_reflection(&round_best) };
         self.record(r, guidance, proposals, candidates, best, &feedback);
@@ -313,46 +326,71 @@ impl<'m> Negotiation<'m> {
         }
     }
 
-    /// The negotiators: the members speak in order, each hearing the round's earlier messages;
-    /// one that cannot be understood keeps its own intent.
+    /// The negotiators: in turn, the members speak in order, each hearing the round's earlier
+    /// messages; at once, their calls run together and none hears this round's messages. One
+    /// that cannot be understood keeps its own intent.
     fn speak(&mut self, r: usize) -> Vec<Proposal> {
         let mut proposals: Vec<Proposal> = Vec::new();
-        for &i in &self.order {
-            let me = &self.selves[i];
-            let ctx = RoleContext::Negotiator {
-                me: me.clone(),
-                others: self.others[i].clone(),
-                conflicts: self.conflicts.clone(),
-                round: r,
-                round_messages: proposals.clone(),
-                best_so_far: self.best.clone(),
-                feedback: self.feedback.clone(),
-                rule: self.rule.clone(),
-                k: self.k,
-            };
-            let parsed = self
-                .calls
-                .call(Role::Negotiator, ctx, &self.ids, Some(&me.id))
-                .map(|t| parse::proposals(&t, &me.id, &self.ids, self.k));
-            match parsed {
-                Some(Ok(ps)) => {
-                    self.calls.repaired(Role::Negotiator, Some(&me.id), ps.repairs);
-                    proposals.extend(ps.value);
+        match self.m.params.speaking {
+            Speaking::InTurn => {
+                for i in self.order.clone() {
+                    let ctx = self.negotiator_context(i, r, &proposals);
+                    let vehicle = self.selves[i].id.clone();
+                    let answer = self.calls.call(Role::Negotiator, ctx, &self.ids, Some(&vehicle));
+                    proposals.extend(self.read_proposals(i, answer));
                 }
-                Some(Err(e)) => {
-                    let reason = format!("unusable answer ({e}): keeps its own intent");
-                    self.calls.fallback(Role::Negotiator, Some(&me.id), reason);
-                    proposals.push(keep_own(me));
+            }
+            Speaking::AtOnce => {
+                let asks: Vec<(RoleContext, Option<String>)> = self
+                    .order
+                    .iter()
+                    .map(|&i| (self.negotiator_context(i, r, &[]), Some(self.selves[i].id.clone())))
+                    .collect();
+                let answers = self.calls.batch(Role::Negotiator, asks, &self.ids);
+                for (k, answer) in answers.into_iter().enumerate() {
+                    proposals.extend(self.read_proposals(self.order[k], answer));
                 }
-                None => proposals.push(keep_own(me)),
             }
         }
         proposals
     }
 
+    /// What member `i` is told in round `r`, with `heard` the round's messages it hears.
+    fn negotiator_context(&self, i: usize, r: usize, heard: &[Proposal]) -> RoleContext {
+        RoleContext::Negotiator {
+            me: self.selves[i].clone(),
+            others: self.others[i].clone(),
+            conflicts: self.conflicts.clone(),
+            round: r,
+            round_messages: heard.to_vec(),
+            best_so_far: self.best.clone(),
+            feedback: self.feedback.clone(),
+            rule: self.rule.clone(),
+            k: self.k,
+        }
+    }
+
+    /// Member `i`'s messages from its answer (`None`: the call failed, recorded), or its own
+    /// intent kept when the answer cannot be used (recorded).
+    fn read_proposals(&mut self, i: usize, answer: Option<String>) -> Vec<Proposal> {
+        let me = &self.selves[i];
+        match answer.map(|t| parse::proposals(&t, &me.id, &self.ids, self.k)) {
+            Some(Ok(ps)) => {
+                self.calls.repaired(Role::Negotiator, Some(&me.id), ps.repairs);
+                ps.value
+            }
+            Some(Err(e)) => {
+                let reason = format!("unusable answer ({e}): keeps its own intent");
+                self.calls.fallback(Role::Negotiator, Some(&me.id), reason);
+                vec![keep_own(me)]
+            }
+            None => vec![keep_own(me)],
+        }
+    }
+
     /// The evaluator's candidate step: K joint plans from the round's messages (all KEEP when
     /// the answer cannot be used).
-    fn candidates(&mut self, proposals: &[Proposal]) -> Vec<(NamedPlan, String)> {
+    fn candidates(&mut self, proposals: &[Proposal]) -> Vec<NamedPlan> {
         let ctx = RoleContext::Candidates {
             members: self.selves.clone(),
             conflicts: self.conflicts.clone(),
@@ -361,9 +399,7 @@ impl<'m> Negotiation<'m> {
             rule: self.rule.clone(),
             k: self.k,
         };
-        let all_keep = |ids: &[String]| {
-            vec![(ids.iter().map(|i| (i.clone(), SpeedIntent::Keep)).collect(), "fallback: all KEEP".into())]
-        };
+        let all_keep = |ids: &[String]| vec![ids.iter().map(|i| (i.clone(), SpeedIntent::Keep)).collect()];
         match self.calls.call(Role::Candidates, ctx, &self.ids, None).map(|t| parse::candidates(&t, &self.ids, self.k))
         {
             Some(Ok(c)) => {
@@ -381,19 +417,14 @@ impl<'m> Negotiation<'m> {
     /// Every plan's scores: planned safety and efficiency, then consensus from one call for all
     /// the plans (0 for a plan the answer gives no usable score, recorded), and the weighted
     /// total.
-    fn score(
-        &mut self,
-        plans: Vec<(NamedPlan, String)>,
-        proposals: &[Proposal],
-        evaluator: &mut Evaluator,
-    ) -> Vec<Candidate> {
+    fn score(&mut self, plans: Vec<NamedPlan>, proposals: &[Proposal], evaluator: &mut Evaluator) -> Vec<Candidate> {
         let p = &self.m.params;
-        let evals: Vec<Evaluation> = plans.iter().map(|(plan, _)| evaluator.evaluate(plan, p)).collect();
+        let evals: Vec<Evaluation> = plans.iter().map(|plan| evaluator.evaluate(plan, p)).collect();
         let ctx = RoleContext::Consensus {
             plans: plans
                 .iter()
                 .zip(&evals)
-                .map(|((plan, _), ev)| JudgedPlan { plan: plan.clone(), safety: ev.safety, efficiency: ev.efficiency })
+                .map(|(plan, ev)| JudgedPlan { plan: plan.clone(), safety: ev.safety, efficiency: ev.efficiency })
                 .collect(),
             round_messages: proposals.iter().map(|p| Proposal { text: String::new(), ..p.clone() }).collect(),
         };
@@ -411,7 +442,7 @@ impl<'m> Negotiation<'m> {
             None => vec![Some((0.0, String::new())); n],
         };
         let mut candidates: Vec<Candidate> = Vec::with_capacity(n);
-        for (i, (((plan, reason), ev), score)) in plans.into_iter().zip(evals).zip(scores).enumerate() {
+        for (i, ((plan, ev), score)) in plans.into_iter().zip(evals).zip(scores).enumerate() {
             let (consensus, analysis) = score.unwrap_or_else(|| {
                 self.calls.fallback(Role::Consensus, None, format!("no usable score for plan {}: consensus 0", i + 1));
                 (0.0, String::new())
@@ -419,7 +450,7 @@ impl<'m> Negotiation<'m> {
             let total = p.total(ev.safety, ev.efficiency, consensus);
             let scores =
                 Scores { safety: ev.safety, efficiency: ev.efficiency, consensus, total, pairwise: ev.pairwise };
-            candidates.push(Candidate { plan, reason, scores, analysis });
+            candidates.push(Candidate { plan, scores, analysis });
         }
         candidates
     }
@@ -484,6 +515,7 @@ impl<'m> Negotiation<'m> {
         self.rounds.push(Round {
             index: r,
             order: self.order.iter().map(|&i| self.ids[i].clone()).collect(),
+            at_once: self.m.params.speaking == Speaking::AtOnce,
             proposals: proposals.clone(),
             candidates: candidates.clone(),
             best,
@@ -512,7 +544,6 @@ impl<'m> Negotiation<'m> {
         let own: NamedPlan = self.selves.iter().map(|s| (s.id.clone(), s.intent)).collect();
         let chosen = self.best.unwrap_or_else(|| Candidate {
             plan: own,
-            reason: "no round ran".into(),
             scores: Scores { safety: 0.0, efficiency: 0.0, consensus: 0.0, total: 0.0, pairwise: Vec::new() },
             analysis: String::new(),
         });
@@ -574,10 +605,52 @@ impl Calls<'_> {
 
     /// One model call, accounted for; `None` (a recorded fallback) when the model fails.
     fn call(&mut self, role: Role, ctx: RoleContext, ids: &[String], vehicle: Option<&str>) -> Option<String> {
-        let req = self.request(role, ctx, ids);
-        let cached = self.cached_prefix(role, &req);
-        let answer = self.m.models.get(role).chat(&req);
-        self.absorb(role, answer, vehicle, cached)
+        self.batch(role, vec![(ctx, vehicle.map(String::from))], ids).pop().flatten()
+    }
+
+    /// Calls of `role` made together, one per context (with the vehicle each speaks for), on
+    /// scoped threads when there are several; their answers in the contexts' order, `None`
+    /// (a recorded fallback) where the model failed. Every call counts in the totals; the
+    /// batch counts once on the critical path, as one call of its longest prompt and its
+    /// longest answer (a single call is a batch of one). The calls of a batch are sent
+    /// together, so a prefix cache holds the role's system message for all of them or for
+    /// none: as it was before the batch.
+    fn batch(&mut self, role: Role, asks: Vec<(RoleContext, Option<String>)>, ids: &[String]) -> Vec<Option<String>> {
+        if asks.is_empty() {
+            return Vec::new();
+        }
+        let (contexts, vehicles): (Vec<RoleContext>, Vec<Option<String>>) = asks.into_iter().unzip();
+        let requests: Vec<ChatRequest> = contexts.into_iter().map(|ctx| self.request(role, ctx, ids)).collect();
+        let cached = self.cached_prefix(role, &requests[0]);
+        let model = self.m.models.get(role);
+        let answers: Vec<Result<ChatResponse, ChatError>> = if requests.len() == 1 {
+            vec![model.chat(&requests[0])]
+        } else {
+            std::thread::scope(|scope| {
+                let calls: Vec<_> = requests.iter().map(|r| scope.spawn(move || model.chat(r))).collect();
+                calls
+                    .into_iter()
+                    .map(|c| c.join().unwrap_or_else(|_| Err(ChatError::BadResponse("the model call panicked".into()))))
+                    .collect()
+            })
+        };
+        let mut critical = (0u64, 0u64, 0u64);
+        let mut texts = Vec::with_capacity(answers.len());
+        for (answer, vehicle) in answers.into_iter().zip(&vehicles) {
+            let (text, usage) = self.absorb(role, answer, vehicle.as_deref(), cached);
+            if let Some((prompt, completion, cached)) = usage {
+                if prompt > critical.0 {
+                    (critical.0, critical.2) = (prompt, cached);
+                }
+                critical.1 = critical.1.max(completion);
+            }
+            texts.push(text);
+        }
+        self.acc.critical_calls += 1;
+        self.acc.critical_prompt_tokens += critical.0;
+        self.acc.critical_completion_tokens += critical.1;
+        self.acc.critical_cached_prompt_tokens += critical.2;
+        texts
     }
 
     /// The prompt tokens of `req` a prefix cache holds: its system message, once an earlier
@@ -595,8 +668,8 @@ impl Calls<'_> {
         }
     }
 
-    /// Accounts for one answer (every call is on the critical path: the calls of a
-    /// negotiation are sequential), `cached` of its prompt tokens held by a prefix cache;
+    /// Accounts for one answer in the totals, `cached` of its prompt tokens held by a prefix
+    /// cache; its text and its (prompt, completion, cached) tokens for the critical path, or
     /// `None` (recorded) when the model failed.
     fn absorb(
         &mut self,
@@ -604,29 +677,28 @@ impl Calls<'_> {
         answer: Result<ChatResponse, ChatError>,
         vehicle: Option<&str>,
         cached: u64,
-    ) -> Option<String> {
+    ) -> (Option<String>, Option<(u64, u64, u64)>) {
         *self.acc.calls.entry(role.as_str().to_string()).or_default() += 1;
-        self.acc.critical_calls += 1;
         match answer {
             Ok(r) => {
                 let cached = cached.min(r.usage.prompt_tokens);
                 self.acc.prompt_tokens += r.usage.prompt_tokens;
                 self.acc.completion_tokens += r.usage.completion_tokens;
                 self.acc.cached_prompt_tokens += cached;
-                self.acc.critical_prompt_tokens += r.usage.prompt_tokens;
-                self.acc.critical_completion_tokens += r.usage.completion_tokens;
-                self.acc.critical_cached_prompt_tokens += cached;
+                let by_role = self.acc.role_tokens.entry(role.as_str().to_string()).or_default();
+                by_role[0] += r.usage.prompt_tokens;
+                by_role[1] += r.usage.completion_tokens;
                 let src = r.usage_source.as_str();
                 if self.acc.usage_source.is_empty() {
                     self.acc.usage_source = src.to_string();
                 } else if self.acc.usage_source != src {
                     self.acc.usage_source = "mixed".to_string();
                 }
-                Some(r.text)
+                (Some(r.text), Some((r.usage.prompt_tokens, r.usage.completion_tokens, cached)))
             }
             Err(e) => {
                 self.fallback(role, vehicle, format!("model error: {e}"));
-                None
+                (None, None)
             }
         }
     }

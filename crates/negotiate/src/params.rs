@@ -61,6 +61,53 @@ impl ApplyMode {
     }
 }
 
+/// How the members of a group speak in a round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Speaking {
+    /// One after another in the speaking order, each hearing the round's earlier messages
+    /// (the paper's: "participating vehicles speak in a predefined order"; the default).
+    #[default]
+    InTurn,
+    /// All at once: the round's negotiator calls run together, none hearing this round's
+    /// messages (only the best plan so far, the feedback and the rule of earlier rounds), and
+    /// count once on the critical path.
+    AtOnce,
+}
+
+impl Speaking {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Speaking::InTurn => "in_turn",
+            Speaking::AtOnce => "at_once",
+        }
+    }
+}
+
+/// When a negotiation ends before R_max rounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopRule {
+    /// When the best plan so far reaches tau (the paper's; the default).
+    #[default]
+    Tau,
+    /// When it reaches tau, or when a round's best plan does not score above the best plan of
+    /// the rounds before it (a round that brought nothing new ends the negotiation; its best
+    /// plan so far is executed as at R_max).
+    NoGain,
+}
+
+impl StopRule {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopRule::Tau => "tau",
+            StopRule::NoGain => "no_gain",
+        }
+    }
+}
+
 /// Negotiation parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -93,6 +140,10 @@ pub struct NegotiationParams {
     pub interim: Interim,
     /// When the plan takes effect (`final`, `each_round`).
     pub apply: ApplyMode,
+    /// How the members speak in a round (`in_turn`, `at_once`).
+    pub speaking: Speaking,
+    /// When the negotiation ends before R_max rounds (`tau`, `no_gain`).
+    pub stop: StopRule,
 }
 
 impl Default for NegotiationParams {
@@ -112,6 +163,8 @@ impl Default for NegotiationParams {
             feedback: FeedbackMode::Rules,
             interim: Interim::default(),
             apply: ApplyMode::default(),
+            speaking: Speaking::default(),
+            stop: StopRule::default(),
         }
     }
 }

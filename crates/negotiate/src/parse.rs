@@ -118,21 +118,22 @@ pub fn proposals(text: &str, vehicle: &str, ids: &[String], k: usize) -> Result<
 }
 
 /// The evaluator's candidate step: up to `k` distinct joint plans over `ids` (a missing
-/// vehicle gets KEEP; duplicates are dropped).
-pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<(NamedPlan, String)>>, String> {
+/// vehicle gets KEEP; duplicates are dropped). Each candidate is a bare plan, `{"candidates":
+/// [{"cav1": "FASTER", "cav2": "STOP"}, ...]}` (a bare list too); the older form with the plan
+/// under `plan` and a `reason` beside it is still read, its reason left out.
+pub fn candidates(text: &str, ids: &[String], k: usize) -> Result<Parsed<Vec<NamedPlan>>, String> {
     let (v, mut repairs) = extract(text)?;
     let list = v.get("candidates").and_then(Value::as_array).or_else(|| v.as_array()).ok_or("no `candidates` list")?;
-    let mut out: Vec<(NamedPlan, String)> = Vec::new();
+    let mut out: Vec<NamedPlan> = Vec::new();
     for (n, c) in list.iter().enumerate() {
         let what = format!("candidate {}", n + 1);
-        let plan_v = c.get("plan").unwrap_or(c);
+        let plan_v = c.get("plan").filter(|p| p.is_object()).unwrap_or(c);
         let plan = plan_of(plan_v, ids, Some(SpeedIntent::Keep), &what, &mut repairs);
-        if out.iter().any(|(p, _)| *p == plan) {
+        if out.contains(&plan) {
             repairs.push(format!("{what}: same as an earlier candidate, dropped"));
             continue;
         }
-        let reason = c.get("reason").and_then(Value::as_str).unwrap_or("").chars().take(NOTE_CHARS).collect();
-        out.push((plan, reason));
+        out.push(plan);
     }
     if out.is_empty() {
         return Err("no usable candidate".into());
@@ -278,13 +279,29 @@ mod tests {
 
     #[test]
     fn candidates_fill_missing_vehicles_with_keep_and_drop_duplicates() {
-        let text = r#"{"candidates": [{"plan": {"cav1": "FASTER"}}, {"plan": {"cav1": "FASTER", "cav2": "KEEP"}}, {"plan": {"cav1": "STOP", "cav2": "FASTER"}, "reason": "cav2 first"}]}"#;
+        let text = r#"{"candidates": [{"cav1": "FASTER"}, {"cav1": "FASTER", "cav2": "KEEP"}, {"cav1": "STOP", "cav2": "FASTER"}]}"#;
         let c = candidates(text, &ids(), 4).unwrap();
         assert_eq!(c.value.len(), 2);
-        assert_eq!(c.value[0].0.get("cav2"), Some(&SpeedIntent::Keep));
-        assert_eq!(c.value[1].1, "cav2 first");
+        assert_eq!(c.value[0].get("cav2"), Some(&SpeedIntent::Keep));
+        assert_eq!(c.value[1].get("cav1"), Some(&SpeedIntent::Stop));
         assert!(c.repairs.iter().any(|r| r.contains("cav2 missing, given KEEP")));
         assert!(c.repairs.iter().any(|r| r.contains("same as an earlier candidate")));
+    }
+
+    #[test]
+    fn candidates_are_read_bare_and_in_the_older_form_with_a_plan_and_a_reason() {
+        let plan = |a, b| -> NamedPlan { [("cav1".to_string(), a), ("cav2".to_string(), b)].into_iter().collect() };
+        let want = vec![plan(SpeedIntent::Faster, SpeedIntent::Stop), plan(SpeedIntent::Stop, SpeedIntent::Faster)];
+        let bare = r#"{"candidates": [{"cav1": "FASTER", "cav2": "STOP"}, {"cav1": "STOP", "cav2": "FASTER"}]}"#;
+        let old = r#"{"candidates": [{"plan": {"cav1": "FASTER", "cav2": "STOP"}, "reason": "cav1 first"},
+            {"plan": {"cav1": "STOP", "cav2": "FASTER"}, "reason": "cav2 first"}]}"#;
+        let list = r#"[{"cav1": "FASTER", "cav2": "STOP"}, {"cav1": "STOP", "cav2": "FASTER"}]"#;
+        for text in [bare, old, list] {
+            let c = candidates(text, &ids(), 2).unwrap();
+            assert_eq!(c.value, want, "{text}");
+            // The old form's reason is not a vehicle: no repair drops it.
+            assert!(c.repairs.is_empty(), "{text}: {:?}", c.repairs);
+        }
     }
 
     #[test]

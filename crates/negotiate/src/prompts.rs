@@ -354,7 +354,7 @@ fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
 // Building.
 
 /// The prompt of a request with context `ctx` in a group with vehicle ids `ids` (in order).
-/// Everything the context holds is written, except the reasons and analyses of the history's
+/// Everything the context holds is written, except the consensus analyses of the history's
 /// plans (and of the best plan so far) and the pairwise safety of a round's plans other than its
 /// best; the consensus prompt writes the round's messages without their text.
 pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
@@ -450,8 +450,8 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
 
 /// A prompt read back: its role's context and the group's ids.
 ///
-/// A prompt says everything its context holds but what no model is asked to read: the reasons
-/// and analyses of the history's plans (empty when decoded) and the pairwise safety of a round's
+/// A prompt says everything its context holds but what no model is asked to read: the
+/// consensus analyses of the history's plans (empty when decoded) and the pairwise safety of a round's
 /// plans other than its best (none). Numbers have the precision the prompt writes them with
 /// (speeds and distances 0.1, times and scores 0.01), and a feedback line of the history that
 /// holds `; ` comes back as two.
@@ -690,7 +690,6 @@ fn read_best_so_far(text: &str) -> Result<Option<Candidate>, String> {
     let pairwise = pairs.map(read_pair_entries).transpose()?.unwrap_or_default();
     Ok(Some(Candidate {
         plan: read_plan(v.get("plan")?)?,
-        reason: String::new(),
         scores: Scores {
             safety: v.number("safety")?,
             efficiency: v.number("efficiency")?,
@@ -812,7 +811,6 @@ fn history_plan(text: &str) -> Result<Candidate, String> {
         (v.number("safety")?, v.number("efficiency")?, v.number("consensus")?, v.number("total")?);
     Ok(Candidate {
         plan: read_plan(v.get("plan")?)?,
-        reason: String::new(),
         scores: Scores { safety, efficiency, consensus, total, pairwise: Vec::new() },
         analysis: String::new(),
     })

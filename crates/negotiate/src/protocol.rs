@@ -131,8 +131,6 @@ pub struct PairSafety {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Candidate {
     pub plan: NamedPlan,
-    #[serde(default)]
-    pub reason: String,
     pub scores: Scores,
     /// The consensus model's analysis.
     #[serde(default)]
@@ -171,8 +169,12 @@ pub struct Repair {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Round {
     pub index: usize,
-    /// Speaking order.
+    /// Speaking order (with `at_once`, the order of the calls sent together).
     pub order: Vec<String>,
+    /// Whether the members spoke at once (`negotiation.speaking = "at_once"`): none heard this
+    /// round's messages. Left out when false.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub at_once: bool,
     pub proposals: Vec<Proposal>,
     pub candidates: Vec<Candidate>,
     /// Index of the best candidate of this round.
@@ -181,6 +183,10 @@ pub struct Round {
     pub feedback: Vec<String>,
     /// Deep reflection made before this round, if any.
     pub guidance: Option<Guidance>,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// Token and call accounting of one negotiation.
@@ -208,6 +214,9 @@ pub struct Accounting {
     pub cached_prompt_tokens: u64,
     #[serde(default)]
     pub critical_cached_prompt_tokens: u64,
+    /// Prompt and completion tokens by role, of all calls (where the tokens go).
+    #[serde(default)]
+    pub role_tokens: BTreeMap<String, [u64; 2]>,
 }
 
 /// The transcript of a whole negotiation.

@@ -243,13 +243,12 @@ fn random_plans(ids: &[&str], k: usize, rng: &mut Rng) -> Vec<Vec<SpeedIntent>> 
 fn candidates(b: Behaviour, ids: &[&str], k: usize, rng: &mut Rng) -> Value {
     let k = k.max(1);
     use SpeedIntent::{Faster, Keep, Slower, Stop};
-    let (plans, reason) = match b {
-        Behaviour::Aggressive => (ordered_plans(ids, Faster, [Keep, Slower, Stop], k), "lets the most vehicles go"),
-        Behaviour::Timid => (ordered_plans(ids, Stop, [Slower, Keep, Faster], k), "holds the most vehicles back"),
-        Behaviour::Random => (random_plans(ids, k, rng), "a random plan"),
+    let plans = match b {
+        Behaviour::Aggressive => ordered_plans(ids, Faster, [Keep, Slower, Stop], k),
+        Behaviour::Timid => ordered_plans(ids, Stop, [Slower, Keep, Faster], k),
+        Behaviour::Random => random_plans(ids, k, rng),
     };
-    let list: Vec<Value> =
-        plans.into_iter().map(|p| json!({"plan": plan_json(ids.iter().copied().zip(p)), "reason": reason})).collect();
+    let list: Vec<Value> = plans.into_iter().map(|p| plan_json(ids.iter().copied().zip(p))).collect();
     json!({ "candidates": list })
 }
 
@@ -424,7 +423,7 @@ mod tests {
                         }
                     }
                     Role::Candidates => {
-                        let first = v["candidates"][0]["plan"].as_object().unwrap();
+                        let first = v["candidates"][0].as_object().unwrap();
                         assert_eq!(first.len(), 3);
                         assert!(first.values().all(|x| *x == me.as_str()), "{b:?} {first:?}");
                         assert_eq!(v["candidates"].as_array().unwrap().len(), 4, "K distinct plans");
@@ -459,8 +458,7 @@ mod tests {
                 for b in Behaviour::ALL {
                     let v = candidates(b, &ids, k, &mut rng);
                     let list = v["candidates"].as_array().unwrap();
-                    let distinct: std::collections::BTreeSet<String> =
-                        list.iter().map(|c| c["plan"].to_string()).collect();
+                    let distinct: std::collections::BTreeSet<String> = list.iter().map(|c| c.to_string()).collect();
                     assert_eq!(distinct.len(), list.len(), "{b:?} k={k} {ids:?}");
                     assert_eq!(list.len(), k.min(possible), "{b:?} k={k} {ids:?}");
                 }

@@ -36,12 +36,7 @@ pub fn schema(role: Role) -> Value {
         }),
         Role::Candidates => json!({
             "type": "object",
-            "properties": {"candidates": {"type": "array", "items": {
-                "type": "object",
-                "properties": {"plan": plan(), "reason": {"type": "string"}},
-                "required": ["plan", "reason"],
-                "additionalProperties": false
-            }}},
+            "properties": {"candidates": {"type": "array", "items": plan()}},
             "required": ["candidates"],
             "additionalProperties": false
         }),
@@ -75,8 +70,8 @@ pub fn schema(role: Role) -> Value {
     }
 }
 
-/// The most characters of a free-text field in a [`constrained`] answer (a reason, an analysis,
-/// one feedback item); a vehicle's message is bounded tighter, by
+/// The most characters of a free-text field in a [`constrained`] answer (an analysis, one
+/// feedback item); a vehicle's message is bounded tighter, by
 /// [`MESSAGE_CHARS`](crate::parse::MESSAGE_CHARS), since later prompts quote it.
 pub const TEXT_CHARS: usize = 120;
 
@@ -95,12 +90,12 @@ fn strict(properties: Value, required: &[&str]) -> Value {
 }
 
 /// The tightest schema of the answer to a request with context `ctx`, for backends that compile
-/// one per request (the embedded GGUF backend decodes under it): the group's own vehicle ids as
-/// the only keys of every plan, every member's intent required, exactly K messages or
-/// candidates (a negotiator's messages in the order of the strategies the prompt asks for, one
-/// each),
-/// and bounded free text, so that a small model's answer always parses, always names the right
-/// vehicles and always ends.
+/// one per request (the embedded GGUF backend decodes under it) and for servers that constrain
+/// their output: the group's own vehicle ids as the only keys of every plan, every member's
+/// intent required, exactly K messages or candidates (a negotiator's messages in the order of
+/// the strategies the prompt asks for, one each; each candidate a bare plan), and bounded free
+/// text, so that a small model's answer always parses, always names the right vehicles and
+/// always ends.
 pub fn constrained(ctx: &crate::context::RoleContext) -> Value {
     use crate::context::RoleContext as C;
     use crate::protocol::Strategy;
@@ -125,9 +120,8 @@ pub fn constrained(ctx: &crate::context::RoleContext) -> Value {
         C::Candidates { members, k, .. } => {
             let ids: Vec<&str> = members.iter().map(|m| m.id.as_str()).collect();
             let k = (*k).max(1);
-            let item = strict(json!({"plan": plan_over(&ids), "reason": text(TEXT_CHARS)}), &["plan", "reason"]);
             strict(
-                json!({"candidates": {"type": "array", "items": item, "minItems": k, "maxItems": k}}),
+                json!({"candidates": {"type": "array", "items": plan_over(&ids), "minItems": k, "maxItems": k}}),
                 &["candidates"],
             )
         }

@@ -63,10 +63,9 @@ fn written_pairs(pairs: &mut [PairSafety]) {
     }
 }
 
-/// A candidate as a prompt writes it: no reason or analysis, scores and pairs to 2 decimals.
+/// A candidate as a prompt writes it: no analysis, scores and pairs to 2 decimals.
 fn written_candidate(c: &Candidate) -> Candidate {
     let mut c = c.clone();
-    c.reason.clear();
     c.analysis.clear();
     written_pairs(&mut c.scores.pairwise);
     for x in [&mut c.scores.safety, &mut c.scores.efficiency, &mut c.scores.consensus, &mut c.scores.total] {
@@ -75,13 +74,12 @@ fn written_candidate(c: &Candidate) -> Candidate {
     c
 }
 
-/// The history as its text keeps it: no reasons or analyses, the pairwise safety of the best
+/// The history as its text keeps it: no analyses, the pairwise safety of the best
 /// plan only, scores to 2 decimals.
 fn written_history(h: &[RoundSummary]) -> Arc<Vec<RoundSummary>> {
     let rounds = h.iter().map(|r| {
         let mut r = r.clone();
         for (i, c) in r.candidates.iter_mut().enumerate() {
-            c.reason.clear();
             c.analysis.clear();
             if i == r.best {
                 written_pairs(&mut c.scores.pairwise);
@@ -325,12 +323,7 @@ mod random {
     }
 
     fn candidate() -> impl Strategy<Value = Candidate> {
-        (plan(), scores()).prop_map(|(plan, scores)| Candidate {
-            plan,
-            reason: String::new(),
-            scores,
-            analysis: String::new(),
-        })
+        (plan(), scores()).prop_map(|(plan, scores)| Candidate { plan, scores, analysis: String::new() })
     }
 
     fn history() -> impl Strategy<Value = Arc<Vec<RoundSummary>>> {

@@ -302,8 +302,13 @@ impl Shaped {
                 json!({ key("messages", "message"): messages })
             }
             Role::Candidates => {
-                let c: Vec<Value> =
-                    self.plans.iter().enumerate().map(|(k, p)| json!({"plan": p, "reason": text(k)})).collect();
+                // Bare plans, and every other one in the older form with its plan under `plan`.
+                let c: Vec<Value> = self
+                    .plans
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| if k % 2 == 0 { p.clone() } else { json!({"plan": p, "reason": text(k)}) })
+                    .collect();
                 json!({ key("candidates", "plans"): c })
             }
             Role::Consensus => {

@@ -66,11 +66,10 @@ pub fn candidates(data: &[u8]) {
     match parse_candidates(&text, &ids, k) {
         Ok(c) => {
             assert!(!c.value.is_empty() && c.value.len() <= k, "{} candidates for k = {k}", c.value.len());
-            for (n, (plan, reason)) in c.value.iter().enumerate() {
+            for (n, plan) in c.value.iter().enumerate() {
                 let named: BTreeSet<&String> = plan.keys().collect();
                 assert_eq!(named, ids.iter().collect(), "a plan must give every member an intent, and only them");
-                assert!(reason.chars().count() <= 300);
-                assert!(c.value[..n].iter().all(|(p, _)| p != plan), "duplicate candidate kept");
+                assert!(c.value[..n].iter().all(|p| p != plan), "duplicate candidate kept");
             }
         }
         Err(e) => check_err(&e),
