@@ -175,7 +175,9 @@ pub fn wrong_ids(role: Option<Role>, answer: &Value) -> Value {
         Some(Role::Candidates) => {
             if let Some(list) = v.get_mut("candidates").and_then(Value::as_array_mut) {
                 for (i, c) in list.iter_mut().enumerate() {
-                    if let Some(plan) = c.get_mut("plan").and_then(Value::as_object_mut) {
+                    // A bare plan (the negotiation's form), or one under `plan` (the older).
+                    let plan = if c.get("plan").is_some_and(Value::is_object) { c.get_mut("plan") } else { Some(c) };
+                    if let Some(plan) = plan.and_then(Value::as_object_mut) {
                         if i == 0 {
                             if let Some((_, x)) = plan.iter_mut().next() {
                                 *x = json!("TELEPORT");
