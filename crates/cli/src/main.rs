@@ -93,6 +93,9 @@ fn apply_sets(config: &Config, sets: &[String]) -> Result<Config> {
         return Ok(config.clone());
     }
     let mut root = toml::Value::try_from(config).context("configuration to TOML")?;
+    // Keys a section leaves out of its TOML at their default (`drive.conflict.lookahead_s`)
+    // are inserted, then checked for in the result: a key no section knows is not there.
+    let mut inserted: Vec<(&str, Vec<&str>)> = Vec::new();
     for s in sets {
         let (path, raw) = s.split_once('=').with_context(|| format!("--set {s}: expected KEY=VALUE"))?;
         let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
@@ -110,11 +113,31 @@ fn apply_sets(config: &Config, sets: &[String]) -> Result<Config> {
             toml::Value::Table(t) if t.contains_key(*last) => {
                 t.insert(last.to_string(), value);
             }
+            toml::Value::Table(t) => {
+                t.insert(last.to_string(), value);
+                inserted.push((s.as_str(), keys.clone()));
+            }
             _ => bail!("--set {s}: unknown key `{path}`"),
         }
     }
-    let c: Config = root.try_into().map_err(|e| anyhow::anyhow!("--set: {e}"))?;
+    let c: Config = match root.try_into() {
+        Ok(c) => c,
+        Err(e) => match inserted.first() {
+            Some((s, keys)) => bail!("--set {s}: unknown key `{}` ({e})", keys.join(".")),
+            None => bail!("--set: {e}"),
+        },
+    };
     c.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let back = toml::Value::try_from(&c).context("configuration to TOML")?;
+    for (s, keys) in inserted {
+        let found = keys.iter().try_fold(&back, |node, k| node.get(*k)).is_some();
+        if !found {
+            bail!(
+                "--set {s}: unknown key `{}` (or a value the configuration leaves out as its default)",
+                keys.join(".")
+            );
+        }
+    }
     Ok(c)
 }
 

@@ -320,6 +320,12 @@ fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablati
     assert_eq!(line["config"]["negotiation"]["feedback"], "model");
     let o = colmin(&["run", &fixture("cross.toml"), "--set", "negotiation.tua=1"]);
     assert!(!o.status.success() && stderr(&o).contains("unknown key `negotiation.tua`"), "{}", stderr(&o));
+    // A key its section leaves out of the TOML at its default is still a key `--set` takes,
+    // and a misspelt one beside it is not.
+    let o = colmin(&["run", &fixture("cross.toml"), "--set", "drive.conflict.lookahead_s=8"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = colmin(&["run", &fixture("cross.toml"), "--set", "drive.conflict.lookahead=8"]);
+    assert!(!o.status.success() && stderr(&o).contains("unknown key `drive.conflict.lookahead`"), "{}", stderr(&o));
 }
 
 #[test]
