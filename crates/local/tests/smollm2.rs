@@ -57,7 +57,12 @@ fn logits_match_candle_transformers_llama_on_the_real_model() {
     let scale = theirs.iter().fold(0f32, |a, x| a.max(x.abs()));
     let diff = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
     assert!(diff < 0.05 * scale, "logits differ by {diff} (scale {scale})");
-    assert_eq!(colmin_local::transformer::argmax(&ours), colmin_local::transformer::argmax(&theirs));
+    // The same choice of next token, up to a near-tie that the Q8_0 rounding can flip: the
+    // oracle's logit of our choice is within 1 % of the logit scale of its own best (on one
+    // x86_64 VM the two best tokens of this prompt are that close and swap places).
+    let (a, b) = (colmin_local::transformer::argmax(&ours), colmin_local::transformer::argmax(&theirs));
+    let gap = theirs[b] - theirs[a];
+    assert!(gap <= 0.01 * scale, "our next token {a} is {gap} below the oracle's {b} (scale {scale})");
 }
 
 #[test]
