@@ -1,104 +1,144 @@
 #!/usr/bin/env python3
-"""Environment steps per second from Python: colmin's PettingZoo environment (one world), its
-native vector form (many worlds stepped on Rust threads in one call), and highway-env's
-`intersection-v0` in the same run, all under a uniformly random policy.
+"""Env steps per second from Python: colmin's PettingZoo environment (one world), its
+Gymnasium wrapper, its native vector form (many worlds per call on Rust threads), and
+highway-env's ``intersection-v0`` (if installed), measured in the same run on the same machine
+with random actions. Prints a Markdown table and, with --json, writes the figures.
 
-    # colmin (release build) in one virtual environment, highway-env in another:
-    python3 -m venv /tmp/hw && /tmp/hw/bin/pip install highway-env
-    COLMIN_PY_RELEASE=1 COLMIN_PY_VENV=/tmp/cv scripts/test-python.sh   # or maturin develop --release
-    /tmp/cv/bin/python scripts/env-bench.py --highway-python /tmp/hw/bin/python
+    scripts/env-bench.sh                 # a fresh venv, a release build, highway-env, this script
+    python scripts/env-bench.py --seconds 10 --num-envs 16
 
-An env step is one call of `step`: for colmin every CAV acts and 0.2 s of simulated time pass
-(four 20 Hz world frames, the whole driving stack of every CAV, the coordinator); for
-intersection-v0 (its defaults) 1 s passes at 15 Hz. Both figures are printed, with simulated
-seconds per wall second beside. Not run in CI.
+An env step is one call of ``step``: colmin's is 0.2 s of simulated time (4 world frames at
+20 Hz); highway-env's intersection-v0 is 1 s (its policy frequency 1 Hz, 15 simulation frames),
+so the table gives simulated seconds per wall second as well.
 """
 
 import argparse
 import json
-import subprocess
-import sys
+import os
+import platform
 import time
 
-
-def bench_highway(seconds):
-    import gymnasium
-    import highway_env  # noqa: F401  (registers the environments)
-
-    env = gymnasium.make("intersection-v0")
-    env.reset(seed=0)
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
-        steps += 1
-        if term or trunc:
-            env.reset()
-    wall = time.perf_counter() - t0
-    cfg = env.unwrapped.config
-    return {"env": "highway-env intersection-v0", "steps_per_s": steps / wall, "sim_s_per_step": 1.0 / cfg["policy_frequency"]}
+import numpy as np
 
 
-def bench_colmin(scenario, traffic, seconds):
+def timed(label, make, step_once, seconds, steps_per_call, sim_s_per_step):
+    """Steps ``step_once`` for about ``seconds`` of wall time after one warm-up call."""
+    env = make()
+    step_once(env)
+    calls = 0
+    t0 = time.perf_counter()
+    while True:
+        step_once(env)
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            break
+    steps = calls * steps_per_call
+    row = {
+        "env": label,
+        "steps": steps,
+        "wall_s": elapsed,
+        "steps_per_s": steps / elapsed,
+        "sim_s_per_wall_s": steps * sim_s_per_step / elapsed,
+    }
+    if hasattr(env, "threads"):
+        row["threads"] = env.threads
+    return row
+
+
+def colmin_rows(args, rng):
     import colmin
 
-    env = colmin.parallel_env(scenario, traffic=traffic, coordinator="rule")
-    env.reset(seed=0)
-    spaces = {a: env.action_space(a) for a in env.possible_agents}
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    rows = []
+
+    def make_parallel():
+        env = colmin.parallel_env(args.scenario, traffic=args.traffic, seed=0)
+        env.reset(seed=0)
+        return env
+
+    def step_parallel(env):
         if not env.agents:
             env.reset()
-        env.step({a: spaces[a].sample() for a in env.agents})
-        steps += 1
-    wall = time.perf_counter() - t0
-    return {"env": f"colmin parallel_env {scenario} ({traffic})", "steps_per_s": steps / wall, "sim_s_per_step": 0.2}
+        env.step({a: int(rng.integers(0, 4)) for a in env.agents})
+
+    rows.append(timed("colmin parallel_env (PettingZoo, all CAVs)", make_parallel, step_parallel, args.seconds, 1, 0.2))
+
+    def make_gym():
+        env = colmin.gym_env(args.scenario, traffic=args.traffic, seed=0)
+        env.reset(seed=0)
+        return env
+
+    def step_gym(env):
+        _, _, term, trunc, _ = env.step(int(rng.integers(0, 4)))
+        if term or trunc:
+            env.reset()
+
+    rows.append(timed("colmin gym_env (one CAV, the rest `rule`)", make_gym, step_gym, args.seconds, 1, 0.2))
+
+    for n in args.num_envs:
+        def make_vec(n=n):
+            env = colmin.vector_env(args.scenario, n, traffic=args.traffic, seed=0)
+            env.reset()
+            return env
+
+        def step_vec(env):
+            shape = (env.num_envs, len(env.agents))
+            env.step(rng.integers(0, 4, size=shape))
+
+        row = timed("colmin vector_env", make_vec, step_vec, args.seconds, n, 0.2)
+        row["env"] = "colmin vector_env, %d worlds (%d threads)" % (n, row.pop("threads"))
+        rows.append(row)
+    return rows
 
 
-def bench_colmin_vector(scenario, traffic, seconds, num_envs, threads):
-    import numpy as np
+def highway_row(args, rng):
+    try:
+        import gymnasium
+        import highway_env  # noqa: F401  (registers the environments)
+    except ImportError:
+        return None
+    gymnasium.register_envs(highway_env)
 
-    import colmin
+    def make():
+        env = gymnasium.make("intersection-v0")
+        env.reset(seed=0)
+        return env
 
-    vec = colmin.vector_env(scenario, num_envs, traffic=traffic, coordinator="rule", threads=threads)
-    vec.reset(seed=0)
-    rng = np.random.default_rng(0)
-    n_agents = len(vec.agents)
-    calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        vec.step(rng.integers(0, 4, size=(num_envs, n_agents)))
-        calls += 1
-    wall = time.perf_counter() - t0
-    return {
-        "env": f"colmin vector_env {scenario} ({traffic}), {num_envs} worlds, {vec.threads} threads",
-        "steps_per_s": calls * num_envs / wall,
-        "sim_s_per_step": 0.2,
-    }
+    def step(env):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+
+    return timed("highway-env intersection-v0", make, step, args.seconds, 1, 1.0)
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=10.0, help="wall seconds per measurement")
-    ap.add_argument("--scenario", default="ic_straight_left_01")
-    ap.add_argument("--traffic", default="participants")
-    ap.add_argument("--num-envs", type=int, default=64)
-    ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--highway-python", help="the Python with highway-env installed (default: this one)")
-    ap.add_argument("--only-highway", action="store_true", help=argparse.SUPPRESS)
-    a = ap.parse_args()
-    if a.only_highway:
-        print(json.dumps(bench_highway(a.seconds)))
-        return
-    hw_cmd = [a.highway_python or sys.executable, __file__, "--only-highway", "--seconds", str(a.seconds)]
-    hw = json.loads(subprocess.run(hw_cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
-    rows = [
-        hw,
-        bench_colmin(a.scenario, a.traffic, a.seconds),
-        bench_colmin_vector(a.scenario, a.traffic, a.seconds, a.num_envs, a.threads),
-    ]
-    base = hw["steps_per_s"]
-    print(f"{'environment':<70} {'steps/s':>10} {'x highway':>10} {'sim s/s':>9}")
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", default="ic_straight_left_01")
+    p.add_argument("--traffic", default="participants", choices=["none", "participants"])
+    p.add_argument("--seconds", type=float, default=10.0, help="wall seconds per environment")
+    p.add_argument("--num-envs", type=int, nargs="+", default=[16])
+    p.add_argument("--json", help="write the figures to this file")
+    args = p.parse_args()
+    rng = np.random.default_rng(0)
+    rows = []
+    hw = highway_row(args, rng)
+    rows += colmin_rows(args, rng)
+    if hw is not None:
+        rows.append(hw)
+    print("machine: %s, %d cores, Python %s" % (platform.machine(), os.cpu_count() or 0, platform.python_version()))
+    print("colmin: %s, traffic %s; random actions; %.0f s per environment" % (args.scenario, args.traffic, args.seconds))
+    print()
+    print("| environment | env steps/s | simulated s per wall s | x highway-env (steps/s) |")
+    print("|---|---:|---:|---:|")
     for r in rows:
-        print(f"{r['env']:<70} {r['steps_per_s']:>10.1f} {r['steps_per_s'] / base:>10.1f} {r['steps_per_s'] * r['sim_s_per_step']:>9.1f}")
+        ratio = "%.0f" % (r["steps_per_s"] / hw["steps_per_s"]) if hw else "-"
+        print("| %s | %.0f | %.0f | %s |" % (r["env"], r["steps_per_s"], r["sim_s_per_wall_s"], ratio))
+    if hw is None:
+        print("\n(highway-env is not installed: pip install highway-env)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"rows": rows, "args": vars(args)}, f, indent=2)
 
 
 if __name__ == "__main__":

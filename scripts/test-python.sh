@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The Python package (python/): a fresh virtual environment from PyPI, the extension built by
-# `maturin develop` (for now in python/target: python/ is not yet a workspace member, see
-# docs/python.md "Status"), and its pytest suite (PettingZoo's and Gymnasium's API
-# checks, rewards and ends, determinism, the vector environment, equality with `colmin run`,
-# errors, the docs' loop).
+# `maturin develop` into the workspace's target/ (python/ is a workspace member, so the
+# dependencies `cargo test --workspace` built are reused), and its pytest suite (PettingZoo's
+# and Gymnasium's API checks, rewards and ends, determinism, the vector environment, equality
+# with `colmin run`, `colmin.negotiate` against `colmin serve`, errors, the docs' loop).
+# .ci/run calls it after the Rust tests.
 #
 #   scripts/test-python.sh            # debug build, as CI runs it
 #   COLMIN_PY_RELEASE=1 scripts/test-python.sh   # release build

@@ -24,6 +24,7 @@ from ._envs import (
     parallel_env,
     vector_env,
 )
+from ._negotiate import RequestError, negotiate
 
 __version__ = VERSION
 
@@ -33,12 +34,14 @@ __all__ = [
     "INTENTS",
     "OBJECT_FIELDS",
     "OBJECT_SIZE",
+    "RequestError",
     "ColminGymEnv",
     "ColminParallelEnv",
     "ColminVectorEnv",
     "Episode",
     "VectorEnv",
     "gym_env",
+    "negotiate",
     "parallel_env",
     "scenarios",
     "vector_env",

@@ -4,6 +4,7 @@
 //! package (`python/colmin/`) builds the PettingZoo and Gymnasium environments on them.
 
 mod episode;
+mod negotiate;
 mod render;
 mod settings;
 mod vector;
@@ -22,6 +23,8 @@ fn _colmin(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<episode::Episode>()?;
     m.add_class::<vector::VectorEnv>()?;
     m.add_function(wrap_pyfunction!(episode::scenarios, m)?)?;
+    m.add_function(wrap_pyfunction!(negotiate::negotiate, m)?)?;
+    m.add("RequestError", m.py().get_type::<negotiate::RequestError>())?;
     m.add("EGO_SIZE", world::EGO)?;
     m.add("OBJECT_SIZE", world::OBJ)?;
     m.add("VERSION", env!("CARGO_PKG_VERSION"))?;

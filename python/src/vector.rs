@@ -100,6 +100,10 @@ impl VectorEnv {
     }
 }
 
+/// The observations of every agent of every world, `(ego, objects)`: `(worlds, agents, EGO)` and
+/// `(worlds, agents, max_objects, OBJ)`.
+type Observations<'py> = (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray4<f32>>);
+
 fn arrays<'py>(
     py: Python<'py>,
     e: usize,
@@ -107,7 +111,7 @@ fn arrays<'py>(
     m: usize,
     ego: Vec<f32>,
     objects: Vec<f32>,
-) -> PyResult<(Bound<'py, PyArray3<f32>>, Bound<'py, PyArray4<f32>>)> {
+) -> PyResult<Observations<'py>> {
     let ego = Array::from_shape_vec((e, a, EGO), ego).map_err(|x| err(x.to_string()))?;
     let objects = Array::from_shape_vec((e, a, m, OBJ), objects).map_err(|x| err(x.to_string()))?;
     Ok((ego.into_pyarray(py), objects.into_pyarray(py)))
@@ -189,7 +193,7 @@ impl VectorEnv {
         &self,
         py: Python<'py>,
         seed: Option<u64>,
-    ) -> PyResult<(Bound<'py, PyArray3<f32>>, Bound<'py, PyArray4<f32>>)> {
+    ) -> PyResult<Observations<'py>> {
         let seed = seed.unwrap_or(self.seed);
         let mut w = self.worlds();
         let n_envs = w.cores.len();

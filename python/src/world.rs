@@ -199,11 +199,11 @@ impl EnvCore {
         if !going {
             self.end();
         }
-        for i in 0..n {
+        for (i, &now) in after.iter().enumerate().take(n) {
             if !self.live[i] {
                 continue;
             }
-            let (before, now) = (self.last[i], after[i]);
+            let before = self.last[i];
             out.rewards[i] = reward(&before, &now);
             match now.status {
                 RouteStatus::Running => {}
