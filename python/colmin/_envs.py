@@ -104,6 +104,15 @@ def _final_infos(result: Dict[str, Any], cav: str) -> Dict[str, Any]:
     return info
 
 
+def _render(env) -> Optional[np.ndarray]:
+    """The picture of ``env``'s world now (an RGB array), or None with a warning without a
+    render mode."""
+    if env.render_mode is None:
+        gymnasium.logger.warn("render() without render_mode: create the environment with render_mode='rgb_array'")
+        return None
+    return env._episode.render(env.render_width)
+
+
 class ColminParallelEnv(ParallelEnv):
     """A PettingZoo ``ParallelEnv`` over one scenario: one agent per CAV it drives (every CAV
     by default), the others left to ``coordinator``. A step is one control period (0.2 s)."""
@@ -205,10 +214,7 @@ class ColminParallelEnv(ParallelEnv):
         return self._observations(ego, objects, live), rewards, terminations, truncations, infos
 
     def render(self):
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() without render_mode: create the environment with render_mode='rgb_array'")
-            return None
-        return self._episode.render(self.render_width)
+        return _render(self)
 
     def close(self):
         pass
@@ -281,10 +287,7 @@ class ColminGymEnv(gymnasium.Env):
         return {"ego": ego[0], "objects": objects[0]}, float(rew[0]), bool(term[0]), bool(trunc[0]), info
 
     def render(self):
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() without render_mode: create the environment with render_mode='rgb_array'")
-            return None
-        return self._episode.render(self.render_width)
+        return _render(self)
 
 
 class ColminVectorEnv:

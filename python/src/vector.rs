@@ -189,11 +189,7 @@ impl VectorEnv {
     /// Starts every world again (world `e` with `seed + e`; default: the seed given at
     /// construction) and returns the observations `(ego, objects)`.
     #[pyo3(signature = (seed=None))]
-    fn reset<'py>(
-        &self,
-        py: Python<'py>,
-        seed: Option<u64>,
-    ) -> PyResult<Observations<'py>> {
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Observations<'py>> {
         let seed = seed.unwrap_or(self.seed);
         let mut w = self.worlds();
         let n_envs = w.cores.len();

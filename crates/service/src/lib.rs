@@ -39,7 +39,7 @@ pub use request::{parse_request, parse_value, GroupRequest, Limits, ModelChoice,
 
 use colmin_bench::config::Config;
 use colmin_bench::episode::{NegotiationRecord, PlanScores};
-use colmin_drive::conflict::{detect_groups, ConflictEdge};
+use colmin_drive::conflict::{detect_groups, ConflictEdge, ConflictGroup};
 use colmin_drive::planner::{plan, Plan};
 use colmin_drive::predictor::{predict, Ego};
 use colmin_drive::{Direction, Intent, JointPlan, SpeedIntent};
@@ -229,21 +229,7 @@ pub fn negotiate_since(req: &GroupRequest, ctx: &ServiceContext, started: std::t
     let planned: Vec<Planned> = (0..n).map(|k| plan_member(req, k, drive)).collect();
     let bank: Vec<Option<&Plan>> = planned.iter().map(|p| Some(&p.plan)).collect();
     let groups = detect_groups(&bank, &drive.conflict);
-    let step = drive.planner.step_s;
-    let name = |k: usize| req.members[k].name.clone();
-    let mut conflicts: Vec<ConflictAnswer> = groups
-        .iter()
-        .flat_map(|g| g.edges.iter())
-        .map(|e| ConflictAnswer {
-            a: name(e.i),
-            b: name(e.j),
-            safety: e.safety,
-            d_min: e.approach.d_min,
-            time_s: e.approach.index as f64 * step,
-            point: [e.approach.point.x, e.approach.point.y],
-        })
-        .collect();
-    conflicts.sort_by(|x, y| (&x.a, &x.b).cmp(&(&y.a, &y.b)));
+    let conflicts = conflict_answers(req, &groups, drive.planner.step_s);
 
     let config = MethodConfig { negotiation: req.negotiation.clone(), embedded: req.embedded.clone() };
     let backends = Backends { models: ctx.role_models(req) };
@@ -258,80 +244,21 @@ pub fn negotiate_since(req: &GroupRequest, ctx: &ServiceContext, started: std::t
         let Some(c) = coordinator.as_mut() else { break };
         let left = req.budget_s - started.elapsed().as_secs_f64();
         if left <= 0.0 {
-            over_budget.push(g.members.iter().map(|&k| name(k)).collect());
+            over_budget.push(g.members.iter().map(|&k| req.members[k].name.clone()).collect());
             continue;
         }
-        let members: Vec<Member> = g
-            .members
-            .iter()
-            .map(|&k| {
-                let m = &req.members[k];
-                let p = &planned[k];
-                Member {
-                    vehicle: ActorId(k as u32),
-                    name: &m.name,
-                    pos: m.position,
-                    heading: m.heading,
-                    speed: m.speed,
-                    intent: p.intent,
-                    route: &m.route,
-                    planner: p.planner,
-                    plan: &p.plan,
-                    observation: &p.observation,
-                }
-            })
-            .collect();
-        let slot = |k: usize| g.members.iter().position(|&m| m == k).unwrap_or(0);
-        let edges: Vec<ConflictEdge> =
-            g.edges.iter().map(|e| ConflictEdge { i: slot(e.i), j: slot(e.j), ..*e }).collect();
-        let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
-        let request =
-            NegotiationRequest { time: req.time, members, edges, planner: &drive.planner, budget_s: Some(left) };
+        let request = group_request(req, &planned, g, &drive.planner, left);
         let Some(out) = c.coordinate(&request) else { continue };
         if let Some(st) = &out.stats {
             stats.get_or_insert_with(Default::default).add(st);
         }
-        let mut initial = BTreeMap::new();
-        let mut plan = BTreeMap::new();
         for m in &request.members {
-            let own = m.intent.speed;
-            let got = out.plan.get(m.vehicle).unwrap_or(own);
-            initial.insert(m.name.to_string(), own);
-            plan.insert(m.name.to_string(), got);
-            negotiated[m.vehicle.0 as usize] = Some(got);
+            negotiated[m.vehicle.0 as usize] = Some(out.plan.get(m.vehicle).unwrap_or(m.intent.speed));
             member_of[m.vehicle.0 as usize] = Some(negotiations.len());
         }
-        let predicted = predicted_scores(&request, &out.plan, &req.negotiation);
-        negotiations.push(NegotiationRecord {
-            time_s: round3(req.time),
-            members: request.members.iter().map(|m| m.name.to_string()).collect(),
-            initial,
-            plan,
-            min_safety,
-            latency_s: 0.0,
-            silent: Vec::new(),
-            interim: BTreeMap::new(),
-            arrivals: Vec::new(),
-            not_executed: None,
-            predicted: Some(predicted),
-            realised: None,
-            transcript: out.transcript,
-        });
+        negotiations.push(record(req, &request, out));
     }
-    let members: Vec<MemberAnswer> = (0..n)
-        .map(|k| {
-            let own = planned[k].intent.speed;
-            let got = negotiated[k].unwrap_or(own);
-            MemberAnswer {
-                name: name(k),
-                own,
-                negotiated: got,
-                intent: got.min(own),
-                direction: planned[k].intent.direction,
-                negotiation: member_of[k],
-            }
-        })
-        .collect();
+    let members = member_answers(req, &planned, &negotiated, &member_of);
     Answer {
         method: req.method.clone(),
         seed: req.seed,
@@ -342,6 +269,112 @@ pub fn negotiate_since(req: &GroupRequest, ctx: &ServiceContext, started: std::t
         stats,
         over_budget,
     }
+}
+
+/// Every edge of the conflict groups, by the names of its two members.
+fn conflict_answers(req: &GroupRequest, groups: &[ConflictGroup], step: f64) -> Vec<ConflictAnswer> {
+    let name = |k: usize| req.members[k].name.clone();
+    let mut conflicts: Vec<ConflictAnswer> = groups
+        .iter()
+        .flat_map(|g| g.edges.iter())
+        .map(|e| ConflictAnswer {
+            a: name(e.i),
+            b: name(e.j),
+            safety: e.safety,
+            d_min: e.approach.d_min,
+            time_s: e.approach.index as f64 * step,
+            point: [e.approach.point.x, e.approach.point.y],
+        })
+        .collect();
+    conflicts.sort_by(|x, y| (&x.a, &x.b).cmp(&(&y.a, &y.b)));
+    conflicts
+}
+
+/// The negotiation request of group `g`: its members as the request shows them, with the
+/// views, intents and plans colmin made for them, its edges re-indexed to the group, and the
+/// time budget left.
+fn group_request<'a>(
+    req: &'a GroupRequest,
+    planned: &'a [Planned],
+    g: &ConflictGroup,
+    planner: &'a colmin_drive::planner::PlannerParams,
+    left: f64,
+) -> NegotiationRequest<'a> {
+    let members: Vec<Member> = g
+        .members
+        .iter()
+        .map(|&k| {
+            let m = &req.members[k];
+            let p = &planned[k];
+            Member {
+                vehicle: ActorId(k as u32),
+                name: &m.name,
+                pos: m.position,
+                heading: m.heading,
+                speed: m.speed,
+                intent: p.intent,
+                route: &m.route,
+                planner: p.planner,
+                plan: &p.plan,
+                observation: &p.observation,
+            }
+        })
+        .collect();
+    let slot = |k: usize| g.members.iter().position(|&m| m == k).unwrap_or(0);
+    let edges: Vec<ConflictEdge> = g.edges.iter().map(|e| ConflictEdge { i: slot(e.i), j: slot(e.j), ..*e }).collect();
+    NegotiationRequest { time: req.time, members, edges, planner, budget_s: Some(left) }
+}
+
+/// The record of one negotiation, as `transcripts.jsonl` has it: each member's own intent and
+/// the plan's, the group's lowest safety before it, the evaluator's scores of what the members
+/// will drive and the transcript.
+fn record(req: &GroupRequest, request: &NegotiationRequest, out: colmin_negotiate::Coordination) -> NegotiationRecord {
+    let mut initial = BTreeMap::new();
+    let mut plan = BTreeMap::new();
+    for m in &request.members {
+        let own = m.intent.speed;
+        initial.insert(m.name.to_string(), own);
+        plan.insert(m.name.to_string(), out.plan.get(m.vehicle).unwrap_or(own));
+    }
+    NegotiationRecord {
+        time_s: round3(req.time),
+        members: request.members.iter().map(|m| m.name.to_string()).collect(),
+        initial,
+        plan,
+        min_safety: request.edges.iter().map(|e| e.safety).fold(1.0, f64::min),
+        latency_s: 0.0,
+        silent: Vec::new(),
+        interim: BTreeMap::new(),
+        arrivals: Vec::new(),
+        not_executed: None,
+        predicted: Some(predicted_scores(request, &out.plan, &req.negotiation)),
+        realised: None,
+        transcript: out.transcript,
+    }
+}
+
+/// Every member of the request, in its order: its own intent, the plan's, and the more careful
+/// of the two to drive.
+fn member_answers(
+    req: &GroupRequest,
+    planned: &[Planned],
+    negotiated: &[Option<SpeedIntent>],
+    member_of: &[Option<usize>],
+) -> Vec<MemberAnswer> {
+    (0..req.members.len())
+        .map(|k| {
+            let own = planned[k].intent.speed;
+            let got = negotiated[k].unwrap_or(own);
+            MemberAnswer {
+                name: req.members[k].name.clone(),
+                own,
+                negotiated: got,
+                intent: got.min(own),
+                direction: planned[k].intent.direction,
+                negotiation: member_of[k],
+            }
+        })
+        .collect()
 }
 
 /// Member `k`'s view (the request's objects and the other members, as their broadcasts), its
