@@ -159,23 +159,34 @@ pub fn closest_approach_with(a: &Plan, b: &Plan, bodies: &Bodies) -> Option<Appr
     let mut best: Option<Approach> = None;
     // Same index first, then ever larger offsets, so that ties go to the nearest in time.
     let offsets: Vec<isize> = (0..=window).flat_map(|w| if w == 0 { vec![0] } else { vec![-w, w] }).collect();
-    for (k, box_a) in ba.iter().enumerate() {
-        for &dl in &offsets {
-            let l = k as isize + dl;
-            if l < 0 || l >= n as isize {
-                continue;
-            }
-            let l = l as usize;
-            let centres = box_a.center.dist(bb[l].center);
-            // The clearance is at least the centres' distance less both bounding radii.
-            if best.is_some_and(|x| centres - reach + CONTACT_OFFSET_M >= x.d_min) {
-                continue;
-            }
-            let d = box_a.clearance(&bb[l]) + CONTACT_OFFSET_M;
-            // Ties go to the same-index pair, then the earlier one.
-            if best.is_none_or(|x| d < x.d_min - 1e-12) {
-                best = Some(Approach { d_min: d, index: k.max(l), point: box_a.center.lerp(bb[l].center, 0.5) });
-            }
+    let offsets = &offsets;
+    let pairs = || {
+        (0..n).flat_map(move |k| {
+            offsets.iter().filter_map(move |&dl| {
+                let l = k as isize + dl;
+                (l >= 0 && l < n as isize).then_some((k, l as usize))
+            })
+        })
+    };
+    // An upper bound on the closest approach before the search: the pair whose centres come
+    // nearest, tested first. A pair whose lower bound (the centres' distance less both bounding
+    // radii) exceeds it by more than a rounding error can neither be the closest approach nor
+    // tie it, and is passed over without its separating-axis test; the search itself, its order
+    // and its ties are what they were without the bound.
+    let nearest = pairs()
+        .min_by(|a, b| ba[a.0].center.dist_sq(bb[a.1].center).total_cmp(&ba[b.0].center.dist_sq(bb[b.1].center)));
+    let bound = nearest.map_or(f64::INFINITY, |(k, l)| ba[k].clearance(&bb[l]) + CONTACT_OFFSET_M);
+    for (k, l) in pairs() {
+        let (box_a, box_b) = (&ba[k], &bb[l]);
+        // The clearance is at least the centres' distance less both bounding radii.
+        let lower = box_a.center.dist(box_b.center) - reach + CONTACT_OFFSET_M;
+        if lower > bound + 1e-9 || best.is_some_and(|x| lower >= x.d_min) {
+            continue;
+        }
+        let d = box_a.clearance(box_b) + CONTACT_OFFSET_M;
+        // Ties go to the same-index pair, then the earlier one.
+        if best.is_none_or(|x| d < x.d_min - 1e-12) {
+            best = Some(Approach { d_min: d, index: k.max(l), point: box_a.center.lerp(box_b.center, 0.5) });
         }
     }
     best

@@ -49,15 +49,35 @@ pub fn messages(prompt: &str) -> (String, String) {
     (format!("{PREAMBLE}{instructions}"), state.to_string())
 }
 
+/// The byte offset of the first occurrence of `needle` in `haystack`, as `str::find` gives it:
+/// a scan for the needle's first byte and a comparison there. The needles here are a few bytes
+/// long (`{{`, `}}`, a template's literals), for which `str::find`'s two-way searcher costs more
+/// to build than the search (it was a sixth of a negotiation round's instructions). A match
+/// starts at the needle's first byte, never a UTF-8 continuation byte, so at a char boundary.
+pub(crate) fn find_str(haystack: &str, needle: &str) -> Option<usize> {
+    let (h, n) = (haystack.as_bytes(), needle.as_bytes());
+    let Some(&first) = n.first() else { return Some(0) };
+    let last_start = h.len().checked_sub(n.len())?;
+    let mut at = 0;
+    while at <= last_start {
+        at += h[at..=last_start].iter().position(|&b| b == first)?;
+        if &h[at..at + n.len()] == n {
+            return Some(at);
+        }
+        at += 1;
+    }
+    None
+}
+
 /// Fills `{{key}}` placeholders; a placeholder without a value is left visible (a template bug
 /// shows in the prompt rather than silently disappearing).
 pub fn render(template: &str, vars: &[(&str, String)]) -> String {
     let mut out = String::with_capacity(template.len() + 256);
     let mut rest = template;
-    while let Some(start) = rest.find("{{") {
+    while let Some(start) = find_str(rest, "{{") {
         out.push_str(&rest[..start]);
         let after = &rest[start + 2..];
-        match after.find("}}") {
+        match find_str(after, "}}") {
             Some(end) => {
                 let key = &after[..end];
                 match vars.iter().find(|(k, _)| *k == key) {
@@ -86,17 +106,17 @@ pub fn render(template: &str, vars: &[(&str, String)]) -> String {
 /// template does), so a value that contains that text is cut there. `None` when `text` does not
 /// follow the template; two placeholders with nothing between them are not told apart (`None`).
 pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'a str)>> {
-    let (first, mut rest) = match template.find("{{") {
+    let (first, mut rest) = match find_str(template, "{{") {
         Some(i) => (&template[..i], &template[i..]),
         None => return (template == text).then(Vec::new),
     };
     let mut text = text.strip_prefix(first)?;
     let mut out = Vec::new();
     while let Some(after) = rest.strip_prefix("{{") {
-        let end = after.find("}}")?;
+        let end = find_str(after, "}}")?;
         let key = &after[..end];
         let tail = &after[end + 2..];
-        let (literal, next) = match tail.find("{{") {
+        let (literal, next) = match find_str(tail, "{{") {
             Some(i) => (&tail[..i], &tail[i..]),
             None => (tail, ""),
         };
@@ -107,7 +127,7 @@ pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'
         if literal.is_empty() {
             return None;
         }
-        let at = text.find(literal)?;
+        let at = find_str(text, literal)?;
         out.push((key, &text[..at]));
         text = &text[at + literal.len()..];
         rest = next;
@@ -903,6 +923,20 @@ mod tests {
         }
         assert_eq!(render("a {{x}} b {{y}} {{z", &[("x", "1".into()), ("y", "2".into())]), "a 1 b 2 {{z");
         assert_eq!(render("{{missing}}", &[]), "{{missing}}");
+    }
+
+    #[test]
+    fn find_str_finds_what_str_find_finds() {
+        let hay = "a {{b}} c}} é{{ {{ü}}, m away (ahead), 1 m, 1 m away ({{sector}})";
+        let needles = ["{{", "}}", ", ", " m away (", "é", "ü}}", "", "x", "{{sector}})", "a {{", ")", "))"];
+        for start in 0..=hay.len() {
+            let Some(h) = hay.get(start..) else { continue };
+            for n in needles {
+                assert_eq!(find_str(h, n), h.find(n), "{h:?} {n:?}");
+            }
+        }
+        assert_eq!(find_str("", ""), Some(0));
+        assert_eq!(find_str("ab", "abc"), None);
     }
 
     #[test]

@@ -59,8 +59,10 @@ fn args() -> Result<Args, String> {
     Ok(a)
 }
 
-/// One request and its answer on a kept-alive connection; the answer's status.
-fn exchange(c: &mut TcpStream, request: &[u8], buf: &mut Vec<u8>) -> std::io::Result<u16> {
+/// One request and its answer on a kept-alive connection: the answer's status, and whether the
+/// service closes the connection after it (`Connection: close`, as it does after
+/// `max_requests_per_connection` answers: the client then reconnects, which is no error).
+fn exchange(c: &mut TcpStream, request: &[u8], buf: &mut Vec<u8>) -> std::io::Result<(u16, bool)> {
     c.write_all(request)?;
     buf.clear();
     let mut chunk = [0u8; 64 * 1024];
@@ -84,7 +86,8 @@ fn exchange(c: &mut TcpStream, request: &[u8], buf: &mut Vec<u8>) -> std::io::Re
             buf.extend_from_slice(&chunk[..n]);
         }
         let status = head.split(' ').nth(1).and_then(|s| s.parse().ok()).unwrap_or(0);
-        return Ok(status);
+        let closes = head.lines().any(|l| l.eq_ignore_ascii_case("connection: close"));
+        return Ok((status, closes));
     }
 }
 
@@ -173,8 +176,16 @@ fn main() {
                             };
                             let t0 = Instant::now();
                             match exchange(c, request, &mut buf) {
-                                Ok(200) => lat.push(t0.elapsed().as_secs_f64() * 1e3),
-                                Ok(_) => errors += 1,
+                                Ok((status, closes)) => {
+                                    if status == 200 {
+                                        lat.push(t0.elapsed().as_secs_f64() * 1e3);
+                                    } else {
+                                        errors += 1;
+                                    }
+                                    if closes {
+                                        conn = None;
+                                    }
+                                }
                                 Err(_) => {
                                     errors += 1;
                                     conn = None;
