@@ -253,10 +253,7 @@ impl Episode {
 
     #[getter]
     fn action_type(&self) -> &'static str {
-        match self.settings.action {
-            ActionKind::Intent => "intent",
-            ActionKind::Control => "control",
-        }
+        self.settings.action.name()
     }
 
     #[getter]

@@ -304,10 +304,7 @@ impl VectorEnv {
 
     #[getter]
     fn action_type(&self) -> &'static str {
-        match self.settings.action {
-            ActionKind::Intent => "intent",
-            ActionKind::Control => "control",
-        }
+        self.settings.action.name()
     }
 
     #[getter]

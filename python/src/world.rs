@@ -38,6 +38,14 @@ impl ActionKind {
             other => Err(format!("action_type `{other}`: expected \"intent\" or \"control\"")),
         }
     }
+
+    /// The name [`parse`](Self::parse) takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionKind::Intent => "intent",
+            ActionKind::Control => "control",
+        }
+    }
 }
 
 /// The intent of an action code, or why not.
