@@ -1181,6 +1181,11 @@ fn perf_negotiation(a: PerfArgs) -> Result<()> {
     );
     println!("negotiations={} rounds={} seconds={:.3}", r.negotiations, r.rounds, r.seconds);
     println!("negotiation_round_us={:.1}", r.us_per_round());
+    println!(
+        "model_round_us={:.1} outside_model_round_us={:.1}",
+        r.model_us_per_round(),
+        r.outside_model_us_per_round()
+    );
     if let Some(m) = &local {
         let st = m.stats();
         println!("negotiation_s={:.2}", r.seconds / r.negotiations.max(1) as f64);

@@ -1,6 +1,7 @@
 //! The negotiation's own overhead, without a language model: prompt building, the embedded
 //! model's answers, parsing, planning and scoring every candidate. `colmin perf --negotiation`
-//! reports it for a group of four CAVs meeting at a four-way junction, K = 4.
+//! reports it for a group of four CAVs meeting at a four-way junction, K = 4, and how much of it
+//! is the model's own time (its `chat` calls, timed) and how much the negotiation's outside it.
 
 use crate::lmin::{ModelNegotiation, RoleModels, Variant};
 use crate::params::NegotiationParams;
@@ -12,6 +13,7 @@ use colmin_sim::builders::{four_way, JunctionParams};
 use colmin_sim::map::Turn;
 use colmin_sim::route::RouteCommand;
 use colmin_sim::{ActorId, Route};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -21,6 +23,8 @@ pub struct NegotiationPerf {
     pub negotiations: u64,
     pub rounds: u64,
     pub seconds: f64,
+    /// Of `seconds`, the time spent inside the model's `chat` calls.
+    pub model_seconds: f64,
     pub vehicles: usize,
     pub candidates: usize,
 }
@@ -28,6 +32,38 @@ pub struct NegotiationPerf {
 impl NegotiationPerf {
     pub fn us_per_round(&self) -> f64 {
         1e6 * self.seconds / self.rounds.max(1) as f64
+    }
+
+    /// Microseconds per round inside the model's calls.
+    pub fn model_us_per_round(&self) -> f64 {
+        1e6 * self.model_seconds / self.rounds.max(1) as f64
+    }
+
+    /// Microseconds per round outside the model: the negotiation's own overhead (prompts,
+    /// parsing, planning and scoring the candidates, the bookkeeping of the calls).
+    pub fn outside_model_us_per_round(&self) -> f64 {
+        (self.us_per_round() - self.model_us_per_round()).max(0.0)
+    }
+}
+
+/// A model whose `chat` calls are timed (two clock reads a call, tens of nanoseconds).
+struct Timed {
+    inner: Arc<dyn colmin_llm::ChatModel>,
+    nanos: AtomicU64,
+}
+
+impl colmin_llm::ChatModel for Timed {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn chat(&self, request: &colmin_llm::ChatRequest) -> Result<colmin_llm::ChatResponse, colmin_llm::ChatError> {
+        let t0 = Instant::now();
+        let out = self.inner.chat(request);
+        self.nanos.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
+        out
+    }
+    fn constrains_output(&self) -> bool {
+        self.inner.constrains_output()
     }
 }
 
@@ -75,13 +111,16 @@ pub fn measure_with(
     let mut params = NegotiationParams { candidates, ..Default::default() };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
     params.tau = 1.01;
-    let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1);
+    let timed = Arc::new(Timed { inner: model, nanos: AtomicU64::new(0) });
+    let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(timed.clone()), params, 1);
     let mut rounds = 0;
     let t0 = Instant::now();
     for _ in 0..iterations {
         rounds += n.negotiate(&request).rounds.len() as u64;
     }
-    NegotiationPerf { negotiations: iterations, rounds, seconds: t0.elapsed().as_secs_f64(), vehicles, candidates }
+    let seconds = t0.elapsed().as_secs_f64();
+    let model_seconds = timed.nanos.load(Ordering::Relaxed) as f64 * 1e-9;
+    NegotiationPerf { negotiations: iterations, rounds, seconds, model_seconds, vehicles, candidates }
 }
 
 #[cfg(test)]
@@ -90,5 +129,9 @@ mod tests {
     fn the_workload_runs_r_max_rounds() {
         let p = super::measure(2, 4);
         assert_eq!(p.rounds, 6);
+        // The model's share is measured, and is part of the whole.
+        assert!(p.model_seconds > 0.0 && p.model_seconds <= p.seconds);
+        let sum = p.model_us_per_round() + p.outside_model_us_per_round();
+        assert!((sum - p.us_per_round()).abs() < 1e-6);
     }
 }
