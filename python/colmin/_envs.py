@@ -104,6 +104,17 @@ def _final_infos(result: Dict[str, Any], cav: str) -> Dict[str, Any]:
     return info
 
 
+def _render_mode(render_mode: Optional[str]) -> Optional[str]:
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"render_mode {render_mode!r}: expected None or 'rgb_array'")
+    return render_mode
+
+
+def _agents_arg(agents: Union[str, Sequence[str]]) -> Union[str, List[str]]:
+    """``"all"`` as it is, any other sequence of names as a list."""
+    return agents if isinstance(agents, str) else list(agents)
+
+
 def _render(env) -> Optional[np.ndarray]:
     """The picture of ``env``'s world now (an RGB array), or None with a warning without a
     render mode."""
@@ -133,9 +144,7 @@ class ColminParallelEnv(ParallelEnv):
         render_mode: Optional[str] = None,
         render_width: int = 640,
     ):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r}: expected None or 'rgb_array'")
-        self.render_mode = render_mode
+        self.render_mode = _render_mode(render_mode)
         self.render_width = render_width
         self._episode = Episode(
             scenario,
@@ -144,7 +153,7 @@ class ColminParallelEnv(ParallelEnv):
             coordinator=coordinator,
             config=_config_arg(config),
             models=_models_json(models),
-            agents=list(agents) if not isinstance(agents, str) else agents,
+            agents=_agents_arg(agents),
             action_type=action_type,
             max_objects=max_objects,
             record=render_mode == "rgb_array",
@@ -240,9 +249,7 @@ class ColminGymEnv(gymnasium.Env):
         render_mode: Optional[str] = None,
         render_width: int = 640,
     ):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode {render_mode!r}: expected None or 'rgb_array'")
-        self.render_mode = render_mode
+        self.render_mode = _render_mode(render_mode)
         self.render_width = render_width
         self.agent = agent
         self._episode = Episode(
@@ -318,7 +325,7 @@ class ColminVectorEnv:
             coordinator=coordinator,
             config=_config_arg(config),
             models=_models_json(models),
-            agents=list(agents) if not isinstance(agents, str) else agents,
+            agents=_agents_arg(agents),
             action_type=action_type,
             max_objects=max_objects,
             threads=threads,

@@ -7,7 +7,6 @@ use crate::{err, settings};
 use colmin_service::ServiceContext;
 use pyo3::create_exception;
 use pyo3::prelude::*;
-use std::sync::{Arc, Mutex};
 
 create_exception!(
     _colmin,
@@ -16,20 +15,13 @@ create_exception!(
     "A request colmin cannot serve: `field` names what is wrong (as the service's 400 does)."
 );
 
-/// The context for a configuration (the defaults without one), built once per distinct
-/// configuration: a GGUF model named in it loads once per process.
-fn context(config: Option<&str>) -> Result<Arc<ServiceContext>, String> {
-    static BUILT: Mutex<Vec<(Option<String>, Arc<ServiceContext>)>> = Mutex::new(Vec::new());
-    let key = config.map(str::to_string);
-    let mut built = BUILT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    if let Some((_, c)) = built.iter().find(|(k, _)| *k == key) {
-        return Ok(c.clone());
-    }
+/// The context for a configuration (the defaults without one). Its models come from
+/// [`settings::backends`], built once per distinct configuration of models and shared with the
+/// environments: a GGUF model named in it loads once per process.
+fn context(config: Option<&str>) -> Result<ServiceContext, String> {
     let config = settings::config(config)?;
     let backends = settings::backends(&config)?;
-    let ctx = Arc::new(ServiceContext::new(config, backends));
-    built.push((key, ctx.clone()));
-    Ok(ctx)
+    Ok(ServiceContext::new(config, backends))
 }
 
 /// Negotiates a request (JSON text, as `POST /v1/negotiate` takes it) and returns the answer

@@ -100,6 +100,11 @@ impl VectorEnv {
     }
 }
 
+/// A `(worlds, agents)` array of one value per agent of each world.
+fn grid<T: numpy::Element>(py: Python<'_>, e: usize, a: usize, v: Vec<T>) -> PyResult<Bound<'_, PyArray2<T>>> {
+    Ok(Array::from_shape_vec((e, a), v).map_err(|x| err(x.to_string()))?.into_pyarray(py))
+}
+
 /// The observations of every agent of every world, `(ego, objects)`: `(worlds, agents, EGO)` and
 /// `(worlds, agents, max_objects, OBJ)`.
 type Observations<'py> = (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray4<f32>>);
@@ -274,11 +279,9 @@ impl VectorEnv {
             list.append((e, json_to_py(py, &text)?))?;
         }
         let (ego, objects) = arrays(py, n_envs, a, m, ego, objects)?;
-        let shape = |v: Vec<f32>| Array::from_shape_vec((n_envs, a), v).map_err(|x| err(x.to_string()));
-        let rewards = shape(rewards)?.into_pyarray(py);
-        let flags = |v: Vec<bool>| Array::from_shape_vec((n_envs, a), v).map_err(|x| err(x.to_string()));
-        let terminated = flags(terminated)?.into_pyarray(py);
-        let truncated = flags(truncated)?.into_pyarray(py);
+        let rewards = grid(py, n_envs, a, rewards)?;
+        let terminated = grid(py, n_envs, a, terminated)?;
+        let truncated = grid(py, n_envs, a, truncated)?;
         Ok((ego, objects, rewards, terminated, truncated, list))
     }
 
@@ -288,7 +291,7 @@ impl VectorEnv {
         let w = self.worlds();
         let a = self.settings.controlled.len();
         let v: Vec<bool> = w.cores.iter().flat_map(|c| (0..a).map(|i| c.live(i))).collect();
-        Ok(Array::from_shape_vec((w.cores.len(), a), v).map_err(|x| err(x.to_string()))?.into_pyarray(py))
+        grid(py, w.cores.len(), a, v)
     }
 
     #[getter]

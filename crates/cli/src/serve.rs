@@ -27,16 +27,23 @@ pub struct ServeArgs {
     /// Open connections at most; beyond, 503.
     #[arg(long, default_value_t = 256)]
     max_connections: usize,
-    /// The longest time budget a request may ask for, and the budget of one that asks for
-    /// none, seconds.
-    #[arg(long, default_value_t = 10.0)]
-    budget_s: f64,
     /// Seconds for a whole request to arrive once it has begun (408 beyond).
     #[arg(long, default_value_t = 10.0)]
     read_timeout_s: f64,
     /// Seconds a kept-alive connection may stay idle.
     #[arg(long, default_value_t = 5.0)]
     keep_alive_s: f64,
+    #[command(flatten)]
+    context: ContextArgs,
+}
+
+/// What `colmin serve` and `colmin negotiate` serve requests with: the operator's side.
+#[derive(clap::Args)]
+pub struct ContextArgs {
+    /// The longest time budget a request may ask for, and the budget of one that asks for
+    /// none, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    budget_s: f64,
     /// Configuration file (TOML): the driving stack, the negotiation's defaults and the model
     /// of each role (`[models]`), which a request's `server` names.
     #[arg(long)]
@@ -55,16 +62,8 @@ pub struct NegotiateArgs {
     /// Indent the answer.
     #[arg(long)]
     pretty: bool,
-    /// The longest time budget the request may ask for, and its budget if it asks for none.
-    #[arg(long, default_value_t = 10.0)]
-    budget_s: f64,
-    /// Configuration file (TOML), as for `colmin serve`.
-    #[arg(long)]
-    config: Option<PathBuf>,
     #[command(flatten)]
-    negotiation: NegotiationArgs,
-    #[command(flatten)]
-    models: ModelArgs,
+    context: ContextArgs,
 }
 
 fn seconds(name: &str, s: f64) -> Result<Duration> {
@@ -74,15 +73,10 @@ fn seconds(name: &str, s: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
-fn context(
-    config: Option<&std::path::Path>,
-    negotiation: &NegotiationArgs,
-    models: &ModelArgs,
-    budget_s: f64,
-) -> Result<ServiceContext> {
-    seconds("budget-s", budget_s)?;
-    let (config, backends) = configure(load_config(config)?, None, negotiation, models)?;
-    Ok(ServiceContext::new(config, backends).with_limits(Limits { max_budget_s: budget_s, ..Limits::default() }))
+fn context(a: &ContextArgs) -> Result<ServiceContext> {
+    seconds("budget-s", a.budget_s)?;
+    let (config, backends) = configure(load_config(a.config.as_deref())?, None, &a.negotiation, &a.models)?;
+    Ok(ServiceContext::new(config, backends).with_limits(Limits { max_budget_s: a.budget_s, ..Limits::default() }))
 }
 
 /// Runs `colmin serve` until the process is stopped.
@@ -94,7 +88,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_IGN);
     }
-    let ctx = context(args.config.as_deref(), &args.negotiation, &args.models, args.budget_s)?;
+    let ctx = context(&args.context)?;
     let config = ServerConfig {
         workers: args.workers.unwrap_or_else(|| ServerConfig::default().workers),
         queue: args.queue,
@@ -120,7 +114,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
 
 /// Runs `colmin negotiate FILE`: prints the answer the service would give (the same JSON).
 pub fn negotiate(args: NegotiateArgs) -> Result<()> {
-    let ctx = context(args.config.as_deref(), &args.negotiation, &args.models, args.budget_s)?;
+    let ctx = context(&args.context)?;
     let text = if args.file.as_os_str() == "-" {
         let mut s = String::new();
         std::io::stdin().take(4 * 1024 * 1024 + 1).read_to_string(&mut s).context("reading the request from stdin")?;

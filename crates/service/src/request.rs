@@ -11,6 +11,7 @@ use colmin_negotiate::{EmbeddedParams, NegotiationParams};
 use colmin_sim::geometry::Polyline;
 use colmin_sim::route::{Maneuver, ManeuverKind};
 use colmin_sim::{ActorKind, Route, Vec2};
+use serde::Serialize;
 use serde_json::{Map, Value};
 
 /// A request that cannot be served: the field it is about (a path into the request, such as
@@ -242,7 +243,7 @@ fn member(v: &Value, path: &str, limits: &Limits) -> Result<MemberRequest> {
     };
     let direction = match o.opt("direction") {
         None => None,
-        Some(_) => Some(o.enumerated("direction", &DIRECTIONS)?),
+        Some(_) => Some(o.enumerated("direction", &Direction::ALL)?),
     };
     let route = route(o.get("route")?, &o.path("route"), limits)?;
     let offset = route.path.project(position).lateral.abs();
@@ -432,38 +433,35 @@ fn validation_field(prefix: &str, message: &str, fallback: &str) -> String {
     }
 }
 
-const DIRECTIONS: [(&str, Direction); 6] = [
-    ("turn_left", Direction::TurnLeft),
-    ("turn_right", Direction::TurnRight),
-    ("go_straight", Direction::GoStraight),
-    ("follow_lane", Direction::FollowLane),
-    ("change_lane_left", Direction::ChangeLaneLeft),
-    ("change_lane_right", Direction::ChangeLaneRight),
+/// The values a request may name (besides `Direction::ALL`), in the order errors and the
+/// OpenAPI document list them; their names are their serde names (the ones transcripts and
+/// results files use).
+const MANEUVERS: [ManeuverKind; 6] = [
+    ManeuverKind::TurnLeft,
+    ManeuverKind::TurnRight,
+    ManeuverKind::GoStraight,
+    ManeuverKind::Merge,
+    ManeuverKind::ChangeLeft,
+    ManeuverKind::ChangeRight,
 ];
 
-const MANEUVERS: [(&str, ManeuverKind); 6] = [
-    ("turn_left", ManeuverKind::TurnLeft),
-    ("turn_right", ManeuverKind::TurnRight),
-    ("go_straight", ManeuverKind::GoStraight),
-    ("merge", ManeuverKind::Merge),
-    ("change_left", ManeuverKind::ChangeLeft),
-    ("change_right", ManeuverKind::ChangeRight),
-];
+const KINDS: [ActorKind; 5] =
+    [ActorKind::Vehicle, ActorKind::Pedestrian, ActorKind::Cyclist, ActorKind::Static, ActorKind::Cav];
 
-const KINDS: [(&str, ActorKind); 5] = [
-    ("vehicle", ActorKind::Vehicle),
-    ("pedestrian", ActorKind::Pedestrian),
-    ("cyclist", ActorKind::Cyclist),
-    ("static", ActorKind::Static),
-    ("cav", ActorKind::Cav),
-];
+/// A unit variant's serde name (`"turn_left"`).
+fn serde_name<T: Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(Value::String(s)) => s,
+        _ => String::new(),
+    }
+}
 
 /// The names a field of an enumerated kind takes (for the OpenAPI document).
-pub fn names_of(field: &str) -> Vec<&'static str> {
+pub fn names_of(field: &str) -> Vec<String> {
     match field {
-        "direction" => DIRECTIONS.iter().map(|d| d.0).collect(),
-        "maneuver" => MANEUVERS.iter().map(|d| d.0).collect(),
-        "kind" => KINDS.iter().map(|d| d.0).collect(),
+        "direction" => Direction::ALL.iter().map(serde_name).collect(),
+        "maneuver" => MANEUVERS.iter().map(serde_name).collect(),
+        "kind" => KINDS.iter().map(serde_name).collect(),
         _ => Vec::new(),
     }
 }
@@ -589,13 +587,11 @@ impl<'v> Obj<'v> {
         Ok(a)
     }
 
-    fn enumerated<T: Copy>(&self, key: &str, names: &[(&str, T)]) -> Result<T> {
+    fn enumerated<T: Copy + Serialize>(&self, key: &str, values: &[T]) -> Result<T> {
         let s = self.str(key)?;
-        names.iter().find(|(n, _)| *n == s).map(|(_, t)| *t).ok_or_else(|| {
-            self.err(
-                key,
-                format!("`{}`: expected one of {}", clip(s), names.iter().map(|n| n.0).collect::<Vec<_>>().join(", ")),
-            )
+        values.iter().find(|v| serde_name(*v) == s).copied().ok_or_else(|| {
+            let names: Vec<String> = values.iter().map(serde_name).collect();
+            self.err(key, format!("`{}`: expected one of {}", clip(s), names.join(", ")))
         })
     }
 }
