@@ -67,8 +67,15 @@ def test_keyword_arguments_replace_the_request_keys():
     assert by_keyword == colmin.negotiate(dict(CROSSING, method="rule", seed=3))
     assert by_keyword["method"] == "rule" and by_keyword["seed"] == 3
     random = colmin.negotiate(CROSSING, models="builtin:random")
-    negotiator = random["negotiations"][0]["transcript"]
-    assert "random" in json.dumps(negotiator), "the random reference negotiator answered"
+    embedded = colmin.negotiate(CROSSING)
+
+    def analyses(answer):
+        rounds = answer["negotiations"][0]["transcript"]["rounds"]
+        return {c["analysis"] for r in rounds for c in r["candidates"]}
+
+    # The random reference model scores every plan "a random score"; the embedded model never does.
+    assert analyses(random) == {"a random score"}, "the random reference model answered"
+    assert "a random score" not in analyses(embedded)
 
 
 def test_a_bad_request_names_its_field():
