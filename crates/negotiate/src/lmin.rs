@@ -225,6 +225,9 @@ struct Negotiation<'m> {
     /// The best plan so far at each round's end (for an anytime negotiation).
     snapshots: Vec<RoundSnapshot>,
     started: std::time::Instant,
+    /// The highest total any joint plan of the group could score (consensus counted perfect),
+    /// once a stopping rule needed it.
+    bound: Option<f64>,
 }
 
 impl<'m> Negotiation<'m> {
@@ -263,6 +266,7 @@ impl<'m> Negotiation<'m> {
             },
             snapshots: Vec::new(),
             started: std::time::Instant::now(),
+            bound: None,
         }
     }
 
@@ -287,7 +291,7 @@ impl<'m> Negotiation<'m> {
         let reached = self.best.as_ref().is_some_and(|b| b.scores.total >= m.params.tau);
         // With the no-gain rule, a round whose best plan scores no better than the earlier
         // rounds' best ends the negotiation.
-        let done = reached || (m.params.stop == StopRule::NoGain && !gained);
+        let done = reached || self.hopeless(gained, evaluator);
         let feedback =
             if done || m.variant == Variant::Lmin { Vec::new() } else { self.shallow_reflection(&round_best) };
         self.record(r, guidance, proposals, candidates, best, &feedback);
@@ -296,6 +300,26 @@ impl<'m> Negotiation<'m> {
         }
         self.feedback = feedback;
         true
+    }
+
+    /// Whether the stopping rule ends a negotiation that has not reached tau after this round
+    /// (`gained`: its best plan beat the earlier rounds'). The evaluator's bound on what any
+    /// joint plan could score is computed once, when first needed: under `exhausted` only
+    /// once the best plan so far has a perfect consensus, since below that the best plan
+    /// itself, with a perfect consensus, would score more.
+    fn hopeless(&mut self, gained: bool, evaluator: &mut Evaluator) -> bool {
+        let p = &self.m.params;
+        match p.stop {
+            StopRule::Tau => false,
+            StopRule::NoGain => !gained,
+            StopRule::Reachable => *self.bound.get_or_insert_with(|| evaluator.best_possible(p).total) < p.tau,
+            StopRule::Exhausted => match &self.best {
+                Some(best) if best.scores.consensus >= 1.0 => {
+                    best.scores.total >= *self.bound.get_or_insert_with(|| evaluator.best_possible(p).total)
+                }
+                _ => false,
+            },
+        }
     }
 
     /// LDRM: once the negotiation goes beyond k rounds, one call per round over the whole

@@ -90,13 +90,23 @@ impl Speaking {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopRule {
-    /// When the best plan so far reaches tau (the paper's; the default).
-    #[default]
+    /// When the best plan so far reaches tau (the paper's), else after R_max rounds.
     Tau,
     /// When it reaches tau, or when a round's best plan does not score above the best plan of
     /// the rounds before it (a round that brought nothing new ends the negotiation; its best
     /// plan so far is executed as at R_max).
     NoGain,
+    /// When it reaches tau, or once no joint plan of the group could score above the best
+    /// plan so far, even with a perfect consensus (the evaluator's exact bound,
+    /// `Evaluator::best_possible`): the later rounds could not change the plan executed, so
+    /// they are not run. The plan executed, the convergence and every ideal-latency outcome
+    /// are `tau`'s; only the rounds, calls and tokens spent after that point go. The default.
+    #[default]
+    Exhausted,
+    /// When it reaches tau, or once no joint plan could reach tau whatever its consensus (the
+    /// same bound): a negotiation that cannot converge ends after its first round, giving up
+    /// what the later rounds could still gain in safety or efficiency.
+    Reachable,
 }
 
 impl StopRule {
@@ -105,6 +115,8 @@ impl StopRule {
         match self {
             StopRule::Tau => "tau",
             StopRule::NoGain => "no_gain",
+            StopRule::Exhausted => "exhausted",
+            StopRule::Reachable => "reachable",
         }
     }
 }

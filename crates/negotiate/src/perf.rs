@@ -112,7 +112,7 @@ pub fn measure_with(
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
     params.tau = 1.01;
     let timed = Arc::new(Timed { inner: model, nanos: AtomicU64::new(0) });
-    let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(timed.clone()), params, 1);
+    let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(timed.clone()), params.clone(), 1);
     let mut rounds = 0;
     let t0 = Instant::now();
     for _ in 0..iterations {

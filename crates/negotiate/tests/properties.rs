@@ -21,7 +21,7 @@ use colmin_negotiate::params::FeedbackMode;
 use colmin_negotiate::protocol::{NamedPlan, Transcript};
 use colmin_negotiate::{
     Coordinator, EmbeddedModel, EmbeddedParams, Member, ModelNegotiation, NegotiationParams, NegotiationRequest,
-    RoleModels, Variant,
+    RoleModels, StopRule, Variant,
 };
 use colmin_sim::{ActorId, Route};
 use proptest::prelude::*;
@@ -181,14 +181,16 @@ fn settings() -> impl Strategy<Value = Settings> {
         any::<bool>(),
         any::<u64>(),
         0.0..=1.0f64,
+        prop::sample::select(vec![StopRule::Exhausted, StopRule::Tau, StopRule::Reachable, StopRule::NoGain]),
     )
-        .prop_map(|(variant, k, max_rounds, tau, deep_after, model_feedback, seed, bias)| {
+        .prop_map(|(variant, k, max_rounds, tau, deep_after, model_feedback, seed, bias, stop)| {
             let params = NegotiationParams {
                 candidates: k,
                 max_rounds,
                 tau,
                 deep_after,
                 feedback: if model_feedback { FeedbackMode::Model } else { FeedbackMode::Rules },
+                stop,
                 ..NegotiationParams::default()
             };
             Settings { variant, params, seed, bias }
@@ -542,8 +544,22 @@ fn check_coordination(
         }
     }
     prop_assert_eq!(t.converged, t.chosen_scores.total >= p.tau);
-    if !t.converged && s.variant != Variant::Single {
-        prop_assert_eq!(t.rounds.len(), p.max_rounds, "stopped early without reaching tau");
+    // No candidate of any round scores above what the best joint plan could (consensus 1).
+    let bound = colmin_negotiate::evaluator::Evaluator::new(request).best_possible(p).total;
+    for round in &t.rounds {
+        for x in &round.candidates {
+            let perfect = p.total(x.scores.safety, x.scores.efficiency, 1.0);
+            prop_assert!(perfect <= bound + 1e-12, "a candidate {perfect} above the bound {bound}");
+        }
+    }
+    if !t.converged && s.variant != Variant::Single && t.rounds.len() < p.max_rounds {
+        // Stopped early without reaching tau: only where the stopping rule says so.
+        match p.stop {
+            StopRule::Exhausted => prop_assert!(t.chosen_scores.total >= bound, "stopped early below the bound"),
+            StopRule::Reachable => prop_assert!(bound < p.tau, "stopped early with tau reachable"),
+            StopRule::NoGain => {}
+            StopRule::Tau => prop_assert!(false, "stopped early without reaching tau"),
+        }
     }
     // Every fallback is recorded as a repair, once.
     let mut recorded = std::collections::BTreeMap::<String, u64>::new();

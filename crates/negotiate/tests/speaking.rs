@@ -187,6 +187,70 @@ fn the_no_gain_rule_ends_a_negotiation_whose_round_does_not_beat_the_rounds_befo
     assert!(t.converged && t.rounds.len() == 1);
 }
 
+/// Answers every role with fixed texts, the candidates `candidates`, every consensus 100.
+fn agreeing(candidates: String) -> Arc<ScriptedModel> {
+    Arc::new(ScriptedModel::from_fn("agreeing", move |r| {
+        Ok(match r.role {
+            Role::Negotiator => PROPOSAL.to_string(),
+            Role::Candidates => candidates.clone(),
+            Role::Consensus => {
+                r#"{"scores": [{"analysis": "ok", "score": 100}, {"analysis": "ok", "score": 100}]}"#.to_string()
+            }
+            Role::ShallowReflection => r#"{"feedback": ["cav1 and cav2 may conflict"]}"#.to_string(),
+            Role::DeepReflection => {
+                r#"{"mistake": "m", "new_rule": "cav2 must yield to cav1.", "trend_analysis": "flat"}"#.to_string()
+            }
+        })
+    }))
+}
+
+#[test]
+fn the_exhausted_rule_ends_a_negotiation_once_no_plan_could_beat_its_best_and_executes_what_tau_would() {
+    let req = crossing_group();
+    let run = |stop, tau, model| {
+        negotiation(model, Variant::Colmin, NegotiationParams { stop, tau, ..Default::default() }).negotiate(&req)
+    };
+    let bound = colmin_negotiate::evaluator::Evaluator::new(&req).best_possible(&NegotiationParams::default());
+    // Tau out of reach; the first candidate is the best joint plan, with a perfect consensus.
+    let tau = 1.0;
+    let best: serde_json::Map<String, serde_json::Value> =
+        ["cav1", "cav2", "cav3"].iter().zip(&bound.plan).map(|(id, i)| (id.to_string(), i.as_str().into())).collect();
+    let best_first =
+        serde_json::json!({"candidates": [best, {"cav1": "STOP", "cav2": "STOP", "cav3": "STOP"}]}).to_string();
+    let t = run(StopRule::Exhausted, tau, agreeing(best_first.clone()));
+    assert!(bound.total < tau, "{bound:?}");
+    assert_eq!(t.chosen_scores.total, bound.total, "{:?}", t.chosen_scores);
+    assert_eq!(t.rounds.len(), 1, "no later round could beat it");
+    assert!(t.rounds[0].feedback.is_empty(), "no feedback for a round that is not coming");
+    let paper = run(StopRule::Tau, tau, agreeing(best_first));
+    assert_eq!(paper.rounds.len(), 3);
+    assert_eq!((&t.chosen, &t.chosen_scores, t.converged), (&paper.chosen, &paper.chosen_scores, paper.converged));
+    // A best plan below the bound (only the all-stop plan is offered) goes on to R_max.
+    let worse = r#"{"candidates": [{"cav1": "STOP", "cav2": "STOP", "cav3": "STOP"}]}"#;
+    let t = run(StopRule::Exhausted, tau, agreeing(worse.to_string()));
+    assert!(t.chosen_scores.total < bound.total);
+    assert_eq!(t.rounds.len(), 3);
+}
+
+#[test]
+fn the_reachable_rule_ends_a_negotiation_that_cannot_converge_after_its_first_round() {
+    let req = crossing_group();
+    let bound = colmin_negotiate::evaluator::Evaluator::new(&req).best_possible(&NegotiationParams::default());
+    let worse = r#"{"candidates": [{"cav1": "STOP", "cav2": "STOP", "cav3": "STOP"}]}"#;
+    let run = |tau| {
+        let p = NegotiationParams { stop: StopRule::Reachable, tau, ..Default::default() };
+        negotiation(agreeing(worse.to_string()), Variant::Colmin, p).negotiate(&req)
+    };
+    // Tau just above what any plan could score: one round, though its plan is not the best.
+    let t = run(bound.total + 0.01);
+    assert_eq!(t.rounds.len(), 1);
+    assert!(!t.converged && t.chosen_scores.total < bound.total);
+    // Tau within reach of some plan (not of the ones offered): R_max rounds.
+    let t = run(bound.total - 0.01);
+    assert!(!t.converged);
+    assert_eq!(t.rounds.len(), 3);
+}
+
 #[test]
 fn the_new_settings_are_read_by_name_and_default_to_the_papers() {
     let p: NegotiationParams = serde_json::from_str(r#"{"speaking": "at_once", "stop": "no_gain"}"#).unwrap();
@@ -194,7 +258,13 @@ fn the_new_settings_are_read_by_name_and_default_to_the_papers() {
     let v = serde_json::to_value(&p).unwrap();
     assert_eq!((v["speaking"].as_str(), v["stop"].as_str()), (Some("at_once"), Some("no_gain")));
     let d = NegotiationParams::default();
-    assert_eq!((d.speaking, d.stop), (Speaking::InTurn, StopRule::Tau));
+    // The paper's speaking order; its stopping rule less the rounds that cannot change the plan.
+    assert_eq!((d.speaking, d.stop), (Speaking::InTurn, StopRule::Exhausted));
+    for (name, rule) in [("tau", StopRule::Tau), ("exhausted", StopRule::Exhausted), ("reachable", StopRule::Reachable)]
+    {
+        let p: NegotiationParams = serde_json::from_str(&format!(r#"{{"stop": "{name}"}}"#)).unwrap();
+        assert_eq!((p.stop, p.stop.as_str()), (rule, name));
+    }
     // A configuration without them (an older one) reads as the defaults.
     assert_eq!(serde_json::from_str::<NegotiationParams>("{}").unwrap(), d);
     assert!(serde_json::from_str::<NegotiationParams>(r#"{"speaking": "shouting"}"#).is_err());
