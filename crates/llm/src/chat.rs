@@ -169,8 +169,9 @@ pub struct ChatRequest {
     pub typed: Option<TypedContext>,
     /// The JSON schema the answer must follow, for servers that constrain their output to one
     /// (`response_format` with a JSON schema); the prompt asks for the same format in words.
+    /// Shared: a role's schema is the same in every request of the role.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub response_schema: Option<serde_json::Value>,
+    pub response_schema: Option<std::sync::Arc<serde_json::Value>>,
     /// The tightest schema of this request's answer (the group's own vehicle ids, the round's
     /// number of candidates), for backends that compile a schema per request (the embedded
     /// GGUF backend); derived from the prompt's data, so never serialised.

@@ -23,7 +23,7 @@
 //! let mut request = ChatRequest::new(Role::Consensus, vec![Message::user("Score this plan from 0 to 100.")]);
 //! request.response_schema = Some(serde_json::json!({
 //!     "type": "object", "properties": {"score": {"type": "integer"}}, "required": ["score"]
-//! }));
+//! }).into());
 //! let answer = model.chat(&request)?;
 //! let value: serde_json::Value = serde_json::from_str(&answer.text)?; // always parses
 //! # Ok::<(), Box<dyn std::error::Error>>(())
@@ -406,7 +406,7 @@ impl ChatModel for LocalModel {
     /// `response_schema`, else any JSON object).
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         let any_object = serde_json::json!({"type": "object"});
-        let schema = request.constraint_schema.as_ref().or(request.response_schema.as_ref()).unwrap_or(&any_object);
+        let schema = request.constraint_schema.as_ref().or(request.response_schema.as_deref()).unwrap_or(&any_object);
         let g = self.generate(&request.messages, schema, &request.sampling)?;
         Ok(ChatResponse {
             text: g.text,

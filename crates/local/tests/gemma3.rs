@@ -110,10 +110,13 @@ fn the_gemma_template_folds_the_system_text_into_the_first_user_turn() {
 
     // An answer under a schema parses, and ends at the end of the JSON.
     let mut request = ChatRequest::new(Role::Consensus, messages.to_vec());
-    request.response_schema = Some(json!({
-        "type": "object", "properties": {"cav1": {"enum": ["STOP", "KEEP"]}}, "required": ["cav1"],
-        "additionalProperties": false
-    }));
+    request.response_schema = Some(
+        json!({
+            "type": "object", "properties": {"cav1": {"enum": ["STOP", "KEEP"]}}, "required": ["cav1"],
+            "additionalProperties": false
+        })
+        .into(),
+    );
     let answer = model.chat(&request).expect("answer");
     let value: serde_json::Value = serde_json::from_str(&answer.text).expect("answer parses");
     assert!(["STOP", "KEEP"].contains(&value["cav1"].as_str().unwrap_or("")), "{}", answer.text);
@@ -135,10 +138,13 @@ fn gemma3_270m_answers_under_its_schema() {
         Role::Consensus,
         vec![Message::system("Answer in JSON."), Message::user("Should cav1 stop? Score 0 to 100.")],
     );
-    request.response_schema = Some(json!({
-        "type": "object", "properties": {"cav1": {"enum": ["STOP", "KEEP"]}, "score": {"type": "integer"}},
-        "required": ["cav1", "score"], "additionalProperties": false
-    }));
+    request.response_schema = Some(
+        json!({
+            "type": "object", "properties": {"cav1": {"enum": ["STOP", "KEEP"]}, "score": {"type": "integer"}},
+            "required": ["cav1", "score"], "additionalProperties": false
+        })
+        .into(),
+    );
     let answer = model.chat(&request).expect("answer");
     let value: serde_json::Value = serde_json::from_str(&answer.text).expect("answer parses");
     assert!(value["score"].is_i64(), "{}", answer.text);

@@ -76,18 +76,21 @@ fn a_constrained_answer_of_the_real_model_parses_and_uses_only_the_allowed_value
             Message::user("cav1 said it will stop; cav2 said it will go first. Plan: cav1 STOP, cav2 FASTER."),
         ],
     );
-    request.response_schema = Some(serde_json::json!({
-        "type": "object",
-        "properties": {
-            "plan": {"type": "object", "properties": {"cav1": {"enum": ["STOP", "SLOWER", "KEEP", "FASTER"]},
-                                                      "cav2": {"enum": ["STOP", "SLOWER", "KEEP", "FASTER"]}},
-                     "required": ["cav1", "cav2"], "additionalProperties": false},
-            "analysis": {"type": "string", "maxLength": 80},
-            "score": {"type": "integer", "minimum": 0, "maximum": 100}
-        },
-        "required": ["plan", "analysis", "score"],
-        "additionalProperties": false
-    }));
+    request.response_schema = Some(
+        serde_json::json!({
+            "type": "object",
+            "properties": {
+                "plan": {"type": "object", "properties": {"cav1": {"enum": ["STOP", "SLOWER", "KEEP", "FASTER"]},
+                                                          "cav2": {"enum": ["STOP", "SLOWER", "KEEP", "FASTER"]}},
+                         "required": ["cav1", "cav2"], "additionalProperties": false},
+                "analysis": {"type": "string", "maxLength": 80},
+                "score": {"type": "integer", "minimum": 0, "maximum": 100}
+            },
+            "required": ["plan", "analysis", "score"],
+            "additionalProperties": false
+        })
+        .into(),
+    );
     let a = m.chat(&request).expect("answer");
     let v: serde_json::Value = serde_json::from_str(&a.text).expect("parses");
     assert!((0..=100).contains(&v["score"].as_i64().expect("score")), "{}", a.text);

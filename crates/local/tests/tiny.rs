@@ -103,7 +103,7 @@ fn answers_parse_under_their_schema_and_greedy_is_deterministic() {
         "additionalProperties": false
     });
     let mut request = ChatRequest::new(Role::Consensus, vec![Message::system("s"), Message::user("u")]);
-    request.response_schema = Some(schema);
+    request.response_schema = Some(schema.into());
     let a = model.chat(&request).expect("answer");
     let v: serde_json::Value = serde_json::from_str(&a.text).expect("answer parses");
     assert!(["STOP", "KEEP"].contains(&v["plan"]["cav1"].as_str().unwrap_or("")), "{}", a.text);

@@ -326,7 +326,7 @@ impl ChatModel for CachedModel {
             request: RecordedRequest {
                 messages: request.messages.clone(),
                 sampling: request.sampling.clone(),
-                response_schema: request.response_schema.clone(),
+                response_schema: request.response_schema.as_deref().cloned(),
             },
             response: response.clone(),
         })?;

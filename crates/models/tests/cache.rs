@@ -93,7 +93,7 @@ fn keys_depend_on_what_reaches_the_model_only() {
     r.response_schema = None;
     variants.push(request_key(MODEL, &r));
     let mut r = base.clone();
-    r.response_schema = Some(json!({"type": "array"}));
+    r.response_schema = Some(json!({"type": "array"}).into());
     variants.push(request_key(MODEL, &r));
     let mut all = variants.clone();
     all.push(key.clone());

@@ -621,7 +621,7 @@ impl Calls<'_> {
             sampling: SamplingParams { seed: Some(self.seed), ..self.m.sampling.clone() },
             context: None,
             typed: Some(TypedContext::new(ctx)),
-            response_schema: Some(crate::schemas::schema(role)),
+            response_schema: Some(crate::schemas::shared(role)),
             constraint_schema,
             deadline: self.deadline,
         }

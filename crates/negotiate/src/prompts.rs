@@ -73,30 +73,8 @@ pub(crate) fn find_str(haystack: &str, needle: &str) -> Option<usize> {
 /// shows in the prompt rather than silently disappearing).
 pub fn render(template: &str, vars: &[(&str, String)]) -> String {
     let mut out = String::with_capacity(template.len() + 256);
-    let mut rest = template;
-    while let Some(start) = find_str(rest, "{{") {
-        out.push_str(&rest[..start]);
-        let after = &rest[start + 2..];
-        match find_str(after, "}}") {
-            Some(end) => {
-                let key = &after[..end];
-                match vars.iter().find(|(k, _)| *k == key) {
-                    Some((_, v)) => out.push_str(v),
-                    None => {
-                        out.push_str("{{");
-                        out.push_str(key);
-                        out.push_str("}}");
-                    }
-                }
-                rest = &after[end + 2..];
-            }
-            None => {
-                out.push_str(&rest[start..]);
-                rest = "";
-            }
-        }
-    }
-    out.push_str(rest);
+    let vars: Vec<(&str, V)> = vars.iter().map(|(k, v)| (*k, V::S(v))).collect();
+    render_into(&mut out, template, &vars);
     out
 }
 
@@ -182,192 +160,325 @@ const NO_MESSAGE: &str = "(none yet)";
 /// No round yet.
 const FIRST_ROUND: &str = "(first round)";
 
+/// A placeholder's value as [`render_into`] writes it straight into the prompt: text, a number
+/// with one or two decimals, an integer, a number as `Display` writes it, or a writer of its own.
+pub(crate) enum V<'a> {
+    S(&'a str),
+    F1(f64),
+    F2(f64),
+    N(usize),
+    D(f64),
+    W(&'a dyn Fn(&mut String)),
+}
+
+impl V<'_> {
+    fn write(&self, out: &mut String) {
+        use std::fmt::Write;
+        // Writing to a String cannot fail.
+        let _ = match self {
+            V::S(s) => {
+                out.push_str(s);
+                Ok(())
+            }
+            V::F1(x) => write!(out, "{x:.1}"),
+            V::F2(x) => write!(out, "{x:.2}"),
+            V::N(n) => write!(out, "{n}"),
+            V::D(x) => write!(out, "{x}"),
+            V::W(f) => {
+                f(out);
+                Ok(())
+            }
+        };
+    }
+}
+
+/// [`render`] into `out`, each value written where its placeholder stands: no string is made
+/// for a value (the prompts are built at every call of a negotiation).
+pub(crate) fn render_into(out: &mut String, template: &str, vars: &[(&str, V)]) {
+    let mut rest = template;
+    while let Some(start) = find_str(rest, "{{") {
+        out.push_str(&rest[..start]);
+        let after = &rest[start + 2..];
+        match find_str(after, "}}") {
+            Some(end) => {
+                let key = &after[..end];
+                match vars.iter().find(|(k, _)| *k == key) {
+                    Some((_, v)) => v.write(out),
+                    None => {
+                        out.push_str("{{");
+                        out.push_str(key);
+                        out.push_str("}}");
+                    }
+                }
+                rest = &after[end + 2..];
+            }
+            None => {
+                out.push_str(&rest[start..]);
+                rest = "";
+            }
+        }
+    }
+    out.push_str(rest);
+}
+
+/// `items`, each written by `line`, one a line.
+fn lines_into<T>(out: &mut String, items: &[T], line: impl Fn(&mut String, &T)) {
+    for (i, x) in items.iter().enumerate() {
+        if i > 0 {
+            out.push('\n');
+        }
+        line(out, x);
+    }
+}
+
 /// A joint plan as the prompts write it: `cav1 FASTER, cav2 STOP`, by vehicle id.
 pub fn plan_text(p: &NamedPlan) -> String {
-    p.iter().map(|(k, v)| format!("{k} {}", v.as_str())).collect::<Vec<_>>().join(", ")
+    let mut s = String::new();
+    plan_into(&mut s, p);
+    s
+}
+
+fn plan_into(out: &mut String, p: &NamedPlan) {
+    for (i, (k, v)) in p.iter().enumerate() {
+        if i > 0 {
+            out.push_str(", ");
+        }
+        out.push_str(k);
+        out.push(' ');
+        out.push_str(v.as_str());
+    }
 }
 
 /// A round's messages, one line each (`(none yet)` when there are none).
 pub fn proposals_text(ps: &[Proposal]) -> String {
+    let mut s = String::new();
+    proposals_into(&mut s, ps);
+    s
+}
+
+fn proposals_into(out: &mut String, ps: &[Proposal]) {
     if ps.is_empty() {
-        return NO_MESSAGE.into();
+        out.push_str(NO_MESSAGE);
+    } else {
+        lines_into(out, ps, proposal_into);
     }
-    ps.iter().map(proposal_line).collect::<Vec<_>>().join("\n")
 }
 
-fn intents(p: &Proposal) -> String {
-    let asks = if p.others.is_empty() { String::new() } else { format!("{ASKS}{}", plan_text(&p.others)) };
-    format!("{}{asks}", p.my_intent.as_str())
+/// Its own intent, then `, asks PLAN` when it asks anything.
+fn intents_into(out: &mut String, p: &Proposal) {
+    out.push_str(p.my_intent.as_str());
+    if !p.others.is_empty() {
+        out.push_str(ASKS);
+        plan_into(out, &p.others);
+    }
 }
 
-fn proposal_line(p: &Proposal) -> String {
-    render(
+fn proposal_into(out: &mut String, p: &Proposal) {
+    render_into(
+        out,
         PROPOSAL_LINE,
         &[
-            ("vehicle", p.vehicle.clone()),
-            ("strategy", p.strategy.as_str().into()),
-            ("intents", intents(p)),
-            ("text", p.text.clone()),
+            ("vehicle", V::S(&p.vehicle)),
+            ("strategy", V::S(p.strategy.as_str())),
+            ("intents", V::W(&|o| intents_into(o, p))),
+            ("text", V::S(&p.text)),
         ],
-    )
+    );
 }
 
 /// A round's messages without their text, as the consensus call reads them.
-fn intents_text(ps: &[Proposal]) -> String {
+fn intents_text_into(out: &mut String, ps: &[Proposal]) {
     if ps.is_empty() {
-        return NO_MESSAGE.into();
+        out.push_str(NO_MESSAGE);
+        return;
     }
-    let line = |p: &Proposal| {
-        render(
+    lines_into(out, ps, |o, p| {
+        render_into(
+            o,
             INTENTS_LINE,
-            &[("vehicle", p.vehicle.clone()), ("strategy", p.strategy.as_str().into()), ("intents", intents(p))],
+            &[
+                ("vehicle", V::S(&p.vehicle)),
+                ("strategy", V::S(p.strategy.as_str())),
+                ("intents", V::W(&|o| intents_into(o, p))),
+            ],
         )
-    };
-    ps.iter().map(line).collect::<Vec<_>>().join("\n")
+    });
 }
 
 /// The plans the consensus call scores, one line each, numbered from 1.
-fn judged_text(plans: &[JudgedPlan]) -> String {
+fn judged_into(out: &mut String, plans: &[JudgedPlan]) {
     if plans.is_empty() {
-        return NONE.into();
+        out.push_str(NONE);
+        return;
     }
-    let line = |(i, p): (usize, &JudgedPlan)| {
-        render(
+    for (i, p) in plans.iter().enumerate() {
+        if i > 0 {
+            out.push('\n');
+        }
+        render_into(
+            out,
             JUDGED_LINE,
             &[
-                ("n", (i + 1).to_string()),
-                ("plan", plan_text(&p.plan)),
-                ("safety", format!("{:.2}", p.safety)),
-                ("efficiency", format!("{:.2}", p.efficiency)),
+                ("n", V::N(i + 1)),
+                ("plan", V::W(&|o| plan_into(o, &p.plan))),
+                ("safety", V::F2(p.safety)),
+                ("efficiency", V::F2(p.efficiency)),
             ],
-        )
-    };
-    plans.iter().enumerate().map(line).collect::<Vec<_>>().join("\n")
+        );
+    }
+}
+
+/// Pairwise safety entries joined by `, `.
+fn pair_entries_into(out: &mut String, pairs: &[PairSafety]) {
+    for (i, p) in pairs.iter().enumerate() {
+        if i > 0 {
+            out.push_str(", ");
+        }
+        render_into(out, PAIR_ENTRY, &[("a", V::S(&p.a)), ("b", V::S(&p.b)), ("safety", V::F2(p.safety))]);
+    }
 }
 
 /// The best plan so far with its scores and pairwise safety (`(first round)` before any).
-fn best_so_far_text(best: &Option<Candidate>) -> String {
-    let Some(c) = best else { return FIRST_ROUND.into() };
+fn best_so_far_into(out: &mut String, best: &Option<Candidate>) {
+    let Some(c) = best else {
+        out.push_str(FIRST_ROUND);
+        return;
+    };
     let sc = &c.scores;
-    let mut s = render(
+    render_into(
+        out,
         BEST_SO_FAR_LINE,
         &[
-            ("plan", plan_text(&c.plan)),
-            ("safety", format!("{:.2}", sc.safety)),
-            ("efficiency", format!("{:.2}", sc.efficiency)),
-            ("consensus", format!("{:.2}", sc.consensus)),
-            ("total", format!("{:.2}", sc.total)),
+            ("plan", V::W(&|o| plan_into(o, &c.plan))),
+            ("safety", V::F2(sc.safety)),
+            ("efficiency", V::F2(sc.efficiency)),
+            ("consensus", V::F2(sc.consensus)),
+            ("total", V::F2(sc.total)),
         ],
     );
     if !sc.pairwise.is_empty() {
-        let pairs = sc.pairwise.iter().map(pair_entry).collect::<Vec<_>>().join(", ");
-        s.push('\n');
-        s.push_str(&render(BEST_SO_FAR_PAIRS, &[("pairs", pairs)]));
+        out.push('\n');
+        render_into(out, BEST_SO_FAR_PAIRS, &[("pairs", V::W(&|o| pair_entries_into(o, &sc.pairwise)))]);
     }
-    s
 }
 
 /// The rounds so far: each round's messages, its candidate plans with their scores, its
 /// feedback (`(first round)` before the first).
 pub fn history_text(h: &[RoundSummary]) -> String {
-    if h.is_empty() {
-        return FIRST_ROUND.into();
-    }
     let mut s = String::new();
+    history_into(&mut s, h);
+    s
+}
+
+fn history_into(s: &mut String, h: &[RoundSummary]) {
+    if h.is_empty() {
+        s.push_str(FIRST_ROUND);
+        return;
+    }
     for r in h {
-        s.push_str(&render(ROUND_LINE, &[("n", (r.index + 1).to_string())]));
+        render_into(s, ROUND_LINE, &[("n", V::N(r.index + 1))]);
         s.push('\n');
-        s.push_str(&proposals_text(&r.proposals));
+        proposals_into(s, &r.proposals);
         s.push('\n');
         for (i, c) in r.candidates.iter().enumerate() {
             let sc = &c.scores;
-            s.push_str(&render(
+            render_into(
+                s,
                 PLAN_LINE,
                 &[
-                    ("n", (i + 1).to_string()),
-                    ("plan", plan_text(&c.plan)),
-                    ("safety", format!("{:.2}", sc.safety)),
-                    ("efficiency", format!("{:.2}", sc.efficiency)),
-                    ("consensus", format!("{:.2}", sc.consensus)),
-                    ("total", format!("{:.2}", sc.total)),
+                    ("n", V::N(i + 1)),
+                    ("plan", V::W(&|o| plan_into(o, &c.plan))),
+                    ("safety", V::F2(sc.safety)),
+                    ("efficiency", V::F2(sc.efficiency)),
+                    ("consensus", V::F2(sc.consensus)),
+                    ("total", V::F2(sc.total)),
                 ],
-            ));
+            );
             if i == r.best {
                 s.push_str(BEST);
             }
             s.push('\n');
         }
         if let Some(c) = r.candidates.get(r.best).filter(|c| !c.scores.pairwise.is_empty()) {
-            let pairs = c.scores.pairwise.iter().map(pair_entry).collect::<Vec<_>>().join(", ");
-            s.push_str(&render(BEST_PAIRS_LINE, &[("n", (r.best + 1).to_string()), ("pairs", pairs)]));
+            render_into(
+                s,
+                BEST_PAIRS_LINE,
+                &[("n", V::N(r.best + 1)), ("pairs", V::W(&|o| pair_entries_into(o, &c.scores.pairwise)))],
+            );
             s.push('\n');
         }
         if !r.feedback.is_empty() {
-            s.push_str(&render(FEEDBACK_LINE, &[("feedback", r.feedback.join("; "))]));
+            render_into(s, FEEDBACK_LINE, &[("feedback", V::W(&|o| joined_into(o, &r.feedback, "; ")))]);
             s.push('\n');
         }
     }
-    s
 }
 
-fn lines_or(v: &[String], none: &str) -> String {
-    if v.is_empty() {
-        none.to_string()
-    } else {
-        v.iter().map(|l| format!("- {l}")).collect::<Vec<_>>().join("\n")
+fn joined_into(out: &mut String, items: &[String], sep: &str) {
+    for (i, x) in items.iter().enumerate() {
+        if i > 0 {
+            out.push_str(sep);
+        }
+        out.push_str(x);
     }
 }
 
-fn other_line(o: &VehicleView) -> String {
-    render(
+/// `- line` for each of `v`, one a line, or `none` when there are none.
+fn lines_or_into(out: &mut String, v: &[String], none: &str) {
+    if v.is_empty() {
+        out.push_str(none);
+    } else {
+        lines_into(out, v, |o, l| {
+            o.push_str("- ");
+            o.push_str(l);
+        });
+    }
+}
+
+fn other_into(out: &mut String, o: &VehicleView) {
+    render_into(
+        out,
         OTHER_LINE,
         &[
-            ("id", o.id.clone()),
-            ("distance", format!("{:.1}", o.distance)),
-            ("sector", o.sector.clone()),
-            ("heading", o.heading.as_str().into()),
-            ("speed", format!("{:.1}", o.speed)),
-            ("intent", o.intent.as_str().into()),
-            ("direction", o.direction.as_str().into()),
-            ("to_conflict", format!("{:.1}", o.distance_to_conflict)),
-            ("eta", format!("{:.2}", o.eta_s)),
+            ("id", V::S(&o.id)),
+            ("distance", V::F1(o.distance)),
+            ("sector", V::S(&o.sector)),
+            ("heading", V::S(o.heading.as_str())),
+            ("speed", V::F1(o.speed)),
+            ("intent", V::S(o.intent.as_str())),
+            ("direction", V::S(o.direction.as_str())),
+            ("to_conflict", V::F1(o.distance_to_conflict)),
+            ("eta", V::F2(o.eta_s)),
         ],
-    )
+    );
 }
 
-fn situation_line(s: &SelfView) -> String {
-    render(
+fn situation_into(out: &mut String, s: &SelfView) {
+    render_into(
+        out,
         SITUATION_LINE,
         &[
-            ("id", s.id.clone()),
-            ("speed", format!("{:.1}", s.speed)),
-            ("intent", s.intent.as_str().into()),
-            ("direction", s.direction.as_str().into()),
-            ("to_conflict", format!("{:.1}", s.distance_to_conflict)),
-            ("eta", format!("{:.2}", s.eta_s)),
+            ("id", V::S(&s.id)),
+            ("speed", V::F1(s.speed)),
+            ("intent", V::S(s.intent.as_str())),
+            ("direction", V::S(s.direction.as_str())),
+            ("to_conflict", V::F1(s.distance_to_conflict)),
+            ("eta", V::F2(s.eta_s)),
         ],
-    )
+    );
 }
 
-fn pair_line(p: &PairSafety) -> String {
-    render(PAIR_LINE, &[("a", p.a.clone()), ("b", p.b.clone()), ("safety", format!("{:.2}", p.safety))])
-}
-
-fn pair_entry(p: &PairSafety) -> String {
-    render(PAIR_ENTRY, &[("a", p.a.clone()), ("b", p.b.clone()), ("safety", format!("{:.2}", p.safety))])
+fn pair_line_into(out: &mut String, p: &PairSafety) {
+    render_into(out, PAIR_LINE, &[("a", V::S(&p.a)), ("b", V::S(&p.b)), ("safety", V::F2(p.safety))]);
 }
 
 /// The conflicting pairs, one line each (`(none)` when there are none).
-fn conflicts_text(conflicts: &[(String, String)]) -> String {
+fn conflicts_into(out: &mut String, conflicts: &[(String, String)]) {
     if conflicts.is_empty() {
-        return NONE.into();
+        out.push_str(NONE);
+        return;
     }
-    let line = |(a, b): &(String, String)| render(CONFLICT_LINE, &[("a", a.clone()), ("b", b.clone())]);
-    conflicts.iter().map(line).collect::<Vec<_>>().join("\n")
-}
-
-fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
-    items.iter().map(line).collect::<Vec<_>>().join("\n")
+    lines_into(out, conflicts, |o, (a, b)| render_into(o, CONFLICT_LINE, &[("a", V::S(a)), ("b", V::S(b))]));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -378,52 +489,68 @@ fn joined<T>(items: &[T], line: fn(&T) -> String) -> String {
 /// plans (and of the best plan so far) and the pairwise safety of a round's plans other than its
 /// best; the consensus prompt writes the round's messages without their text.
 pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
-    let ids = ids.join(", ");
-    let rule = |r: &Option<String>| r.clone().unwrap_or_else(|| NONE.into());
+    let ids_into = |o: &mut String| joined_into(o, ids, ", ");
+    let ids = V::W(&ids_into);
+    let rule = |r: &Option<String>| -> String { r.clone().unwrap_or_else(|| NONE.into()) };
+    let mut out = String::with_capacity(4096);
     match ctx {
         RoleContext::Negotiator { me, others, conflicts, round, round_messages, best_so_far, feedback, rule: r, k } => {
-            let direction = render(
-                MY_DIRECTION,
-                &[
-                    ("direction", me.direction.as_str().into()),
-                    ("to_conflict", format!("{:.1}", me.distance_to_conflict)),
-                    ("eta", format!("{:.2}", me.eta_s)),
-                ],
-            );
-            render(
+            let direction = |o: &mut String| {
+                render_into(
+                    o,
+                    MY_DIRECTION,
+                    &[
+                        ("direction", V::S(me.direction.as_str())),
+                        ("to_conflict", V::F1(me.distance_to_conflict)),
+                        ("eta", V::F2(me.eta_s)),
+                    ],
+                )
+            };
+            let rule = rule(r);
+            render_into(
+                &mut out,
                 template(Role::Negotiator),
                 &[
-                    ("vehicle", me.id.clone()),
-                    ("round", (round + 1).to_string()),
-                    ("speed", format!("{:.1}", me.speed)),
-                    ("intent", me.intent.as_str().into()),
-                    ("direction", direction),
-                    ("others", joined(others, other_line)),
-                    ("conflicts", conflicts_text(conflicts)),
-                    ("round_messages", proposals_text(round_messages)),
-                    ("best_so_far", best_so_far_text(best_so_far)),
-                    ("feedback", lines_or(feedback, NONE)),
-                    ("rule", rule(r)),
-                    ("k", k.to_string()),
+                    ("vehicle", V::S(&me.id)),
+                    ("round", V::N(round + 1)),
+                    ("speed", V::F1(me.speed)),
+                    ("intent", V::S(me.intent.as_str())),
+                    ("direction", V::W(&direction)),
+                    ("others", V::W(&|o| lines_into(o, others, other_into))),
+                    ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
+                    ("round_messages", V::W(&|o| proposals_into(o, round_messages))),
+                    ("best_so_far", V::W(&|o| best_so_far_into(o, best_so_far))),
+                    ("feedback", V::W(&|o| lines_or_into(o, feedback, NONE))),
+                    ("rule", V::S(&rule)),
+                    ("k", V::N(*k)),
                     ("ids", ids),
                 ],
-            )
+            );
         }
-        RoleContext::Candidates { members, conflicts, round_messages, feedback, rule: r, k } => render(
-            template(Role::Candidates),
+        RoleContext::Candidates { members, conflicts, round_messages, feedback, rule: r, k } => {
+            let rule = rule(r);
+            render_into(
+                &mut out,
+                template(Role::Candidates),
+                &[
+                    ("ids", ids),
+                    ("situation", V::W(&|o| lines_into(o, members, situation_into))),
+                    ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
+                    ("round_messages", V::W(&|o| proposals_into(o, round_messages))),
+                    ("feedback", V::W(&|o| lines_or_into(o, feedback, NONE))),
+                    ("rule", V::S(&rule)),
+                    ("k", V::N(*k)),
+                ],
+            );
+        }
+        RoleContext::Consensus { plans, round_messages } => render_into(
+            &mut out,
+            template(Role::Consensus),
             &[
                 ("ids", ids),
-                ("situation", joined(members, situation_line)),
-                ("conflicts", conflicts_text(conflicts)),
-                ("round_messages", proposals_text(round_messages)),
-                ("feedback", lines_or(feedback, NONE)),
-                ("rule", rule(r)),
-                ("k", k.to_string()),
+                ("round_messages", V::W(&|o| intents_text_into(o, round_messages))),
+                ("plans", V::W(&|o| judged_into(o, plans))),
             ],
-        ),
-        RoleContext::Consensus { plans, round_messages } => render(
-            template(Role::Consensus),
-            &[("ids", ids), ("round_messages", intents_text(round_messages)), ("plans", judged_text(plans))],
         ),
         RoleContext::ShallowReflection {
             plan,
@@ -435,34 +562,37 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
             pairwise,
             pair_threshold,
             efficiency_threshold,
-        } => render(
+        } => render_into(
+            &mut out,
             template(Role::ShallowReflection),
             &[
                 ("ids", ids),
-                ("plan", plan_text(plan)),
-                ("safety", format!("{safety:.2}")),
-                ("efficiency", format!("{efficiency:.2}")),
-                ("consensus", format!("{consensus:.2}")),
-                ("total", format!("{total:.2}")),
-                ("tau", format!("{tau:.2}")),
-                ("pairwise", joined(pairwise, pair_line)),
-                ("pair_threshold", pair_threshold.to_string()),
-                ("efficiency_threshold", efficiency_threshold.to_string()),
+                ("plan", V::W(&|o| plan_into(o, plan))),
+                ("safety", V::F2(*safety)),
+                ("efficiency", V::F2(*efficiency)),
+                ("consensus", V::F2(*consensus)),
+                ("total", V::F2(*total)),
+                ("tau", V::F2(*tau)),
+                ("pairwise", V::W(&|o| lines_into(o, pairwise, pair_line_into))),
+                ("pair_threshold", V::D(*pair_threshold)),
+                ("efficiency_threshold", V::D(*efficiency_threshold)),
             ],
         ),
-        RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } => render(
+        RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } => render_into(
+            &mut out,
             template(Role::DeepReflection),
             &[
                 ("ids", ids),
-                ("rounds", history.len().to_string()),
-                ("situation", joined(members, situation_line)),
-                ("conflicts", conflicts_text(conflicts)),
-                ("pair_threshold", pair_threshold.to_string()),
-                ("history", history_text(history)),
-                ("max_chars", max_chars.to_string()),
+                ("rounds", V::N(history.len())),
+                ("situation", V::W(&|o| lines_into(o, members, situation_into))),
+                ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
+                ("pair_threshold", V::D(*pair_threshold)),
+                ("history", V::W(&|o| history_into(o, history))),
+                ("max_chars", V::N(*max_chars)),
             ],
         ),
     }
+    out
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -973,8 +1103,13 @@ mod tests {
         let text = proposals_text(&[p.clone(), alone.clone()]);
         assert_eq!(read_proposals(&text).unwrap(), [p, alone]);
         assert_eq!(read_proposals(&proposals_text(&[])).unwrap(), []);
-        assert_eq!(read_lines(&lines_or(&["a".into(), "b\nc".into()], NONE), NONE), ["a", "b\nc"]);
-        assert!(read_lines(&lines_or(&[], NONE), NONE).is_empty());
+        let lines_or = |v: &[String]| {
+            let mut s = String::new();
+            lines_or_into(&mut s, v, NONE);
+            s
+        };
+        assert_eq!(read_lines(&lines_or(&["a".into(), "b\nc".into()]), NONE), ["a", "b\nc"]);
+        assert!(read_lines(&lines_or(&[]), NONE).is_empty());
         assert_eq!(read_plan("").unwrap(), NamedPlan::new());
         assert!(read_plan("cav1 FLY").is_err());
         assert_eq!(read_ids("cav1, cav2"), ["cav1", "cav2"]);

@@ -15,6 +15,14 @@ fn plan() -> Value {
     json!({"type": "object", "additionalProperties": intent()})
 }
 
+/// [`schema`] of `role`, built once and shared by every request of the role.
+pub fn shared(role: Role) -> std::sync::Arc<Value> {
+    static SCHEMAS: std::sync::OnceLock<Vec<std::sync::Arc<Value>>> = std::sync::OnceLock::new();
+    let all = SCHEMAS.get_or_init(|| Role::ALL.iter().map(|r| std::sync::Arc::new(schema(*r))).collect());
+    let i = Role::ALL.iter().position(|r| *r == role).unwrap_or(0);
+    all[i].clone()
+}
+
 /// The schema of `role`'s answer.
 pub fn schema(role: Role) -> Value {
     match role {

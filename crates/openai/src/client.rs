@@ -686,7 +686,7 @@ impl ServerModel {
         if c.stream {
             body["stream_options"] = json!({"include_usage": true});
         }
-        if let Some(schema) = request.constraint_schema.as_ref().or(request.response_schema.as_ref()) {
+        if let Some(schema) = request.constraint_schema.as_ref().or(request.response_schema.as_deref()) {
             form.apply(&mut body, request.role.as_str(), schema);
         }
         body
@@ -1247,7 +1247,7 @@ mod tests {
         c.seed = Some(9);
         let model = ServerModel::new(c).unwrap();
         let mut req = ChatRequest::new(colmin_llm::Role::Consensus, vec![colmin_llm::Message::user("q")]);
-        req.response_schema = Some(json!({"type": "object"}));
+        req.response_schema = Some(json!({"type": "object"}).into());
         let body = model.request_body(&req, OutputForm::JsonSchema);
         assert_eq!(body["temperature"], json!(0.7));
         assert_eq!(body["top_p"], json!(1.0));

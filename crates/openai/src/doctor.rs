@@ -100,12 +100,15 @@ pub fn probe_request(role: Role) -> ChatRequest {
         ],
     )
     .with_sampling(SamplingParams { temperature: 0.0, top_p: 1.0, max_tokens: 32, seed: Some(0) });
-    request.response_schema = Some(json!({
-        "type": "object",
-        "properties": {"ok": {"type": "boolean"}},
-        "required": ["ok"],
-        "additionalProperties": false
-    }));
+    request.response_schema = Some(
+        json!({
+            "type": "object",
+            "properties": {"ok": {"type": "boolean"}},
+            "required": ["ok"],
+            "additionalProperties": false
+        })
+        .into(),
+    );
     request
 }
 

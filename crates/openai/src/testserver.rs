@@ -654,7 +654,8 @@ pub fn request() -> colmin_llm::ChatRequest {
 /// [`request`] with a JSON schema for its answer.
 pub fn schema_request() -> colmin_llm::ChatRequest {
     let mut r = request();
-    r.response_schema = Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}));
+    r.response_schema =
+        Some(json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"]}).into());
     r
 }
 
