@@ -189,16 +189,25 @@ impl EmbeddedModel {
         let alt_asks: serde_json::Map<String, serde_json::Value> =
             partners.iter().filter_map(|p| greedy.get(*p).map(|i| ((*p).clone(), json!(i.as_str())))).collect();
         let names = short_names(&partners);
+        // What a message says to its partners, or nothing when it has none (a group the
+        // caller sent without conflicts).
+        let say = |mine: &str, theirs: &str| {
+            if names.is_empty() {
+                format!("{mine}.")
+            } else {
+                format!("{mine}; {names}, {theirs}.")
+            }
+        };
         let aggressive = json!({"strategy": "aggressive", "my_intent": "FASTER", "others": asks(SpeedIntent::Stop),
-            "text": format!("I go first; {names}, stop.")});
+            "text": say("I go first", "stop")});
         let safe = json!({"strategy": "safe", "my_intent": "STOP", "others": asks(SpeedIntent::Faster),
-            "text": format!("I stop; {names}, go first.")});
+            "text": say("I stop", "go first")});
         let compromise = if go {
             json!({"strategy": "compromise", "my_intent": "KEEP", "others": asks(SpeedIntent::Slower),
-                "text": format!("I keep my speed; {names}, slow down.")})
+                "text": say("I keep my speed", "slow down")})
         } else {
             json!({"strategy": "compromise", "my_intent": "SLOWER", "others": asks(SpeedIntent::Keep),
-                "text": format!("I slow down; {names}, keep your speed.")})
+                "text": say("I slow down", "keep your speed")})
         };
         let alternative = json!({"strategy": "alternative", "my_intent": mine_alt.as_str(), "others": alt_asks,
             "text": short_text(format!("Rule order: {}.", order.join(", ")), "Rule order as the traffic rules give.")});
@@ -581,6 +590,41 @@ mod tests {
         };
         let a = EmbeddedModel::new(params).answer(&ctx, seed);
         a["messages"][0]["strategy"].as_str().unwrap_or_default().to_string()
+    }
+
+    #[test]
+    fn a_vehicle_without_a_conflict_partner_says_only_what_it_does() {
+        let other = me("cav2", Direction::TurnLeft, 2.0);
+        let ctx = |conflicts: Vec<(String, String)>| RoleContext::Negotiator {
+            me: me("cav1", Direction::GoStraight, 2.0),
+            others: vec![VehicleView {
+                id: other.id.clone(),
+                distance: 10.0,
+                sector: "left".into(),
+                heading: crate::protocol::RelHeading::CrossingFromLeft,
+                speed: other.speed,
+                intent: other.intent,
+                direction: other.direction,
+                distance_to_conflict: other.distance_to_conflict,
+                eta_s: other.eta_s,
+            }],
+            conflicts,
+            round: 0,
+            round_messages: Vec::new(),
+            best_so_far: None,
+            feedback: Vec::new(),
+            rule: None,
+            k: 4,
+        };
+        let texts = |c| -> Vec<String> {
+            let a = EmbeddedModel::default().answer(&ctx(c), 0);
+            a["messages"].as_array().unwrap().iter().map(|m| m["text"].as_str().unwrap().to_string()).collect()
+        };
+        let alone = texts(Vec::new());
+        assert!(alone.contains(&"I go first.".to_string()), "{alone:?}");
+        assert!(alone.iter().all(|t| !t.contains(" ,") && !t.contains("; ,")), "{alone:?}");
+        let paired = texts(vec![("cav1".into(), "cav2".into())]);
+        assert!(paired.contains(&"I go first; cav2, stop.".to_string()), "{paired:?}");
     }
 
     #[test]
