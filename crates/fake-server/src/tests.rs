@@ -218,7 +218,12 @@ fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
     let group = colmin_negotiate::testing::crossing_group();
     let recorder = Arc::new(Recorder { inner: EmbeddedModel::new(competent_params()), seen: Mutex::new(Vec::new()) });
     let model: Arc<dyn ChatModel> = recorder.clone();
-    let params = NegotiationParams { tau: 1.01, feedback: FeedbackMode::Model, ..NegotiationParams::default() };
+    let params = NegotiationParams {
+        tau: 1.01,
+        stop: colmin_negotiate::StopRule::Tau,
+        feedback: FeedbackMode::Model,
+        ..NegotiationParams::default()
+    };
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1).negotiate(&group);
     assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
     let seen = recorder.seen.lock().unwrap();

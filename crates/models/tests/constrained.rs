@@ -38,7 +38,7 @@ fn constrained_schemas() -> Vec<(Role, serde_json::Value, String)> {
         seen: Default::default(),
     });
     let m: Arc<dyn ChatModel> = spy.clone();
-    let mut params = NegotiationParams { tau: 1.01, ..Default::default() };
+    let mut params = NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..Default::default() };
     params.feedback = colmin_negotiate::params::FeedbackMode::Model;
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&crossing_group());
     assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);

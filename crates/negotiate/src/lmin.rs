@@ -312,7 +312,10 @@ impl<'m> Negotiation<'m> {
         match p.stop {
             StopRule::Tau => false,
             StopRule::NoGain => !gained,
-            StopRule::Reachable => *self.bound.get_or_insert_with(|| evaluator.best_possible(p).total) < p.tau,
+            StopRule::Reachable => {
+                let settled = self.best.as_ref().is_some_and(|b| b.scores.safety >= p.settled_safety);
+                settled && *self.bound.get_or_insert_with(|| evaluator.best_possible(p).total) < p.tau
+            }
             StopRule::Exhausted => match &self.best {
                 Some(best) if best.scores.consensus >= 1.0 => {
                     best.scores.total >= *self.bound.get_or_insert_with(|| evaluator.best_possible(p).total)

@@ -100,12 +100,17 @@ pub enum StopRule {
     /// plan so far, even with a perfect consensus (the evaluator's exact bound,
     /// `Evaluator::best_possible`): the later rounds could not change the plan executed, so
     /// they are not run. The plan executed, the convergence and every ideal-latency outcome
-    /// are `tau`'s; only the rounds, calls and tokens spent after that point go. The default.
+    /// are `tau`'s, whatever the model; only the rounds, calls and tokens spent after that
+    /// point go. The default.
     #[default]
     Exhausted,
     /// When it reaches tau, or once no joint plan could reach tau whatever its consensus (the
-    /// same bound): a negotiation that cannot converge ends after its first round, giving up
-    /// what the later rounds could still gain in safety or efficiency.
+    /// same bound) and the best plan so far is settled: its safety is at least
+    /// `settled_safety` (no pair of it is a conflict any more). A negotiation that cannot
+    /// converge ends with the first round that finds it a conflict-free plan, giving up what
+    /// the later rounds could still gain in efficiency or consensus. The convergence is
+    /// `tau`'s; with the embedded model every outcome of the benchmark is too, with another
+    /// model not necessarily (docs/performance.md).
     Reachable,
 }
 
@@ -155,8 +160,12 @@ pub struct NegotiationParams {
     pub apply: ApplyMode,
     /// How the members speak in a round (`in_turn`, `at_once`).
     pub speaking: Speaking,
-    /// When the negotiation ends before R_max rounds (`tau`, `no_gain`).
+    /// When the negotiation ends before R_max rounds (`exhausted`, `tau`, `reachable`,
+    /// `no_gain`).
     pub stop: StopRule,
+    /// Under `stop = "reachable"`: the lowest safety of a plan that ends a negotiation that
+    /// cannot converge: 0.75, conflict detection's threshold (a pair below it is a conflict).
+    pub settled_safety: f64,
 }
 
 impl Default for NegotiationParams {
@@ -178,6 +187,7 @@ impl Default for NegotiationParams {
             apply: ApplyMode::default(),
             speaking: Speaking::default(),
             stop: StopRule::default(),
+            settled_safety: 0.75,
         }
     }
 }
@@ -205,6 +215,9 @@ impl NegotiationParams {
             if !(w.is_finite() && w >= 0.0) {
                 return Err(format!("negotiation.{n} = {w}: must be >= 0"));
             }
+        }
+        if !(self.settled_safety.is_finite() && (0.0..=1.0).contains(&self.settled_safety)) {
+            return Err(format!("negotiation.settled_safety = {}: must be in [0, 1]", self.settled_safety));
         }
         if self.w_safety + self.w_efficiency + self.w_consensus <= 0.0 {
             return Err("negotiation: the weights must not all be zero".into());

@@ -109,8 +109,12 @@ pub fn measure_with(
     }
     let request = NegotiationRequest { time: 1.0, members, edges, planner: &pp, budget_s: None };
     let mut params = NegotiationParams { candidates, ..Default::default() };
-    // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case.
+    // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case. Under
+    // the default `exhausted` the evaluator's bound is still computed once per negotiation
+    // (its best plan gets a perfect consensus) but never ends one here; `reachable` would end
+    // it after round 1 (no plan reaches a tau above 1, and this group's plans are safe).
     params.tau = 1.01;
+    params.stop = crate::StopRule::Exhausted;
     let timed = Arc::new(Timed { inner: model, nanos: AtomicU64::new(0) });
     let n = ModelNegotiation::new(Variant::Colmin, RoleModels::all(timed.clone()), params.clone(), 1);
     let mut rounds = 0;

@@ -340,7 +340,13 @@ mod tests {
     /// answers and the transcript's fallbacks.
     fn negotiate(b: Behaviour) -> (Vec<(ChatRequest, String)>, usize) {
         let rec = Arc::new(Recorder { inner: ReferenceModel::new(b), seen: Mutex::default() });
-        let params = NegotiationParams { tau: 1.0, deep_after: 1, feedback: FeedbackMode::Model, ..Default::default() };
+        let params = NegotiationParams {
+            tau: 1.0,
+            stop: crate::StopRule::Tau,
+            deep_after: 1,
+            feedback: FeedbackMode::Model,
+            ..Default::default()
+        };
         let m: Arc<dyn ChatModel> = rec.clone();
         let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 3).negotiate(&crossing_group());
         let fallbacks = t.repairs.iter().filter(|r| r.fallback).count();

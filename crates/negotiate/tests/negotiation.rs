@@ -279,7 +279,7 @@ fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request
         roles: Default::default(),
     });
     let m: Arc<dyn ChatModel> = checked.clone();
-    let mut params = NegotiationParams { tau: 1.01, ..Default::default() };
+    let mut params = NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..Default::default() };
     params.feedback = colmin_negotiate::params::FeedbackMode::Model;
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&req);
     // A failed check would be a recorded fallback.

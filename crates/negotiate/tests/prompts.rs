@@ -144,7 +144,8 @@ fn requests() -> Vec<(ChatRequest, RoleContext, String)> {
             seen: Mutex::new(Vec::new()),
         });
         let model: Arc<dyn ChatModel> = spy.clone();
-        let params = NegotiationParams { tau: 1.01, feedback, ..Default::default() };
+        let params =
+            NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, feedback, ..Default::default() };
         let t = ModelNegotiation::new(variant, RoleModels::all(model), params, 1).negotiate(&group);
         assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
         out.extend(spy.seen.lock().unwrap().drain(..));

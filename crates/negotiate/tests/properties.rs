@@ -556,7 +556,10 @@ fn check_coordination(
         // Stopped early without reaching tau: only where the stopping rule says so.
         match p.stop {
             StopRule::Exhausted => prop_assert!(t.chosen_scores.total >= bound, "stopped early below the bound"),
-            StopRule::Reachable => prop_assert!(bound < p.tau, "stopped early with tau reachable"),
+            StopRule::Reachable => {
+                prop_assert!(bound < p.tau, "stopped early with tau reachable");
+                prop_assert!(t.chosen_scores.safety >= p.settled_safety, "stopped early on an unsettled plan");
+            }
             StopRule::NoGain => {}
             StopRule::Tau => prop_assert!(false, "stopped early without reaching tau"),
         }

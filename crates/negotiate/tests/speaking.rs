@@ -233,20 +233,29 @@ fn the_exhausted_rule_ends_a_negotiation_once_no_plan_could_beat_its_best_and_ex
 }
 
 #[test]
-fn the_reachable_rule_ends_a_negotiation_that_cannot_converge_after_its_first_round() {
+fn the_reachable_rule_ends_a_negotiation_that_cannot_converge_once_its_plan_is_conflict_free() {
     let req = crossing_group();
     let bound = colmin_negotiate::evaluator::Evaluator::new(&req).best_possible(&NegotiationParams::default());
-    let worse = r#"{"candidates": [{"cav1": "STOP", "cav2": "STOP", "cav3": "STOP"}]}"#;
-    let run = |tau| {
+    let run = |tau, candidates: &str| {
         let p = NegotiationParams { stop: StopRule::Reachable, tau, ..Default::default() };
-        negotiation(agreeing(worse.to_string()), Variant::Colmin, p).negotiate(&req)
+        negotiation(agreeing(candidates.to_string()), Variant::Colmin, p).negotiate(&req)
     };
-    // Tau just above what any plan could score: one round, though its plan is not the best.
-    let t = run(bound.total + 0.01);
+    // Everyone stops: conflict-free, though not the best plan.
+    let stop = r#"{"candidates": [{"cav1": "STOP", "cav2": "STOP", "cav3": "STOP"}]}"#;
+    // cav1 and cav2 keep their speeds into their crossing: a conflict.
+    let keep = r#"{"candidates": [{"cav1": "KEEP", "cav2": "KEEP", "cav3": "KEEP"}]}"#;
+    // Tau just above what any plan could score: one round, with a conflict-free plan that is
+    // not the best.
+    let t = run(bound.total + 0.01, stop);
     assert_eq!(t.rounds.len(), 1);
     assert!(!t.converged && t.chosen_scores.total < bound.total);
-    // Tau within reach of some plan (not of the ones offered): R_max rounds.
-    let t = run(bound.total - 0.01);
+    assert!(t.chosen_scores.safety >= 0.75, "{:?}", t.chosen_scores);
+    // The same, but the only plan offered is a conflict: the rounds go on for a safer one.
+    let t = run(bound.total + 0.01, keep);
+    assert!(t.chosen_scores.safety < 0.75, "{:?}", t.chosen_scores);
+    assert_eq!(t.rounds.len(), 3);
+    // Tau within reach of some plan (not of the one offered): R_max rounds.
+    let t = run(bound.total - 0.01, stop);
     assert!(!t.converged);
     assert_eq!(t.rounds.len(), 3);
 }
