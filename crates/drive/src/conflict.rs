@@ -173,9 +173,8 @@ pub fn closest_approach_with(a: &Plan, b: &Plan, bodies: &Bodies) -> Option<Appr
     // radii) exceeds it by more than a rounding error can neither be the closest approach nor
     // tie it, and is passed over without its separating-axis test; the search itself, its order
     // and its ties are what they were without the bound.
-    let nearest = pairs()
-        .min_by(|a, b| ba[a.0].center.dist_sq(bb[a.1].center).total_cmp(&ba[b.0].center.dist_sq(bb[b.1].center)));
-    let bound = nearest.map_or(f64::INFINITY, |(k, l)| ba[k].clearance(&bb[l]) + CONTACT_OFFSET_M);
+    let nearest = pairs().map(|(k, l)| (ba[k].center.dist_sq(bb[l].center), k, l)).min_by(|a, b| a.0.total_cmp(&b.0));
+    let bound = nearest.map_or(f64::INFINITY, |(_, k, l)| ba[k].clearance(&bb[l]) + CONTACT_OFFSET_M);
     for (k, l) in pairs() {
         let (box_a, box_b) = (&ba[k], &bb[l]);
         // The clearance is at least the centres' distance less both bounding radii.

@@ -564,10 +564,11 @@ mod tests {
         assert!(!got.contains(&plan(Faster, Slower)), "{got:?}");
     }
 
-    /// The first strategy cav1 (straight, with priority) proposes under `rule`.
-    fn first_strategy(params: EmbeddedParams, rule: &str, seed: u64) -> String {
+    /// The negotiator's prompt of cav1 (straight) in a group with cav2 (turning left), both
+    /// 2 s from the conflict point.
+    fn negotiator_ctx(conflicts: Vec<(String, String)>, round: usize, rule: Option<String>) -> RoleContext {
         let other = me("cav2", Direction::TurnLeft, 2.0);
-        let ctx = RoleContext::Negotiator {
+        RoleContext::Negotiator {
             me: me("cav1", Direction::GoStraight, 2.0),
             others: vec![VehicleView {
                 id: other.id,
@@ -580,44 +581,27 @@ mod tests {
                 distance_to_conflict: other.distance_to_conflict,
                 eta_s: other.eta_s,
             }],
-            conflicts: vec![("cav1".into(), "cav2".into())],
-            round: 2,
+            conflicts,
+            round,
             round_messages: Vec::new(),
             best_so_far: None,
             feedback: Vec::new(),
-            rule: Some(rule.into()),
+            rule,
             k: 4,
-        };
+        }
+    }
+
+    /// The first strategy cav1 (straight, with priority) proposes under `rule`.
+    fn first_strategy(params: EmbeddedParams, rule: &str, seed: u64) -> String {
+        let ctx = negotiator_ctx(vec![("cav1".into(), "cav2".into())], 2, Some(rule.into()));
         let a = EmbeddedModel::new(params).answer(&ctx, seed);
         a["messages"][0]["strategy"].as_str().unwrap_or_default().to_string()
     }
 
     #[test]
     fn a_vehicle_without_a_conflict_partner_says_only_what_it_does() {
-        let other = me("cav2", Direction::TurnLeft, 2.0);
-        let ctx = |conflicts: Vec<(String, String)>| RoleContext::Negotiator {
-            me: me("cav1", Direction::GoStraight, 2.0),
-            others: vec![VehicleView {
-                id: other.id.clone(),
-                distance: 10.0,
-                sector: "left".into(),
-                heading: crate::protocol::RelHeading::CrossingFromLeft,
-                speed: other.speed,
-                intent: other.intent,
-                direction: other.direction,
-                distance_to_conflict: other.distance_to_conflict,
-                eta_s: other.eta_s,
-            }],
-            conflicts,
-            round: 0,
-            round_messages: Vec::new(),
-            best_so_far: None,
-            feedback: Vec::new(),
-            rule: None,
-            k: 4,
-        };
         let texts = |c| -> Vec<String> {
-            let a = EmbeddedModel::default().answer(&ctx(c), 0);
+            let a = EmbeddedModel::default().answer(&negotiator_ctx(c, 0, None), 0);
             a["messages"].as_array().unwrap().iter().map(|m| m["text"].as_str().unwrap().to_string()).collect()
         };
         let alone = texts(Vec::new());

@@ -65,7 +65,7 @@ struct MemberFigures {
     /// Path length from the member's position over the horizon, m.
     length: f64,
     /// The perceived objects its plan passes closer than [`OBSTACLE_NEAR_MISS_M`]: (index,
-    /// centre distance), in object order.
+    /// pairwise safety on the centre distance), in object order.
     near_misses: Vec<(usize, f64)>,
 }
 
@@ -98,30 +98,8 @@ impl<'r, 'a> Evaluator<'r, 'a> {
 
     /// Member `k` under intent `a` (`SpeedIntent as usize`), planned the first time it is asked.
     fn member(&mut self, k: usize, a: usize) -> &MemberFigures {
-        let r = self.request;
-        let obstacles = &self.obstacles;
-        self.figures[k][a].get_or_insert_with(|| {
-            let m = &r.members[k];
-            let mut plan = Plan::default();
-            plan_into(m.route, &m.planner, SpeedIntent::ALL[a], r.planner, &mut plan);
-            let step = r.planner.step_s;
-            let near_misses = obstacles
-                .iter()
-                .enumerate()
-                .filter_map(|(n, &(p, v))| {
-                    let d = plan
-                        .points
-                        .iter()
-                        .enumerate()
-                        .map(|(k, w)| w.dist(p + v * (step * (k + 1) as f64)))
-                        .fold(f64::INFINITY, f64::min);
-                    // Only near misses with non-members count (d < 3 m, s < 0.5): they are not
-                    // part of the negotiation, and passing them a lane apart is normal traffic.
-                    (d < OBSTACLE_NEAR_MISS_M).then_some((n, d))
-                })
-                .collect();
-            MemberFigures { length: plan.length_from(m.planner.s), plan, near_misses }
-        })
+        let (r, obstacles) = (self.request, &self.obstacles);
+        self.figures[k][a].get_or_insert_with(|| plan_member(r, obstacles, k, a))
     }
 
     /// Pairwise safety of members i < j under intents a and b.
@@ -129,25 +107,33 @@ impl<'r, 'a> Evaluator<'r, 'a> {
         let n = self.request.members.len();
         let at = ((i * n + j) * 4 + a) * 4 + b;
         if self.pairs[at].is_nan() {
-            self.member(i, a);
-            self.member(j, b);
-            let (Some(x), Some(y)) = (&self.figures[i][a], &self.figures[j][b]) else { return 0.0 };
+            let (r, obstacles) = (self.request, &self.obstacles);
+            // i < j: member i's figures lie before j's.
+            let (before, from_j) = self.figures.split_at_mut(j);
+            let x = before[i][a].get_or_insert_with(|| plan_member(r, obstacles, i, a));
+            let y = from_j[0][b].get_or_insert_with(|| plan_member(r, obstacles, j, b));
             self.pairs[at] = closest_approach(&x.plan, &y.plan).map_or(1.0, |ap| pairwise_safety(ap.d_min));
         }
         self.pairs[at]
     }
 
+    /// A member's term of the efficiency, from its planned path length: the path over the
+    /// planner's horizon as a speed, over the speed that makes it 1, capped at 1.
+    fn efficiency_of(&self, length: f64, params: &NegotiationParams) -> f64 {
+        let horizon = self.request.planner.step_s * self.request.planner.waypoints as f64;
+        ((length / horizon) / params.efficiency_speed).min(1.0)
+    }
+
     /// Scores `plan` (by vehicle name; a member it leaves out keeps its own intent).
     pub fn evaluate(&mut self, plan: &NamedPlan, params: &NegotiationParams) -> Evaluation {
         let r = self.request;
-        let horizon = r.planner.step_s * r.planner.waypoints as f64;
         let mut eff = 0.0;
         for (k, m) in r.members.iter().enumerate() {
             let own = m.intent.speed;
             let a = plan.get(m.name).copied().unwrap_or(own).min(own) as usize;
             self.last[k] = a;
-            let len = self.member(k, a).length;
-            eff += ((len / horizon) / params.efficiency_speed).min(1.0);
+            let length = self.member(k, a).length;
+            eff += self.efficiency_of(length, params);
         }
         let efficiency = if r.members.is_empty() { 0.0 } else { eff / r.members.len() as f64 };
         let mut pairwise = Vec::new();
@@ -162,8 +148,7 @@ impl<'r, 'a> Evaluator<'r, 'a> {
                     safety: round4(s),
                 });
             }
-            for &(n, d) in &self.member(i, self.last[i]).near_misses {
-                let s = pairwise_safety(d);
+            for &(n, s) in &self.member(i, self.last[i]).near_misses {
                 safety = safety.min(s);
                 pairwise.push(PairSafety {
                     a: r.members[i].name.to_string(),
@@ -193,18 +178,15 @@ impl<'r, 'a> Evaluator<'r, 'a> {
         if n == 0 {
             return BestPossible { safety: 1.0, efficiency: 0.0, total: params.total(1.0, 0.0, 1.0), plan: Vec::new() };
         }
-        let horizon = r.planner.step_s * r.planner.waypoints as f64;
         // Per member and intent it could execute (slowest first, so the index is the intent's
         // rank): its efficiency and its lowest safety against the perceived objects.
         let mut alone: Vec<Vec<(f64, f64)>> = Vec::with_capacity(n);
         for (k, m) in r.members.iter().enumerate() {
-            let options = m.intent.speed as usize + 1;
-            let figures = (0..options)
+            let figures = (0..=m.intent.speed as usize)
                 .map(|a| {
                     let f = self.member(k, a);
-                    let eff = ((f.length / horizon) / params.efficiency_speed).min(1.0);
-                    let s = f.near_misses.iter().map(|&(_, d)| pairwise_safety(d)).fold(1.0, f64::min);
-                    (eff, s)
+                    let (length, s) = (f.length, f.near_misses.iter().map(|m| m.1).fold(1.0, f64::min));
+                    (self.efficiency_of(length, params), s)
                 })
                 .collect();
             alone.push(figures);
@@ -225,7 +207,8 @@ impl<'r, 'a> Evaluator<'r, 'a> {
             argmax: vec![0; n],
         };
         search.descend(0, 1.0, 0.0);
-        let (safety, efficiency) = search.best.unwrap_or((0.0, 0.0));
+        let (safety, eff_sum) = search.best.unwrap_or((0.0, 0.0));
+        let efficiency = eff_sum / n as f64;
         let plan = search.argmax.iter().map(|&a| SpeedIntent::ALL[a]).collect();
         BestPossible { safety, efficiency, total: params.total(safety, efficiency, 1.0), plan }
     }
@@ -234,6 +217,31 @@ impl<'r, 'a> Evaluator<'r, 'a> {
     pub fn member_plan(&self, k: usize) -> &Plan {
         self.figures[k][self.last[k]].as_ref().map_or(&self.empty, |f| &f.plan)
     }
+}
+
+/// Member `k` of `r` planned under intent `a` (`SpeedIntent as usize`), with its path length
+/// and its near misses with the perceived `obstacles` (position, velocity).
+fn plan_member(r: &NegotiationRequest, obstacles: &[(Vec2, Vec2)], k: usize, a: usize) -> MemberFigures {
+    let m = &r.members[k];
+    let mut plan = Plan::default();
+    plan_into(m.route, &m.planner, SpeedIntent::ALL[a], r.planner, &mut plan);
+    let step = r.planner.step_s;
+    let near_misses = obstacles
+        .iter()
+        .enumerate()
+        .filter_map(|(n, &(p, v))| {
+            let d = plan
+                .points
+                .iter()
+                .enumerate()
+                .map(|(k, w)| w.dist(p + v * (step * (k + 1) as f64)))
+                .fold(f64::INFINITY, f64::min);
+            // Only near misses with non-members count (d < 3 m, s < 0.5): they are not part of
+            // the negotiation, and passing them a lane apart is normal traffic.
+            (d < OBSTACLE_NEAR_MISS_M).then(|| (n, pairwise_safety(d)))
+        })
+        .collect();
+    MemberFigures { length: plan.length_from(m.planner.s), plan, near_misses }
 }
 
 /// The depth-first search of [`Evaluator::best_possible`]: members in order, each one's
@@ -249,7 +257,7 @@ struct Search<'s, 'r, 'a> {
     params: &'s NegotiationParams,
     /// The intent index of each member decided so far.
     chosen: Vec<usize>,
-    /// The best (safety, efficiency) found, and the intent indices that score it.
+    /// The best (safety, summed efficiency) found, and the intent indices that score it.
     best: Option<(f64, f64)>,
     argmax: Vec<usize>,
 }
@@ -261,38 +269,35 @@ impl Search<'_, '_, '_> {
 
     /// Whether a plan of this safety and summed efficiency could beat the best found.
     fn promising(&self, safety: f64, eff_sum: f64) -> bool {
-        self.best.is_none_or(|(s, e)| self.value(safety, eff_sum) > self.value(s, e * self.n as f64))
+        self.best.is_none_or(|(s, e)| self.value(safety, eff_sum) > self.value(s, e))
     }
 
     /// Members `k..` still to choose, the safety and summed efficiency of members `..k`.
     fn descend(&mut self, k: usize, safety: f64, eff_sum: f64) {
         if k == self.n {
             if self.promising(safety, eff_sum) {
-                self.best = Some((safety, eff_sum / self.n as f64));
+                self.best = Some((safety, eff_sum));
                 self.argmax.clone_from(&self.chosen);
             }
             return;
         }
-        for a in (0..self.alone[k].len()).rev() {
+        'intents: for a in (0..self.alone[k].len()).rev() {
             let (eff, obstacle) = self.alone[k][a];
             let mut s = safety.min(obstacle);
-            // Even the most efficient completion at this safety cannot beat the best found.
+            // Dropped once even the most efficient completion at this safety cannot beat the
+            // best found.
             let most = eff_sum + eff + self.rest[k + 1];
             if !self.promising(s, most) {
                 continue;
             }
-            let mut dropped = false;
             for i in 0..k {
                 s = s.min(self.ev.pair(i, self.chosen[i], k, a));
                 if !self.promising(s, most) {
-                    dropped = true;
-                    break;
+                    continue 'intents;
                 }
             }
-            if !dropped {
-                self.chosen[k] = a;
-                self.descend(k + 1, s, eff_sum + eff);
-            }
+            self.chosen[k] = a;
+            self.descend(k + 1, s, eff_sum + eff);
         }
     }
 }

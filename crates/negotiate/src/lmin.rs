@@ -289,8 +289,7 @@ impl<'m> Negotiation<'m> {
             self.best = Some(round_best.clone());
         }
         let reached = self.best.as_ref().is_some_and(|b| b.scores.total >= m.params.tau);
-        // With the no-gain rule, a round whose best plan scores no better than the earlier
-        // rounds' best ends the negotiation.
+        // Short of tau, the stopping rule may end it (`negotiation.stop`).
         let done = reached || self.hopeless(gained, evaluator);
         let feedback =
             if done || m.variant == Variant::Lmin { Vec::new() } else { self.shallow_reflection(&round_best) };

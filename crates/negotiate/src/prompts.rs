@@ -161,34 +161,82 @@ const NO_MESSAGE: &str = "(none yet)";
 const FIRST_ROUND: &str = "(first round)";
 
 /// A placeholder's value as [`render_into`] writes it straight into the prompt: text, a number
-/// with one or two decimals, an integer, a number as `Display` writes it, or a writer of its own.
+/// with one or two decimals, an integer, a number as `Display` writes it, or a part of the
+/// negotiation's state in its prompt form (a plan, a list of lines).
 pub(crate) enum V<'a> {
     S(&'a str),
     F1(f64),
     F2(f64),
     N(usize),
     D(f64),
-    W(&'a dyn Fn(&mut String)),
+    /// `cav1 FASTER, cav2 STOP`.
+    Plan(&'a NamedPlan),
+    /// A message's own intent, then `, asks PLAN` when it asks anything.
+    Intents(&'a Proposal),
+    /// Items joined by a separator.
+    Joined(&'a [String], &'a str),
+    /// Pairwise safety entries joined by `, `.
+    PairEntries(&'a [PairSafety]),
+    /// `- line` for each, or `(none)`.
+    Lines(&'a [String]),
+    /// One line a pair's safety.
+    PairLines(&'a [PairSafety]),
+    /// The asking vehicle's direction and conflict point.
+    MyDirection(&'a SelfView),
+    Others(&'a [VehicleView]),
+    Situation(&'a [SelfView]),
+    Conflicts(&'a [(String, String)]),
+    /// A round's messages with their text.
+    Proposals(&'a [Proposal]),
+    /// A round's messages without their text.
+    ProposalIntents(&'a [Proposal]),
+    Judged(&'a [JudgedPlan]),
+    BestSoFar(&'a Option<Candidate>),
+    History(&'a [RoundSummary]),
 }
 
 impl V<'_> {
     fn write(&self, out: &mut String) {
         use std::fmt::Write;
-        // Writing to a String cannot fail.
-        let _ = match self {
-            V::S(s) => {
-                out.push_str(s);
-                Ok(())
+        // Writing to a String cannot fail: the `fmt::Result`s are `Ok`.
+        match *self {
+            V::F1(x) => {
+                let _ = write!(out, "{x:.1}");
             }
-            V::F1(x) => write!(out, "{x:.1}"),
-            V::F2(x) => write!(out, "{x:.2}"),
-            V::N(n) => write!(out, "{n}"),
-            V::D(x) => write!(out, "{x}"),
-            V::W(f) => {
-                f(out);
-                Ok(())
+            V::F2(x) => {
+                let _ = write!(out, "{x:.2}");
             }
-        };
+            V::N(n) => {
+                let _ = write!(out, "{n}");
+            }
+            V::D(x) => {
+                let _ = write!(out, "{x}");
+            }
+            V::S(s) => out.push_str(s),
+            V::Plan(p) => plan_into(out, p),
+            V::Intents(p) => intents_into(out, p),
+            V::Joined(items, sep) => joined_into(out, items, sep),
+            V::PairEntries(pairs) => pair_entries_into(out, pairs),
+            V::Lines(lines) => lines_or_into(out, lines, NONE),
+            V::PairLines(pairs) => lines_into(out, pairs, pair_line_into),
+            V::MyDirection(me) => render_into(
+                out,
+                MY_DIRECTION,
+                &[
+                    ("direction", V::S(me.direction.as_str())),
+                    ("to_conflict", V::F1(me.distance_to_conflict)),
+                    ("eta", V::F2(me.eta_s)),
+                ],
+            ),
+            V::Others(others) => lines_into(out, others, other_into),
+            V::Situation(members) => lines_into(out, members, situation_into),
+            V::Conflicts(conflicts) => conflicts_into(out, conflicts),
+            V::Proposals(ps) => proposals_into(out, ps),
+            V::ProposalIntents(ps) => intents_text_into(out, ps),
+            V::Judged(plans) => judged_into(out, plans),
+            V::BestSoFar(best) => best_so_far_into(out, best),
+            V::History(h) => history_into(out, h),
+        }
     }
 }
 
@@ -280,7 +328,7 @@ fn proposal_into(out: &mut String, p: &Proposal) {
         &[
             ("vehicle", V::S(&p.vehicle)),
             ("strategy", V::S(p.strategy.as_str())),
-            ("intents", V::W(&|o| intents_into(o, p))),
+            ("intents", V::Intents(p)),
             ("text", V::S(&p.text)),
         ],
     );
@@ -296,11 +344,7 @@ fn intents_text_into(out: &mut String, ps: &[Proposal]) {
         render_into(
             o,
             INTENTS_LINE,
-            &[
-                ("vehicle", V::S(&p.vehicle)),
-                ("strategy", V::S(p.strategy.as_str())),
-                ("intents", V::W(&|o| intents_into(o, p))),
-            ],
+            &[("vehicle", V::S(&p.vehicle)), ("strategy", V::S(p.strategy.as_str())), ("intents", V::Intents(p))],
         )
     });
 }
@@ -320,7 +364,7 @@ fn judged_into(out: &mut String, plans: &[JudgedPlan]) {
             JUDGED_LINE,
             &[
                 ("n", V::N(i + 1)),
-                ("plan", V::W(&|o| plan_into(o, &p.plan))),
+                ("plan", V::Plan(&p.plan)),
                 ("safety", V::F2(p.safety)),
                 ("efficiency", V::F2(p.efficiency)),
             ],
@@ -349,7 +393,7 @@ fn best_so_far_into(out: &mut String, best: &Option<Candidate>) {
         out,
         BEST_SO_FAR_LINE,
         &[
-            ("plan", V::W(&|o| plan_into(o, &c.plan))),
+            ("plan", V::Plan(&c.plan)),
             ("safety", V::F2(sc.safety)),
             ("efficiency", V::F2(sc.efficiency)),
             ("consensus", V::F2(sc.consensus)),
@@ -358,7 +402,7 @@ fn best_so_far_into(out: &mut String, best: &Option<Candidate>) {
     );
     if !sc.pairwise.is_empty() {
         out.push('\n');
-        render_into(out, BEST_SO_FAR_PAIRS, &[("pairs", V::W(&|o| pair_entries_into(o, &sc.pairwise)))]);
+        render_into(out, BEST_SO_FAR_PAIRS, &[("pairs", V::PairEntries(&sc.pairwise))]);
     }
 }
 
@@ -387,7 +431,7 @@ fn history_into(s: &mut String, h: &[RoundSummary]) {
                 PLAN_LINE,
                 &[
                     ("n", V::N(i + 1)),
-                    ("plan", V::W(&|o| plan_into(o, &c.plan))),
+                    ("plan", V::Plan(&c.plan)),
                     ("safety", V::F2(sc.safety)),
                     ("efficiency", V::F2(sc.efficiency)),
                     ("consensus", V::F2(sc.consensus)),
@@ -400,15 +444,11 @@ fn history_into(s: &mut String, h: &[RoundSummary]) {
             s.push('\n');
         }
         if let Some(c) = r.candidates.get(r.best).filter(|c| !c.scores.pairwise.is_empty()) {
-            render_into(
-                s,
-                BEST_PAIRS_LINE,
-                &[("n", V::N(r.best + 1)), ("pairs", V::W(&|o| pair_entries_into(o, &c.scores.pairwise)))],
-            );
+            render_into(s, BEST_PAIRS_LINE, &[("n", V::N(r.best + 1)), ("pairs", V::PairEntries(&c.scores.pairwise))]);
             s.push('\n');
         }
         if !r.feedback.is_empty() {
-            render_into(s, FEEDBACK_LINE, &[("feedback", V::W(&|o| joined_into(o, &r.feedback, "; ")))]);
+            render_into(s, FEEDBACK_LINE, &[("feedback", V::Joined(&r.feedback, "; "))]);
             s.push('\n');
         }
     }
@@ -489,68 +529,52 @@ fn conflicts_into(out: &mut String, conflicts: &[(String, String)]) {
 /// plans (and of the best plan so far) and the pairwise safety of a round's plans other than its
 /// best; the consensus prompt writes the round's messages without their text.
 pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
-    let ids_into = |o: &mut String| joined_into(o, ids, ", ");
-    let ids = V::W(&ids_into);
-    let rule = |r: &Option<String>| -> String { r.clone().unwrap_or_else(|| NONE.into()) };
+    let (role, vars) = values(ctx, ids);
     let mut out = String::with_capacity(4096);
+    render_into(&mut out, template(role), &vars);
+    out
+}
+
+/// The role of a request with context `ctx`, and the values of its template's placeholders.
+fn values<'a>(ctx: &'a RoleContext, ids: &'a [String]) -> (Role, Vec<(&'static str, V<'a>)>) {
+    let ids = ("ids", V::Joined(ids, ", "));
+    let rule = |r: &'a Option<String>| V::S(r.as_deref().unwrap_or(NONE));
     match ctx {
         RoleContext::Negotiator { me, others, conflicts, round, round_messages, best_so_far, feedback, rule: r, k } => {
-            let direction = |o: &mut String| {
-                render_into(
-                    o,
-                    MY_DIRECTION,
-                    &[
-                        ("direction", V::S(me.direction.as_str())),
-                        ("to_conflict", V::F1(me.distance_to_conflict)),
-                        ("eta", V::F2(me.eta_s)),
-                    ],
-                )
-            };
-            let rule = rule(r);
-            render_into(
-                &mut out,
-                template(Role::Negotiator),
-                &[
+            (
+                Role::Negotiator,
+                vec![
                     ("vehicle", V::S(&me.id)),
                     ("round", V::N(round + 1)),
                     ("speed", V::F1(me.speed)),
                     ("intent", V::S(me.intent.as_str())),
-                    ("direction", V::W(&direction)),
-                    ("others", V::W(&|o| lines_into(o, others, other_into))),
-                    ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
-                    ("round_messages", V::W(&|o| proposals_into(o, round_messages))),
-                    ("best_so_far", V::W(&|o| best_so_far_into(o, best_so_far))),
-                    ("feedback", V::W(&|o| lines_or_into(o, feedback, NONE))),
-                    ("rule", V::S(&rule)),
+                    ("direction", V::MyDirection(me)),
+                    ("others", V::Others(others)),
+                    ("conflicts", V::Conflicts(conflicts)),
+                    ("round_messages", V::Proposals(round_messages)),
+                    ("best_so_far", V::BestSoFar(best_so_far)),
+                    ("feedback", V::Lines(feedback)),
+                    ("rule", rule(r)),
                     ("k", V::N(*k)),
-                    ("ids", ids),
+                    ids,
                 ],
-            );
+            )
         }
-        RoleContext::Candidates { members, conflicts, round_messages, feedback, rule: r, k } => {
-            let rule = rule(r);
-            render_into(
-                &mut out,
-                template(Role::Candidates),
-                &[
-                    ("ids", ids),
-                    ("situation", V::W(&|o| lines_into(o, members, situation_into))),
-                    ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
-                    ("round_messages", V::W(&|o| proposals_into(o, round_messages))),
-                    ("feedback", V::W(&|o| lines_or_into(o, feedback, NONE))),
-                    ("rule", V::S(&rule)),
-                    ("k", V::N(*k)),
-                ],
-            );
-        }
-        RoleContext::Consensus { plans, round_messages } => render_into(
-            &mut out,
-            template(Role::Consensus),
-            &[
-                ("ids", ids),
-                ("round_messages", V::W(&|o| intents_text_into(o, round_messages))),
-                ("plans", V::W(&|o| judged_into(o, plans))),
+        RoleContext::Candidates { members, conflicts, round_messages, feedback, rule: r, k } => (
+            Role::Candidates,
+            vec![
+                ids,
+                ("situation", V::Situation(members)),
+                ("conflicts", V::Conflicts(conflicts)),
+                ("round_messages", V::Proposals(round_messages)),
+                ("feedback", V::Lines(feedback)),
+                ("rule", rule(r)),
+                ("k", V::N(*k)),
             ],
+        ),
+        RoleContext::Consensus { plans, round_messages } => (
+            Role::Consensus,
+            vec![ids, ("round_messages", V::ProposalIntents(round_messages)), ("plans", V::Judged(plans))],
         ),
         RoleContext::ShallowReflection {
             plan,
@@ -562,37 +586,34 @@ pub fn build(ctx: &RoleContext, ids: &[String]) -> String {
             pairwise,
             pair_threshold,
             efficiency_threshold,
-        } => render_into(
-            &mut out,
-            template(Role::ShallowReflection),
-            &[
-                ("ids", ids),
-                ("plan", V::W(&|o| plan_into(o, plan))),
+        } => (
+            Role::ShallowReflection,
+            vec![
+                ids,
+                ("plan", V::Plan(plan)),
                 ("safety", V::F2(*safety)),
                 ("efficiency", V::F2(*efficiency)),
                 ("consensus", V::F2(*consensus)),
                 ("total", V::F2(*total)),
                 ("tau", V::F2(*tau)),
-                ("pairwise", V::W(&|o| lines_into(o, pairwise, pair_line_into))),
+                ("pairwise", V::PairLines(pairwise)),
                 ("pair_threshold", V::D(*pair_threshold)),
                 ("efficiency_threshold", V::D(*efficiency_threshold)),
             ],
         ),
-        RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } => render_into(
-            &mut out,
-            template(Role::DeepReflection),
-            &[
-                ("ids", ids),
+        RoleContext::DeepReflection { members, conflicts, history, max_chars, pair_threshold } => (
+            Role::DeepReflection,
+            vec![
+                ids,
                 ("rounds", V::N(history.len())),
-                ("situation", V::W(&|o| lines_into(o, members, situation_into))),
-                ("conflicts", V::W(&|o| conflicts_into(o, conflicts))),
+                ("situation", V::Situation(members)),
+                ("conflicts", V::Conflicts(conflicts)),
                 ("pair_threshold", V::D(*pair_threshold)),
-                ("history", V::W(&|o| history_into(o, history))),
+                ("history", V::History(history)),
                 ("max_chars", V::N(*max_chars)),
             ],
         ),
     }
-    out
 }
 
 // ---------------------------------------------------------------------------------------------

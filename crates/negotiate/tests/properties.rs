@@ -544,7 +544,23 @@ fn check_coordination(
         }
     }
     prop_assert_eq!(t.converged, t.chosen_scores.total >= p.tau);
-    // No candidate of any round scores above what the best joint plan could (consensus 1).
+    check_bound_and_stop(request, s, &t)?;
+    // Every fallback is recorded as a repair, once.
+    let mut recorded = std::collections::BTreeMap::<String, u64>::new();
+    for x in t.repairs.iter().filter(|x| x.fallback) {
+        *recorded.entry(x.role.clone()).or_default() += 1;
+    }
+    prop_assert_eq!(&recorded, &t.accounting.fallbacks);
+    let stats = coordination.stats.as_ref().ok_or_else(|| TestCaseError::fail("no stats"))?;
+    prop_assert_eq!(stats.rounds, t.rounds.len() as u64);
+    Ok(t)
+}
+
+/// No candidate of any round scores above the evaluator's bound on what the best joint plan
+/// could (consensus counted 1), and a negotiation that stopped before R_max rounds without
+/// reaching tau did so where its stopping rule says.
+fn check_bound_and_stop(request: &NegotiationRequest, s: &Settings, t: &Transcript) -> Result<(), TestCaseError> {
+    let p = &s.params;
     let bound = colmin_negotiate::evaluator::Evaluator::new(request).best_possible(p).total;
     for round in &t.rounds {
         for x in &round.candidates {
@@ -564,15 +580,7 @@ fn check_coordination(
             StopRule::Tau => prop_assert!(false, "stopped early without reaching tau"),
         }
     }
-    // Every fallback is recorded as a repair, once.
-    let mut recorded = std::collections::BTreeMap::<String, u64>::new();
-    for x in t.repairs.iter().filter(|x| x.fallback) {
-        *recorded.entry(x.role.clone()).or_default() += 1;
-    }
-    prop_assert_eq!(&recorded, &t.accounting.fallbacks);
-    let stats = coordination.stats.as_ref().ok_or_else(|| TestCaseError::fail("no stats"))?;
-    prop_assert_eq!(stats.rounds, t.rounds.len() as u64);
-    Ok(t)
+    Ok(())
 }
 
 fn negotiation(s: &Settings, models: RoleModels) -> ModelNegotiation {

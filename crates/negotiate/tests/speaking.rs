@@ -14,11 +14,16 @@ const CANDIDATES: &str = r#"{"candidates": [{"cav1": "FASTER", "cav2": "STOP", "
 /// Answers every role with fixed texts; the consensus score of both plans is `score(n)` on the
 /// n-th consensus call (from 0).
 fn scripted(score: impl Fn(u32) -> u32 + Send + Sync + 'static) -> Arc<ScriptedModel> {
+    scripted_with(CANDIDATES.to_string(), score)
+}
+
+/// As [`scripted`], with `candidates` as the candidates call's answer.
+fn scripted_with(candidates: String, score: impl Fn(u32) -> u32 + Send + Sync + 'static) -> Arc<ScriptedModel> {
     let consensus_calls = AtomicU32::new(0);
     Arc::new(ScriptedModel::from_fn("fixed", move |r| {
         Ok(match r.role {
             Role::Negotiator => PROPOSAL.to_string(),
-            Role::Candidates => CANDIDATES.to_string(),
+            Role::Candidates => candidates.clone(),
             Role::Consensus => {
                 let s = score(consensus_calls.fetch_add(1, Ordering::SeqCst));
                 format!(r#"{{"scores": [{{"analysis": "ok", "score": {s}}}, {{"analysis": "ok", "score": {s}}}]}}"#)
@@ -189,19 +194,7 @@ fn the_no_gain_rule_ends_a_negotiation_whose_round_does_not_beat_the_rounds_befo
 
 /// Answers every role with fixed texts, the candidates `candidates`, every consensus 100.
 fn agreeing(candidates: String) -> Arc<ScriptedModel> {
-    Arc::new(ScriptedModel::from_fn("agreeing", move |r| {
-        Ok(match r.role {
-            Role::Negotiator => PROPOSAL.to_string(),
-            Role::Candidates => candidates.clone(),
-            Role::Consensus => {
-                r#"{"scores": [{"analysis": "ok", "score": 100}, {"analysis": "ok", "score": 100}]}"#.to_string()
-            }
-            Role::ShallowReflection => r#"{"feedback": ["cav1 and cav2 may conflict"]}"#.to_string(),
-            Role::DeepReflection => {
-                r#"{"mistake": "m", "new_rule": "cav2 must yield to cav1.", "trend_analysis": "flat"}"#.to_string()
-            }
-        })
-    }))
+    scripted_with(candidates, |_| 100)
 }
 
 #[test]

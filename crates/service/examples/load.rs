@@ -99,6 +99,46 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
+/// One client: requests one after another on a kept-alive connection until `until`, opening a
+/// new one when the service closes it. Its latencies of answered requests (ms) and its errors.
+fn client(addr: SocketAddr, request: &[u8], until: Instant) -> (Vec<f64>, usize) {
+    let mut lat = Vec::new();
+    let mut errors = 0usize;
+    let mut buf = Vec::new();
+    let mut conn: Option<TcpStream> = None;
+    while Instant::now() < until {
+        if conn.is_none() {
+            conn = TcpStream::connect(addr).ok();
+            if let Some(c) = &conn {
+                let _ = c.set_nodelay(true);
+            }
+        }
+        let Some(c) = conn.as_mut() else {
+            errors += 1;
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        };
+        let t0 = Instant::now();
+        match exchange(c, request, &mut buf) {
+            Ok((status, closes)) => {
+                if status == 200 {
+                    lat.push(t0.elapsed().as_secs_f64() * 1e3);
+                } else {
+                    errors += 1;
+                }
+                if closes {
+                    conn = None;
+                }
+            }
+            Err(_) => {
+                errors += 1;
+                conn = None;
+            }
+        }
+    }
+    (lat, errors)
+}
+
 fn main() {
     let a = match args() {
         Ok(a) => a,
@@ -157,43 +197,7 @@ fn main() {
             let hs: Vec<_> = (0..clients)
                 .map(|_| {
                     let request = &request;
-                    scope.spawn(move || {
-                        let mut lat = Vec::new();
-                        let mut errors = 0usize;
-                        let mut buf = Vec::new();
-                        let mut conn: Option<TcpStream> = None;
-                        while Instant::now() < until {
-                            if conn.is_none() {
-                                conn = TcpStream::connect(addr).ok();
-                                if let Some(c) = &conn {
-                                    let _ = c.set_nodelay(true);
-                                }
-                            }
-                            let Some(c) = conn.as_mut() else {
-                                errors += 1;
-                                std::thread::sleep(Duration::from_millis(10));
-                                continue;
-                            };
-                            let t0 = Instant::now();
-                            match exchange(c, request, &mut buf) {
-                                Ok((status, closes)) => {
-                                    if status == 200 {
-                                        lat.push(t0.elapsed().as_secs_f64() * 1e3);
-                                    } else {
-                                        errors += 1;
-                                    }
-                                    if closes {
-                                        conn = None;
-                                    }
-                                }
-                                Err(_) => {
-                                    errors += 1;
-                                    conn = None;
-                                }
-                            }
-                        }
-                        (lat, errors)
-                    })
+                    scope.spawn(move || client(addr, request, until))
                 })
                 .collect();
             hs.into_iter().map(|h| h.join().unwrap_or_default()).collect()
