@@ -338,3 +338,25 @@ fn chromium_lookup_order() {
     assert_eq!(chromium_from(None, None, &fallback), Some(fallback.clone()));
     assert_eq!(chromium_from(None, Some("".into()), &nowhere), None);
 }
+
+/// A process stopped and continued (a CI machine's container frozen and thawed, a debugger, ^Z
+/// then fg) has its socket reads with a timeout fail with EINTR, signal handler or not
+/// (signal(7)); the client reads again instead of failing the page. CI once failed on this.
+#[test]
+fn a_stop_and_continue_during_a_read_is_not_an_error() {
+    let Some(browser) = browser_or_skip("a_stop_and_continue_during_a_read_is_not_an_error") else { return };
+    let page = browser.new_page().expect("new page");
+    let me = std::process::id();
+    // Stops this whole test process while the eval below waits for its answer, then continues it.
+    let mut freezer = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("sleep 0.3; kill -STOP {me}; sleep 0.2; kill -CONT {me}"))
+        .spawn()
+        .expect("spawn sh");
+    let answer = page.eval("new Promise(r => setTimeout(() => r('thawed'), 1500))");
+    let status = freezer.wait().expect("wait for sh");
+    assert!(status.success(), "the freezer failed: {status}");
+    assert_eq!(answer.expect("an answer across the stop"), json!("thawed"));
+    // The connection still works afterwards.
+    assert_eq!(page.eval("6 * 7").expect("after the stop"), json!(42));
+}

@@ -522,16 +522,32 @@ fn connect_websocket(url: &str, deadline: Instant) -> Result<WebSocket<TcpStream
     let port: u16 =
         host_port.rsplit(':').next().and_then(|p| p.parse().ok()).ok_or_else(|| format!("no port in {url}"))?;
     let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
+    loop {
+        match handshake(url, addr, deadline) {
+            // A signal interrupted the handshake's socket I/O: its state is gone, so start over.
+            Err(HandshakeError::Failure(tungstenite::Error::Io(e)))
+                if e.kind() == ErrorKind::Interrupted && Instant::now() < deadline => {}
+            Err(HandshakeError::Failure(e)) => return Err(format!("websocket handshake failed: {e}")),
+            Err(HandshakeError::Interrupted(_)) => return Err("websocket handshake timed out".to_string()),
+            Ok(ws) => return Ok(ws),
+        }
+    }
+}
+
+type Handshake = HandshakeError<tungstenite::ClientHandshake<TcpStream>>;
+
+fn handshake(url: &str, addr: SocketAddr, deadline: Instant) -> Result<WebSocket<TcpStream>, Handshake> {
     let stream = loop {
         match TcpStream::connect_timeout(&addr, Duration::from_secs(2)) {
             Ok(stream) => break stream,
-            Err(e) if Instant::now() >= deadline => return Err(format!("cannot connect to {addr}: {e}")),
+            Err(e) if Instant::now() >= deadline => return Err(HandshakeError::Failure(e.into())),
             Err(_) => thread::sleep(Duration::from_millis(20)),
         }
     };
-    stream.set_nodelay(true).map_err(|e| e.to_string())?;
-    stream.set_read_timeout(Some(Duration::from_secs(10))).map_err(|e| e.to_string())?;
-    stream.set_write_timeout(Some(Duration::from_secs(10))).map_err(|e| e.to_string())?;
+    let io = |e: std::io::Error| HandshakeError::Failure(e.into());
+    stream.set_nodelay(true).map_err(io)?;
+    stream.set_read_timeout(Some(Duration::from_secs(10))).map_err(io)?;
+    stream.set_write_timeout(Some(Duration::from_secs(10))).map_err(io)?;
     // Screenshots arrive as one big base64 message: allow far more than tungstenite's default.
     let config = WebSocketConfig::default().max_message_size(Some(512 << 20)).max_frame_size(Some(512 << 20));
     let mut attempt = tungstenite::client::client_with_config(url, stream, Some(config));
@@ -539,10 +555,14 @@ fn connect_websocket(url: &str, deadline: Instant) -> Result<WebSocket<TcpStream
         match attempt {
             Ok((ws, _response)) => return Ok(ws),
             Err(HandshakeError::Interrupted(mid)) if Instant::now() < deadline => attempt = mid.handshake(),
-            Err(HandshakeError::Interrupted(_)) => return Err("websocket handshake timed out".to_string()),
-            Err(HandshakeError::Failure(e)) => return Err(format!("websocket handshake failed: {e}")),
+            Err(e) => return Err(e),
         }
     }
+}
+
+/// Socket errors after which the same read or write can simply be tried again.
+fn retryable(kind: ErrorKind) -> bool {
+    matches!(kind, ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -589,10 +609,18 @@ impl Connection {
         if let Some(session) = session {
             message["sessionId"] = Value::String(session.to_string());
         }
-        if let Err(e) = self.ws.send(Message::text(message.to_string())) {
+        let deadline = Instant::now() + timeout;
+        // An interrupted or timed-out write leaves the message in tungstenite's buffer: flush it.
+        let mut sent = self.ws.send(Message::text(message.to_string()));
+        while let Err(tungstenite::Error::Io(e)) = &sent {
+            if !retryable(e.kind()) || Instant::now() >= deadline {
+                break;
+            }
+            sent = self.ws.flush();
+        }
+        if let Err(e) = sent {
             return Err(self.fail(format!("cannot send {method}: {e}")));
         }
-        let deadline = Instant::now() + timeout;
         loop {
             let Some(incoming) = self.read_one(deadline)? else {
                 return Err(CdpError::Timeout(format!("no response to {method} within {timeout:?}")));
@@ -625,9 +653,9 @@ impl Connection {
                     return Err(self.fail(format!("chromium closed the websocket ({frame:?})")));
                 }
                 Ok(_) => continue, // ping, pong
-                Err(tungstenite::Error::Io(e)) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    continue;
-                }
+                // A signal during a read with a socket timeout set fails it with EINTR even under
+                // SA_RESTART (signal(7)); tungstenite keeps the partial frame, so read again.
+                Err(tungstenite::Error::Io(e)) if retryable(e.kind()) => continue,
                 Err(e) => return Err(self.fail(format!("websocket read failed: {e}"))),
             };
             match serde_json::from_str::<Value>(&text) {
