@@ -524,27 +524,31 @@ fn connect_websocket(url: &str, deadline: Instant) -> Result<WebSocket<TcpStream
     let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, port));
     loop {
         match handshake(url, addr, deadline) {
-            // A signal interrupted the handshake's socket I/O: its state is gone, so start over.
-            Err(HandshakeError::Failure(tungstenite::Error::Io(e)))
-                if e.kind() == ErrorKind::Interrupted && Instant::now() < deadline => {}
-            Err(HandshakeError::Failure(e)) => return Err(format!("websocket handshake failed: {e}")),
-            Err(HandshakeError::Interrupted(_)) => return Err("websocket handshake timed out".to_string()),
             Ok(ws) => return Ok(ws),
+            // A signal interrupted the handshake's socket I/O: its state is gone, so start over.
+            Err(Handshake::Interrupted) if Instant::now() < deadline => {}
+            Err(Handshake::Interrupted) => return Err("websocket handshake interrupted".to_string()),
+            Err(Handshake::Failed(e)) => return Err(e),
         }
     }
 }
 
-type Handshake = HandshakeError<tungstenite::ClientHandshake<TcpStream>>;
+enum Handshake {
+    Interrupted,
+    Failed(String),
+}
 
 fn handshake(url: &str, addr: SocketAddr, deadline: Instant) -> Result<WebSocket<TcpStream>, Handshake> {
     let stream = loop {
         match TcpStream::connect_timeout(&addr, Duration::from_secs(2)) {
             Ok(stream) => break stream,
-            Err(e) if Instant::now() >= deadline => return Err(HandshakeError::Failure(e.into())),
+            Err(e) if Instant::now() >= deadline => {
+                return Err(Handshake::Failed(format!("cannot connect to {addr}: {e}")));
+            }
             Err(_) => thread::sleep(Duration::from_millis(20)),
         }
     };
-    let io = |e: std::io::Error| HandshakeError::Failure(e.into());
+    let io = |e: std::io::Error| Handshake::Failed(e.to_string());
     stream.set_nodelay(true).map_err(io)?;
     stream.set_read_timeout(Some(Duration::from_secs(10))).map_err(io)?;
     stream.set_write_timeout(Some(Duration::from_secs(10))).map_err(io)?;
@@ -555,7 +559,15 @@ fn handshake(url: &str, addr: SocketAddr, deadline: Instant) -> Result<WebSocket
         match attempt {
             Ok((ws, _response)) => return Ok(ws),
             Err(HandshakeError::Interrupted(mid)) if Instant::now() < deadline => attempt = mid.handshake(),
-            Err(e) => return Err(e),
+            Err(HandshakeError::Interrupted(_)) => {
+                return Err(Handshake::Failed("websocket handshake timed out".into()))
+            }
+            Err(HandshakeError::Failure(tungstenite::Error::Io(e))) if e.kind() == ErrorKind::Interrupted => {
+                return Err(Handshake::Interrupted);
+            }
+            Err(HandshakeError::Failure(e)) => {
+                return Err(Handshake::Failed(format!("websocket handshake failed: {e}")))
+            }
         }
     }
 }
