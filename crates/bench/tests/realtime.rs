@@ -67,18 +67,33 @@ fn a_conflict_lookahead_starts_the_negotiation_earlier_and_stays_safe() {
 }
 
 #[test]
-#[ignore = "known open bug (docs/benchmark.md#real-time): with the bare candidate plans seed 0 collides 4.6 s after an in-time plan passed the arrival check"]
 fn at_four_times_the_decode_rate_an_in_time_plan_does_not_collide_on_the_opposite_lane_route() {
-    // At 480 completion tokens/s `ic_opposite_lane_01` collided after a plan that had passed
-    // the arrival check (an earlier session, with bare candidate plans). With the candidates'
-    // reasons (the loop of h/loop alone) none of seeds 0-4 did; with the bare candidates of
-    // h/protocol merged, seed 0 collides again (cav1 told STOP at 1.81 s after driving its
-    // interim FASTER, cav2 FASTER: the two meet at 6.40 s, beyond the 4 s the check scores).
-    // Ignored until fixed; `cargo test -- --ignored` runs it.
+    // At 480 completion tokens/s `ic_opposite_lane_01` collided on every seed after a plan that
+    // had passed the arrival check: cav1, told STOP after driving its interim FASTER, stood
+    // turned into its left turn about a metre off its route towards the oncoming lane (the
+    // steering to a point 10 m ahead cuts the turn), where no plan puts it, and cav2 grazed its
+    // corner. The controller's cross-track term keeps it on its route; with the term off
+    // (`cross_track_gain = 0`, the reference's controller) the collisions come back.
     let config = modelled(480.0);
     for seed in 0..5 {
         let r = colmin("ic_opposite_lane_01", seed, &config);
         assert!(r.records.iter().any(|n| n.arrivals.iter().any(|a| a.refused.is_none())), "seed {seed}");
         assert_eq!(r.collisions, 0, "seed {seed}");
+    }
+    let mut reference = config.clone();
+    reference.drive.controller.cross_track_gain = 0.0;
+    assert!((0..5).any(|seed| colmin("ic_opposite_lane_01", seed, &reference).collisions > 0));
+}
+
+#[test]
+fn at_twice_the_decode_rate_no_left_right_merge_collides_while_a_negotiation_is_pending() {
+    // `lm_left_right_01` (seeds 1-4): cav1, held STOP by the plan of its conflict with cav2,
+    // was released FASTER by the interim order of its next group (with cav3) and drove into
+    // cav2 while that negotiation was pending. An interim plan keeps an arrived plan's hold.
+    let config = modelled(240.0);
+    for seed in 1..5 {
+        let r = colmin("lm_left_right_01", seed, &config);
+        assert!(r.negotiations > 1, "seed {seed}");
+        assert_eq!((r.collisions, r.pending_collisions), (0, 0), "seed {seed}");
     }
 }

@@ -25,6 +25,11 @@ pub struct ControllerParams {
     pub speed_window: usize,
     /// Target point distance ahead on the route, metres: 10.
     pub lookahead_m: f64,
+    /// Cross-track correction, colmin's addition (0 is the reference's controller): the steering
+    /// angle also turns towards the route by atan(gain x lateral offset / max(speed, 1 m/s)), as
+    /// in Stanley's controller. 0.5: without it the angle to a point 10 m ahead cuts a left turn
+    /// by about a metre towards the oncoming lane, off the centre line every plan assumes.
+    pub cross_track_gain: f64,
     /// Throttle is clipped to [0, 0.75].
     pub max_throttle: f64,
     /// Brake when speed > 1.1 x desired.
@@ -50,6 +55,7 @@ impl Default for ControllerParams {
             speed_kd: 0.1,
             speed_window: 20,
             lookahead_m: 10.0,
+            cross_track_gain: 0.5,
             max_throttle: 0.75,
             brake_ratio: 1.1,
             deadlock_steps: 100,
@@ -140,7 +146,12 @@ impl Controller {
         } else {
             route.path.end() + Vec2::from_angle(route.path.heading_at(len)) * (ts - len)
         };
-        let angle = wrap_angle((target - pos).angle() - heading);
+        let mut angle = wrap_angle((target - pos).angle() - heading);
+        if p.cross_track_gain > 0.0 {
+            let at = s.clamp(0.0, len);
+            let lateral = (pos - route.path.point_at(at)).dot(Vec2::from_angle(route.path.heading_at(at)).perp());
+            angle -= (p.cross_track_gain * lateral / speed.max(1.0)).atan();
+        }
         let steer = self.steer.step(angle).clamp(-1.0, 1.0);
         // Speed: the speed of the first waypoints.
         let desired = match plan.s.len() {
@@ -188,6 +199,30 @@ mod tests {
     use crate::planner::{plan, PlannerInput, PlannerParams};
     use crate::SpeedIntent;
     use colmin_sim::builders::{highway, HighwayParams};
+
+    #[test]
+    fn the_cross_track_term_steers_back_towards_the_route_harder_the_further_off() {
+        let m = highway(&HighwayParams::default()).unwrap();
+        let r = Route::build(&m, "h_0", 0.0, &[], None).unwrap();
+        let input = PlannerInput { s: 0.0, speed: 4.0, d_min: 50.0, n_objects: 1, leader: None };
+        let keep = plan(&r, &input, SpeedIntent::Keep, &PlannerParams::default());
+        // The first step of a fresh controller: its steering is the PID's answer to one angle.
+        let steer = |gain: f64, lateral: f64| {
+            let mut c = Controller::new(ControllerParams { cross_track_gain: gain, ..ControllerParams::default() });
+            c.control(&r, 0.0, Vec2::new(0.0, lateral), 0.0, 4.0, &keep, 0.2, true).control.steer
+        };
+        assert_eq!(steer(0.5, 0.0), steer(0.0, 0.0), "on the route the term is zero");
+        for lateral in [-1.0, 1.0] {
+            // Off the route, the angle to the point 10 m ahead already turns back; the term adds
+            // atan(0.5 x 1 m / 4 m/s) = 0.12 rad to it, times KP + KI on a first step (1.2).
+            let (plain, with) = (steer(0.0, lateral), steer(0.5, lateral));
+            assert_eq!(plain.signum(), -lateral, "towards the route");
+            assert!(
+                (with - plain + lateral * 1.2 * (0.5f64 / 4.0).atan()).abs() < 1e-9,
+                "{lateral}: {plain} -> {with}"
+            );
+        }
+    }
 
     #[test]
     fn pid_window_mean_and_derivative() {

@@ -21,12 +21,14 @@ pub(super) struct Hold {
     pub until: f64,
     /// When the hold ends whatever the conflict (nobody waits forever).
     pub limit: f64,
+    /// An interim plan's, held while a negotiation is on its way (not an arrived plan's).
+    pub interim: bool,
 }
 
 impl Hold {
     /// A hold of `intent` until `until`, extended while unresolved by at most `max_extension_s`.
     pub fn new(intent: SpeedIntent, until: f64, max_extension_s: f64) -> Hold {
-        Hold { intent, until, limit: until + max_extension_s.max(0.0) }
+        Hold { intent, until, limit: until + max_extension_s.max(0.0), interim: false }
     }
 }
 

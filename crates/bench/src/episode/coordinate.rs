@@ -282,7 +282,7 @@ impl Negotiations {
             return;
         }
         let min_safety = edges.iter().map(|e| e.safety).fold(1.0, f64::min);
-        let interim = match coordinator.negotiates() && !far {
+        let mut interim = match coordinator.negotiates() && !far {
             true => interim_plan(self.interim, scene, agents, &members, &edges),
             false => JointPlan::default(),
         };
@@ -304,7 +304,7 @@ impl Negotiations {
         let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
         drop(request);
         if !interim.0.is_empty() {
-            hold(agents, scene, &members, &interim, hold_for);
+            interim = hold_interim(agents, scene, &members, &interim, hold_for);
             for &k in &members {
                 self.interim_at.insert(k, (t, members.clone()));
             }
@@ -366,7 +366,7 @@ impl Negotiations {
         }
         let edges = edges_among(g, scene.active, members);
         let plan = interim_plan(self.interim, scene, agents, members, &edges);
-        hold(agents, scene, &waiting, &plan, hold_for);
+        hold_interim(agents, scene, &waiting, &plan, hold_for);
         for &k in &waiting {
             self.interim_at.insert(k, (scene.t, members.to_vec()));
         }
@@ -767,6 +767,10 @@ fn told_and_negotiated(
 /// Each member (but the adversary, which ignores plans) holds its intent in `plan` (its own
 /// where the plan leaves it out) for `hold_for` from now, capped by its own, and is re-planned.
 fn hold(agents: &mut [Agent], scene: &Scene, members: &[usize], plan: &JointPlan, hold_for: f64) {
+    hold_as(agents, scene, members, plan, hold_for, false);
+}
+
+fn hold_as(agents: &mut [Agent], scene: &Scene, members: &[usize], plan: &JointPlan, hold_for: f64, interim: bool) {
     let (t, dp) = (scene.t, &scene.config.drive);
     for &k in members {
         let Some(pred) = agents[k].prediction else { continue };
@@ -776,10 +780,31 @@ fn hold(agents: &mut [Agent], scene: &Scene, members: &[usize], plan: &JointPlan
         let own = pred.intent.speed;
         let intent = plan.get(agents[k].actor).unwrap_or(own);
         let ag = &mut agents[k];
-        ag.hold = Some(Hold::new(intent, t + hold_for, dp.conflict.hold_max_extension_s));
+        ag.hold = Some(Hold { interim, ..Hold::new(intent, t + hold_for, dp.conflict.hold_max_extension_s) });
         ag.intent = intent.min(own);
         plan_into(&scene.cavs[k].route, &pred.planner, ag.intent, &dp.planner, &mut ag.plan);
     }
+}
+
+/// [`hold`] for an interim plan, which never loosens a plan that arrived for another conflict:
+/// a member still holding an arrived plan's intent keeps it where the interim plan would let it
+/// go faster (the group was formed on the plans the members drive; releasing a member held for
+/// a vehicle outside the group could send it into that vehicle). Returns the plan as held.
+fn hold_interim(agents: &mut [Agent], scene: &Scene, members: &[usize], plan: &JointPlan, hold_for: f64) -> JointPlan {
+    let t = scene.t;
+    let mut held = plan.clone();
+    let mut free = Vec::with_capacity(members.len());
+    for &k in members {
+        let ag = &agents[k];
+        match ag.hold.filter(|h| !h.interim && h.until > t) {
+            Some(h) if plan.get(ag.actor).is_none_or(|i| i > h.intent) => {
+                held.0.insert(ag.actor, h.intent);
+            }
+            _ => free.push(k),
+        }
+    }
+    hold_as(agents, scene, &free, plan, hold_for, true);
+    held
 }
 
 /// A prediction for a vehicle that somehow has none yet (cannot happen after the first control
@@ -1231,6 +1256,53 @@ mod tests {
         }
         assert!(x.agents[c].hold.is_some(), "the newcomer drives the group's interim plan");
         assert_eq!(n.records.len(), 1, "no second negotiation while the first is pending");
+    }
+
+    #[test]
+    fn an_interim_plan_never_releases_a_member_held_by_a_plan_that_arrived_for_another_conflict() {
+        use SpeedIntent::{Faster, Stop};
+        // `lm_left_right_01` (seed 1, at 240 completion tokens/s): cav1, held STOP by the plan
+        // of its conflict with cav2, was sent FASTER by the interim order of its next group
+        // (with cav3, cav2 outside it) and drove into cav2 while that negotiation was pending.
+        let mut released = 0;
+        for k in 0..2 {
+            let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+            let t = x.world.time();
+            x.agents[k].hold = Some(Hold::new(Stop, t + 5.0, 0.0));
+            let order = {
+                let (scene, agents, _) = x.parts();
+                let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
+                interim_plan(Interim::Rule, &scene, agents, &members, &edges_among(&g, scene.active, &members))
+            };
+            let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+            let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+            x.coordinate(&mut n, &g, &mut stub);
+            let (held, other) = (x.agents[k].hold.expect("held"), x.agents[1 - k].hold.expect("held"));
+            assert!(other.interim, "the other member drives the interim plan");
+            assert_eq!(held.intent, Stop, "{k}");
+            if order.get(x.agents[k].actor) == Some(Faster) {
+                // Kept: the arrived plan's hold as it was, not the interim plan's FASTER.
+                released += 1;
+                assert!(!held.interim && (held.until - (t + 5.0)).abs() < 1e-9, "{k}: {held:?}");
+            } else {
+                assert!(held.interim, "{k}: an interim STOP is no loosening: it replaces the hold");
+            }
+            // The record says what the members hold.
+            assert_eq!(n.records[0].interim.get(&x.cavs[k].name), Some(&Stop));
+        }
+        assert_eq!(released, 1, "in one of the two the interim order would have sent the held member first");
+        // A hold that has run out, and an interim plan's own, are replaced as before.
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let t = x.world.time();
+        x.agents[0].hold = Some(Hold::new(Stop, t, 0.0));
+        x.agents[1].hold = Some(Hold { interim: true, ..Hold::new(Stop, t + 5.0, 0.0) });
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut stub = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        assert!(x.agents.iter().all(|a| a.hold.is_some_and(|h| h.interim)), "both drive the interim plan");
+        let mut h: Vec<SpeedIntent> = x.held().into_iter().map(|h| h.expect("held")).collect();
+        h.sort();
+        assert_eq!(h, vec![Stop, Faster]);
     }
 
     #[test]
