@@ -107,6 +107,33 @@ impl Lcg {
     }
 }
 
+/// The metadata every tiny model has: its architecture, name, shape and norm epsilon.
+fn shape_metadata(a: &str, name: &str, spec: &TinySpec) -> Vec<(String, gguf_file::Value)> {
+    let u = gguf_file::Value::U32;
+    vec![
+        ("general.architecture".into(), gguf_file::Value::String(a.to_string())),
+        ("general.name".into(), gguf_file::Value::String(name.to_string())),
+        (format!("{a}.block_count"), u(spec.layers as u32)),
+        (format!("{a}.context_length"), u(2048)),
+        (format!("{a}.embedding_length"), u(spec.hidden as u32)),
+        (format!("{a}.feed_forward_length"), u(spec.ffn as u32)),
+        (format!("{a}.attention.head_count"), u(spec.heads as u32)),
+        (format!("{a}.attention.head_count_kv"), u(spec.kv_heads as u32)),
+        (format!("{a}.attention.layer_norm_rms_epsilon"), gguf_file::Value::F32(1e-6)),
+    ]
+}
+
+fn write_gguf(
+    path: &Path,
+    md: &[(String, gguf_file::Value)],
+    tensors: &[(String, QTensor)],
+) -> candle_core::Result<()> {
+    let md_refs: Vec<(&str, &gguf_file::Value)> = md.iter().map(|(k, v)| (k.as_str(), v)).collect();
+    let t_refs: Vec<(&str, &QTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
+    let mut file = std::fs::File::create(path)?;
+    gguf_file::write(&mut file, &md_refs, &t_refs)
+}
+
 /// Writes a tiny model of `spec` to `path`.
 pub fn write_tiny_gguf(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
     if spec.arch == Arch::Gemma3 {
@@ -119,18 +146,10 @@ pub fn write_tiny_gguf(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
     let s = |x: &str| gguf_file::Value::String(x.to_string());
     let u = gguf_file::Value::U32;
     let f = gguf_file::Value::F32;
-    let mut md: Vec<(String, gguf_file::Value)> = vec![
-        ("general.architecture".into(), s(a)),
-        ("general.name".into(), s("tiny random test model")),
+    let mut md = shape_metadata(a, "tiny random test model", &spec);
+    md.extend([
         // f32 (candle-transformers' qwen3 loader reads this; the oracle tests compare with it).
         ("general.dtype".into(), u(0)),
-        (format!("{a}.block_count"), u(spec.layers as u32)),
-        (format!("{a}.context_length"), u(2048)),
-        (format!("{a}.embedding_length"), u(spec.hidden as u32)),
-        (format!("{a}.feed_forward_length"), u(spec.ffn as u32)),
-        (format!("{a}.attention.head_count"), u(spec.heads as u32)),
-        (format!("{a}.attention.head_count_kv"), u(spec.kv_heads as u32)),
-        (format!("{a}.attention.layer_norm_rms_epsilon"), f(1e-6)),
         (format!("{a}.rope.freq_base"), f(10_000.0)),
         (format!("{a}.rope.dimension_count"), u(head_dim as u32)),
         ("tokenizer.ggml.model".into(), s("gpt2")),
@@ -144,7 +163,7 @@ pub fn write_tiny_gguf(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
             "tokenizer.chat_template".into(),
             s("{% for message in messages %}{{'<|im_start|>' + message['role'] + '\n' + message['content'] + '<|im_end|>' + '\n'}}{% endfor %}"),
         ),
-    ];
+    ]);
     if spec.arch == Arch::Qwen3 {
         md.push((format!("{a}.attention.key_length"), u(head_dim as u32)));
     }
@@ -181,10 +200,7 @@ pub fn write_tiny_gguf(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
         tensors.push((format!("{p}.ffn_up.weight"), q8(&rng.tensor(spec.ffn, spec.hidden, sc)?)?));
         tensors.push((format!("{p}.ffn_down.weight"), q8(&rng.tensor(spec.hidden, spec.ffn, sc)?)?));
     }
-    let md_refs: Vec<(&str, &gguf_file::Value)> = md.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    let t_refs: Vec<(&str, &QTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    let mut file = std::fs::File::create(path)?;
-    gguf_file::write(&mut file, &md_refs, &t_refs)
+    write_gguf(path, &md, &tensors)
 }
 
 /// The real test model, SmolLM2-135M-Instruct (Q4_1), where `scripts/fetch-smollm2.sh` puts it
@@ -254,18 +270,10 @@ fn write_tiny_gemma3(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
     let u = gguf_file::Value::U32;
     let f = gguf_file::Value::F32;
     let a = "gemma3";
-    let mut md: Vec<(String, gguf_file::Value)> = vec![
-        ("general.architecture".into(), s(a)),
-        ("general.name".into(), s("tiny random gemma3 test model")),
-        (format!("{a}.block_count"), u(spec.layers as u32)),
-        (format!("{a}.context_length"), u(2048)),
-        (format!("{a}.embedding_length"), u(spec.hidden as u32)),
-        (format!("{a}.feed_forward_length"), u(spec.ffn as u32)),
-        (format!("{a}.attention.head_count"), u(spec.heads as u32)),
-        (format!("{a}.attention.head_count_kv"), u(spec.kv_heads as u32)),
+    let mut md = shape_metadata(a, "tiny random gemma3 test model", &spec);
+    md.extend([
         (format!("{a}.attention.key_length"), u(head_dim as u32)),
         (format!("{a}.attention.value_length"), u(head_dim as u32)),
-        (format!("{a}.attention.layer_norm_rms_epsilon"), f(1e-6)),
         (format!("{a}.attention.sliding_window"), u(spec.window as u32)),
         (format!("{a}.attention.sliding_window_pattern"), u(spec.window_period as u32)),
         // candle-transformers' name of the same period (its model is the tests' oracle).
@@ -283,7 +291,7 @@ fn write_tiny_gemma3(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
         ("tokenizer.ggml.eos_token_id".into(), u(1)),
         ("tokenizer.ggml.unknown_token_id".into(), u(3)),
         ("tokenizer.ggml.add_space_prefix".into(), gguf_file::Value::Bool(false)),
-    ];
+    ]);
     if let Some(cap) = spec.softcap {
         md.push((format!("{a}.final_logit_softcapping"), f(cap)));
     }
@@ -315,10 +323,7 @@ fn write_tiny_gemma3(path: &Path, spec: TinySpec) -> candle_core::Result<()> {
         tensors.push((format!("{p}.ffn_down.weight"), q8(&rng.tensor(spec.hidden, spec.ffn, sc)?)?));
         tensors.push((format!("{p}.post_ffw_norm.weight"), norm(&mut rng, spec.hidden)?));
     }
-    let md_refs: Vec<(&str, &gguf_file::Value)> = md.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    let t_refs: Vec<(&str, &QTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    let mut file = std::fs::File::create(path)?;
-    gguf_file::write(&mut file, &md_refs, &t_refs)
+    write_gguf(path, &md, &tensors)
 }
 
 /// Gemma 3 270M (Q4_K_M), where `scripts/fetch-gemma3.sh` puts it, or the file
