@@ -3,13 +3,15 @@
 
     cargo build --release --examples    # or the test build: cargo test --workspace --no-run
     PY=/path/to/venv/bin/python   # with llama-cpp-python installed
-    $PY scripts/compare-llamacpp.py MODEL.gguf [--dense]
+    $PY scripts/compare-llamacpp.py MODEL.gguf [--dense] [--ids=2,105,2364]
 
 Runs target/{release,debug}/examples/logits on the model (colmin's token ids of a few texts, and of a
 chat prompt its top-10 next-token logits and a 20-token greedy continuation), does the same
 with llama.cpp, and prints: whether every text's ids are the same, the chat prompt's ids, the
 top-5 of both and the largest difference of their logits, and how many greedy tokens agree.
-Exits 1 when token ids or the top-5 differ.
+Exits 1 when token ids or the top-5 differ. With `--ids=...` it also compares the logits after
+every prefix of those token ids (one token alone: no attention over others, no rotation), to
+find where the two part.
 """
 import json
 import os
@@ -76,6 +78,15 @@ def main():
         llm.eval([nxt])
     agree = next((k for k, (a, b) in enumerate(zip(greedy, ours["greedy"])) if a != b), len(greedy))
     print(f"  greedy: first {agree} of {len(greedy)} tokens the same")
+    for p in ours.get("prefixes", []):
+        llm.reset()
+        llm.eval(p["ids"])
+        theirs = last_logits(llm)
+        pairs = [(v, float(theirs[i])) for i, v in p["top"]]
+        ratio = pairs[0][0] / pairs[0][1] if pairs[0][1] else float("nan")
+        worst = max(abs(a - b) for a, b in pairs)
+        print(f"  after {len(p['ids'])} ids: top logit {pairs[0][0]:.4f} against {pairs[0][1]:.4f}"
+              f" (ratio {ratio:.4f}), largest difference over the top-10 {worst:.4f}")
     print(f"    colmin    {ours['greedy_text']!r}")
     print(f"    llama.cpp {llm.detokenize(greedy).decode(errors='replace')!r}")
     sys.exit(0 if ok else 1)

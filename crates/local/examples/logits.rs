@@ -3,7 +3,11 @@
 //! (the model's template over a system and a user message) its ids, the top-10 next-token
 //! logits, and a greedy continuation.
 //!
-//! `cargo run --release --example logits -- MODEL.gguf [--dense] [STEPS]`
+//! `cargo run --release --example logits -- MODEL.gguf [--dense] [STEPS] [--ids=2,105,2364]`
+//!
+//! With `--ids=...` it also prints, for every prefix of those token ids, the top-10 logits
+//! after it (`prefixes`): for finding where a model's logits part from llama.cpp's, one token
+//! at a time (one token alone has no attention over others and no rotation).
 use colmin_llm::Message;
 use colmin_local::{LocalConfig, LocalModel, Pass};
 use serde_json::json;
@@ -30,6 +34,11 @@ fn main() {
     let rest: Vec<String> = args.collect();
     let dense = rest.iter().any(|a| a == "--dense");
     let steps: usize = rest.iter().find_map(|a| a.parse().ok()).unwrap_or(20);
+    let ids: Vec<u32> = rest
+        .iter()
+        .find_map(|a| a.strip_prefix("--ids="))
+        .map(|l| l.split(',').map(|x| x.trim().parse().expect("--ids: comma-separated token ids")).collect())
+        .unwrap_or_default();
     let config = LocalConfig { dense_prefill_mb: if dense { 2048 } else { 0 }, ..LocalConfig::new(&path) };
     let model = LocalModel::load(&config).expect("load");
     let vocab = model.vocab();
@@ -49,7 +58,15 @@ fn main() {
         greedy.push(next);
         logits = t.forward(&mut s, &[next], Pass::Answer).expect("step");
     }
+    let prefixes: Vec<_> = (1..=ids.len())
+        .map(|n| {
+            let mut s = t.session();
+            let logits = t.forward(&mut s, &ids[..n], Pass::Prompt).expect("forward");
+            json!({"ids": &ids[..n], "top": top(&logits, 10)})
+        })
+        .collect();
     let out = json!({
+        "prefixes": prefixes,
         "model": path,
         "template": model.template().as_str(),
         "texts": texts,
