@@ -77,10 +77,40 @@ impl OutputForm {
                 body["response_format"] =
                     json!({"type": "json_schema", "json_schema": {"name": name, "schema": schema, "strict": true}})
             }
-            OutputForm::JsonObject => body["response_format"] = json!({"type": "json_object", "schema": schema}),
+            OutputForm::JsonObject => {
+                body["response_format"] = json!({"type": "json_object", "schema": capped_lengths(schema)})
+            }
             OutputForm::GuidedJson => body["guided_json"] = schema.clone(),
             OutputForm::None => {}
         }
+    }
+}
+
+/// The longest `maxLength` llama-cpp-python's server takes. Its JSON-schema converter writes a
+/// string of at most n characters as n nested optional groups, and llama.cpp's grammar parser
+/// stops at a nesting depth of 256: at `maxLength` 257 or more the grammar fails to parse and
+/// the server process dies (a segmentation fault, llama-cpp-python 0.3.38; the deep
+/// reflection's rule allows 300 characters).
+pub const LLAMA_CPP_PYTHON_MAX_LENGTH: u64 = 256;
+
+/// `schema` with every `maxLength` above [`LLAMA_CPP_PYTHON_MAX_LENGTH`] lowered to it, for
+/// the `json_object` form (the answer may then be shorter than the schema elsewhere allows;
+/// the parser accepts either).
+pub fn capped_lengths(schema: &Value) -> Value {
+    match schema {
+        Value::Object(map) => Value::Object(
+            map.iter()
+                .map(|(k, v)| {
+                    let v = match (k.as_str(), v.as_u64()) {
+                        ("maxLength", Some(n)) if n > LLAMA_CPP_PYTHON_MAX_LENGTH => json!(LLAMA_CPP_PYTHON_MAX_LENGTH),
+                        _ => capped_lengths(v),
+                    };
+                    (k.clone(), v)
+                })
+                .collect(),
+        ),
+        Value::Array(items) => Value::Array(items.iter().map(capped_lengths).collect()),
+        other => other.clone(),
     }
 }
 

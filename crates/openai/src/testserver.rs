@@ -556,7 +556,9 @@ pub enum Dialect {
     /// llama-cpp-python 0.3.x's server: a `response_format` type other than `text` or
     /// `json_object` fails its request validation, which it answers with a 500 naming the field
     /// (the body 0.3.38 sends, less its file path);
-    /// `json_object` with a `schema` constrains; unknown parameters are ignored.
+    /// `json_object` with a `schema` constrains, unless a string's `maxLength` is over 256: then
+    /// its grammar fails to parse and the server dies mid-request (the connection closes
+    /// unanswered); unknown parameters are ignored.
     LlamaCppPython,
     /// An older vLLM: `response_format` of type `json_schema` is a 400, `json_object` is plain
     /// JSON mode (the schema unread), `guided_json` constrains.
@@ -585,6 +587,9 @@ impl Dialect {
                 _ => Ok(false),
             },
             Dialect::LlamaCppPython => match kind {
+                Some("json_object") if body["response_format"].get("schema").is_some_and(too_long) => {
+                    Err(FakeReply::Close)
+                }
                 Some("json_object") => Ok(has_schema),
                 None | Some("text") => Ok(false),
                 Some(other) => Err(FakeReply::Json {
@@ -620,6 +625,18 @@ impl Dialect {
                 }
             }
         }
+    }
+}
+
+/// Whether a schema has a string `maxLength` above llama-cpp-python's limit (256).
+fn too_long(schema: &Value) -> bool {
+    match schema {
+        Value::Object(map) => map.iter().any(|(k, v)| {
+            (k == "maxLength" && v.as_u64().is_some_and(|n| n > crate::forms::LLAMA_CPP_PYTHON_MAX_LENGTH))
+                || too_long(v)
+        }),
+        Value::Array(items) => items.iter().any(too_long),
+        _ => false,
     }
 }
 

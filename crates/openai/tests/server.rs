@@ -196,6 +196,38 @@ fn each_dialect_gets_the_form_it_takes_once_negotiated() {
 }
 
 #[test]
+fn llama_cpp_python_gets_string_lengths_its_grammar_parser_takes() {
+    // Its server dies on a `maxLength` over 256 (the deep reflection's rule allows 300): the
+    // json_object form caps them, and the answer comes back constrained, not as a fallback.
+    let (server, constrained) = dialect_server(Dialect::LlamaCppPython);
+    let model = model_for(&server);
+    let mut req = schema_request();
+    let schema = json!({"type": "object", "required": ["new_rule", "mistake"], "properties": {
+        "new_rule": {"type": "string", "maxLength": 300},
+        "mistake": {"type": "string", "maxLength": 120},
+        "rules": {"type": "array", "items": {"type": "string", "maxLength": 1000}, "maxItems": 300}}});
+    req.constraint_schema = Some(schema.clone());
+    assert!(Dialect::LlamaCppPython
+        .judge(&json!({"response_format": {"type": "json_object", "schema": schema}}))
+        .is_err());
+    model.chat(&req).unwrap();
+    model.chat(&req).unwrap();
+    assert_eq!(model.output_form(), Some(OutputForm::JsonObject));
+    assert_eq!(*constrained.lock().unwrap(), [true, true]);
+    let sent = chat_requests(&server).pop().unwrap().body["response_format"]["schema"].clone();
+    assert_eq!(sent["properties"]["new_rule"]["maxLength"], 256);
+    assert_eq!(sent["properties"]["mistake"]["maxLength"], 120, "a length within the limit is kept");
+    assert_eq!(sent["properties"]["rules"]["items"]["maxLength"], 256);
+    assert_eq!(sent["properties"]["rules"]["maxItems"], 300, "only string lengths are capped");
+    assert_eq!(sent["required"], schema["required"]);
+    // Servers of the other forms get the schema as it is.
+    let (server, _) = dialect_server(Dialect::OpenAi);
+    model_for(&server).chat(&req).unwrap();
+    let body = chat_requests(&server).pop().unwrap().body;
+    assert_eq!(body["response_format"]["json_schema"]["schema"], schema);
+}
+
+#[test]
 fn a_400_without_a_reason_is_blamed_on_a_form_only_once_another_works() {
     let server = FakeServer::start(|req| {
         if req.body.get("response_format").is_some() {
