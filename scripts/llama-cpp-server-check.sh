@@ -6,7 +6,8 @@
 #
 # It creates (or reuses) a venv with llama-cpp-python[server] (installing it compiles
 # llama.cpp: about 10-15 minutes on 2 cores, once), fetches SmolLM2 (scripts/fetch-smollm2.sh),
-# starts the server on loopback, and runs `colmin doctor --config` and one `colmin run` episode
+# starts the server on loopback, and runs `colmin doctor --config --negotiate` (the probes, then
+# one three-round negotiation with every role's real prompts and schemas) and one `colmin run` episode
 # against it. It fails unless every probe passes, the answers come back schema-constrained (the
 # structured-output form found is not `none`), and the episode records no format fallback
 # (no "unusable answer" or "model error" other than a deadline). Needs python3 >= 3.9 and a
@@ -56,7 +57,7 @@ done
 printf '[negotiation]\nfeedback = "model"\n' >>"$config"
 
 echo "== colmin doctor --config $config"
-"$colmin" doctor --config "$config" | tee "$work/doctor.txt" || fail "colmin doctor found a problem"
+"$colmin" doctor --config "$config" --negotiate | tee "$work/doctor.txt" || fail "colmin doctor found a problem"
 [ "$(grep -c '^ok ' "$work/doctor.txt")" -eq 5 ] || fail "not every role passed"
 grep -q 'structured output none' "$work/doctor.txt" && fail "the answers are not schema-constrained"
 grep -q 'structured output json_object' "$work/doctor.txt" || fail "the server did not take json_object with a schema"

@@ -495,6 +495,12 @@ struct DoctorArgs {
     /// write it to this file as a TOML [latency] section.
     #[arg(long)]
     write_latency: Option<PathBuf>,
+    /// After the probes, negotiate once (two CAVs at a crossing, all three rounds, deep
+    /// reflection included) through every role's model with the run's prompts, schemas and
+    /// [negotiation] settings; a call that falls back is a problem. The probes ask for a
+    /// one-field answer; this is what a run sends.
+    #[arg(long)]
+    negotiate: bool,
 }
 
 /// The arguments of `colmin render`.
@@ -1043,6 +1049,9 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
         };
         bail!("{first}{more}");
     }
+    if a.negotiate {
+        trial_negotiation(&a, &models)?;
+    }
     if let Some(path) = &a.write_latency {
         let Some((config, _)) = servers.first() else { bail!("--write-latency: no role's model is a server") };
         let profile =
@@ -1057,6 +1066,54 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
             profile.first_token_s,
             profile.cached_prefill_tokens_per_s.map_or("not reported".into(), |c| format!("{c:.0} tokens/s")),
             path.display()
+        );
+    }
+    Ok(())
+}
+
+/// `colmin doctor --negotiate`: one negotiation through the run's models (see
+/// [`colmin_negotiate::perf::trial`]), a line per role with its calls, fallbacks and repairs;
+/// any fallback is the command's error, with the first one's reason.
+fn trial_negotiation(a: &DoctorArgs, models: &colmin_models::ModelsConfig) -> Result<()> {
+    let config = match &a.config {
+        Some(path) => load_config(Some(path))?,
+        None => Config::default(),
+    };
+    let backends = models
+        .build(&config.embedded, &colmin_models::Recording::None)
+        .map_err(|e| anyhow::anyhow!("--negotiate: {e}"))?;
+    let start = std::time::Instant::now();
+    let t = colmin_negotiate::perf::trial(backends.models, &config.negotiation);
+    let wall = start.elapsed().as_secs_f64();
+    for role in colmin_llm::Role::ALL {
+        let name = role.as_str();
+        let calls = t.accounting.calls.get(name).copied().unwrap_or(0);
+        let fallbacks = t.accounting.fallbacks.get(name).copied().unwrap_or(0);
+        let repairs = t.repairs.iter().filter(|r| r.role == name && !r.fallback).count();
+        let verdict = match (calls, fallbacks) {
+            (0, _) => "unused ",
+            (_, 0) => "ok     ",
+            _ => "FAILED ",
+        };
+        println!("trial   {verdict} {name:<18} {calls} calls, {fallbacks} fell back, {repairs} repaired");
+    }
+    println!(
+        "trial   {} rounds in {wall:.1} s, {} + {} tokens ({}): {}",
+        t.rounds.len(),
+        t.accounting.prompt_tokens,
+        t.accounting.completion_tokens,
+        t.accounting.usage_source,
+        t.chosen.iter().map(|(v, i)| format!("{v} {}", i.as_str())).collect::<Vec<_>>().join(", ")
+    );
+    let fell: Vec<_> = t.repairs.iter().filter(|r| r.fallback).collect();
+    if let Some(first) = fell.first() {
+        bail!(
+            "the trial negotiation fell back on {} of its {} calls; the first, {} in round {}: {}",
+            fell.len(),
+            t.accounting.calls.values().sum::<u64>(),
+            first.role,
+            first.round + 1,
+            first.reason
         );
     }
     Ok(())

@@ -339,6 +339,40 @@ fn a_benchmark_against_a_server_failing_30_percent_of_calls_completes_records_ev
 }
 
 #[test]
+fn doctor_negotiate_runs_every_round_through_the_server_and_fails_on_a_fallback() {
+    let doctor = |url: &str| {
+        Command::new(env!("CARGO_BIN_EXE_colmin"))
+            .args(["doctor", "--llm", url, "--model", "m1", "--timeout", "5", "--negotiate"])
+            .output()
+            .unwrap()
+    };
+    let server = Server::start(&["--model", "m1"]);
+    let o = doctor(&server.url);
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    for role in ["negotiator", "candidates", "consensus", "deep_reflection"] {
+        assert!(
+            out.lines().any(|l| l.starts_with("trial   ok") && l.contains(role) && l.contains(" 0 fell back")),
+            "{role}: {out}"
+        );
+    }
+    // Feedback from the rules (the default): no shallow-reflection call to try.
+    assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains("shallow_reflection")), "{out}");
+    assert!(out.contains("trial   3 rounds"), "{out}");
+    server.stop();
+    // Half the calls faulty (seed 0): the one-field probes get through, real requests do not.
+    let server = Server::start(&["--model", "m1", "--fail-rate", "0.5", "--seed", "0"]);
+    let o = doctor(&server.url);
+    let (out, err) = (String::from_utf8_lossy(&o.stdout).to_string(), String::from_utf8_lossy(&o.stderr).to_string());
+    assert_eq!(out.lines().filter(|l| l.starts_with("ok ")).count(), 5, "the probes pass with this seed: {out}{err}");
+    assert!(!o.status.success(), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("trial   FAILED")), "{out}");
+    assert!(err.contains("the trial negotiation fell back on") && err.contains("in round"), "{err}");
+    assert_eq!(err.matches("error:").count(), 1, "said once: {err}");
+    server.stop();
+}
+
+#[test]
 fn the_fake_server_lists_its_model_refuses_others_and_passes_doctor() {
     let server = Server::start(&["--model", "m1"]);
     let o = Command::new(env!("CARGO_BIN_EXE_colmin"))

@@ -67,6 +67,60 @@ impl colmin_llm::ChatModel for Timed {
     }
 }
 
+/// The workload's CAVs: the first `vehicles` (2 to 4) of four that reach the junction's centre
+/// together from the four approaches at 8 m/s, their routes and plans.
+fn workload(vehicles: usize, pp: &PlannerParams) -> (Vec<Route>, Vec<colmin_drive::planner::Plan>) {
+    let m = four_way(&JunctionParams::default()).expect("default four-way junction builds");
+    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
+    let routes: Vec<Route> = ["s_in_0", "e_in_0", "n_in_0", "w_in_0"][..vehicles]
+        .iter()
+        .map(|l| Route::build(&m, l, 60.0, &straight, None).expect("straight routes exist on the default junction"))
+        .collect();
+    let plans = routes.iter().map(|r| plan(r, &WORKLOAD_INPUT, SpeedIntent::Keep, pp)).collect();
+    (routes, plans)
+}
+
+const WORKLOAD_INPUT: PlannerInput = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3, leader: None };
+
+/// The workload's group request over its routes and plans, with the conflict edges among them.
+fn workload_request<'a>(
+    routes: &'a [Route],
+    plans: &'a [colmin_drive::planner::Plan],
+    pp: &'a PlannerParams,
+) -> NegotiationRequest<'a> {
+    let names = ["cav1", "cav2", "cav3", "cav4"];
+    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
+    let members: Vec<Member> = (0..routes.len())
+        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], &routes[k], &plans[k], WORKLOAD_INPUT, intent))
+        .collect();
+    let mut edges = Vec::new();
+    for i in 0..routes.len() {
+        for j in i + 1..routes.len() {
+            if let Some(ap) = closest_approach(&plans[i], &plans[j]) {
+                let safety = pairwise_safety(ap.d_min);
+                if safety < 0.75 {
+                    edges.push(ConflictEdge { i, j, safety, approach: ap });
+                }
+            }
+        }
+    }
+    NegotiationRequest { time: 1.0, members, edges, planner: pp, budget_s: None }
+}
+
+/// One negotiation of the workload's two CAVs with `models` in their roles and `params`, made
+/// to run all its rounds (tau above 1: deep reflection included): every role's real prompts
+/// and schemas, for `colmin doctor --negotiate` to try a run's models on. The transcript says
+/// what each role's calls, fallbacks and repairs were.
+pub fn trial(models: RoleModels, params: &NegotiationParams) -> crate::protocol::Transcript {
+    let pp = PlannerParams::default();
+    let (routes, plans) = workload(2, &pp);
+    let request = workload_request(&routes, &plans, &pp);
+    let mut params = params.clone();
+    params.tau = 1.01;
+    params.stop = crate::StopRule::Tau;
+    ModelNegotiation::new(Variant::Colmin, models, params, 1).negotiate(&request)
+}
+
 /// Runs `iterations` negotiations of the `colmin` method (all three modules) for four CAVs that
 /// reach the junction's centre together from the four approaches, and times them.
 pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
@@ -82,32 +136,9 @@ pub fn measure_with(
     vehicles: usize,
 ) -> NegotiationPerf {
     let vehicles = vehicles.clamp(2, 4);
-    let m = four_way(&JunctionParams::default()).expect("default four-way junction builds");
-    let straight = [RouteCommand::Turn { turn: Turn::Straight }];
-    let routes: Vec<Route> = ["s_in_0", "e_in_0", "n_in_0", "w_in_0"][..vehicles]
-        .iter()
-        .map(|l| Route::build(&m, l, 60.0, &straight, None).expect("straight routes exist on the default junction"))
-        .collect();
     let pp = PlannerParams::default();
-    let input = PlannerInput { s: 0.0, speed: 8.0, d_min: 30.0, n_objects: 3, leader: None };
-    let plans: Vec<_> = routes.iter().map(|r| plan(r, &input, SpeedIntent::Keep, &pp)).collect();
-    let names = ["cav1", "cav2", "cav3", "cav4"];
-    let intent = Intent { speed: SpeedIntent::Keep, direction: Direction::GoStraight };
-    let members: Vec<Member> = (0..vehicles)
-        .map(|k| Member::at_route_start(ActorId(k as u32), names[k], &routes[k], &plans[k], input, intent))
-        .collect();
-    let mut edges = Vec::new();
-    for i in 0..vehicles {
-        for j in i + 1..vehicles {
-            if let Some(ap) = closest_approach(&plans[i], &plans[j]) {
-                let safety = pairwise_safety(ap.d_min);
-                if safety < 0.75 {
-                    edges.push(ConflictEdge { i, j, safety, approach: ap });
-                }
-            }
-        }
-    }
-    let request = NegotiationRequest { time: 1.0, members, edges, planner: &pp, budget_s: None };
+    let (routes, plans) = workload(vehicles, &pp);
+    let request = workload_request(&routes, &plans, &pp);
     let mut params = NegotiationParams { candidates, ..Default::default() };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case. Under
     // the default `exhausted` the evaluator's bound is still computed once per negotiation
@@ -129,6 +160,35 @@ pub fn measure_with(
 
 #[cfg(test)]
 mod tests {
+    use crate::lmin::RoleModels;
+    use std::sync::Arc;
+
+    #[test]
+    fn the_trial_runs_every_round_and_role_and_records_what_fell_back() {
+        let params =
+            crate::params::NegotiationParams { feedback: crate::params::FeedbackMode::Model, ..Default::default() };
+        let t = super::trial(RoleModels::all(Arc::new(crate::EmbeddedModel::default())), &params);
+        assert_eq!(t.rounds.len(), 3, "tau above 1: R_max rounds");
+        for role in ["negotiator", "candidates", "consensus", "shallow_reflection", "deep_reflection"] {
+            assert!(t.accounting.calls.get(role).is_some_and(|&n| n > 0), "{role}: {:?}", t.accounting.calls);
+        }
+        assert!(t.accounting.fallbacks.is_empty() && !t.repairs.iter().any(|r| r.fallback), "{:?}", t.repairs);
+        // A deep-reflection model that is down: its one call falls back and says why, the rest
+        // answer.
+        let down = Arc::new(colmin_llm::ScriptedModel::from_fn("down", |_| {
+            Err(colmin_llm::ChatError::Unavailable("connection refused".into()))
+        }));
+        let mut models = RoleModels::all(Arc::new(crate::EmbeddedModel::default()));
+        models.deep = down;
+        let t = super::trial(models, &params);
+        assert_eq!(t.accounting.fallbacks.get("deep_reflection"), Some(&1), "{:?}", t.accounting.fallbacks);
+        let fell: Vec<_> = t.repairs.iter().filter(|r| r.fallback).collect();
+        assert!(
+            fell.len() == 1 && fell[0].role == "deep_reflection" && fell[0].reason.contains("connection refused"),
+            "{fell:?}"
+        );
+    }
+
     #[test]
     fn the_workload_runs_r_max_rounds() {
         let p = super::measure(2, 4);
