@@ -40,7 +40,14 @@ impl LatencyProfile {
         );
         match self.cached_prefill_tokens_per_s {
             Some(c) => out.push_str(&format!("cached_prefill_tokens_per_s = {c:.1}\n")),
-            None => out.push_str("# cached_prefill_tokens_per_s: not measured (the server reports no cached tokens)\n"),
+            // Not seen, so not assumed: the default (five times the prefill rate) would price a
+            // role's system message as cached on a server that may not cache it (llama-cpp-
+            // python's one slot holds only the last prompt, and the roles take turns).
+            None => out.push_str(&format!(
+                "# cached_prefill_tokens_per_s: not measured (the server reports no cached tokens), so no cache is assumed\n\
+                 cached_prefill_tokens_per_s = {:.1}\n",
+                self.prefill_tokens_per_s
+            )),
         }
         out
     }
@@ -133,7 +140,10 @@ mod tests {
         let text = p.to_toml("x");
         assert!(text
             .contains("[latency]\nprefill_tokens_per_s = 2000.0\ndecode_tokens_per_s = 55.50\nper_call_s = 0.0200\n"));
-        assert!(!text.contains("\ncached_prefill_tokens_per_s ="), "{text}");
+        // No cached tokens seen: cached prompt tokens cost what the others do.
+        assert!(text.contains("no cache is assumed\ncached_prefill_tokens_per_s = 2000.0\n"), "{text}");
+        let measured = LatencyProfile { cached_prefill_tokens_per_s: Some(9000.0), ..p };
+        assert!(measured.to_toml("x").ends_with("per_call_s = 0.0200\ncached_prefill_tokens_per_s = 9000.0\n"));
         assert_ne!(filler(5, 1), filler(5, 2));
     }
 }
