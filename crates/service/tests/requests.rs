@@ -102,10 +102,10 @@ fn models_and_parameters_are_the_requests() {
 }
 
 /// Every kind of bad request, with the field its refusal must name.
+// long: a table of over 60 cases, one line or one literal each, read top to bottom; split into
+// several tests it would repeat the base request and the check.
 #[test]
 fn each_bad_request_names_its_field() {
-    // long: a table of over 60 cases, one line or one literal each, read top to bottom; split
-    // into several tests it would repeat the base request and the check.
     let base = common::crossing_value();
     let far_member = with(base.clone(), "/members/0/position", json!([-18.25, 100.0]));
     let many: Vec<Value> = (0..17)
