@@ -91,6 +91,8 @@ struct Arrival {
     plan: JointPlan,
     /// Every model call up to it fell back: its plan is not a negotiated one.
     all_failed: bool,
+    /// Some model call up to it fell back: its plan was negotiated on partial answers.
+    fell_back: bool,
 }
 
 /// A negotiation whose plans are still on their way.
@@ -425,6 +427,7 @@ impl Negotiations {
                     round: Some(r.round),
                     plan: r.plan.clone(),
                     all_failed: r.stats.all_failed > 0,
+                    fell_back: r.stats.fallbacks.values().any(|&n| n > 0),
                 });
             }
         }
@@ -433,6 +436,7 @@ impl Negotiations {
             round: None,
             plan: c.plan.clone(),
             all_failed: c.stats.as_ref().is_some_and(|s| s.all_failed > 0),
+            fell_back: c.stats.as_ref().is_some_and(|s| s.fallbacks.values().any(|&n| n > 0)),
         });
         out
     }
@@ -493,6 +497,15 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
             return Err(Refusal::Unsafe(format!(
                 "unsafe at arrival: safety {:.2} is below {threshold:.2} and no better than the held plan's {:.2}",
                 plan.safety, held.safety
+            )));
+        }
+        // Negotiated on partial answers (some calls fell back): an unsafe plan is not trusted
+        // over the plan held, safer or not by the evaluator's 4 s (the interim order is the
+        // `rule` baseline's, which a negotiation that lost answers should not do worse than).
+        if plan.safety < threshold && a.fell_back {
+            return Err(Refusal::Unsafe(format!(
+                "unsafe at arrival: safety {:.2} is below {threshold:.2}, and calls of its negotiation fell back",
+                plan.safety
             )));
         }
         if scene.t - p.started < 1e-9 {
@@ -862,7 +875,7 @@ mod tests {
         n.cooldown.insert(vec![0, 1], 0.0);
         assert!(n.recently_negotiated(&[0, 1], params.cooldown_s - 0.01, &params));
         assert!(!n.recently_negotiated(&[0, 1], params.cooldown_s, &params));
-        let never = Arrival { at: 9.0, round: None, plan: JointPlan::default(), all_failed: false };
+        let never = Arrival { at: 9.0, round: None, plan: JointPlan::default(), all_failed: false, fell_back: false };
         n.pending.push(Pending {
             record: 0,
             members: vec![1],
@@ -1436,6 +1449,67 @@ mod tests {
         assert_eq!(x.held(), interim);
         assert!(x.held().iter().all(|h| *h != Some(Keep)), "{:?}", x.held());
         assert_eq!(n.refused_plans, 1);
+    }
+
+    #[test]
+    fn an_unsafe_plan_negotiated_on_partial_answers_is_refused_even_when_safer_than_the_held_one() {
+        use SpeedIntent::{Faster, Keep, Slower, Stop};
+        // Members that hold nothing (`own`), in ideal mode: the plan arrives at once, and is
+        // compared with their own intents.
+        let mut config = modelled(Interim::Own, ApplyMode::Final);
+        config.latency.mode = LatencyMode::Ideal;
+        // A joint plan safer than their own intents but below the threshold, a few control
+        // steps after detection (at detection the plans' safeties are all near 0 or 1).
+        let intermediate = |x: &mut Crossing, g: &ConflictGroup| {
+            let (scene, agents, _) = x.parts();
+            let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
+            let req = request(&scene, agents, &members, 0, Vec::new());
+            let mut ev = Evaluator::new(&req);
+            let params = &scene.config.negotiation;
+            let held = ev.evaluate(&held_names(agents, &scene, &members), params).safety;
+            let names: Vec<String> = members.iter().map(|&k| scene.cavs[k].name.clone()).collect();
+            let all = [Stop, Slower, Keep, Faster];
+            let found = all.iter().flat_map(|&a| all.iter().map(move |&b| (a, b))).find_map(|(a, b)| {
+                let named: NamedPlan = [(names[0].clone(), a), (names[1].clone(), b)].into_iter().collect();
+                let s = ev.evaluate(&named, params).safety;
+                (s > held + 0.01 && s < 0.74).then_some((a, b, s))
+            });
+            found.map(|(a, b, s)| ((a, b), held, s))
+        };
+        let (mut x, g) = Crossing::new(config.clone());
+        let mut steps = 0;
+        let (plan, held, safety) = loop {
+            if let Some(found) = intermediate(&mut x, &g) {
+                break found;
+            }
+            assert!(steps < 20, "no joint plan between the held plan's safety and the threshold");
+            x.step();
+            x.perceive_and_plan();
+            steps += 1;
+        };
+        for fell_back in [false, true] {
+            let (mut x, g) = Crossing::new(config.clone());
+            for _ in 0..steps {
+                x.step();
+                x.perceive_and_plan();
+            }
+            let mut n = Negotiations::new(LatencyMode::Ideal, &x.config);
+            let mut stats = taking(0.0);
+            if fell_back {
+                stats.fallbacks.insert("negotiator".into(), 1);
+            }
+            let mut stub = Stub { intents: vec![plan.0, plan.1], stats, rounds: Vec::new() };
+            x.coordinate(&mut n, &g, &mut stub);
+            let r = &n.records[0];
+            let why = r.not_executed.as_deref().unwrap_or("");
+            if fell_back {
+                assert!(why.contains("calls of its negotiation fell back"), "{why} ({safety:.2} over {held:.2})");
+                assert_eq!(x.held(), vec![None, None], "nothing applied: the members keep what they had");
+            } else {
+                assert_eq!(why, "", "safer than what they hold ({safety:.2} over {held:.2}): applied");
+                assert_eq!(x.held(), vec![Some(plan.0), Some(plan.1)]);
+            }
+        }
     }
 
     #[test]
