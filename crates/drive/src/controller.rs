@@ -122,7 +122,8 @@ impl Controller {
     }
 
     /// The control for the next control period, following `plan` along `route` from pose
-    /// (`pos`, `heading`) at `speed`, at route arc length `s`.
+    /// (`pos`, `heading`) at `speed`, at route arc length `s` and signed offset `lateral` from
+    /// the route (positive left: the route tracker's projection, which gives both).
     /// `clear_ahead` is false while something stands right in front of the vehicle in its path:
     /// the anti-deadlock push is held back then (it breaks standoffs, it does not ram).
     #[allow(clippy::too_many_arguments)]
@@ -130,6 +131,7 @@ impl Controller {
         &mut self,
         route: &Route,
         s: f64,
+        lateral: f64,
         pos: Vec2,
         heading: f64,
         speed: f64,
@@ -148,8 +150,6 @@ impl Controller {
         };
         let mut angle = wrap_angle((target - pos).angle() - heading);
         if p.cross_track_gain > 0.0 {
-            let at = s.clamp(0.0, len);
-            let lateral = (pos - route.path.point_at(at)).dot(Vec2::from_angle(route.path.heading_at(at)).perp());
             angle -= (p.cross_track_gain * lateral / speed.max(1.0)).atan();
         }
         let steer = self.steer.step(angle).clamp(-1.0, 1.0);
@@ -209,7 +209,7 @@ mod tests {
         // The first step of a fresh controller: its steering is the PID's answer to one angle.
         let steer = |gain: f64, lateral: f64| {
             let mut c = Controller::new(ControllerParams { cross_track_gain: gain, ..ControllerParams::default() });
-            c.control(&r, 0.0, Vec2::new(0.0, lateral), 0.0, 4.0, &keep, 0.2, true).control.steer
+            c.control(&r, 0.0, lateral, Vec2::new(0.0, lateral), 0.0, 4.0, &keep, 0.2, true).control.steer
         };
         assert_eq!(steer(0.5, 0.0), steer(0.0, 0.0), "on the route the term is zero");
         for lateral in [-1.0, 1.0] {
@@ -242,27 +242,28 @@ mod tests {
         let mut c = Controller::new(ControllerParams::default());
         let input = PlannerInput { s: 0.0, speed: 4.0, d_min: 50.0, n_objects: 1, leader: None };
         let fast = plan(&r, &input, SpeedIntent::Faster, &pp);
-        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &fast, 0.2, true);
+        let out = c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &fast, 0.2, true);
         assert_eq!(out.control.throttle, 0.75);
         assert_eq!(out.control.brake, 0.0);
         let stop = plan(&r, &input, SpeedIntent::Stop, &pp);
-        let out = c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &stop, 0.2, true);
+        let out = c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 4.0, &stop, 0.2, true);
         assert_eq!(out.control.throttle, 0.0);
         assert!(out.control.brake > 0.5);
         // Offset to the right of the lane: steers left.
-        let out = c.control(&r, 0.0, Vec2::new(0.0, -1.0), 0.0, 4.0, &fast, 0.2, true);
+        let out = c.control(&r, 0.0, -1.0, Vec2::new(0.0, -1.0), 0.0, 4.0, &fast, 0.2, true);
         assert!(out.control.steer > 0.0);
         // Standing still with a STOP plan: the 100th step below 0.2 m/s starts a 12-step push.
         let mut c = Controller::new(ControllerParams::default());
         let standing = PlannerInput { s: 0.0, speed: 0.0, d_min: 50.0, n_objects: 1, leader: None };
         let stop = plan(&r, &standing, SpeedIntent::Stop, &pp);
-        let pushes: Vec<bool> =
-            (0..115).map(|_| c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing).collect();
+        let pushes: Vec<bool> = (0..115)
+            .map(|_| c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, true).pushing)
+            .collect();
         assert!(!pushes[..99].iter().any(|&p| p));
         assert!(pushes[99..111].iter().all(|&p| p));
         assert!(!pushes[111]);
         // Never into something standing right ahead: no push however long it waits.
         let mut c = Controller::new(ControllerParams::default());
-        assert!((0..300).all(|_| !c.control(&r, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, false).pushing));
+        assert!((0..300).all(|_| !c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &stop, 0.2, false).pushing));
     }
 }

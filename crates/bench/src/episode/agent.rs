@@ -45,6 +45,8 @@ pub(super) struct Agent {
     pub hold: Option<Hold>,
     pub last_pos: Vec2,
     pub s: f64,
+    /// Signed offset from the route where `s` was projected (positive left), for the controller.
+    pub lateral: f64,
     /// Whether this is the adversarial CAV (it never holds a negotiated plan).
     pub adversary: bool,
     /// The speed intent it tells the others instead of its own (an adversary that lies).
@@ -103,6 +105,7 @@ pub(super) fn spawn(world: &World, cavs: &[CavSlot], config: &Config) -> Vec<Age
             hold: None,
             last_pos: world.actor(c.actor).pos,
             s: 0.0,
+            lateral: 0.0,
             adversary: false,
             claim: None,
             claimed: None,

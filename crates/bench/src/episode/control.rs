@@ -36,8 +36,10 @@ pub(super) fn control_all(
         let a = world.actor(ag.actor);
         let clear = ag.prediction.and_then(|p| p.obstacle).is_none_or(|o| o.gap > PUSH_CLEARANCE_M);
         let step = control_dt.min(dp.planner.step_s);
-        let mut control =
-            ag.controller.control(&cavs[k].route, ag.s, a.pos, a.heading, a.speed, &ag.plan, step, clear).control;
+        let mut control = ag
+            .controller
+            .control(&cavs[k].route, ag.s, ag.lateral, a.pos, a.heading, a.speed, &ag.plan, step, clear)
+            .control;
         if dp.aeb.enabled {
             let ego = EgoPose { pos: a.pos, heading: a.heading, speed: a.speed, length: a.length, width: a.width };
             if let Some(tr) = emergency_brake(&ego, &ag.plan, dp.planner.step_s, perception.own(slot), &dp.aeb) {

@@ -1133,7 +1133,8 @@ mod tests {
                 self.world.step();
                 for (k, ag) in self.agents.iter_mut().enumerate() {
                     let pos = self.world.actor(ag.actor).pos;
-                    ag.s = ag.tracker.project(&self.cavs[k].route, pos).s;
+                    let pr = ag.tracker.project(&self.cavs[k].route, pos);
+                    (ag.s, ag.lateral) = (pr.s, pr.lateral);
                 }
             }
         }

@@ -34,7 +34,7 @@ pub(super) fn monitor_step(
         let a = world.actor(ag.actor);
         let route = &cavs[k].route;
         let pr = ag.tracker.project(route, a.pos);
-        ag.s = pr.s;
+        (ag.s, ag.lateral) = (pr.s, pr.lateral);
         let foot = route.path.point_at(pr.s);
         let moved = a.pos.dist(ag.last_pos);
         ag.last_pos = a.pos;
