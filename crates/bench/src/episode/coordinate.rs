@@ -852,6 +852,7 @@ mod tests {
             hold: None,
             last_pos: Vec2::new(0.0, 0.0),
             s: 0.0,
+            lateral: 0.0,
             adversary: false,
             claim: None,
             claimed: None,
