@@ -95,6 +95,15 @@ struct Arrival {
     fell_back: bool,
 }
 
+impl Arrival {
+    /// A plan arriving at `at`, its fallback flags from the figures of the negotiation up to it.
+    fn new(at: f64, round: Option<usize>, plan: JointPlan, stats: Option<&NegotiationStats>) -> Arrival {
+        let all_failed = stats.is_some_and(|s| s.all_failed > 0);
+        let fell_back = stats.is_some_and(|s| s.fallbacks.values().any(|&n| n > 0));
+        Arrival { at, round, plan, all_failed, fell_back }
+    }
+}
+
 /// A negotiation whose plans are still on their way.
 struct Pending {
     /// Its record in `Negotiations::records`.
@@ -422,22 +431,12 @@ impl Negotiations {
         let mut out = Vec::new();
         if self.apply == ApplyMode::EachRound {
             for r in c.rounds.iter().take(c.rounds.len().saturating_sub(1)) {
-                out.push(Arrival {
-                    at: t + self.latency_of(Some(&r.stats), r.wall_s, config, link),
-                    round: Some(r.round),
-                    plan: r.plan.clone(),
-                    all_failed: r.stats.all_failed > 0,
-                    fell_back: r.stats.fallbacks.values().any(|&n| n > 0),
-                });
+                let at = t + self.latency_of(Some(&r.stats), r.wall_s, config, link);
+                out.push(Arrival::new(at, Some(r.round), r.plan.clone(), Some(&r.stats)));
             }
         }
-        out.push(Arrival {
-            at: t + self.latency_s(c, wall, config, link),
-            round: None,
-            plan: c.plan.clone(),
-            all_failed: c.stats.as_ref().is_some_and(|s| s.all_failed > 0),
-            fell_back: c.stats.as_ref().is_some_and(|s| s.fallbacks.values().any(|&n| n > 0)),
-        });
+        let at = t + self.latency_s(c, wall, config, link);
+        out.push(Arrival::new(at, None, c.plan.clone(), c.stats.as_ref()));
         out
     }
 
@@ -876,7 +875,7 @@ mod tests {
         n.cooldown.insert(vec![0, 1], 0.0);
         assert!(n.recently_negotiated(&[0, 1], params.cooldown_s - 0.01, &params));
         assert!(!n.recently_negotiated(&[0, 1], params.cooldown_s, &params));
-        let never = Arrival { at: 9.0, round: None, plan: JointPlan::default(), all_failed: false, fell_back: false };
+        let never = Arrival::new(9.0, None, JointPlan::default(), None);
         n.pending.push(Pending {
             record: 0,
             members: vec![1],
