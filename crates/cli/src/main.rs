@@ -1012,7 +1012,9 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
 /// `colmin doctor`: every role's model as the run would use it, one line per role; the
 /// first problem is the command's error (printed once).
 fn cmd_doctor(a: DoctorArgs) -> Result<()> {
-    let models = doctor_models(&a)?;
+    // The configuration a run will use: its [models] (unless --llm) and its [negotiation].
+    let config = load_config(a.config.as_deref())?;
+    let models = doctor_models(&a, &config)?;
     let mut servers: Vec<(colmin_openai::ServerConfig, Vec<colmin_llm::Role>)> = Vec::new();
     let mut lines = Vec::new();
     for (role, (name, spec)) in colmin_llm::Role::ALL.into_iter().zip(models.roles()) {
@@ -1050,7 +1052,7 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
         bail!("{first}{more}");
     }
     if a.negotiate {
-        trial_negotiation(&a, &models)?;
+        trial_negotiation(&config, &models)?;
     }
     if let Some(path) = &a.write_latency {
         let Some((config, _)) = servers.first() else { bail!("--write-latency: no role's model is a server") };
@@ -1074,11 +1076,7 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
 /// `colmin doctor --negotiate`: one negotiation through the run's models (see
 /// [`colmin_negotiate::perf::trial`]), a line per role with its calls, fallbacks and repairs;
 /// any fallback is the command's error, with the first one's reason.
-fn trial_negotiation(a: &DoctorArgs, models: &colmin_models::ModelsConfig) -> Result<()> {
-    let config = match &a.config {
-        Some(path) => load_config(Some(path))?,
-        None => Config::default(),
-    };
+fn trial_negotiation(config: &Config, models: &colmin_models::ModelsConfig) -> Result<()> {
     let backends = models
         .build(&config.embedded, &colmin_models::Recording::None)
         .map_err(|e| anyhow::anyhow!("--negotiate: {e}"))?;
@@ -1121,7 +1119,7 @@ fn trial_negotiation(a: &DoctorArgs, models: &colmin_models::ModelsConfig) -> Re
 
 /// The models `colmin doctor` checks: --config's [models], every role replaced by --llm's
 /// server when given, with --timeout, --api-key-env and --json-mode applied to every server.
-fn doctor_models(a: &DoctorArgs) -> Result<colmin_models::ModelsConfig> {
+fn doctor_models(a: &DoctorArgs, config: &Config) -> Result<colmin_models::ModelsConfig> {
     let mut models = match (&a.config, &a.llm) {
         (_, Some(llm)) => {
             let mut sc = colmin_openai::ServerConfig::new(llm, a.model.as_deref().unwrap_or(""));
@@ -1131,7 +1129,7 @@ fn doctor_models(a: &DoctorArgs) -> Result<colmin_models::ModelsConfig> {
             }
             colmin_models::ModelsConfig::all(colmin_models::ModelSpec::Server(sc))
         }
-        (Some(path), None) => load_config(Some(path))?.models,
+        (Some(_), None) => config.models.clone(),
         (None, None) => bail!("name a server (--llm URL) or the configuration a run will use (--config FILE)"),
     };
     let json_mode = match a.json_mode.as_deref() {
