@@ -17,13 +17,14 @@
 //! and count double towards *n*, since they take two UTF-8 bytes and merge less often.
 //!
 //! It is an estimate: typical English prose and JSON land within about ±20% of `cl100k`
-//! counts. It never depends on anything but the text, so runs are reproducible. Measured on the
-//! prompts and answers of one three-round negotiation of two CAVs with the embedded model
-//! (`colmin_negotiate::perf::measure_with`, 13 calls): the prompts 6,370 estimated against
-//! 6,081 `cl100k` tokens (+5 %), the compact JSON answers 1,150 against 918 (+25 %: a run such
-//! as `":"` or `","` is charged two tokens, which `cl100k` encodes as one), so modelled decode
-//! times are on the long side. Counting with `cl100k` instead costs about 58 times as much
-//! (1.37 ms against 24 us for those 26 kB, release build).
+//! counts. It never depends on anything but the text, so runs are reproducible. On the
+//! negotiation's own traffic (one three-round negotiation of two CAVs with the embedded model,
+//! 13 calls: `cargo test -p colmin-negotiate --test token_estimate -- --nocapture`) the
+//! prompts are 6,213 estimated against 5,941 `cl100k` tokens (+5 %) and the compact JSON
+//! answers 1,150 against 918 (+25 %: a run such as `":"` or `","` is charged two tokens, which
+//! `cl100k` encodes as one), so modelled decode times are on the long side. Counting with
+//! `cl100k` instead is tens of times slower (a one-off timing, release build: 1.37 ms against
+//! 24 us for those texts).
 //!
 //! For exact counts of a real BPE vocabulary, [`count_tokens`] and [`count_prompt_tokens`]
 //! use OpenAI's `cl100k_base` encoding (the `tiktoken-rs` crate, whose vocabulary is compiled
