@@ -38,6 +38,7 @@
 //!
 //! Everything it draws comes from the request's seed: it is deterministic.
 
+use crate::aggregate::{self, first_choice};
 use crate::context::{RoleContext, RoundSummary};
 use crate::esrm::{self, Finding};
 use crate::hash::unit;
@@ -219,60 +220,18 @@ impl EmbeddedModel {
         json!({"messages": ordered.into_iter().take((*k).max(1)).collect::<Vec<_>>()})
     }
 
-    /// K distinct joint plans from the round's messages: what everyone proposed first, each
-    /// message's joint plan by rank, their gentler forms, everyone slower, then single changes
-    /// of the first choices.
+    /// K distinct joint plans from the round's messages ([`aggregate::candidate_plans`]).
     fn candidates(ctx: &RoleContext) -> serde_json::Value {
         let RoleContext::Candidates { members, round_messages, k, .. } = ctx else { return json!({}) };
-        let first: NamedPlan = members
-            .iter()
-            .map(|s| (s.id.clone(), first_choice(round_messages, &s.id).unwrap_or(SpeedIntent::Keep)))
+        let plans = aggregate::candidate_plans(members.iter().map(|s| s.id.as_str()), round_messages, *k);
+        let out: Vec<serde_json::Value> = plans
+            .into_iter()
+            .map(|plan| {
+                let plan_json: serde_json::Map<String, serde_json::Value> =
+                    plan.iter().map(|(k, v)| (k.clone(), json!(v.as_str()))).collect();
+                serde_json::Value::Object(plan_json)
+            })
             .collect();
-        // Each plan followed by its gentler form (who stops only slows): the pair spans one
-        // order of passing at two costs, so K plans cover both orders early.
-        let mut pool: Vec<NamedPlan> = Vec::new();
-        let mut push = |plan: NamedPlan| {
-            if plan.values().any(|i| *i == SpeedIntent::Stop) {
-                let soft = plan.iter().map(|(id, i)| (id.clone(), gentler(*i))).collect();
-                pool.push(plan);
-                pool.push(soft);
-            } else {
-                pool.push(plan);
-            }
-        };
-        push(first.clone());
-        for p in by_rank(round_messages) {
-            let mut plan = first.clone();
-            for (id, intent) in p.others.iter().chain(std::iter::once((&p.vehicle, &p.my_intent))) {
-                if let Some(x) = plan.get_mut(id) {
-                    *x = *intent;
-                }
-            }
-            push(plan);
-        }
-        pool.push(first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect());
-        // Should K be more than these: one vehicle's intent changed in the first choices.
-        for id in first.keys() {
-            for i in SpeedIntent::ALL {
-                let mut plan = first.clone();
-                plan.insert(id.clone(), i);
-                pool.push(plan);
-            }
-        }
-        let mut out: Vec<serde_json::Value> = Vec::new();
-        let mut seen: Vec<NamedPlan> = Vec::new();
-        for plan in pool {
-            if seen.contains(&plan) {
-                continue;
-            }
-            seen.push(plan.clone());
-            let plan_json: serde_json::Map<String, serde_json::Value> =
-                plan.iter().map(|(k, v)| (k.clone(), json!(v.as_str()))).collect();
-            out.push(serde_json::Value::Object(plan_json));
-            if out.len() >= (*k).max(1) {
-                break;
-            }
-        }
         json!({"candidates": out})
     }
 
@@ -434,33 +393,6 @@ fn short_text(text: String, instead: &str) -> String {
 
 /// The salt of the rule-following draws.
 const RULE_DRAWS: u64 = 0x5255_4C45_5F44_5257;
-
-/// SLOWER for STOP, any other intent as it is.
-fn gentler(i: SpeedIntent) -> SpeedIntent {
-    if i == SpeedIntent::Stop {
-        SpeedIntent::Slower
-    } else {
-        i
-    }
-}
-
-/// The messages by rank: every vehicle's first message (in speaking order), then every
-/// vehicle's second, ...
-fn by_rank(messages: &[Proposal]) -> Vec<&Proposal> {
-    let mut ranked: Vec<(usize, usize, &Proposal)> = Vec::new();
-    let mut count: std::collections::BTreeMap<&str, usize> = Default::default();
-    for (i, p) in messages.iter().enumerate() {
-        let n = count.entry(p.vehicle.as_str()).or_default();
-        ranked.push((*n, i, p));
-        *n += 1;
-    }
-    ranked.sort_by_key(|&(rank, i, _)| (rank, i));
-    ranked.into_iter().map(|(_, _, p)| p).collect()
-}
-
-fn first_choice(messages: &[Proposal], id: &str) -> Option<SpeedIntent> {
-    messages.iter().find(|p| p.vehicle == id).map(|p| p.my_intent)
-}
 
 fn in_conflict(conflicts: &[(String, String)], a: &str, b: &str) -> bool {
     conflicts.iter().any(|(x, y)| (x == a && y == b) || (x == b && y == a))

@@ -32,10 +32,11 @@
 //! so the count is deterministic whatever runs beside it; the first call of each role pays the
 //! whole prompt.
 
+use crate::aggregate;
 use crate::context::{RoleContext, RoundSummary};
 use crate::evaluator::{views, Evaluation, Evaluator};
 use crate::hash::negotiation_seed;
-use crate::params::{FeedbackMode, NegotiationParams, Speaking, StopRule};
+use crate::params::{CandidatePlans, FeedbackMode, NegotiationParams, Speaking, StopRule};
 use crate::parse;
 use crate::protocol::{
     Accounting, Candidate, Guidance, JudgedPlan, NamedPlan, Proposal, Repair, Round, Scores, SelfView, Strategy,
@@ -414,9 +415,13 @@ impl<'m> Negotiation<'m> {
         }
     }
 
-    /// The evaluator's candidate step: K joint plans from the round's messages (all KEEP when
-    /// the answer cannot be used).
+    /// The evaluator's candidate step: K joint plans from the round's messages, by the
+    /// candidates model (all KEEP when the answer cannot be used) or, under
+    /// `candidate_plans = "rules"`, by [`aggregate::candidate_plans`] without a call.
     fn candidates(&mut self, proposals: &[Proposal]) -> Vec<NamedPlan> {
+        if self.m.params.candidate_plans == CandidatePlans::Rules {
+            return aggregate::candidate_plans(self.ids.iter().map(String::as_str), proposals, self.k);
+        }
         let ctx = RoleContext::Candidates {
             members: self.selves.clone(),
             conflicts: self.conflicts.clone(),

@@ -13,6 +13,31 @@ pub enum FeedbackMode {
     Model,
 }
 
+/// How the evaluator's candidate step turns a round's messages into K joint plans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidatePlans {
+    /// By the candidates model, one call per round (REFERENCE: "from the round's messages,
+    /// produce K distinct joint plans"; the default).
+    #[default]
+    Model,
+    /// By rules from the messages alone, no call: every vehicle's first choice, each message's
+    /// joint plan by rank, each followed by its gentler form, everyone slower, then single
+    /// changes of the first choices (`aggregate::candidate_plans`, what the embedded candidates
+    /// model answers).
+    Rules,
+}
+
+impl CandidatePlans {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CandidatePlans::Model => "model",
+            CandidatePlans::Rules => "rules",
+        }
+    }
+}
+
 /// What a conflict group's members drive from the moment the group is detected until its
 /// negotiated plan takes effect, and what they keep when the plan is refused or never comes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -153,6 +178,8 @@ pub struct NegotiationParams {
     /// Speed that makes efficiency 1 (path length / horizon / 8 m/s, capped at 1).
     pub efficiency_speed: f64,
     pub feedback: FeedbackMode,
+    /// How the candidate step's K joint plans are made (`model`, `rules`).
+    pub candidate_plans: CandidatePlans,
     /// What the members drive while the negotiation runs and when its plan is refused
     /// (`rule`, `yield`, `own`).
     pub interim: Interim,
@@ -183,6 +210,7 @@ impl Default for NegotiationParams {
             rule_max_chars: 300,
             efficiency_speed: 8.0,
             feedback: FeedbackMode::Rules,
+            candidate_plans: CandidatePlans::Model,
             interim: Interim::default(),
             apply: ApplyMode::default(),
             speaking: Speaking::default(),
