@@ -90,10 +90,19 @@ fn at_twice_the_decode_rate_no_left_right_merge_collides_while_a_negotiation_is_
     // `lm_left_right_01` (seeds 1-4): cav1, held STOP by the plan of its conflict with cav2,
     // was released FASTER by the interim order of its next group (with cav3) and drove into
     // cav2 while that negotiation was pending. An interim plan keeps an arrived plan's hold.
-    let config = modelled(240.0);
+    // The first plan reversed the interim order cav1 and cav2 drove; it is applied here
+    // (`late_reversal = "apply"`) so that the next group forms as it did.
+    let mut config = modelled(240.0);
+    config.negotiation.late_reversal = colmin_negotiate::LateReversal::Apply;
     for seed in 1..5 {
         let r = colmin("lm_left_right_01", seed, &config);
         assert!(r.negotiations > 1, "seed {seed}");
+        assert_eq!((r.collisions, r.pending_collisions), (0, 0), "seed {seed}");
+    }
+    // By default that plan is refused at arrival (cav1 keeps going, cav2 keeps waiting), and
+    // nothing collides either.
+    for seed in 1..5 {
+        let r = colmin("lm_left_right_01", seed, &modelled(240.0));
         assert_eq!((r.collisions, r.pending_collisions), (0, 0), "seed {seed}");
     }
 }

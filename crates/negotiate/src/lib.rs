@@ -48,7 +48,7 @@ pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
-pub use params::{ApplyMode, CandidatePlans, Interim, NegotiationParams, Speaking, StopRule};
+pub use params::{ApplyMode, CandidatePlans, Interim, LateReversal, NegotiationParams, Speaking, StopRule};
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};

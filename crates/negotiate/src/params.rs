@@ -38,6 +38,29 @@ impl CandidatePlans {
     }
 }
 
+/// What the arrival check does with a plan that arrives after its negotiation started (any
+/// latency) and reverses who goes first in a pair of members, while the plan they hold is safe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LateReversal {
+    /// Refuse it: the members keep the order they are driving (the default). A pair's order
+    /// is who goes (KEEP, FASTER) and who yields (SLOWER, STOP).
+    #[default]
+    Refuse,
+    /// Apply it like any plan that passes the safety check.
+    Apply,
+}
+
+impl LateReversal {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LateReversal::Refuse => "refuse",
+            LateReversal::Apply => "apply",
+        }
+    }
+}
+
 /// What a conflict group's members drive from the moment the group is detected until its
 /// negotiated plan takes effect, and what they keep when the plan is refused or never comes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -185,6 +208,8 @@ pub struct NegotiationParams {
     pub interim: Interim,
     /// When the plan takes effect (`final`, `each_round`).
     pub apply: ApplyMode,
+    /// A late plan that reverses the order the members drive (`refuse`, `apply`).
+    pub late_reversal: LateReversal,
     /// How the members speak in a round (`in_turn`, `at_once`).
     pub speaking: Speaking,
     /// When the negotiation ends before R_max rounds (`exhausted`, `tau`, `reachable`,
@@ -213,6 +238,7 @@ impl Default for NegotiationParams {
             candidate_plans: CandidatePlans::Model,
             interim: Interim::default(),
             apply: ApplyMode::default(),
+            late_reversal: LateReversal::default(),
             speaking: Speaking::default(),
             stop: StopRule::default(),
             settled_safety: 0.75,

@@ -25,7 +25,8 @@ use colmin_negotiate::distance_to_point;
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
-    ApplyMode, Coordination, Coordinator, Interim, LatencyMode, Member, NegotiationRequest, NegotiationStats,
+    ApplyMode, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
+    NegotiationStats,
 };
 use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::scenario::CavSlot;
@@ -507,6 +508,19 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
                 plan.safety
             )));
         }
+        // Late (states have moved on since the negotiation chose it): a plan that swaps who
+        // goes first in a pair, while what the members drive is safe, stops the one that has
+        // been going and starts the one that has been yielding, both mid-approach.
+        if scene.t - p.started >= 1e-9 && held.safety >= threshold && params.late_reversal == LateReversal::Refuse {
+            let arriving = executed_names(agents, scene, &members, &a.plan);
+            if let Some((x, y)) = reversed_pair(&held_names(agents, scene, &members), &arriving) {
+                return Err(Refusal::Unsafe(format!(
+                    "reverses the order {x} and {y} drive under the held plan (safe, {:.2}) {:.2} s after its negotiation started",
+                    held.safety,
+                    scene.t - p.started
+                )));
+            }
+        }
         if scene.t - p.started < 1e-9 {
             p.hold_for
         } else {
@@ -516,6 +530,25 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
     };
     hold(agents, scene, &members, &a.plan, hold_for);
     Ok(())
+}
+
+/// The first pair of members (by name) of which one goes (KEEP, FASTER) and the other yields
+/// (SLOWER, STOP) under `held`, and the other way round under `arriving`.
+fn reversed_pair(held: &NamedPlan, arriving: &NamedPlan) -> Option<(String, String)> {
+    let goes = |i: SpeedIntent| matches!(i, SpeedIntent::Keep | SpeedIntent::Faster);
+    let ids: Vec<&String> = held.keys().filter(|id| arriving.contains_key(*id)).collect();
+    for (n, x) in ids.iter().enumerate() {
+        for y in &ids[n + 1..] {
+            let (hx, hy, ax, ay) = (held[*x], held[*y], arriving[*x], arriving[*y]);
+            let flipped = |first: SpeedIntent, second: SpeedIntent, a: SpeedIntent, b: SpeedIntent| {
+                goes(first) && !goes(second) && !goes(a) && goes(b)
+            };
+            if flipped(hx, hy, ax, ay) || flipped(hy, hx, ay, ax) {
+                return Some(((*x).clone(), (*y).clone()));
+            }
+        }
+    }
+    None
 }
 
 /// The hold time from the members' plans of the evaluator's last evaluation: the time of the
@@ -1391,6 +1424,58 @@ mod tests {
         x.coordinate(&mut n, &g, &mut stub);
         assert!(x.held().iter().all(|h| h.is_some()), "{:?}", x.held());
         assert_eq!(n.records.len(), 1);
+    }
+
+    #[test]
+    fn a_late_plan_that_reverses_the_order_the_members_drive_is_refused_unless_told_to_apply_it() {
+        use SpeedIntent::{Faster, Slower, Stop};
+        for reversal in [LateReversal::Refuse, LateReversal::Apply] {
+            let mut config = modelled(Interim::Rule, ApplyMode::Final);
+            config.negotiation.late_reversal = reversal;
+            let (mut x, g) = Crossing::new(config);
+            let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+            // The rule order first (one goes, one stops), then a plan that swaps it, arriving
+            // after a quarter of a second.
+            let mut probe = Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() };
+            let (mut y, gy) = Crossing::new(x.config.clone());
+            let mut ny = Negotiations::new(LatencyMode::Modelled, &y.config);
+            y.coordinate(&mut ny, &gy, &mut probe);
+            let interim = y.held();
+            let reversed: Vec<SpeedIntent> =
+                interim.iter().map(|h| if *h == Some(Stop) { Faster } else { Slower }).collect();
+            let mut stub = Stub { intents: reversed.clone(), stats: taking(0.25), rounds: Vec::new() };
+            x.coordinate(&mut n, &g, &mut stub);
+            assert_eq!(x.held(), interim, "{reversal:?}: the interim rule order first");
+            for _ in 0..3 {
+                x.next_step(&mut n);
+            }
+            let r = &n.records[0];
+            assert_eq!(r.arrivals.len(), 1, "{reversal:?}");
+            let why = r.not_executed.as_deref().unwrap_or("");
+            match reversal {
+                LateReversal::Refuse => {
+                    assert!(why.starts_with("reverses the order cav1 and cav2 drive"), "{why}");
+                    assert_eq!(x.held(), interim, "the members keep the order they drive");
+                    assert_eq!(n.refused_plans, 1);
+                }
+                LateReversal::Apply => {
+                    assert_eq!(why, "", "applied");
+                    assert_eq!(x.held(), reversed.iter().map(|&i| Some(i)).collect::<Vec<_>>());
+                }
+            }
+        }
+        // The pairs the check reads: one goes and the other yields, then the other way round.
+        let (held, arriving) = (
+            NamedPlan::from([("cav1".to_string(), Faster), ("cav2".to_string(), Stop)]),
+            NamedPlan::from([("cav1".to_string(), Stop), ("cav2".to_string(), Faster)]),
+        );
+        assert_eq!(reversed_pair(&held, &arriving), Some(("cav1".into(), "cav2".into())));
+        assert_eq!(reversed_pair(&arriving, &held), Some(("cav1".into(), "cav2".into())));
+        // Both going, or only speeds changing on the same side, is no reversal.
+        let keep_order = NamedPlan::from([("cav1".to_string(), SpeedIntent::Keep), ("cav2".to_string(), Slower)]);
+        assert_eq!(reversed_pair(&held, &keep_order), None);
+        let both_go = NamedPlan::from([("cav1".to_string(), Faster), ("cav2".to_string(), Faster)]);
+        assert_eq!(reversed_pair(&held, &both_go), None);
     }
 
     #[test]
