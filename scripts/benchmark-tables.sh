@@ -37,3 +37,10 @@ run latency --method colmin --method rule --latency ideal,modelled
 # The reference negotiator against the embedded model under both latency modes.
 run latency-models --traffic none --method colmin --method single \
   --llm builtin:embedded,builtin:random --latency ideal,modelled
+# The same, and colmin against rule with participants, with the shorter protocol (the
+# candidate step by rules, a round's negotiator calls at once).
+run latency-models-short --traffic none --method colmin \
+  --llm builtin:embedded,builtin:random --latency ideal,modelled \
+  --set negotiation.candidate_plans=rules --set negotiation.speaking=at_once
+run latency-short --method colmin --method rule --latency ideal,modelled \
+  --set negotiation.candidate_plans=rules --set negotiation.speaking=at_once
