@@ -44,3 +44,5 @@ run latency-models-short --traffic none --method colmin \
   --set negotiation.candidate_plans=rules --set negotiation.speaking=at_once
 run latency-short --method colmin --method rule --latency ideal,modelled \
   --set negotiation.candidate_plans=rules --set negotiation.speaking=at_once
+# Every method in the realistic configuration (modelled latency, the shorter protocol).
+run realistic --config configs/realistic.toml

@@ -106,3 +106,25 @@ fn at_twice_the_decode_rate_no_left_right_merge_collides_while_a_negotiation_is_
         assert_eq!((r.collisions, r.pending_collisions), (0, 0), "seed {seed}");
     }
 }
+
+#[test]
+fn the_realistic_configuration_is_modelled_latency_with_the_shorter_protocol_and_its_plans_arrive_in_time() {
+    let text = include_str!("../../../configs/realistic.toml");
+    let realistic = Config::from_toml_str(text).expect("configs/realistic.toml loads");
+    let mut expected = Config::default();
+    expected.latency.mode = LatencyMode::Modelled;
+    expected.negotiation.speaking = colmin_negotiate::Speaking::AtOnce;
+    expected.negotiation.candidate_plans = colmin_negotiate::CandidatePlans::Rules;
+    assert_eq!(realistic, expected, "nothing but these three differs from the defaults");
+    // lm_left_right_02, seed 0: under the paper's protocol no plan arrives in time; under the
+    // shorter one, round 1's plan arrives, and is refused because it would reverse the order
+    // the interim plan drives.
+    let paper = colmin("lm_left_right_02", 0, &modelled(120.0));
+    let short = colmin("lm_left_right_02", 0, &realistic);
+    let first_arrival =
+        |r: &EpisodeResult| r.records[0].arrivals.first().map(|a| (a.time_s, a.refused.clone().unwrap_or_default()));
+    let (at, why) = first_arrival(&short).expect("a plan arrived");
+    assert!(at < 2.5 && why.starts_with("reverses the order"), "{at} s: {why}");
+    assert!(paper.records[0].arrivals.iter().all(|a| a.refused.is_some()), "{:?}", paper.records[0].arrivals);
+    assert_eq!((short.collisions, paper.collisions), (0, 0));
+}
