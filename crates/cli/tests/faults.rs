@@ -359,6 +359,19 @@ fn doctor_negotiate_runs_every_round_through_the_server_and_fails_on_a_fallback(
     // Feedback from the rules (the default): no shallow-reflection call to try.
     assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains("shallow_reflection")), "{out}");
     assert!(out.contains("trial   3 rounds"), "{out}");
+    // With the candidate step by rules, the candidates model is not called.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("rules.toml");
+    std::fs::write(&config, "[negotiation]\ncandidate_plans = \"rules\"\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_colmin"))
+        .args(["doctor", "--llm", &server.url, "--model", "m1", "--timeout", "5", "--negotiate", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains("candidates")), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("trial   ok") && l.contains("negotiator")), "{out}");
     server.stop();
     // Half the calls faulty (seed 0): the one-field probes get through, real requests do not.
     let server = Server::start(&["--model", "m1", "--fail-rate", "0.5", "--seed", "0"]);
