@@ -1,17 +1,18 @@
-//! The evaluator's candidate step by rules (`negotiation.candidate_plans = "rules"`): K distinct
-//! joint plans from a round's messages, without a model call. It is exactly what the embedded
+//! The evaluator's candidate step by rules (`negotiation.candidate_plans = "rules"`): up to K
+//! distinct joint plans from a round's messages, without a model call. It is exactly what the embedded
 //! candidates model answers (which calls it), so with the embedded model the two settings
 //! choose the same plans and differ only in the call, its tokens and its time.
 
 use crate::protocol::{NamedPlan, Proposal};
 use colmin_drive::SpeedIntent;
 
-/// K distinct joint plans for `members` from the round's messages: what everyone proposed
-/// first, each message's joint plan by rank (every vehicle's first message, then its second,
-/// ...; a vehicle a message does not mention keeps its own first choice), each plan with a STOP
-/// followed by its gentler form (SLOWER for STOP), then everyone slower, then the first choices
-/// with one vehicle's intent changed; the first `k` distinct (at least one). A member that said
-/// nothing counts as KEEP.
+/// Up to K distinct joint plans for `members` from the round's messages, and only from them:
+/// what everyone proposed first, then each message's joint plan by rank (every vehicle's first
+/// message, then its second, ...; a vehicle a message does not mention keeps its own first
+/// choice), each plan with a STOP followed by its gentler form (SLOWER for STOP); the first `k`
+/// distinct, at least one. Messages that give fewer than K distinct plans give fewer: nothing
+/// is added that no vehicle proposed (a negotiator whose messages all say the same gets one
+/// plan, its own). A member that said nothing counts as KEEP.
 pub fn candidate_plans<'a>(
     members: impl IntoIterator<Item = &'a str>,
     messages: &[Proposal],
@@ -42,15 +43,6 @@ pub fn candidate_plans<'a>(
             }
         }
         push(plan);
-    }
-    pool.push(first.keys().map(|id| (id.clone(), SpeedIntent::Slower)).collect());
-    // Should K be more than these: one vehicle's intent changed in the first choices.
-    for id in first.keys() {
-        for i in SpeedIntent::ALL {
-            let mut plan = first.clone();
-            plan.insert(id.clone(), i);
-            pool.push(plan);
-        }
     }
     let mut out: Vec<NamedPlan> = Vec::new();
     for plan in pool {
@@ -125,7 +117,7 @@ mod tests {
         ];
         let plans = candidate_plans(["cav1", "cav2"], &messages, 8);
         assert_eq!(
-            plans[..5],
+            plans,
             [
                 plan(&[("cav1", Faster), ("cav2", Faster)]), // the first choices
                 plan(&[("cav1", Faster), ("cav2", Stop)]),   // cav1's first message
@@ -134,29 +126,35 @@ mod tests {
                 plan(&[("cav1", Slower), ("cav2", Faster)]),
             ]
         );
-        // Second-rank messages repeat these plans; then everyone slower.
-        assert_eq!(plans[5], plan(&[("cav1", Slower), ("cav2", Slower)]));
-        // Distinct, K of them.
-        assert_eq!(plans.len(), 8);
-        assert!(plans.iter().enumerate().all(|(i, p)| !plans[..i].contains(p)));
+        // The second-rank messages repeat these plans, and nothing else is added: five
+        // distinct plans although K is 8. With K = 4, the first four.
+        assert_eq!(candidate_plans(["cav1", "cav2"], &messages, 4), plans[..4]);
     }
 
     #[test]
-    fn k_plans_at_most_and_at_least_one_and_a_silent_member_keeps() {
+    fn at_most_k_and_at_least_one_plan_only_from_the_messages_and_a_silent_member_keeps() {
         let messages = [says("cav1", Stop, &[("cav2", Faster)])];
-        for k in [0, 1, 2, 3, 4] {
+        // The first choices (cav2 said nothing: KEEP), its gentler form, cav1's message's plan
+        // and its gentler form.
+        let all = [
+            plan(&[("cav1", Stop), ("cav2", Keep), ("cav3", Keep)]),
+            plan(&[("cav1", Slower), ("cav2", Keep), ("cav3", Keep)]),
+            plan(&[("cav1", Stop), ("cav2", Faster), ("cav3", Keep)]),
+            plan(&[("cav1", Slower), ("cav2", Faster), ("cav3", Keep)]),
+        ];
+        for k in [0, 1, 2, 3, 4, 5] {
             let plans = candidate_plans(["cav1", "cav2", "cav3"], &messages, k);
-            assert_eq!(plans.len(), k.max(1), "k = {k}");
-            // cav3 said nothing and nobody asked anything of it: KEEP in the first plan.
-            assert_eq!(plans[0], plan(&[("cav1", Stop), ("cav2", Keep), ("cav3", Keep)]));
+            assert_eq!(plans, all[..k.clamp(1, 4)], "k = {k}");
         }
         // A message's wish for a vehicle outside the group is not a plan's.
         let stray = [says("cav1", Keep, &[("cav9", Stop)])];
         let plans = candidate_plans(["cav1", "cav2"], &stray, 4);
-        assert!(plans.iter().all(|p| p.len() == 2 && !p.contains_key("cav9")));
-        // No message at all: the first choices are everyone KEEP, then single changes.
-        let plans = candidate_plans(["cav1", "cav2"], &[], 4);
-        assert_eq!(plans[0], plan(&[("cav1", Keep), ("cav2", Keep)]));
-        assert_eq!(plans.len(), 4);
+        assert_eq!(plans, [plan(&[("cav1", Keep), ("cav2", Keep)])]);
+        // Every message the same (a negotiator that always answers FASTER for everyone): one
+        // plan, the one it proposed; no plan it did not propose is made up for it.
+        let same = [says("cav1", Faster, &[("cav2", Faster)]), says("cav2", Faster, &[("cav1", Faster)])];
+        assert_eq!(candidate_plans(["cav1", "cav2"], &same, 4), [plan(&[("cav1", Faster), ("cav2", Faster)])]);
+        // No message at all: everyone KEEP.
+        assert_eq!(candidate_plans(["cav1", "cav2"], &[], 4), [plan(&[("cav1", Keep), ("cav2", Keep)])]);
     }
 }

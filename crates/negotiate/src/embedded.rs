@@ -23,11 +23,11 @@
 //! - **Strategies**: aggressive (me FASTER, partners STOP), safe (me STOP, partners FASTER),
 //!   compromise (the side that yields only slows), alternative (the plan the traffic rules
 //!   give, greedy over the priority order), listed with the stance's preferred one first.
-//! - **Candidates** come from the round's messages only: the plan everyone proposed first, then
-//!   each message's joint plan (every vehicle's first message, then its second, ...; a vehicle a
-//!   message does not mention keeps its own first choice), each followed by its gentler form
-//!   (SLOWER instead of STOP), then everyone slower, then the first choices with one vehicle's
-//!   intent changed; the first K distinct, as bare plans.
+//! - **Candidates** come from the round's messages only ([`aggregate::candidate_plans`]): the
+//!   plan everyone proposed first, then each message's joint plan (every vehicle's first
+//!   message, then its second, ...; a vehicle a message does not mention keeps its own first
+//!   choice), each followed by its gentler form (SLOWER instead of STOP); the first K distinct,
+//!   as bare plans, fewer when the messages give fewer (nothing no vehicle proposed is added).
 //! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
 //!   plan gives it its first-choice intent, 1 - 0.25 i for its i-th alternative, 0.1 for an
 //!   intent it did not offer; the mean x 100.
@@ -490,8 +490,8 @@ mod tests {
         };
         let got = plans(&EmbeddedModel::default().answer(&ctx, 0));
         let plan = |a, b| -> NamedPlan { [("cav1".to_string(), a), ("cav2".to_string(), b)].into_iter().collect() };
-        assert_eq!(got.len(), 4);
-        assert_eq!(got[..3], [plan(Slower, Slower), plan(Slower, Keep), plan(Keep, Slower)]);
+        // The first choices and each message's plan: three, although K is 4.
+        assert_eq!(got, [plan(Slower, Slower), plan(Slower, Keep), plan(Keep, Slower)]);
         assert!(!got.contains(&plan(Faster, Stop)), "{got:?}");
         assert!(!got.contains(&plan(Faster, Slower)), "{got:?}");
     }

@@ -22,9 +22,8 @@ pub enum CandidatePlans {
     #[default]
     Model,
     /// By rules from the messages alone, no call: every vehicle's first choice, each message's
-    /// joint plan by rank, each followed by its gentler form, everyone slower, then single
-    /// changes of the first choices (`aggregate::candidate_plans`, what the embedded candidates
-    /// model answers).
+    /// joint plan by rank, each followed by its gentler form; up to K, nothing no vehicle
+    /// proposed (`aggregate::candidate_plans`, what the embedded candidates model answers).
     Rules,
 }
 
