@@ -10,9 +10,9 @@ use colmin_drive::SpeedIntent;
 /// what everyone proposed first, then each message's joint plan by rank (every vehicle's first
 /// message, then its second, ...; a vehicle a message does not mention keeps its own first
 /// choice), each plan with a STOP followed by its gentler form (SLOWER for STOP); the first `k`
-/// distinct, at least one. Messages that give fewer than K distinct plans give fewer: nothing
-/// is added that no vehicle proposed (a negotiator whose messages all say the same gets one
-/// plan, its own). A member that said nothing counts as KEEP.
+/// distinct, at least one. Messages that give fewer than K distinct plans give fewer: nothing is
+/// added but the messages' plans and their gentler forms (a negotiator whose messages all say
+/// the same, with no STOP, gets one plan, its own). A member that said nothing counts as KEEP.
 pub fn candidate_plans<'a>(
     members: impl IntoIterator<Item = &'a str>,
     messages: &[Proposal],

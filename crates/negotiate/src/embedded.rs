@@ -27,7 +27,7 @@
 //!   plan everyone proposed first, then each message's joint plan (every vehicle's first
 //!   message, then its second, ...; a vehicle a message does not mention keeps its own first
 //!   choice), each followed by its gentler form (SLOWER instead of STOP); the first K distinct,
-//!   as bare plans, fewer when the messages give fewer (nothing no vehicle proposed is added).
+//!   as bare plans, fewer when the messages give fewer (nothing but their plans and gentler forms).
 //! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
 //!   plan gives it its first-choice intent, 1 - 0.25 i for its i-th alternative, 0.1 for an
 //!   intent it did not offer; the mean x 100.
