@@ -22,7 +22,8 @@ pub enum CandidatePlans {
     #[default]
     Model,
     /// By rules from the messages alone, no call: every vehicle's first choice, each message's
-    /// joint plan by rank, each followed by its gentler form; up to K, nothing else (`aggregate::candidate_plans`, what the embedded candidates model answers).
+    /// joint plan by rank, each followed by its gentler form; up to K, nothing else
+    /// (`aggregate::candidate_plans`, what the embedded candidates model answers).
     Rules,
 }
 
