@@ -46,3 +46,5 @@ run latency-short --method colmin --method rule --latency ideal,modelled \
   --set negotiation.candidate_plans=rules --set negotiation.speaking=at_once
 # Every method in the realistic configuration (modelled latency, the shorter protocol).
 run realistic --config configs/realistic.toml
+run negotiators-realistic --config configs/realistic.toml --traffic none --method none --method rule \
+  --method single --method colmin --llm builtin:embedded,builtin:random,builtin:aggressive,builtin:timid
