@@ -48,7 +48,7 @@ pub(super) fn own_intents_and_plans(
         }
         let intent = ag.hold.as_ref().map_or(own, |h| h.intent.min(own));
         if super::debug() {
-            debug_line(world, &cavs[k].name, ag.s, a.speed, &pred, intent, t);
+            debug_line(world, &cavs[k].name, (ag.s, ag.lateral), a.speed, &pred, intent, t);
         }
         plan_into(&cavs[k].route, &pred.planner, intent, &dp.planner, &mut ag.plan);
         ag.intent = intent;
@@ -81,18 +81,19 @@ fn release_resolved(cavs: &[CavSlot], agents: &mut [Agent], active: &[usize], ex
     }
 }
 
-/// `COLMIN_DEBUG=1`: the CAV's own and executed intents and its path obstacle, on stderr.
+/// `COLMIN_DEBUG=1`: the CAV's place on its route (arc length `s` and signed offset `d` from
+/// the route, left positive), its own and executed intents and its path obstacle, on stderr.
 fn debug_line(
     world: &World,
     name: &str,
-    s: f64,
+    (s, d): (f64, f64),
     speed: f64,
     pred: &colmin_drive::predictor::Prediction,
     intent: colmin_drive::SpeedIntent,
     t: f64,
 ) {
     eprintln!(
-        "t={t:.1} {name} s={s:.1} v={speed:.2} own={:?} exec={intent:?} obst={:?}",
+        "t={t:.1} {name} s={s:.1} d={d:.2} v={speed:.2} own={:?} exec={intent:?} obst={:?}",
         pred.intent.speed, pred.obstacle
     );
     if let Some(o) = pred.obstacle {
