@@ -3,7 +3,7 @@
 
 use super::*;
 use colmin_drive::{Direction, SpeedIntent};
-use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Role};
+use colmin_llm::{ChatModel, RecordingModel, Role};
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
 use colmin_negotiate::parse;
@@ -15,7 +15,7 @@ use colmin_negotiate::protocol::{
 use colmin_negotiate::{EmbeddedModel, ModelNegotiation, NegotiationParams, RoleModels, Variant};
 use colmin_openai::testserver::{FakeReply, FakeRequest};
 use serde_json::json;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 fn ids(n: usize) -> Vec<String> {
     (1..=n).map(|i| format!("cav{i}")).collect()
@@ -196,27 +196,11 @@ fn answers_parse_without_repairs_for_any_group() {
     }
 }
 
-/// The embedded model, with the fake server's parameters; keeps every request and its answer.
-struct Recorder {
-    inner: EmbeddedModel,
-    seen: Mutex<Vec<(ChatRequest, String)>>,
-}
-
-impl ChatModel for Recorder {
-    fn name(&self) -> &str {
-        "recorder"
-    }
-    fn chat(&self, r: &ChatRequest) -> Result<ChatResponse, ChatError> {
-        let answer = self.inner.chat(r)?;
-        self.seen.lock().unwrap().push((r.clone(), answer.text.clone()));
-        Ok(answer)
-    }
-}
-
 #[test]
 fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
     let group = colmin_negotiate::testing::crossing_group();
-    let recorder = Arc::new(Recorder { inner: EmbeddedModel::new(competent_params()), seen: Mutex::new(Vec::new()) });
+    // The embedded model, with the fake server's parameters, keeping every request and answer.
+    let recorder = Arc::new(RecordingModel::new(EmbeddedModel::new(competent_params())));
     let model: Arc<dyn ChatModel> = recorder.clone();
     let params = NegotiationParams {
         tau: 1.01,
@@ -226,7 +210,7 @@ fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
     };
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1).negotiate(&group);
     assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
-    let seen = recorder.seen.lock().unwrap();
+    let seen = recorder.seen();
     let mut roles = Vec::new();
     for (request, embedded) in seen.iter() {
         let (system, user) = (&request.messages[0].content, &request.messages[1].content);

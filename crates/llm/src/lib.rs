@@ -56,5 +56,5 @@ pub use chat::{
 };
 pub use extract::{extract_json, repair, ExtractError, Extracted, MAX_MODEL_OUTPUT_BYTES};
 #[cfg(any(test, feature = "test-support"))]
-pub use scripted::ScriptedModel;
+pub use scripted::{RecordingModel, ScriptedModel};
 pub use tokens::{count_prompt_tokens, count_tokens, estimate_prompt_tokens, estimate_tokens};

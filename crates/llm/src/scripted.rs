@@ -166,6 +166,41 @@ impl ChatModel for ScriptedModel {
     }
 }
 
+/// Any model, keeping every request it answered and the text of the answer, oldest first (a
+/// failed request is not kept): the traffic of a negotiation, for tests and measurements.
+pub struct RecordingModel<M> {
+    inner: M,
+    seen: Mutex<Vec<(ChatRequest, String)>>,
+}
+
+impl<M> RecordingModel<M> {
+    /// `inner`, recording from now on.
+    pub fn new(inner: M) -> Self {
+        RecordingModel { inner, seen: Mutex::new(Vec::new()) }
+    }
+
+    /// Every answered request with its answer's text, oldest first.
+    pub fn seen(&self) -> Vec<(ChatRequest, String)> {
+        lock(&self.seen).clone()
+    }
+}
+
+impl<M: ChatModel> ChatModel for RecordingModel<M> {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
+        let answer = self.inner.chat(request)?;
+        lock(&self.seen).push((request.clone(), answer.text.clone()));
+        Ok(answer)
+    }
+
+    fn constrains_output(&self) -> bool {
+        self.inner.constrains_output()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +225,18 @@ mod tests {
         let err = model.chat(&request(Role::Negotiator, "q4"));
         assert!(matches!(err, Err(ChatError::Unavailable(ref m)) if m.contains("negotiator")));
         assert!(matches!(model.chat(&request(Role::DeepReflection, "q5")), Err(ChatError::Unavailable(_))));
+    }
+
+    #[test]
+    fn a_recording_model_keeps_each_answered_request_with_its_answer_and_passes_errors_on() {
+        let model = RecordingModel::new(ScriptedModel::new("inner").with_reply(Role::Consensus, "agreed"));
+        assert_eq!(model.name(), "inner");
+        assert_eq!(model.chat(&request(Role::Consensus, "score")).map(|r| r.text).ok(), Some("agreed".into()));
+        assert!(matches!(model.chat(&request(Role::Consensus, "again")), Err(ChatError::Unavailable(_))));
+        let seen = model.seen();
+        assert_eq!(seen.len(), 1, "the failed request is not kept");
+        assert_eq!((seen[0].0.messages[1].content.as_str(), seen[0].1.as_str()), ("score", "agreed"));
+        assert!(!model.constrains_output());
     }
 
     #[test]

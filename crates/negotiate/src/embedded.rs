@@ -220,19 +220,10 @@ impl EmbeddedModel {
         json!({"messages": ordered.into_iter().take((*k).max(1)).collect::<Vec<_>>()})
     }
 
-    /// K distinct joint plans from the round's messages ([`aggregate::candidate_plans`]).
+    /// Up to K distinct joint plans from the round's messages ([`aggregate::candidate_plans`]).
     fn candidates(ctx: &RoleContext) -> serde_json::Value {
         let RoleContext::Candidates { members, round_messages, k, .. } = ctx else { return json!({}) };
-        let plans = aggregate::candidate_plans(members.iter().map(|s| s.id.as_str()), round_messages, *k);
-        let out: Vec<serde_json::Value> = plans
-            .into_iter()
-            .map(|plan| {
-                let plan_json: serde_json::Map<String, serde_json::Value> =
-                    plan.iter().map(|(k, v)| (k.clone(), json!(v.as_str()))).collect();
-                serde_json::Value::Object(plan_json)
-            })
-            .collect();
-        json!({"candidates": out})
+        json!({"candidates": aggregate::candidate_plans(members.iter().map(|s| s.id.as_str()), round_messages, *k)})
     }
 
     /// One score per plan, in order, by the rubric on the round's messages.

@@ -27,16 +27,6 @@ pub enum CandidatePlans {
     Rules,
 }
 
-impl CandidatePlans {
-    /// Its name in configuration files and results.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            CandidatePlans::Model => "model",
-            CandidatePlans::Rules => "rules",
-        }
-    }
-}
-
 /// What the arrival check does with a plan that arrives after its negotiation started (any
 /// latency) and reverses who goes first in a pair of members, while the plan they hold is safe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -48,16 +38,6 @@ pub enum LateReversal {
     Refuse,
     /// Apply it like any plan that passes the safety check.
     Apply,
-}
-
-impl LateReversal {
-    /// Its name in configuration files and results.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            LateReversal::Refuse => "refuse",
-            LateReversal::Apply => "apply",
-        }
-    }
 }
 
 /// What a conflict group's members drive from the moment the group is detected until its

@@ -316,30 +316,13 @@ mod tests {
     use crate::testing::{conforms, crossing_group};
     use crate::{ModelNegotiation, NegotiationParams, RoleModels, Variant};
     use colmin_llm::Role;
-    use std::sync::{Arc, Mutex};
-
-    /// A reference model that keeps every request and its answer.
-    struct Recorder {
-        inner: ReferenceModel,
-        seen: Mutex<Vec<(ChatRequest, String)>>,
-    }
-
-    impl ChatModel for Recorder {
-        fn name(&self) -> &str {
-            self.inner.name()
-        }
-        fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
-            let r = self.inner.chat(request)?;
-            self.seen.lock().unwrap().push((request.clone(), r.text.clone()));
-            Ok(r)
-        }
-    }
+    use std::sync::Arc;
 
     /// Every request of a CoLMIN negotiation of the crossing group (model feedback, deep
     /// reflection after the first round, a tau no plan reaches), answered by `b`, with the
     /// answers and the transcript's fallbacks.
     fn negotiate(b: Behaviour) -> (Vec<(ChatRequest, String)>, usize) {
-        let rec = Arc::new(Recorder { inner: ReferenceModel::new(b), seen: Mutex::default() });
+        let rec = Arc::new(colmin_llm::RecordingModel::new(ReferenceModel::new(b)));
         let params = NegotiationParams {
             tau: 1.0,
             stop: crate::StopRule::Tau,
@@ -350,7 +333,7 @@ mod tests {
         let m: Arc<dyn ChatModel> = rec.clone();
         let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 3).negotiate(&crossing_group());
         let fallbacks = t.repairs.iter().filter(|r| r.fallback).count();
-        let seen = rec.seen.lock().unwrap().clone();
+        let seen = rec.seen();
         (seen, fallbacks)
     }
 

@@ -85,7 +85,8 @@ fn the_setting_is_read_by_name_and_defaults_to_the_model() {
     assert_eq!(NegotiationParams::default().candidate_plans, CandidatePlans::Model);
     for (name, value) in [("model", CandidatePlans::Model), ("rules", CandidatePlans::Rules)] {
         let p: NegotiationParams = serde_json::from_str(&format!(r#"{{"candidate_plans": "{name}"}}"#)).unwrap();
-        assert_eq!((p.candidate_plans, p.candidate_plans.as_str()), (value, name));
+        let written = serde_json::to_value(&p).unwrap();
+        assert_eq!((p.candidate_plans, written["candidate_plans"].as_str()), (value, Some(name)));
     }
     assert!(serde_json::from_str::<NegotiationParams>(r#"{"candidate_plans": "oracle"}"#).is_err());
 }

@@ -3,35 +3,22 @@
 //! the negotiation's own traffic: the figures `crates/llm/src/tokens.rs` and docs/models.md
 //! quote. `cargo test -p colmin-negotiate --test token_estimate -- --nocapture` prints them.
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
-use colmin_llm::{count_tokens, estimate_tokens, ChatError, ChatModel, ChatRequest, ChatResponse};
+use colmin_llm::{count_tokens, estimate_tokens, RecordingModel};
 use colmin_negotiate::EmbeddedModel;
-
-/// The embedded model, keeping every prompt (all its messages' text) and answer.
-struct Keeping {
-    inner: EmbeddedModel,
-    texts: Mutex<Vec<(String, String)>>,
-}
-
-impl ChatModel for Keeping {
-    fn name(&self) -> &str {
-        "keeping"
-    }
-    fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
-        let answer = self.inner.chat(request)?;
-        let prompt: String = request.messages.iter().map(|m| m.content.as_str()).collect::<Vec<_>>().join("\n");
-        self.texts.lock().unwrap().push((prompt, answer.text.clone()));
-        Ok(answer)
-    }
-}
 
 #[test]
 fn the_estimate_is_close_on_prompts_and_high_on_the_compact_json_answers() {
-    let model = Arc::new(Keeping { inner: EmbeddedModel::default(), texts: Mutex::new(Vec::new()) });
+    let model = Arc::new(RecordingModel::new(EmbeddedModel::default()));
     // One three-round negotiation of two CAVs (`colmin perf --negotiation --vehicles 2`).
     colmin_negotiate::perf::measure_with(model.clone(), 1, 4, 2);
-    let texts = model.texts.lock().unwrap();
+    // Every prompt (all its messages' text) and answer.
+    let texts: Vec<(String, String)> = model
+        .seen()
+        .into_iter()
+        .map(|(r, a)| (r.messages.iter().map(|m| m.content.as_str()).collect::<Vec<_>>().join("\n"), a))
+        .collect();
     let sum = |f: &dyn Fn(&str) -> u64, answers: bool| -> u64 {
         texts.iter().map(|(p, a)| f(if answers { a } else { p })).sum()
     };

@@ -469,10 +469,12 @@ impl Negotiations {
 /// at least one usable model answer; the members still driving, re-planned under it from the
 /// host's view now (a fresh request, the negotiate crate's evaluator), must be safe (lowest
 /// safety among members and the objects they perceive at least the conflict threshold) or
-/// safer than under the plan they hold now (the interim plan, or an earlier round's). It then
-/// holds until the closest approach of the members' own plans as they stand now, plus
-/// `hold_extra_s` (in the control step the negotiation started in: the hold it was detected
-/// with).
+/// safer than under the plan they hold now (the interim plan, or an earlier round's), and
+/// safe outright when any model call behind it fell back. A plan that arrives after its
+/// negotiation started must not reverse who goes first in a pair of members while the held
+/// plan is safe (`negotiation.late_reversal`). It then holds until the closest approach of the
+/// members' own plans as they stand now, plus `hold_extra_s` (in the control step the
+/// negotiation started in: the hold it was detected with).
 fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Result<(), Refusal> {
     let members: Vec<usize> =
         p.members.iter().copied().filter(|k| scene.active.contains(k) && agents[*k].running()).collect();
@@ -486,12 +488,16 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
     if a.all_failed {
         return Err(Refusal::Unsafe("every model call fell back: no negotiated plan".into()));
     }
+    // Seconds since the negotiation started: states have moved on since it chose the plan.
+    let waited = scene.t - p.started;
     let hold_for = {
         let request = request(scene, agents, &members, 0, Vec::new());
         let mut ev = Evaluator::new(&request);
         let params = &scene.config.negotiation;
-        let plan = ev.evaluate(&executed_names(agents, scene, &members, &a.plan), params);
-        let held = ev.evaluate(&held_names(agents, scene, &members), params);
+        let (arriving, holding) =
+            (executed_names(agents, scene, &members, &a.plan), held_names(agents, scene, &members));
+        let plan = ev.evaluate(&arriving, params);
+        let held = ev.evaluate(&holding, params);
         let threshold = scene.config.drive.conflict.safety_threshold;
         if plan.safety < threshold && plan.safety <= held.safety {
             return Err(Refusal::Unsafe(format!(
@@ -508,20 +514,18 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
                 plan.safety
             )));
         }
-        // Late (states have moved on since the negotiation chose it): a plan that swaps who
-        // goes first in a pair, while what the members drive is safe, stops the one that has
-        // been going and starts the one that has been yielding, both mid-approach.
-        if scene.t - p.started >= 1e-9 && held.safety >= threshold && params.late_reversal == LateReversal::Refuse {
-            let arriving = executed_names(agents, scene, &members, &a.plan);
-            if let Some((x, y)) = reversed_pair(&held_names(agents, scene, &members), &arriving) {
+        // Late: a plan that swaps who goes first in a pair, while what the members drive is
+        // safe, stops the one that has been going and starts the one that has been yielding,
+        // both mid-approach.
+        if waited >= 1e-9 && held.safety >= threshold && params.late_reversal == LateReversal::Refuse {
+            if let Some((x, y)) = reversed_pair(&holding, &arriving) {
                 return Err(Refusal::Unsafe(format!(
-                    "reverses the order {x} and {y} drive under the held plan (safe, {:.2}) {:.2} s after its negotiation started",
-                    held.safety,
-                    scene.t - p.started
+                    "reverses the order {x} and {y} drive under the held plan (safe, {:.2}) {waited:.2} s after its negotiation started",
+                    held.safety
                 )));
             }
         }
-        if scene.t - p.started < 1e-9 {
+        if waited < 1e-9 {
             p.hold_for
         } else {
             ev.evaluate(&NamedPlan::new(), params);
@@ -535,15 +539,13 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
 /// The first pair of members (by name) of which one goes (KEEP, FASTER) and the other yields
 /// (SLOWER, STOP) under `held`, and the other way round under `arriving`.
 fn reversed_pair(held: &NamedPlan, arriving: &NamedPlan) -> Option<(String, String)> {
-    let goes = |i: SpeedIntent| matches!(i, SpeedIntent::Keep | SpeedIntent::Faster);
+    let goes = |plan: &NamedPlan, id: &str| matches!(plan[id], SpeedIntent::Keep | SpeedIntent::Faster);
     let ids: Vec<&String> = held.keys().filter(|id| arriving.contains_key(*id)).collect();
     for (n, x) in ids.iter().enumerate() {
         for y in &ids[n + 1..] {
-            let (hx, hy, ax, ay) = (held[*x], held[*y], arriving[*x], arriving[*y]);
-            let flipped = |first: SpeedIntent, second: SpeedIntent, a: SpeedIntent, b: SpeedIntent| {
-                goes(first) && !goes(second) && !goes(a) && goes(b)
-            };
-            if flipped(hx, hy, ax, ay) || flipped(hy, hx, ay, ax) {
+            // One goes and the other yields under each plan, and x changed sides.
+            let ordered = |plan: &NamedPlan| goes(plan, x) != goes(plan, y);
+            if ordered(held) && ordered(arriving) && goes(held, x) != goes(arriving, x) {
                 return Some(((*x).clone(), (*y).clone()));
             }
         }
