@@ -381,7 +381,8 @@ fn doctor_negotiate_runs_every_round_through_the_server_and_fails_on_a_fallback(
     assert!(!o.status.success(), "{out}");
     assert!(out.lines().any(|l| l.starts_with("trial   FAILED")), "{out}");
     assert!(err.contains("the trial negotiation fell back on") && err.contains("in round"), "{err}");
-    assert_eq!(err.matches("error:").count(), 1, "said once: {err}");
+    // Said once (the cause it quotes may hold `error:` itself: "model error: ...").
+    assert_eq!(err.lines().filter(|l| l.starts_with("error:")).count(), 1, "said once: {err}");
     server.stop();
 }
 

@@ -34,19 +34,16 @@ pub fn template(role: Role) -> &'static str {
 /// reads them once) and the state of the negotiation (the user message).
 pub const STATE_MARKER: &str = "\n[state]\n";
 
-/// What every system message starts with, before the role's instructions.
-pub const PREAMBLE: &str = "You negotiate for connected autonomous vehicles. Answer with JSON only.\n\n";
-
 /// A rendered prompt's instructions and state (all state when it has no marker).
 pub fn split(prompt: &str) -> (&str, &str) {
     prompt.split_once(STATE_MARKER).unwrap_or(("", prompt))
 }
 
-/// The system message (the [`PREAMBLE`] and the instructions) and the user message (the
-/// state) of a rendered prompt.
+/// The system message (the role's instructions) and the user message (the state) of a
+/// rendered prompt.
 pub fn messages(prompt: &str) -> (String, String) {
     let (instructions, state) = split(prompt);
-    (format!("{PREAMBLE}{instructions}"), state.to_string())
+    (instructions.to_string(), state.to_string())
 }
 
 /// The byte offset of the first occurrence of `needle` in `haystack`, as `str::find` gives it:
@@ -117,12 +114,12 @@ pub fn unrender<'a>(template: &'a str, text: &'a str) -> Option<Vec<(&'a str, &'
 // The lines inside the placeholders' values.
 
 /// Another member, in the negotiator's prompt.
-const OTHER_LINE: &str = "- {{id}}: {{distance}} m away ({{sector}}), {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
+const OTHER_LINE: &str = "- {{id}}: {{sector}} {{distance}} m, {{heading}}, {{speed}} m/s, intent {{intent}}, {{direction}}, conflict point in {{to_conflict}} m ({{eta}} s)";
 /// The asking vehicle's direction, in the negotiator's prompt.
-const MY_DIRECTION: &str = "{{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at this speed";
+const MY_DIRECTION: &str = "{{direction}}, conflict point in {{to_conflict}} m ({{eta}} s)";
 /// A member, in the evaluator's and the deep reflection's situation.
 const SITUATION_LINE: &str =
-    "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, conflict point in {{to_conflict}} m, {{eta}} s at its speed";
+    "- {{id}}: {{speed}} m/s, {{intent}}, {{direction}}, conflict point in {{to_conflict}} m ({{eta}} s)";
 /// A pair of members whose paths conflict.
 const CONFLICT_LINE: &str = "- {{a}} and {{b}}";
 /// A message of a round (`intents`: its own intent, then `, asks PLAN` when it asks anything).
@@ -135,7 +132,7 @@ const JUDGED_LINE: &str = "- plan {{n}}: {{plan}} (safety {{safety}}, efficiency
 const BEST_SO_FAR_LINE: &str =
     "{{plan}}: safety {{safety}}, efficiency {{efficiency}}, consensus {{consensus}}, total {{total}}";
 /// Its pairwise safety (the pairs joined by `, `), on the next line when it has any.
-const BEST_SO_FAR_PAIRS: &str = "pairwise safety: {{pairs}}";
+const BEST_SO_FAR_PAIRS: &str = "pair safety: {{pairs}}";
 /// What a message asks of the others, after its own intent.
 const ASKS: &str = ", asks ";
 /// A pair's safety, in the shallow reflection's prompt.
@@ -144,10 +141,12 @@ const PAIR_LINE: &str = "- {{a}} and {{b}}: {{safety}}";
 const ROUND_LINE: &str = "Round {{n}}:";
 /// A candidate of a round in the history (` (best)` follows the best one's).
 const PLAN_LINE: &str = "  plan {{n}}: {{plan}} -> S {{safety}} E {{efficiency}} C {{consensus}} total {{total}}";
+/// A round's messages in the history when they are the earlier round `n`'s, every one.
+const SAME_MESSAGES: &str = "- the same messages as in round {{n}}";
 /// The mark of a round's best candidate.
 const BEST: &str = " (best)";
 /// The pairwise safety of a round's best candidate in the history (the pairs joined by `, `).
-const BEST_PAIRS_LINE: &str = "  pairwise safety of plan {{n}}: {{pairs}}";
+const BEST_PAIRS_LINE: &str = "  pair safety of plan {{n}}: {{pairs}}";
 /// A pair's safety in [`BEST_PAIRS_LINE`].
 const PAIR_ENTRY: &str = "{{a}} and {{b}} {{safety}}";
 /// A round's feedback in the history (the lines joined by `; `).
@@ -406,8 +405,8 @@ fn best_so_far_into(out: &mut String, best: &Option<Candidate>) {
     }
 }
 
-/// The rounds so far: each round's messages, its candidate plans with their scores, its
-/// feedback (`(first round)` before the first).
+/// The rounds so far: each round's messages (one line when they are the round before's, every
+/// one), its candidate plans with their scores, its feedback (`(first round)` before the first).
 pub fn history_text(h: &[RoundSummary]) -> String {
     let mut s = String::new();
     history_into(&mut s, h);
@@ -419,10 +418,13 @@ fn history_into(s: &mut String, h: &[RoundSummary]) {
         s.push_str(FIRST_ROUND);
         return;
     }
-    for r in h {
+    for (i, r) in h.iter().enumerate() {
         render_into(s, ROUND_LINE, &[("n", V::N(r.index + 1))]);
         s.push('\n');
-        proposals_into(s, &r.proposals);
+        match i.checked_sub(1).map(|j| &h[j]).filter(|p| !r.proposals.is_empty() && p.proposals == r.proposals) {
+            Some(earlier) => render_into(s, SAME_MESSAGES, &[("n", V::N(earlier.index + 1))]),
+            None => proposals_into(s, &r.proposals),
+        }
         s.push('\n');
         for (i, c) in r.candidates.iter().enumerate() {
             let sc = &c.scores;
@@ -648,11 +650,10 @@ impl PromptView {
 }
 
 /// Reads a request's system and user messages back into what [`build`] made them from. The
-/// role is the one whose instructions the system message holds (after the [`PREAMBLE`]); the
-/// error says what does not follow the templates. Text a model wrote (messages, feedback,
+/// role is the one whose instructions the system message holds; the error says what does not
+/// follow the templates. Text a model wrote (messages, feedback,
 /// rules) is read back as written unless it contains a line of the prompt's structure.
-pub fn decode(system: &str, user: &str) -> Result<PromptView, String> {
-    let instructions = system.strip_prefix(PREAMBLE).unwrap_or(system);
+pub fn decode(instructions: &str, user: &str) -> Result<PromptView, String> {
     for role in Role::ALL {
         let (head, state) = split(template(role));
         let Some(mut vars) = unrender(head, instructions) else { continue };
@@ -949,9 +950,17 @@ fn read_history(text: &str) -> Result<Vec<RoundSummary>, String> {
         while let Some(l) = lines.next_if(|l| !structure(l)) {
             messages.push(l);
         }
+        let proposals = match messages.as_slice() {
+            [one] if unrender(SAME_MESSAGES, one).is_some() => {
+                let same: usize = line(SAME_MESSAGES, one)?.number("n")?;
+                let earlier = rounds.iter().find(|r| r.index + 1 == same).ok_or("the same messages as no round")?;
+                earlier.proposals.clone()
+            }
+            _ => read_proposals(&messages.join("\n"))?,
+        };
         let mut round = RoundSummary {
             index: n.checked_sub(1).ok_or("round 0 in the history")?,
-            proposals: read_proposals(&messages.join("\n"))?,
+            proposals,
             candidates: Vec::new(),
             best: 0,
             feedback: Vec::new(),
@@ -1107,6 +1116,33 @@ mod tests {
         assert!(unrender("{{a}}{{b}}", "xy").is_none());
         // A value that holds the text after its placeholder is cut there (and the rest fails).
         assert!(unrender("{{a}}, {{b}}.", "x, y, z.").unwrap() == [("a", "x"), ("b", "y, z")]);
+    }
+
+    #[test]
+    fn a_round_that_repeats_the_round_before_is_one_line_of_the_history() {
+        let said = |intent: SpeedIntent| Proposal {
+            vehicle: "cav1".into(),
+            strategy: Strategy::Aggressive,
+            my_intent: intent,
+            others: [("cav2".to_string(), SpeedIntent::Stop)].into_iter().collect(),
+            text: "I go first; cav2, stop.".into(),
+        };
+        let round = |index: usize, intent: SpeedIntent| RoundSummary {
+            index,
+            proposals: vec![said(intent), Proposal { vehicle: "cav2".into(), ..said(SpeedIntent::Stop) }],
+            candidates: Vec::new(),
+            best: 0,
+            feedback: Vec::new(),
+        };
+        let h = [round(0, SpeedIntent::Faster), round(1, SpeedIntent::Faster), round(2, SpeedIntent::Keep)];
+        let text = history_text(&h);
+        // Round 2 is written as a reference to round 1; round 3 differs and is written out.
+        assert_eq!(text.matches("I go first; cav2, stop.").count(), 4, "{text}");
+        assert!(text.contains("Round 2:\n- the same messages as in round 1\n"), "{text}");
+        assert_eq!(read_history(&text).unwrap(), h);
+        // A reference to a round the history does not hold is an error, not an empty round.
+        let bad = text.replace("as in round 1", "as in round 7");
+        assert!(read_history(&bad).unwrap_err().contains("no round"), "{bad}");
     }
 
     #[test]

@@ -74,7 +74,7 @@ fn vehicles_speak_in_order_of_their_distance_sum_and_hear_the_earlier_speakers()
         .map(|r| r.last_user_text().unwrap_or("").to_string())
         .collect();
     assert!(asked[0].starts_with("You are cav1"));
-    assert!(asked[0].contains("Messages so far this round:\n(none yet)"));
+    assert!(asked[0].contains("Messages this round:\n(none yet)"));
     assert!(asked[1].starts_with("You are cav2") && asked[1].contains("- cav1 [safe]: STOP: \"after you\""));
     assert!(asked[2].contains("- cav2 [safe]"));
 }

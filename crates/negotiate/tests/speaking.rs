@@ -106,7 +106,7 @@ fn at_once_no_negotiator_hears_this_rounds_messages_but_each_hears_the_earlier_r
     assert_eq!(prompts.len(), 9);
     for (n, r) in prompts.iter().enumerate() {
         let text = r.last_user_text().unwrap_or("");
-        assert!(text.contains("Messages so far this round:\n(none yet)"), "prompt {n}: {text}");
+        assert!(text.contains("Messages this round:\n(none yet)"), "prompt {n}: {text}");
         assert!(!text.contains("[safe]: STOP"), "prompt {n} quotes a message: {text}");
         assert_eq!(!text.contains("(first round)"), n >= 3, "prompt {n}: the best plan so far from round 2 on");
     }
