@@ -31,7 +31,7 @@
 //! - **Consensus** by rubric, one score per plan of the round: each vehicle scores 1 when the
 //!   plan gives it its first-choice intent, 1 - 0.25 i for its i-th alternative, 0.1 for an
 //!   intent it did not offer; the mean x 100.
-//! - **Messages are short** (at most 80 characters), since later speakers and the candidates
+//! - **Messages are short** (at most 60 characters), since later speakers and the candidates
 //!   call quote them.
 //! - **Reflections** name vehicles and actions: pairs in conflict, and for deep reflection the
 //!   vehicle that should yield by the rules, with the rounds it insisted, as "X must yield to Y".
@@ -189,14 +189,15 @@ impl EmbeddedModel {
         let mine_alt = greedy.get(&me.id).copied().unwrap_or(SpeedIntent::Keep);
         let alt_asks: serde_json::Map<String, serde_json::Value> =
             partners.iter().filter_map(|p| greedy.get(*p).map(|i| ((*p).clone(), json!(i.as_str())))).collect();
-        let names = short_names(&partners);
-        // What a message says to its partners, or nothing when it has none (a group the
-        // caller sent without conflicts).
+        let names = partners.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" and ");
+        // What a message says to its partners (`all of you` when their names would make it
+        // longer than a message may be), or nothing when it has none (a group the caller sent
+        // without conflicts).
         let say = |mine: &str, theirs: &str| {
             if names.is_empty() {
                 format!("{mine}.")
             } else {
-                format!("{mine}; {names}, {theirs}.")
+                short_text(format!("{mine}; {names}, {theirs}."), &format!("{mine}; all of you, {theirs}."))
             }
         };
         let aggressive = json!({"strategy": "aggressive", "my_intent": "FASTER", "others": asks(SpeedIntent::Stop),
@@ -362,17 +363,6 @@ fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Va
 /// the chaos routes: 10 collisions against none; see docs/performance.md.
 const ALTERNATIVE_STEP: f64 = 0.25;
 
-/// The partners as a message names them: `cav2 and cav3`, or `all of you` when that would not
-/// fit a short message.
-fn short_names(partners: &[&String]) -> String {
-    let names = partners.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" and ");
-    if names.chars().count() > 40 {
-        "all of you".to_string()
-    } else {
-        names
-    }
-}
-
 /// `text`, or `instead` when `text` is longer than a message may be.
 fn short_text(text: String, instead: &str) -> String {
     if text.chars().count() <= crate::parse::MESSAGE_CHARS {
@@ -532,6 +522,36 @@ mod tests {
         assert!(alone.iter().all(|t| !t.contains(" ,") && !t.contains("; ,")), "{alone:?}");
         let paired = texts(vec![("cav1".into(), "cav2".into())]);
         assert!(paired.contains(&"I go first; cav2, stop.".to_string()), "{paired:?}");
+    }
+
+    #[test]
+    fn a_message_to_many_partners_names_them_as_all_of_you_and_fits() {
+        // cav1 yields to four partners: named one by one, its messages would be too long.
+        let RoleContext::Negotiator { me, others, .. } = negotiator_ctx(Vec::new(), 0, None) else { unreachable!() };
+        let mut others = others;
+        for id in ["cav3", "cav4", "cav5"] {
+            others.push(VehicleView { id: id.into(), ..others[0].clone() });
+        }
+        let me = SelfView { direction: Direction::TurnLeft, eta_s: 9.0, ..me };
+        let conflicts = others.iter().map(|o| ("cav1".to_string(), o.id.clone())).collect();
+        let ctx = RoleContext::Negotiator {
+            me,
+            others,
+            conflicts,
+            round: 0,
+            round_messages: Vec::new(),
+            best_so_far: None,
+            feedback: Vec::new(),
+            rule: None,
+            k: 4,
+        };
+        let a = EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.0, ..Default::default() }).answer(&ctx, 0);
+        let texts: Vec<&str> = a["messages"].as_array().unwrap().iter().map(|m| m["text"].as_str().unwrap()).collect();
+        assert!(texts.iter().all(|t| t.chars().count() <= crate::parse::MESSAGE_CHARS), "{texts:?}");
+        // "I slow down; cav2 and cav3 and cav4 and cav5, keep your speed." is 62 characters.
+        assert!(texts.contains(&"I slow down; all of you, keep your speed."), "{texts:?}");
+        // The shorter ones still name them.
+        assert!(texts.contains(&"I stop; cav2 and cav3 and cav4 and cav5, go first."), "{texts:?}");
     }
 
     #[test]

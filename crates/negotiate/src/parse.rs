@@ -18,7 +18,7 @@ pub struct Parsed<T> {
 
 /// The most characters of the free text a negotiator writes (a message's text) and that later
 /// prompts quote; longer text is cut there, and the cut recorded as a repair.
-pub const MESSAGE_CHARS: usize = 80;
+pub const MESSAGE_CHARS: usize = 60;
 
 /// The most characters kept of a candidate's reason or a consensus analysis (never quoted in a
 /// later prompt, kept in the transcript).
@@ -336,7 +336,7 @@ mod tests {
         let text = format!(r#"{{"messages": [{{"strategy": "safe", "my_intent": "STOP", "text": "{long}"}}]}}"#);
         let p = proposals(&text, "cav1", &ids(), 4).unwrap();
         assert_eq!(p.value[0].text.chars().count(), MESSAGE_CHARS);
-        assert!(p.repairs.iter().any(|r| r.contains("text cut to 80")), "{:?}", p.repairs);
+        assert!(p.repairs.iter().any(|r| r.contains("text cut to 60")), "{:?}", p.repairs);
     }
 
     #[test]
