@@ -651,8 +651,8 @@ impl PromptView {
 
 /// Reads a request's system and user messages back into what [`build`] made them from. The
 /// role is the one whose instructions the system message holds; the error says what does not
-/// follow the templates. Text a model wrote (messages, feedback,
-/// rules) is read back as written unless it contains a line of the prompt's structure.
+/// follow the templates. Text a model wrote (messages, feedback, rules) is read back as written
+/// unless it contains a line of the prompt's structure.
 pub fn decode(instructions: &str, user: &str) -> Result<PromptView, String> {
     for role in Role::ALL {
         let (head, state) = split(template(role));
