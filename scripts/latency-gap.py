@@ -1,0 +1,96 @@
+#!/usr/bin/env python3
+"""How much further a reference negotiator falls below the embedded model under modelled
+latency than under ideal latency, paired by route.
+
+    scripts/latency-gap.py OUT [--method colmin] [--model builtin:random]
+
+OUT is a `colmin bench` directory run with `--llm builtin:embedded,MODEL --latency
+ideal,modelled`. For each route: the mean over its seeds of MODEL's time loss per CAV (and DS)
+minus the embedded model's, under each latency mode, and the difference of the two gaps
+(modelled - ideal). Prints the means over routes with 95 % t-intervals over the routes (the
+summary's paired tables give each gap alone; this gives their difference, whose interval says
+whether the gap really widened).
+"""
+import argparse
+import json
+import math
+import statistics
+import sys
+from collections import defaultdict
+
+Z975 = 1.959963984540054
+
+
+def t975(df):
+    """The 0.975 quantile of Student's t with df degrees of freedom (Cornish-Fisher expansion;
+    within 0.003 of the exact value at df = 5, 0.0001 from df = 10 on)."""
+    z = Z975
+    return (
+        z
+        + (z**3 + z) / (4 * df)
+        + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+        + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * df**3)
+    )
+
+
+def interval(xs):
+    if len(xs) < 2:
+        return (xs[0] if xs else float("nan")), float("nan")
+    return statistics.mean(xs), t975(len(xs) - 1) * statistics.stdev(xs) / math.sqrt(len(xs))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out")
+    ap.add_argument("--method", default="colmin")
+    ap.add_argument("--model", default="builtin:random")
+    a = ap.parse_args()
+    # (route, traffic) -> (model, latency, seed) -> (time loss per CAV, DS)
+    runs = defaultdict(dict)
+    try:
+        lines = open(f"{a.out}/results.jsonl", encoding="utf-8")
+    except OSError as e:
+        sys.exit(f"latency-gap: {e}")
+    for line in lines:
+        r = json.loads(line)
+        if r["method"] != a.method or not r["cavs"]:
+            continue
+        model = r.get("model") or "builtin:embedded"
+        if model not in ("builtin:embedded", a.model):
+            continue
+        loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
+        runs[(r["scenario"], r["traffic"])][(model, r.get("latency") or "ideal", r["seed"])] = (loss, r["ds"])
+    by_traffic = defaultdict(lambda: defaultdict(list))
+    for (route, traffic), d in runs.items():
+        seeds = sorted({k[2] for k in d})
+
+        def gap(latency, i):
+            pairs = [(d.get((a.model, latency, s)), d.get(("builtin:embedded", latency, s))) for s in seeds]
+            pairs = [(m[i], e[i]) for m, e in pairs if m and e]
+            return statistics.mean(m - e for m, e in pairs) if pairs else None
+
+        for i, what in ((0, "time loss per CAV, s"), (1, "DS")):
+            ideal, modelled = gap("ideal", i), gap("modelled", i)
+            if ideal is None or modelled is None:
+                continue
+            by_traffic[traffic][(what, "ideal")].append(ideal)
+            by_traffic[traffic][(what, "modelled")].append(modelled)
+            by_traffic[traffic][(what, "modelled - ideal")].append(modelled - ideal)
+    if not by_traffic:
+        sys.exit(f"latency-gap: no route of {a.method} with both models under both latency modes in {a.out}")
+    for traffic, figs in sorted(by_traffic.items()):
+        n = len(figs[("time loss per CAV, s", "ideal")])
+        print(f"## {a.method}, {a.model} minus the embedded model, traffic {traffic}: {n} routes")
+        print("| figure | ideal | modelled | modelled - ideal |")
+        print("|---|---:|---:|---:|")
+        for what in ("time loss per CAV, s", "DS"):
+            cells = []
+            for lat in ("ideal", "modelled", "modelled - ideal"):
+                m, h = interval(figs[(what, lat)])
+                cells.append(f"{m:+.2f} ± {h:.2f}")
+            print(f"| {what} | " + " | ".join(cells) + " |")
+        print()
+
+
+if __name__ == "__main__":
+    main()
