@@ -8,10 +8,14 @@ use colmin_negotiate::{ApplyMode, LatencyMode};
 use colmin_sim::Traffic;
 
 fn colmin(route: &str, seed: u64, config: &Config) -> EpisodeResult {
+    colmin_in(route, Traffic::None, seed, config)
+}
+
+fn colmin_in(route: &str, traffic: Traffic, seed: u64, config: &Config) -> EpisodeResult {
     let s = colmin_sim::suite::Source::Builtin.find(route).expect("a suite route");
     let backends = colmin_negotiate::Backends::embedded(&config.embedded);
     let mut c = colmin_negotiate::coordinator_with("colmin", &config.methods(), seed, &backends).unwrap();
-    run_episode(&s, Traffic::None, c.as_mut(), seed, config).unwrap()
+    run_episode(&s, traffic, c.as_mut(), seed, config).unwrap()
 }
 
 /// Modelled latency at `decode` completion tokens per second.
@@ -127,4 +131,24 @@ fn the_realistic_configuration_is_modelled_latency_with_the_shorter_protocol_and
     assert!(at < 2.5 && why.starts_with("reverses the order"), "{at} s: {why}");
     assert!(paper.records[0].arrivals.iter().all(|a| a.refused.is_some()), "{:?}", paper.records[0].arrivals);
     assert_eq!((short.collisions, paper.collisions), (0, 0));
+}
+
+#[test]
+fn a_late_reversal_is_refused_when_the_held_plan_is_safe_among_the_members_and_the_arriving_one_is_unsafe() {
+    // ic_opposite_lane_01, seed 2, with participants, realistic configuration: the interim
+    // order sends cav1 (turning left) first and stops cav2 and cav3. Round 1's plan arrives at
+    // 2.4 s with the opposite order. Among the members both plans are safe; towards
+    // participants both are unsafe (0.19 held, 0.25 arriving). Applied, it stopped cav1
+    // inside the junction, the three stood for 20 s, and participants hit them.
+    let realistic = Config::from_toml_str(include_str!("../../../configs/realistic.toml")).unwrap();
+    let refused = colmin_in("ic_opposite_lane_01", Traffic::Participants, 2, &realistic);
+    let first = |r: &EpisodeResult| r.records[0].arrivals.first().cloned().expect("a plan arrived");
+    let why = first(&refused).refused.unwrap_or_default();
+    assert!(why.starts_with("reverses the order") && why.contains("safe among the members"), "{why}");
+    assert_eq!(refused.collisions, 0);
+    let mut apply = realistic.clone();
+    apply.negotiation.late_reversal = colmin_negotiate::LateReversal::Apply;
+    let applied = colmin_in("ic_opposite_lane_01", Traffic::Participants, 2, &apply);
+    assert!(first(&applied).refused.is_none(), "{:?}", first(&applied));
+    assert!(applied.collisions > 0 && applied.pending_collisions > 0, "{} collisions", applied.collisions);
 }

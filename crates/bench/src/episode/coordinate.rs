@@ -22,8 +22,9 @@ use colmin_drive::predictor::Prediction;
 use colmin_drive::DriveParams;
 use colmin_drive::{JointPlan, SpeedIntent};
 use colmin_negotiate::distance_to_point;
+use colmin_negotiate::esrm::is_obstacle;
 use colmin_negotiate::evaluator::Evaluator;
-use colmin_negotiate::protocol::NamedPlan;
+use colmin_negotiate::protocol::{NamedPlan, PairSafety};
 use colmin_negotiate::{
     ApplyMode, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
     NegotiationStats,
@@ -516,12 +517,24 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
         }
         // Late: a plan that swaps who goes first in a pair, while what the members drive is
         // safe, stops the one that has been going and starts the one that has been yielding,
-        // both mid-approach.
-        if waited >= 1e-9 && held.safety >= threshold && params.late_reversal == LateReversal::Refuse {
+        // both mid-approach. Safe among the members is enough when the arriving plan is not
+        // safe either (both unsafe only towards others: reversing the members' order mid-way
+        // answers neither's hazard).
+        let among_members =
+            |pairwise: &[PairSafety]| pairwise.iter().filter(|q| !is_obstacle(&q.b)).all(|q| q.safety >= threshold);
+        let held_safe = held.safety >= threshold || (among_members(&held.pairwise) && plan.safety < threshold);
+        if waited >= 1e-9 && held_safe && params.late_reversal == LateReversal::Refuse {
             if let Some((x, y)) = reversed_pair(&holding, &arriving) {
+                let safe = if held.safety >= threshold {
+                    format!("safe, {:.2}", held.safety)
+                } else {
+                    format!(
+                        "safe among the members; {:.2} towards others, the arriving plan {:.2}",
+                        held.safety, plan.safety
+                    )
+                };
                 return Err(Refusal::Unsafe(format!(
-                    "reverses the order {x} and {y} drive under the held plan (safe, {:.2}) {waited:.2} s after its negotiation started",
-                    held.safety
+                    "reverses the order {x} and {y} drive under the held plan ({safe}) {waited:.2} s after its negotiation started"
                 )));
             }
         }
