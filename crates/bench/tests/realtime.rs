@@ -138,8 +138,8 @@ fn a_late_reversal_is_refused_when_the_held_plan_is_safe_among_the_members_and_t
     // ic_opposite_lane_01, seed 2, with participants, realistic configuration: the interim
     // order sends cav1 (turning left) first and stops cav2 and cav3. Round 1's plan arrives at
     // 2.4 s with the opposite order. Among the members both plans are safe; towards
-    // participants both are unsafe (0.19 held, 0.25 arriving). Applied, it stopped cav1
-    // inside the junction, the three stood for 20 s, and participants hit them.
+    // participants both are unsafe (0.19 held, 0.25 arriving). Applied, it stops cav1
+    // inside the junction, and participants hit the CAVs there (DS 30, 2 collisions).
     let realistic = Config::from_toml_str(include_str!("../../../configs/realistic.toml")).unwrap();
     let refused = colmin_in("ic_opposite_lane_01", Traffic::Participants, 2, &realistic);
     let first = |r: &EpisodeResult| r.records[0].arrivals.first().cloned().expect("a plan arrived");
@@ -150,5 +150,5 @@ fn a_late_reversal_is_refused_when_the_held_plan_is_safe_among_the_members_and_t
     apply.negotiation.late_reversal = colmin_negotiate::LateReversal::Apply;
     let applied = colmin_in("ic_opposite_lane_01", Traffic::Participants, 2, &apply);
     assert!(first(&applied).refused.is_none(), "{:?}", first(&applied));
-    assert!(applied.collisions > 0 && applied.pending_collisions > 0, "{} collisions", applied.collisions);
+    assert!(applied.collisions > 0, "{} collisions", applied.collisions);
 }

@@ -43,6 +43,14 @@ pub struct ControllerParams {
     pub anti_deadlock: bool,
 }
 
+/// Desired speed below which the controller brakes to a stop, m/s (the stop threshold of the
+/// PID controllers CoLMDriver's comes from).
+const STOP_SPEED: f64 = 0.4;
+
+/// How much faster than now a plan's last waypoint must be for it to count as a start from
+/// standstill rather than a stop, m/s.
+const START_MARGIN: f64 = 0.1;
+
 impl Default for ControllerParams {
     fn default() -> Self {
         Self {
@@ -162,11 +170,17 @@ impl Controller {
         .max(0.0);
         let delta = (desired - speed).clamp(0.0, 0.25);
         let mut throttle = self.speed.step(delta).clamp(0.0, p.max_throttle);
-        let braking = desired < 0.4 || speed > p.brake_ratio * desired;
+        // Below STOP_SPEED the first waypoints mean "stop", unless the plan speeds up from there:
+        // a CAV that stands and plans a gentle start (FASTER among many objects close by,
+        // about 1 m/s^2, is 0.3 m/s between its first waypoints) would otherwise be braked
+        // until the anti-deadlock push, 20 s later.
+        let starting = plan.speeds.last().is_some_and(|&v| v > desired.max(speed) + START_MARGIN);
+        let stop = desired < STOP_SPEED && !starting;
+        let braking = stop || speed > p.brake_ratio * desired;
         let mut brake = 0.0;
         if braking {
             throttle = 0.0;
-            brake = if desired < 0.4 { 1.0 } else { ((speed - desired) / 2.0).clamp(0.1, 1.0) };
+            brake = if stop { 1.0 } else { ((speed - desired) / 2.0).clamp(0.1, 1.0) };
         }
         // Anti-deadlock.
         let mut pushing = false;
@@ -221,6 +235,29 @@ mod tests {
                 (with - plain + lateral * 1.2 * (0.5f64 / 4.0).atan()).abs() < 1e-9,
                 "{lateral}: {plain} -> {with}"
             );
+        }
+    }
+
+    #[test]
+    fn a_gentle_start_from_standstill_is_throttle_not_a_stop() {
+        let m = highway(&HighwayParams::default()).unwrap();
+        let r = Route::build(&m, "h_0", 0.0, &[], None).unwrap();
+        let pp = PlannerParams::default();
+        // FASTER standing among 16 objects 4 m away: about 1.1 m/s^2, 0.33 m/s between the
+        // first two waypoints, under the stop threshold.
+        let crowded = PlannerInput { s: 0.0, speed: 0.0, d_min: 4.0, n_objects: 16, leader: None };
+        let start = plan(&r, &crowded, SpeedIntent::Faster, &pp);
+        let desired = (start.s[1] - start.s[0]) / pp.step_s;
+        assert!(desired < STOP_SPEED, "{desired}");
+        let mut c = Controller::new(ControllerParams::default());
+        let out = c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &start, pp.step_s, true);
+        assert_eq!(out.control.brake, 0.0);
+        assert!(out.control.throttle > 0.0, "{:?}", out.control);
+        // STOP and KEEP from standstill in the same place still hold the brake.
+        for intent in [SpeedIntent::Stop, SpeedIntent::Keep, SpeedIntent::Slower] {
+            let held = plan(&r, &crowded, intent, &pp);
+            let out = c.control(&r, 0.0, 0.0, Vec2::new(0.0, 0.0), 0.0, 0.0, &held, pp.step_s, true);
+            assert_eq!((out.control.throttle, out.control.brake), (0.0, 1.0), "{intent:?}");
         }
     }
 
