@@ -713,7 +713,11 @@ fn print_result(r: &EpisodeResult) {
         );
     }
     for n in r.records.iter().take(12) {
-        let not = n.not_executed.as_deref().map(|w| format!(" (not executed: {w})")).unwrap_or_default();
+        let not = n
+            .not_executed
+            .as_deref()
+            .map(|w| format!(" (not executed: {w}{})", transcript::round_plans_applied(n)))
+            .unwrap_or_default();
         println!(
             "negotiation at {:.1} s [{}], min safety {:.2}: {} -> {}{not}",
             n.time_s,

@@ -68,7 +68,7 @@ pub fn render(n: &NegotiationRecord) -> String {
         let _ = writeln!(out, "   interim plan: {}", interim.join(", "));
     }
     let verdict = match &n.not_executed {
-        Some(why) => format!("-> not executed ({why}): {}", plan(&t.chosen)),
+        Some(why) => format!("-> not executed ({why}{}): {}", round_plans_applied(n), plan(&t.chosen)),
         None => format!("-> executed: {}", plan(&t.chosen)),
     };
     let _ = writeln!(
@@ -96,4 +96,15 @@ pub fn render(n: &NegotiationRecord) -> String {
         );
     }
     out
+}
+
+/// What a negotiation whose final plan did not take effect still applied: `; round 1's plan
+/// took effect at 2.02 s` for each round's best plan that did (`apply = "each_round"`), or
+/// nothing.
+pub fn round_plans_applied(n: &NegotiationRecord) -> String {
+    n.arrivals
+        .iter()
+        .filter(|a| a.refused.is_none())
+        .filter_map(|a| a.round.map(|r| format!("; round {r}'s plan took effect at {:.2} s", a.time_s)))
+        .collect()
 }

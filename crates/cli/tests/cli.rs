@@ -434,3 +434,37 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
     let o = colmin(&[&args[..], &["--method", "colmin", "--llm", "builtin:oracle"]].concat());
     assert!(!o.status.success() && stderr(&o).contains("unknown built-in model"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_negotiation_whose_final_plan_came_too_late_says_which_round_plan_took_effect() {
+    // ic_straight_left_02, seed 2, with participants, realistic configuration: round 1's best
+    // plan arrives at 2.02 s and applies; the final plan arrives after the closest approach.
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/realistic.toml");
+    let o = colmin(&[
+        "run",
+        "ic_straight_left_02",
+        "--traffic",
+        "participants",
+        "--seed",
+        "2",
+        "--method",
+        "colmin",
+        "--no-map",
+        "--transcript",
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    let summary = out.lines().find(|l| l.starts_with("negotiation at 0.0 s")).expect("a negotiation at 0.0 s");
+    assert!(
+        summary.contains("(not executed: arrived")
+            && summary.contains("too late; round 1's plan took effect at 2.02 s)"),
+        "{summary}"
+    );
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("-> not executed (") && l.contains("; round 1's plan took effect at 2.02 s)")),
+        "{out}"
+    );
+}
