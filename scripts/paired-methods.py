@@ -14,10 +14,9 @@ import os
 import statistics
 import sys
 from collections import defaultdict
-from importlib.machinery import SourceFileLoader
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-interval = SourceFileLoader("latency_gap", os.path.join(HERE, "latency-gap.py")).load_module().interval
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from stats import interval  # noqa: E402
 
 
 def main():

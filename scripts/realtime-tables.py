@@ -18,7 +18,6 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHORT = ["--set", "negotiation.candidate_plans=rules", "--set", "negotiation.speaking=at_once"]
 REALISTIC = ["--config", os.path.join(ROOT, "configs", "realistic.toml")]
 
 
@@ -46,10 +45,20 @@ def tables(path):
 
 
 class Runner:
+    """Runs `colmin bench`, once per traffic setting and argument list: the tables share runs
+    (the realistic configuration at the profile's rate is a row of all four)."""
+
     def __init__(self, colmin, seeds, out):
         self.colmin, self.seeds, self.out = colmin, seeds, out
+        self.done = {}
 
     def bench(self, name, traffic, args):
+        key = (traffic, tuple(args))
+        if key not in self.done:
+            self.done[key] = self.run(name, traffic, args)
+        return self.done[key]
+
+    def run(self, name, traffic, args):
         d = os.path.join(self.out, f"{name}-{traffic}")
         shutil.rmtree(d, ignore_errors=True)
         cmd = [self.colmin, "bench", "--seeds", str(self.seeds), "--traffic", traffic, "--quiet", "--replays", "none",
@@ -78,13 +87,15 @@ def no_participants(runner, name, args, latency):
         "random time": r["Total time loss, s"],
         "gap": f"{gap['Δ DS']} / {'+' if not gap['Δ time loss per CAV, s'].startswith('-') else ''}{gap['Δ time loss per CAV, s']}",
         "late": f"{late} of {e['negotiations']}",
+        "row": e,
     }
 
 
-def participants(runner, name, args, latency, methods=("colmin",)):
-    t = runner.bench(name, "participants", [*sum((["--method", m] for m in methods), []), "--latency", latency, *args])
+def participants(runner, name, args, latency):
+    """The colmin and lmin rows with participants under `latency`."""
+    t = runner.bench(name, "participants", ["--method", "colmin", "--method", "lmin", "--latency", latency, *args])
     suffix = "" if latency == "ideal" else f"@{latency}"
-    return {m: t[f"{m}{suffix}"] for m in methods}
+    return {m: t[f"{m}{suffix}"] for m in ("colmin", "lmin")}
 
 
 def with_pending(row, time=False):
@@ -106,9 +117,10 @@ def main():
     for label, name, args, latency in [
         ("default protocol, ideal", "default-ideal", [], "ideal"),
         ("default protocol, modelled", "default-modelled", [], "modelled"),
-        ("shorter, ideal", "short-ideal", SHORT, "ideal"),
-        ("shorter, modelled, late reversals applied", "short-apply", [*SHORT, "--set", "negotiation.late_reversal=apply"], "modelled"),
-        ("shorter, modelled (late reversals refused, the default)", "short-modelled", SHORT, "modelled"),
+        ("shorter, ideal", "realistic-ideal", REALISTIC, "ideal"),
+        ("shorter, modelled, late reversals applied", "reversals-applied",
+         [*REALISTIC, "--set", "negotiation.late_reversal=apply"], "modelled"),
+        ("shorter, modelled (late reversals refused, the default)", "realistic", REALISTIC, "modelled"),
     ]:
         n = no_participants(runner, name, args, latency)
         p = participants(runner, name, args, latency)["colmin"]
@@ -117,28 +129,36 @@ def main():
     print("\n## How fast the model must be")
     for rate in ["60", "120", "240", "480", "960", "ideal"]:
         if rate == "ideal":
-            args, latency, label = [*REALISTIC, "--set", "latency.mode=ideal"], "ideal", "ideal"
+            name, args, latency, label = "realistic-ideal", REALISTIC, "ideal", "ideal"
+        elif rate == "120":
+            name, args, latency, label = "realistic", REALISTIC, "modelled", "120 (the profile)"
         else:
-            args, latency = [*REALISTIC, "--set", f"latency.decode_tokens_per_s={rate}"], "modelled"
-            label = f"{rate} (the profile)" if rate == "120" else rate
-        n = no_participants(runner, f"rate-{rate}", args, latency)
-        p = participants(runner, f"rate-{rate}", args, latency, ("colmin", "lmin"))
+            name, args, latency = f"rate-{rate}", [*REALISTIC, "--set", f"latency.decode_tokens_per_s={rate}"], "modelled"
+            label = rate
+        n = no_participants(runner, name, args, latency)
+        p = participants(runner, name, args, latency)
         both = ", ".join(f"{mean(p[m]['Total DS'])} / {p[m]['collisions']}" for m in ("colmin", "lmin"))
         print(f"| {label} | {n['embedded']} | {n['random time']} s | {n['gap']} | {n['late']} | {both} |")
 
     print("\n## Which plans take effect")
-    for label, mode in [("`each_round` (the default)", "each_round"), ("`final`", "final")]:
-        args = [*REALISTIC, "--set", f"negotiation.apply={mode}"]
-        n = no_participants(runner, f"apply-{mode}", args, "modelled")
-        p = participants(runner, f"apply-{mode}", args, "modelled")["colmin"]
+    for label, name, args in [
+        ("`each_round` (the default)", "realistic", REALISTIC),
+        ("`final`", "apply-final", [*REALISTIC, "--set", "negotiation.apply=final"]),
+    ]:
+        n = no_participants(runner, name, args, "modelled")
+        p = participants(runner, name, args, "modelled")["colmin"]
         print(f"| {label} | {n['time']} s | {n['gap']} | {with_pending(p)} |")
 
     print("\n## The interim plan")
     for label, interim in [("`rule` (the default)", "rule"), ("`yield`", "yield"), ("`own`", "own")]:
-        args = ["--method", "colmin", "--latency", "modelled", *REALISTIC, "--set", f"negotiation.interim={interim}"]
         cells = []
         for traffic in ("none", "participants"):
-            row = runner.bench(f"interim-{interim}", traffic, args)["colmin@modelled"]
+            if interim == "rule":  # the realistic configuration's own runs
+                rows = (no_participants if traffic == "none" else participants)(runner, "realistic", REALISTIC, "modelled")
+                row = rows["row"] if traffic == "none" else rows["colmin"]
+            else:
+                args = ["--method", "colmin", "--latency", "modelled", *REALISTIC, "--set", f"negotiation.interim={interim}"]
+                row = runner.bench(f"interim-{interim}", traffic, args)["colmin@modelled"]
             cell = with_pending(row, time=True)
             if row["CAVs timed out"] != "0":
                 cell += f", {row['CAVs timed out']} CAVs timed out"

@@ -58,7 +58,7 @@ pub fn candidate_plans<'a>(
 }
 
 /// SLOWER for STOP, any other intent as it is.
-pub fn gentler(i: SpeedIntent) -> SpeedIntent {
+fn gentler(i: SpeedIntent) -> SpeedIntent {
     if i == SpeedIntent::Stop {
         SpeedIntent::Slower
     } else {
@@ -68,7 +68,7 @@ pub fn gentler(i: SpeedIntent) -> SpeedIntent {
 
 /// The messages by rank: every vehicle's first message (in speaking order), then every
 /// vehicle's second, ...
-pub fn by_rank(messages: &[Proposal]) -> Vec<&Proposal> {
+fn by_rank(messages: &[Proposal]) -> Vec<&Proposal> {
     let mut ranked: Vec<(usize, usize, &Proposal)> = Vec::new();
     let mut count: std::collections::BTreeMap<&str, usize> = Default::default();
     for (i, p) in messages.iter().enumerate() {

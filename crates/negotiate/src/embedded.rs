@@ -197,7 +197,12 @@ impl EmbeddedModel {
             if names.is_empty() {
                 format!("{mine}.")
             } else {
-                short_text(format!("{mine}; {names}, {theirs}."), &format!("{mine}; all of you, {theirs}."))
+                let named = format!("{mine}; {names}, {theirs}.");
+                if fits(&named) {
+                    named
+                } else {
+                    format!("{mine}; all of you, {theirs}.")
+                }
             }
         };
         let aggressive = json!({"strategy": "aggressive", "my_intent": "FASTER", "others": asks(SpeedIntent::Stop),
@@ -363,9 +368,14 @@ fn consensus_of(plan: &NamedPlan, round_messages: &[Proposal]) -> serde_json::Va
 /// the chaos routes: 10 collisions against none; see docs/performance.md.
 const ALTERNATIVE_STEP: f64 = 0.25;
 
+/// Whether `text` is no longer than a message may be.
+fn fits(text: &str) -> bool {
+    text.chars().count() <= crate::parse::MESSAGE_CHARS
+}
+
 /// `text`, or `instead` when `text` is longer than a message may be.
 fn short_text(text: String, instead: &str) -> String {
-    if text.chars().count() <= crate::parse::MESSAGE_CHARS {
+    if fits(&text) {
         text
     } else {
         instead.to_string()
