@@ -1,37 +1,14 @@
 //! The prompt decoder is the inverse of the prompt builder: every prompt a negotiation sends,
 //! decoded, gives back the context it was built from, as far as the prompt states it.
 
-use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, TypedContext};
+use colmin_llm::{ChatError, ChatModel, ChatRequest, Message, RecordingModel, Role, TypedContext};
 use colmin_negotiate::context::{RoleContext, RoundSummary};
 use colmin_negotiate::params::FeedbackMode;
 use colmin_negotiate::prompts::{build, decode, messages};
 use colmin_negotiate::protocol::{Candidate, JudgedPlan, PairSafety, SelfView, VehicleView};
 use colmin_negotiate::testing::crossing_group;
 use colmin_negotiate::{EmbeddedModel, EmbeddedParams, ModelNegotiation, NegotiationParams, RoleModels, Variant};
-use std::sync::{Arc, Mutex};
-
-/// The embedded model; keeps every request (with its typed context) and its answer.
-struct Spy {
-    inner: EmbeddedModel,
-    seen: Mutex<Vec<(ChatRequest, RoleContext, String)>>,
-}
-
-impl ChatModel for Spy {
-    fn name(&self) -> &str {
-        "spy"
-    }
-    fn chat(&self, r: &ChatRequest) -> Result<ChatResponse, ChatError> {
-        let ctx = r
-            .typed
-            .as_ref()
-            .and_then(|t| t.get::<RoleContext>())
-            .cloned()
-            .ok_or(ChatError::Refused("untyped".into()))?;
-        let answer = self.inner.chat(r)?;
-        self.seen.lock().unwrap().push((r.clone(), ctx, answer.text.clone()));
-        Ok(answer)
-    }
-}
+use std::sync::Arc;
 
 /// `x` as the prompt writes it, with `d` decimals.
 fn written(x: f64, d: usize) -> f64 {
@@ -139,16 +116,20 @@ fn requests() -> Vec<(ChatRequest, RoleContext, String)> {
     let group = crossing_group();
     let mut out = Vec::new();
     for (variant, feedback) in [(Variant::Colmin, FeedbackMode::Model), (Variant::Single, FeedbackMode::Rules)] {
-        let spy = Arc::new(Spy {
-            inner: EmbeddedModel::new(EmbeddedParams { self_priority_bias: 0.9, ..Default::default() }),
-            seen: Mutex::new(Vec::new()),
-        });
+        let spy = Arc::new(RecordingModel::new(EmbeddedModel::new(EmbeddedParams {
+            self_priority_bias: 0.9,
+            ..Default::default()
+        })));
         let model: Arc<dyn ChatModel> = spy.clone();
         let params =
             NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, feedback, ..Default::default() };
         let t = ModelNegotiation::new(variant, RoleModels::all(model), params, 1).negotiate(&group);
         assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
-        out.extend(spy.seen.lock().unwrap().drain(..));
+        // Each request with the typed context its prompt was rendered from.
+        out.extend(spy.seen().into_iter().map(|(r, answer)| {
+            let ctx = r.typed.as_ref().and_then(|t| t.get::<RoleContext>()).cloned().expect("a typed context");
+            (r, ctx, answer)
+        }));
     }
     out
 }
