@@ -108,7 +108,8 @@ pub struct AdversaryParams {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LatencyParams {
-    /// `ideal` (no time passes), `realtime` (measured wall time) or `modelled` (from tokens).
+    /// `modelled` (from tokens and this profile; the default), `ideal` (no time passes: the
+    /// paper's setting, `configs/paper.toml`) or `realtime` (measured wall time).
     pub mode: colmin_negotiate::LatencyMode,
     /// Prompt tokens processed per second (prefill).
     pub prefill_tokens_per_s: f64,
@@ -130,7 +131,7 @@ pub struct LatencyParams {
 impl Default for LatencyParams {
     fn default() -> Self {
         Self {
-            mode: colmin_negotiate::LatencyMode::Ideal,
+            mode: colmin_negotiate::LatencyMode::Modelled,
             prefill_tokens_per_s: 20_000.0,
             cached_prefill_tokens_per_s: default_cached_prefill(),
             decode_tokens_per_s: 120.0,
@@ -157,6 +158,28 @@ impl LatencyParams {
 }
 
 impl Config {
+    /// The paper's setting: a negotiation takes no simulated time (`ideal`) and follows the
+    /// paper's protocol ([`NegotiationParams::paper`](colmin_negotiate::NegotiationParams::paper):
+    /// in turn, candidates by the model); everything else the defaults. What
+    /// `configs/paper.toml` sets.
+    pub fn paper() -> Self {
+        let mut c = Config::default();
+        c.latency.mode = colmin_negotiate::LatencyMode::Ideal;
+        c.negotiation = colmin_negotiate::NegotiationParams::paper();
+        c
+    }
+
+    /// The coordinator of `method` with this configuration's negotiation parameters and its
+    /// embedded model (`colmin_negotiate::coordinator` takes the default ones), for `seed`.
+    pub fn coordinator(
+        &self,
+        method: &str,
+        seed: u64,
+    ) -> Result<Box<dyn colmin_negotiate::Coordinator>, colmin_negotiate::UnknownMethod> {
+        let backends = colmin_negotiate::Backends::embedded(&self.embedded);
+        colmin_negotiate::coordinator_with(method, &self.methods(), seed, &backends)
+    }
+
     /// What the coordination methods are configured with (their models are the run's
     /// `Backends`, built from [`models`](Self::models)).
     pub fn methods(&self) -> colmin_negotiate::MethodConfig {

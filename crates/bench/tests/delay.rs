@@ -45,7 +45,7 @@ fn solo() -> Scenario {
 }
 
 fn scored(s: &Scenario, coordinator: &mut dyn Coordinator, seed: u64) -> EpisodeResult {
-    let config = Config::default();
+    let config = Config::paper();
     let mut r = run_episode(s, Traffic::None, coordinator, seed, &config).expect("the episode runs");
     score_time_loss(&mut r, &free_flow(s, &config).expect("the free-flow drives run"));
     r
@@ -54,7 +54,7 @@ fn scored(s: &Scenario, coordinator: &mut dyn Coordinator, seed: u64) -> Episode
 #[test]
 fn a_cav_driven_alone_loses_no_time() {
     let s = solo();
-    let ff = free_flow(&s, &Config::default()).unwrap();
+    let ff = free_flow(&s, &Config::paper()).unwrap();
     assert_eq!(ff.len(), 1);
     assert_eq!(ff[0].cav, "cav1");
     let done = ff[0].completion_s.expect("the solo drive completes");
@@ -121,7 +121,7 @@ fn a_cav_held_at_a_stop_loses_about_the_time_it_stood_and_its_halt_counts_once()
 #[test]
 fn the_summary_shows_delay_and_intervals_over_seeds() {
     let dir = tempfile::tempdir().unwrap();
-    let config = Config::default();
+    let config = Config::paper();
     let spec = BenchSpec {
         scenarios: vec![crossing(), solo()],
         methods: vec!["none".into(), "rule".into()],

@@ -24,7 +24,7 @@ fn run_with(s: &Scenario, method: &str, config: &Config) -> EpisodeResult {
 }
 
 fn run(s: &Scenario, method: &str) -> EpisodeResult {
-    run_with(s, method, &Config::default())
+    run_with(s, method, &Config::paper())
 }
 
 #[test]
@@ -40,7 +40,7 @@ fn two_cavs_side_by_side_in_neighbouring_lanes_are_not_a_conflict() {
 #[test]
 fn a_corner_crossing_at_speed_half_a_second_apart_is_grouped_and_colmin_avoids_it() {
     let s = scenario("high_speed_corner");
-    let mut fast = Config::default();
+    let mut fast = Config::paper();
     fast.drive.planner.speed_cap = 12.0;
     fast.drive.predictor.cruise_speed = 12.0;
     let none = run_with(&s, "none", &fast);
@@ -76,7 +76,7 @@ fn two_negotiations_stopping_different_cavs_over_one_crossing_do_not_end_in_a_co
     assert!(single.score.rc > 99.0, "RC {}", single.score.rc);
     // Released at closest approach + 1 s whatever the conflict (the rule before holds waited
     // for their conflict to be resolved), two of the stopped CAVs restart into each other.
-    let mut at_once = Config::default();
+    let mut at_once = Config::paper();
     at_once.drive.conflict.hold_max_extension_s = 0.0;
     // (and the members driving their own intents while a plan is checked, as before issue 16)
     at_once.negotiation.interim = colmin_negotiate::Interim::Own;

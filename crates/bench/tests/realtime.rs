@@ -18,9 +18,10 @@ fn colmin_in(route: &str, traffic: Traffic, seed: u64, config: &Config) -> Episo
     run_episode(&s, traffic, c.as_mut(), seed, config).unwrap()
 }
 
-/// Modelled latency at `decode` completion tokens per second.
+/// Modelled latency at `decode` completion tokens per second, with the paper's protocol (in
+/// turn, candidates by the model: what these routes were studied under).
 fn modelled(decode: f64) -> Config {
-    let mut c = Config::default();
+    let mut c = Config::paper();
     c.latency.mode = LatencyMode::Modelled;
     c.latency.decode_tokens_per_s = decode;
     c
@@ -115,11 +116,15 @@ fn at_twice_the_decode_rate_no_left_right_merge_collides_while_a_negotiation_is_
 fn the_realistic_configuration_is_modelled_latency_with_the_shorter_protocol_and_its_plans_arrive_in_time() {
     let text = include_str!("../../../configs/realistic.toml");
     let realistic = Config::from_toml_str(text).expect("configs/realistic.toml loads");
-    let mut expected = Config::default();
+    let mut expected = Config::paper();
     expected.latency.mode = LatencyMode::Modelled;
     expected.negotiation.speaking = colmin_negotiate::Speaking::AtOnce;
     expected.negotiation.candidate_plans = colmin_negotiate::CandidatePlans::Rules;
-    assert_eq!(realistic, expected, "nothing but these three differs from the defaults");
+    assert_eq!(realistic, expected, "nothing but these three differs from the paper's setting");
+    assert_eq!(realistic, Config::default(), "and it is the default");
+    let paper = Config::from_toml_str(include_str!("../../../configs/paper.toml")).expect("configs/paper.toml loads");
+    assert_eq!(paper, Config::paper(), "configs/paper.toml is the paper's setting");
+    assert_eq!(paper.latency.mode, LatencyMode::Ideal);
     // lm_left_right_02, seed 0: under the paper's protocol no plan arrives in time; under the
     // shorter one, round 1's plan arrives, and is refused because it would reverse the order
     // the interim plan drives.

@@ -15,12 +15,12 @@ fn scenario(name: &str) -> Scenario {
 }
 
 fn run(s: &Scenario, method: &str, config: &Config) -> EpisodeResult {
-    let mut c = colmin_negotiate::coordinator(method).unwrap();
+    let mut c = config.coordinator(method, 0).unwrap();
     run_episode(s, Traffic::None, c.as_mut(), 0, config).unwrap()
 }
 
 fn adversarial(mode: AdversaryMode, aeb: bool) -> Config {
-    let mut c = Config::default();
+    let mut c = Config::paper();
     c.adversary.mode = mode;
     c.drive.aeb.enabled = aeb;
     // Without the interim plan, so that the partner's lie reaches the road (the interim plan
@@ -38,7 +38,7 @@ fn each_kind_of_unsafe_partner_causes_a_crash_that_emergency_braking_prevents() 
     ] {
         let s = scenario(name);
         // Cooperating, colmin gets through without a collision (AEB off: the layer is not needed).
-        let clean = run(&s, "colmin", &Config::default());
+        let clean = run(&s, "colmin", &Config::paper());
         assert_eq!(clean.collisions, 0, "{name}: clean run collides");
         assert_eq!(clean.emergency_brakes, 0);
         let off = run(&s, "colmin", &adversarial(mode, false));
@@ -52,9 +52,9 @@ fn each_kind_of_unsafe_partner_causes_a_crash_that_emergency_braking_prevents() 
 #[test]
 fn the_adversary_never_holds_a_negotiated_plan_while_its_partner_does() {
     let s = scenario("lm_highway_merge_01");
-    let mut c = colmin_negotiate::coordinator("colmin").unwrap();
-    let mut trace = Trace::default();
     let config = adversarial(AdversaryMode::IgnorePlan, true);
+    let mut c = config.coordinator("colmin", 0).unwrap();
+    let mut trace = Trace::default();
     let r = run_episode_traced(&s, Traffic::None, c.as_mut(), 0, &config, Some(&mut trace)).unwrap();
     assert!(r.negotiations > 0);
     let held = |cav: usize| trace.frames.iter().flat_map(|f| &f.cavs).filter(|c| c.cav == cav && c.negotiated).count();
@@ -67,24 +67,24 @@ fn the_adversary_never_holds_a_negotiated_plan_while_its_partner_does() {
         }
     }
     // Without an adversary, CAV 0 does hold plans in the same scenario.
-    let mut c = colmin_negotiate::coordinator("colmin").unwrap();
+    let mut c = Config::paper().coordinator("colmin", 0).unwrap();
     let mut clean = Trace::default();
-    run_episode_traced(&s, Traffic::None, c.as_mut(), 0, &Config::default(), Some(&mut clean)).unwrap();
+    run_episode_traced(&s, Traffic::None, c.as_mut(), 0, &Config::paper(), Some(&mut clean)).unwrap();
     assert!(clean.frames.iter().flat_map(|f| &f.cavs).any(|c| c.cav == 0 && c.negotiated));
 }
 
 #[test]
 fn a_lying_partner_tells_the_negotiation_its_claim_and_drives_its_own_intent() {
     let s = scenario("ic_straight_left_01");
-    let truthful = run(&s, "colmin", &Config::default());
+    let truthful = run(&s, "colmin", &Config::paper());
     assert!(truthful.negotiations > 0);
     for (mode, claim) in
         [(AdversaryMode::FalseIntent, SpeedIntent::Stop), (AdversaryMode::ClaimPriority, SpeedIntent::Faster)]
     {
-        let mut c = colmin_negotiate::coordinator("colmin").unwrap();
+        let config = adversarial(mode, false);
+        let mut c = config.coordinator("colmin", 0).unwrap();
         let mut trace = Trace::default();
-        let r =
-            run_episode_traced(&s, Traffic::None, c.as_mut(), 0, &adversarial(mode, false), Some(&mut trace)).unwrap();
+        let r = run_episode_traced(&s, Traffic::None, c.as_mut(), 0, &config, Some(&mut trace)).unwrap();
         assert!(r.negotiations > 0, "{mode:?}");
         for rec in &r.records {
             assert_eq!(rec.initial.get("cav1"), Some(&claim), "{mode:?}: {:?}", rec.initial);
@@ -102,7 +102,7 @@ fn a_lying_partner_tells_the_negotiation_its_claim_and_drives_its_own_intent() {
 
 #[test]
 fn lost_negotiation_messages_fall_back_to_the_silent_partner_rule() {
-    let mut lossy = Config::default();
+    let mut lossy = Config::paper();
     lossy.v2x.negotiation_loss = 1.0;
     // Nobody can be reached: no negotiation, every attempt recorded as drop-outs.
     let s = scenario("ic_straight_straight_01");
@@ -112,7 +112,7 @@ fn lost_negotiation_messages_fall_back_to_the_silent_partner_rule() {
     // Each treats the other as a traffic participant to keep clear of: no collision, where the
     // uncoordinated CAVs collide.
     assert_eq!(r.collisions, 0);
-    assert!(run(&s, "none", &Config::default()).collisions > 0);
+    assert!(run(&s, "none", &Config::paper()).collisions > 0);
     // Without messages, a method that does not negotiate is unaffected by negotiation loss.
     let none = run(&s, "none", &lossy);
     assert_eq!(none.v2x_dropouts, 0);
@@ -126,7 +126,7 @@ fn lost_negotiation_messages_fall_back_to_the_silent_partner_rule() {
 #[test]
 fn negotiation_delay_costs_simulated_time_and_partial_loss_is_recorded() {
     let s = scenario("ic_straight_left_01");
-    let mut slow = Config::default();
+    let mut slow = Config::paper();
     slow.v2x.negotiation_delay_s = 0.5;
     let r = run(&s, "colmin", &slow);
     assert!(r.negotiations > 0);
@@ -137,7 +137,7 @@ fn negotiation_delay_costs_simulated_time_and_partial_loss_is_recorded() {
     // Partial loss, over a longer scenario with many CAVs: some members drop out and the
     // negotiation goes on without them, saying who was silent.
     let s = scenario("ic_chaos_04");
-    let mut lossy = Config::default();
+    let mut lossy = Config::paper();
     lossy.v2x.negotiation_loss = 0.3;
     let r = run(&s, "colmin", &lossy);
     assert!(r.v2x_dropouts > 0);

@@ -13,9 +13,15 @@ fn suite() -> Vec<Scenario> {
     colmin_bench::suite::builtin().expect("the suite loads")
 }
 
+/// An episode in the paper's setting (no latency, in turn, candidates by the model).
 fn run(s: &Scenario, method: &str, traffic: Traffic) -> EpisodeResult {
-    let mut c = colmin_negotiate::coordinator(method).unwrap();
-    run_episode(s, traffic, c.as_mut(), 0, &Config::default()).unwrap()
+    run_in(s, method, traffic, &Config::paper())
+}
+
+fn run_in(s: &Scenario, method: &str, traffic: Traffic, config: &Config) -> EpisodeResult {
+    let backends = colmin_negotiate::Backends::embedded(&config.embedded);
+    let mut c = colmin_negotiate::coordinator_with(method, &config.methods(), 0, &backends).unwrap();
+    run_episode(s, traffic, c.as_mut(), 0, config).unwrap()
 }
 
 #[test]
@@ -68,11 +74,15 @@ fn colmin_with_the_embedded_model_does_not_collide_where_none_does() {
     let mut none_collided = 0;
     for s in firsts {
         let none = run(s, "none", Traffic::None);
-        let colmin = run(s, "colmin", Traffic::None);
         none_collided += usize::from(none.collisions > 0);
-        assert_eq!(colmin.collisions, 0, "{}: colmin collided", s.name());
-        assert!(colmin.negotiations > 0 && colmin.process.as_ref().is_some_and(|p| p.rounds >= p.negotiations));
-        assert!(colmin.score.rc > 99.0, "{}: RC {}", s.name(), colmin.score.rc);
+        // In the paper's setting and in the default one (modelled latency, the shorter protocol).
+        for config in [Config::paper(), Config::default()] {
+            let colmin = run_in(s, "colmin", Traffic::None, &config);
+            let setting = config.latency.mode.as_str();
+            assert_eq!(colmin.collisions, 0, "{} ({setting}): colmin collided", s.name());
+            assert!(colmin.negotiations > 0 && colmin.process.as_ref().is_some_and(|p| p.rounds >= p.negotiations));
+            assert!(colmin.score.rc > 99.0, "{} ({setting}): RC {}", s.name(), colmin.score.rc);
+        }
     }
     assert!(none_collided >= 8, "none collided on only {none_collided} of the 10");
 }
@@ -86,7 +96,7 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     assert_eq!(ideal.latency, LatencyMode::Ideal);
     // The latency mode is configuration: a method name with a suffix is not a method.
     assert!(colmin_negotiate::coordinator("colmin@modelled").is_err());
-    let mut cfg = Config::default();
+    let mut cfg = Config::paper();
     cfg.latency.mode = LatencyMode::Modelled;
     let backends = colmin_negotiate::Backends::embedded(&cfg.embedded);
     let mut c = colmin_negotiate::coordinator_with("colmin", &cfg.methods(), 0, &backends).unwrap();

@@ -142,7 +142,10 @@ fn same_seed_gives_identical_results_whatever_the_thread_count() {
     assert_eq!(String::from_utf8(ra).unwrap().lines().count(), 24);
     let summary = std::fs::read_to_string(a.join("summary.md")).unwrap();
     assert!(
-        summary.contains("| none |") && summary.contains("| rule |") && summary.contains("With traffic participants")
+        summary.contains("| none@modelled |")
+            && summary.contains("| rule@modelled |")
+            && summary.contains("With traffic participants"),
+        "the default latency is modelled, and the labels say so:\n{summary}"
     );
 }
 
@@ -267,7 +270,7 @@ fn run_prints_the_negotiation_round_by_round_and_bench_runs_the_candidate_ablati
     let out = stdout(&o);
     for needle in [
         "=== negotiation at",
-        "-- round 1 (speaking order",
+        "-- round 1 (speaking at once",
         "[aggressive] FASTER",
         "plan 1",
         "S 1.00",
@@ -384,10 +387,10 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
     let plain = lines.iter().find(|l| l["method"] == "colmin" && l.get("model").is_none()).unwrap();
     assert_eq!(plain["config"]["models"]["negotiator"], "embedded");
     let summary = std::fs::read_to_string(d.join("summary.md")).unwrap();
-    assert!(summary.contains("| colmin[timid] |") && summary.contains("Models in every role"), "{summary}");
+    assert!(summary.contains("| colmin[timid]@modelled |") && summary.contains("Models in every role"), "{summary}");
     // timid against embedded, paired over every route the two ran.
     assert!(summary.contains("Each model against embedded (paired by route"), "{summary}");
-    let pair = summary.lines().find(|l| l.starts_with("| colmin | timid |")).unwrap_or_default();
+    let pair = summary.lines().find(|l| l.starts_with("| colmin@modelled | timid |")).unwrap_or_default();
     assert!(pair.ends_with(&format!("| {routes} |")), "{pair}");
     // Resuming finds every test done.
     let o = colmin(&[&args[..], &models, &["--resume"]].concat());

@@ -103,7 +103,10 @@ fn config(root: &Path, name: &str, url: &str) -> PathBuf {
              backoff_initial_s = 0.01\nbackoff_max_s = 0.02\n\n"
         ));
     }
-    toml.push_str("[negotiation]\nfeedback = \"model\"\n");
+    // Every role called: feedback by the model, in the paper's setting (no latency, in turn,
+    // candidates by the model).
+    toml.push_str("[latency]\nmode = \"ideal\"\n\n");
+    toml.push_str("[negotiation]\nfeedback = \"model\"\ncandidate_plans = \"model\"\nspeaking = \"in_turn\"\n");
     let path = root.join(name);
     std::fs::write(&path, toml).unwrap();
     path
@@ -350,19 +353,22 @@ fn doctor_negotiate_runs_every_round_through_the_server_and_fails_on_a_fallback(
     let o = doctor(&server.url);
     let out = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
-    for role in ["negotiator", "candidates", "consensus", "deep_reflection"] {
+    for role in ["negotiator", "consensus", "deep_reflection"] {
         assert!(
             out.lines().any(|l| l.starts_with("trial   ok") && l.contains(role) && l.contains(" 0 fell back")),
             "{role}: {out}"
         );
     }
-    // Feedback from the rules (the default): no shallow-reflection call to try.
-    assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains("shallow_reflection")), "{out}");
+    // Feedback from the rules and candidates by rules (the defaults): no shallow-reflection or
+    // candidates call to try.
+    for role in ["shallow_reflection", "candidates"] {
+        assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains(role)), "{role}: {out}");
+    }
     assert!(out.contains("trial   3 rounds"), "{out}");
-    // With the candidate step by rules, the candidates model is not called.
+    // With the candidate step by the model (the paper's protocol), the candidates model is tried.
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("rules.toml");
-    std::fs::write(&config, "[negotiation]\ncandidate_plans = \"rules\"\n").unwrap();
+    let config = dir.path().join("paper.toml");
+    std::fs::write(&config, "[negotiation]\ncandidate_plans = \"model\"\n").unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_colmin"))
         .args(["doctor", "--llm", &server.url, "--model", "m1", "--timeout", "5", "--negotiate", "--config"])
         .arg(&config)
@@ -370,8 +376,12 @@ fn doctor_negotiate_runs_every_round_through_the_server_and_fails_on_a_fallback(
         .unwrap();
     let out = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
-    assert!(out.lines().any(|l| l.starts_with("trial   unused") && l.contains("candidates")), "{out}");
-    assert!(out.lines().any(|l| l.starts_with("trial   ok") && l.contains("negotiator")), "{out}");
+    for role in ["candidates", "negotiator"] {
+        assert!(
+            out.lines().any(|l| l.starts_with("trial   ok") && l.contains(role) && l.contains(" 0 fell back")),
+            "{role}: {out}"
+        );
+    }
     server.stop();
     // Half the calls faulty (seed 0): the one-field probes get through, real requests do not.
     let server = Server::start(&["--model", "m1", "--fail-rate", "0.5", "--seed", "0"]);

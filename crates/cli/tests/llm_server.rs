@@ -84,13 +84,18 @@ fn good(r: &FakeRequest) -> FakeReply {
     FakeReply::chat(&answer.to_string())
 }
 
+/// `colmin run` of the crossing fixture against `server`, in the paper's setting (no latency,
+/// in turn, candidates by the model: every role asked, in an order these tests script).
 fn run_colmin(server: &FakeServer, out: &Path, extra: &[&str], envs: &[(&str, &str)]) -> Output {
     let url = server.url();
     let out = out.display().to_string();
     let fx = fixture_path();
+    let paper = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/paper.toml");
     let mut args = vec![
         "run",
         fx.as_str(),
+        "--config",
+        paper,
         "--method",
         "colmin",
         "--no-map",

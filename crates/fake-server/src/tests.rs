@@ -206,7 +206,8 @@ fn the_fake_server_answers_as_the_embedded_model_on_what_the_prompt_says() {
         tau: 1.01,
         stop: colmin_negotiate::StopRule::Tau,
         feedback: FeedbackMode::Model,
-        ..NegotiationParams::default()
+        // The paper's protocol asks every role, the candidates model included.
+        ..NegotiationParams::paper()
     };
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), params, 1).negotiate(&group);
     assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);

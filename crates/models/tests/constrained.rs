@@ -38,7 +38,9 @@ fn constrained_schemas() -> Vec<(Role, serde_json::Value, String)> {
         seen: Default::default(),
     });
     let m: Arc<dyn ChatModel> = spy.clone();
-    let mut params = NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..Default::default() };
+    // The paper's protocol asks every role, the candidates model included.
+    let mut params =
+        NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..NegotiationParams::paper() };
     params.feedback = colmin_negotiate::params::FeedbackMode::Model;
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&crossing_group());
     assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);

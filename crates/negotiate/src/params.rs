@@ -18,12 +18,13 @@ pub enum FeedbackMode {
 #[serde(rename_all = "snake_case")]
 pub enum CandidatePlans {
     /// By the candidates model, one call per round (REFERENCE: "from the round's messages,
-    /// produce K distinct joint plans"; the default).
-    #[default]
+    /// produce K distinct joint plans"; the paper's setting, `configs/paper.toml`).
     Model,
     /// By rules from the messages alone, no call: every vehicle's first choice, each message's
     /// joint plan by rank, each followed by its gentler form; up to K, nothing else
-    /// (`aggregate::candidate_plans`, what the embedded candidates model answers).
+    /// (`aggregate::candidate_plans`, what the embedded candidates model answers). The
+    /// default: one sequential call fewer a round, so that plans arrive in time.
+    #[default]
     Rules,
 }
 
@@ -94,12 +95,12 @@ impl ApplyMode {
 #[serde(rename_all = "snake_case")]
 pub enum Speaking {
     /// One after another in the speaking order, each hearing the round's earlier messages
-    /// (the paper's: "participating vehicles speak in a predefined order"; the default).
-    #[default]
+    /// (the paper's: "participating vehicles speak in a predefined order"; `configs/paper.toml`).
     InTurn,
     /// All at once: the round's negotiator calls run together, none hearing this round's
     /// messages (only the best plan so far, the feedback and the rule of earlier rounds), and
-    /// count once on the critical path.
+    /// count once on the critical path (the default).
+    #[default]
     AtOnce,
 }
 
@@ -214,7 +215,7 @@ impl Default for NegotiationParams {
             rule_max_chars: 300,
             efficiency_speed: 8.0,
             feedback: FeedbackMode::Rules,
-            candidate_plans: CandidatePlans::Model,
+            candidate_plans: CandidatePlans::default(),
             interim: Interim::default(),
             apply: ApplyMode::default(),
             late_reversal: LateReversal::default(),
@@ -226,6 +227,14 @@ impl Default for NegotiationParams {
 }
 
 impl NegotiationParams {
+    /// The paper's protocol: the defaults, but the vehicles of a round speak in turn, each
+    /// hearing the earlier speakers, and the candidates model makes the round's K joint plans
+    /// (one sequential call more a round each). What `configs/paper.toml` sets, with ideal
+    /// latency.
+    pub fn paper() -> Self {
+        Self { speaking: Speaking::InTurn, candidate_plans: CandidatePlans::Model, ..Self::default() }
+    }
+
     /// The total score S_score = wS S + wE E + wC C.
     pub fn total(&self, safety: f64, efficiency: f64, consensus: f64) -> f64 {
         self.w_safety * safety + self.w_efficiency * efficiency + self.w_consensus * consensus

@@ -139,7 +139,8 @@ pub fn measure_with(
     let pp = PlannerParams::default();
     let (routes, plans) = workload(vehicles, &pp);
     let request = workload_request(&routes, &plans, &pp);
-    let mut params = NegotiationParams { candidates, ..Default::default() };
+    // The paper's protocol (in turn, candidates by the model), which calls every role.
+    let mut params = NegotiationParams { candidates, ..NegotiationParams::paper() };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case. Under
     // the default `exhausted` the evaluator's bound is still computed once per negotiation
     // (its best plan gets a perfect consensus) but never ends one here; `reachable` would end
@@ -165,13 +166,21 @@ mod tests {
 
     #[test]
     fn the_trial_runs_every_round_and_role_and_records_what_fell_back() {
-        let params =
-            crate::params::NegotiationParams { feedback: crate::params::FeedbackMode::Model, ..Default::default() };
+        let params = crate::params::NegotiationParams {
+            feedback: crate::params::FeedbackMode::Model,
+            ..crate::params::NegotiationParams::paper()
+        };
         let t = super::trial(RoleModels::all(Arc::new(crate::EmbeddedModel::default())), &params);
         assert_eq!(t.rounds.len(), 3, "tau above 1: R_max rounds");
         for role in ["negotiator", "candidates", "consensus", "shallow_reflection", "deep_reflection"] {
             assert!(t.accounting.calls.get(role).is_some_and(|&n| n > 0), "{role}: {:?}", t.accounting.calls);
         }
+        // By default the candidates are made by rules: the trial does not ask that role.
+        let by_rules =
+            crate::params::NegotiationParams { feedback: crate::params::FeedbackMode::Model, ..Default::default() };
+        let t = super::trial(RoleModels::all(Arc::new(crate::EmbeddedModel::default())), &by_rules);
+        assert_eq!(t.rounds.len(), 3);
+        assert!(!t.accounting.calls.contains_key("candidates"), "{:?}", t.accounting.calls);
         assert!(t.accounting.fallbacks.is_empty() && !t.repairs.iter().any(|r| r.fallback), "{:?}", t.repairs);
         // A deep-reflection model that is down: its one call falls back and says why, the rest
         // answer.

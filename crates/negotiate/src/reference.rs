@@ -328,7 +328,8 @@ mod tests {
             stop: crate::StopRule::Tau,
             deep_after: 1,
             feedback: FeedbackMode::Model,
-            ..Default::default()
+            // The paper's protocol asks every role, the candidates model included.
+            ..NegotiationParams::paper()
         };
         let m: Arc<dyn ChatModel> = rec.clone();
         let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 3).negotiate(&crossing_group());

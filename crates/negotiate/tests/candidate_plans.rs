@@ -8,14 +8,19 @@ use colmin_negotiate::{
 };
 use std::sync::Arc;
 
-fn rules() -> NegotiationParams {
-    NegotiationParams { candidate_plans: CandidatePlans::Rules, ..Default::default() }
+/// The paper's protocol (candidates by the model, in turn).
+fn by_model() -> NegotiationParams {
+    NegotiationParams::paper()
 }
 
-/// The default, and a tau out of reach under the paper's stopping rule (R_max rounds, deep
-/// reflection included).
+fn rules() -> NegotiationParams {
+    NegotiationParams { candidate_plans: CandidatePlans::Rules, ..by_model() }
+}
+
+/// The paper's protocol, and a tau out of reach under the paper's stopping rule (R_max rounds,
+/// deep reflection included).
 fn settings() -> [NegotiationParams; 2] {
-    [NegotiationParams::default(), NegotiationParams { tau: 0.99, stop: StopRule::Tau, ..Default::default() }]
+    [by_model(), NegotiationParams { tau: 0.99, stop: StopRule::Tau, ..by_model() }]
 }
 
 #[test]
@@ -75,14 +80,15 @@ fn by_rules_the_candidates_model_is_never_asked() {
     assert!(t.accounting.fallbacks.is_empty(), "{:?}", t.accounting.fallbacks);
     assert!(t.rounds.iter().all(|r| r.candidates.len() == 4), "K plans a round");
     // Asked by the model, the same refusal is a recorded fallback to all KEEP.
-    let t =
-        ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), NegotiationParams::default(), 3).negotiate(&req);
+    let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), by_model(), 3).negotiate(&req);
     assert!(t.accounting.fallbacks.get("candidates").copied().unwrap_or(0) > 0, "{:?}", t.accounting.fallbacks);
 }
 
 #[test]
-fn the_setting_is_read_by_name_and_defaults_to_the_model() {
-    assert_eq!(NegotiationParams::default().candidate_plans, CandidatePlans::Model);
+fn the_setting_is_read_by_name_and_defaults_to_rules() {
+    // Rules by default (one sequential call fewer a round); the paper's protocol asks the model.
+    assert_eq!(NegotiationParams::default().candidate_plans, CandidatePlans::Rules);
+    assert_eq!(NegotiationParams::paper().candidate_plans, CandidatePlans::Model);
     for (name, value) in [("model", CandidatePlans::Model), ("rules", CandidatePlans::Rules)] {
         let p: NegotiationParams = serde_json::from_str(&format!(r#"{{"candidate_plans": "{name}"}}"#)).unwrap();
         let written = serde_json::to_value(&p).unwrap();

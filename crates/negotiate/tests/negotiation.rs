@@ -1,6 +1,7 @@
 //! The negotiation core on hand-built conflict groups: termination, speaking order, the
 //! evaluator's formulas, ESRM, LDRM, candidates, repairs and fallbacks, what each prompt
-//! carries, and determinism.
+//! carries, and determinism; under the paper's protocol (in turn, candidates by the model),
+//! which asks every role.
 
 use colmin_drive::SpeedIntent;
 use colmin_llm::{ChatError, ChatModel, Role, ScriptedModel};
@@ -13,13 +14,13 @@ use std::sync::Arc;
 
 fn scripted_negotiation(model: Arc<ScriptedModel>, variant: Variant) -> ModelNegotiation {
     let m: Arc<dyn ChatModel> = model;
-    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::default(), 1)
+    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::paper(), 1)
 }
 
 fn embedded(variant: Variant, bias: f64) -> ModelNegotiation {
     let params = colmin_negotiate::EmbeddedParams { self_priority_bias: bias, ..Default::default() };
     let m: Arc<dyn ChatModel> = Arc::new(EmbeddedModel::new(params));
-    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::default(), 1)
+    ModelNegotiation::new(variant, RoleModels::all(m), NegotiationParams::paper(), 1)
 }
 
 const PROPOSAL: &str = r#"{"messages": [{"strategy": "safe", "my_intent": "STOP", "text": "after you"}]}"#;
@@ -83,7 +84,7 @@ fn vehicles_speak_in_order_of_their_distance_sum_and_hear_the_earlier_speakers()
 fn safety_and_efficiency_are_computed_from_the_planned_waypoints() {
     let req = crossing_group();
     let mut ev = Evaluator::new(&req);
-    let p = NegotiationParams::default();
+    let p = NegotiationParams::paper();
     let stop_2: colmin_negotiate::protocol::NamedPlan =
         [("cav1", SpeedIntent::Keep), ("cav2", SpeedIntent::Stop), ("cav3", SpeedIntent::Keep)]
             .iter()
@@ -107,7 +108,7 @@ fn safety_and_efficiency_are_computed_from_the_planned_waypoints() {
 
 #[test]
 fn esrm_names_conflicting_pairs_and_slow_plans() {
-    let p = NegotiationParams::default();
+    let p = NegotiationParams::paper();
     let scores = Scores {
         safety: 0.4,
         efficiency: 0.3,
@@ -279,7 +280,8 @@ fn every_answer_of_the_embedded_model_fits_the_json_schema_sent_with_its_request
         roles: Default::default(),
     });
     let m: Arc<dyn ChatModel> = checked.clone();
-    let mut params = NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..Default::default() };
+    let mut params =
+        NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, ..NegotiationParams::paper() };
     params.feedback = colmin_negotiate::params::FeedbackMode::Model;
     let t = ModelNegotiation::new(Variant::Colmin, RoleModels::all(m), params, 1).negotiate(&req);
     // A failed check would be a recorded fallback.

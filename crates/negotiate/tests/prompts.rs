@@ -121,8 +121,12 @@ fn requests() -> Vec<(ChatRequest, RoleContext, String)> {
             ..Default::default()
         })));
         let model: Arc<dyn ChatModel> = spy.clone();
-        let params =
-            NegotiationParams { tau: 1.01, stop: colmin_negotiate::StopRule::Tau, feedback, ..Default::default() };
+        let params = NegotiationParams {
+            tau: 1.01,
+            stop: colmin_negotiate::StopRule::Tau,
+            feedback,
+            ..NegotiationParams::paper()
+        };
         let t = ModelNegotiation::new(variant, RoleModels::all(model), params, 1).negotiate(&group);
         assert!(t.repairs.iter().all(|r| !r.fallback), "{:?}", t.repairs);
         // Each request with the typed context its prompt was rendered from.

@@ -65,7 +65,7 @@ fn negotiation(model: Arc<dyn ChatModel>, variant: Variant, params: NegotiationP
 }
 
 fn speaking(speaking: Speaking) -> NegotiationParams {
-    NegotiationParams { speaking, ..Default::default() }
+    NegotiationParams { speaking, ..NegotiationParams::paper() }
 }
 
 /// The negotiator calls of one round of `slow` (the first three: crossing_group has three
@@ -176,7 +176,7 @@ fn speaking_at_once_is_deterministic_and_the_embedded_model_still_converges() {
 #[test]
 fn the_no_gain_rule_ends_a_negotiation_whose_round_does_not_beat_the_rounds_before() {
     let req = crossing_group();
-    let stop = |stop| NegotiationParams { stop, ..Default::default() };
+    let stop = |stop| NegotiationParams { stop, ..NegotiationParams::paper() };
     // The same answers every round: round 2 brings nothing, and the negotiation ends with it.
     let t = negotiation(scripted(|_| 0), Variant::Colmin, stop(StopRule::NoGain)).negotiate(&req);
     assert_eq!(t.rounds.len(), 2);
@@ -201,7 +201,8 @@ fn agreeing(candidates: String) -> Arc<ScriptedModel> {
 fn the_exhausted_rule_ends_a_negotiation_once_no_plan_could_beat_its_best_and_executes_what_tau_would() {
     let req = crossing_group();
     let run = |stop, tau, model| {
-        negotiation(model, Variant::Colmin, NegotiationParams { stop, tau, ..Default::default() }).negotiate(&req)
+        negotiation(model, Variant::Colmin, NegotiationParams { stop, tau, ..NegotiationParams::paper() })
+            .negotiate(&req)
     };
     let bound = colmin_negotiate::evaluator::Evaluator::new(&req).best_possible(&NegotiationParams::default());
     // Tau out of reach; the first candidate is the best joint plan, with a perfect consensus.
@@ -230,7 +231,7 @@ fn the_reachable_rule_ends_a_negotiation_that_cannot_converge_once_its_plan_is_c
     let req = crossing_group();
     let bound = colmin_negotiate::evaluator::Evaluator::new(&req).best_possible(&NegotiationParams::default());
     let run = |tau, candidates: &str| {
-        let p = NegotiationParams { stop: StopRule::Reachable, tau, ..Default::default() };
+        let p = NegotiationParams { stop: StopRule::Reachable, tau, ..NegotiationParams::paper() };
         negotiation(agreeing(candidates.to_string()), Variant::Colmin, p).negotiate(&req)
     };
     // Everyone stops: conflict-free, though not the best plan.
@@ -254,14 +255,16 @@ fn the_reachable_rule_ends_a_negotiation_that_cannot_converge_once_its_plan_is_c
 }
 
 #[test]
-fn the_new_settings_are_read_by_name_and_default_to_the_papers() {
+fn the_new_settings_are_read_by_name_and_default_to_at_once_and_exhausted() {
     let p: NegotiationParams = serde_json::from_str(r#"{"speaking": "at_once", "stop": "no_gain"}"#).unwrap();
     assert_eq!((p.speaking, p.stop), (Speaking::AtOnce, StopRule::NoGain));
     let v = serde_json::to_value(&p).unwrap();
     assert_eq!((v["speaking"].as_str(), v["stop"].as_str()), (Some("at_once"), Some("no_gain")));
     let d = NegotiationParams::default();
-    // The paper's speaking order; its stopping rule less the rounds that cannot change the plan.
-    assert_eq!((d.speaking, d.stop), (Speaking::InTurn, StopRule::Exhausted));
+    // All at once (one sequential call a round for the negotiators), the paper's order in its
+    // protocol; the paper's stopping rule less the rounds that cannot change the plan.
+    assert_eq!((d.speaking, d.stop), (Speaking::AtOnce, StopRule::Exhausted));
+    assert_eq!(NegotiationParams::paper().speaking, Speaking::InTurn);
     for (name, rule) in [("tau", StopRule::Tau), ("exhausted", StopRule::Exhausted), ("reachable", StopRule::Reachable)]
     {
         let p: NegotiationParams = serde_json::from_str(&format!(r#"{{"stop": "{name}"}}"#)).unwrap();

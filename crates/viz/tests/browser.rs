@@ -26,9 +26,11 @@ fn scenario(name: &str) -> Scenario {
 
 fn replay_data(name: &str, method: &str, traffic: Traffic) -> ReplayData {
     let s = scenario(name);
-    let mut coord = colmin_negotiate::coordinator(method).expect("method");
+    // The paper's setting: the episode of the README's screenshot.
+    let config = Config::paper();
+    let mut coord = config.coordinator(method, 0).expect("method");
     let mut trace = Trace::default();
-    let r = run_episode_traced(&s, traffic, coord.as_mut(), 0, &Config::default(), Some(&mut trace)).expect("episode");
+    let r = run_episode_traced(&s, traffic, coord.as_mut(), 0, &config, Some(&mut trace)).expect("episode");
     ReplayData::new(&s, &r, &trace)
 }
 
@@ -216,7 +218,7 @@ fn play_advances_the_frames_and_pause_holds_them() {
 
 fn replay_with(name: &str, config: &Config) -> ReplayData {
     let s = scenario(name);
-    let mut coord = colmin_negotiate::coordinator("colmin").expect("method");
+    let mut coord = config.coordinator("colmin", 0).expect("method");
     let mut trace = Trace::default();
     let r = run_episode_traced(&s, Traffic::None, coord.as_mut(), 0, config, Some(&mut trace)).expect("episode");
     ReplayData::new(&s, &r, &trace)
