@@ -76,8 +76,9 @@ struct NegotiationArgs {
     /// Embedded model: probability that a vehicle without priority claims it (default 0.3).
     #[arg(long)]
     bias: Option<f64>,
-    /// Simulated negotiation time: ideal, realtime or modelled (bench: a comma list runs each
-    /// method under each mode; results keep the mode in their `latency` field).
+    /// Simulated negotiation time: modelled (the default: the [latency] profile), ideal (none:
+    /// the paper's) or realtime (bench: a comma list runs each method under each mode; results
+    /// keep the mode in their `latency` field).
     #[arg(long, value_delimiter = ',')]
     latency: Vec<String>,
     /// Any configuration value, as SECTION.KEY=VALUE (e.g. negotiation.w_safety=0.6,
@@ -442,6 +443,7 @@ struct BenchArgs {
     /// Only scenarios whose name contains this.
     #[arg(long)]
     filter: Option<String>,
+    /// Configuration file (TOML); configs/paper.toml is the paper's setting.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Directory of scenario files (default: the built-in InterDrive suite).
@@ -508,6 +510,7 @@ struct DoctorArgs {
 struct RenderCmdArgs {
     #[command(flatten)]
     args: render::RenderArgs,
+    /// Configuration file (TOML; not with --results, which uses its line's own).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Directory of scenario files (default: the built-in InterDrive suite).

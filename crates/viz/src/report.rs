@@ -155,16 +155,17 @@ fn shell_word(s: &str) -> String {
 }
 
 /// The command that renders a test's replay (`colmin render SCENARIO --results DIR --traffic T
-/// --method M --seed N --out replay.html`: the scenario is `render`'s positional argument).
+/// --method M --latency L --seed N --out replay.html`: the scenario is `render`'s positional
+/// argument; the latency mode always, since a directory may hold a method under several).
 pub fn render_command(dir: &Path, key: &TestKey) -> String {
     format!(
-        "colmin render {} --results {} --traffic {} --method {}{}{} --seed {} --out replay.html",
+        "colmin render {} --results {} --traffic {} --method {}{} --latency {} --seed {} --out replay.html",
         shell_word(&key.scenario),
         shell_word(&dir.display().to_string()),
         key.traffic.as_str(),
         shell_word(&key.method),
         key.model.as_ref().map_or(String::new(), |m| format!(" --llm {}", shell_word(m))),
-        if key.latency.is_ideal() { String::new() } else { format!(" --latency {}", key.latency.as_str()) },
+        key.latency.as_str(),
         key.seed
     )
 }
@@ -775,11 +776,12 @@ mod tests {
         };
         assert_eq!(
             render_command(Path::new("results/bench-a"), &key),
-            "colmin render lm_x_01 --results results/bench-a --traffic none --method lmin+esrm --seed 2 --out replay.html"
+            "colmin render lm_x_01 --results results/bench-a --traffic none --method lmin+esrm --latency ideal --seed 2 --out replay.html"
         );
         assert!(render_command(Path::new("/tmp/it's here"), &key).contains(r"'/tmp/it'\''s here'"));
         let random = TestKey { model: Some("builtin:random".into()), ..key.clone() };
-        assert!(render_command(Path::new("d"), &random).contains("--method lmin+esrm --llm builtin:random --seed 2"));
+        assert!(render_command(Path::new("d"), &random)
+            .contains("--method lmin+esrm --llm builtin:random --latency ideal --seed 2"));
         assert_eq!(seeds_text(&[0, 1, 2]), "3 (0, 1, 2)");
         assert_eq!(seeds_text(&(0..20).collect::<Vec<_>>()), "20 (0–19)");
     }

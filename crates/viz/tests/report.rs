@@ -209,12 +209,12 @@ fn failures_link_into_their_replay_or_give_the_render_command(
     // The others give the command that makes their replay, with the directory quoted and escaped.
     let other = failed[1];
     let cmd = format!(
-        "colmin render {} --results &#39;{}&#39; --traffic none --method {}{} --seed 0 --out replay.html",
+        "colmin render {} --results &#39;{}&#39; --traffic none --method {} --latency {} --seed 0 --out replay.html",
         other.scenario,
         colmin_viz::replay::escape(&dir.display().to_string()),
         other.method,
-        // A run under latency is rendered under it.
-        if other.latency.is_ideal() { String::new() } else { format!(" --latency {}", other.latency.as_str()) }
+        // Rendered under its own latency mode (the directory holds both).
+        other.latency.as_str()
     );
     assert!(failures.contains(&cmd), "no render command {cmd}");
     assert_eq!(failures.matches("class=\"render-command\"").count(), count - 1);
