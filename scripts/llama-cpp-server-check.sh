@@ -46,15 +46,17 @@ done
 curl -sf "$url/models" >/dev/null || fail "the server does not answer at $url"
 
 # Every role on the server; streamed, so that an abandoned request is cancelled (this server
-# stops generating only when a streamed request's connection closes). On 2 CPU cores the 135M
-# model needs longer than a negotiation's budget, so the episode runs in `ideal` latency (no
-# deadline), with a generous timeout.
+# stops generating only when a streamed request's connection closes). In the paper's setting
+# (configs/paper.toml's three settings), so that every role is asked, the candidates model
+# included, and in `ideal` latency: on 2 CPU cores the 135M model needs longer than a
+# negotiation's budget, and ideal latency sets no deadline; a generous timeout.
 config="$work/llama.toml"
 for role in negotiator candidates consensus shallow_reflection deep_reflection; do
   printf '[models.%s]\nbase_url = "%s"\nmodel = "smollm2"\ntimeout_s = 600.0\nmax_retries = 1\nstream = true\n\n' \
     "$role" "$url" >>"$config"
 done
-printf '[negotiation]\nfeedback = "model"\n' >>"$config"
+printf '[latency]\nmode = "ideal"\n\n[negotiation]\nfeedback = "model"\nspeaking = "in_turn"\ncandidate_plans = "model"\n' \
+  >>"$config"
 
 echo "== colmin doctor --config $config"
 "$colmin" doctor --config "$config" --negotiate | tee "$work/doctor.txt" || fail "colmin doctor found a problem"
