@@ -67,8 +67,8 @@ pub enum BenchError {
     Unwritable(String, std::io::Error),
     #[error("{0} already holds results; pass --resume to complete that run, or choose another --out")]
     Exists(String),
-    #[error("{dir} was made with a different {what}; resume it with the same settings, or choose another --out")]
-    Mismatch { dir: String, what: &'static str },
+    #[error("{dir} was made with a different {what}{differences}; resume it with the same settings, or choose another --out")]
+    Mismatch { dir: String, what: &'static str, differences: String },
     #[error(transparent)]
     Method(#[from] colmin_negotiate::UnknownMethod),
     #[error("episode {key}: {message}")]
@@ -257,6 +257,45 @@ pub fn run_bench(
     Ok(BenchOutcome { results, ran, skipped, repaired_torn_line: repaired, summary })
 }
 
+/// Where two configurations differ, as the refusal to resume says it: ` (latency.mode: "ideal"
+/// there, "modelled" here; ...)`, the first four settings by name, and a hint when they are the
+/// settings whose defaults changed with the realistic setting.
+pub fn config_differences(there: &Config, here: &Config) -> String {
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                let keys: BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+                for k in keys {
+                    let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                    let null = serde_json::Value::Null;
+                    walk(&p, x.get(k).unwrap_or(&null), y.get(k).unwrap_or(&null), out);
+                }
+            }
+            _ if a != b => out.push(format!("{path}: {a} there, {b} here")),
+            _ => {}
+        }
+    }
+    let (Ok(a), Ok(b)) = (serde_json::to_value(there), serde_json::to_value(here)) else { return String::new() };
+    let mut out = Vec::new();
+    walk("", &a, &b, &mut out);
+    if out.is_empty() {
+        return String::new();
+    }
+    let paper = Config::paper();
+    let hint = if there.latency.mode == paper.latency.mode
+        && there.negotiation.speaking == paper.negotiation.speaking
+        && there.negotiation.candidate_plans == paper.negotiation.candidate_plans
+        && here.latency.mode != paper.latency.mode
+    {
+        "; the directory is in the paper's setting, the default before 2026-12-24: add --config configs/paper.toml"
+    } else {
+        ""
+    };
+    let more = if out.len() > 4 { format!(" and {} more", out.len() - 4) } else { String::new() };
+    out.truncate(4);
+    format!(" ({}{more}{hint})", out.join("; "))
+}
+
 /// What a results directory already holds, when the run resumes it: the tests done, and whether
 /// a torn last line was repaired. A directory that holds results and is not resumed, or was made
 /// with another configuration or shard, is an error.
@@ -273,20 +312,28 @@ fn already_done(spec: &BenchSpec, man: &Manifest) -> Result<(BTreeSet<TestKey>, 
     }
     if let Some(old) = results::read_manifest(&man_path)? {
         if old.config != man.config {
-            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+            let differences = config_differences(&old.config, &man.config);
+            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration", differences });
         }
         if old.shard != man.shard {
-            return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "shard" });
+            return Err(BenchError::Mismatch {
+                dir: dir.display().to_string(),
+                what: "shard",
+                differences: String::new(),
+            });
         }
     }
-    let mut mismatch = false;
+    let mut mismatch: Option<String> = None;
     repaired = results::for_each_jsonl::<ResultLine>(&res_path, true, |l, _, _| {
-        mismatch |= l.config != spec.config_for(&l.key());
+        let wanted = spec.config_for(&l.key());
+        if mismatch.is_none() && l.config != wanted {
+            mismatch = Some(config_differences(&l.config, &wanted));
+        }
         done.insert(l.key());
         Ok(())
     })?;
-    if mismatch {
-        return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration" });
+    if let Some(differences) = mismatch {
+        return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration", differences });
     }
     // Transcripts and timings are checked and repaired one line at a time, by their keys (the
     // transcripts are the bulk of a run: they are not held in memory).
@@ -468,4 +515,38 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
     results::write_atomic(&timings_path(out), &results::to_jsonl(&timings))?;
     results::write_atomic(&man_path, &serde_json::to_vec_pretty(&man).unwrap_or_default())?;
     finalize(out, &man)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::config_differences;
+    use crate::config::Config;
+
+    #[test]
+    fn a_refused_resume_names_the_settings_that_differ() {
+        let here = Config::default();
+        assert_eq!(config_differences(&here, &here), "");
+        let mut there = here.clone();
+        there.sensor.dropout = 0.2;
+        assert_eq!(config_differences(&there, &here), " (sensor.dropout: 0.2 there, 0.02 here)");
+        // A directory of the paper's setting, resumed with the defaults: the three settings and
+        // the flag that resumes it.
+        let why = config_differences(&Config::paper(), &here);
+        for needle in [
+            "latency.mode: \"ideal\" there, \"modelled\" here",
+            "negotiation.speaking: \"in_turn\" there, \"at_once\" here",
+            "negotiation.candidate_plans: \"model\" there, \"rules\" here",
+            "add --config configs/paper.toml",
+        ] {
+            assert!(why.contains(needle), "{needle}: {why}");
+        }
+        // More than four differences: the first four and a count.
+        let mut many = here.clone();
+        many.sensor.dropout = 0.2;
+        many.sensor.range = 40.0;
+        many.sensor.pos_noise = 0.2;
+        many.sensor.speed_noise = 0.2;
+        many.sensor.heading_noise = 0.1;
+        assert!(config_differences(&many, &here).ends_with(" and 1 more)"), "{}", config_differences(&many, &here));
+    }
 }

@@ -173,7 +173,7 @@ fn an_interrupted_run_resumes_to_the_same_results_and_a_torn_line_is_repaired() 
     std::fs::write(&cfg, "[sensor]\ndropout = 0.2\n").unwrap();
     let o = bench(&cut, &["--resume", "--config", cfg.to_str().unwrap()]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("different configuration"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("different configuration (sensor.dropout: 0.02 there, 0.2 here)"), "{}", stderr(&o));
 }
 
 #[test]
