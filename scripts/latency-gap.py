@@ -2,10 +2,12 @@
 """How much further a reference negotiator falls below the embedded model under modelled
 latency than under ideal latency, paired by route.
 
-    scripts/latency-gap.py OUT [--method colmin] [--model builtin:random]
+    scripts/latency-gap.py OUT [--method colmin] [--model builtin:random] [--ideal-from DIR]
 
 OUT is a `colmin bench` directory run with `--llm builtin:embedded,MODEL --latency
-ideal,modelled`. For each route: the mean over its seeds of MODEL's time loss per CAV (and DS)
+ideal,modelled`. With `--ideal-from DIR` the ideal lines come from DIR instead (another run
+with `--llm builtin:embedded,MODEL` under ideal latency, e.g. `--config configs/paper.toml`:
+the realistic default against the paper's setting) and the modelled ones from OUT. For each route: the mean over its seeds of MODEL's time loss per CAV (and DS)
 minus the embedded model's, under each latency mode, and the difference of the two gaps
 (modelled - ideal). Prints the means over routes with 95 % t-intervals over the routes (the
 summary's paired tables give each gap alone; this gives their difference, whose interval says
@@ -27,22 +29,28 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--method", default="colmin")
     ap.add_argument("--model", default="builtin:random")
+    ap.add_argument("--ideal-from", help="take the ideal lines from this directory instead")
     a = ap.parse_args()
     # (route, traffic) -> (model, latency, seed) -> (time loss per CAV, DS)
     runs = defaultdict(dict)
-    try:
-        lines = open(f"{a.out}/results.jsonl", encoding="utf-8")
-    except OSError as e:
-        sys.exit(f"latency-gap: {e}")
-    for line in lines:
-        r = json.loads(line)
-        if r["method"] != a.method or not r["cavs"]:
-            continue
-        model = r.get("model") or "builtin:embedded"
-        if model not in ("builtin:embedded", a.model):
-            continue
-        loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
-        runs[(r["scenario"], r["traffic"])][(model, r.get("latency") or "ideal", r["seed"])] = (loss, r["ds"])
+    sources = [(a.out, ("modelled",) if a.ideal_from else ("ideal", "modelled"))]
+    if a.ideal_from:
+        sources.append((a.ideal_from, ("ideal",)))
+    for out, wanted in sources:
+        try:
+            lines = open(f"{out}/results.jsonl", encoding="utf-8")
+        except OSError as e:
+            sys.exit(f"latency-gap: {e}")
+        for line in lines:
+            r = json.loads(line)
+            latency = r.get("latency") or "ideal"
+            if r["method"] != a.method or not r["cavs"] or latency not in wanted:
+                continue
+            model = r.get("model") or "builtin:embedded"
+            if model not in ("builtin:embedded", a.model):
+                continue
+            loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
+            runs[(r["scenario"], r["traffic"])][(model, latency, r["seed"])] = (loss, r["ds"])
     by_traffic = defaultdict(lambda: defaultdict(list))
     for (route, traffic), d in runs.items():
         seeds = sorted({k[2] for k in d})
