@@ -60,7 +60,10 @@ max_in_flight = 16
 
 EOF
   done
-  printf '[negotiation]\nfeedback = "model"\n' >>"$config"
+  # The paper's setting (configs/paper.toml's three settings), so that every role is asked, the
+  # candidates model included.
+  printf '[latency]\nmode = "ideal"\n\n[negotiation]\nfeedback = "model"\nspeaking = "in_turn"\ncandidate_plans = "model"\n' \
+    >>"$config"
   start=$(date +%s.%N)
   "$colmin" bench "${method_args[@]}" "${filter_args[@]}" --traffic "$traffic" --seeds "$seeds" --jobs "$jobs" \
     --quiet --replays none --config "$config" --out "$out/$run" >"$out/$run.stdout" 2>"$out/$run.stderr"

@@ -19,6 +19,8 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REALISTIC = ["--config", os.path.join(ROOT, "configs", "realistic.toml")]
+# The paper's protocol (in turn, candidates by the model); `--latency` picks ideal or modelled.
+PAPER = ["--config", os.path.join(ROOT, "configs", "paper.toml")]
 
 
 def tables(path):
@@ -115,8 +117,8 @@ def main():
 
     print("## The shorter protocol under modelled latency")
     for label, name, args, latency in [
-        ("default protocol, ideal", "default-ideal", [], "ideal"),
-        ("default protocol, modelled", "default-modelled", [], "modelled"),
+        ("paper's protocol, ideal", "paper-ideal", PAPER, "ideal"),
+        ("paper's protocol, modelled", "paper-modelled", PAPER, "modelled"),
         ("shorter, ideal", "realistic-ideal", REALISTIC, "ideal"),
         ("shorter, modelled, late reversals applied", "reversals-applied",
          [*REALISTIC, "--set", "negotiation.late_reversal=apply"], "modelled"),

@@ -57,6 +57,7 @@ pub struct RobustnessArgs {
     /// Index of the misbehaving CAV in each scenario's list of CAVs.
     #[arg(long, default_value_t = 0)]
     adversary_cav: usize,
+    /// Configuration file (TOML); configs/paper.toml is the paper's setting.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Directory of scenario files (default: the built-in InterDrive suite).
