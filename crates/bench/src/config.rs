@@ -169,6 +169,29 @@ impl Config {
         c
     }
 
+    /// The setting as a summary's header names it: its latency modes (`modes`, the run's; the
+    /// configuration's own when empty) and its protocol, `the realistic setting` or `the
+    /// paper's setting` where the three settings that tell them apart are one's or the other's.
+    pub fn setting(&self, modes: &[colmin_negotiate::LatencyMode]) -> String {
+        use colmin_negotiate::{CandidatePlans, LatencyMode, Speaking};
+        let own = [self.latency.mode];
+        let modes = if modes.is_empty() { &own[..] } else { modes };
+        let latency = modes.iter().map(|m| m.as_str()).collect::<Vec<_>>().join(", ");
+        let n = &self.negotiation;
+        let protocol = match (n.speaking, n.candidate_plans) {
+            (Speaking::AtOnce, CandidatePlans::Rules) => "the shorter protocol (at once, candidates by rules)",
+            (Speaking::InTurn, CandidatePlans::Model) => "the paper's protocol (in turn, candidates by the model)",
+            (Speaking::AtOnce, CandidatePlans::Model) => "at once, candidates by the model",
+            (Speaking::InTurn, CandidatePlans::Rules) => "in turn, candidates by rules",
+        };
+        let name = match (modes, n.speaking, n.candidate_plans) {
+            ([LatencyMode::Modelled], Speaking::AtOnce, CandidatePlans::Rules) => ": the realistic setting",
+            ([LatencyMode::Ideal], Speaking::InTurn, CandidatePlans::Model) => ": the paper's setting",
+            _ => "",
+        };
+        format!("latency {latency}, {protocol}{name}")
+    }
+
     /// The coordinator of `method` with this configuration's negotiation parameters and its
     /// embedded model (`colmin_negotiate::coordinator` takes the default ones), for `seed`.
     pub fn coordinator(

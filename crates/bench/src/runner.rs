@@ -428,11 +428,12 @@ pub fn finalize(dir: &Path, man: &Manifest) -> Result<(Vec<EpisodeResult>, Strin
     }
     let methods = man.labels();
     let header = format!(
-        "colmin {} · methods: {} · seeds: {} · {} results · configuration in run.json",
+        "colmin {} · methods: {} · seeds: {} · {} results · {} · configuration in run.json",
         man.colmin_version,
         methods.join(", "),
         man.seeds.len(),
-        results.len()
+        results.len(),
+        man.config.setting(&man.latency)
     );
     let md = summary::markdown(&results, &methods, &header);
     results::write_atomic(&sum_path, md.as_bytes())?;
@@ -521,6 +522,28 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
 mod tests {
     use super::config_differences;
     use crate::config::Config;
+
+    #[test]
+    fn a_summary_names_its_setting() {
+        use colmin_negotiate::LatencyMode::{Ideal, Modelled};
+        let d = Config::default();
+        assert_eq!(
+            d.setting(&[]),
+            "latency modelled, the shorter protocol (at once, candidates by rules): the realistic setting"
+        );
+        assert_eq!(
+            Config::paper().setting(&[]),
+            "latency ideal, the paper's protocol (in turn, candidates by the model): the paper's setting"
+        );
+        // Both latencies of one run: no single setting's name.
+        assert_eq!(
+            d.setting(&[Ideal, Modelled]),
+            "latency ideal, modelled, the shorter protocol (at once, candidates by rules)"
+        );
+        let mut mixed = Config::paper();
+        mixed.latency.mode = Modelled;
+        assert_eq!(mixed.setting(&[]), "latency modelled, the paper's protocol (in turn, candidates by the model)");
+    }
 
     #[test]
     fn a_refused_resume_names_the_settings_that_differ() {

@@ -402,7 +402,7 @@ fn header(out: &mut String, d: &BenchData) {
         if let Some(s) = &m.shard {
             meta.push(format!("shard {}", escape(s)));
         }
-        meta.push(format!("latency: {}", m.config.latency.mode.as_str()));
+        meta.push(escape(&m.config.setting(&m.latency)));
     }
     let _ = writeln!(out, "<p class=\"meta\">{}</p>", meta.join(" · "));
     let link = |name: &str, what: &str| {

@@ -116,6 +116,11 @@ fn the_report_of_a_small_benchmark() {
     let second = report::write(&dir).unwrap();
     assert_eq!((second.failures, second.failures_with_replay), (first.failures, 1));
     let page = std::fs::read_to_string(&second.html).unwrap();
+    // The header names the run's setting: both latency modes, the default protocol.
+    assert!(
+        page.contains("latency ideal, modelled, the shorter protocol (at once, candidates by rules)"),
+        "no setting"
+    );
 
     the_page_has_its_hooks_and_loads_nothing(&page, &first.figures);
     the_tables_are_summary_md_cell_for_cell(&dir, &page);
