@@ -547,6 +547,10 @@ struct PerfArgs {
     /// one (local:PATH.gguf); reports its prompt and answer speeds too.
     #[arg(long)]
     llm: Option<String>,
+    /// With --negotiation: `paper` (in turn, candidates by the model: every role called, the
+    /// figures' history) or `shorter` (at once, candidates by rules: the default protocol).
+    #[arg(long, default_value = "paper")]
+    protocol: String,
 }
 
 /// The benchmark suite of `--scenarios DIR` (default: the built-in InterDrive suite), narrowed
@@ -1206,7 +1210,7 @@ fn cmd_render(a: RenderCmdArgs) -> Result<()> {
 
 /// `colmin perf --negotiation`: the negotiation's own overhead.
 fn perf_negotiation(a: PerfArgs) -> Result<()> {
-    let PerfArgs { iterations, candidates, vehicles, llm, .. } = a;
+    let PerfArgs { iterations, candidates, vehicles, llm, protocol, .. } = a;
     if !(1..=8).contains(&candidates) {
         bail!("--candidates must be 1 to 8");
     }
@@ -1230,9 +1234,15 @@ fn perf_negotiation(a: PerfArgs) -> Result<()> {
         Some(m) => m.clone(),
         None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
     };
-    let r = colmin_negotiate::perf::measure_with(model, iterations.max(1), candidates, vehicles);
+    let protocol_params = match protocol.as_str() {
+        "paper" => colmin_negotiate::NegotiationParams::paper(),
+        "shorter" => colmin_negotiate::NegotiationParams::default(),
+        other => bail!("--protocol {other}: expected paper or shorter"),
+    };
+    let r = colmin_negotiate::perf::measure_protocol(model, iterations.max(1), candidates, vehicles, &protocol_params);
     println!(
-        "workload: colmin (LMin + ESRM + LDRM) with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
+        "workload: colmin (LMin + ESRM + LDRM), {}, with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
+        if protocol == "paper" { "the paper's protocol" } else { "the shorter protocol" },
         local
             .as_ref()
             .map(|m| colmin_llm::ChatModel::name(m.as_ref()).to_string())

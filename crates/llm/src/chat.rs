@@ -374,6 +374,15 @@ pub trait ChatModel: Send + Sync {
     fn constrains_output(&self) -> bool {
         false
     }
+
+    /// Whether requests sent together (a round's negotiator calls spoken at once) should each
+    /// run on a thread of their own: true (the default) for a model that waits on something
+    /// else, a server or an engine; false for one that answers in microseconds on the calling
+    /// thread (the embedded and reference models), where starting threads costs more than the
+    /// calls. The answers are the same either way: each call depends only on its request.
+    fn concurrent(&self) -> bool {
+        true
+    }
 }
 
 impl<T: ChatModel + ?Sized> ChatModel for &T {
@@ -387,6 +396,10 @@ impl<T: ChatModel + ?Sized> ChatModel for &T {
 
     fn constrains_output(&self) -> bool {
         (**self).constrains_output()
+    }
+
+    fn concurrent(&self) -> bool {
+        (**self).concurrent()
     }
 }
 
@@ -402,6 +415,10 @@ impl<T: ChatModel + ?Sized> ChatModel for Box<T> {
     fn constrains_output(&self) -> bool {
         (**self).constrains_output()
     }
+
+    fn concurrent(&self) -> bool {
+        (**self).concurrent()
+    }
 }
 
 impl<T: ChatModel + ?Sized> ChatModel for Arc<T> {
@@ -415,6 +432,10 @@ impl<T: ChatModel + ?Sized> ChatModel for Arc<T> {
 
     fn constrains_output(&self) -> bool {
         (**self).constrains_output()
+    }
+
+    fn concurrent(&self) -> bool {
+        (**self).concurrent()
     }
 }
 

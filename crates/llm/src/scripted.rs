@@ -199,6 +199,10 @@ impl<M: ChatModel> ChatModel for RecordingModel<M> {
     fn constrains_output(&self) -> bool {
         self.inner.constrains_output()
     }
+
+    fn concurrent(&self) -> bool {
+        self.inner.concurrent()
+    }
 }
 
 #[cfg(test)]

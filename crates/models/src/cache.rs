@@ -303,6 +303,12 @@ impl ChatModel for CachedModel {
         self.inner.as_ref().is_none_or(|m| m.constrains_output())
     }
 
+    /// What the recorded model does (a replay answers from files: at once on the caller's
+    /// thread would do, but a replay should run as its recording did).
+    fn concurrent(&self) -> bool {
+        self.inner.as_ref().is_none_or(|m| m.concurrent())
+    }
+
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         let key = request_key(&self.name, request);
         if let Some(response) = self.lookup(&key)? {

@@ -410,6 +410,10 @@ impl ChatModel for EmbeddedModel {
     fn name(&self) -> &str {
         "embedded-rules"
     }
+    /// Rules on the calling thread, microseconds a call: a batch runs in order.
+    fn concurrent(&self) -> bool {
+        false
+    }
     /// Answers from the prompt's text (the first system message, the last user message) and
     /// the request's sampling seed; the typed and JSON contexts are not read.
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {

@@ -654,8 +654,10 @@ impl Calls<'_> {
         let requests: Vec<ChatRequest> = contexts.into_iter().map(|ctx| self.request(role, ctx, ids)).collect();
         let cached = self.cached_prefix(role, &requests[0]);
         let model = self.m.models.get(role);
-        let answers: Vec<Result<ChatResponse, ChatError>> = if requests.len() == 1 {
-            vec![model.chat(&requests[0])]
+        // Together on threads of their own, unless the model answers on the calling thread in
+        // microseconds (the same answers either way: each call depends only on its request).
+        let answers: Vec<Result<ChatResponse, ChatError>> = if requests.len() == 1 || !model.concurrent() {
+            requests.iter().map(|r| model.chat(r)).collect()
         } else {
             std::thread::scope(|scope| {
                 let calls: Vec<_> = requests.iter().map(|r| scope.spawn(move || model.chat(r))).collect();

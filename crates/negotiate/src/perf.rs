@@ -65,6 +65,9 @@ impl colmin_llm::ChatModel for Timed {
     fn constrains_output(&self) -> bool {
         self.inner.constrains_output()
     }
+    fn concurrent(&self) -> bool {
+        self.inner.concurrent()
+    }
 }
 
 /// The workload's CAVs: the first `vehicles` (2 to 4) of four that reach the junction's centre
@@ -128,19 +131,36 @@ pub fn measure(iterations: u64, candidates: usize) -> NegotiationPerf {
 }
 
 /// As [`measure`], with `model` in every role and the first `vehicles` (2 to 4) of the four CAVs
-/// (two: from the south and the east).
+/// (two: from the south and the east), under the paper's protocol (in turn, candidates by the
+/// model), which calls every role.
 pub fn measure_with(
     model: Arc<dyn colmin_llm::ChatModel>,
     iterations: u64,
     candidates: usize,
     vehicles: usize,
 ) -> NegotiationPerf {
+    measure_protocol(model, iterations, candidates, vehicles, &NegotiationParams::paper())
+}
+
+/// As [`measure_with`], with the protocol of `protocol` (its speaking order and candidate step;
+/// its other parameters are the workload's: K = `candidates`, tau out of reach).
+pub fn measure_protocol(
+    model: Arc<dyn colmin_llm::ChatModel>,
+    iterations: u64,
+    candidates: usize,
+    vehicles: usize,
+    protocol: &NegotiationParams,
+) -> NegotiationPerf {
     let vehicles = vehicles.clamp(2, 4);
     let pp = PlannerParams::default();
     let (routes, plans) = workload(vehicles, &pp);
     let request = workload_request(&routes, &plans, &pp);
-    // The paper's protocol (in turn, candidates by the model), which calls every role.
-    let mut params = NegotiationParams { candidates, ..NegotiationParams::paper() };
+    let mut params = NegotiationParams {
+        candidates,
+        speaking: protocol.speaking,
+        candidate_plans: protocol.candidate_plans,
+        ..NegotiationParams::paper()
+    };
     // No early stop, so every negotiation runs R_max rounds with LDRM: the worst case. Under
     // the default `exhausted` the evaluator's bound is still computed once per negotiation
     // (its best plan gets a perfect consensus) but never ends one here; `reachable` would end

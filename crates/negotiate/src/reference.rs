@@ -125,6 +125,11 @@ impl ChatModel for ReferenceModel {
         &self.name
     }
 
+    /// Rules on the calling thread, microseconds a call: a batch runs in order.
+    fn concurrent(&self) -> bool {
+        false
+    }
+
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         let text_of = |who: Speaker| request.messages.iter().find(|m| m.role == who).map_or("", |m| m.content.as_str());
         let view = prompts::decode(text_of(Speaker::System), request.last_user_text().unwrap_or(""))

@@ -274,3 +274,50 @@ fn the_new_settings_are_read_by_name_and_default_to_at_once_and_exhausted() {
     assert_eq!(serde_json::from_str::<NegotiationParams>("{}").unwrap(), d);
     assert!(serde_json::from_str::<NegotiationParams>(r#"{"speaking": "shouting"}"#).is_err());
 }
+
+/// The embedded model, claiming to gain from threads or not, recording the thread of each
+/// negotiator call.
+struct ThreadSpy {
+    inner: EmbeddedModel,
+    concurrent: bool,
+    threads: Mutex<Vec<std::thread::ThreadId>>,
+}
+
+impl ChatModel for ThreadSpy {
+    fn name(&self) -> &str {
+        "thread-spy"
+    }
+    fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
+        if request.role == Role::Negotiator {
+            self.threads.lock().unwrap().push(std::thread::current().id());
+        }
+        self.inner.chat(request)
+    }
+    fn concurrent(&self) -> bool {
+        self.concurrent
+    }
+}
+
+#[test]
+fn a_round_spoken_at_once_runs_on_threads_only_for_a_model_that_gains_from_them() {
+    let req = crossing_group();
+    let here = std::thread::current().id();
+    let mut transcripts = Vec::new();
+    for concurrent in [true, false] {
+        let spy = Arc::new(ThreadSpy { inner: EmbeddedModel::default(), concurrent, threads: Mutex::new(Vec::new()) });
+        let model: Arc<dyn ChatModel> = spy.clone();
+        let t = negotiation(model, Variant::Colmin, speaking(Speaking::AtOnce)).negotiate(&req);
+        let threads = spy.threads.lock().unwrap().clone();
+        assert!(threads.len() >= 3, "{} negotiator calls", threads.len());
+        if concurrent {
+            assert!(threads.iter().all(|t| *t != here), "a batch of a concurrent model runs on threads of its own");
+        } else {
+            assert!(threads.iter().all(|t| *t == here), "an in-process model's batch runs on the calling thread");
+        }
+        transcripts.push(serde_json::to_string(&t).unwrap());
+    }
+    // The same negotiation either way.
+    assert_eq!(transcripts[0], transcripts[1]);
+    // The built-in models answer on the calling thread.
+    assert!(!EmbeddedModel::default().concurrent());
+}
