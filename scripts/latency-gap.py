@@ -14,14 +14,13 @@ summary's paired tables give each gap alone; this gives their difference, whose 
 whether the gap really widened).
 """
 import argparse
-import json
 import os
 import statistics
 import sys
 from collections import defaultdict
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from stats import interval  # noqa: E402
+from stats import episodes, interval  # noqa: E402
 
 
 def main():
@@ -37,20 +36,9 @@ def main():
     if a.ideal_from:
         sources.append((a.ideal_from, ("ideal",)))
     for out, wanted in sources:
-        try:
-            lines = open(f"{out}/results.jsonl", encoding="utf-8")
-        except OSError as e:
-            sys.exit(f"latency-gap: {e}")
-        for line in lines:
-            r = json.loads(line)
-            latency = r.get("latency") or "ideal"
-            if r["method"] != a.method or not r["cavs"] or latency not in wanted:
-                continue
-            model = r.get("model") or "builtin:embedded"
-            if model not in ("builtin:embedded", a.model):
-                continue
-            loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
-            runs[(r["scenario"], r["traffic"])][(model, latency, r["seed"])] = (loss, r["ds"])
+        for r, latency, model, loss in episodes(out, "latency-gap"):
+            if r["method"] == a.method and latency in wanted and model in ("builtin:embedded", a.model):
+                runs[(r["scenario"], r["traffic"])][(model, latency, r["seed"])] = (loss, r["ds"])
     by_traffic = defaultdict(lambda: defaultdict(list))
     for (route, traffic), d in runs.items():
         seeds = sorted({k[2] for k in d})

@@ -9,14 +9,13 @@ A and B are method names as `results.jsonl` writes them (`colmin`, `rule`, ...);
 `--latency` or `--llm` lists are compared within the same latency mode and model.
 """
 import argparse
-import json
 import os
 import statistics
 import sys
 from collections import defaultdict
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from stats import interval  # noqa: E402
+from stats import episodes, interval  # noqa: E402
 
 
 def main():
@@ -28,17 +27,9 @@ def main():
     args = ap.parse_args()
     # (latency, model) -> route -> method -> seed -> (DS, time loss per CAV)
     runs = defaultdict(lambda: defaultdict(lambda: defaultdict(dict)))
-    try:
-        lines = open(os.path.join(args.out, "results.jsonl"), encoding="utf-8")
-    except OSError as e:
-        sys.exit(f"paired-methods: {e}")
-    for line in lines:
-        r = json.loads(line)
-        if r["traffic"] != args.traffic or r["method"] not in (args.a, args.b) or not r["cavs"]:
-            continue
-        loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
-        key = (r.get("latency") or "ideal", r.get("model") or "builtin:embedded")
-        runs[key][r["scenario"]][r["method"]][r["seed"]] = (r["ds"], loss)
+    for r, latency, model, loss in episodes(args.out, "paired-methods"):
+        if r["traffic"] == args.traffic and r["method"] in (args.a, args.b):
+            runs[(latency, model)][r["scenario"]][r["method"]][r["seed"]] = (r["ds"], loss)
     printed = False
     for (latency, model), routes in sorted(runs.items()):
         diffs = ([], [])

@@ -1,6 +1,10 @@
-"""Shared statistics of the benchmark scripts: the 95 % t-interval the summaries use."""
+"""Shared parts of the benchmark scripts: the 95 % t-interval the summaries use, and the
+episodes of a results directory."""
+import json
 import math
+import os
 import statistics
+import sys
 
 Z975 = 1.959963984540054
 
@@ -21,3 +25,20 @@ def interval(xs):
     if len(xs) < 2:
         return (xs[0] if xs else float("nan")), float("nan")
     return statistics.mean(xs), t975(len(xs) - 1) * statistics.stdev(xs) / math.sqrt(len(xs))
+
+
+def episodes(out, prog):
+    """Each episode of `out`/results.jsonl that has CAVs, as (line, latency mode, model, time
+    loss per CAV): the mode `ideal` and the model `builtin:embedded` where the line leaves them
+    out. Exits with `prog`'s name on a file that cannot be read."""
+    try:
+        lines = open(os.path.join(out, "results.jsonl"), encoding="utf-8")
+    except OSError as e:
+        sys.exit(f"{prog}: {e}")
+    with lines:
+        for line in lines:
+            r = json.loads(line)
+            if not r["cavs"]:
+                continue
+            loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
+            yield r, r.get("latency") or "ideal", r.get("model") or "builtin:embedded", loss

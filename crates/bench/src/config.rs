@@ -169,14 +169,31 @@ impl Config {
         c
     }
 
-    /// The setting as a summary's header names it: its latency modes (`modes`, the run's; the
-    /// configuration's own when empty) and its protocol, `the realistic setting` or `the
-    /// paper's setting` where the three settings that tell them apart are one's or the other's.
+    /// Which named setting this configuration is in, by the three settings that tell them
+    /// apart (latency mode, speaking, candidate step): `the realistic setting` (the defaults'),
+    /// `the paper's setting` ([`Config::paper`]'s), or none.
+    pub fn named_setting(&self) -> Option<&'static str> {
+        let key = |c: &Config| (c.latency.mode, c.negotiation.speaking, c.negotiation.candidate_plans);
+        if key(self) == key(&Config::default()) {
+            Some("the realistic setting")
+        } else if key(self) == key(&Config::paper()) {
+            Some("the paper's setting")
+        } else {
+            None
+        }
+    }
+
+    /// The setting as a summary's header names it: its latency modes (`modes`, the run's
+    /// `--latency` list; the configuration's own mode when empty) and its protocol, with its
+    /// [name](Self::named_setting) for a run in one mode.
     pub fn setting(&self, modes: &[colmin_negotiate::LatencyMode]) -> String {
-        use colmin_negotiate::{CandidatePlans, LatencyMode, Speaking};
-        let own = [self.latency.mode];
-        let modes = if modes.is_empty() { &own[..] } else { modes };
-        let latency = modes.iter().map(|m| m.as_str()).collect::<Vec<_>>().join(", ");
+        use colmin_negotiate::{CandidatePlans, Speaking};
+        let one = modes.is_empty() || modes == [self.latency.mode];
+        let latency = if modes.is_empty() {
+            self.latency.mode.as_str().to_string()
+        } else {
+            modes.iter().map(|m| m.as_str()).collect::<Vec<_>>().join(", ")
+        };
         let n = &self.negotiation;
         let protocol = match (n.speaking, n.candidate_plans) {
             (Speaking::AtOnce, CandidatePlans::Rules) => "the shorter protocol (at once, candidates by rules)",
@@ -184,12 +201,10 @@ impl Config {
             (Speaking::AtOnce, CandidatePlans::Model) => "at once, candidates by the model",
             (Speaking::InTurn, CandidatePlans::Rules) => "in turn, candidates by rules",
         };
-        let name = match (modes, n.speaking, n.candidate_plans) {
-            ([LatencyMode::Modelled], Speaking::AtOnce, CandidatePlans::Rules) => ": the realistic setting",
-            ([LatencyMode::Ideal], Speaking::InTurn, CandidatePlans::Model) => ": the paper's setting",
-            _ => "",
-        };
-        format!("latency {latency}, {protocol}{name}")
+        match self.named_setting().filter(|_| one) {
+            Some(name) => format!("latency {latency}, {protocol}: {name}"),
+            None => format!("latency {latency}, {protocol}"),
+        }
     }
 
     /// The coordinator of `method` with this configuration's negotiation parameters and its

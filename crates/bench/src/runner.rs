@@ -281,12 +281,8 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
     if out.is_empty() {
         return String::new();
     }
-    let paper = Config::paper();
-    let hint = if there.latency.mode == paper.latency.mode
-        && there.negotiation.speaking == paper.negotiation.speaking
-        && there.negotiation.candidate_plans == paper.negotiation.candidate_plans
-        && here.latency.mode != paper.latency.mode
-    {
+    let paper = Config::paper().named_setting();
+    let hint = if there.named_setting() == paper && here.named_setting() != paper {
         "; the directory is in the paper's setting, the default before 2026-12-24: add --config configs/paper.toml"
     } else {
         ""

@@ -18,9 +18,7 @@ fn scenario(name: &str) -> Scenario {
 }
 
 fn run_with(s: &Scenario, method: &str, config: &Config) -> EpisodeResult {
-    let backends = colmin_negotiate::Backends::embedded(&config.embedded);
-    let mut c = colmin_negotiate::coordinator_with(method, &config.methods(), 0, &backends).unwrap();
-    run_episode(s, Traffic::None, c.as_mut(), 0, config).unwrap()
+    run_episode(s, Traffic::None, config.coordinator(method, 0).unwrap().as_mut(), 0, config).unwrap()
 }
 
 fn run(s: &Scenario, method: &str) -> EpisodeResult {

@@ -13,9 +13,7 @@ fn colmin(route: &str, seed: u64, config: &Config) -> EpisodeResult {
 
 fn colmin_in(route: &str, traffic: Traffic, seed: u64, config: &Config) -> EpisodeResult {
     let s = colmin_sim::suite::Source::Builtin.find(route).expect("a suite route");
-    let backends = colmin_negotiate::Backends::embedded(&config.embedded);
-    let mut c = colmin_negotiate::coordinator_with("colmin", &config.methods(), seed, &backends).unwrap();
-    run_episode(&s, traffic, c.as_mut(), seed, config).unwrap()
+    run_episode(&s, traffic, config.coordinator("colmin", seed).unwrap().as_mut(), seed, config).unwrap()
 }
 
 /// Modelled latency at `decode` completion tokens per second, with the paper's protocol (in

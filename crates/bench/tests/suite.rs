@@ -19,9 +19,7 @@ fn run(s: &Scenario, method: &str, traffic: Traffic) -> EpisodeResult {
 }
 
 fn run_in(s: &Scenario, method: &str, traffic: Traffic, config: &Config) -> EpisodeResult {
-    let backends = colmin_negotiate::Backends::embedded(&config.embedded);
-    let mut c = colmin_negotiate::coordinator_with(method, &config.methods(), 0, &backends).unwrap();
-    run_episode(s, traffic, c.as_mut(), 0, config).unwrap()
+    run_episode(s, traffic, config.coordinator(method, 0).unwrap().as_mut(), 0, config).unwrap()
 }
 
 #[test]
@@ -98,9 +96,7 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     assert!(colmin_negotiate::coordinator("colmin@modelled").is_err());
     let mut cfg = Config::paper();
     cfg.latency.mode = LatencyMode::Modelled;
-    let backends = colmin_negotiate::Backends::embedded(&cfg.embedded);
-    let mut c = colmin_negotiate::coordinator_with("colmin", &cfg.methods(), 0, &backends).unwrap();
-    let slow = run_episode(s, Traffic::None, c.as_mut(), 0, &cfg).unwrap();
+    let slow = run_in(s, "colmin", Traffic::None, &cfg);
     assert_eq!((slow.method.as_str(), slow.latency), ("colmin", LatencyMode::Modelled));
     let first = &slow.records[0];
     // The latency is the modelled time of the negotiation's critical path.
@@ -112,8 +108,7 @@ fn with_modelled_latency_the_plan_applies_later_and_ideal_is_unchanged() {
     // before issue 16), they meet and collide on this route.
     assert_eq!((slow.collisions, slow.pending_collisions), (0, 0));
     cfg.negotiation.interim = colmin_negotiate::Interim::Own;
-    let mut c = colmin_negotiate::coordinator_with("colmin", &cfg.methods(), 0, &backends).unwrap();
-    let own = run_episode(s, Traffic::None, c.as_mut(), 0, &cfg).unwrap();
+    let own = run_in(s, "colmin", Traffic::None, &cfg);
     assert!(own.collisions > ideal.collisions, "{} vs {}", own.collisions, ideal.collisions);
     assert_eq!(own.pending_collisions, own.collisions);
 }

@@ -1234,15 +1234,14 @@ fn perf_negotiation(a: PerfArgs) -> Result<()> {
         Some(m) => m.clone(),
         None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
     };
-    let protocol_params = match protocol.as_str() {
-        "paper" => colmin_negotiate::NegotiationParams::paper(),
-        "shorter" => colmin_negotiate::NegotiationParams::default(),
+    let (protocol_params, protocol_name) = match protocol.as_str() {
+        "paper" => (colmin_negotiate::NegotiationParams::paper(), "the paper's protocol"),
+        "shorter" => (colmin_negotiate::NegotiationParams::default(), "the shorter protocol"),
         other => bail!("--protocol {other}: expected paper or shorter"),
     };
     let r = colmin_negotiate::perf::measure_protocol(model, iterations.max(1), candidates, vehicles, &protocol_params);
     println!(
-        "workload: colmin (LMin + ESRM + LDRM), {}, with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
-        if protocol == "paper" { "the paper's protocol" } else { "the shorter protocol" },
+        "workload: colmin (LMin + ESRM + LDRM), {protocol_name}, with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",
         local
             .as_ref()
             .map(|m| colmin_llm::ChatModel::name(m.as_ref()).to_string())

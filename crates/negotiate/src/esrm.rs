@@ -23,6 +23,12 @@ pub fn is_obstacle(name: &str) -> bool {
     name.starts_with("obstacle")
 }
 
+/// The lowest safety of `pairwise` among members, obstacles left out (1 when no pair of
+/// members is listed).
+pub fn members_safety(pairwise: &[PairSafety]) -> f64 {
+    pairwise.iter().filter(|p| !is_obstacle(&p.b)).map(|p| p.safety).fold(1.0, f64::min)
+}
+
 /// The findings of ESRM's rules, in the order of `pairwise`, then [`Finding::TooSlow`].
 pub fn findings(
     pairwise: &[PairSafety],

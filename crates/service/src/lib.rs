@@ -455,10 +455,7 @@ fn predicted_scores(
 ) -> PlanScores {
     let executed: NamedPlan =
         request.members.iter().map(|m| (m.name.to_string(), plan.get(m.vehicle).unwrap_or(m.intent.speed))).collect();
-    let e = colmin_negotiate::evaluator::Evaluator::new(request).evaluate(&executed, params);
-    let safety =
-        e.pairwise.iter().filter(|p| !colmin_negotiate::esrm::is_obstacle(&p.b)).map(|p| p.safety).fold(1.0, f64::min);
-    PlanScores { safety, efficiency: (e.efficiency * 1e4).round() / 1e4 }
+    PlanScores::predicted(request, &executed, params)
 }
 
 fn round3(x: f64) -> f64 {

@@ -22,9 +22,9 @@ use colmin_drive::predictor::Prediction;
 use colmin_drive::DriveParams;
 use colmin_drive::{JointPlan, SpeedIntent};
 use colmin_negotiate::distance_to_point;
-use colmin_negotiate::esrm::is_obstacle;
+use colmin_negotiate::esrm::members_safety;
 use colmin_negotiate::evaluator::Evaluator;
-use colmin_negotiate::protocol::{NamedPlan, PairSafety};
+use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
     ApplyMode, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
     NegotiationStats,
@@ -314,7 +314,11 @@ impl Negotiations {
         // Not renegotiated before its plan has applied (or can no longer apply: its conflict's
         // closest approach has passed) and the cool-down has passed.
         self.cooldown.insert(all_members, (t + latency).min(deadline));
-        let predicted = predicted_scores(&request, &executed_names(agents, scene, &members, &c.plan), scene.config);
+        let predicted = PlanScores::predicted(
+            &request,
+            &executed_names(agents, scene, &members, &c.plan),
+            &scene.config.negotiation,
+        );
         drop(request);
         if !interim.0.is_empty() {
             interim = hold_interim(agents, scene, &members, &interim, hold_for);
@@ -520,9 +524,8 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
         // both mid-approach. Safe among the members is enough when the arriving plan is not
         // safe either (both unsafe only towards others: reversing the members' order mid-way
         // answers neither's hazard).
-        let among_members =
-            |pairwise: &[PairSafety]| pairwise.iter().filter(|q| !is_obstacle(&q.b)).all(|q| q.safety >= threshold);
-        let held_safe = held.safety >= threshold || (among_members(&held.pairwise) && plan.safety < threshold);
+        let held_safe =
+            held.safety >= threshold || (members_safety(&held.pairwise) >= threshold && plan.safety < threshold);
         if waited >= 1e-9 && held_safe && params.late_reversal == LateReversal::Refuse {
             if let Some((x, y)) = reversed_pair(&holding, &arriving) {
                 let safe = if held.safety >= threshold {
@@ -769,20 +772,6 @@ fn executed_names(
             Some((scene.cavs[k].name.clone(), plan.get(agents[k].actor).unwrap_or(own)))
         })
         .collect()
-}
-
-/// The evaluator's prediction of the executed plan, from what the negotiation received: the
-/// lowest pairwise safety among the members (near misses with other objects left out, as the
-/// realised check sees members only) and the efficiency.
-fn predicted_scores(
-    request: &NegotiationRequest,
-    plan: &colmin_negotiate::protocol::NamedPlan,
-    config: &Config,
-) -> PlanScores {
-    let e = colmin_negotiate::evaluator::Evaluator::new(request).evaluate(plan, &config.negotiation);
-    let safety =
-        e.pairwise.iter().filter(|p| !colmin_negotiate::esrm::is_obstacle(&p.b)).map(|p| p.safety).fold(1.0, f64::min);
-    PlanScores { safety, efficiency: (e.efficiency * 1e4).round() / 1e4 }
 }
 
 /// Each member's intent in the plan it holds now (capped by its own; its own where it holds

@@ -24,6 +24,23 @@ pub struct PlanScores {
     pub efficiency: f64,
 }
 
+impl PlanScores {
+    /// The evaluator's prediction of `plan` from what the negotiation received (`request`): the
+    /// lowest pairwise safety among the members (near misses with other objects left out, as
+    /// the realised check sees members only) and the efficiency, to four decimals.
+    pub fn predicted(
+        request: &colmin_negotiate::NegotiationRequest,
+        plan: &colmin_negotiate::protocol::NamedPlan,
+        params: &colmin_negotiate::NegotiationParams,
+    ) -> PlanScores {
+        let e = colmin_negotiate::evaluator::Evaluator::new(request).evaluate(plan, params);
+        PlanScores {
+            safety: colmin_negotiate::esrm::members_safety(&e.pairwise),
+            efficiency: (e.efficiency * 1e4).round() / 1e4,
+        }
+    }
+}
+
 /// An episode's evaluator check: over its negotiations that had both, the mean predicted and
 /// realised scores of the executed plans and the mean absolute difference of each pair.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
