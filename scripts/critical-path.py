@@ -7,7 +7,10 @@ Reads RESULTS_DIR/transcripts.jsonl (written by `colmin bench --out RESULTS_DIR`
 per method and traffic setting: negotiations, the share that converged, the rounds they ran
 (how many negotiations ended after 1, 2, 3 ... rounds, with their mean tokens and sequential
 calls), and the tokens by role (prompt + completion, per negotiation), from each transcript's
-`accounting` (`role_tokens`, `critical_calls`). Standard library only.
+`accounting` (`role_tokens`, `critical_calls`); and, under modelled or realtime latency, what
+became of the converged plans (applied, or refused at arrival: too late, after its members
+had gone, or for safety or order) and how many negotiations ended out of time
+(`negotiation.late_rounds`). Standard library only.
 """
 
 import argparse
@@ -43,6 +46,7 @@ def main() -> int:
             for neg in rec.get("negotiations", []):
                 t = neg.get("transcript")
                 if isinstance(t, dict) and isinstance(t.get("accounting"), dict) and "rounds" in t:
+                    t = dict(t, _not_executed=neg.get("not_executed"), _arrived=bool(neg.get("arrivals")))
                     groups[(method, rec.get("traffic", "?"))].append(t)
     if not groups:
         print("no model-driven negotiations found", file=sys.stderr)
@@ -56,6 +60,17 @@ def main() -> int:
         print(f"\n## {method}, traffic {traffic}: {n} negotiations, {100 * converged / n:.1f} % converged")
         print(f"per negotiation: {sum(map(tokens, ts)) / n:,.0f} tokens, {sum(map(calls, ts)) / n:.2f} calls, "
               f"{sum(map(critical, ts)) / n:.2f} sequential")
+        if any(t["_arrived"] for t in ts):
+            conv = [t for t in ts if t.get("converged")]
+            why = collections.Counter()
+            for t in conv:
+                w = t["_not_executed"] or "applied"
+                why["too late" if "too late" in w else "members gone" if "still driving" in w
+                    else "applied" if w == "applied" else "refused (safety, order)"] += 1
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(why.items()))
+            late = sum(1 for t in ts if t.get("out_of_time"))
+            print(f"converged plans: {shown}; converged and applied {100 * why['applied'] / n:.1f} % of the "
+                  f"negotiations; ended out of time: {late}")
         print("\n| rounds | negotiations | converged | tokens | calls | sequential calls |")
         print("|---:|---:|---:|---:|---:|---:|")
         by_rounds = collections.defaultdict(list)

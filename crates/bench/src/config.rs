@@ -149,11 +149,18 @@ impl LatencyParams {
     /// rate, the cached prefix among them at the cached rate, its completion tokens at the
     /// decode rate, and the fixed cost of each call.
     pub fn modelled_s(&self, st: &colmin_negotiate::NegotiationStats) -> f64 {
-        let cached = st.critical_cached_prompt_tokens.min(st.critical_prompt_tokens);
-        (st.critical_prompt_tokens - cached) as f64 / self.prefill_tokens_per_s.max(1e-9)
-            + cached as f64 / self.cached_prefill_tokens_per_s.max(1e-9)
-            + st.critical_completion_tokens as f64 / self.decode_tokens_per_s.max(1e-9)
-            + st.critical_calls as f64 * self.per_call_s
+        self.model(0.0).calls_s(st)
+    }
+
+    /// The profile as the negotiation's own clock, with `per_round_s` of fixed cost a round.
+    pub fn model(&self, per_round_s: f64) -> colmin_negotiate::LatencyModel {
+        colmin_negotiate::LatencyModel {
+            prefill_tokens_per_s: self.prefill_tokens_per_s,
+            cached_prefill_tokens_per_s: self.cached_prefill_tokens_per_s,
+            decode_tokens_per_s: self.decode_tokens_per_s,
+            per_call_s: self.per_call_s,
+            per_round_s,
+        }
     }
 }
 

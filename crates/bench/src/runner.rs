@@ -292,6 +292,34 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
     format!(" ({}{more}{hint})", out.join("; "))
 }
 
+/// The settings of `here` that the manifest at `path` does not record, as the refusal to
+/// resume says them: a directory made before a setting existed was run without it, whatever
+/// the default it reads back as now (` (negotiation.late_rounds: not recorded there, made
+/// before the setting existed; "skip" here)`). Empty when it records them all, or cannot be
+/// read (the manifest's own check says why).
+fn unrecorded_settings(path: &Path, here: &Config) -> String {
+    fn walk(path: &str, there: &serde_json::Value, here: &serde_json::Value, out: &mut Vec<String>) {
+        let (serde_json::Value::Object(x), serde_json::Value::Object(y)) = (there, here) else { return };
+        for (k, v) in y {
+            let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+            match x.get(k) {
+                Some(t) => walk(&p, t, v, out),
+                None => out.push(format!("{p}: not recorded there, made before the setting existed; {v} here")),
+            }
+        }
+    }
+    let raw = std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let (Some(raw), Ok(here)) = (raw, serde_json::to_value(here)) else { return String::new() };
+    let mut out = Vec::new();
+    walk("", raw.get("config").unwrap_or(&serde_json::Value::Null), &here, &mut out);
+    if out.is_empty() {
+        return String::new();
+    }
+    let more = if out.len() > 4 { format!(" and {} more", out.len() - 4) } else { String::new() };
+    out.truncate(4);
+    format!(" ({}{more})", out.join("; "))
+}
+
 /// What a results directory already holds, when the run resumes it: the tests done, and whether
 /// a torn last line was repaired. A directory that holds results and is not resumed, or was made
 /// with another configuration or shard, is an error.
@@ -307,6 +335,14 @@ fn already_done(spec: &BenchSpec, man: &Manifest) -> Result<(BTreeSet<TestKey>, 
         return Err(BenchError::Exists(dir.display().to_string()));
     }
     if let Some(old) = results::read_manifest(&man_path)? {
+        let unrecorded = unrecorded_settings(&man_path, &man.config);
+        if !unrecorded.is_empty() {
+            return Err(BenchError::Mismatch {
+                dir: dir.display().to_string(),
+                what: "configuration",
+                differences: unrecorded,
+            });
+        }
         if old.config != man.config {
             let differences = config_differences(&old.config, &man.config);
             return Err(BenchError::Mismatch { dir: dir.display().to_string(), what: "configuration", differences });
@@ -516,7 +552,7 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<(Vec<EpisodeResult>, String
 
 #[cfg(test)]
 mod tests {
-    use super::config_differences;
+    use super::{config_differences, unrecorded_settings};
     use crate::config::Config;
 
     #[test]
@@ -567,5 +603,28 @@ mod tests {
         many.sensor.speed_noise = 0.2;
         many.sensor.heading_noise = 0.1;
         assert!(config_differences(&many, &here).ends_with(" and 1 more)"), "{}", config_differences(&many, &here));
+    }
+
+    #[test]
+    fn a_directory_made_before_a_setting_existed_is_not_resumed_under_it() {
+        let here = Config::default();
+        let dir = std::env::temp_dir().join(format!("colmin-unrecorded-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.json");
+        let mut man = serde_json::json!({"colmin_version": "0.1.0", "config": serde_json::to_value(&here).unwrap()});
+        std::fs::write(&path, man.to_string()).unwrap();
+        assert_eq!(unrecorded_settings(&path, &here), "", "it records every setting");
+        // The manifest of a build before `negotiation.late_rounds`: it reads back as the
+        // default, but the directory was run without it.
+        man["config"]["negotiation"].as_object_mut().unwrap().remove("late_rounds");
+        std::fs::write(&path, man.to_string()).unwrap();
+        assert_eq!(
+            unrecorded_settings(&path, &here),
+            " (negotiation.late_rounds: not recorded there, made before the setting existed; \"skip\" here)"
+        );
+        // An unreadable manifest is left to the manifest's own check.
+        std::fs::write(&path, "{").unwrap();
+        assert_eq!(unrecorded_settings(&path, &here), "");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

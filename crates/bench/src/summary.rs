@@ -300,6 +300,7 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
     let _ = writeln!(out, "| Method | negotiations | rounds | convergence | overconfident vehicles | tokens | model calls | sequential calls | wall ms | fallbacks | repairs | evaluator safety: predicted / realised | evaluator safety, mean abs. gap |");
     let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
     let mut reasons = Vec::new();
+    let mut out_of_time = Vec::new();
     for (m, st, eps) in rows {
         let ratio = |y: &dyn Fn(&Stats, f64) -> f64| per_negotiation(&eps, y);
         let share = ratio(&|p, _| p.converged as f64);
@@ -324,7 +325,17 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
             st.repairs
         );
         let report = FallbackReport::of(results.iter().filter(|r| r.traffic == traffic && r.label() == m));
+        if st.out_of_time > 0 {
+            out_of_time.push(format!("{m} {} of {}", st.out_of_time, st.negotiations));
+        }
         reasons.push((m, report));
+    }
+    if !out_of_time.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nEnded out of time (short of tau, their next round would have ended after the conflict's closest approach, `negotiation.late_rounds`): {}.",
+            out_of_time.join(", ")
+        );
     }
     for (m, report) in reasons {
         for (i, line) in report.lines().iter().enumerate() {

@@ -155,3 +155,33 @@ fn a_late_reversal_is_refused_when_the_held_plan_is_safe_among_the_members_and_t
     assert!(first(&applied).refused.is_none(), "{:?}", first(&applied));
     assert!(applied.collisions > 0, "{} collisions", applied.collisions);
 }
+
+#[test]
+fn a_round_whose_plan_would_come_after_the_closest_approach_is_not_started() {
+    // ic_chaos_01, seed 0, the default setting: the first negotiation's round 1 takes 2.37 s
+    // of a plan of use for 2.00 s. Run every round and rounds 2 and 3 arrive too late too;
+    // skip them (the default) and it ends after round 1, which arrives at the same time.
+    let skip = Config::default();
+    assert_eq!(skip.negotiation.late_rounds, colmin_negotiate::LateRounds::Skip);
+    let mut run = Config::default();
+    run.negotiation.late_rounds = colmin_negotiate::LateRounds::Run;
+    let (short, long) = (colmin("ic_chaos_01", 0, &skip), colmin("ic_chaos_01", 0, &run));
+    let (s, l) = (&short.records[0], &long.records[0]);
+    assert_eq!(l.transcript["rounds"].as_array().map(Vec::len), Some(3));
+    assert!(
+        l.arrivals.iter().all(|a| a.refused.as_deref().is_some_and(|w| w.contains("too late"))),
+        "{:?}",
+        l.arrivals
+    );
+    assert_eq!(s.transcript["rounds"].as_array().map(Vec::len), Some(1));
+    let why = s.transcript["out_of_time"].as_str().unwrap_or_default();
+    assert!(why.starts_with("out of time: 1 round(s) took 2.37 s") && why.ends_with("2.00 s of use"), "{why}");
+    assert_eq!((s.arrivals.len(), s.arrivals[0].time_s), (1, l.arrivals[0].time_s));
+    let tokens = |r: &EpisodeResult| r.process.as_ref().map_or(0, |p| p.prompt_tokens + p.completion_tokens);
+    assert!(2 * tokens(&short) < tokens(&long), "{} against {}", tokens(&short), tokens(&long));
+    assert_eq!(short.process.as_ref().map(|p| p.out_of_time), Some(short.records.len() as u64));
+    assert_eq!((short.collisions, long.collisions), (0, 0));
+    // Without latency no time passes and nothing is cut short.
+    let ideal = colmin("ic_chaos_01", 0, &Config::paper());
+    assert!(ideal.records.iter().all(|r| r.transcript.get("out_of_time").is_none()));
+}

@@ -737,6 +737,13 @@ fn print_result(r: &EpisodeResult) {
     if r.records.len() > 12 {
         println!("... {} negotiations in all", r.records.len());
     }
+    let out_of_time = r.records.iter().filter(|n| n.transcript.get("out_of_time").is_some()).count();
+    if out_of_time > 0 {
+        println!(
+            "{out_of_time} of {} negotiations ended out of time: their next round would have ended after their conflict's closest approach",
+            r.records.len()
+        );
+    }
     if r.pending_collisions + r.late_plans + r.refused_plans > 0 {
         println!(
             "{} collisions while a negotiation was pending; {} plans too late to apply, {} refused at arrival",

@@ -81,6 +81,9 @@ pub fn render(n: &NegotiationRecord) -> String {
         t.accounting.completion_tokens,
         t.accounting.usage_source
     );
+    if let Some(why) = &t.out_of_time {
+        let _ = writeln!(out, "   ended {why}");
+    }
     if !t.overconfident.is_empty() {
         let _ = writeln!(out, "   overconfident: {}", t.overconfident.join(", "));
     }

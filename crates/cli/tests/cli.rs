@@ -440,8 +440,10 @@ fn bench_runs_each_model_driven_method_under_each_builtin_model_and_resumes_and_
 
 #[test]
 fn a_negotiation_whose_final_plan_came_too_late_says_which_round_plan_took_effect() {
-    // ic_straight_left_02, seed 2, with participants, realistic configuration: round 1's best
-    // plan arrives at 2.02 s and applies; the final plan arrives after the closest approach.
+    // ic_straight_left_02, seed 2, with participants, realistic configuration with every
+    // round run (`late_rounds = "run"`; by default the later rounds are not started, since
+    // they could not arrive in time): round 1's best plan arrives at 2.02 s and applies; the
+    // final plan arrives after the closest approach.
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/realistic.toml");
     let o = colmin(&[
         "run",
@@ -456,6 +458,8 @@ fn a_negotiation_whose_final_plan_came_too_late_says_which_round_plan_took_effec
         "--transcript",
         "--config",
         config.to_str().unwrap(),
+        "--set",
+        "negotiation.late_rounds=\"run\"",
     ]);
     let out = stdout(&o);
     assert!(o.status.success(), "{out}{}", stderr(&o));

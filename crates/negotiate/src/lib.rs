@@ -48,7 +48,7 @@ pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
-pub use params::{ApplyMode, CandidatePlans, Interim, LateReversal, NegotiationParams, Speaking, StopRule};
+pub use params::{ApplyMode, CandidatePlans, Interim, LateReversal, LateRounds, NegotiationParams, Speaking, StopRule};
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};
@@ -117,6 +117,67 @@ pub struct NegotiationRequest<'a> {
     /// to the worst conflict's closest approach): a model call that cannot answer within it is
     /// not waited for. `None`: no limit beyond the backends' own timeouts.
     pub budget_s: Option<f64>,
+    /// How long the plan stays of use in the negotiation's own time, and how that time passes
+    /// (`negotiation.late_rounds`): a round whose plan could not arrive within it is not
+    /// started. `None` (ideal latency, or a caller without a clock): every round runs.
+    pub time_limit: Option<TimeLimit>,
+}
+
+/// How long a negotiation's plan stays of use, seconds from the negotiation's start (the loop
+/// sets it to the worst conflict's closest approach), and the clock its rounds are timed by.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeLimit {
+    pub useful_s: f64,
+    pub clock: RoundClock,
+}
+
+/// How a negotiation's time passes, as the negotiation itself can tell it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RoundClock {
+    /// Wall time since the negotiation started (`realtime` latency).
+    Wall,
+    /// Simulated time from the negotiation's own figures (`modelled` latency).
+    Modelled(LatencyModel),
+}
+
+/// Simulated seconds of a negotiation from its figures: the `[latency]` profile's rates, and
+/// a fixed delay per round (the V2X link's, there and back).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LatencyModel {
+    /// Prompt tokens per second (prefill).
+    pub prefill_tokens_per_s: f64,
+    /// Prompt tokens per second of a prefix the server's cache holds.
+    pub cached_prefill_tokens_per_s: f64,
+    /// Completion tokens per second (decode).
+    pub decode_tokens_per_s: f64,
+    /// Fixed cost of one model call, seconds.
+    pub per_call_s: f64,
+    /// Fixed cost of one round, seconds (messages there and back over V2X).
+    pub per_round_s: f64,
+}
+
+impl LatencyModel {
+    /// Seconds of the model calls on a negotiation's critical path: its prompt tokens at the
+    /// prefill rate, the cached prefix among them at the cached rate, its completion tokens at
+    /// the decode rate, and the fixed cost of each call. The rounds' fixed cost is not in it
+    /// ([`seconds`](Self::seconds) adds it).
+    pub fn calls_s(&self, st: &NegotiationStats) -> f64 {
+        let cached = st.critical_cached_prompt_tokens.min(st.critical_prompt_tokens);
+        (st.critical_prompt_tokens - cached) as f64 / self.prefill_tokens_per_s.max(1e-9)
+            + cached as f64 / self.cached_prefill_tokens_per_s.max(1e-9)
+            + st.critical_completion_tokens as f64 / self.decode_tokens_per_s.max(1e-9)
+            + st.critical_calls as f64 * self.per_call_s
+    }
+
+    /// Simulated seconds of a negotiation so far: [`calls_s`](Self::calls_s) and the fixed
+    /// cost of each of its rounds (at least one).
+    pub fn seconds(&self, st: &NegotiationStats) -> f64 {
+        let mut s = self.calls_s(st);
+        if self.per_round_s > 0.0 {
+            s += self.per_round_s * st.rounds.max(1) as f64;
+        }
+        s
+    }
 }
 
 impl NegotiationRequest<'_> {
@@ -194,6 +255,10 @@ pub struct NegotiationStats {
     /// Negotiations in which every model call fell back (their answers could not be used).
     #[serde(default, skip_serializing_if = "is_zero_u64")]
     pub all_failed: u64,
+    /// Negotiations that ended before R_max rounds and short of tau because their next round
+    /// could not have ended while the plan was still of use (`negotiation.late_rounds`).
+    #[serde(default, skip_serializing_if = "is_zero_u64")]
+    pub out_of_time: u64,
 }
 
 fn is_zero_u64(x: &u64) -> bool {
@@ -277,6 +342,7 @@ impl NegotiationStats {
             *self.fallback_reasons.entry(k.clone()).or_default() += v;
         }
         self.all_failed += o.all_failed;
+        self.out_of_time += o.out_of_time;
     }
 }
 
@@ -544,6 +610,7 @@ mod tests {
             edges: vec![edge],
             planner: &pp,
             budget_s: None,
+            time_limit: None,
         };
         let out = NearestGoesFirst::default().coordinate(&req).unwrap();
         assert_eq!(out.plan.get(ActorId(0)), Some(SpeedIntent::Faster));

@@ -36,13 +36,13 @@ use crate::aggregate;
 use crate::context::{RoleContext, RoundSummary};
 use crate::evaluator::{views, Evaluation, Evaluator};
 use crate::hash::negotiation_seed;
-use crate::params::{CandidatePlans, FeedbackMode, NegotiationParams, Speaking, StopRule};
+use crate::params::{CandidatePlans, FeedbackMode, LateRounds, NegotiationParams, Speaking, StopRule};
 use crate::parse;
 use crate::protocol::{
     Accounting, Candidate, Guidance, JudgedPlan, NamedPlan, Proposal, Repair, Round, Scores, SelfView, Strategy,
     Transcript, VehicleView,
 };
-use crate::{esrm, prompts, Coordination, Coordinator, NegotiationRequest};
+use crate::{esrm, prompts, Coordination, Coordinator, NegotiationRequest, RoundClock, TimeLimit};
 use colmin_drive::{JointPlan, SpeedIntent};
 use colmin_llm::{ChatError, ChatModel, ChatRequest, ChatResponse, Message, Role, SamplingParams, TypedContext};
 use std::sync::{Arc, Mutex};
@@ -196,6 +196,7 @@ fn stats_of(
         },
         fallback_reasons,
         all_failed: u64::from(calls > 0 && acc.fallbacks.values().sum::<u64>() >= calls),
+        out_of_time: 0,
     }
 }
 
@@ -229,6 +230,10 @@ struct Negotiation<'m> {
     /// The highest total any joint plan of the group could score (consensus counted perfect),
     /// once a stopping rule needed it.
     bound: Option<f64>,
+    /// The request's time limit: how long the plan stays of use, and by which clock.
+    time_limit: Option<TimeLimit>,
+    /// Why the negotiation ended before a round whose plan would have come too late.
+    out_of_time: Option<String>,
 }
 
 impl<'m> Negotiation<'m> {
@@ -268,6 +273,8 @@ impl<'m> Negotiation<'m> {
             snapshots: Vec::new(),
             started: std::time::Instant::now(),
             bound: None,
+            time_limit: request.time_limit.filter(|l| l.useful_s.is_finite()),
+            out_of_time: None,
         }
     }
 
@@ -276,6 +283,7 @@ impl<'m> Negotiation<'m> {
     fn round(&mut self, r: usize, evaluator: &mut Evaluator) -> bool {
         let m = self.m;
         self.calls.round = r;
+        let round_start_s = self.time_limit.map_or(0.0, |l| self.elapsed_s(l.clock, r));
         let guidance = self.deep_reflection(r);
         let proposals = self.speak(r);
         let plans = self.candidates(&proposals);
@@ -290,8 +298,13 @@ impl<'m> Negotiation<'m> {
             self.best = Some(round_best.clone());
         }
         let reached = self.best.as_ref().is_some_and(|b| b.scores.total >= m.params.tau);
-        // Short of tau, the stopping rule may end it (`negotiation.stop`).
-        let done = reached || self.hopeless(gained, evaluator);
+        // Short of tau, the stopping rule may end it (`negotiation.stop`), and so may its time
+        // limit (`negotiation.late_rounds`), before any reflection is asked for.
+        let mut done = reached || self.hopeless(gained, evaluator);
+        if !done && r + 1 < m.params.max_rounds {
+            self.out_of_time = self.next_round_too_late(round_start_s);
+            done = self.out_of_time.is_some();
+        }
         let feedback =
             if done || m.variant == Variant::Lmin { Vec::new() } else { self.shallow_reflection(&round_best) };
         self.record(r, guidance, proposals, candidates, best, &feedback);
@@ -300,6 +313,36 @@ impl<'m> Negotiation<'m> {
         }
         self.feedback = feedback;
         true
+    }
+
+    /// The negotiation's time after `rounds` rounds by `clock`: wall seconds since it started,
+    /// or the modelled seconds of its calls so far and the fixed cost of those rounds.
+    fn elapsed_s(&self, clock: RoundClock, rounds: usize) -> f64 {
+        match clock {
+            RoundClock::Wall => self.started.elapsed().as_secs_f64(),
+            RoundClock::Modelled(model) => {
+                let st = stats_of(&self.calls.acc, &self.calls.repairs, rounds, false, 0);
+                model.calls_s(&st) + model.per_round_s * rounds as f64
+            }
+        }
+    }
+
+    /// Why the next round is not started, when its plan could not arrive while it is still of
+    /// use (`negotiation.late_rounds = "skip"` and a time limit): the time so far and the
+    /// round just ended (from `round_start_s`), taken again as the least the next round would
+    /// take, pass the limit.
+    fn next_round_too_late(&self, round_start_s: f64) -> Option<String> {
+        let limit = self.time_limit.filter(|_| self.m.params.late_rounds == LateRounds::Skip)?;
+        let rounds = self.rounds.len() + 1;
+        let now = self.elapsed_s(limit.clock, rounds);
+        let round = (now - round_start_s).max(0.0);
+        (now + round > limit.useful_s).then(|| {
+            format!(
+                "out of time: {rounds} round(s) took {now:.2} s and the next would end at {:.2} s at the earliest, after the plan's {:.2} s of use",
+                now + round,
+                limit.useful_s
+            )
+        })
     }
 
     /// Whether the stopping rule ends a negotiation that has not reached tau after this round
@@ -588,6 +631,7 @@ impl<'m> Negotiation<'m> {
             overconfident: self.overconfident,
             repairs: self.calls.repairs,
             accounting: self.calls.acc,
+            out_of_time: self.out_of_time,
         }
     }
 }
@@ -786,7 +830,8 @@ impl Coordinator for ModelNegotiation {
             plan
         };
         let plan = joint(&t.chosen);
-        let stats = stats_of(&t.accounting, &t.repairs, t.rounds.len(), t.converged, t.overconfident.len());
+        let mut stats = stats_of(&t.accounting, &t.repairs, t.rounds.len(), t.converged, t.overconfident.len());
+        stats.out_of_time = u64::from(t.out_of_time.is_some());
         let rounds = snapshots
             .into_iter()
             .map(|s| crate::RoundPlan { round: s.round, plan: joint(&s.plan), stats: s.stats, wall_s: s.wall_s })

@@ -67,6 +67,30 @@ impl Interim {
     }
 }
 
+/// Whether a negotiation with a time limit (modelled or realtime latency) starts a round whose
+/// plan could not arrive while it is still of use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LateRounds {
+    /// Do not start it: after each round short of tau, a negotiation whose time so far plus
+    /// that round's own time (a lower bound on the next round's, whose prompts are longer)
+    /// passes the limit ends, with its best plan so far, and records why (the default).
+    #[default]
+    Skip,
+    /// Run every round up to R_max; the arrival check refuses the plans that come too late.
+    Run,
+}
+
+impl LateRounds {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LateRounds::Skip => "skip",
+            LateRounds::Run => "run",
+        }
+    }
+}
+
 /// When a negotiation's plan takes effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -195,6 +219,9 @@ pub struct NegotiationParams {
     /// When the negotiation ends before R_max rounds (`exhausted`, `tau`, `reachable`,
     /// `no_gain`).
     pub stop: StopRule,
+    /// With a time limit (modelled or realtime latency), whether a round whose plan could not
+    /// arrive in time is started (`skip`, `run`).
+    pub late_rounds: LateRounds,
     /// Under `stop = "reachable"`: the lowest safety of a plan that ends a negotiation that
     /// cannot converge: 0.75, conflict detection's threshold (a pair below it is a conflict).
     pub settled_safety: f64,
@@ -221,6 +248,7 @@ impl Default for NegotiationParams {
             late_reversal: LateReversal::default(),
             speaking: Speaking::default(),
             stop: StopRule::default(),
+            late_rounds: LateRounds::default(),
             settled_safety: 0.75,
         }
     }

@@ -107,7 +107,7 @@ fn workload_request<'a>(
             }
         }
     }
-    NegotiationRequest { time: 1.0, members, edges, planner: pp, budget_s: None }
+    NegotiationRequest { time: 1.0, members, edges, planner: pp, budget_s: None, time_limit: None }
 }
 
 /// One negotiation of the workload's two CAVs with `models` in their roles and `params`, made

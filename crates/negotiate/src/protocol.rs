@@ -234,4 +234,8 @@ pub struct Transcript {
     pub overconfident: Vec<String>,
     pub repairs: Vec<Repair>,
     pub accounting: Accounting,
+    /// Why it ended before R_max rounds and short of tau: its next round's plan could not have
+    /// arrived while still of use (`negotiation.late_rounds`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub out_of_time: Option<String>,
 }

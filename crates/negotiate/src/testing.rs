@@ -31,7 +31,7 @@ pub fn crossing_group() -> NegotiationRequest<'static> {
         .collect();
     let ap = closest_approach(plans[0], plans[1]).unwrap();
     let edges = vec![ConflictEdge { i: 0, j: 1, safety: pairwise_safety(ap.d_min), approach: ap }];
-    NegotiationRequest { time: 3.0, members, edges, planner: pp, budget_s: None }
+    NegotiationRequest { time: 3.0, members, edges, planner: pp, budget_s: None, time_limit: None }
 }
 
 /// A minimal JSON-schema check (the subset the role schemas use): `Err` names the first place

@@ -156,7 +156,7 @@ impl Group {
         if edges.is_empty() {
             edges.extend(worst);
         }
-        NegotiationRequest { time: self.time, members, edges, planner: &PLANNER, budget_s: None }
+        NegotiationRequest { time: self.time, members, edges, planner: &PLANNER, budget_s: None, time_limit: None }
     }
 }
 

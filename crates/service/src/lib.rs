@@ -322,7 +322,10 @@ fn group_request<'a>(
         .collect();
     let slot = |k: usize| g.members.iter().position(|&m| m == k).unwrap_or(0);
     let edges: Vec<ConflictEdge> = g.edges.iter().map(|e| ConflictEdge { i: slot(e.i), j: slot(e.j), ..*e }).collect();
-    NegotiationRequest { time: req.time, members, edges, planner, budget_s: Some(left) }
+    // The time left is also the negotiation's limit in wall time: a round that could not end
+    // within it is not started (`late_rounds = "skip"`), rather than started and cut off.
+    let time_limit = Some(colmin_negotiate::TimeLimit { useful_s: left, clock: colmin_negotiate::RoundClock::Wall });
+    NegotiationRequest { time: req.time, members, edges, planner, budget_s: Some(left), time_limit }
 }
 
 /// The record of one negotiation, as `transcripts.jsonl` has it: each member's own intent and

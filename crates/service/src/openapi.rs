@@ -96,7 +96,7 @@ fn request_schemas() -> Map<String, Value> {
             "method": {"type": "string", "default": "colmin", "enum": colmin_negotiate::METHODS, "description": "A model-driven method may carry a candidate count: colmin/k=2"},
             "models": {"oneOf": [model, {"type": "object", "additionalProperties": false, "properties": roles}], "default": "server", "description": "One model for every role, or per role (roles left out: `server`)"},
             "params": {"type": "object", "additionalProperties": false, "properties": {
-                "negotiation": {"type": "object", "description": "Overrides of the negotiation parameters (tau, max_rounds, deep_after, candidates, w_safety, w_efficiency, w_consensus, esrm_pair_threshold, esrm_efficiency_threshold, rule_max_chars, efficiency_speed, feedback, candidate_plans, interim, apply, late_reversal, speaking, stop, settled_safety): docs/configuration.md"},
+                "negotiation": {"type": "object", "description": "Overrides of the negotiation parameters (tau, max_rounds, deep_after, candidates, w_safety, w_efficiency, w_consensus, esrm_pair_threshold, esrm_efficiency_threshold, rule_max_chars, efficiency_speed, feedback, candidate_plans, interim, apply, late_reversal, speaking, stop, late_rounds, settled_safety): docs/configuration.md"},
                 "embedded": {"type": "object", "description": "Overrides of the embedded model's parameters (self_priority_bias, feedback_compliance, rule_compliance, right_turn_penalty_s, lane_change_penalty_s, left_turn_penalty_s)"}
             }},
             "seed": {"type": "integer", "minimum": 0, "default": 0, "description": "Seeds the models' draws: the same request and seed give the same answer"},

@@ -380,11 +380,16 @@ fn the_time_budget_reaches_the_models_and_groups_after_it_are_left_unnegotiated(
         far.push(m);
     }
     v["members"].as_array_mut().unwrap().extend(far);
-    v["budget_s"] = serde_json::json!(0.05);
+    // A round takes two sequential calls, 40 ms at least: the first group's first round
+    // spends the 30 ms, and it starts no second round, which could not end within them.
+    v["budget_s"] = serde_json::json!(0.03);
     let a = colmin_service::negotiate_value(&v, &ctx).unwrap();
     assert_eq!(a.negotiations.len(), 1, "the first group is negotiated");
     assert_eq!(a.over_budget, vec![vec!["far0".to_string(), "far1".to_string()]]);
     assert!(slow.respected_deadline.load(Ordering::SeqCst), "the model calls carry the deadline");
+    let t = &a.negotiations[0].transcript;
+    assert_eq!(t["rounds"].as_array().map(Vec::len), Some(1), "{t}");
+    assert!(t["out_of_time"].as_str().is_some_and(|w| w.starts_with("out of time: 1 round(s) took")), "{t}");
     // With time enough both are.
     v["budget_s"] = serde_json::json!(10);
     let a = colmin_service::negotiate_value(&v, &ctx).unwrap();

@@ -329,7 +329,11 @@ fn bench_dir(out: &Path) -> Vec<colmin_bench::episode::EpisodeResult> {
     let wanted = ["ic_chaos_01", "ic_straight_straight_01"];
     let scenarios: Vec<_> =
         colmin_bench::suite::load_dir(&dir).unwrap().into_iter().filter(|s| wanted.contains(&s.name())).collect();
-    let config = Config::default();
+    // Every round run (by default a round that cannot arrive in time is not started, and in
+    // these two routes every negotiation then has one round): the rounds plot gets bars of
+    // more than one length.
+    let mut config = Config::default();
+    config.negotiation.late_rounds = colmin_negotiate::LateRounds::Run;
     let out_dir = out.to_path_buf();
     let spec = BenchSpec {
         scenarios,

@@ -27,7 +27,7 @@ use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
     ApplyMode, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
-    NegotiationStats,
+    NegotiationStats, RoundClock, TimeLimit,
 };
 use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::scenario::CavSlot;
@@ -299,7 +299,8 @@ impl Negotiations {
             true => interim_plan(self.interim, scene, agents, &members, &edges),
             false => JointPlan::default(),
         };
-        let request = request(scene, agents, &members, 0, edges);
+        let mut request = request(scene, agents, &members, 0, edges);
+        request.time_limit = time_limit(scene.config, link, &request);
         let t0 = std::time::Instant::now();
         let c = coordinator.coordinate(&request);
         let wall = t0.elapsed().as_secs_f64();
@@ -737,7 +738,22 @@ fn request<'s>(
         edges,
         planner,
         budget_s,
+        time_limit: None,
     }
+}
+
+/// The negotiation's time limit: its plan is of use until its conflict's closest approach,
+/// in simulated time by the latency mode's clock (the `[latency]` profile and the V2X delay of
+/// each round there and back, as its arrivals are timed; wall time in `realtime`). None under
+/// `ideal` latency, where no time passes.
+fn time_limit(config: &Config, link: &V2xLink, request: &NegotiationRequest) -> Option<TimeLimit> {
+    let clock = match config.latency.mode {
+        LatencyMode::Ideal => return None,
+        LatencyMode::Realtime => RoundClock::Wall,
+        LatencyMode::Modelled => RoundClock::Modelled(config.latency.model(2.0 * link.params().negotiation_delay_s)),
+    };
+    let useful_s = closest_approach_s(&request.edges, request.planner);
+    useful_s.is_finite().then_some(TimeLimit { useful_s, clock })
 }
 
 /// Seconds from now to the earliest closest approach among `edges` (infinite with none): how
