@@ -292,32 +292,32 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
     format!(" ({}{more}{hint})", out.join("; "))
 }
 
-/// The settings of `here` that the manifest at `path` does not record, as the refusal to
-/// resume says them: a directory made before a setting existed was run without it, whatever
-/// the default it reads back as now (` (negotiation.late_rounds: not recorded there, made
-/// before the setting existed; "skip" here)`). Empty when it records them all, or cannot be
-/// read (the manifest's own check says why).
-fn unrecorded_settings(path: &Path, here: &Config) -> String {
-    fn walk(path: &str, there: &serde_json::Value, here: &serde_json::Value, out: &mut Vec<String>) {
-        let (serde_json::Value::Object(x), serde_json::Value::Object(y)) = (there, here) else { return };
-        for (k, v) in y {
-            let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
-            match x.get(k) {
-                Some(t) => walk(&p, t, v, out),
-                None => out.push(format!("{p}: not recorded there, made before the setting existed; {v} here")),
-            }
-        }
-    }
+/// Settings added since results directories were first written, by section and key, with
+/// the value whose behaviour the builds before them had: a directory whose manifest lacks one
+/// was run that way, whatever the setting reads back as now.
+const ADDED_SETTINGS: &[(&str, &str, &str)] = &[("negotiation", "late_rounds", "run")];
+
+/// The settings of [`ADDED_SETTINGS`] that the manifest at `path` does not record, as the
+/// refusal to resume says them (` (negotiation.late_rounds: not recorded there: made by a build
+/// before the setting, which ran as "run" does; ...)`). Empty when it records them all, or
+/// cannot be read (the manifest's own check says why).
+fn unrecorded_settings(path: &Path) -> String {
     let raw = std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-    let (Some(raw), Ok(here)) = (raw, serde_json::to_value(here)) else { return String::new() };
-    let mut out = Vec::new();
-    walk("", raw.get("config").unwrap_or(&serde_json::Value::Null), &here, &mut out);
+    let Some(config) = raw.as_ref().and_then(|r| r.get("config")) else { return String::new() };
+    let out: Vec<String> = ADDED_SETTINGS
+        .iter()
+        .filter(|(section, key, _)| config.get(section).is_some_and(|s| s.get(key).is_none()))
+        .map(|(section, key, before)| {
+            format!("{section}.{key}: not recorded there: made by a build before the setting, which ran as \"{before}\" does")
+        })
+        .collect();
     if out.is_empty() {
         return String::new();
     }
-    let more = if out.len() > 4 { format!(" and {} more", out.len() - 4) } else { String::new() };
-    out.truncate(4);
-    format!(" ({}{more})", out.join("; "))
+    format!(
+        " ({}; results of that build and this one cannot be mixed: write to another --out, or resume with the build that made it)",
+        out.join("; ")
+    )
 }
 
 /// What a results directory already holds, when the run resumes it: the tests done, and whether
@@ -335,7 +335,7 @@ fn already_done(spec: &BenchSpec, man: &Manifest) -> Result<(BTreeSet<TestKey>, 
         return Err(BenchError::Exists(dir.display().to_string()));
     }
     if let Some(old) = results::read_manifest(&man_path)? {
-        let unrecorded = unrecorded_settings(&man_path, &man.config);
+        let unrecorded = unrecorded_settings(&man_path);
         if !unrecorded.is_empty() {
             return Err(BenchError::Mismatch {
                 dir: dir.display().to_string(),
@@ -613,18 +613,25 @@ mod tests {
         let path = dir.join("run.json");
         let mut man = serde_json::json!({"colmin_version": "0.1.0", "config": serde_json::to_value(&here).unwrap()});
         std::fs::write(&path, man.to_string()).unwrap();
-        assert_eq!(unrecorded_settings(&path, &here), "", "it records every setting");
+        assert_eq!(unrecorded_settings(&path), "", "it records every added setting");
+        // A key left out for another reason (an optional value at its default) is no concern
+        // of this check: the configurations' own comparison judges it.
+        man["config"]["drive"]["conflict"].as_object_mut().unwrap().remove("lookahead_s");
+        std::fs::write(&path, man.to_string()).unwrap();
+        assert_eq!(unrecorded_settings(&path), "");
         // The manifest of a build before `negotiation.late_rounds`: it reads back as the
-        // default, but the directory was run without it.
+        // default, but the directory ran every round.
         man["config"]["negotiation"].as_object_mut().unwrap().remove("late_rounds");
         std::fs::write(&path, man.to_string()).unwrap();
-        assert_eq!(
-            unrecorded_settings(&path, &here),
-            " (negotiation.late_rounds: not recorded there, made before the setting existed; \"skip\" here)"
+        let why = unrecorded_settings(&path);
+        assert!(
+            why.starts_with(" (negotiation.late_rounds: not recorded there: made by a build before the setting, which ran as \"run\" does;")
+                && why.ends_with("write to another --out, or resume with the build that made it)"),
+            "{why}"
         );
         // An unreadable manifest is left to the manifest's own check.
         std::fs::write(&path, "{").unwrap();
-        assert_eq!(unrecorded_settings(&path, &here), "");
+        assert_eq!(unrecorded_settings(&path), "");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -333,7 +333,7 @@ fn process_table(out: &mut String, results: &[EpisodeResult], traffic: Traffic, 
     if !out_of_time.is_empty() {
         let _ = writeln!(
             out,
-            "\nEnded out of time (short of tau, their next round would have ended after the conflict's closest approach, `negotiation.late_rounds`): {}.",
+            "\nEnded out of time (short of tau, and another round could not have ended before the conflict's closest approach, `negotiation.late_rounds`): {}.",
             out_of_time.join(", ")
         );
     }

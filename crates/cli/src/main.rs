@@ -740,7 +740,7 @@ fn print_result(r: &EpisodeResult) {
     let out_of_time = r.records.iter().filter(|n| n.transcript.get("out_of_time").is_some()).count();
     if out_of_time > 0 {
         println!(
-            "{out_of_time} of {} negotiations ended out of time: their next round would have ended after their conflict's closest approach",
+            "{out_of_time} of {} negotiations ended out of time: another round could not have ended before their conflict's closest approach",
             r.records.len()
         );
     }

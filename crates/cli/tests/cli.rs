@@ -475,3 +475,24 @@ fn a_negotiation_whose_final_plan_came_too_late_says_which_round_plan_took_effec
         "{out}"
     );
 }
+
+#[test]
+fn a_run_says_how_many_negotiations_ended_out_of_time_and_the_transcript_why() {
+    // ic_chaos_01, seed 0, the default setting: each of its three negotiations has time for
+    // one round only.
+    let o = colmin(&["run", "ic_chaos_01", "--method", "colmin", "--no-map", "--transcript"]);
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(
+        out.lines().any(|l| l
+            == "3 of 3 negotiations ended out of time: another round could not have ended before their conflict's closest approach"),
+        "{out}"
+    );
+    let why: Vec<&str> = out.lines().filter(|l| l.starts_with("   ended out of time: 1 round(s) took ")).collect();
+    assert_eq!(why.len(), 3, "{out}");
+    assert!(why.iter().all(|l| l.contains(", and another would end at about ") && l.ends_with(" s limit")), "{why:?}");
+    // Every round run: no such line.
+    let o =
+        colmin(&["run", "ic_chaos_01", "--method", "colmin", "--no-map", "--set", "negotiation.late_rounds=\"run\""]);
+    assert!(!stdout(&o).contains("ended out of time"), "{}", stdout(&o));
+}

@@ -131,11 +131,13 @@ pub struct TimeLimit {
     pub clock: RoundClock,
 }
 
-/// How a negotiation's time passes, as the negotiation itself can tell it.
+/// How a negotiation's time passes, as the negotiation itself can tell it: what its plans'
+/// arrivals are timed by.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum RoundClock {
-    /// Wall time since the negotiation started (`realtime` latency).
-    Wall,
+    /// Wall time since the negotiation started (`realtime` latency, `colmin serve`'s budget),
+    /// plus a fixed cost per round, seconds (the V2X link's, there and back).
+    Wall { per_round_s: f64 },
     /// Simulated time from the negotiation's own figures (`modelled` latency).
     Modelled(LatencyModel),
 }
@@ -170,7 +172,8 @@ impl LatencyModel {
     }
 
     /// Simulated seconds of a negotiation so far: [`calls_s`](Self::calls_s) and the fixed
-    /// cost of each of its rounds (at least one).
+    /// cost of each of its rounds (at least one: a negotiation's messages go out once even when
+    /// no round ran). What the loop times a plan's arrival by.
     pub fn seconds(&self, st: &NegotiationStats) -> f64 {
         let mut s = self.calls_s(st);
         if self.per_round_s > 0.0 {

@@ -315,22 +315,33 @@ impl<'m> Negotiation<'m> {
         true
     }
 
-    /// The negotiation's time after `rounds` rounds by `clock`: wall seconds since it started,
-    /// or the modelled seconds of its calls so far and the fixed cost of those rounds.
+    /// The negotiation's time after `rounds` rounds by `clock`, as its plan's arrival would be
+    /// timed now: wall seconds since it started plus the fixed cost of those rounds, or
+    /// [`LatencyModel::seconds`] of its figures so far; 0 before its first round.
     fn elapsed_s(&self, clock: RoundClock, rounds: usize) -> f64 {
+        if rounds == 0 {
+            return 0.0;
+        }
         match clock {
-            RoundClock::Wall => self.started.elapsed().as_secs_f64(),
+            RoundClock::Wall { per_round_s } => {
+                let wall = self.started.elapsed().as_secs_f64();
+                if per_round_s > 0.0 {
+                    wall + per_round_s * rounds as f64
+                } else {
+                    wall
+                }
+            }
             RoundClock::Modelled(model) => {
-                let st = stats_of(&self.calls.acc, &self.calls.repairs, rounds, false, 0);
-                model.calls_s(&st) + model.per_round_s * rounds as f64
+                model.seconds(&stats_of(&self.calls.acc, &self.calls.repairs, rounds, false, 0))
             }
         }
     }
 
     /// Why the next round is not started, when its plan could not arrive while it is still of
     /// use (`negotiation.late_rounds = "skip"` and a time limit): the time so far and the
-    /// round just ended (from `round_start_s`), taken again as the least the next round would
-    /// take, pass the limit.
+    /// round just ended (from `round_start_s`), taken again as the estimate of the next
+    /// round's (its prompts are longer; its cached prefixes can make it a little shorter),
+    /// pass the limit.
     fn next_round_too_late(&self, round_start_s: f64) -> Option<String> {
         let limit = self.time_limit.filter(|_| self.m.params.late_rounds == LateRounds::Skip)?;
         let rounds = self.rounds.len() + 1;
@@ -338,7 +349,7 @@ impl<'m> Negotiation<'m> {
         let round = (now - round_start_s).max(0.0);
         (now + round > limit.useful_s).then(|| {
             format!(
-                "out of time: {rounds} round(s) took {now:.2} s and the next would end at {:.2} s at the earliest, after the plan's {:.2} s of use",
+                "out of time: {rounds} round(s) took {now:.2} s, and another would end at about {:.2} s, past the {:.2} s limit",
                 now + round,
                 limit.useful_s
             )

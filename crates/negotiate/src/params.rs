@@ -73,8 +73,8 @@ impl Interim {
 #[serde(rename_all = "snake_case")]
 pub enum LateRounds {
     /// Do not start it: after each round short of tau, a negotiation whose time so far plus
-    /// that round's own time (a lower bound on the next round's, whose prompts are longer)
-    /// passes the limit ends, with its best plan so far, and records why (the default).
+    /// that round's own time (the estimate of the next round's) passes the limit ends, with its
+    /// best plan so far, and records why (the default).
     #[default]
     Skip,
     /// Run every round up to R_max; the arrival check refuses the plans that come too late.

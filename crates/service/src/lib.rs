@@ -324,7 +324,10 @@ fn group_request<'a>(
     let edges: Vec<ConflictEdge> = g.edges.iter().map(|e| ConflictEdge { i: slot(e.i), j: slot(e.j), ..*e }).collect();
     // The time left is also the negotiation's limit in wall time: a round that could not end
     // within it is not started (`late_rounds = "skip"`), rather than started and cut off.
-    let time_limit = Some(colmin_negotiate::TimeLimit { useful_s: left, clock: colmin_negotiate::RoundClock::Wall });
+    let time_limit = Some(colmin_negotiate::TimeLimit {
+        useful_s: left,
+        clock: colmin_negotiate::RoundClock::Wall { per_round_s: 0.0 },
+    });
     NegotiationRequest { time: req.time, members, edges, planner, budget_s: Some(left), time_limit }
 }
 

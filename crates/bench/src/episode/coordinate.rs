@@ -300,7 +300,7 @@ impl Negotiations {
             false => JointPlan::default(),
         };
         let mut request = request(scene, agents, &members, 0, edges);
-        request.time_limit = time_limit(scene.config, link, &request);
+        request.time_limit = time_limit(self.latency_mode, scene.config, link, &request);
         let t0 = std::time::Instant::now();
         let c = coordinator.coordinate(&request);
         let wall = t0.elapsed().as_secs_f64();
@@ -455,18 +455,24 @@ impl Negotiations {
 
     /// [`latency_s`](Self::latency_s) of a negotiation up to the point `stats` and `wall`
     /// (wall seconds) describe.
+    /// Modelled latency is [`LatencyModel::seconds`](colmin_negotiate::LatencyModel::seconds)
+    /// with the V2X round trip as its cost per round: the clock a negotiation's time limit is
+    /// counted by (`time_limit`).
     fn latency_of(&self, stats: Option<&NegotiationStats>, wall: f64, config: &Config, link: &V2xLink) -> f64 {
-        let mut latency = match self.latency_mode {
-            LatencyMode::Ideal => 0.0,
-            LatencyMode::Realtime => wall,
-            LatencyMode::Modelled => stats.map_or(0.0, |st| config.latency.modelled_s(st)),
-        };
-        let delay = link.params().negotiation_delay_s;
-        if delay > 0.0 {
+        let per_round_s = 2.0 * link.params().negotiation_delay_s;
+        let rounds_s = || {
             let rounds = stats.map_or(1, |st| st.rounds.max(1));
-            latency += 2.0 * delay * rounds as f64;
+            if per_round_s > 0.0 {
+                per_round_s * rounds as f64
+            } else {
+                0.0
+            }
+        };
+        match (self.latency_mode, stats) {
+            (LatencyMode::Modelled, Some(st)) => config.latency.model(per_round_s).seconds(st),
+            (LatencyMode::Modelled, None) | (LatencyMode::Ideal, _) => rounds_s(),
+            (LatencyMode::Realtime, _) => wall + rounds_s(),
         }
-        latency
     }
 }
 
@@ -742,15 +748,16 @@ fn request<'s>(
     }
 }
 
-/// The negotiation's time limit: its plan is of use until its conflict's closest approach,
-/// in simulated time by the latency mode's clock (the `[latency]` profile and the V2X delay of
-/// each round there and back, as its arrivals are timed; wall time in `realtime`). None under
-/// `ideal` latency, where no time passes.
-fn time_limit(config: &Config, link: &V2xLink, request: &NegotiationRequest) -> Option<TimeLimit> {
-    let clock = match config.latency.mode {
+/// The negotiation's time limit: its plan is of use until its conflict's closest approach, in
+/// the time of the latency mode `mode`, by the clock its arrivals are timed by
+/// ([`Negotiations::latency_of`]: the `[latency]` profile, or wall time in `realtime`, and the
+/// V2X delay of each round there and back). None under `ideal` latency, where no time passes.
+fn time_limit(mode: LatencyMode, config: &Config, link: &V2xLink, request: &NegotiationRequest) -> Option<TimeLimit> {
+    let per_round_s = 2.0 * link.params().negotiation_delay_s;
+    let clock = match mode {
         LatencyMode::Ideal => return None,
-        LatencyMode::Realtime => RoundClock::Wall,
-        LatencyMode::Modelled => RoundClock::Modelled(config.latency.model(2.0 * link.params().negotiation_delay_s)),
+        LatencyMode::Realtime => RoundClock::Wall { per_round_s },
+        LatencyMode::Modelled => RoundClock::Modelled(config.latency.model(per_round_s)),
     };
     let useful_s = closest_approach_s(&request.edges, request.planner);
     useful_s.is_finite().then_some(TimeLimit { useful_s, clock })
