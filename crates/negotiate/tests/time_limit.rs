@@ -84,9 +84,13 @@ fn without_a_limit_with_run_or_at_tau_nothing_changes() {
 #[test]
 fn the_wall_clock_and_the_figures_count_it() {
     // Wall time: no round ends before it started, so a limit of 0 s holds one round.
-    let (rounds, why) = rounds_within(0.0, RoundClock::Wall, LateRounds::Skip, 0);
+    let (rounds, why) = rounds_within(0.0, RoundClock::Wall { per_round_s: 0.0 }, LateRounds::Skip, 0);
     assert_eq!(rounds, 1);
     assert!(why.is_some_and(|w| w.starts_with("out of time: 1 round(s) took")));
+    // The wall clock counts each round's fixed cost too: 6 s a round, so 10 s hold one round
+    // and 13 s two.
+    assert_eq!(rounds_within(10.0, RoundClock::Wall { per_round_s: 6.0 }, LateRounds::Skip, 0).0, 1);
+    assert_eq!(rounds_within(13.0, RoundClock::Wall { per_round_s: 6.0 }, LateRounds::Skip, 0).0, 2);
     let mut req = crossing_group();
     req.time_limit = Some(TimeLimit { useful_s: 9.0, clock: per_call(0.0) });
     let c = negotiation(0, LateRounds::Skip).coordinate(&req).expect("a coordination");
