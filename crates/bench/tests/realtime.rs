@@ -187,7 +187,7 @@ fn a_round_whose_plan_would_come_after_the_closest_approach_is_not_started() {
     let ideal = colmin("ic_chaos_01", 0, &Config::paper());
     assert!(ideal.records.iter().all(|r| r.transcript.get("out_of_time").is_none()));
     // The summary counts them per method.
-    let summary = colmin_bench::summary::markdown(&[short.clone()], &["colmin@modelled".to_string()], "");
+    let summary = colmin_bench::summary::markdown(std::slice::from_ref(&short), &["colmin@modelled".to_string()], "");
     let line = format!("colmin@modelled {} of {}.", short.records.len(), short.records.len());
     assert!(summary.contains("Ended out of time (") && summary.contains(&line), "{summary}");
 }
