@@ -301,12 +301,20 @@ impl<'m> Negotiation<'m> {
         // Short of tau, the stopping rule may end it (`negotiation.stop`), and so may its time
         // limit (`negotiation.late_rounds`), before any reflection is asked for.
         let mut done = reached || self.hopeless(gained, evaluator);
-        if !done && r + 1 < m.params.max_rounds {
+        // The single-intent variant also ends when ESRM has nothing to say; with feedback by
+        // rules (no call) that is known first, and is then why it ends, not its time.
+        let by_rules = (!done && m.variant == Variant::Single && m.params.feedback == FeedbackMode::Rules)
+            .then(|| rule_feedback(&round_best.scores, &m.params));
+        let ends_anyway = by_rules.as_ref().is_some_and(Vec::is_empty);
+        if !done && !ends_anyway && r + 1 < m.params.max_rounds {
             self.out_of_time = self.next_round_too_late(round_start_s);
             done = self.out_of_time.is_some();
         }
-        let feedback =
-            if done || m.variant == Variant::Lmin { Vec::new() } else { self.shallow_reflection(&round_best) };
+        let feedback = if done || m.variant == Variant::Lmin {
+            Vec::new()
+        } else {
+            by_rules.unwrap_or_else(|| self.shallow_reflection(&round_best))
+        };
         self.record(r, guidance, proposals, candidates, best, &feedback);
         if done || (m.variant == Variant::Single && feedback.is_empty()) {
             return false;

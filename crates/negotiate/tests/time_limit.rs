@@ -125,3 +125,28 @@ fn the_clock_counts_calls_tokens_and_rounds() {
     assert!((m.calls_s(&st) - (2.0 + 0.1 + 2.0 + 2.0)).abs() < 1e-12);
     assert!((m.seconds(&st) - (6.1 + 0.4)).abs() < 1e-12);
 }
+
+#[test]
+fn a_single_intent_negotiation_that_esrm_ends_is_not_called_out_of_time() {
+    // Under `single` a round after which ESRM has nothing to say ends the negotiation, time or
+    // no time; with feedback by rules that is known before the limit is looked at.
+    let single = |limit: Option<f64>| {
+        let mut req = crossing_group();
+        req.time_limit = limit.map(|useful_s| TimeLimit { useful_s, clock: per_call(0.0) });
+        let params = NegotiationParams { late_rounds: LateRounds::Skip, ..NegotiationParams::paper() };
+        ModelNegotiation::new(Variant::Single, RoleModels::all(fixed(0)), params, 1).negotiate(&req)
+    };
+    let free = single(None);
+    let first = &free.rounds[0];
+    let esrm = colmin_negotiate::lmin::rule_feedback(&first.candidates[first.best].scores, &NegotiationParams::paper());
+    // The fixture's first round: a safe, efficient enough best plan, no consensus.
+    assert!(esrm.is_empty() && !free.converged, "{esrm:?}");
+    assert_eq!(free.rounds.len(), 1, "ESRM had nothing to say");
+    // With half a second for a 5-second round: one round, ended by ESRM, not by time.
+    let limited = single(Some(0.5));
+    assert_eq!((limited.rounds.len(), limited.out_of_time.as_deref()), (1, None));
+    // The same round under `colmin` (which goes on without feedback) is ended by time.
+    let mut req = crossing_group();
+    req.time_limit = Some(TimeLimit { useful_s: 0.5, clock: per_call(0.0) });
+    assert!(negotiation(0, LateRounds::Skip).negotiate(&req).out_of_time.is_some());
+}
