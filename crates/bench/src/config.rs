@@ -145,21 +145,13 @@ fn default_cached_prefill() -> f64 {
 }
 
 impl LatencyParams {
-    /// Modelled seconds for a negotiation's critical path: its prompt tokens at the prefill
-    /// rate, the cached prefix among them at the cached rate, its completion tokens at the
-    /// decode rate, and the fixed cost of each call.
-    pub fn modelled_s(&self, st: &colmin_negotiate::NegotiationStats) -> f64 {
-        self.model(0.0).calls_s(st)
-    }
-
-    /// The profile as the negotiation's own clock, with `per_round_s` of fixed cost a round.
-    pub fn model(&self, per_round_s: f64) -> colmin_negotiate::LatencyModel {
+    /// The profile as the rates a negotiation's model calls are timed by (modelled latency).
+    pub fn model(&self) -> colmin_negotiate::LatencyModel {
         colmin_negotiate::LatencyModel {
             prefill_tokens_per_s: self.prefill_tokens_per_s,
             cached_prefill_tokens_per_s: self.cached_prefill_tokens_per_s,
             decode_tokens_per_s: self.decode_tokens_per_s,
             per_call_s: self.per_call_s,
-            per_round_s,
         }
     }
 }
@@ -395,13 +387,13 @@ mod tests {
             ..Default::default()
         };
         let full = 3_000.0 / 20_000.0 + 240.0 / 120.0 + 4.0 * 0.05;
-        assert!((l.modelled_s(&st(0)) - full).abs() < 1e-12);
+        assert!((l.model().calls_s(&st(0)) - full).abs() < 1e-12);
         // 2,000 of the 3,000 prompt tokens cached: they cost 2,000 / 100,000 s, not 2,000 / 20,000.
         let cached = 1_000.0 / 20_000.0 + 2_000.0 / 100_000.0 + 240.0 / 120.0 + 4.0 * 0.05;
-        assert!((l.modelled_s(&st(2_000)) - cached).abs() < 1e-12);
-        assert!((full - l.modelled_s(&st(2_000)) - 0.08).abs() < 1e-12, "0.1 s of prefill becomes 0.02 s");
+        assert!((l.model().calls_s(&st(2_000)) - cached).abs() < 1e-12);
+        assert!((full - l.model().calls_s(&st(2_000)) - 0.08).abs() < 1e-12, "0.1 s of prefill becomes 0.02 s");
         // More cached tokens than prompt tokens (a bad count) cost no more than the prompt.
-        assert!(l.modelled_s(&st(9_000)) <= full);
+        assert!(l.model().calls_s(&st(9_000)) <= full);
         let e = Config::from_toml_str("[latency]\ncached_prefill_tokens_per_s = 0\n").unwrap_err();
         assert!(e.contains("latency"), "{e}");
     }

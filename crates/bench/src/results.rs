@@ -217,12 +217,16 @@ pub struct Read<T> {
 /// Reads a results directory's manifest (`run.json`); `None` when there is none. What every
 /// reader of a manifest (`--resume`, `merge`, `report`) goes through.
 pub fn read_manifest(path: &Path) -> Result<Option<Manifest>, ResultsError> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(io(path)(e)),
-    };
-    parse_manifest(&text, path).map(Some)
+    read_manifest_text(path)?.map(|text| parse_manifest(&text, path)).transpose()
+}
+
+/// The text of a results directory's manifest (`run.json`); `None` when there is none.
+pub fn read_manifest_text(path: &Path) -> Result<Option<String>, ResultsError> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => Ok(Some(text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(io(path)(e)),
+    }
 }
 
 /// Parses the text of a manifest (`path` only names it in errors): [`read_manifest`] without

@@ -69,6 +69,8 @@ pub enum BenchError {
     Exists(String),
     #[error("{dir} was made with a different {what}{differences}; resume it with the same settings, or choose another --out")]
     Mismatch { dir: String, what: &'static str, differences: String },
+    #[error("{dir} was made by a build before {settings}: its results and this build's cannot be mixed; write to another --out, or resume with the build that made it")]
+    OlderBuild { dir: String, settings: String },
     #[error(transparent)]
     Method(#[from] colmin_negotiate::UnknownMethod),
     #[error("episode {key}: {message}")]
@@ -297,27 +299,18 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
 /// was run that way, whatever the setting reads back as now.
 const ADDED_SETTINGS: &[(&str, &str, &str)] = &[("negotiation", "late_rounds", "run")];
 
-/// The settings of [`ADDED_SETTINGS`] that the manifest at `path` does not record, as the
-/// refusal to resume says them (` (negotiation.late_rounds: not recorded there: made by a build
-/// before the setting, which ran as "run" does; ...)`). Empty when it records them all, or
-/// cannot be read (the manifest's own check says why).
-fn unrecorded_settings(path: &Path) -> String {
-    let raw = std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+/// The settings of [`ADDED_SETTINGS`] that the manifest `text` does not record, as the
+/// refusal to resume names them (`negotiation.late_rounds (it ran as "run" does)`); empty
+/// when it records them all, or is no JSON object (the manifest's own parse says why).
+fn unrecorded_settings(text: &str) -> String {
+    let raw = serde_json::from_str::<serde_json::Value>(text).ok();
     let Some(config) = raw.as_ref().and_then(|r| r.get("config")) else { return String::new() };
-    let out: Vec<String> = ADDED_SETTINGS
+    ADDED_SETTINGS
         .iter()
         .filter(|(section, key, _)| config.get(section).is_some_and(|s| s.get(key).is_none()))
-        .map(|(section, key, before)| {
-            format!("{section}.{key}: not recorded there: made by a build before the setting, which ran as \"{before}\" does")
-        })
-        .collect();
-    if out.is_empty() {
-        return String::new();
-    }
-    format!(
-        " ({}; results of that build and this one cannot be mixed: write to another --out, or resume with the build that made it)",
-        out.join("; ")
-    )
+        .map(|(section, key, before)| format!("{section}.{key} (it ran as \"{before}\" does)"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// What a results directory already holds, when the run resumes it: the tests done, and whether
@@ -334,14 +327,11 @@ fn already_done(spec: &BenchSpec, man: &Manifest) -> Result<(BTreeSet<TestKey>, 
     if !spec.resume {
         return Err(BenchError::Exists(dir.display().to_string()));
     }
-    if let Some(old) = results::read_manifest(&man_path)? {
-        let unrecorded = unrecorded_settings(&man_path);
-        if !unrecorded.is_empty() {
-            return Err(BenchError::Mismatch {
-                dir: dir.display().to_string(),
-                what: "configuration",
-                differences: unrecorded,
-            });
+    if let Some(text) = results::read_manifest_text(&man_path)? {
+        let old = results::parse_manifest(&text, &man_path)?;
+        let settings = unrecorded_settings(&text);
+        if !settings.is_empty() {
+            return Err(BenchError::OlderBuild { dir: dir.display().to_string(), settings });
         }
         if old.config != man.config {
             let differences = config_differences(&old.config, &man.config);
@@ -608,30 +598,22 @@ mod tests {
     #[test]
     fn a_directory_made_before_a_setting_existed_is_not_resumed_under_it() {
         let here = Config::default();
-        let dir = std::env::temp_dir().join(format!("colmin-unrecorded-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("run.json");
         let mut man = serde_json::json!({"colmin_version": "0.1.0", "config": serde_json::to_value(&here).unwrap()});
-        std::fs::write(&path, man.to_string()).unwrap();
-        assert_eq!(unrecorded_settings(&path), "", "it records every added setting");
+        assert_eq!(unrecorded_settings(&man.to_string()), "", "it records every added setting");
         // A key left out for another reason (an optional value at its default) is no concern
         // of this check: the configurations' own comparison judges it.
         man["config"]["drive"]["conflict"].as_object_mut().unwrap().remove("lookahead_s");
-        std::fs::write(&path, man.to_string()).unwrap();
-        assert_eq!(unrecorded_settings(&path), "");
+        assert_eq!(unrecorded_settings(&man.to_string()), "");
         // The manifest of a build before `negotiation.late_rounds`: it reads back as the
         // default, but the directory ran every round.
         man["config"]["negotiation"].as_object_mut().unwrap().remove("late_rounds");
-        std::fs::write(&path, man.to_string()).unwrap();
-        let why = unrecorded_settings(&path);
-        assert!(
-            why.starts_with(" (negotiation.late_rounds: not recorded there: made by a build before the setting, which ran as \"run\" does;")
-                && why.ends_with("write to another --out, or resume with the build that made it)"),
-            "{why}"
+        assert_eq!(unrecorded_settings(&man.to_string()), "negotiation.late_rounds (it ran as \"run\" does)");
+        let e = super::BenchError::OlderBuild { dir: "d".into(), settings: unrecorded_settings(&man.to_string()) };
+        assert_eq!(
+            e.to_string(),
+            "d was made by a build before negotiation.late_rounds (it ran as \"run\" does): its results and this build's cannot be mixed; write to another --out, or resume with the build that made it"
         );
-        // An unreadable manifest is left to the manifest's own check.
-        std::fs::write(&path, "{").unwrap();
-        assert_eq!(unrecorded_settings(&path), "");
-        let _ = std::fs::remove_dir_all(&dir);
+        // A text that is no manifest is left to the manifest's own parse.
+        assert_eq!(unrecorded_settings("{"), "");
     }
 }

@@ -193,21 +193,24 @@ fn a_round_whose_plan_would_come_after_the_closest_approach_is_not_started() {
 }
 
 #[test]
-fn in_real_time_the_v2x_delay_of_each_round_counts_towards_the_limit() {
-    // Wall time, the embedded model's microseconds, and a V2X round trip of 2 s a round: the
-    // first negotiation of ic_chaos_01 (its plan of use for 2.00 s) has time for one round,
-    // whose plan arrives 2 s after it started; every round run, the later ones arrive late.
-    let mut skip = Config::default();
-    skip.latency.mode = LatencyMode::Realtime;
-    skip.v2x.negotiation_delay_s = 1.0;
-    let mut run = skip.clone();
-    run.negotiation.late_rounds = colmin_negotiate::LateRounds::Run;
-    let (short, long) = (colmin("ic_chaos_01", 0, &skip), colmin("ic_chaos_01", 0, &run));
-    let (s, l) = (&short.records[0], &long.records[0]);
-    assert_eq!(l.transcript["rounds"].as_array().map(Vec::len), Some(3));
-    assert!(l.arrivals.iter().skip(1).all(|a| a.refused.as_deref().is_some_and(|w| w.contains("too late"))));
-    assert_eq!(s.transcript["rounds"].as_array().map(Vec::len), Some(1));
-    let why = s.transcript["out_of_time"].as_str().unwrap_or_default();
-    assert!(why.starts_with("out of time: 1 round(s) took 2.00 s, and another would end at about 4.00 s"), "{why}");
-    assert!((s.arrivals[0].time_s - s.time_s - 2.0).abs() < 0.01, "{:?}", s.arrivals);
+fn the_v2x_delay_of_each_round_counts_towards_the_limit_in_real_time_and_without_latency() {
+    // Wall time (the embedded model's microseconds) or no call time at all, and a V2X round
+    // trip of 2 s a round: the first negotiation of ic_chaos_01 (its plan of use for 2.00 s)
+    // has time for one round, whose plan arrives 2 s after it started; every round run, the
+    // later ones arrive late.
+    for mode in [LatencyMode::Realtime, LatencyMode::Ideal] {
+        let mut skip = Config::default();
+        skip.latency.mode = mode;
+        skip.v2x.negotiation_delay_s = 1.0;
+        let mut run = skip.clone();
+        run.negotiation.late_rounds = colmin_negotiate::LateRounds::Run;
+        let (short, long) = (colmin("ic_chaos_01", 0, &skip), colmin("ic_chaos_01", 0, &run));
+        let (s, l) = (&short.records[0], &long.records[0]);
+        assert_eq!(l.transcript["rounds"].as_array().map(Vec::len), Some(3), "{mode:?}");
+        assert!(l.arrivals.iter().skip(1).all(|a| a.refused.as_deref().is_some_and(|w| w.contains("too late"))));
+        assert_eq!(s.transcript["rounds"].as_array().map(Vec::len), Some(1), "{mode:?}");
+        let why = s.transcript["out_of_time"].as_str().unwrap_or_default();
+        assert!(why.starts_with("out of time: 1 round(s) took 2.00 s, and another would end at about 4.00 s"), "{why}");
+        assert!((s.arrivals[0].time_s - s.time_s - 2.0).abs() < 0.01, "{mode:?}: {:?}", s.arrivals);
+    }
 }

@@ -41,6 +41,25 @@ enum ReplaysArg {
     None,
 }
 
+/// The protocol `perf --negotiation` times.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ProtocolArg {
+    /// In turn, candidates by the model: every role called, the figures' history.
+    Paper,
+    /// At once, candidates by rules: the default protocol.
+    Shorter,
+}
+
+impl ProtocolArg {
+    /// Its parameters (speaking order and candidate step) and its name in the report.
+    fn params(self) -> (colmin_negotiate::NegotiationParams, &'static str) {
+        match self {
+            ProtocolArg::Paper => (colmin_negotiate::NegotiationParams::paper(), "the paper's protocol"),
+            ProtocolArg::Shorter => (colmin_negotiate::NegotiationParams::default(), "the shorter protocol"),
+        }
+    }
+}
+
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum TrafficArg {
     None,
@@ -547,10 +566,9 @@ struct PerfArgs {
     /// one (local:PATH.gguf); reports its prompt and answer speeds too.
     #[arg(long)]
     llm: Option<String>,
-    /// With --negotiation: `paper` (in turn, candidates by the model: every role called, the
-    /// figures' history) or `shorter` (at once, candidates by rules: the default protocol).
-    #[arg(long, default_value = "paper")]
-    protocol: String,
+    /// With --negotiation: the protocol timed.
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Paper)]
+    protocol: ProtocolArg,
 }
 
 /// The benchmark suite of `--scenarios DIR` (default: the built-in InterDrive suite), narrowed
@@ -737,11 +755,11 @@ fn print_result(r: &EpisodeResult) {
     if r.records.len() > 12 {
         println!("... {} negotiations in all", r.records.len());
     }
-    let out_of_time = r.records.iter().filter(|n| n.transcript.get("out_of_time").is_some()).count();
+    let out_of_time = r.process.as_ref().map_or(0, |p| p.out_of_time);
     if out_of_time > 0 {
         println!(
             "{out_of_time} of {} negotiations ended out of time: another round could not have ended before their conflict's closest approach",
-            r.records.len()
+            r.negotiations
         );
     }
     if r.pending_collisions + r.late_plans + r.refused_plans > 0 {
@@ -1241,11 +1259,7 @@ fn perf_negotiation(a: PerfArgs) -> Result<()> {
         Some(m) => m.clone(),
         None => std::sync::Arc::new(colmin_negotiate::EmbeddedModel::default()),
     };
-    let (protocol_params, protocol_name) = match protocol.as_str() {
-        "paper" => (colmin_negotiate::NegotiationParams::paper(), "the paper's protocol"),
-        "shorter" => (colmin_negotiate::NegotiationParams::default(), "the shorter protocol"),
-        other => bail!("--protocol {other}: expected paper or shorter"),
-    };
+    let (protocol_params, protocol_name) = protocol.params();
     let r = colmin_negotiate::perf::measure_protocol(model, iterations.max(1), candidates, vehicles, &protocol_params);
     println!(
         "workload: colmin (LMin + ESRM + LDRM), {protocol_name}, with {}, {} CAVs, K = {}, {} rounds per negotiation (tau out of reach)",

@@ -131,19 +131,53 @@ pub struct TimeLimit {
     pub clock: RoundClock,
 }
 
-/// How a negotiation's time passes, as the negotiation itself can tell it: what its plans'
-/// arrivals are timed by.
+/// How a negotiation's time passes: the clock the loop times its plans' arrivals by, and the
+/// one its time limit is counted on.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum RoundClock {
-    /// Wall time since the negotiation started (`realtime` latency, `colmin serve`'s budget),
-    /// plus a fixed cost per round, seconds (the V2X link's, there and back).
-    Wall { per_round_s: f64 },
-    /// Simulated time from the negotiation's own figures (`modelled` latency).
+pub struct RoundClock {
+    /// How long its model calls take.
+    pub calls: CallTime,
+    /// A fixed cost per round, seconds (the V2X link's delay, there and back).
+    pub per_round_s: f64,
+}
+
+/// How long a negotiation's model calls take in its time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CallTime {
+    /// No time (`ideal` latency).
+    None,
+    /// The wall time they took (`realtime` latency, `colmin serve`'s budget).
+    Wall,
+    /// Modelled from the negotiation's figures (`modelled` latency).
     Modelled(LatencyModel),
 }
 
-/// Simulated seconds of a negotiation from its figures: the `[latency]` profile's rates, and
-/// a fixed delay per round (the V2X link's, there and back).
+impl RoundClock {
+    /// Whether any time passes on it: a clock of no call time and no cost per round keeps every
+    /// negotiation at 0 s.
+    pub fn passes_time(&self) -> bool {
+        self.calls != CallTime::None || self.per_round_s > 0.0
+    }
+
+    /// Seconds of a negotiation whose figures so far are `stats` (none: no round ran) and
+    /// that has taken `wall_s` of wall time: its calls' time, and the fixed cost of each of its
+    /// rounds (at least one: a negotiation's messages go out once even when no round ran).
+    pub fn seconds(&self, stats: Option<&NegotiationStats>, wall_s: f64) -> f64 {
+        let calls = match (self.calls, stats) {
+            (CallTime::Wall, _) => wall_s,
+            (CallTime::Modelled(model), Some(st)) => model.calls_s(st),
+            (CallTime::Modelled(_), None) | (CallTime::None, _) => 0.0,
+        };
+        if self.per_round_s > 0.0 {
+            calls + self.per_round_s * stats.map_or(1, |st| st.rounds.max(1)) as f64
+        } else {
+            calls
+        }
+    }
+}
+
+/// Simulated seconds of a negotiation's model calls from its figures: the `[latency]`
+/// profile's rates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LatencyModel {
     /// Prompt tokens per second (prefill).
@@ -154,32 +188,18 @@ pub struct LatencyModel {
     pub decode_tokens_per_s: f64,
     /// Fixed cost of one model call, seconds.
     pub per_call_s: f64,
-    /// Fixed cost of one round, seconds (messages there and back over V2X).
-    pub per_round_s: f64,
 }
 
 impl LatencyModel {
     /// Seconds of the model calls on a negotiation's critical path: its prompt tokens at the
     /// prefill rate, the cached prefix among them at the cached rate, its completion tokens at
-    /// the decode rate, and the fixed cost of each call. The rounds' fixed cost is not in it
-    /// ([`seconds`](Self::seconds) adds it).
+    /// the decode rate, and the fixed cost of each call.
     pub fn calls_s(&self, st: &NegotiationStats) -> f64 {
         let cached = st.critical_cached_prompt_tokens.min(st.critical_prompt_tokens);
         (st.critical_prompt_tokens - cached) as f64 / self.prefill_tokens_per_s.max(1e-9)
             + cached as f64 / self.cached_prefill_tokens_per_s.max(1e-9)
             + st.critical_completion_tokens as f64 / self.decode_tokens_per_s.max(1e-9)
             + st.critical_calls as f64 * self.per_call_s
-    }
-
-    /// Simulated seconds of a negotiation so far: [`calls_s`](Self::calls_s) and the fixed
-    /// cost of each of its rounds (at least one: a negotiation's messages go out once even when
-    /// no round ran). What the loop times a plan's arrival by.
-    pub fn seconds(&self, st: &NegotiationStats) -> f64 {
-        let mut s = self.calls_s(st);
-        if self.per_round_s > 0.0 {
-            s += self.per_round_s * st.rounds.max(1) as f64;
-        }
-        s
     }
 }
 

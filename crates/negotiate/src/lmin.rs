@@ -273,7 +273,7 @@ impl<'m> Negotiation<'m> {
             snapshots: Vec::new(),
             started: std::time::Instant::now(),
             bound: None,
-            time_limit: request.time_limit.filter(|l| l.useful_s.is_finite()),
+            time_limit: request.time_limit.filter(|l| l.useful_s.is_finite() && l.clock.passes_time()),
             out_of_time: None,
         }
     }
@@ -323,26 +323,23 @@ impl<'m> Negotiation<'m> {
         true
     }
 
-    /// The negotiation's time after `rounds` rounds by `clock`, as its plan's arrival would be
-    /// timed now: wall seconds since it started plus the fixed cost of those rounds, or
-    /// [`LatencyModel::seconds`] of its figures so far; 0 before its first round.
+    /// The negotiation's time after `rounds` rounds on `clock`, as its plan's arrival would be
+    /// timed now ([`RoundClock::seconds`] of its critical path so far and its wall time); 0
+    /// before its first round.
     fn elapsed_s(&self, clock: RoundClock, rounds: usize) -> f64 {
         if rounds == 0 {
             return 0.0;
         }
-        match clock {
-            RoundClock::Wall { per_round_s } => {
-                let wall = self.started.elapsed().as_secs_f64();
-                if per_round_s > 0.0 {
-                    wall + per_round_s * rounds as f64
-                } else {
-                    wall
-                }
-            }
-            RoundClock::Modelled(model) => {
-                model.seconds(&stats_of(&self.calls.acc, &self.calls.repairs, rounds, false, 0))
-            }
-        }
+        let acc = &self.calls.acc;
+        let st = crate::NegotiationStats {
+            rounds: rounds as u64,
+            critical_prompt_tokens: acc.critical_prompt_tokens,
+            critical_completion_tokens: acc.critical_completion_tokens,
+            critical_calls: acc.critical_calls,
+            critical_cached_prompt_tokens: acc.critical_cached_prompt_tokens,
+            ..Default::default()
+        };
+        clock.seconds(Some(&st), self.started.elapsed().as_secs_f64())
     }
 
     /// Why the next round is not started, when its plan could not arrive while it is still of

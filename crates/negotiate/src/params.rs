@@ -67,8 +67,8 @@ impl Interim {
     }
 }
 
-/// Whether a negotiation with a time limit (modelled or realtime latency) starts a round whose
-/// plan could not arrive while it is still of use.
+/// Whether a negotiation whose time passes (modelled or realtime latency, a V2X delay) starts a
+/// round whose plan could not arrive while it is still of use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LateRounds {
@@ -79,16 +79,6 @@ pub enum LateRounds {
     Skip,
     /// Run every round up to R_max; the arrival check refuses the plans that come too late.
     Run,
-}
-
-impl LateRounds {
-    /// Its name in configuration files and results.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            LateRounds::Skip => "skip",
-            LateRounds::Run => "run",
-        }
-    }
 }
 
 /// When a negotiation's plan takes effect.
@@ -219,8 +209,8 @@ pub struct NegotiationParams {
     /// When the negotiation ends before R_max rounds (`exhausted`, `tau`, `reachable`,
     /// `no_gain`).
     pub stop: StopRule,
-    /// With a time limit (modelled or realtime latency), whether a round whose plan could not
-    /// arrive in time is started (`skip`, `run`).
+    /// When time passes (modelled or realtime latency, a V2X delay), whether a round whose plan
+    /// could not arrive in time is started (`skip`, `run`).
     pub late_rounds: LateRounds,
     /// Under `stop = "reachable"`: the lowest safety of a plan that ends a negotiation that
     /// cannot converge: 0.75, conflict detection's threshold (a pair below it is a conflict).

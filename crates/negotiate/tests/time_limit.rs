@@ -5,8 +5,8 @@
 use colmin_llm::{ChatModel, Role, ScriptedModel};
 use colmin_negotiate::testing::crossing_group;
 use colmin_negotiate::{
-    Coordinator, LateRounds, LatencyModel, ModelNegotiation, NegotiationParams, RoleModels, RoundClock, TimeLimit,
-    Variant,
+    CallTime, Coordinator, LateRounds, LatencyModel, ModelNegotiation, NegotiationParams, RoleModels, RoundClock,
+    TimeLimit, Variant,
 };
 use std::sync::Arc;
 
@@ -28,13 +28,18 @@ fn fixed(score: u32) -> Arc<dyn ChatModel> {
 /// A clock on which a call on the critical path costs one second and tokens nothing (plus
 /// `per_round_s` a round).
 fn per_call(per_round_s: f64) -> RoundClock {
-    RoundClock::Modelled(LatencyModel {
+    let calls = CallTime::Modelled(LatencyModel {
         prefill_tokens_per_s: 1e15,
         cached_prefill_tokens_per_s: 1e15,
         decode_tokens_per_s: 1e15,
         per_call_s: 1.0,
-        per_round_s,
-    })
+    });
+    RoundClock { calls, per_round_s }
+}
+
+/// The wall clock, with `per_round_s` a round.
+fn wall(per_round_s: f64) -> RoundClock {
+    RoundClock { calls: CallTime::Wall, per_round_s }
 }
 
 fn negotiation(score: u32, late_rounds: LateRounds) -> ModelNegotiation {
@@ -84,13 +89,13 @@ fn without_a_limit_with_run_or_at_tau_nothing_changes() {
 #[test]
 fn the_wall_clock_and_the_figures_count_it() {
     // Wall time: no round ends before it started, so a limit of 0 s holds one round.
-    let (rounds, why) = rounds_within(0.0, RoundClock::Wall { per_round_s: 0.0 }, LateRounds::Skip, 0);
+    let (rounds, why) = rounds_within(0.0, wall(0.0), LateRounds::Skip, 0);
     assert_eq!(rounds, 1);
     assert!(why.is_some_and(|w| w.starts_with("out of time: 1 round(s) took")));
     // The wall clock counts each round's fixed cost too: 6 s a round, so 10 s hold one round
     // and 13 s two.
-    assert_eq!(rounds_within(10.0, RoundClock::Wall { per_round_s: 6.0 }, LateRounds::Skip, 0).0, 1);
-    assert_eq!(rounds_within(13.0, RoundClock::Wall { per_round_s: 6.0 }, LateRounds::Skip, 0).0, 2);
+    assert_eq!(rounds_within(10.0, wall(6.0), LateRounds::Skip, 0).0, 1);
+    assert_eq!(rounds_within(13.0, wall(6.0), LateRounds::Skip, 0).0, 2);
     let mut req = crossing_group();
     req.time_limit = Some(TimeLimit { useful_s: 9.0, clock: per_call(0.0) });
     let c = negotiation(0, LateRounds::Skip).coordinate(&req).expect("a coordination");
@@ -111,7 +116,6 @@ fn the_clock_counts_calls_tokens_and_rounds() {
         cached_prefill_tokens_per_s: 10_000.0,
         decode_tokens_per_s: 100.0,
         per_call_s: 0.5,
-        per_round_s: 0.2,
     };
     let st = colmin_negotiate::NegotiationStats {
         rounds: 2,
@@ -123,7 +127,15 @@ fn the_clock_counts_calls_tokens_and_rounds() {
     };
     // 2,000 uncached at 1,000/s, 1,000 cached at 10,000/s, 200 at 100/s, 4 calls at 0.5 s.
     assert!((m.calls_s(&st) - (2.0 + 0.1 + 2.0 + 2.0)).abs() < 1e-12);
-    assert!((m.seconds(&st) - (6.1 + 0.4)).abs() < 1e-12);
+    let modelled = RoundClock { calls: CallTime::Modelled(m), per_round_s: 0.2 };
+    assert!((modelled.seconds(Some(&st), 99.0) - (6.1 + 0.4)).abs() < 1e-12, "wall time does not count");
+    // The rounds' cost counts at least once; no figures, no call time.
+    assert!((modelled.seconds(None, 99.0) - 0.2).abs() < 1e-12);
+    // Wall time with its rounds' cost; no time at all but the rounds'.
+    assert!((wall(0.2).seconds(Some(&st), 3.0) - 3.4).abs() < 1e-12);
+    let ideal = RoundClock { calls: CallTime::None, per_round_s: 0.0 };
+    assert_eq!(ideal.seconds(Some(&st), 3.0), 0.0);
+    assert!(!ideal.passes_time() && RoundClock { per_round_s: 0.1, ..ideal }.passes_time() && wall(0.0).passes_time());
 }
 
 #[test]

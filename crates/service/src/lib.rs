@@ -326,7 +326,7 @@ fn group_request<'a>(
     // within it is not started (`late_rounds = "skip"`), rather than started and cut off.
     let time_limit = Some(colmin_negotiate::TimeLimit {
         useful_s: left,
-        clock: colmin_negotiate::RoundClock::Wall { per_round_s: 0.0 },
+        clock: colmin_negotiate::RoundClock { calls: colmin_negotiate::CallTime::Wall, per_round_s: 0.0 },
     });
     NegotiationRequest { time: req.time, members, edges, planner, budget_s: Some(left), time_limit }
 }

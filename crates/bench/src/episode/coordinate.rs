@@ -26,7 +26,7 @@ use colmin_negotiate::esrm::members_safety;
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
-    ApplyMode, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
+    ApplyMode, CallTime, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
     NegotiationStats, RoundClock, TimeLimit,
 };
 use colmin_sim::observation::{Perception, V2xLink};
@@ -300,7 +300,10 @@ impl Negotiations {
             false => JointPlan::default(),
         };
         let mut request = request(scene, agents, &members, 0, edges);
-        request.time_limit = time_limit(self.latency_mode, scene.config, link, &request);
+        // Its plan is of use until its conflict's closest approach, on the clock its arrivals
+        // are timed by.
+        let useful_s = closest_approach_s(&request.edges, request.planner);
+        request.time_limit = Some(TimeLimit { useful_s, clock: self.clock(scene.config, link) });
         let t0 = std::time::Instant::now();
         let c = coordinator.coordinate(&request);
         let wall = t0.elapsed().as_secs_f64();
@@ -454,25 +457,22 @@ impl Negotiations {
     }
 
     /// [`latency_s`](Self::latency_s) of a negotiation up to the point `stats` and `wall`
-    /// (wall seconds) describe.
-    /// Modelled latency is [`LatencyModel::seconds`](colmin_negotiate::LatencyModel::seconds)
-    /// with the V2X round trip as its cost per round: the clock a negotiation's time limit is
-    /// counted by (`time_limit`).
+    /// (wall seconds) describe, on the negotiation's [clock](Self::clock).
     fn latency_of(&self, stats: Option<&NegotiationStats>, wall: f64, config: &Config, link: &V2xLink) -> f64 {
-        let per_round_s = 2.0 * link.params().negotiation_delay_s;
-        let rounds_s = || {
-            let rounds = stats.map_or(1, |st| st.rounds.max(1));
-            if per_round_s > 0.0 {
-                per_round_s * rounds as f64
-            } else {
-                0.0
-            }
+        self.clock(config, link).seconds(stats, wall)
+    }
+
+    /// The clock a negotiation's time passes on, by the latency mode: its calls take no time
+    /// (`ideal`), their wall time (`realtime`) or the `[latency]` profile's (`modelled`), and
+    /// each round the V2X link's delay there and back. Its plans' arrivals are timed by it,
+    /// and its time limit is counted on it.
+    fn clock(&self, config: &Config, link: &V2xLink) -> RoundClock {
+        let calls = match self.latency_mode {
+            LatencyMode::Ideal => CallTime::None,
+            LatencyMode::Realtime => CallTime::Wall,
+            LatencyMode::Modelled => CallTime::Modelled(config.latency.model()),
         };
-        match (self.latency_mode, stats) {
-            (LatencyMode::Modelled, Some(st)) => config.latency.model(per_round_s).seconds(st),
-            (LatencyMode::Modelled, None) | (LatencyMode::Ideal, _) => rounds_s(),
-            (LatencyMode::Realtime, _) => wall + rounds_s(),
-        }
+        RoundClock { calls, per_round_s: 2.0 * link.params().negotiation_delay_s }
     }
 }
 
@@ -746,21 +746,6 @@ fn request<'s>(
         budget_s,
         time_limit: None,
     }
-}
-
-/// The negotiation's time limit: its plan is of use until its conflict's closest approach, in
-/// the time of the latency mode `mode`, by the clock its arrivals are timed by
-/// ([`Negotiations::latency_of`]: the `[latency]` profile, or wall time in `realtime`, and the
-/// V2X delay of each round there and back). None under `ideal` latency, where no time passes.
-fn time_limit(mode: LatencyMode, config: &Config, link: &V2xLink, request: &NegotiationRequest) -> Option<TimeLimit> {
-    let per_round_s = 2.0 * link.params().negotiation_delay_s;
-    let clock = match mode {
-        LatencyMode::Ideal => return None,
-        LatencyMode::Realtime => RoundClock::Wall { per_round_s },
-        LatencyMode::Modelled => RoundClock::Modelled(config.latency.model(per_round_s)),
-    };
-    let useful_s = closest_approach_s(&request.edges, request.planner);
-    useful_s.is_finite().then_some(TimeLimit { useful_s, clock })
 }
 
 /// Seconds from now to the earliest closest approach among `edges` (infinite with none): how
