@@ -297,7 +297,8 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
 /// Settings added since results directories were first written, by section and key, with
 /// the value whose behaviour the builds before them had: a directory whose manifest lacks one
 /// was run that way, whatever the setting reads back as now.
-const ADDED_SETTINGS: &[(&str, &str, &str)] = &[("negotiation", "late_rounds", "run")];
+const ADDED_SETTINGS: &[(&str, &str, &str)] =
+    &[("negotiation", "late_rounds", "run"), ("negotiation", "states", "detection")];
 
 /// The settings of [`ADDED_SETTINGS`] that the manifest `text` does not record, as the
 /// refusal to resume names them (`negotiation.late_rounds (it ran as "run" does)`); empty
@@ -612,6 +613,12 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "d was made by a build before negotiation.late_rounds (it ran as \"run\" does): its results and this build's cannot be mixed; write to another --out, or resume with the build that made it"
+        );
+        // And before `negotiation.states` as well: both are named.
+        man["config"]["negotiation"].as_object_mut().unwrap().remove("states");
+        assert_eq!(
+            unrecorded_settings(&man.to_string()),
+            "negotiation.late_rounds (it ran as \"run\" does), negotiation.states (it ran as \"detection\" does)"
         );
         // A text that is no manifest is left to the manifest's own parse.
         assert_eq!(unrecorded_settings("{"), "");

@@ -48,7 +48,9 @@ pub mod testing;
 
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
-pub use params::{ApplyMode, CandidatePlans, Interim, LateReversal, LateRounds, NegotiationParams, Speaking, StopRule};
+pub use params::{
+    ApplyMode, CandidatePlans, Interim, LateReversal, LateRounds, NegotiateOn, NegotiationParams, Speaking, StopRule,
+};
 
 use colmin_drive::conflict::ConflictEdge;
 use colmin_drive::planner::{Plan, PlannerInput, PlannerParams};
@@ -380,6 +382,12 @@ pub trait Coordinator: Send {
     fn negotiates(&self) -> bool {
         true
     }
+    /// Whether its plans come from model calls, which take time where time passes (false for
+    /// the rule-based methods, whose plans arrive at once): a negotiation on the states at
+    /// arrival (`negotiation.states`) predicts them this far ahead only for such a method.
+    fn calls_models(&self) -> bool {
+        true
+    }
 }
 
 /// Every CAV keeps its own intent.
@@ -403,6 +411,9 @@ impl Coordinator for NoCoordination {
         None
     }
     fn negotiates(&self) -> bool {
+        false
+    }
+    fn calls_models(&self) -> bool {
         false
     }
 }
@@ -430,6 +441,9 @@ pub fn distance_to_point(m: &Member, p: Vec2) -> f64 {
 impl Coordinator for NearestGoesFirst {
     fn name(&self) -> &str {
         &self.name
+    }
+    fn calls_models(&self) -> bool {
+        false
     }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
         let edge = request.worst_edge()?;

@@ -81,6 +81,33 @@ pub enum LateRounds {
     Run,
 }
 
+/// The members' states a negotiation is held on, where its time passes (modelled or realtime
+/// latency, a V2X delay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NegotiateOn {
+    /// The states as the group was detected (the default): a plan that arrives after its first
+    /// round's time applies to states the interim plan has moved since.
+    #[default]
+    Detection,
+    /// The states the host predicts for when the first round's plan will arrive: each member
+    /// driven ahead, from what the host knows of it, under the interim plan the host computes
+    /// (as every member does) from its own view, for the expected time of one round (the last
+    /// first round of a group as large in this episode, before any the clock's time for a
+    /// nominal round); the objects it perceives at constant velocity.
+    Arrival,
+}
+
+impl NegotiateOn {
+    /// Its name in configuration files and results.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NegotiateOn::Detection => "detection",
+            NegotiateOn::Arrival => "arrival",
+        }
+    }
+}
+
 /// When a negotiation's plan takes effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -212,6 +239,8 @@ pub struct NegotiationParams {
     /// When time passes (modelled or realtime latency, a V2X delay), whether a round whose plan
     /// could not arrive in time is started (`skip`, `run`).
     pub late_rounds: LateRounds,
+    /// When time passes, the states the negotiation is held on (`detection`, `arrival`).
+    pub states: NegotiateOn,
     /// Under `stop = "reachable"`: the lowest safety of a plan that ends a negotiation that
     /// cannot converge: 0.75, conflict detection's threshold (a pair below it is a conflict).
     pub settled_safety: f64,
@@ -239,6 +268,7 @@ impl Default for NegotiationParams {
             speaking: Speaking::default(),
             stop: StopRule::default(),
             late_rounds: LateRounds::default(),
+            states: NegotiateOn::default(),
             settled_safety: 0.75,
         }
     }

@@ -35,6 +35,9 @@ impl Coordinator for Search {
     fn name(&self) -> &str {
         &self.name
     }
+    fn calls_models(&self) -> bool {
+        false
+    }
     fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
         let (selves, _) = views(request);
         let n = selves.len();

@@ -349,6 +349,7 @@ fn record(req: &GroupRequest, request: &NegotiationRequest, out: colmin_negotiat
         plan,
         min_safety: request.edges.iter().map(|e| e.safety).fold(1.0, f64::min),
         latency_s: 0.0,
+        ahead_s: 0.0,
         silent: Vec::new(),
         interim: BTreeMap::new(),
         arrivals: Vec::new(),

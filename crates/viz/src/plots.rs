@@ -1036,6 +1036,7 @@ mod tests {
                     plan: Default::default(),
                     min_safety: 1.0,
                     latency_s: 0.0,
+                    ahead_s: 0.0,
                     silent: vec![],
                     interim: Default::default(),
                     arrivals: vec![],

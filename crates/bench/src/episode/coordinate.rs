@@ -26,8 +26,8 @@ use colmin_negotiate::esrm::members_safety;
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
-    ApplyMode, CallTime, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiationRequest,
-    NegotiationStats, RoundClock, TimeLimit,
+    ApplyMode, CallTime, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiateOn,
+    NegotiationRequest, NegotiationStats, RoundClock, TimeLimit,
 };
 use colmin_sim::observation::{Perception, V2xLink};
 use colmin_sim::scenario::CavSlot;
@@ -165,6 +165,11 @@ pub(super) struct Negotiations {
     interim_at: BTreeMap<usize, (f64, Vec<usize>)>,
     /// The judge's watch on what each negotiated plan led to.
     pub realised: Realised,
+    /// The states negotiations are held on (`negotiation.states`).
+    states: NegotiateOn,
+    /// The first round's time of the last negotiation of this episode, by its number of
+    /// members: the expected time of the next one's first round.
+    first_round_s: BTreeMap<usize, f64>,
 }
 
 /// What a group's negotiation is run with, apart from the negotiations' own state.
@@ -203,6 +208,8 @@ impl Negotiations {
             late_plans: 0,
             refused_plans: 0,
             interim_at: BTreeMap::new(),
+            states: config.negotiation.states,
+            first_round_s: BTreeMap::new(),
         }
     }
 
@@ -304,6 +311,18 @@ impl Negotiations {
         // are timed by.
         let useful_s = closest_approach_s(&request.edges, request.planner);
         request.time_limit = Some(TimeLimit { useful_s, clock: self.clock(scene.config, link) });
+        // Held on the states its first round's plan is expected to arrive to, where asked.
+        let ahead_s = match self.states {
+            NegotiateOn::Arrival if coordinator.negotiates() && coordinator.calls_models() => {
+                self.expected_round_s(members.len(), scene.config, link).min(useful_s)
+            }
+            _ => 0.0,
+        };
+        let ahead = (ahead_s > 0.0).then(|| Ahead::new(&request, &self.host_interim(&request, far), ahead_s));
+        let request = match &ahead {
+            Some(a) => a.request(&request),
+            None => request,
+        };
         let t0 = std::time::Instant::now();
         let c = coordinator.coordinate(&request);
         let wall = t0.elapsed().as_secs_f64();
@@ -314,7 +333,11 @@ impl Negotiations {
         }
         let arrivals = self.arrivals(&c, wall, scene.config, link, t);
         let latency = arrivals.last().map_or(0.0, |a| a.at - t);
-        let deadline = t + closest_approach_s(&request.edges, request.planner);
+        let first_s =
+            c.rounds.first().map_or(latency, |r| self.latency_of(Some(&r.stats), r.wall_s, scene.config, link));
+        self.first_round_s.insert(members.len(), first_s);
+        // The plan is of use until the closest approach of the conflict as detected.
+        let deadline = t + useful_s;
         // Not renegotiated before its plan has applied (or can no longer apply: its conflict's
         // closest approach has passed) and the cool-down has passed.
         self.cooldown.insert(all_members, (t + latency).min(deadline));
@@ -340,6 +363,7 @@ impl Negotiations {
             plan: negotiated,
             min_safety,
             latency_s: round3(latency),
+            ahead_s: ahead.as_ref().map_or(0.0, |a| round3(a.ahead_s)),
             silent: silent.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
             interim: named(agents, scene, &members, &interim),
             arrivals: Vec::new(),
@@ -462,6 +486,35 @@ impl Negotiations {
         self.clock(config, link).seconds(stats, wall)
     }
 
+    /// The expected time of the first round of a negotiation among `n` members: that of the
+    /// last negotiation of this episode as large, before any the clock's time for a nominal
+    /// round ([`nominal_round`]; under `realtime` on the `[latency]` profile, wall time being
+    /// unknown before a call).
+    fn expected_round_s(&self, n: usize, config: &Config, link: &V2xLink) -> f64 {
+        if let Some(&s) = self.first_round_s.get(&n) {
+            return s;
+        }
+        let clock = self.clock(config, link);
+        let calls = match clock.calls {
+            CallTime::None => CallTime::None,
+            CallTime::Wall | CallTime::Modelled(_) => CallTime::Modelled(config.latency.model()),
+        };
+        RoundClock { calls, ..clock }.seconds(Some(&nominal_round()), 0.0)
+    }
+
+    /// The interim plan as the host (the request's first member) computes it from its own
+    /// view, which it drives the members ahead under: the rule-priority order, or everyone
+    /// stopping; none (their own intents) for `own` and for a far group.
+    fn host_interim(&self, request: &NegotiationRequest, far: bool) -> JointPlan {
+        match self.interim {
+            Interim::Rule if !far => interim_order(request).unwrap_or_default(),
+            Interim::Yield if !far => {
+                JointPlan(request.members.iter().map(|m| (m.vehicle, SpeedIntent::Stop)).collect())
+            }
+            _ => JointPlan::default(),
+        }
+    }
+
     /// The clock a negotiation's time passes on, by the latency mode: its calls take no time
     /// (`ideal`), their wall time (`realtime`) or the `[latency]` profile's (`modelled`), and
     /// each round the V2X link's delay there and back. Its plans' arrivals are timed by it,
@@ -473,6 +526,109 @@ impl Negotiations {
             LatencyMode::Modelled => CallTime::Modelled(config.latency.model()),
         };
         RoundClock { calls, per_round_s: 2.0 * link.params().negotiation_delay_s }
+    }
+}
+
+/// The figures of a nominal first round, for the time a negotiation's first round is expected
+/// to take before one of its size has been measured: two sequential calls with 800 prompt and
+/// 230 completion tokens on the critical path (the embedded model's round among two members,
+/// the default protocol: 818 and 224 on average over seeds 0-4; 2.0 s under the default
+/// profile).
+fn nominal_round() -> NegotiationStats {
+    NegotiationStats {
+        negotiations: 1,
+        rounds: 1,
+        critical_calls: 2,
+        critical_prompt_tokens: 800,
+        critical_completion_tokens: 230,
+        ..Default::default()
+    }
+}
+
+/// A request's members as the host predicts them `ahead_s` seconds on (`negotiation.states =
+/// "arrival"`): each driven along its route by the planner under the more careful of its
+/// interim and its own intent, from its state in the request (what the host sensed or
+/// received); the objects they perceive moved on at constant velocity (static ones stay);
+/// each member's shown plan and the conflict edges re-planned from there under the members'
+/// own intents. Owns what the predicted request borrows.
+struct Ahead {
+    ahead_s: f64,
+    planners: Vec<colmin_drive::planner::PlannerInput>,
+    poses: Vec<(colmin_sim::Vec2, f64, f64)>,
+    plans: Vec<colmin_drive::planner::Plan>,
+    observations: Vec<Vec<colmin_sim::observation::ObservedObject>>,
+    edges: Vec<ConflictEdge>,
+}
+
+impl Ahead {
+    fn new(r: &NegotiationRequest, interim: &JointPlan, ahead_s: f64) -> Ahead {
+        let step = r.planner.step_s;
+        let n = ((ahead_s / step).round() as usize).max(1);
+        let ahead_s = n as f64 * step;
+        let long = PlannerParams { waypoints: n.max(r.planner.waypoints), ..r.planner.clone() };
+        let mut out = Ahead {
+            ahead_s,
+            planners: Vec::new(),
+            poses: Vec::new(),
+            plans: Vec::new(),
+            observations: Vec::new(),
+            edges: Vec::new(),
+        };
+        for m in &r.members {
+            let own = m.intent.speed;
+            let intent = interim.get(m.vehicle).map_or(own, |i| i.min(own));
+            let driven = colmin_drive::planner::plan(m.route, &m.planner, intent, &long);
+            let mut input = m.planner;
+            if let (Some(&s), Some(&v), Some(&p), Some(&h)) =
+                (driven.s.get(n - 1), driven.speeds.get(n - 1), driven.points.get(n - 1), driven.headings.get(n - 1))
+            {
+                if let Some(l) = input.leader.as_mut() {
+                    l.gap = (l.reach(ahead_s, r.planner.leader_brake) - (s - m.planner.s)).max(0.0);
+                }
+                (input.s, input.speed) = (s, v);
+                out.poses.push((p, h, v));
+            } else {
+                out.poses.push((m.pos, m.heading, m.speed));
+            }
+            out.plans.push(colmin_drive::planner::plan(m.route, &input, own, r.planner));
+            out.planners.push(input);
+            let moved = |o: &colmin_sim::observation::ObservedObject| {
+                let mut o = *o;
+                if o.kind != colmin_sim::ActorKind::Static {
+                    o.pos = o.pos + colmin_sim::Vec2::from_angle(o.heading) * (o.speed * ahead_s);
+                }
+                o
+            };
+            out.observations.push(m.observation.iter().map(moved).collect());
+        }
+        out.edges = r
+            .edges
+            .iter()
+            .map(|e| match closest_approach(&out.plans[e.i], &out.plans[e.j]) {
+                Some(a) => ConflictEdge { safety: pairwise_safety(a.d_min), approach: a, ..*e },
+                None => *e,
+            })
+            .collect();
+        out
+    }
+
+    /// `r` with its members' states, shown plans, observations and edges as predicted.
+    fn request<'s>(&'s self, r: &NegotiationRequest<'s>) -> NegotiationRequest<'s> {
+        let members = r
+            .members
+            .iter()
+            .enumerate()
+            .map(|(k, m)| Member {
+                pos: self.poses[k].0,
+                heading: self.poses[k].1,
+                speed: self.poses[k].2,
+                planner: self.planners[k],
+                plan: &self.plans[k],
+                observation: &self.observations[k],
+                ..*m
+            })
+            .collect();
+        NegotiationRequest { time: r.time + self.ahead_s, members, edges: self.edges.clone(), ..*r }
     }
 }
 
@@ -1223,6 +1379,111 @@ mod tests {
         config.negotiation.interim = interim;
         config.negotiation.apply = apply;
         config
+    }
+
+    /// A member's position, speed and arc length in a request.
+    type MemberState = (colmin_sim::Vec2, f64, f64);
+
+    /// A [`Stub`] that also records what each request it was given says of its members: its
+    /// time, and each member's state.
+    struct Seeing {
+        stub: Stub,
+        seen: Vec<(f64, Vec<MemberState>)>,
+    }
+
+    impl Coordinator for Seeing {
+        fn name(&self) -> &str {
+            "seeing"
+        }
+        fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
+            self.seen.push((request.time, request.members.iter().map(|m| (m.pos, m.speed, m.planner.s)).collect()));
+            self.stub.coordinate(request)
+        }
+    }
+
+    fn on_states(states: NegotiateOn, mode: LatencyMode) -> Config {
+        let mut config = modelled(Interim::Rule, ApplyMode::Final);
+        config.latency.mode = mode;
+        config.negotiation.states = states;
+        config
+    }
+
+    #[test]
+    fn on_arrival_states_a_negotiation_is_held_on_the_members_driven_ahead_under_the_interim_order() {
+        use SpeedIntent::{Faster, Stop};
+        let seeing = || Seeing {
+            stub: Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() },
+            seen: Vec::new(),
+        };
+        // On the states at detection: the request is the group as detected.
+        let (mut x, g) = Crossing::new(on_states(NegotiateOn::Detection, LatencyMode::Modelled));
+        let t = x.world.time();
+        let now: Vec<(f64, f64)> = x.agents.iter().map(|a| (x.world.actor(a.actor).speed, a.s)).collect();
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut c = seeing();
+        x.coordinate(&mut n, &g, &mut c);
+        assert_eq!(c.seen[0].0, t);
+        for (k, &(_, v, s)) in c.seen[0].1.iter().enumerate() {
+            assert!((v - now[k].0).abs() < 1e-9 && (s - x.agents[k].prediction.unwrap().planner.s).abs() < 1e-9);
+        }
+        assert_eq!(n.records[0].ahead_s, 0.0);
+
+        // On the states at arrival: the nominal first round (2 calls, 800 + 230 tokens: 2.06 s
+        // under the default profile) ahead, to the planner's step: 2.0 s.
+        let (mut x, g) = Crossing::new(on_states(NegotiateOn::Arrival, LatencyMode::Modelled));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let mut c = seeing();
+        x.coordinate(&mut n, &g, &mut c);
+        let (time, members) = &c.seen[0];
+        assert!((time - t - 2.0).abs() < 1e-9, "{time}");
+        assert_eq!(n.records[0].ahead_s, 2.0);
+        // The interim order (what the members hold now) is what they were driven ahead under:
+        // the one that stops has stopped, short of where the one that goes has got to.
+        let held: Vec<SpeedIntent> = x.held().iter().map(|h| h.expect("held")).collect();
+        let (stopper, goer) = if held[0] == Stop { (0, 1) } else { (1, 0) };
+        assert_eq!(held[goer], Faster);
+        assert!(members[stopper].1 < 0.1, "stopped: {:?}", members[stopper]);
+        let advanced = |k: usize| members[k].2 - x.agents[k].prediction.unwrap().planner.s;
+        assert!(advanced(goer) > 0.95 * 2.0 * now[goer].0, "{} at {} m/s", advanced(goer), now[goer].0);
+        assert!(advanced(stopper) > 0.0 && advanced(stopper) < now[stopper].0 * 2.0, "{}", advanced(stopper));
+        let pos = x.world.actor(x.agents[goer].actor).pos;
+        assert!(members[goer].0.dist(pos) > 10.0, "the position moved with the arc length");
+        // The plan is still of use until the closest approach of the conflict as detected.
+        let useful = closest_approach_s(&edges_among(&g, &x.active, &[0, 1]), &x.planner);
+        assert!((n.pending[0].deadline - (t + useful)).abs() < 1e-9);
+
+        // No time passes (ideal latency, no V2X delay): nothing to predict.
+        let (mut x, g) = Crossing::new(on_states(NegotiateOn::Arrival, LatencyMode::Ideal));
+        let mut n = Negotiations::new(LatencyMode::Ideal, &x.config);
+        let mut c = seeing();
+        x.coordinate(&mut n, &g, &mut c);
+        assert_eq!((c.seen[0].0, n.records[0].ahead_s), (t, 0.0));
+    }
+
+    #[test]
+    fn the_expected_first_round_is_the_last_measured_one_of_a_group_as_large() {
+        use SpeedIntent::Faster;
+        let config = on_states(NegotiateOn::Arrival, LatencyMode::Modelled);
+        let link = V2xLink::new(V2xParams::default(), 0, 0.2);
+        let mut n = Negotiations::new(LatencyMode::Modelled, &config);
+        // Before any: the nominal round on the profile, 2 x 0.05 + 800 / 20,000 + 230 / 120.
+        let nominal = 0.1 + 800.0 / 20_000.0 + 230.0 / 120.0;
+        assert!((n.expected_round_s(2, &config, &link) - nominal).abs() < 1e-9);
+        // After a negotiation of two whose first round took 1.5 s (and the whole 4 s).
+        let (mut x, g) = Crossing::new(config.clone());
+        let mut stub = Stub {
+            intents: vec![Faster, Faster],
+            stats: taking(4.0),
+            rounds: vec![(vec![Faster, Faster], taking(1.5))],
+        };
+        x.coordinate(&mut n, &g, &mut stub);
+        assert!((n.expected_round_s(2, &config, &link) - 1.5).abs() < 1e-9);
+        assert!((n.expected_round_s(3, &config, &link) - nominal).abs() < 1e-9, "another size: nominal");
+        // Under ideal latency only the V2X delay passes, there and back.
+        let slow = V2xLink::new(V2xParams { negotiation_delay_s: 0.1, ..V2xParams::default() }, 0, 0.2);
+        let ideal = Negotiations::new(LatencyMode::Ideal, &config);
+        assert!((ideal.expected_round_s(2, &config, &slow) - 0.2).abs() < 1e-9);
+        assert_eq!(ideal.expected_round_s(2, &config, &link), 0.0);
     }
 
     #[test]

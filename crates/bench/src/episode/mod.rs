@@ -77,6 +77,10 @@ pub struct NegotiationRecord {
     /// Simulated seconds the negotiation took (0 in the ideal mode); its plan applied then.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub latency_s: f64,
+    /// With `negotiation.states = "arrival"`: how many seconds ahead of its start the states it
+    /// was held on were predicted (its first round's expected time; 0, not written, otherwise).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub ahead_s: f64,
     /// Members of the conflict group whose messages did not reach the negotiation (V2X loss):
     /// the others negotiated without them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
