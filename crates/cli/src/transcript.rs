@@ -20,6 +20,13 @@ pub fn render(n: &NegotiationRecord) -> String {
         let _ = writeln!(out, "{}", serde_json::to_string_pretty(&n.transcript).unwrap_or_default());
         return out;
     };
+    if n.ahead_s > 0.0 {
+        let _ = writeln!(
+            out,
+            "   held on the states predicted for {:.2} s ahead, when its first round's plan was expected to arrive",
+            n.ahead_s
+        );
+    }
     for r in &t.rounds {
         let how = if r.at_once { "speaking at once" } else { "speaking order" };
         let _ = writeln!(out, "-- round {} ({how} {})", r.index + 1, r.order.join(", "));

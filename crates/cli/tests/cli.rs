@@ -496,3 +496,20 @@ fn a_run_says_how_many_negotiations_ended_out_of_time_and_the_transcript_why() {
         colmin(&["run", "ic_chaos_01", "--method", "colmin", "--no-map", "--set", "negotiation.late_rounds=\"run\""]);
     assert!(!stdout(&o).contains("ended out of time"), "{}", stdout(&o));
 }
+
+#[test]
+fn on_the_states_at_arrival_the_transcript_says_how_far_ahead_they_were_predicted() {
+    // ic_straight_straight_01, seed 0: one negotiation of two, whose first round is expected
+    // to take the nominal 2.06 s (2.0 s to the planner's step).
+    let args = ["run", "ic_straight_straight_01", "--method", "colmin", "--no-map", "--transcript"];
+    let o = colmin(&[&args[..], &["--set", "negotiation.states=\"arrival\""]].concat());
+    let out = stdout(&o);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    let line = "   held on the states predicted for 2.00 s ahead, when its first round's plan was expected to arrive";
+    assert!(out.lines().any(|l| l == line), "{out}");
+    // On the states at detection (the default) and without latency: no such line.
+    for more in [&[][..], &["--latency", "ideal", "--set", "negotiation.states=\"arrival\""][..]] {
+        let o = colmin(&[&args[..], more].concat());
+        assert!(!stdout(&o).contains("held on the states predicted"), "{more:?}: {}", stdout(&o));
+    }
+}
