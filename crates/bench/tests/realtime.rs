@@ -210,7 +210,20 @@ fn the_v2x_delay_of_each_round_counts_towards_the_limit_in_real_time_and_without
         assert!(l.arrivals.iter().skip(1).all(|a| a.refused.as_deref().is_some_and(|w| w.contains("too late"))));
         assert_eq!(s.transcript["rounds"].as_array().map(Vec::len), Some(1), "{mode:?}");
         let why = s.transcript["out_of_time"].as_str().unwrap_or_default();
-        assert!(why.starts_with("out of time: 1 round(s) took 2.00 s, and another would end at about 4.00 s"), "{why}");
-        assert!((s.arrivals[0].time_s - s.time_s - 2.0).abs() < 0.01, "{mode:?}: {:?}", s.arrivals);
+        // Under realtime the round's wall time adds a few milliseconds (more on a loaded
+        // machine or in a debug build): the figures are read, not matched to the digit.
+        let figure = |before: &str| {
+            why.split(before).nth(1).and_then(|r| r.split(' ').next()).and_then(|x| x.parse::<f64>().ok())
+        };
+        let (took, end) = (figure("took ").unwrap_or(f64::NAN), figure("at about ").unwrap_or(f64::NAN));
+        assert!(why.starts_with("out of time: 1 round(s) took "), "{why}");
+        assert!((took - 2.0).abs() < 0.05 && (end - 4.0).abs() < 0.1, "{mode:?}: {why}");
+        if mode == LatencyMode::Ideal {
+            assert!(
+                why.starts_with("out of time: 1 round(s) took 2.00 s, and another would end at about 4.00 s"),
+                "{why}"
+            );
+        }
+        assert!((s.arrivals[0].time_s - s.time_s - 2.0).abs() < 0.05, "{mode:?}: {:?}", s.arrivals);
     }
 }
