@@ -312,13 +312,17 @@ impl Negotiations {
         let useful_s = closest_approach_s(&request.edges, request.planner);
         request.time_limit = Some(TimeLimit { useful_s, clock: self.clock(scene.config, link) });
         // Held on the states its first round's plan is expected to arrive to, where asked.
-        let ahead_s = match self.states {
+        let expected_s = match self.states {
             NegotiateOn::Arrival if coordinator.negotiates() && coordinator.calls_models() => {
                 self.expected_round_s(members.len(), scene.config, link).min(useful_s)
             }
             _ => 0.0,
         };
-        let ahead = (ahead_s > 0.0).then(|| Ahead::new(&request, &self.host_interim(&request, far), ahead_s));
+        // To the planner's step (under half a step: none). The time to the closest approach is a
+        // whole number of steps, so the rounding never passes it.
+        let ahead_s = (expected_s / dp.planner.step_s).round() * dp.planner.step_s;
+        let bodies = Bodies { window: dp.conflict.window_waypoints, ..Bodies::default() };
+        let ahead = (ahead_s > 0.0).then(|| Ahead::new(&request, &self.host_interim(&request, far), ahead_s, &bodies));
         let request = match &ahead {
             Some(a) => a.request(&request),
             None => request,
@@ -354,7 +358,8 @@ impl Negotiations {
             }
         }
         let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
-        self.realised.watch(scene.world, self.records.len(), &ids);
+        let scored_at = t + ahead.as_ref().map_or(0.0, |a| a.ahead_s);
+        self.realised.watch(scene.world, self.records.len(), &ids, scored_at);
         let (initial, negotiated) = told_and_negotiated(agents, scene, &members, &c.plan);
         self.records.push(NegotiationRecord {
             time_s: round3(t),
@@ -561,7 +566,7 @@ struct Ahead {
 }
 
 impl Ahead {
-    fn new(r: &NegotiationRequest, interim: &JointPlan, ahead_s: f64) -> Ahead {
+    fn new(r: &NegotiationRequest, interim: &JointPlan, ahead_s: f64, bodies: &Bodies) -> Ahead {
         let step = r.planner.step_s;
         let n = ((ahead_s / step).round() as usize).max(1);
         let ahead_s = n as f64 * step;
@@ -583,7 +588,10 @@ impl Ahead {
                 (driven.s.get(n - 1), driven.speeds.get(n - 1), driven.points.get(n - 1), driven.headings.get(n - 1))
             {
                 if let Some(l) = input.leader.as_mut() {
-                    l.gap = (l.reach(ahead_s, r.planner.leader_brake) - (s - m.planner.s)).max(0.0);
+                    // Where the vehicle ahead can be by then, at the speed it then has.
+                    let brake = r.planner.leader_brake.max(0.0);
+                    l.gap = (l.reach(ahead_s, brake) - (s - m.planner.s)).max(0.0);
+                    l.speed = (l.speed - brake * ahead_s).max(0.0);
                 }
                 (input.s, input.speed) = (s, v);
                 out.poses.push((p, h, v));
@@ -604,7 +612,7 @@ impl Ahead {
         out.edges = r
             .edges
             .iter()
-            .map(|e| match closest_approach(&out.plans[e.i], &out.plans[e.j]) {
+            .map(|e| match closest_approach_with(&out.plans[e.i], &out.plans[e.j], bodies) {
                 Some(a) => ConflictEdge { safety: pairwise_safety(a.d_min), approach: a, ..*e },
                 None => *e,
             })
@@ -1389,6 +1397,8 @@ mod tests {
     struct Seeing {
         stub: Stub,
         seen: Vec<(f64, Vec<MemberState>)>,
+        /// What its `calls_models` says.
+        models: bool,
     }
 
     impl Coordinator for Seeing {
@@ -1398,6 +1408,9 @@ mod tests {
         fn coordinate(&mut self, request: &NegotiationRequest) -> Option<Coordination> {
             self.seen.push((request.time, request.members.iter().map(|m| (m.pos, m.speed, m.planner.s)).collect()));
             self.stub.coordinate(request)
+        }
+        fn calls_models(&self) -> bool {
+            self.models
         }
     }
 
@@ -1414,6 +1427,7 @@ mod tests {
         let seeing = || Seeing {
             stub: Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() },
             seen: Vec::new(),
+            models: true,
         };
         // On the states at detection: the request is the group as detected.
         let (mut x, g) = Crossing::new(on_states(NegotiateOn::Detection, LatencyMode::Modelled));
@@ -1451,6 +1465,20 @@ mod tests {
         // The plan is still of use until the closest approach of the conflict as detected.
         let useful = closest_approach_s(&edges_among(&g, &x.active, &[0, 1]), &x.planner);
         assert!((n.pending[0].deadline - (t + useful)).abs() < 1e-9);
+        // The judge watches what happened from the time the states were predicted for.
+        assert_eq!(n.realised.samples_of(0), Some(vec![0, 0]));
+        loop {
+            x.step();
+            x.perceive_and_plan();
+            n.realised.sample(&x.world);
+            let taken = n.realised.samples_of(0).unwrap_or_default();
+            if x.world.time() < t + 2.0 - 1e-9 {
+                assert_eq!(taken, vec![0, 0], "at {}", x.world.time());
+            } else {
+                assert_eq!(taken, vec![1, 1], "at {}", x.world.time());
+                break;
+            }
+        }
 
         // No time passes (ideal latency, no V2X delay): nothing to predict.
         let (mut x, g) = Crossing::new(on_states(NegotiateOn::Arrival, LatencyMode::Ideal));
@@ -1458,6 +1486,74 @@ mod tests {
         let mut c = seeing();
         x.coordinate(&mut n, &g, &mut c);
         assert_eq!((c.seen[0].0, n.records[0].ahead_s), (t, 0.0));
+    }
+
+    #[test]
+    fn on_arrival_states_the_prediction_is_capped_rounded_and_left_out_for_methods_without_model_calls() {
+        use SpeedIntent::Faster;
+        let seeing = |models| Seeing {
+            stub: Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() },
+            seen: Vec::new(),
+            models,
+        };
+        let ahead = |config: Config, models: bool, delay_s: f64| {
+            let (mut x, g) = Crossing::new(config);
+            x.link = V2xLink::new(V2xParams { negotiation_delay_s: delay_s, ..V2xParams::default() }, 0, 0.2);
+            let t = x.world.time();
+            let mut n = Negotiations::new(x.config.latency.mode, &x.config);
+            let mut c = seeing(models);
+            x.coordinate(&mut n, &g, &mut c);
+            let useful = closest_approach_s(&edges_among(&g, &x.active, &[0, 1]), &x.planner);
+            assert!((c.seen[0].0 - t - n.records[0].ahead_s).abs() < 1e-9, "the request's time says how far ahead");
+            (n.records[0].ahead_s, useful)
+        };
+        let arrival = on_states(NegotiateOn::Arrival, LatencyMode::Modelled);
+        assert_eq!(ahead(arrival.clone(), true, 0.0).0, 2.0);
+        // A method whose plans come from no model call (`rule`, `search`): nothing predicted.
+        assert_eq!(ahead(arrival.clone(), false, 0.0).0, 0.0);
+        // A first round longer than the plan is of use: no further than the closest approach.
+        let mut slow = arrival.clone();
+        slow.latency.decode_tokens_per_s = 10.0;
+        let (a, useful) = ahead(slow, true, 0.0);
+        assert!(useful < 23.0 && (a - useful).abs() < 1e-9, "{a} against {useful}");
+        // Under ideal latency only the V2X round trip passes: 0.2 s to the planner's step; a
+        // 0.04 s one is under half a step, and nothing is predicted.
+        let ideal = on_states(NegotiateOn::Arrival, LatencyMode::Ideal);
+        assert!((ahead(ideal.clone(), true, 0.1).0 - 0.2).abs() < 1e-9);
+        assert_eq!(ahead(ideal, true, 0.02).0, 0.0);
+    }
+
+    #[test]
+    fn driven_ahead_objects_move_at_constant_velocity_and_the_gap_to_the_vehicle_ahead_follows() {
+        use colmin_sim::observation::ObservedObject;
+        let (mut x, g) = Crossing::new(on_states(NegotiateOn::Arrival, LatencyMode::Modelled));
+        let edges = edges_among(&g, &x.active, &[0, 1]);
+        let (scene, agents, _) = x.parts();
+        let mut r = request(&scene, agents, &[0, 1], 0, edges);
+        let object = |id, kind, speed| ObservedObject {
+            id: ActorId(id),
+            kind,
+            pos: colmin_sim::Vec2::new(100.0, 50.0),
+            heading: std::f64::consts::FRAC_PI_2,
+            speed,
+            length: 4.5,
+            width: 1.8,
+            range: 20.0,
+        };
+        let seen = [object(90, colmin_sim::ActorKind::Vehicle, 3.0), object(91, colmin_sim::ActorKind::Static, 0.0)];
+        r.members[0].observation = &seen;
+        r.members[0].planner.leader = Some(colmin_drive::planner::Leader { gap: 30.0, speed: 3.0 });
+        let before = r.members[0].planner.s;
+        let a = Ahead::new(&r, &JointPlan::default(), 2.0, &Bodies::default());
+        let moved = &a.observations[0];
+        assert!((moved[0].pos.x - 100.0).abs() < 1e-9 && (moved[0].pos.y - 56.0).abs() < 1e-9, "{:?}", moved[0].pos);
+        assert_eq!(moved[1].pos, colmin_sim::Vec2::new(100.0, 50.0), "a static object stays");
+        let driven = a.planners[0].s - before;
+        assert!(driven > 1.0);
+        let leader = a.planners[0].leader.expect("still ahead");
+        assert!((leader.gap - (30.0 + 3.0 * 2.0 - driven)).abs() < 1e-9 && leader.speed == 3.0, "{leader:?}");
+        // The other member saw no such object, and has no vehicle ahead.
+        assert!(a.planners[1].leader.is_none() && a.observations[1].iter().all(|o| o.id.0 < 90));
     }
 
     #[test]
@@ -1469,6 +1565,9 @@ mod tests {
         // Before any: the nominal round on the profile, 2 x 0.05 + 800 / 20,000 + 230 / 120.
         let nominal = 0.1 + 800.0 / 20_000.0 + 230.0 / 120.0;
         assert!((n.expected_round_s(2, &config, &link) - nominal).abs() < 1e-9);
+        // Under realtime too: wall time is unknown before a call, the profile's is taken.
+        let realtime = Negotiations::new(LatencyMode::Realtime, &config);
+        assert!((realtime.expected_round_s(2, &config, &link) - nominal).abs() < 1e-9);
         // After a negotiation of two whose first round took 1.5 s (and the whole 4 s).
         let (mut x, g) = Crossing::new(config.clone());
         let mut stub = Stub {

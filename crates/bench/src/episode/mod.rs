@@ -78,7 +78,8 @@ pub struct NegotiationRecord {
     #[serde(default, skip_serializing_if = "is_zero")]
     pub latency_s: f64,
     /// With `negotiation.states = "arrival"`: how many seconds ahead of its start the states it
-    /// was held on were predicted (its first round's expected time; 0, not written, otherwise).
+    /// was held on were predicted (its first round's expected time, at most the time to its
+    /// conflict's closest approach, to the planner's step; 0, not written, otherwise).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ahead_s: f64,
     /// Members of the conflict group whose messages did not reach the negotiation (V2X loss):

@@ -123,8 +123,11 @@ struct Watch {
     /// Index of its record among the episode's negotiation records.
     record: usize,
     /// The members' actors and their true poses (position, heading) so far, the first at
-    /// negotiation time.
+    /// the time the negotiation's scores are for.
     members: Vec<(ActorId, Vec<(Vec2, f64)>)>,
+    /// That time, simulated seconds: the negotiation's start, or with `negotiation.states =
+    /// "arrival"` the time its states were predicted for; no pose is taken before it.
+    from_s: f64,
 }
 
 /// The negotiations being watched, and the results of those that are done.
@@ -151,9 +154,16 @@ impl Realised {
     }
 
     /// Starts watching the members of negotiation record `record`, from their true positions now.
-    pub fn watch(&mut self, world: &World, record: usize, members: &[ActorId]) {
-        let members = members.iter().filter(|&&id| present(world, id)).map(|&id| (id, vec![pose(world, id)])).collect();
-        self.watching.push(Watch { record, members });
+    /// With `from_s` later than now, the watch starts then (the states the negotiation scored
+    /// its plans on were predicted for that time).
+    pub fn watch(&mut self, world: &World, record: usize, members: &[ActorId], from_s: f64) {
+        let started = world.time() >= from_s - 1e-9;
+        let members = members
+            .iter()
+            .filter(|&&id| present(world, id))
+            .map(|&id| (id, if started { vec![pose(world, id)] } else { Vec::new() }))
+            .collect();
+        self.watching.push(Watch { record, members, from_s });
     }
 
     /// Samples every watched member still in the world (call once per control step, before the
@@ -162,7 +172,11 @@ impl Realised {
         if self.watching.is_empty() {
             return;
         }
+        let now = world.time();
         for w in &mut self.watching {
+            if now < w.from_s - 1e-9 {
+                continue;
+            }
             for (id, track) in &mut w.members {
                 // A member that has left the world (its route ended) keeps the track it has.
                 if present(world, *id) && track.len() <= self.samples {
@@ -188,16 +202,26 @@ impl Realised {
         self.done.sort_by_key(|(r, _)| *r);
     }
 
+    /// The poses taken so far of each member of record `record`'s open watch.
+    #[cfg(test)]
+    pub fn samples_of(&self, record: usize) -> Option<Vec<usize>> {
+        self.watching.iter().find(|w| w.record == record).map(|w| w.members.iter().map(|m| m.1.len()).collect())
+    }
+
     fn close(&mut self, w: Watch) {
-        // A track's waypoints are its samples after the first (the position at negotiation time).
+        // A track's waypoints are its samples after the first (the position at the time the
+        // scores are for; a member that left before that time has none).
         let plans: Vec<Plan> = w
             .members
             .iter()
-            .map(|(_, t)| Plan {
-                points: t[1..].iter().map(|p| p.0).collect(),
-                headings: t[1..].iter().map(|p| p.1).collect(),
-                speeds: vec![0.0; t.len() - 1],
-                s: Vec::new(),
+            .map(|(_, t)| {
+                let after = t.get(1..).unwrap_or(&[]);
+                Plan {
+                    points: after.iter().map(|p| p.0).collect(),
+                    headings: after.iter().map(|p| p.1).collect(),
+                    speeds: vec![0.0; after.len()],
+                    s: Vec::new(),
+                }
             })
             .collect();
         let mut safety: f64 = 1.0;
@@ -249,6 +273,7 @@ mod tests {
                 .enumerate()
                 .map(|(i, t)| (ActorId(i as u32), t.into_iter().map(|p| (p, 0.0)).collect()))
                 .collect(),
+            from_s: 0.0,
         });
         r.done[0].1
     }
@@ -278,6 +303,13 @@ mod tests {
         let s = scores(vec![a, b]);
         assert!(s.safety > 0.999, "{s:?}");
         assert!((s.efficiency - 1.0).abs() < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn a_member_that_left_before_the_watch_started_has_no_track_and_the_others_are_scored() {
+        let a: Vec<Vec2> = (0..21).map(|k| Vec2::new(1.6 * k as f64, 0.0)).collect();
+        let s = scores(vec![a, Vec::new()]);
+        assert!(s.safety > 0.999 && (s.efficiency - 0.5).abs() < 1e-9, "{s:?}");
     }
 
     #[test]
