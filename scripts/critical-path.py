@@ -10,7 +10,8 @@ calls), and the tokens by role (prompt + completion, per negotiation), from each
 `accounting` (`role_tokens`, `critical_calls`); and, under modelled or realtime latency, what
 became of the converged plans (applied, or refused at arrival: too late, after its members
 had gone, or for safety or order) and how many negotiations ended out of time
-(`negotiation.late_rounds`). Standard library only.
+(`negotiation.late_rounds`); and how many final plans took effect, and how many of those
+give every member the intent it already held under the interim plan. Standard library only.
 """
 
 import argparse
@@ -46,7 +47,8 @@ def main() -> int:
             for neg in rec.get("negotiations", []):
                 t = neg.get("transcript")
                 if isinstance(t, dict) and isinstance(t.get("accounting"), dict) and "rounds" in t:
-                    t = dict(t, _not_executed=neg.get("not_executed"), _arrived=bool(neg.get("arrivals")))
+                    t = dict(t, _not_executed=neg.get("not_executed"), _arrived=bool(neg.get("arrivals")),
+                             _plan=neg.get("plan") or {}, _interim=neg.get("interim") or {})
                     groups[(method, rec.get("traffic", "?"))].append(t)
     if not groups:
         print("no model-driven negotiations found", file=sys.stderr)
@@ -71,6 +73,11 @@ def main() -> int:
             late = sum(1 for t in ts if t.get("out_of_time"))
             print(f"converged plans: {shown}; converged and applied {100 * why['applied'] / n:.1f} % of the "
                   f"negotiations; ended out of time: {late}")
+            took = [t for t in ts if t["_arrived"] and not t["_not_executed"]]
+            same = sum(1 for t in took if t["_interim"]
+                       and all(t["_plan"].get(k) == v for k, v in t["_interim"].items()))
+            print(f"plans that took effect: {len(took)} of {n}, {same} of them the interim plan's intents for "
+                  f"every member")
         print("\n| rounds | negotiations | converged | tokens | calls | sequential calls |")
         print("|---:|---:|---:|---:|---:|---:|")
         by_rounds = collections.defaultdict(list)

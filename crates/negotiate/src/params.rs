@@ -98,16 +98,6 @@ pub enum NegotiateOn {
     Arrival,
 }
 
-impl NegotiateOn {
-    /// Its name in configuration files and results.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            NegotiateOn::Detection => "detection",
-            NegotiateOn::Arrival => "arrival",
-        }
-    }
-}
-
 /// When a negotiation's plan takes effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

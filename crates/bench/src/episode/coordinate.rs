@@ -278,13 +278,7 @@ impl Negotiations {
     ) {
         let (t, dp) = (scene.t, &scene.config.drive);
         let members: Vec<usize> = g.members.iter().map(|&slot| scene.active[slot]).collect();
-        // A far group (its conflicts found only by the lookahead) is negotiated early; its
-        // members keep their own plans, which do not conflict yet, until its conflict comes
-        // within the planner's horizon (then the group is near, and holds as any other).
-        let far = is_far(g, &dp.planner);
-        let near = g.edges.iter().filter(|e| far || e.approach.index < dp.planner.waypoints);
-        let worst = near.min_by(|a, b| a.safety.total_cmp(&b.safety)).map_or(0, |e| e.approach.index);
-        let hold_for = (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
+        let (far, hold_for) = far_and_hold_for(g, dp);
         if self.recently_negotiated(&members, t, &dp.conflict) {
             if !far {
                 keep_holding(agents, &members, t + hold_for);
@@ -311,18 +305,7 @@ impl Negotiations {
         // are timed by.
         let useful_s = closest_approach_s(&request.edges, request.planner);
         request.time_limit = Some(TimeLimit { useful_s, clock: self.clock(scene.config, link) });
-        // Held on the states its first round's plan is expected to arrive to, where asked.
-        let expected_s = match self.states {
-            NegotiateOn::Arrival if coordinator.negotiates() && coordinator.calls_models() => {
-                self.expected_round_s(members.len(), scene.config, link).min(useful_s)
-            }
-            _ => 0.0,
-        };
-        // To the planner's step (under half a step: none). The time to the closest approach is a
-        // whole number of steps, so the rounding never passes it.
-        let ahead_s = (expected_s / dp.planner.step_s).round() * dp.planner.step_s;
-        let bodies = Bodies { window: dp.conflict.window_waypoints, ..Bodies::default() };
-        let ahead = (ahead_s > 0.0).then(|| Ahead::new(&request, &self.host_interim(&request, far), ahead_s, &bodies));
+        let ahead = self.ahead_of(&request, useful_s, &*coordinator, (scene, link), far);
         let request = match &ahead {
             Some(a) => a.request(&request),
             None => request,
@@ -337,9 +320,11 @@ impl Negotiations {
         }
         let arrivals = self.arrivals(&c, wall, scene.config, link, t);
         let latency = arrivals.last().map_or(0.0, |a| a.at - t);
-        let first_s =
-            c.rounds.first().map_or(latency, |r| self.latency_of(Some(&r.stats), r.wall_s, scene.config, link));
-        self.first_round_s.insert(members.len(), first_s);
+        if self.states == NegotiateOn::Arrival {
+            let first_s =
+                c.rounds.first().map_or(latency, |r| self.latency_of(Some(&r.stats), r.wall_s, scene.config, link));
+            self.first_round_s.insert(members.len(), first_s);
+        }
         // The plan is of use until the closest approach of the conflict as detected.
         let deadline = t + useful_s;
         // Not renegotiated before its plan has applied (or can no longer apply: its conflict's
@@ -491,6 +476,29 @@ impl Negotiations {
         self.clock(config, link).seconds(stats, wall)
     }
 
+    /// With `negotiation.states = "arrival"`, for a method whose plans come from model calls:
+    /// `request`'s members driven ahead (under the interim plan as the host computes it, for a
+    /// far group their own intents) to when its first round's plan is expected to arrive, to
+    /// the planner's step, at most to its conflict's closest approach (a whole number of steps,
+    /// which the rounding never passes: `useful_s`); `None` otherwise, or under half a step.
+    fn ahead_of(
+        &self,
+        request: &NegotiationRequest,
+        useful_s: f64,
+        coordinator: &dyn Coordinator,
+        (scene, link): (&Scene, &V2xLink),
+        far: bool,
+    ) -> Option<Ahead> {
+        if self.states != NegotiateOn::Arrival || !coordinator.negotiates() || !coordinator.calls_models() {
+            return None;
+        }
+        let dp = &scene.config.drive;
+        let expected_s = self.expected_round_s(request.members.len(), scene.config, link).min(useful_s);
+        let steps = (expected_s / dp.planner.step_s).round() as usize;
+        let bodies = Bodies { window: dp.conflict.window_waypoints, ..Bodies::default() };
+        (steps > 0).then(|| Ahead::new(request, &self.host_interim(request, far), steps, &bodies))
+    }
+
     /// The expected time of the first round of a negotiation among `n` members: that of the
     /// last negotiation of this episode as large, before any the clock's time for a nominal
     /// round ([`nominal_round`]; under `realtime` on the `[latency]` profile, wall time being
@@ -534,6 +542,17 @@ impl Negotiations {
     }
 }
 
+/// Whether group `g` is far (its conflicts found only by the lookahead: negotiated early, its
+/// members keeping their own plans, which do not conflict yet, until its conflict comes within
+/// the planner's horizon; then it is near, and holds as any other), and how long its members
+/// hold a plan: its worst near conflict's closest approach plus `hold_extra_s`.
+fn far_and_hold_for(g: &ConflictGroup, dp: &DriveParams) -> (bool, f64) {
+    let far = is_far(g, &dp.planner);
+    let near = g.edges.iter().filter(|e| far || e.approach.index < dp.planner.waypoints);
+    let worst = near.min_by(|a, b| a.safety.total_cmp(&b.safety)).map_or(0, |e| e.approach.index);
+    (far, (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s)
+}
+
 /// The figures of a nominal first round, for the time a negotiation's first round is expected
 /// to take before one of its size has been measured: two sequential calls with 800 prompt and
 /// 230 completion tokens on the critical path (the embedded model's round among two members,
@@ -566,11 +585,18 @@ struct Ahead {
 }
 
 impl Ahead {
-    fn new(r: &NegotiationRequest, interim: &JointPlan, ahead_s: f64, bodies: &Bodies) -> Ahead {
-        let step = r.planner.step_s;
-        let n = ((ahead_s / step).round() as usize).max(1);
-        let ahead_s = n as f64 * step;
+    /// `r` driven `n` (at least 1) planner steps ahead.
+    fn new(r: &NegotiationRequest, interim: &JointPlan, n: usize, bodies: &Bodies) -> Ahead {
+        let n = n.max(1);
+        let ahead_s = n as f64 * r.planner.step_s;
         let long = PlannerParams { waypoints: n.max(r.planner.waypoints), ..r.planner.clone() };
+        let moved = |o: &colmin_sim::observation::ObservedObject| {
+            let mut o = *o;
+            if o.kind != colmin_sim::ActorKind::Static {
+                o.pos = o.pos + colmin_sim::Vec2::from_angle(o.heading) * (o.speed * ahead_s);
+            }
+            o
+        };
         let mut out = Ahead {
             ahead_s,
             planners: Vec::new(),
@@ -600,13 +626,6 @@ impl Ahead {
             }
             out.plans.push(colmin_drive::planner::plan(m.route, &input, own, r.planner));
             out.planners.push(input);
-            let moved = |o: &colmin_sim::observation::ObservedObject| {
-                let mut o = *o;
-                if o.kind != colmin_sim::ActorKind::Static {
-                    o.pos = o.pos + colmin_sim::Vec2::from_angle(o.heading) * (o.speed * ahead_s);
-                }
-                o
-            };
             out.observations.push(m.observation.iter().map(moved).collect());
         }
         out.edges = r
@@ -1544,7 +1563,7 @@ mod tests {
         r.members[0].observation = &seen;
         r.members[0].planner.leader = Some(colmin_drive::planner::Leader { gap: 30.0, speed: 3.0 });
         let before = r.members[0].planner.s;
-        let a = Ahead::new(&r, &JointPlan::default(), 2.0, &Bodies::default());
+        let a = Ahead::new(&r, &JointPlan::default(), 10, &Bodies::default());
         let moved = &a.observations[0];
         assert!((moved[0].pos.x - 100.0).abs() < 1e-9 && (moved[0].pos.y - 56.0).abs() < 1e-9, "{:?}", moved[0].pos);
         assert_eq!(moved[1].pos, colmin_sim::Vec2::new(100.0, 50.0), "a static object stays");
