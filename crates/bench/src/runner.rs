@@ -297,8 +297,11 @@ pub fn config_differences(there: &Config, here: &Config) -> String {
 /// Settings added since results directories were first written, by section and key, with
 /// the value whose behaviour the builds before them had: a directory whose manifest lacks one
 /// was run that way, whatever the setting reads back as now.
-const ADDED_SETTINGS: &[(&str, &str, &str)] =
-    &[("negotiation", "late_rounds", "run"), ("negotiation", "states", "detection")];
+const ADDED_SETTINGS: &[(&str, &str, &str)] = &[
+    ("negotiation", "late_rounds", "run"),
+    ("negotiation", "states", "detection"),
+    ("negotiation", "late_hold", "own"),
+];
 
 /// The settings of [`ADDED_SETTINGS`] that the manifest `text` does not record, as the
 /// refusal to resume names them (`negotiation.late_rounds (it ran as "run" does)`); empty
@@ -619,6 +622,12 @@ mod tests {
         assert_eq!(
             unrecorded_settings(&man.to_string()),
             "negotiation.late_rounds (it ran as \"run\" does), negotiation.states (it ran as \"detection\" does)"
+        );
+        // And before `negotiation.late_hold`: all three.
+        man["config"]["negotiation"].as_object_mut().unwrap().remove("late_hold");
+        assert_eq!(
+            unrecorded_settings(&man.to_string()),
+            "negotiation.late_rounds (it ran as \"run\" does), negotiation.states (it ran as \"detection\" does), negotiation.late_hold (it ran as \"own\" does)"
         );
         // A text that is no manifest is left to the manifest's own parse.
         assert_eq!(unrecorded_settings("{"), "");

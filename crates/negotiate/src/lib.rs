@@ -49,7 +49,8 @@ pub mod testing;
 pub use embedded::{EmbeddedModel, EmbeddedParams};
 pub use lmin::{ModelNegotiation, RoleModels, Variant};
 pub use params::{
-    ApplyMode, CandidatePlans, Interim, LateReversal, LateRounds, NegotiateOn, NegotiationParams, Speaking, StopRule,
+    ApplyMode, CandidatePlans, Interim, LateHold, LateReversal, LateRounds, NegotiateOn, NegotiationParams, Speaking,
+    StopRule,
 };
 
 use colmin_drive::conflict::ConflictEdge;

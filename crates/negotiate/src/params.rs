@@ -98,6 +98,24 @@ pub enum NegotiateOn {
     Arrival,
 }
 
+/// How long a plan that arrives after its negotiation started holds (where time passes:
+/// modelled or realtime latency, a V2X delay). A plan that arrives in the control step its
+/// negotiation started in holds for its conflict as detected, whichever this is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LateHold {
+    /// Until the closest approach of the members' own plans (each under its own intent) as
+    /// they stand when the plan arrives, plus `hold_extra_s` (the default): how soon the
+    /// conflict would come if nobody yielded now.
+    #[default]
+    Own,
+    /// Until the closest approach of the members' plans under the arriving plan, as they stand
+    /// when it arrives, plus `hold_extra_s`: the conflict's moment as the plan will drive it.
+    /// A member that has stood under the interim plan is not held by how long it would take
+    /// it to reach the conflict from a standstill.
+    Plan,
+}
+
 /// When a negotiation's plan takes effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -231,6 +249,9 @@ pub struct NegotiationParams {
     pub late_rounds: LateRounds,
     /// When time passes, the states the negotiation is held on (`detection`, `arrival`).
     pub states: NegotiateOn,
+    /// When time passes, how long a plan that arrives after its negotiation started holds
+    /// (`own`, `plan`).
+    pub late_hold: LateHold,
     /// Under `stop = "reachable"`: the lowest safety of a plan that ends a negotiation that
     /// cannot converge: 0.75, conflict detection's threshold (a pair below it is a conflict).
     pub settled_safety: f64,
@@ -259,6 +280,7 @@ impl Default for NegotiationParams {
             stop: StopRule::default(),
             late_rounds: LateRounds::default(),
             states: NegotiateOn::default(),
+            late_hold: LateHold::default(),
             settled_safety: 0.75,
         }
     }

@@ -26,7 +26,7 @@ use colmin_negotiate::esrm::members_safety;
 use colmin_negotiate::evaluator::Evaluator;
 use colmin_negotiate::protocol::NamedPlan;
 use colmin_negotiate::{
-    ApplyMode, CallTime, Coordination, Coordinator, Interim, LateReversal, LatencyMode, Member, NegotiateOn,
+    ApplyMode, CallTime, Coordination, Coordinator, Interim, LateHold, LateReversal, LatencyMode, Member, NegotiateOn,
     NegotiationRequest, NegotiationStats, RoundClock, TimeLimit,
 };
 use colmin_sim::observation::{Perception, V2xLink};
@@ -668,8 +668,9 @@ impl Ahead {
 /// safe outright when any model call behind it fell back. A plan that arrives after its
 /// negotiation started must not reverse who goes first in a pair of members while the held
 /// plan is safe (`negotiation.late_reversal`). It then holds until the closest approach of the
-/// members' own plans as they stand now, plus `hold_extra_s` (in the control step the
-/// negotiation started in: the hold it was detected with).
+/// members' plans as they stand now, plus `hold_extra_s`: their own plans, or under `late_hold
+/// = "plan"` their plans under it (in the control step the negotiation started in: the hold it
+/// was detected with).
 fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Result<(), Refusal> {
     let members: Vec<usize> =
         p.members.iter().copied().filter(|k| scene.active.contains(k) && agents[*k].running()).collect();
@@ -734,8 +735,11 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
         if waited < 1e-9 {
             p.hold_for
         } else {
-            ev.evaluate(&NamedPlan::new(), params);
-            own_hold_time(&ev, members.len(), scene.config)
+            match params.late_hold {
+                LateHold::Own => ev.evaluate(&NamedPlan::new(), params),
+                LateHold::Plan => ev.evaluate(&arriving, params),
+            };
+            hold_time(&ev, members.len(), scene.config)
         }
     };
     hold(agents, scene, &members, &a.plan, hold_for);
@@ -761,7 +765,7 @@ fn reversed_pair(held: &NamedPlan, arriving: &NamedPlan) -> Option<(String, Stri
 
 /// The hold time from the members' plans of the evaluator's last evaluation: the time of the
 /// closest approach among them (by distance) plus `hold_extra_s`.
-fn own_hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
+fn hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
     let dp = &config.drive;
     let mut worst: Option<colmin_drive::conflict::Approach> = None;
     for i in 0..n {
@@ -1867,6 +1871,58 @@ mod tests {
         assert_eq!(reversed_pair(&held, &keep_order), None);
         let both_go = NamedPlan::from([("cav1".to_string(), Faster), ("cav2".to_string(), Faster)]);
         assert_eq!(reversed_pair(&held, &both_go), None);
+    }
+
+    #[test]
+    fn a_late_plan_holds_until_the_closest_approach_of_the_members_own_plans_or_of_its_own() {
+        use SpeedIntent::{Faster, Stop};
+        // The interim rule order (one goes, one stops), negotiated again: the plan that arrives
+        // 1 s later says what the members already drive.
+        let (mut y, gy) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let mut ny = Negotiations::new(LatencyMode::Modelled, &y.config);
+        y.coordinate(
+            &mut ny,
+            &gy,
+            &mut Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() },
+        );
+        let order: Vec<SpeedIntent> = y.held().iter().map(|h| h.expect("held")).collect();
+        let stopper = order.iter().position(|&i| i == Stop).expect("one stops");
+        let mut until = Vec::new();
+        for late_hold in [LateHold::Own, LateHold::Plan] {
+            let mut config = modelled(Interim::Rule, ApplyMode::Final);
+            config.negotiation.late_hold = late_hold;
+            let (mut x, g) = Crossing::new(config);
+            let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+            x.coordinate(&mut n, &g, &mut Stub { intents: order.clone(), stats: taking(1.0), rounds: Vec::new() });
+            while n.is_pending(0) {
+                x.next_step(&mut n);
+            }
+            assert_eq!(n.records[0].not_executed, None, "{late_hold:?}: applied");
+            let t = n.records[0].arrivals[0].time_s;
+            let hold = x.agents[stopper].hold.expect("held");
+            assert!(!hold.interim && hold.intent == Stop, "{late_hold:?}: {hold:?}");
+            // The plans it is timed by, as the members stand at arrival: their own intents', or
+            // the arriving plan's.
+            let (dp, mut plans) = (&x.config.drive, Vec::new());
+            for (k, ag) in x.agents.iter().enumerate() {
+                let pred = ag.prediction.expect("predicted");
+                let intent = match late_hold {
+                    LateHold::Own => pred.intent.speed,
+                    LateHold::Plan => order[k].min(pred.intent.speed),
+                };
+                let mut p = colmin_drive::planner::Plan::default();
+                plan_into(&x.cavs[k].route, &pred.planner, intent, &dp.planner, &mut p);
+                plans.push(p);
+            }
+            let index = closest_approach(&plans[0], &plans[1]).map_or(0, |a| a.index);
+            let want = t + (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
+            assert!((hold.until - want).abs() < 1e-6, "{late_hold:?}: held until {} for {want}", hold.until);
+            until.push(hold.until);
+        }
+        // The member that has stood under the interim order is held no longer than its plan's
+        // own closest approach says, where its own plan, from a standstill, meets the conflict
+        // later.
+        assert!(until[1] < until[0] - 0.2, "{until:?}");
     }
 
     #[test]
