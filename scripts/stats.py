@@ -1,10 +1,12 @@
-"""Shared parts of the benchmark scripts: the 95 % t-interval the summaries use, and the
-episodes of a results directory."""
+"""Shared parts of the benchmark scripts: the 95 % t-interval the summaries use, the
+episodes of a results directory, and a reference negotiator's gap to the embedded model under
+each latency mode."""
 import json
 import math
 import os
 import statistics
 import sys
+from collections import defaultdict
 
 Z975 = 1.959963984540054
 
@@ -42,3 +44,42 @@ def episodes(out, prog):
                 continue
             loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
             yield r, r.get("latency") or "ideal", r.get("model") or "builtin:embedded", loss
+
+
+GAP_FIGURES = ("time loss per CAV, s", "DS")
+GAP_COLUMNS = ("ideal", "modelled", "modelled - ideal")
+
+
+def latency_gaps(out, method, model, prog, ideal_from=None):
+    """`model` minus the embedded model under `method`, per route, from a `colmin bench`
+    directory run with `--llm builtin:embedded,MODEL --latency ideal,modelled` (the ideal
+    lines from `ideal_from` instead, when given): traffic -> (figure, column) -> one value per
+    route, where each route's value is the mean over its seeds of the per-seed difference in
+    that figure (GAP_FIGURES), under ideal and modelled latency and their difference
+    (GAP_COLUMNS). Routes that lack either model under either mode are left out."""
+    # (route, traffic) -> (model, latency, seed) -> (time loss per CAV, DS)
+    runs = defaultdict(dict)
+    sources = [(out, ("modelled",) if ideal_from else ("ideal", "modelled"))]
+    if ideal_from:
+        sources.append((ideal_from, ("ideal",)))
+    for d, wanted in sources:
+        for r, latency, m, loss in episodes(d, prog):
+            if r["method"] == method and latency in wanted and m in ("builtin:embedded", model):
+                runs[(r["scenario"], r["traffic"])][(m, latency, r["seed"])] = (loss, r["ds"])
+    by_traffic = defaultdict(lambda: defaultdict(list))
+    for (route, traffic), d in runs.items():
+        seeds = sorted({k[2] for k in d})
+
+        def gap(latency, i):
+            pairs = [(d.get((model, latency, s)), d.get(("builtin:embedded", latency, s))) for s in seeds]
+            pairs = [(m[i], e[i]) for m, e in pairs if m and e]
+            return statistics.mean(m - e for m, e in pairs) if pairs else None
+
+        for i, what in enumerate(GAP_FIGURES):
+            ideal, modelled = gap("ideal", i), gap("modelled", i)
+            if ideal is None or modelled is None:
+                continue
+            by_traffic[traffic][(what, "ideal")].append(ideal)
+            by_traffic[traffic][(what, "modelled")].append(modelled)
+            by_traffic[traffic][(what, "modelled - ideal")].append(modelled - ideal)
+    return by_traffic

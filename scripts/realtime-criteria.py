@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""Issue 16's benchmark criteria (negotiation in real time) for one setting, measured in one
+run, each against its target.
+
+    scripts/realtime-criteria.py [--seeds 5] [--gap-seeds 20] [--set KEY=VALUE ...]
+                                 [--config FILE] [--filter SUBSTR] [--out DIR | --from DIR]
+                                 [--colmin BIN] [--perf-iterations N]
+
+Runs `colmin bench --traffic none --method colmin --llm builtin:embedded,builtin:random
+--latency ideal,modelled` over max(SEEDS, GAP_SEEDS) seeds (with the given `--set`s and
+`--config`; about 15 s for 20 seeds on two cores) and `colmin perf --negotiation` under each
+protocol, then prints a table:
+
+- DS under modelled latency within 3 points of ideal, without participants, and no collision
+  while a negotiation was pending (seeds 0..SEEDS-1, the embedded model);
+- at most 2,500 tokens and 6 sequential model calls per negotiation, at a convergence no lower
+  than the 52.8 % of the issue's filing (seeds 0-4, commit a491b37), under modelled latency;
+- the negotiation's overhead outside the model at most 0.2 ms per round (wall clock, so noisy);
+- the random reference negotiator further below the embedded model under modelled latency than
+  under ideal, paired by route over GAP_SEEDS seeds (scripts/latency-gap.py's figure): "yes"
+  only when the interval of the change is clear of zero.
+
+With `--from DIR` the benchmark is not run: DIR is such a run already (its seeds are taken as
+they are). The criteria on real servers (doctor and an episode against llama-cpp-python, a
+hanging server, a server whose answers are unusable) are not benchmark figures; see
+scripts/llama-cpp-server-check.sh and docs/reliability.md.
+"""
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from stats import episodes, interval, latency_gaps  # noqa: E402
+
+PROG = "realtime-criteria"
+CONVERGENCE_AT_FILING = 52.8
+
+
+def run(cmd):
+    """Runs `cmd`, exiting with its output when it fails; returns its standard output."""
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.exit(f"{PROG}: {' '.join(cmd)} exited with {p.returncode}:\n{p.stderr.strip()[-2000:]}")
+    return p.stdout
+
+
+def bench(a, out):
+    cmd = [a.colmin, "bench", "--seeds", str(max(a.seeds, a.gap_seeds)), "--traffic", "none"]
+    cmd += ["--method", "colmin", "--llm", "builtin:embedded,builtin:random", "--latency", "ideal,modelled"]
+    cmd += ["--quiet", "--replays", "none", "--out", out]
+    if a.config:
+        cmd += ["--config", a.config]
+    if a.filter:
+        cmd += ["--filter", a.filter]
+    for s in a.set:
+        cmd += ["--set", s]
+    run(cmd)
+
+
+def overhead_us(colmin, protocol, iterations):
+    """`colmin perf --negotiation`'s overhead outside the model per round, microseconds."""
+    cmd = [colmin, "perf", "--negotiation", "--protocol", protocol]
+    if iterations:
+        cmd += ["--iterations", str(iterations)]
+    text = run(cmd)
+    m = re.search(r"outside_model_round_us=([0-9.]+)", text)
+    if not m:
+        sys.exit(f"{PROG}: no outside_model_round_us in the output of perf --protocol {protocol}:\n{text}")
+    return float(m.group(1))
+
+
+def embedded_figures(out, seeds):
+    """DS per latency mode, collisions while pending, and the modelled negotiation figures of
+    colmin with the embedded model over seeds 0..seeds-1, without participants."""
+    ds = {"ideal": [], "modelled": []}
+    pending = 0
+    neg = {"negotiations": 0, "tokens": 0, "critical_calls": 0, "converged": 0}
+    for r, latency, model, _ in episodes(out, PROG):
+        if r["method"] != "colmin" or model != "builtin:embedded" or r["traffic"] != "none" or r["seed"] >= seeds:
+            continue
+        if latency not in ds:
+            continue
+        ds[latency].append(r["ds"])
+        if latency == "modelled":
+            pending += r.get("pending_collisions") or 0
+            p = r.get("process") or {}
+            neg["negotiations"] += p.get("negotiations", 0)
+            neg["tokens"] += p.get("prompt_tokens", 0) + p.get("completion_tokens", 0)
+            neg["critical_calls"] += p.get("critical_calls", 0)
+            neg["converged"] += p.get("converged", 0)
+    if not ds["ideal"] or not ds["modelled"]:
+        sys.exit(f"{PROG}: {out} has no colmin episode of the embedded model under both latency modes")
+    return ds, pending, neg
+
+
+def yes(ok):
+    return "yes" if ok else "**no**"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=5, help="seeds of the DS and token criteria (default 5)")
+    ap.add_argument("--gap-seeds", type=int, default=20, help="seeds of the random gap (default 20)")
+    ap.add_argument("--set", action="append", default=[], help="a setting, as colmin bench --set takes it")
+    ap.add_argument("--config", help="a configuration file, as colmin bench --config takes it")
+    ap.add_argument("--filter", help="only the scenarios whose name contains this, as colmin bench --filter")
+    ap.add_argument("--perf-iterations", type=int, help="negotiations perf times (default: its own, 2,000)")
+    ap.add_argument("--out", help="where the benchmark run goes (default: a temporary directory)")
+    ap.add_argument("--from", dest="from_dir", help="an earlier run of the same benchmark: do not run it")
+    ap.add_argument("--colmin", default="target/release/colmin", help="the binary (default target/release/colmin)")
+    a = ap.parse_args()
+    if a.seeds < 1 or a.gap_seeds < 2:
+        sys.exit(f"{PROG}: --seeds must be at least 1 and --gap-seeds at least 2")
+    if a.from_dir and (a.set or a.config or a.out or a.filter):
+        sys.exit(f"{PROG}: --from reads a finished run; --set, --config, --filter and --out belong to a new one")
+    if not a.from_dir and not os.access(a.colmin, os.X_OK):
+        sys.exit(f"{PROG}: no binary at {a.colmin} (cargo build --release -p colmin, or --colmin BIN)")
+    tmp = None
+    out = a.from_dir or a.out
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="realtime-criteria-")
+        out = os.path.join(tmp.name, "bench")
+    if not a.from_dir:
+        bench(a, out)
+    ds, pending, neg = embedded_figures(out, a.seeds)
+    gaps = latency_gaps(out, "colmin", "builtin:random", PROG).get("none")
+    if not gaps:
+        sys.exit(f"{PROG}: {out} has no route with both models under both latency modes")
+    n = max(neg["negotiations"], 1)
+    ds_ideal, ds_modelled = (sum(ds[k]) / len(ds[k]) for k in ("ideal", "modelled"))
+    tokens, calls, conv = neg["tokens"] / n, neg["critical_calls"] / n, 100.0 * neg["converged"] / n
+    (gi, hi), (gm, hm), (gd, hd) = (interval(gaps[("time loss per CAV, s", c)]) for c in ("ideal", "modelled", "modelled - ideal"))
+    if gd - hd > 0:
+        widened = "yes"
+    elif gd > 0:
+        widened = "not separated"
+    else:
+        widened = "**no**"
+    if a.from_dir:
+        settings = f"the run in {a.from_dir} (its settings in its run.json)"
+    else:
+        given = " ".join(f"--set {s}" for s in a.set) + (f" --config {a.config}" if a.config else "")
+        settings = given.strip() or "the default setting"
+    print(f"## Issue 16's benchmark criteria: {settings}")
+    print(f"(colmin, embedded model, traffic none; seeds 0-{a.seeds - 1}, the random gap over the run's {len(gaps[('DS', 'ideal')])} routes; {out})")
+    print()
+    print("| criterion | target | measured | holds |")
+    print("|---|---|---|---|")
+    print(f"| DS, modelled against ideal | within 3 points | {ds_modelled:.2f} against {ds_ideal:.2f} | {yes(ds_modelled >= ds_ideal - 3.0)} |")
+    print(f"| collisions while a negotiation was pending | 0 | {pending} | {yes(pending == 0)} |")
+    print(f"| tokens per negotiation | at most 2,500 | {tokens:,.0f} | {yes(tokens <= 2500)} |")
+    print(f"| sequential calls per negotiation | at most 6 | {calls:.2f} | {yes(calls <= 6)} |")
+    print(f"| convergence | at least {CONVERGENCE_AT_FILING} % | {conv:.1f} % of {neg['negotiations']} | {yes(conv >= CONVERGENCE_AT_FILING)} |")
+    for protocol in ("shorter", "paper"):
+        what = f"| overhead outside the model per round, {protocol} protocol | at most 200 us |"
+        if os.access(a.colmin, os.X_OK):
+            us = overhead_us(a.colmin, protocol, a.perf_iterations)
+            print(f"{what} {us:.0f} us | {yes(us <= 200)} |")
+        else:
+            print(f"{what} not measured: no binary at {a.colmin} | |")
+    print(
+        f"| random minus embedded, time loss per CAV: modelled - ideal | above 0 | {gd:+.2f} ± {hd:.2f} s "
+        f"(ideal {gi:+.2f} ± {hi:.2f}, modelled {gm:+.2f} ± {hm:.2f}) | {widened} |"
+    )
+    if tmp:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
