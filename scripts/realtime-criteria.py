@@ -17,8 +17,12 @@ protocol, then prints a table:
   than the 52.8 % of the issue's filing (seeds 0-4, commit a491b37), under modelled latency;
 - the negotiation's overhead outside the model at most 0.2 ms per round (wall clock, so noisy);
 - the random reference negotiator further below the embedded model under modelled latency than
-  under ideal, paired by route over GAP_SEEDS seeds (scripts/latency-gap.py's figure): "yes"
-  only when the interval of the change is clear of zero.
+  under ideal, paired by route over seeds 0..GAP_SEEDS-1 (scripts/latency-gap.py's figure):
+  "yes" when the 95 % interval of the change over routes is above zero, "no" when it is below,
+  "not separated" when it spans zero.
+
+The token and convergence criteria are read on their point estimates, as the issue states them
+("no lower than", "at most"); the gap on its interval, since the issue asks whether it widened.
 
 With `--from DIR` the benchmark is not run: DIR is such a run already (its seeds are taken as
 they are). The criteria on real servers (doctor and an episode against llama-cpp-python, a
@@ -33,7 +37,7 @@ import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from stats import episodes, interval, latency_gaps  # noqa: E402
+from stats import GAP_COLUMNS, episodes, interval, latency_gaps  # noqa: E402
 
 PROG = "realtime-criteria"
 CONVERGENCE_AT_FILING = 52.8
@@ -73,17 +77,19 @@ def overhead_us(colmin, protocol, iterations):
 
 
 def embedded_figures(out, seeds):
-    """DS per latency mode, collisions while pending, and the modelled negotiation figures of
-    colmin with the embedded model over seeds 0..seeds-1, without participants."""
+    """DS per latency mode, collisions while pending, the modelled negotiation figures, and the
+    seeds read, of colmin with the embedded model over seeds 0..seeds-1, without participants."""
     ds = {"ideal": [], "modelled": []}
     pending = 0
     neg = {"negotiations": 0, "tokens": 0, "critical_calls": 0, "converged": 0}
+    read = set()
     for r, latency, model, _ in episodes(out, PROG):
         if r["method"] != "colmin" or model != "builtin:embedded" or r["traffic"] != "none" or r["seed"] >= seeds:
             continue
         if latency not in ds:
             continue
         ds[latency].append(r["ds"])
+        read.add(r["seed"])
         if latency == "modelled":
             pending += r.get("pending_collisions") or 0
             p = r.get("process") or {}
@@ -93,11 +99,32 @@ def embedded_figures(out, seeds):
             neg["converged"] += p.get("converged", 0)
     if not ds["ideal"] or not ds["modelled"]:
         sys.exit(f"{PROG}: {out} has no colmin episode of the embedded model under both latency modes")
-    return ds, pending, neg
+    return ds, pending, neg, sorted(read)
 
 
 def yes(ok):
     return "yes" if ok else "**no**"
+
+
+def seed_range(seeds):
+    """`0-4`, or the seeds themselves where they are not a range."""
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"{seeds[0]}"
+    return ", ".join(map(str, seeds))
+
+
+def widened(gaps):
+    """The random gap's row: its change with its interval over routes, and whether the interval
+    is above 0 ("yes"), below it ("no") or spans it ("not separated"); one route has none."""
+    (gi, hi), (gm, hm), (gd, hd) = (interval(gaps[("time loss per CAV, s", c)]) for c in GAP_COLUMNS)
+    measured = f"{gd:+.2f} ± {hd:.2f} s (ideal {gi:+.2f} ± {hi:.2f}, modelled {gm:+.2f} ± {hm:.2f})"
+    if len(gaps[("time loss per CAV, s", "ideal")]) < 2:
+        return f"{gd:+.2f} s over one route: no interval", "not separated"
+    if gd - hd > 0:
+        return measured, "yes"
+    if gd + hd < 0:
+        return measured, "**no**"
+    return measured, "not separated"
 
 
 def main():
@@ -108,12 +135,12 @@ def main():
     ap.add_argument("--config", help="a configuration file, as colmin bench --config takes it")
     ap.add_argument("--filter", help="only the scenarios whose name contains this, as colmin bench --filter")
     ap.add_argument("--perf-iterations", type=int, help="negotiations perf times (default: its own, 2,000)")
-    ap.add_argument("--out", help="where the benchmark run goes (default: a temporary directory)")
+    ap.add_argument("--out", help="where the benchmark run goes (default: a temporary directory, removed after)")
     ap.add_argument("--from", dest="from_dir", help="an earlier run of the same benchmark: do not run it")
     ap.add_argument("--colmin", default="target/release/colmin", help="the binary (default target/release/colmin)")
     a = ap.parse_args()
-    if a.seeds < 1 or a.gap_seeds < 2:
-        sys.exit(f"{PROG}: --seeds must be at least 1 and --gap-seeds at least 2")
+    if a.seeds < 1 or a.gap_seeds < 1:
+        sys.exit(f"{PROG}: --seeds and --gap-seeds must be at least 1")
     if a.from_dir and (a.set or a.config or a.out or a.filter):
         sys.exit(f"{PROG}: --from reads a finished run; --set, --config, --filter and --out belong to a new one")
     if not a.from_dir and not os.access(a.colmin, os.X_OK):
@@ -125,46 +152,46 @@ def main():
         out = os.path.join(tmp.name, "bench")
     if not a.from_dir:
         bench(a, out)
-    ds, pending, neg = embedded_figures(out, a.seeds)
-    gaps = latency_gaps(out, "colmin", "builtin:random", PROG).get("none")
+    ds, pending, neg, read = embedded_figures(out, a.seeds)
+    gaps = latency_gaps(out, "colmin", "builtin:random", PROG, seeds=a.gap_seeds).get("none")
     if not gaps:
         sys.exit(f"{PROG}: {out} has no route with both models under both latency modes")
-    n = max(neg["negotiations"], 1)
-    ds_ideal, ds_modelled = (sum(ds[k]) / len(ds[k]) for k in ("ideal", "modelled"))
-    tokens, calls, conv = neg["tokens"] / n, neg["critical_calls"] / n, 100.0 * neg["converged"] / n
-    (gi, hi), (gm, hm), (gd, hd) = (interval(gaps[("time loss per CAV, s", c)]) for c in ("ideal", "modelled", "modelled - ideal"))
-    if gd - hd > 0:
-        widened = "yes"
-    elif gd > 0:
-        widened = "not separated"
-    else:
-        widened = "**no**"
     if a.from_dir:
         settings = f"the run in {a.from_dir} (its settings in its run.json)"
     else:
         given = " ".join(f"--set {s}" for s in a.set) + (f" --config {a.config}" if a.config else "")
         settings = given.strip() or "the default setting"
+    where = "a temporary directory, removed" if tmp else out
+    routes = len(gaps[("time loss per CAV, s", "ideal")])
     print(f"## Issue 16's benchmark criteria: {settings}")
-    print(f"(colmin, embedded model, traffic none; seeds 0-{a.seeds - 1}, the random gap over the run's {len(gaps[('DS', 'ideal')])} routes; {out})")
+    print(
+        f"(colmin, embedded model, traffic none; DS and tokens over seeds {seed_range(read)}; the random gap "
+        f"over the seeds below {a.gap_seeds}, {routes} routes; {where})"
+    )
     print()
     print("| criterion | target | measured | holds |")
     print("|---|---|---|---|")
+    ds_ideal, ds_modelled = (sum(ds[k]) / len(ds[k]) for k in ("ideal", "modelled"))
     print(f"| DS, modelled against ideal | within 3 points | {ds_modelled:.2f} against {ds_ideal:.2f} | {yes(ds_modelled >= ds_ideal - 3.0)} |")
     print(f"| collisions while a negotiation was pending | 0 | {pending} | {yes(pending == 0)} |")
-    print(f"| tokens per negotiation | at most 2,500 | {tokens:,.0f} | {yes(tokens <= 2500)} |")
-    print(f"| sequential calls per negotiation | at most 6 | {calls:.2f} | {yes(calls <= 6)} |")
-    print(f"| convergence | at least {CONVERGENCE_AT_FILING} % | {conv:.1f} % of {neg['negotiations']} | {yes(conv >= CONVERGENCE_AT_FILING)} |")
+    n = neg["negotiations"]
+    if n == 0:
+        for what in ("tokens per negotiation", "sequential calls per negotiation", "convergence"):
+            print(f"| {what} | | not measured: no negotiation under modelled latency | **no** |")
+    else:
+        tokens, calls, conv = neg["tokens"] / n, neg["critical_calls"] / n, 100.0 * neg["converged"] / n
+        print(f"| tokens per negotiation | at most 2,500 | {tokens:,.0f} | {yes(tokens <= 2500)} |")
+        print(f"| sequential calls per negotiation | at most 6 | {calls:.2f} | {yes(calls <= 6)} |")
+        print(f"| convergence | at least {CONVERGENCE_AT_FILING} % | {conv:.1f} % of {n} | {yes(conv >= CONVERGENCE_AT_FILING)} |")
     for protocol in ("shorter", "paper"):
-        what = f"| overhead outside the model per round, {protocol} protocol | at most 200 us |"
+        what = f"| overhead outside the model per round, {protocol} protocol (this build) | at most 200 us |"
         if os.access(a.colmin, os.X_OK):
             us = overhead_us(a.colmin, protocol, a.perf_iterations)
             print(f"{what} {us:.0f} us | {yes(us <= 200)} |")
         else:
             print(f"{what} not measured: no binary at {a.colmin} | |")
-    print(
-        f"| random minus embedded, time loss per CAV: modelled - ideal | above 0 | {gd:+.2f} ± {hd:.2f} s "
-        f"(ideal {gi:+.2f} ± {hi:.2f}, modelled {gm:+.2f} ± {hm:.2f}) | {widened} |"
-    )
+    measured, holds = widened(gaps)
+    print(f"| random minus embedded, time loss per CAV: modelled - ideal | above 0 | {measured} | {holds} |")
     if tmp:
         tmp.cleanup()
 

@@ -29,34 +29,47 @@ def interval(xs):
     return statistics.mean(xs), t975(len(xs) - 1) * statistics.stdev(xs) / math.sqrt(len(xs))
 
 
+# The fields of a results line that the scripts read.
+REQUIRED = ("scenario", "traffic", "method", "seed", "ds", "cavs")
+
+
 def episodes(out, prog):
     """Each episode of `out`/results.jsonl that has CAVs, as (line, latency mode, model, time
     loss per CAV): the mode `ideal` and the model `builtin:embedded` where the line leaves them
-    out. Exits with `prog`'s name on a file that cannot be read."""
+    out. Exits with `prog`'s name on a file that cannot be read, and with the file and line
+    number on a line that is not a results line (torn, or lacking a field of REQUIRED)."""
+    path = os.path.join(out, "results.jsonl")
     try:
-        lines = open(os.path.join(out, "results.jsonl"), encoding="utf-8")
+        lines = open(path, encoding="utf-8")
     except OSError as e:
         sys.exit(f"{prog}: {e}")
     with lines:
-        for line in lines:
-            r = json.loads(line)
-            if not r["cavs"]:
+        for n, line in enumerate(lines, 1):
+            try:
+                r = json.loads(line)
+                missing = [k for k in REQUIRED if k not in r] if isinstance(r, dict) else ["an object"]
+                losses = [c["time_loss_s"] for c in r["cavs"]] if not missing else []
+            except (ValueError, TypeError, KeyError) as e:
+                sys.exit(f"{prog}: {path}:{n}: not a results line ({e!r})")
+            if missing:
+                sys.exit(f"{prog}: {path}:{n}: not a results line (no {', '.join(missing)})")
+            if not losses:
                 continue
-            loss = statistics.mean(c["time_loss_s"] for c in r["cavs"])
-            yield r, r.get("latency") or "ideal", r.get("model") or "builtin:embedded", loss
+            yield r, r.get("latency") or "ideal", r.get("model") or "builtin:embedded", statistics.mean(losses)
 
 
 GAP_FIGURES = ("time loss per CAV, s", "DS")
 GAP_COLUMNS = ("ideal", "modelled", "modelled - ideal")
 
 
-def latency_gaps(out, method, model, prog, ideal_from=None):
+def latency_gaps(out, method, model, prog, ideal_from=None, seeds=None):
     """`model` minus the embedded model under `method`, per route, from a `colmin bench`
     directory run with `--llm builtin:embedded,MODEL --latency ideal,modelled` (the ideal
-    lines from `ideal_from` instead, when given): traffic -> (figure, column) -> one value per
-    route, where each route's value is the mean over its seeds of the per-seed difference in
-    that figure (GAP_FIGURES), under ideal and modelled latency and their difference
-    (GAP_COLUMNS). Routes that lack either model under either mode are left out."""
+    lines from `ideal_from` instead, when given; only seeds below `seeds`, when given):
+    traffic -> (figure, column) -> one value per route, where each route's value is the mean
+    over its seeds of the per-seed difference in that figure (GAP_FIGURES), under ideal and
+    modelled latency and their difference (GAP_COLUMNS). Routes that lack either model under
+    either mode are left out."""
     # (route, traffic) -> (model, latency, seed) -> (time loss per CAV, DS)
     runs = defaultdict(dict)
     sources = [(out, ("modelled",) if ideal_from else ("ideal", "modelled"))]
@@ -64,6 +77,8 @@ def latency_gaps(out, method, model, prog, ideal_from=None):
         sources.append((ideal_from, ("ideal",)))
     for d, wanted in sources:
         for r, latency, m, loss in episodes(d, prog):
+            if seeds is not None and r["seed"] >= seeds:
+                continue
             if r["method"] == method and latency in wanted and m in ("builtin:embedded", model):
                 runs[(r["scenario"], r["traffic"])][(m, latency, r["seed"])] = (loss, r["ds"])
     by_traffic = defaultdict(lambda: defaultdict(list))

@@ -43,19 +43,20 @@ fn line(scenario: &str, seed: u32, model: Option<&str>, latency: Option<&str>, d
     r.to_string()
 }
 
-#[test]
-fn realtime_criteria_reads_each_figure_against_its_target() {
+/// A results directory of colmin over `routes`, seeds 0 and 1: the embedded model at DS 100
+/// and 1.0 s per CAV without latency and at `modelled_ds` and 1.5 s with it, the random
+/// negotiator 1.0 s further below without latency and, under modelled latency, further below by
+/// 1.5 s plus the route's widening (seed 0) or plus `seed1_widening` (seed 1).
+fn results(routes: &[(&str, f64)], modelled_ds: f64, seed1_widening: f64) -> tempfile::TempDir {
     let dir = tempfile::tempdir().expect("tempdir");
-    // Three routes, two seeds. The embedded model: DS 100 and 1.0 s per CAV without latency,
-    // 98 and 1.5 s with it; the random negotiator 1.0 s further below without latency and 1.5 s
-    // with it, on every route: a widening of 0.5 s with no spread.
     let mut lines = Vec::new();
-    for route in ["a", "b", "c"] {
+    for &(route, widening) in routes {
         for seed in 0..2 {
+            let w = if seed == 0 { widening } else { seed1_widening };
             lines.push(line(route, seed, None, None, 100.0, 1.0));
-            lines.push(line(route, seed, None, Some("modelled"), 98.0, 1.5));
+            lines.push(line(route, seed, None, Some("modelled"), modelled_ds, 1.5));
             lines.push(line(route, seed, Some("builtin:random"), None, 100.0, 2.0));
-            lines.push(line(route, seed, Some("builtin:random"), Some("modelled"), 100.0, 3.0));
+            lines.push(line(route, seed, Some("builtin:random"), Some("modelled"), 100.0, 3.0 + w));
         }
     }
     // A line of another method and one without CAVs are not read.
@@ -65,34 +66,88 @@ fn realtime_criteria_reads_each_figure_against_its_target() {
             .to_string(),
     );
     std::fs::write(dir.path().join("results.jsonl"), lines.join("\n") + "\n").expect("write");
-    let from = dir.path().display().to_string();
-    let args = ["--from", from.as_str(), "--seeds", "2", "--gap-seeds", "2", "--colmin", "/nonexistent/colmin"];
-    let Some(o) = python("realtime-criteria.py", &args) else { return };
+    dir
+}
+
+/// The script's table on `dir` with the given arguments (and no binary for perf).
+fn criteria(dir: &Path, args: &[&str]) -> Option<String> {
+    let from = dir.display().to_string();
+    let mut all = vec!["--from", from.as_str(), "--colmin", "/nonexistent/colmin"];
+    all.extend_from_slice(args);
+    let o = python("realtime-criteria.py", &all)?;
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
-    for row in [
-        "| DS, modelled against ideal | within 3 points | 98.00 against 100.00 | yes |",
-        "| collisions while a negotiation was pending | 0 | 0 | yes |",
-        "| tokens per negotiation | at most 2,500 | 600 | yes |",
-        "| sequential calls per negotiation | at most 6 | 2.00 | yes |",
-        "| convergence | at least 52.8 % | 50.0 % of 12 | **no** |",
-        "| overhead outside the model per round, shorter protocol | at most 200 us | not measured: no binary at /nonexistent/colmin | |",
-        "| random minus embedded, time loss per CAV: modelled - ideal | above 0 | +0.50 ± 0.00 s (ideal +1.00 ± 0.00, modelled +1.50 ± 0.00) | yes |",
-    ] {
+    Some(out)
+}
+
+fn has(out: &str, rows: &[&str]) {
+    for row in rows {
         assert!(out.contains(row), "missing {row}\nin\n{out}");
     }
-    // Seeds past --seeds count for the gap only: with one seed, half the negotiations.
-    let one = ["--from", from.as_str(), "--seeds", "1", "--colmin", "/nonexistent/colmin"];
-    let Some(o) = python("realtime-criteria.py", &one) else { return };
-    assert!(text(&o).0.contains("| convergence | at least 52.8 % | 50.0 % of 6 | **no** |"), "{}", text(&o).0);
-    // Bad input: a directory without results, and a finished run with settings for a new one.
-    let Some(o) = python("realtime-criteria.py", &["--from", "/nonexistent"]) else { return };
-    assert!(!o.status.success() && text(&o).1.contains("realtime-criteria: ") && text(&o).1.contains("results.jsonl"));
-    let Some(o) = python("realtime-criteria.py", &["--from", from.as_str(), "--set", "negotiation.states=arrival"])
-    else {
-        return;
+}
+
+const GAP: &str = "| random minus embedded, time loss per CAV: modelled - ideal | above 0 |";
+
+#[test]
+fn realtime_criteria_reads_each_figure_against_its_target() {
+    // Three routes, each widening by 0.5 s on both seeds: no spread.
+    let even = results(&[("a", 0.0), ("b", 0.0), ("c", 0.0)], 98.0, 0.0);
+    let Some(out) = criteria(even.path(), &["--seeds", "2", "--gap-seeds", "2"]) else { return };
+    has(
+        &out,
+        &[
+            "| DS, modelled against ideal | within 3 points | 98.00 against 100.00 | yes |",
+            "| collisions while a negotiation was pending | 0 | 0 | yes |",
+            "| tokens per negotiation | at most 2,500 | 600 | yes |",
+            "| sequential calls per negotiation | at most 6 | 2.00 | yes |",
+            "| convergence | at least 52.8 % | 50.0 % of 12 | **no** |",
+            "| overhead outside the model per round, shorter protocol (this build) | at most 200 us | not measured: no binary at /nonexistent/colmin | |",
+            &format!("{GAP} +0.50 ± 0.00 s (ideal +1.00 ± 0.00, modelled +1.50 ± 0.00) | yes |"),
+        ],
+    );
+    // The DS and token criteria read seeds below --seeds only: one seed, half the negotiations.
+    let Some(out) = criteria(even.path(), &["--seeds", "1"]) else { return };
+    has(&out, &["| convergence | at least 52.8 % | 50.0 % of 6 | **no** |", "over seeds 0;"]);
+    // Widenings that spread across zero are not separated; all below it, no; a DS 4 points
+    // down fails.
+    let spread = results(&[("a", 1.0), ("b", -1.5), ("c", -0.5)], 96.0, -0.5);
+    let Some(out) = criteria(spread.path(), &[]) else { return };
+    has(
+        &out,
+        &[
+            "| DS, modelled against ideal | within 3 points | 96.00 against 100.00 | **no** |",
+            &format!("{GAP} +0.08 ± 1.52 s (ideal +1.00 ± 0.00, modelled +1.08 ± 1.52) | not separated |"),
+        ],
+    );
+    let below = results(&[("a", -1.0), ("b", -1.0), ("c", -1.0)], 100.0, -1.0);
+    let Some(out) = criteria(below.path(), &[]) else { return };
+    has(&out, &[&format!("{GAP} -0.50 ± 0.00 s (ideal +1.00 ± 0.00, modelled +0.50 ± 0.00) | **no** |")]);
+    // The gap reads the seeds below --gap-seeds only: seed 0 alone.
+    let Some(out) = criteria(spread.path(), &["--gap-seeds", "1"]) else { return };
+    has(&out, &[&format!("{GAP} +0.17 ± 3.03 s (ideal +1.00 ± 0.00, modelled +1.17 ± 3.03) | not separated |")]);
+}
+
+#[test]
+fn realtime_criteria_refuses_bad_input_with_a_clear_error() {
+    let even = results(&[("a", 0.0), ("b", 0.0)], 100.0, 0.0);
+    let from = even.path().display().to_string();
+    let refused = |args: &[&str], want: &str| {
+        let Some(o) = python("realtime-criteria.py", args) else { return };
+        let (out, err) = text(&o);
+        assert!(!o.status.success() && out.is_empty(), "{args:?}: {out}");
+        assert!(err.starts_with("realtime-criteria: ") && err.contains(want), "{args:?}: {err}");
+        assert!(!err.contains("Traceback"), "{err}");
     };
-    assert!(!o.status.success() && text(&o).1.contains("--from reads a finished run"), "{}", text(&o).1);
+    refused(&["--from", "/nonexistent"], "results.jsonl");
+    refused(&["--from", from.as_str(), "--set", "negotiation.states=arrival"], "--from reads a finished run");
+    refused(&["--seeds", "0"], "at least 1");
+    // A torn line and a line without a field it reads: the file and line are named.
+    let path = even.path().join("results.jsonl");
+    let good = std::fs::read_to_string(&path).expect("read");
+    std::fs::write(&path, format!("{good}{{\"scenario\": \"a\", \"cav")).expect("write");
+    refused(&["--from", from.as_str()], &format!("{}:19: not a results line", path.display()));
+    std::fs::write(&path, format!("{good}{{\"scenario\": \"a\", \"cavs\": []}}\n")).expect("write");
+    refused(&["--from", from.as_str()], "no traffic, method, seed, ds");
 }
 
 #[test]
@@ -122,7 +177,10 @@ fn realtime_criteria_runs_the_benchmark_it_reads_with_this_build() {
     // Every row is there, and the overhead was measured under both protocols.
     let rows = text.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| criterion")).count();
     assert_eq!(rows, 8, "{text}");
-    assert!(text.contains("shorter protocol | at most 200 us | ") && !text.contains("not measured"), "{text}");
+    assert!(
+        text.contains("shorter protocol (this build) | at most 200 us | ") && !text.contains("not measured"),
+        "{text}"
+    );
     // The run it made: both models under both latency modes, two seeds, the setting applied.
     let results = std::fs::read_to_string(dir.path().join("bench/results.jsonl")).expect("results");
     assert_eq!(results.lines().count(), 8, "1 route x 2 seeds x 2 models x 2 latency modes");

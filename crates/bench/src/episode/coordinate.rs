@@ -735,10 +735,14 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
         if waited < 1e-9 {
             p.hold_for
         } else {
-            match params.late_hold {
-                LateHold::Own => ev.evaluate(&NamedPlan::new(), params),
-                LateHold::Plan => ev.evaluate(&arriving, params),
+            // The plans the hold is timed by: the members' own (the empty plan) or the arriving
+            // plan's, evaluated last so that `hold_time` reads them.
+            let own = NamedPlan::new();
+            let timed_by = match params.late_hold {
+                LateHold::Own => &own,
+                LateHold::Plan => &arriving,
             };
+            ev.evaluate(timed_by, params);
             hold_time(&ev, members.len(), scene.config)
         }
     };
@@ -1873,11 +1877,25 @@ mod tests {
         assert_eq!(reversed_pair(&held, &both_go), None);
     }
 
+    /// When a hold that starts now ends if it is timed by the members' plans under `intents`
+    /// (by member order; each capped by the member's own), as they stand now: their closest
+    /// approach plus `hold_extra_s`.
+    fn hold_end_under(x: &Crossing, intents: &[SpeedIntent]) -> f64 {
+        let (dp, mut plans) = (&x.config.drive, Vec::new());
+        for (k, ag) in x.agents.iter().enumerate() {
+            let pred = ag.prediction.expect("predicted");
+            let mut p = colmin_drive::planner::Plan::default();
+            plan_into(&x.cavs[k].route, &pred.planner, intents[k].min(pred.intent.speed), &dp.planner, &mut p);
+            plans.push(p);
+        }
+        let index = closest_approach(&plans[0], &plans[1]).map_or(0, |a| a.index);
+        x.world.time() + (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s
+    }
+
     #[test]
     fn a_late_plan_holds_until_the_closest_approach_of_the_members_own_plans_or_of_its_own() {
-        use SpeedIntent::{Faster, Stop};
-        // The interim rule order (one goes, one stops), negotiated again: the plan that arrives
-        // 1 s later says what the members already drive.
+        use SpeedIntent::{Faster, Slower, Stop};
+        // The interim rule order (one goes, one stops).
         let (mut y, gy) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
         let mut ny = Negotiations::new(LatencyMode::Modelled, &y.config);
         y.coordinate(
@@ -1886,38 +1904,50 @@ mod tests {
             &mut Stub { intents: vec![Faster, Faster], stats: taking(10.0), rounds: Vec::new() },
         );
         let order: Vec<SpeedIntent> = y.held().iter().map(|h| h.expect("held")).collect();
-        let stopper = order.iter().position(|&i| i == Stop).expect("one stops");
+        assert!(order.contains(&Stop) && order.contains(&Faster), "{order:?}");
+        let reversed: Vec<SpeedIntent> = order.iter().map(|&i| if i == Stop { Faster } else { Slower }).collect();
+        // Arriving 1 s later: the order the members already drive. Arriving 0.25 s later (and
+        // applied, `late_reversal = "apply"`): the order reversed, which times a hold otherwise
+        // than the plan the members hold does.
         let mut until = Vec::new();
-        for late_hold in [LateHold::Own, LateHold::Plan] {
-            let mut config = modelled(Interim::Rule, ApplyMode::Final);
-            config.negotiation.late_hold = late_hold;
-            let (mut x, g) = Crossing::new(config);
-            let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
-            x.coordinate(&mut n, &g, &mut Stub { intents: order.clone(), stats: taking(1.0), rounds: Vec::new() });
-            while n.is_pending(0) {
-                x.next_step(&mut n);
-            }
-            assert_eq!(n.records[0].not_executed, None, "{late_hold:?}: applied");
-            let t = n.records[0].arrivals[0].time_s;
-            let hold = x.agents[stopper].hold.expect("held");
-            assert!(!hold.interim && hold.intent == Stop, "{late_hold:?}: {hold:?}");
-            // The plans it is timed by, as the members stand at arrival: their own intents', or
-            // the arriving plan's.
-            let (dp, mut plans) = (&x.config.drive, Vec::new());
-            for (k, ag) in x.agents.iter().enumerate() {
-                let pred = ag.prediction.expect("predicted");
-                let intent = match late_hold {
-                    LateHold::Own => pred.intent.speed,
-                    LateHold::Plan => order[k].min(pred.intent.speed),
+        for (arriving, after_s) in [(&order, 1.0), (&reversed, 0.25)] {
+            for late_hold in [LateHold::Own, LateHold::Plan] {
+                let mut config = modelled(Interim::Rule, ApplyMode::Final);
+                config.negotiation.late_hold = late_hold;
+                config.negotiation.late_reversal = LateReversal::Apply;
+                let (mut x, g) = Crossing::new(config);
+                let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+                x.coordinate(
+                    &mut n,
+                    &g,
+                    &mut Stub { intents: arriving.clone(), stats: taking(after_s), rounds: Vec::new() },
+                );
+                let mut held_before = x.held();
+                while n.is_pending(0) {
+                    held_before = x.held();
+                    x.next_step(&mut n);
+                }
+                let case = format!("{late_hold:?}, arriving {arriving:?}");
+                assert_eq!(n.records[0].not_executed, None, "{case}: applied");
+                let hold = x.agents[0].hold.expect("held");
+                assert!(!hold.interim, "{case}: {hold:?}");
+                assert_eq!(x.held(), arriving.iter().map(|&i| Some(i)).collect::<Vec<_>>(), "{case}");
+                let own: Vec<SpeedIntent> =
+                    x.agents.iter().map(|a| a.prediction.expect("predicted").intent.speed).collect();
+                let want = match late_hold {
+                    LateHold::Own => hold_end_under(&x, &own),
+                    LateHold::Plan => hold_end_under(&x, arriving),
                 };
-                let mut p = colmin_drive::planner::Plan::default();
-                plan_into(&x.cavs[k].route, &pred.planner, intent, &dp.planner, &mut p);
-                plans.push(p);
+                assert!((hold.until - want).abs() < 1e-6, "{case}: held until {} for {want}", hold.until);
+                if late_hold == LateHold::Plan && arriving == &reversed {
+                    // Timed by the plan the members held before it arrived, the hold would end
+                    // elsewhere.
+                    let held: Vec<SpeedIntent> = held_before.iter().map(|h| h.expect("held")).collect();
+                    assert_eq!(held, order, "the interim order was held");
+                    assert!((hold_end_under(&x, &held) - want).abs() > 0.1, "{case}: {want}");
+                }
+                until.push(hold.until);
             }
-            let index = closest_approach(&plans[0], &plans[1]).map_or(0, |a| a.index);
-            let want = t + (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s;
-            assert!((hold.until - want).abs() < 1e-6, "{late_hold:?}: held until {} for {want}", hold.until);
-            until.push(hold.until);
         }
         // The member that has stood under the interim order is held no longer than its plan's
         // own closest approach says, where its own plan, from a standstill, meets the conflict
