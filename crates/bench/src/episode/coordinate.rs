@@ -519,12 +519,9 @@ impl Negotiations {
     /// view, which it drives the members ahead under: the rule-priority order, or everyone
     /// stopping; none (their own intents) for `own` and for a far group.
     fn host_interim(&self, request: &NegotiationRequest, far: bool) -> JointPlan {
-        match self.interim {
-            Interim::Rule if !far => interim_order(request).unwrap_or_default(),
-            Interim::Yield if !far => {
-                JointPlan(request.members.iter().map(|m| (m.vehicle, SpeedIntent::Stop)).collect())
-            }
-            _ => JointPlan::default(),
+        match far {
+            true => JointPlan::default(),
+            false => interim_on(self.interim, request),
         }
     }
 
@@ -798,21 +795,28 @@ fn interim_plan(
     edges: &[ConflictEdge],
 ) -> JointPlan {
     let mut plan = JointPlan::default();
+    if mode == Interim::Own {
+        return plan;
+    }
     for (host, &k) in members.iter().enumerate() {
         let id = agents[k].actor;
-        let intent = match mode {
-            Interim::Own => continue,
-            Interim::Yield => Some(SpeedIntent::Stop),
-            Interim::Rule => {
-                let own_view = request(scene, agents, members, host, edges.to_vec());
-                interim_order(&own_view).and_then(|p| p.get(id))
-            }
-        };
-        if let Some(i) = intent {
+        let own_view = request(scene, agents, members, host, edges.to_vec());
+        if let Some(i) = interim_on(mode, &own_view).get(id) {
             plan.0.insert(id, i);
         }
     }
     plan
+}
+
+/// The interim plan a host computes on `request`, its own view of the group: the rule-priority
+/// order ([`interim_order`]; none where the request has no conflict), everyone stopping, or
+/// nothing (every member keeps its own intent).
+fn interim_on(mode: Interim, request: &NegotiationRequest) -> JointPlan {
+    match mode {
+        Interim::Rule => interim_order(request).unwrap_or_default(),
+        Interim::Yield => JointPlan(request.members.iter().map(|m| (m.vehicle, SpeedIntent::Stop)).collect()),
+        Interim::Own => JointPlan::default(),
+    }
 }
 
 /// The deceleration at which a CAV that can no longer stop before the conflict point is
