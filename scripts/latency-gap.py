@@ -18,7 +18,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from stats import GAP_COLUMNS, GAP_FIGURES, interval, latency_gaps  # noqa: E402
+from stats import GAP_COLUMNS, GAP_FIGURES, episodes, interval, latency_gaps  # noqa: E402
 
 
 def main():
@@ -28,7 +28,8 @@ def main():
     ap.add_argument("--model", default="builtin:random")
     ap.add_argument("--ideal-from", help="take the ideal lines from this directory instead")
     a = ap.parse_args()
-    by_traffic = latency_gaps(a.out, a.method, a.model, "latency-gap", a.ideal_from)
+    ideal = list(episodes(a.ideal_from, "latency-gap")) if a.ideal_from else None
+    by_traffic = latency_gaps(list(episodes(a.out, "latency-gap")), a.method, a.model, ideal)
     if not by_traffic:
         sys.exit(f"latency-gap: no route of {a.method} with both models under both latency modes in {a.out}")
     for traffic, figs in sorted(by_traffic.items()):

@@ -76,14 +76,15 @@ def overhead_us(colmin, protocol, iterations):
     return float(m.group(1))
 
 
-def embedded_figures(out, seeds):
+def embedded_figures(eps, out, seeds):
     """DS per latency mode, collisions while pending, the modelled negotiation figures, and the
-    seeds read, of colmin with the embedded model over seeds 0..seeds-1, without participants."""
+    seeds read, of colmin with the embedded model over seeds 0..seeds-1, without participants,
+    from the episodes `eps` of the run in `out`."""
     ds = {"ideal": [], "modelled": []}
     pending = 0
     neg = {"negotiations": 0, "tokens": 0, "critical_calls": 0, "converged": 0}
     read = set()
-    for r, latency, model, _ in episodes(out, PROG):
+    for r, latency, model, _ in eps:
         if r["method"] != "colmin" or model != "builtin:embedded" or r["traffic"] != "none" or r["seed"] >= seeds:
             continue
         if latency not in ds:
@@ -152,8 +153,9 @@ def main():
         out = os.path.join(tmp.name, "bench")
     if not a.from_dir:
         bench(a, out)
-    ds, pending, neg, read = embedded_figures(out, a.seeds)
-    gaps = latency_gaps(out, "colmin", "builtin:random", PROG, seeds=a.gap_seeds).get("none")
+    eps = list(episodes(out, PROG))
+    ds, pending, neg, read = embedded_figures(eps, out, a.seeds)
+    gaps = latency_gaps(eps, "colmin", "builtin:random", seeds=a.gap_seeds).get("none")
     if not gaps:
         sys.exit(f"{PROG}: {out} has no route with both models under both latency modes")
     if a.from_dir:

@@ -62,21 +62,21 @@ GAP_FIGURES = ("time loss per CAV, s", "DS")
 GAP_COLUMNS = ("ideal", "modelled", "modelled - ideal")
 
 
-def latency_gaps(out, method, model, prog, ideal_from=None, seeds=None):
-    """`model` minus the embedded model under `method`, per route, from a `colmin bench`
-    directory run with `--llm builtin:embedded,MODEL --latency ideal,modelled` (the ideal
-    lines from `ideal_from` instead, when given; only seeds below `seeds`, when given):
-    traffic -> (figure, column) -> one value per route, where each route's value is the mean
-    over its seeds of the per-seed difference in that figure (GAP_FIGURES), under ideal and
-    modelled latency and their difference (GAP_COLUMNS). Routes that lack either model under
-    either mode are left out."""
+def latency_gaps(eps, method, model, ideal_eps=None, seeds=None):
+    """`model` minus the embedded model under `method`, per route, from the episodes `eps` (as
+    `episodes` gives them) of a `colmin bench` run with `--llm builtin:embedded,MODEL --latency
+    ideal,modelled` (the ideal lines from `ideal_eps` instead, when given; only seeds below
+    `seeds`, when given): traffic -> (figure, column) -> one value per route, where each
+    route's value is the mean over its seeds of the per-seed difference in that figure
+    (GAP_FIGURES), under ideal and modelled latency and their difference (GAP_COLUMNS). Routes
+    that lack either model under either mode are left out."""
     # (route, traffic) -> (model, latency, seed) -> (time loss per CAV, DS)
     runs = defaultdict(dict)
-    sources = [(out, ("modelled",) if ideal_from else ("ideal", "modelled"))]
-    if ideal_from:
-        sources.append((ideal_from, ("ideal",)))
-    for d, wanted in sources:
-        for r, latency, m, loss in episodes(d, prog):
+    sources = [(eps, ("modelled",) if ideal_eps is not None else ("ideal", "modelled"))]
+    if ideal_eps is not None:
+        sources.append((ideal_eps, ("ideal",)))
+    for lines, wanted in sources:
+        for r, latency, m, loss in lines:
             if seeds is not None and r["seed"] >= seeds:
                 continue
             if r["method"] == method and latency in wanted and m in ("builtin:embedded", model):

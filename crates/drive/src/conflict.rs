@@ -108,6 +108,14 @@ pub struct Bodies {
     pub window: usize,
 }
 
+impl Bodies {
+    /// A CAV's body and the comparison window of `params`: what conflict detection compares
+    /// plans with.
+    pub fn of(params: &ConflictParams) -> Bodies {
+        Bodies { window: params.window_waypoints, ..Bodies::default() }
+    }
+}
+
 impl Default for Bodies {
     fn default() -> Self {
         Bodies { length: VEHICLE_LENGTH, width: VEHICLE_WIDTH, window: ConflictParams::default().window_waypoints }
@@ -209,7 +217,7 @@ pub fn same_lane_following(a: &Plan, b: &Plan, bodies: &Bodies) -> bool {
 /// Whether two plans conflict under `params`, as detection decides it: not one following the
 /// other in its lane, and pairwise safety below the threshold.
 pub fn in_conflict(a: &Plan, b: &Plan, params: &ConflictParams) -> bool {
-    let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
+    let bodies = Bodies::of(params);
     !same_lane_following(a, b, &bodies)
         && closest_approach_with(a, b, &bodies).is_some_and(|ap| pairwise_safety(ap.d_min) < params.safety_threshold)
 }
@@ -241,7 +249,7 @@ impl ConflictGroup {
 /// `bank[k]` is `None` for a vehicle not taking part (its route ended).
 pub fn detect_groups(bank: &[Option<&Plan>], params: &ConflictParams) -> Vec<ConflictGroup> {
     let n = bank.len();
-    let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
+    let bodies = Bodies::of(params);
     let mut edges = Vec::new();
     for i in 0..n {
         for j in i + 1..n {

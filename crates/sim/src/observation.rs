@@ -132,14 +132,6 @@ impl V2xLink {
     }
 }
 
-/// Moves an object on at its reported velocity for `age` seconds.
-fn extrapolated(mut o: ObservedObject, age: f64) -> ObservedObject {
-    if age > 0.0 && o.kind != ActorKind::Static {
-        o.pos = o.pos + Vec2::from_angle(o.heading) * (o.speed * age);
-    }
-    o
-}
-
 /// One perceived object.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ObservedObject {
@@ -152,6 +144,16 @@ pub struct ObservedObject {
     pub width: f64,
     /// Distance from the observer that reported it (the nearest one, after the V2X merge).
     pub range: f64,
+}
+
+impl ObservedObject {
+    /// Moved on at its reported velocity for `age` seconds (a static object stays).
+    pub fn extrapolated(mut self, age: f64) -> ObservedObject {
+        if age > 0.0 && self.kind != ActorKind::Static {
+            self.pos = self.pos + Vec2::from_angle(self.heading) * (self.speed * age);
+        }
+        self
+    }
 }
 
 /// Per-CAV observations of one control step, kept in reusable buffers.
@@ -273,7 +275,7 @@ impl Perception {
                     if fresh {
                         upsert(out, o);
                     } else if !out.iter().any(|x| x.id == o.id) {
-                        out.push(extrapolated(o, age));
+                        out.push(o.extrapolated(age));
                     }
                 };
                 merge(msg.state);

@@ -55,7 +55,7 @@ pub(super) fn detect(agents: &[Agent], active: &[usize], cavs: &[CavSlot], dp: &
         .collect();
     let bank: Vec<Option<&colmin_drive::planner::Plan>> = ahead.iter().map(Option::as_ref).collect();
     let mut groups = detect_groups(&bank, params);
-    let bodies = Bodies { window: params.window_waypoints, ..Bodies::default() };
+    let bodies = Bodies::of(params);
     for g in &mut groups {
         for e in &mut g.edges {
             let (Some(a), Some(b)) = (shown[e.i], shown[e.j]) else { continue };
@@ -343,8 +343,8 @@ impl Negotiations {
             }
         }
         let ids: Vec<ActorId> = members.iter().map(|&k| agents[k].actor).collect();
-        let scored_at = t + ahead.as_ref().map_or(0.0, |a| a.ahead_s);
-        self.realised.watch(scene.world, self.records.len(), &ids, scored_at);
+        let ahead_s = ahead.as_ref().map_or(0.0, |a| a.ahead_s);
+        self.realised.watch(scene.world, self.records.len(), &ids, t + ahead_s);
         let (initial, negotiated) = told_and_negotiated(agents, scene, &members, &c.plan);
         self.records.push(NegotiationRecord {
             time_s: round3(t),
@@ -353,7 +353,7 @@ impl Negotiations {
             plan: negotiated,
             min_safety,
             latency_s: round3(latency),
-            ahead_s: ahead.as_ref().map_or(0.0, |a| round3(a.ahead_s)),
+            ahead_s: round3(ahead_s),
             silent: silent.iter().map(|&k| scene.cavs[k].name.clone()).collect(),
             interim: named(agents, scene, &members, &interim),
             arrivals: Vec::new(),
@@ -495,8 +495,7 @@ impl Negotiations {
         let dp = &scene.config.drive;
         let expected_s = self.expected_round_s(request.members.len(), scene.config, link).min(useful_s);
         let steps = (expected_s / dp.planner.step_s).round() as usize;
-        let bodies = Bodies { window: dp.conflict.window_waypoints, ..Bodies::default() };
-        (steps > 0).then(|| Ahead::new(request, &self.host_interim(request, far), steps, &bodies))
+        (steps > 0).then(|| Ahead::new(request, &self.host_interim(request, far), steps, &Bodies::of(&dp.conflict)))
     }
 
     /// The expected time of the first round of a negotiation among `n` members: that of the
@@ -547,7 +546,13 @@ fn far_and_hold_for(g: &ConflictGroup, dp: &DriveParams) -> (bool, f64) {
     let far = is_far(g, &dp.planner);
     let near = g.edges.iter().filter(|e| far || e.approach.index < dp.planner.waypoints);
     let worst = near.min_by(|a, b| a.safety.total_cmp(&b.safety)).map_or(0, |e| e.approach.index);
-    (far, (worst + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s)
+    (far, hold_until_approach(worst, dp))
+}
+
+/// How long a plan holds whose conflict's closest approach is at waypoint `index`: until that
+/// waypoint's time plus `hold_extra_s`.
+fn hold_until_approach(index: usize, dp: &DriveParams) -> f64 {
+    (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s
 }
 
 /// The figures of a nominal first round, for the time a negotiation's first round is expected
@@ -574,8 +579,10 @@ fn nominal_round() -> NegotiationStats {
 /// own intents. Owns what the predicted request borrows.
 struct Ahead {
     ahead_s: f64,
+    /// Each member's planner input there (its speed is the member's speed there).
     planners: Vec<colmin_drive::planner::PlannerInput>,
-    poses: Vec<(colmin_sim::Vec2, f64, f64)>,
+    /// Each member's position and heading there.
+    poses: Vec<(colmin_sim::Vec2, f64)>,
     plans: Vec<colmin_drive::planner::Plan>,
     observations: Vec<Vec<colmin_sim::observation::ObservedObject>>,
     edges: Vec<ConflictEdge>,
@@ -587,13 +594,6 @@ impl Ahead {
         let n = n.max(1);
         let ahead_s = n as f64 * r.planner.step_s;
         let long = PlannerParams { waypoints: n.max(r.planner.waypoints), ..r.planner.clone() };
-        let moved = |o: &colmin_sim::observation::ObservedObject| {
-            let mut o = *o;
-            if o.kind != colmin_sim::ActorKind::Static {
-                o.pos = o.pos + colmin_sim::Vec2::from_angle(o.heading) * (o.speed * ahead_s);
-            }
-            o
-        };
         let mut out = Ahead {
             ahead_s,
             planners: Vec::new(),
@@ -605,25 +605,22 @@ impl Ahead {
         for m in &r.members {
             let own = m.intent.speed;
             let intent = interim.get(m.vehicle).map_or(own, |i| i.min(own));
+            // The planner lays out `long.waypoints` (at least n) waypoints, past the route's end
+            // too: the n-th is where the member is `ahead_s` on.
             let driven = colmin_drive::planner::plan(m.route, &m.planner, intent, &long);
+            let (s, v) = (driven.s[n - 1], driven.speeds[n - 1]);
             let mut input = m.planner;
-            if let (Some(&s), Some(&v), Some(&p), Some(&h)) =
-                (driven.s.get(n - 1), driven.speeds.get(n - 1), driven.points.get(n - 1), driven.headings.get(n - 1))
-            {
-                if let Some(l) = input.leader.as_mut() {
-                    // Where the vehicle ahead can be by then, at the speed it then has.
-                    let brake = r.planner.leader_brake.max(0.0);
-                    l.gap = (l.reach(ahead_s, brake) - (s - m.planner.s)).max(0.0);
-                    l.speed = (l.speed - brake * ahead_s).max(0.0);
-                }
-                (input.s, input.speed) = (s, v);
-                out.poses.push((p, h, v));
-            } else {
-                out.poses.push((m.pos, m.heading, m.speed));
+            if let Some(l) = input.leader.as_mut() {
+                // Where the vehicle ahead can be by then, at the speed it then has.
+                let brake = r.planner.leader_brake.max(0.0);
+                l.gap = (l.reach(ahead_s, brake) - (s - m.planner.s)).max(0.0);
+                l.speed = (l.speed - brake * ahead_s).max(0.0);
             }
+            (input.s, input.speed) = (s, v);
+            out.poses.push((driven.points[n - 1], driven.headings[n - 1]));
             out.plans.push(colmin_drive::planner::plan(m.route, &input, own, r.planner));
             out.planners.push(input);
-            out.observations.push(m.observation.iter().map(moved).collect());
+            out.observations.push(m.observation.iter().map(|o| o.extrapolated(ahead_s)).collect());
         }
         out.edges = r
             .edges
@@ -645,7 +642,7 @@ impl Ahead {
             .map(|(k, m)| Member {
                 pos: self.poses[k].0,
                 heading: self.poses[k].1,
-                speed: self.poses[k].2,
+                speed: self.planners[k].speed,
                 planner: self.planners[k],
                 plan: &self.plans[k],
                 observation: &self.observations[k],
@@ -767,7 +764,6 @@ fn reversed_pair(held: &NamedPlan, arriving: &NamedPlan) -> Option<(String, Stri
 /// The hold time from the members' plans of the evaluator's last evaluation: the time of the
 /// closest approach among them (by distance) plus `hold_extra_s`.
 fn hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
-    let dp = &config.drive;
     let mut worst: Option<colmin_drive::conflict::Approach> = None;
     for i in 0..n {
         for j in i + 1..n {
@@ -778,8 +774,7 @@ fn hold_time(ev: &Evaluator, n: usize, config: &Config) -> f64 {
             }
         }
     }
-    let index = worst.map_or(0, |a| a.index);
-    (index + 1) as f64 * dp.planner.step_s + dp.conflict.hold_extra_s
+    hold_until_approach(worst.map_or(0, |a| a.index), &config.drive)
 }
 
 /// The interim plan of a group: what its members drive until a negotiated plan takes effect,
@@ -794,14 +789,15 @@ fn interim_plan(
     members: &[usize],
     edges: &[ConflictEdge],
 ) -> JointPlan {
-    let mut plan = JointPlan::default();
-    if mode == Interim::Own {
-        return plan;
+    if mode != Interim::Rule {
+        // The same plan from every member's view: one view will do.
+        return interim_on(mode, &request(scene, agents, members, 0, Vec::new()));
     }
+    let mut plan = JointPlan::default();
     for (host, &k) in members.iter().enumerate() {
         let id = agents[k].actor;
         let own_view = request(scene, agents, members, host, edges.to_vec());
-        if let Some(i) = interim_on(mode, &own_view).get(id) {
+        if let Some(i) = interim_order(&own_view).and_then(|p| p.get(id)) {
             plan.0.insert(id, i);
         }
     }
