@@ -15,6 +15,13 @@ protocol, then prints a table:
   while a negotiation was pending (seeds 0..SEEDS-1, the embedded model);
 - at most 2,500 tokens and 6 sequential model calls per negotiation, at a convergence no lower
   than the 52.8 % of the issue's filing (seeds 0-4, commit a491b37), under modelled latency;
+  and that convergence as colmin reads it (docs/performance.md, "How the token target's
+  convergence is read"): the negotiations that end in a converged plan which takes effect, no
+  fewer than with every round run (`--set negotiation.late_rounds=run`, the behaviour before
+  late rounds were skipped), measured by a second, smaller run of the same setting (embedded
+  model, modelled latency, seeds 0..SEEDS-1) into OUT/every-round: "yes" where the share is no
+  lower, "not separated" where it is lower within the 95 % interval of the difference (normal,
+  negotiations taken as independent), "no" where it is lower beyond it;
 - the negotiation's overhead outside the model at most 0.2 ms per round (wall clock, so noisy);
 - the random reference negotiator further below the embedded model under modelled latency than
   under ideal, paired by route over seeds 0..GAP_SEEDS-1 (scripts/latency-gap.py's figure):
@@ -25,11 +32,13 @@ The token and convergence criteria are read on their point estimates, as the iss
 ("no lower than", "at most"); the gap on its interval, since the issue asks whether it widened.
 
 With `--from DIR` the benchmark is not run: DIR is such a run already (its seeds are taken as
-they are). The criteria on real servers (doctor and an episode against llama-cpp-python, a
+they are), and DIR/every-round the run with every round, where there is one. The criteria on real servers (doctor and an episode against llama-cpp-python, a
 hanging server, a server whose answers are unusable) are not benchmark figures; see
 scripts/llama-cpp-server-check.sh and docs/reliability.md.
 """
 import argparse
+import json
+import math
 import os
 import re
 import subprocess
@@ -62,6 +71,58 @@ def bench(a, out):
     for s in a.set:
         cmd += ["--set", s]
     run(cmd)
+
+
+def bench_every_round(a, out):
+    """The same setting with every round run: colmin, the embedded model, modelled latency,
+    seeds 0..SEEDS-1, into `out`."""
+    cmd = [a.colmin, "bench", "--seeds", str(a.seeds), "--traffic", "none", "--method", "colmin"]
+    cmd += ["--latency", "modelled", "--quiet", "--replays", "none", "--out", out]
+    if a.config:
+        cmd += ["--config", a.config]
+    if a.filter:
+        cmd += ["--filter", a.filter]
+    for s in a.set + ["negotiation.late_rounds=run"]:
+        cmd += ["--set", s]
+    run(cmd)
+
+
+def converged_applied(out, seeds):
+    """(negotiations, converged, converged and applied) of colmin with the embedded model under
+    modelled latency, without participants, over seeds 0..seeds-1, from `out`/transcripts.jsonl:
+    "applied" is a converged final plan that took effect when it arrived (no `not_executed`), as
+    scripts/critical-path.py counts it. None where the file does not exist; exits with the file
+    and line on a line that is not a transcripts line."""
+    path = os.path.join(out, "transcripts.jsonl")
+    if not os.path.isfile(path):
+        return None
+    counts = [0, 0, 0]
+    with open(path, encoding="utf-8") as lines:
+        for n, line in enumerate(lines, 1):
+            try:
+                rec = json.loads(line)
+                negotiations = rec["negotiations"]
+                wanted = (rec["method"] == "colmin" and rec["traffic"] == "none" and int(rec["seed"]) < seeds
+                          and (rec.get("latency") or "ideal") == "modelled"
+                          and (rec.get("model") or "builtin:embedded") == "builtin:embedded")
+                if not wanted:
+                    continue
+                for neg in negotiations:
+                    t = neg.get("transcript")
+                    if not isinstance(t, dict):
+                        continue
+                    counts[0] += 1
+                    if t.get("converged"):
+                        counts[1] += 1
+                        counts[2] += 0 if neg.get("not_executed") else 1
+            except (ValueError, TypeError, KeyError, AttributeError) as e:
+                sys.exit(f"{PROG}: {path}:{n}: not a transcripts line ({e!r})")
+    return tuple(counts)
+
+
+def share(counts, i):
+    """`counts[i]` as a share of `counts[0]` (negotiations), percent."""
+    return 100.0 * counts[i] / counts[0] if counts[0] else 0.0
 
 
 def overhead_us(colmin, protocol, iterations):
@@ -101,6 +162,26 @@ def embedded_figures(eps, out, seeds):
     if not ds["ideal"] or not ds["modelled"]:
         sys.exit(f"{PROG}: {out} has no colmin episode of the embedded model under both latency modes")
     return ds, pending, neg, sorted(read)
+
+
+def applied_row(now, every, every_dir):
+    """The row of the convergence as colmin reads it: the share of negotiations that end in a
+    converged plan which takes effect, against the same setting with every round run, with the
+    difference's 95 % interval (normal, negotiations taken as independent draws). "yes" where
+    the share is no lower, "not separated" where it is lower within the interval, "no" where it
+    is lower beyond it."""
+    what = "| converged plans that take effect (the convergence target as colmin reads it) |"
+    if now is None:
+        return f"{what} | not measured: no transcripts.jsonl in the run | **no** |"
+    if every is None:
+        return f"{what} | not measured: no run with every round in {every_dir} | |"
+    if now[0] == 0 or every[0] == 0:
+        return f"{what} | not measured: no negotiation under modelled latency | **no** |"
+    p, q = share(now, 2), share(every, 2)
+    half = 1.96 * math.sqrt(p * (100 - p) / now[0] + q * (100 - q) / every[0])
+    target = f"at least as with every round run: {q:.1f} % of {every[0]} (converging {share(every, 1):.1f} %)"
+    holds = "yes" if p >= q else "not separated" if p + half >= q else "**no**"
+    return f"{what} {target} | {p:.1f} % of {now[0]} ({p - q:+.1f} ± {half:.1f} points) | {holds} |"
 
 
 def yes(ok):
@@ -151,8 +232,10 @@ def main():
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="realtime-criteria-")
         out = os.path.join(tmp.name, "bench")
+    every = os.path.join(out, "every-round")
     if not a.from_dir:
         bench(a, out)
+        bench_every_round(a, every)
     eps = list(episodes(out, PROG))
     ds, pending, neg, read = embedded_figures(eps, out, a.seeds)
     gaps = latency_gaps(eps, "colmin", "builtin:random", seeds=a.gap_seeds).get("none")
@@ -185,6 +268,7 @@ def main():
         print(f"| tokens per negotiation | at most 2,500 | {tokens:,.0f} | {yes(tokens <= 2500)} |")
         print(f"| sequential calls per negotiation | at most 6 | {calls:.2f} | {yes(calls <= 6)} |")
         print(f"| convergence | at least {CONVERGENCE_AT_FILING} % | {conv:.1f} % of {n} | {yes(conv >= CONVERGENCE_AT_FILING)} |")
+    print(applied_row(converged_applied(out, a.seeds), converged_applied(every, a.seeds), every))
     for protocol in ("shorter", "paper"):
         what = f"| overhead outside the model per round, {protocol} protocol (this build) | at most 200 us |"
         if os.access(a.colmin, os.X_OK):

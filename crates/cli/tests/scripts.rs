@@ -69,6 +69,56 @@ fn results(routes: &[(&str, f64)], modelled_ds: f64, seed1_widening: f64) -> tem
     dir
 }
 
+/// A transcripts line of `method` with `n` negotiations, the first `converged` of them
+/// converged and the first `applied` of those taking effect (the others refused as too late),
+/// and one negotiation without a transcript, which is not counted.
+#[allow(clippy::too_many_arguments)]
+fn transcripts_line(
+    method: &str,
+    traffic: &str,
+    seed: u32,
+    model: Option<&str>,
+    latency: Option<&str>,
+    n: usize,
+    converged: usize,
+    applied: usize,
+) -> String {
+    let mut negotiations: Vec<serde_json::Value> = (0..n)
+        .map(|i| {
+            let not_executed = if i < applied { serde_json::Value::Null } else { "too late to apply".into() };
+            serde_json::json!({"transcript": {"converged": i < converged, "rounds": []}, "not_executed": not_executed})
+        })
+        .collect();
+    negotiations.push(serde_json::json!({"members": ["cav1", "cav2"]}));
+    let mut r = serde_json::json!({"scenario": "a", "traffic": traffic, "method": method, "seed": seed,
+                                   "negotiations": negotiations});
+    if let Some(m) = model {
+        r["model"] = m.into();
+    }
+    if let Some(l) = latency {
+        r["latency"] = l.into();
+    }
+    r.to_string()
+}
+
+/// Writes `dir`/transcripts.jsonl: colmin, the embedded model, modelled latency, no participants,
+/// seed 0, with `n` negotiations of which `converged` converged and `applied` took effect, and
+/// lines the script does not read (another method, traffic, model, latency mode, seed 5).
+fn transcripts(dir: &Path, n: usize, converged: usize, applied: usize) {
+    let lines = [
+        transcripts_line("colmin", "none", 0, None, Some("modelled"), n, converged, applied),
+        transcripts_line("rule", "none", 0, None, Some("modelled"), 9, 9, 9),
+        transcripts_line("colmin", "participants", 0, None, Some("modelled"), 9, 9, 9),
+        transcripts_line("colmin", "none", 0, Some("builtin:random"), Some("modelled"), 9, 9, 9),
+        transcripts_line("colmin", "none", 0, None, None, 9, 9, 9),
+        transcripts_line("colmin", "none", 5, None, Some("modelled"), 9, 9, 9),
+    ];
+    std::fs::create_dir_all(dir).expect("mkdir");
+    std::fs::write(dir.join("transcripts.jsonl"), lines.join("\n") + "\n").expect("write");
+}
+
+const APPLIED: &str = "| converged plans that take effect (the convergence target as colmin reads it) |";
+
 /// The script's table on `dir` with the given arguments (and no binary for perf).
 fn criteria(dir: &Path, args: &[&str]) -> Option<String> {
     let from = dir.display().to_string();
@@ -128,6 +178,44 @@ fn realtime_criteria_reads_each_figure_against_its_target() {
 }
 
 #[test]
+fn realtime_criteria_reads_the_converged_plans_that_take_effect_against_every_round_run() {
+    let run = results(&[("a", 0.0), ("b", 0.0)], 100.0, 0.0);
+    let every = run.path().join("every-round");
+    // No transcripts at all, then none of the run with every round: not measured.
+    let Some(out) = criteria(run.path(), &[]) else { return };
+    has(&out, &[&format!("{APPLIED} | not measured: no transcripts.jsonl in the run | **no** |")]);
+    transcripts(run.path(), 10, 6, 4);
+    let Some(out) = criteria(run.path(), &[]) else { return };
+    has(&out, &[&format!("{APPLIED} | not measured: no run with every round in {} | |", every.display())]);
+    // 4 of 10 against 3 of 10: no fewer. Only colmin's embedded, modelled, no-participant lines
+    // below --seeds are counted, in both runs.
+    transcripts(&every, 10, 9, 3);
+    let Some(out) = criteria(run.path(), &[]) else { return };
+    let target = "at least as with every round run: 30.0 % of 10 (converging 90.0 %)";
+    has(&out, &[&format!("{APPLIED} {target} | 40.0 % of 10 (+10.0 ± 41.6 points) | yes |")]);
+    // 4 of 10 against 5 of 10: fewer, within the interval; 1 of 100 against 50 of 100: fewer.
+    transcripts(&every, 10, 9, 5);
+    let Some(out) = criteria(run.path(), &[]) else { return };
+    has(&out, &[&format!("{APPLIED} at least as with every round run: 50.0 % of 10 (converging 90.0 %) | 40.0 % of 10 (-10.0 ± 43.4 points) | not separated |")]);
+    transcripts(run.path(), 100, 1, 1);
+    transcripts(&every, 100, 50, 50);
+    let Some(out) = criteria(run.path(), &[]) else { return };
+    has(&out, &[&format!("{APPLIED} at least as with every round run: 50.0 % of 100 (converging 50.0 %) | 1.0 % of 100 (-49.0 ± 10.0 points) | **no** |")]);
+    // A torn transcripts line: the file and line are named.
+    let path = every.join("transcripts.jsonl");
+    let good = std::fs::read_to_string(&path).expect("read");
+    std::fs::write(&path, format!("{good}{{\"method\": \"colmin\", \"negotiations\": 3}}\n")).expect("write");
+    let from = run.path().display().to_string();
+    let Some(o) = python("realtime-criteria.py", &["--from", from.as_str(), "--colmin", "/nonexistent"]) else {
+        return;
+    };
+    let (_, err) = text(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.starts_with(&format!("realtime-criteria: {}:7: not a transcripts line", path.display())), "{err}");
+    assert!(!err.contains("Traceback"), "{err}");
+}
+
+#[test]
 fn realtime_criteria_refuses_bad_input_with_a_clear_error() {
     let even = results(&[("a", 0.0), ("b", 0.0)], 100.0, 0.0);
     let from = even.path().display().to_string();
@@ -176,7 +264,7 @@ fn realtime_criteria_runs_the_benchmark_it_reads_with_this_build() {
     assert!(text.starts_with("## Issue 16's benchmark criteria: --set negotiation.late_hold=plan\n"), "{text}");
     // Every row is there, and the overhead was measured under both protocols.
     let rows = text.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| criterion")).count();
-    assert_eq!(rows, 8, "{text}");
+    assert_eq!(rows, 9, "{text}");
     assert!(
         text.contains("shorter protocol (this build) | at most 200 us | ") && !text.contains("not measured"),
         "{text}"
@@ -185,4 +273,10 @@ fn realtime_criteria_runs_the_benchmark_it_reads_with_this_build() {
     let results = std::fs::read_to_string(dir.path().join("bench/results.jsonl")).expect("results");
     assert_eq!(results.lines().count(), 8, "1 route x 2 seeds x 2 models x 2 latency modes");
     assert!(results.lines().all(|l| l.contains("\"late_hold\":\"plan\"")), "the --set reached the run");
+    // And the run with every round: the embedded model under modelled latency, the same setting
+    // with every round run, and its row measured.
+    let every = std::fs::read_to_string(dir.path().join("bench/every-round/results.jsonl")).expect("every round");
+    assert_eq!(every.lines().count(), 1, "1 route x 1 seed, the embedded model, modelled latency");
+    assert!(every.contains("\"late_hold\":\"plan\"") && every.contains("\"late_rounds\":\"run\""), "{every}");
+    assert!(text.contains(APPLIED) && text.contains("at least as with every round run: "), "{text}");
 }
