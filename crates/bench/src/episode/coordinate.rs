@@ -654,8 +654,9 @@ impl Ahead {
 }
 
 /// The arrival check of plan `a` of negotiation `p`, and the plan's application when it passes.
-/// The plan must arrive before its conflict's closest approach and come from a negotiation with
-/// at least one usable model answer; the members still driving, re-planned under it from the
+/// The plan must come from a negotiation with at least one usable model answer (checked first,
+/// so that such a plan is recorded as that, not as late) and arrive before its conflict's
+/// closest approach; the members still driving, re-planned under it from the
 /// host's view now (a fresh request, the negotiate crate's evaluator), must be safe (lowest
 /// safety among members and the objects they perceive at least the conflict threshold) or
 /// safer than under the plan they hold now (the interim plan, or an earlier round's), and
@@ -666,6 +667,11 @@ impl Ahead {
 /// = "plan"` their plans under it (in the control step the negotiation started in: the hold it
 /// was detected with).
 fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Result<(), Refusal> {
+    // A plan that no model answer is behind is refused as that, whenever it comes: the record
+    // says why the model did not help, not only that its non-plan came late.
+    if a.all_failed {
+        return Err(Refusal::Unsafe("every model call fell back: no negotiated plan".into()));
+    }
     let members: Vec<usize> =
         p.members.iter().copied().filter(|k| scene.active.contains(k) && agents[*k].running()).collect();
     if members.len() < 2 {
@@ -674,9 +680,6 @@ fn arrive(scene: &Scene, agents: &mut [Agent], p: &Pending, a: &Arrival) -> Resu
     if a.at > p.deadline + 1e-9 {
         let late = a.at - p.deadline;
         return Err(Refusal::Late(format!("arrived {late:.2} s after its conflict's closest approach: too late")));
-    }
-    if a.all_failed {
-        return Err(Refusal::Unsafe("every model call fell back: no negotiated plan".into()));
     }
     // Seconds since the negotiation started: states have moved on since it chose the plan.
     let waited = scene.t - p.started;
@@ -2012,6 +2015,30 @@ mod tests {
         assert_eq!(x.held(), interim);
         assert!(x.held().iter().all(|h| *h != Some(Keep)), "{:?}", x.held());
         assert_eq!(n.refused_plans, 1);
+    }
+
+    #[test]
+    fn a_plan_no_model_answer_is_behind_is_recorded_as_that_even_when_it_comes_too_late() {
+        use SpeedIntent::Keep;
+        // Every call fell back, and the negotiation took 5 s: past its conflict's closest
+        // approach. The record says that the model did not help, and counts it as refused.
+        let (mut x, g) = Crossing::new(modelled(Interim::Rule, ApplyMode::Final));
+        let mut n = Negotiations::new(LatencyMode::Modelled, &x.config);
+        let stats = NegotiationStats { all_failed: 1, ..taking(5.0) };
+        let mut stub = Stub { intents: vec![Keep, Keep], stats, rounds: Vec::new() };
+        x.coordinate(&mut n, &g, &mut stub);
+        let interim = x.held();
+        let mut steps = 0;
+        while n.records[0].arrivals.is_empty() && steps < 40 {
+            x.next_step(&mut n);
+            steps += 1;
+        }
+        let r = &n.records[0];
+        assert_eq!(r.arrivals.len(), 1, "{r:?}");
+        assert_eq!(r.not_executed.as_deref(), Some("every model call fell back: no negotiated plan"), "{r:?}");
+        assert_eq!((n.refused_plans, n.late_plans), (1, 0));
+        // Nothing of the non-plan (KEEP, KEEP) is applied: by then the interim plan has run out.
+        assert!(x.held().iter().all(|h| *h != Some(Keep)), "{:?} after {interim:?}", x.held());
     }
 
     #[test]
