@@ -419,3 +419,81 @@ fn the_fake_server_lists_its_model_refuses_others_and_passes_doctor() {
         assert!(!o.status.success(), "{bad:?}");
     }
 }
+
+/// `colmin ARGS`: exit status, stdout, stderr.
+fn colmin(args: &[&str]) -> (Option<i32>, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_colmin")).args(args).output().expect("colmin runs");
+    (o.status.code(), String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+#[test]
+fn a_run_says_how_many_calls_fell_back_and_why_and_strict_makes_any_an_error() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Every answer unusable: one line says so, the run keeps rule-level safety and exits 0.
+    let dead = Server::start(&["--fail-rate", "1", "--faults", "prose"]);
+    let llm = ["--llm", dead.url.as_str(), "--model", "fake-model"];
+    let run = |extra: &[&str]| {
+        let mut args = vec!["run", "ic_straight_left_01", "--method", "colmin"];
+        args.extend_from_slice(&llm);
+        args.extend_from_slice(extra);
+        colmin(&args)
+    };
+    let (code, out, err) = run(&[]);
+    assert_eq!(code, Some(0), "{err}");
+    let heads: Vec<&str> = err.lines().filter(|l| l.contains("fell back")).collect();
+    assert_eq!(heads.len(), 1, "one line says it: {err}");
+    assert!(
+        heads[0].starts_with("every model call fell back (")
+            && heads[0].ends_with("no plan was negotiated; the groups kept their interim plans"),
+        "{err}"
+    );
+    assert!(err.lines().any(|l| l.trim_start().ends_with("x negotiator: unusable answer")), "{err}");
+    assert!(out.contains("(0 collisions"), "rule-level safety: {out}");
+    // --strict: the same run is an error, which says why.
+    let (code, _, err) = run(&["--strict"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("--strict: ") && err.contains("model calls fell back"), "{err}");
+    // A benchmark under --strict writes every result before it fails.
+    let out_dir = dir.path().join("strict");
+    let out_s = out_dir.display().to_string();
+    let mut args =
+        vec!["bench", "--method", "colmin", "--traffic", "none", "--seeds", "1", "--filter", "ic_straight_left"];
+    args.extend_from_slice(&llm);
+    args.extend_from_slice(&["--quiet", "--replays", "none", "--strict", "--out", out_s.as_str()]);
+    let (code, _, err) = colmin(&args);
+    assert_eq!(code, Some(1), "{err}");
+    let results = std::fs::read_to_string(out_dir.join("results.jsonl")).expect("results written");
+    let scenarios = std::fs::read_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/interdrive"))
+        .expect("the suite")
+        .filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().starts_with("ic_straight_left")))
+        .count();
+    assert_eq!(results.lines().count(), scenarios, "{results}");
+    dead.stop();
+    // Some answers unusable: the share, and how many negotiations lost every call.
+    let flaky = Server::start(&["--fail-rate", "0.3", "--faults", "prose"]);
+    let (code, _, err) =
+        colmin(&["run", "ic_chaos_01", "--method", "colmin", "--llm", flaky.url.as_str(), "--model", "fake-model"]);
+    assert_eq!(code, Some(0), "{err}");
+    let head = err.lines().find(|l| l.contains("fell back")).unwrap_or_default();
+    assert!(
+        head.contains(" model calls fell back; in ") && head.ends_with("(those kept their interim plans)"),
+        "{err}"
+    );
+    flaky.stop();
+    // No fallback: not a word about it.
+    let clean = Server::start(&["--fail-rate", "0"]);
+    let (code, _, err) = colmin(&[
+        "run",
+        "ic_straight_left_01",
+        "--method",
+        "colmin",
+        "--llm",
+        clean.url.as_str(),
+        "--model",
+        "fake-model",
+        "--strict",
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(!err.contains("fell back"), "{err}");
+    clean.stop();
+}

@@ -397,3 +397,48 @@ mod random {
         }
     }
 }
+
+#[test]
+fn prompts_speak_the_protocols_words_not_the_type_names() {
+    use colmin_drive::{Direction, SpeedIntent};
+    use colmin_negotiate::protocol::{RelHeading, Strategy};
+    // The names a `{:?}` or serde would write for the protocol's enums, where they differ from
+    // the words the prompts use.
+    let mut type_names: Vec<String> = Vec::new();
+    for d in Direction::ALL {
+        type_names.push(format!("{d:?}"));
+        type_names.push(serde_json::to_string(&d).expect("serialises").trim_matches('"').to_string());
+    }
+    for h in RelHeading::ALL {
+        type_names.push(format!("{h:?}"));
+        type_names.push(serde_json::to_string(&h).expect("serialises").trim_matches('"').to_string());
+    }
+    // Single words stand in English sentences too: only those with a capital inside, or an
+    // underscore, are type names for certain.
+    type_names.retain(|n| n.contains('_') || n.chars().skip(1).any(|c| c.is_ascii_uppercase()));
+    assert!(type_names.len() >= 10, "{type_names:?}");
+    let seen = requests();
+    let mut words_used = std::collections::BTreeSet::new();
+    for (request, _, _) in &seen {
+        let text: String = request.messages.iter().map(|m| m.content.as_str()).collect::<Vec<_>>().join("\n");
+        for name in &type_names {
+            assert!(!text.contains(name.as_str()), "the prompt writes the type name `{name}`:\n{text}");
+        }
+        for w in Direction::ALL.map(Direction::as_str).into_iter().chain(RelHeading::ALL.map(RelHeading::as_str)) {
+            if text.contains(w) {
+                words_used.insert(w);
+            }
+        }
+        for w in SpeedIntent::ALL.map(SpeedIntent::as_str).into_iter().chain(Strategy::ALL.map(Strategy::as_str)) {
+            if text.contains(w) {
+                words_used.insert(w);
+            }
+        }
+    }
+    // The protocol's words are what the prompts use instead: the crossing group's directions and
+    // relative headings, every speed intent and every strategy.
+    for w in ["go straight", "crossing from the left", "STOP", "SLOWER", "KEEP", "FASTER", "aggressive", "alternative"]
+    {
+        assert!(words_used.contains(w), "no prompt says `{w}`: {words_used:?}");
+    }
+}
