@@ -8,6 +8,8 @@
 //!   `cl100k_base` BPE counts ([`count_tokens`], vocabulary bundled, no network);
 //! - [`extract`]: tolerant extraction of the JSON a model meant from the text it wrote (code
 //!   fences, surrounding prose, trailing commas, comments, truncation), reporting each repair;
+//! - [`schema`]: a check of a value or an answer against a JSON schema, in the subset that
+//!   structured-output schemas use ([`schema::conforms`], [`schema::fits`]);
 //! - `scripted` (feature `test-support`): `ScriptedModel`, a model for tests that answers from
 //!   canned replies and records the prompts it was sent.
 //!
@@ -46,6 +48,7 @@
 
 pub mod chat;
 pub mod extract;
+pub mod schema;
 #[cfg(any(test, feature = "test-support"))]
 pub mod scripted;
 pub mod tokens;

@@ -34,73 +34,8 @@ pub fn crossing_group() -> NegotiationRequest<'static> {
     NegotiationRequest { time: 3.0, members, edges, planner: pp, budget_s: None, time_limit: None }
 }
 
-/// A minimal JSON-schema check (the subset the role schemas use): `Err` names the first place
-/// under `path` where `v` does not fit `s`.
+/// A JSON-schema check (the subset the role schemas use, `colmin_llm::schema`): `Err` names
+/// the first place under `path` where `v` does not fit `s`.
 pub fn conforms(v: &serde_json::Value, s: &serde_json::Value, path: &str) -> Result<(), String> {
-    use serde_json::Value;
-    if let Some(e) = s.get("enum").and_then(Value::as_array) {
-        if !e.contains(v) {
-            return Err(format!("{path}: {v} not in {e:?}"));
-        }
-    }
-    if let Some(c) = s.get("const") {
-        if c != v {
-            return Err(format!("{path}: {v} is not {c}"));
-        }
-    }
-    match s.get("type").and_then(Value::as_str) {
-        Some("object") => {
-            let o = v.as_object().ok_or(format!("{path}: not an object"))?;
-            for k in s.get("required").and_then(Value::as_array).into_iter().flatten() {
-                let k = k.as_str().unwrap_or("");
-                if !o.contains_key(k) {
-                    return Err(format!("{path}: missing `{k}`"));
-                }
-            }
-            let props = s.get("properties").and_then(Value::as_object);
-            for (k, x) in o {
-                match props.and_then(|p| p.get(k)) {
-                    Some(ps) => conforms(x, ps, &format!("{path}.{k}"))?,
-                    None => match s.get("additionalProperties") {
-                        Some(Value::Bool(false)) => return Err(format!("{path}: unexpected `{k}`")),
-                        Some(extra @ Value::Object(_)) => conforms(x, extra, &format!("{path}.{k}"))?,
-                        _ => {}
-                    },
-                }
-            }
-        }
-        Some("array") => {
-            let items = v.as_array().ok_or(format!("{path}: not an array"))?;
-            let n = items.len() as u64;
-            if s.get("minItems").and_then(Value::as_u64).is_some_and(|m| n < m)
-                || s.get("maxItems").and_then(Value::as_u64).is_some_and(|m| n > m)
-            {
-                return Err(format!("{path}: {n} items"));
-            }
-            let prefix = s.get("prefixItems").and_then(Value::as_array);
-            for (i, x) in items.iter().enumerate() {
-                match prefix.and_then(|p| p.get(i)) {
-                    Some(ps) => conforms(x, ps, &format!("{path}[{i}]"))?,
-                    None if s["items"] == Value::Bool(false) => return Err(format!("{path}[{i}]: no item allowed")),
-                    None => conforms(x, &s["items"], &format!("{path}[{i}]"))?,
-                }
-            }
-        }
-        Some("string") => {
-            let t = v.as_str().ok_or(format!("{path}: not a string"))?;
-            if s.get("maxLength").and_then(Value::as_u64).is_some_and(|m| t.chars().count() as u64 > m) {
-                return Err(format!("{path}: too long"));
-            }
-        }
-        Some("integer") => {
-            let n = v.as_i64().ok_or(format!("{path}: not an integer"))?;
-            let lo = s.get("minimum").and_then(Value::as_i64).unwrap_or(i64::MIN);
-            let hi = s.get("maximum").and_then(Value::as_i64).unwrap_or(i64::MAX);
-            if n < lo || n > hi {
-                return Err(format!("{path}: {n} out of range"));
-            }
-        }
-        _ => {}
-    }
-    Ok(())
+    colmin_llm::schema::conforms_at(v, s, path)
 }

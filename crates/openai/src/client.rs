@@ -15,7 +15,9 @@
 //! 4xx whose body mentions `response_format`, `json_schema` or "not supported") is asked again
 //! at once without it, and once that works the model instance remembers that the server does
 //! not support it and stops sending it ([`ServerModel::json_mode_supported`]). In
-//! [`JsonMode::Required`] the rejection is an error.
+//! [`JsonMode::Required`] the rejection is an error. An answer in `json_object` that does not
+//! fit its schema is asked again once in `guided_json`, which takes over when its answer fits
+//! (a server that reads `json_object` as plain JSON mode; see [`crate::forms`]).
 //!
 //! Every attempt carries [`RETRY_HEADER`] (`x-colmin-retry: N`, the number of attempts of the
 //! same call before it), so that a retry is told apart from another call with the same body.
@@ -72,7 +74,7 @@ use colmin_llm::{
 
 pub use crate::endpoints::BaseUrls;
 use crate::endpoints::Endpoints;
-use crate::forms::{format_refused, plausible_usage, FormState, Refusal};
+use crate::forms::{fits, format_refused, plausible_usage, FormState, JsonObjectVerdict, Refusal};
 pub use crate::forms::{JsonMode, OutputForm};
 
 /// The largest response body a [`ServerModel`] reads (4 MiB).
@@ -434,6 +436,54 @@ pub struct Timing {
     pub cached_tokens: Option<u64>,
 }
 
+/// What one attempt of a chat call sends with: its request, the URL, the API key, how many
+/// attempts came before, the deadline.
+struct Call<'a> {
+    request: &'a ChatRequest,
+    url: &'a str,
+    key: Option<&'a str>,
+    retry: u32,
+    deadline: Option<Instant>,
+}
+
+/// How a request sent again in another form came back ([`ServerModel::unless_ignored`]).
+enum Asked {
+    /// A chat completion, and whether its text fits the schema.
+    Answer(ChatResponse, Timing, bool),
+    /// The server refused the form.
+    Refused(Refusal),
+    /// A 2xx answer that is no chat completion.
+    Unreadable,
+    /// No answer (unreachable, timed out, out of budget) or another error status.
+    Failed,
+}
+
+impl Timing {
+    /// This exchange's timing as the second of a call whose first exchange took `first`.
+    fn after(self, first: &Timing) -> Timing {
+        Timing {
+            first_token: self.first_token.map(|t| t + first.elapsed),
+            elapsed: self.elapsed + first.elapsed,
+            cached_tokens: self.cached_tokens,
+        }
+    }
+}
+
+/// The schema a request is sent with: its tightest ([`constraint_schema`](ChatRequest::constraint_schema),
+/// else its [`response_schema`](ChatRequest::response_schema)).
+fn schema_of(request: &ChatRequest) -> Option<&Value> {
+    request.constraint_schema.as_ref().or(request.response_schema.as_deref())
+}
+
+/// Whether a chat completion's body says its answer was cut off at `max_tokens`
+/// (`finish_reason` `length`).
+fn cut_off(body: &str) -> bool {
+    serde_json::from_str::<Value>(body)
+        .ok()
+        .and_then(|v| v.pointer("/choices/0/finish_reason").and_then(Value::as_str).map(|r| r == "length"))
+        .unwrap_or(false)
+}
+
 /// What came back from one HTTP exchange.
 struct HttpAnswer {
     status: u16,
@@ -498,9 +548,15 @@ impl ServerModel {
 
     /// Whether the server constrains answers to a schema: `None` until a request with a schema
     /// has been answered, then whether the form it was answered in constrains
-    /// ([`ServerModel::output_form`]).
+    /// ([`ServerModel::output_form`]; a form found ignored is never that form).
     pub fn json_mode_supported(&self) -> Option<bool> {
         self.forms.accepted().map(OutputForm::constrains)
+    }
+
+    /// The forms the server took without constraining the answer: `json_object` when its
+    /// answer did not fit the schema and `guided_json`'s did (see [`crate::forms`]).
+    pub fn ignored_forms(&self) -> Vec<OutputForm> {
+        self.forms.ignored()
     }
 
     /// The structured-output form the server last answered a request with a schema in (`None`
@@ -594,6 +650,10 @@ impl ServerModel {
                     self.forms.answered(form, suspects);
                 }
                 let timing = Timing { first_token: answer.first_token, elapsed: answer.elapsed, cached_tokens };
+                if form == OutputForm::JsonObject {
+                    let call = Call { request, url, key, retry, deadline };
+                    return Ok(self.unless_ignored(&call, (response, timing), &answer.body));
+                }
                 return Ok((response, timing));
             }
             let refusal = if form.constrains() { format_refused(answer.status, &answer.body) } else { None };
@@ -608,6 +668,81 @@ impl ServerModel {
             if self.forms.next(forms, skip).is_none() && self.config.json_mode != JsonMode::Auto {
                 return Err(self.form_refused(form, &answer, url));
             }
+        }
+    }
+
+    /// A `json_object` answer, `first` (its body `body`), or, when it does not fit the schema
+    /// it was sent with and the server may have read `json_object` as plain JSON mode, the
+    /// answer to the same request in `guided_json` (see [`crate::forms`]). The first call to
+    /// meet an unfitting answer decides, once, whether the server ignores `json_object`: when
+    /// the `guided_json` answer fits, `json_object` is ignored from then on; else it is kept.
+    /// Calls that meet one meanwhile wait for the verdict and then ask in `guided_json` too, or
+    /// keep their answer. An answer cut off at `max_tokens` decides nothing; neither does a
+    /// `guided_json` request that fails on the way (its call keeps `first`).
+    fn unless_ignored(&self, call: &Call<'_>, first: (ChatResponse, Timing), body: &str) -> (ChatResponse, Timing) {
+        let guided = OutputForm::GuidedJson;
+        let Some(schema) = schema_of(call.request) else { return first };
+        if !self.config.json_mode.forms().contains(&guided)
+            || self.forms.is_out(guided)
+            || fits(&first.0.text, schema)
+            || cut_off(body)
+        {
+            return first;
+        }
+        let mut verdict = self.forms.json_object_verdict();
+        match *verdict {
+            JsonObjectVerdict::Kept => first,
+            JsonObjectVerdict::Ignored => {
+                drop(verdict);
+                match self.ask_in(guided, call, schema) {
+                    Asked::Answer(response, timing, _) => (response, timing.after(&first.1)),
+                    Asked::Refused(Refusal::Named) => {
+                        self.forms.refuse(guided);
+                        first
+                    }
+                    Asked::Refused(Refusal::Suspect) | Asked::Unreadable | Asked::Failed => first,
+                }
+            }
+            JsonObjectVerdict::Untested => match self.ask_in(guided, call, schema) {
+                Asked::Answer(response, timing, true) => {
+                    self.forms.ignore(OutputForm::JsonObject, guided);
+                    *verdict = JsonObjectVerdict::Ignored;
+                    (response, timing.after(&first.1))
+                }
+                Asked::Answer(_, _, false) | Asked::Refused(Refusal::Suspect) | Asked::Unreadable => {
+                    *verdict = JsonObjectVerdict::Kept;
+                    first
+                }
+                Asked::Refused(Refusal::Named) => {
+                    self.forms.refuse(guided);
+                    *verdict = JsonObjectVerdict::Kept;
+                    first
+                }
+                Asked::Failed => first,
+            },
+        }
+    }
+
+    /// `call`'s request sent once in `form`, its answer checked against `schema`.
+    fn ask_in(&self, form: OutputForm, call: &Call<'_>, schema: &Value) -> Asked {
+        let Ok(bytes) = serde_json::to_vec(&self.request_body(call.request, form)) else { return Asked::Failed };
+        let answer = {
+            let _permit = self.gate.acquire();
+            match self.exchange(call.url, Some(&bytes), call.key, call.retry, call.deadline) {
+                Ok(answer) => answer,
+                Err(_) => return Asked::Failed,
+            }
+        };
+        if !(200..300).contains(&answer.status) {
+            return format_refused(answer.status, &answer.body).map_or(Asked::Failed, Asked::Refused);
+        }
+        match self.parse_completion(&answer.body, call.request) {
+            Ok((response, cached_tokens)) => {
+                let fitted = fits(&response.text, schema);
+                let timing = Timing { first_token: answer.first_token, elapsed: answer.elapsed, cached_tokens };
+                Asked::Answer(response, timing, fitted)
+            }
+            Err(_) => Asked::Unreadable,
         }
     }
 
@@ -686,7 +821,7 @@ impl ServerModel {
         if c.stream {
             body["stream_options"] = json!({"include_usage": true});
         }
-        if let Some(schema) = request.constraint_schema.as_ref().or(request.response_schema.as_deref()) {
+        if let Some(schema) = schema_of(request) {
             form.apply(&mut body, request.role.as_str(), schema);
         }
         body

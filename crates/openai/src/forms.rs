@@ -14,12 +14,25 @@
 //! A request a server refuses for its form is sent again at once in the next form; the first
 //! form a server answers is remembered, and so is every form it refused by name, so later calls
 //! go straight to the form that works.
+//!
+//! A server may also take a form and not constrain the answer: an older vLLM reads
+//! `json_object` as plain JSON mode, the schema unread. So an answer in `json_object` that does
+//! not fit the schema it was sent with ([`conforms`], from `colmin_llm::schema`; an answer cut off at `max_tokens` is no
+//! evidence) is asked again once in `guided_json`, when the mode allows that and the server has
+//! not refused it: if that answer fits, `json_object` is remembered as ignored
+//! ([`FormState::ignored`]) and `guided_json` is the form from then on; if not (or the server
+//! refuses `guided_json`), `json_object` is kept and not put to the test again
+//! ([`JsonObjectVerdict`]). Only `json_object` is demoted this way: an odd answer under a form
+//! that is known to constrain (`json_schema`, `guided_json`) is a model writing badly, not a
+//! form ignored.
 
 use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Mutex, MutexGuard};
 
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+pub use colmin_llm::schema::{conforms, fits};
 use colmin_llm::Usage;
 
 /// How a request asks a server for schema-constrained JSON.
@@ -178,17 +191,41 @@ impl JsonMode {
 
 const UNKNOWN: u8 = u8::MAX;
 
-/// What a client has learnt about one server's structured output: the form it answered and the
-/// forms it refused by name.
+/// What the client found out about whether a server honours the schema of the `json_object`
+/// form (see the [module docs](self)).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum JsonObjectVerdict {
+    /// Not put to the test yet: no `json_object` answer has failed its schema, or the test
+    /// could not be finished (the `guided_json` request failed on the way).
+    #[default]
+    Untested,
+    /// An answer that failed its schema was asked again in `guided_json` and that did no
+    /// better (or was refused): `json_object` is kept, and not tested again.
+    Kept,
+    /// The `guided_json` answer fitted where `json_object`'s did not: `json_object` is ignored.
+    Ignored,
+}
+
+/// What a client has learnt about one server's structured output: the form it answered, the
+/// forms it refused by name, and the forms it took without constraining the answer.
 #[derive(Debug)]
 pub struct FormState {
     accepted: AtomicU8,
     refused: AtomicU8,
+    ignored: AtomicU8,
+    /// Held while `json_object` is put to the test, so that one call tests it and the calls
+    /// that meet an unfitting answer meanwhile wait for the verdict.
+    json_object: Mutex<JsonObjectVerdict>,
 }
 
 impl Default for FormState {
     fn default() -> Self {
-        FormState { accepted: AtomicU8::new(UNKNOWN), refused: AtomicU8::new(0) }
+        FormState {
+            accepted: AtomicU8::new(UNKNOWN),
+            refused: AtomicU8::new(0),
+            ignored: AtomicU8::new(0),
+            json_object: Mutex::new(JsonObjectVerdict::Untested),
+        }
     }
 }
 
@@ -205,18 +242,33 @@ impl FormState {
         OutputForm::ALL.into_iter().filter(|f| bits & f.bit() != 0).collect()
     }
 
-    /// The form to try next among `forms`, skipping those refused (remembered, or `skip` in
-    /// this call): the accepted one when it is allowed, else the first left.
+    /// The forms the server took without constraining the answer to the schema (only ever
+    /// `json_object`, see the [module docs](self)).
+    pub fn ignored(&self) -> Vec<OutputForm> {
+        let bits = self.ignored.load(Ordering::SeqCst);
+        OutputForm::ALL.into_iter().filter(|f| bits & f.bit() != 0).collect()
+    }
+
+    /// Whether `form` was refused by name or found ignored.
+    pub fn is_out(&self, form: OutputForm) -> bool {
+        (self.refused.load(Ordering::SeqCst) | self.ignored.load(Ordering::SeqCst)) & form.bit() != 0
+    }
+
+    /// The form to try next among `forms`, skipping those refused or ignored (remembered, or
+    /// `skip` in this call): the accepted one when it is allowed, else the first left.
     pub fn next(&self, forms: &[OutputForm], skip: u8) -> Option<OutputForm> {
-        let out = self.refused.load(Ordering::SeqCst) | skip;
+        let out = self.refused.load(Ordering::SeqCst) | self.ignored.load(Ordering::SeqCst) | skip;
         let open = |f: &OutputForm| forms.contains(f) && out & f.bit() == 0;
         self.accepted().filter(open).or_else(|| forms.iter().copied().find(open))
     }
 
-    /// Records that the server answered in `form`, and that the forms in `suspects` (refused
-    /// without a reason in this call) were refused after all.
+    /// Records that the server answered in `form` (unless `form` was found ignored: a call
+    /// sent in it before that was found does not bring it back), and that the forms in
+    /// `suspects` (refused without a reason in this call) were refused after all.
     pub fn answered(&self, form: OutputForm, suspects: u8) {
-        self.accepted.store(form.index(), Ordering::SeqCst);
+        if self.ignored.load(Ordering::SeqCst) & form.bit() == 0 {
+            self.accepted.store(form.index(), Ordering::SeqCst);
+        }
         self.refused.fetch_or(suspects, Ordering::SeqCst);
     }
 
@@ -224,6 +276,18 @@ impl FormState {
     pub fn refuse(&self, form: OutputForm) {
         self.refused.fetch_or(form.bit(), Ordering::SeqCst);
         let _ = self.accepted.compare_exchange(form.index(), UNKNOWN, Ordering::SeqCst, Ordering::SeqCst);
+    }
+
+    /// Records that the server takes `ignored` without constraining the answer, and that
+    /// `instead` constrains it: `instead` is the accepted form from now on.
+    pub fn ignore(&self, ignored: OutputForm, instead: OutputForm) {
+        self.ignored.fetch_or(ignored.bit(), Ordering::SeqCst);
+        self.accepted.store(instead.index(), Ordering::SeqCst);
+    }
+
+    /// The verdict on `json_object`, held: while a caller holds it, others wait.
+    pub fn json_object_verdict(&self) -> MutexGuard<'_, JsonObjectVerdict> {
+        self.json_object.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     /// `form`'s bit, for the `skip` and `suspects` sets of one call.
@@ -325,6 +389,26 @@ mod tests {
         for m in JsonMode::ALL {
             assert_eq!(JsonMode::parse(m.as_str()), Some(m));
         }
+    }
+
+    #[test]
+    fn an_ignored_form_is_skipped_and_not_brought_back_by_a_late_answer() {
+        let s = FormState::default();
+        let auto = JsonMode::Auto.forms();
+        s.refuse(OutputForm::JsonSchema);
+        s.answered(OutputForm::JsonObject, 0);
+        assert_eq!(s.next(auto, 0), Some(OutputForm::JsonObject));
+        s.ignore(OutputForm::JsonObject, OutputForm::GuidedJson);
+        assert_eq!((s.accepted(), s.ignored()), (Some(OutputForm::GuidedJson), vec![OutputForm::JsonObject]));
+        assert_eq!(s.refused(), [OutputForm::JsonSchema], "ignored is not refused");
+        assert!(s.is_out(OutputForm::JsonObject) && s.is_out(OutputForm::JsonSchema));
+        assert!(!s.is_out(OutputForm::GuidedJson));
+        // A call sent in json_object before it was found ignored answers late.
+        s.answered(OutputForm::JsonObject, 0);
+        assert_eq!(s.accepted(), Some(OutputForm::GuidedJson));
+        assert_eq!(s.next(auto, 0), Some(OutputForm::GuidedJson));
+        assert_eq!(s.next(JsonMode::JsonObject.forms(), 0), None);
+        assert_eq!(*s.json_object_verdict(), JsonObjectVerdict::Untested);
     }
 
     #[test]

@@ -628,6 +628,69 @@ impl Dialect {
     }
 }
 
+/// The JSON schema a chat request's body carries, in whichever form it is sent:
+/// `response_format.json_schema.schema`, `response_format.schema` (`json_object`) or
+/// `guided_json`; `None` when it carries none.
+pub fn schema_sent(body: &Value) -> Option<&Value> {
+    let format = body.get("response_format");
+    format
+        .and_then(|f| f.get("json_schema"))
+        .and_then(|j| j.get("schema"))
+        .or_else(|| format.and_then(|f| f.get("schema")))
+        .or_else(|| body.get("guided_json"))
+}
+
+/// A small value that fits `schema` (the subset [`crate::forms::conforms`] checks): what a
+/// server whose decoding the schema constrains could answer. Objects get their required
+/// properties, arrays their `minItems` (or `prefixItems`) items, strings are `minLength` `x`s
+/// (at least one, where `maxLength` allows),
+/// the first `enum` value or the `const` is taken, numbers are their `minimum` or 0.
+pub fn instance(schema: &Value) -> Value {
+    if let Some(c) = schema.get("const") {
+        return c.clone();
+    }
+    if let Some(first) = schema.get("enum").and_then(Value::as_array).and_then(|e| e.first()) {
+        return first.clone();
+    }
+    if let Some(first) = schema.get("anyOf").and_then(Value::as_array).and_then(|e| e.first()) {
+        return instance(first);
+    }
+    let kind = match schema.get("type") {
+        Some(Value::Array(types)) => types.first().and_then(Value::as_str),
+        other => other.and_then(Value::as_str),
+    };
+    match kind {
+        Some("object") => {
+            let props = schema.get("properties").and_then(Value::as_object);
+            let required = schema.get("required").and_then(Value::as_array).into_iter().flatten();
+            let object: serde_json::Map<String, Value> = required
+                .filter_map(Value::as_str)
+                .map(|k| (k.to_string(), props.and_then(|p| p.get(k)).map(instance).unwrap_or(Value::Null)))
+                .collect();
+            Value::Object(object)
+        }
+        Some("array") => {
+            let prefix = schema.get("prefixItems").and_then(Value::as_array);
+            let n = schema.get("minItems").and_then(Value::as_u64).unwrap_or(0) as usize;
+            let n = n.max(prefix.map_or(0, Vec::len));
+            let item = |i: usize| match prefix.and_then(|p| p.get(i)) {
+                Some(s) => instance(s),
+                None => schema.get("items").map(instance).unwrap_or(Value::Null),
+            };
+            Value::Array((0..n).map(item).collect())
+        }
+        Some("string") => {
+            let min = schema.get("minLength").and_then(Value::as_u64).unwrap_or(0).max(1);
+            let n = schema.get("maxLength").and_then(Value::as_u64).map_or(min, |max| min.min(max));
+            json!("x".repeat(n as usize))
+        }
+        Some("integer") => json!(schema.get("minimum").and_then(Value::as_i64).unwrap_or(0)),
+        Some("number") => json!(schema.get("minimum").and_then(Value::as_f64).unwrap_or(0.0)),
+        Some("boolean") => json!(true),
+        _ => Value::Null,
+    }
+}
+
 /// Whether a schema has a string `maxLength` above llama-cpp-python's limit (256).
 fn too_long(schema: &Value) -> bool {
     match schema {
@@ -780,6 +843,28 @@ mod tests {
         assert_eq!(server.addr().port(), port);
         assert!(raw_exchange(server.addr(), "GET / HTTP/1.1\r\n\r\n").ends_with("{\"n\":1}"));
         assert!(server.requests().is_empty());
+    }
+
+    #[test]
+    fn instances_fit_their_schemas_wherever_the_schema_is_sent() {
+        let schema = json!({"type": "object", "required": ["messages", "n", "go", "why"], "properties": {
+            "messages": {"type": "array", "prefixItems": [{"const": "safe"}], "items": false, "minItems": 1},
+            "n": {"type": "integer", "minimum": 3},
+            "go": {"type": "boolean"},
+            "why": {"type": "string", "minLength": 2},
+            "plans": {"type": "array", "items": {"enum": ["STOP"]}, "minItems": 2}
+        }, "additionalProperties": false});
+        let v = instance(&schema);
+        assert_eq!(v, json!({"messages": ["safe"], "n": 3, "go": true, "why": "xx"}));
+        assert_eq!(crate::forms::conforms(&v, &schema), Ok(()));
+        let plans = &schema["properties"]["plans"];
+        assert_eq!(instance(plans), json!(["STOP", "STOP"]));
+        for form in [crate::OutputForm::JsonSchema, crate::OutputForm::JsonObject, crate::OutputForm::GuidedJson] {
+            let mut body = json!({"model": "m"});
+            form.apply(&mut body, "negotiator", &schema);
+            assert_eq!(schema_sent(&body), Some(&schema), "{form:?}");
+        }
+        assert_eq!(schema_sent(&json!({"model": "m"})), None);
     }
 
     #[test]

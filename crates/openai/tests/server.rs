@@ -14,7 +14,8 @@ use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
 use colmin_openai::{doctor, JsonMode, OutputForm, ServerErrorKind, ServerModel};
 use serde_json::json;
 
-use colmin_openai::testserver::{config_for, model_for, request, schema_request, MODEL};
+use colmin_openai::forms::fits;
+use colmin_openai::testserver::{config_for, instance, model_for, request, schema_request, schema_sent, MODEL};
 
 /// A port nothing listens on.
 fn dead_url() -> String {
@@ -127,7 +128,12 @@ fn json_schema_is_sent_and_acceptance_remembered() {
     );
 }
 
-/// A server of `dialect` that answers `{"go": true}` (whether constrained or not is recorded).
+/// What a model writes when nothing constrains it: JSON, but not of the schema asked for
+/// (`go` is not a boolean, and there is a key no schema allows).
+const LOOSE: &str = "{\"go\": \"yes\", \"aside\": \"written freely\"}";
+
+/// A server of `dialect`: where it constrains the answer, a value that fits the schema sent
+/// ([`instance`]); where not, [`LOOSE`] (whether constrained or not is recorded).
 fn dialect_server(dialect: Dialect) -> (FakeServer, Arc<Mutex<Vec<bool>>>) {
     let constrained = Arc::new(Mutex::new(Vec::new()));
     let seen = Arc::clone(&constrained);
@@ -138,12 +144,20 @@ fn dialect_server(dialect: Dialect) -> (FakeServer, Arc<Mutex<Vec<bool>>>) {
         match dialect.judge(&req.body) {
             Ok(c) => {
                 seen.lock().unwrap().push(c);
-                FakeReply::chat("{\"go\": true}")
+                match schema_sent(&req.body).filter(|_| c) {
+                    Some(schema) => FakeReply::chat(&instance(schema).to_string()),
+                    None => FakeReply::chat(LOOSE),
+                }
             }
             Err(refusal) => refusal,
         }
     });
     (server, constrained)
+}
+
+/// A tight per-request schema, as the negotiation sends for a server's constraint.
+fn tight() -> serde_json::Value {
+    json!({"type": "object", "properties": {"go": {"type": "boolean"}}, "required": ["go"], "additionalProperties": false})
 }
 
 /// The structured-output form of each chat request a server got.
@@ -162,37 +176,165 @@ fn forms_sent(server: &FakeServer) -> Vec<&'static str> {
 #[test]
 fn each_dialect_gets_the_form_it_takes_once_negotiated() {
     use OutputForm::*;
-    // (An older vLLM takes `json_object` as plain JSON mode, the schema unread: auto stops
-    // there, and `json_mode = "guided_json"` is what reaches its schema support.)
-    for (dialect, form, first_call, schema_held) in [
-        (Dialect::OpenAi, JsonSchema, vec!["json_schema"], true),
-        (Dialect::LlamaCppPython, JsonObject, vec!["json_schema", "json_object"], true),
-        (Dialect::GuidedJsonOnly, JsonObject, vec!["json_schema", "json_object"], false),
-        (Dialect::Plain, None, vec!["json_schema", "json_object", "guided_json", "none"], false),
-    ] {
+    // An older vLLM takes `json_object` as plain JSON mode, the schema unread: its answer does
+    // not fit, so the request goes again in `guided_json`, whose answer fits, and that form is
+    // kept. llama-cpp-python's `json_object` constrains: its answers fit, nothing more is sent.
+    type Case = (Dialect, OutputForm, Vec<&'static str>, Vec<bool>, Vec<OutputForm>, Vec<OutputForm>);
+    let cases: [Case; 4] = [
+        (Dialect::OpenAi, JsonSchema, vec!["json_schema"], vec![true, true], vec![], vec![]),
+        (
+            Dialect::LlamaCppPython,
+            JsonObject,
+            vec!["json_schema", "json_object"],
+            vec![true, true],
+            vec![JsonSchema],
+            vec![],
+        ),
+        (
+            Dialect::GuidedJsonOnly,
+            GuidedJson,
+            vec!["json_schema", "json_object", "guided_json"],
+            vec![false, true, true],
+            vec![JsonSchema],
+            vec![JsonObject],
+        ),
+        (
+            Dialect::Plain,
+            None,
+            vec!["json_schema", "json_object", "guided_json", "none"],
+            vec![false, false],
+            vec![JsonSchema, JsonObject, GuidedJson],
+            vec![],
+        ),
+    ];
+    for (dialect, form, first_call, constrained_seen, refused, ignored) in cases {
         let (server, constrained) = dialect_server(dialect);
         let model = model_for(&server);
         let mut req = schema_request();
-        req.constraint_schema = Some(json!({"type": "object", "required": ["go"], "additionalProperties": false}));
-        model.chat(&req).unwrap();
-        model.chat(&req).unwrap();
+        req.constraint_schema = Some(tight());
+        for call in 0..2 {
+            let text = model.chat(&req).unwrap().text;
+            // What the caller gets fits the schema wherever the server can constrain at all.
+            assert_eq!(fits(&text, &tight()), form != None, "{dialect:?} call {call}: {text}");
+        }
         assert_eq!(model.output_form(), Some(form), "{dialect:?}");
-        assert_eq!(model.json_mode_supported(), Some(form != None));
+        assert_eq!(model.json_mode_supported(), Some(form != None), "{dialect:?}");
+        assert_eq!((model.refused_forms(), model.ignored_forms()), (refused, ignored), "{dialect:?}");
         let mut expected = first_call.clone();
         expected.push(form.as_str());
         assert_eq!(forms_sent(&server), expected, "{dialect:?}: refusals not retried as faults, the form remembered");
-        assert_eq!(*constrained.lock().unwrap(), [schema_held; 2], "{dialect:?}");
+        assert_eq!(*constrained.lock().unwrap(), constrained_seen, "{dialect:?}");
         // The tight per-request schema is what the server gets.
         let last = chat_requests(&server).pop().unwrap().body;
-        let sent = last.get("guided_json").or(last["response_format"].get("schema"));
-        let sent = sent.or(last["response_format"]["json_schema"].get("schema"));
-        assert_eq!(sent.cloned(), (form != None).then(|| req.constraint_schema.clone().unwrap()), "{dialect:?}");
+        assert_eq!(schema_sent(&last).cloned(), (form != None).then(tight), "{dialect:?}");
     }
     let (server, constrained) = dialect_server(Dialect::GuidedJsonOnly);
     let mut c = config_for(&server.url());
     c.json_mode = JsonMode::GuidedJson;
     ServerModel::new(c).unwrap().chat(&schema_request()).unwrap();
     assert_eq!((forms_sent(&server), constrained.lock().unwrap().clone()), (vec!["guided_json"], vec![true]));
+}
+
+/// A llama-cpp-python server (its `json_object` constrains, `guided_json` is ignored) whose
+/// model answers the `json_object` requests numbered in `odd` (from 0) off the schema anyway,
+/// the one numbered in `cut` cut off at `max_tokens`.
+fn badly_writing_llama(odd: &'static [usize], cut: &'static [usize]) -> FakeServer {
+    let n = Arc::new(AtomicUsize::new(0));
+    FakeServer::start(move |req| match Dialect::LlamaCppPython.judge(&req.body) {
+        Err(refusal) => refusal,
+        Ok(false) => FakeReply::chat(LOOSE),
+        Ok(true) => {
+            let i = n.fetch_add(1, Ordering::SeqCst);
+            if cut.contains(&i) {
+                let mut reply = FakeReply::chat("{\"go\": tr");
+                if let FakeReply::Json { body, .. } = &mut reply {
+                    body["choices"][0]["finish_reason"] = json!("length");
+                }
+                reply
+            } else if odd.contains(&i) {
+                FakeReply::chat(LOOSE)
+            } else {
+                FakeReply::chat(&instance(schema_sent(&req.body).unwrap()).to_string())
+            }
+        }
+    })
+}
+
+#[test]
+fn an_odd_answer_under_a_json_object_that_constrains_costs_one_guided_json_request_and_keeps_the_form() {
+    // Request 0 is cut off (no evidence), 1 and 2 miss the schema, 3 fits.
+    let server = badly_writing_llama(&[1, 2], &[0]);
+    let model = model_for(&server);
+    let mut req = schema_request();
+    req.constraint_schema = Some(tight());
+    let texts: Vec<String> = (0..4).map(|_| model.chat(&req).unwrap().text).collect();
+    assert_eq!(texts[0], "{\"go\": tr", "a cut-off answer is returned as it is");
+    assert_eq!(texts[1..3], [LOOSE, LOOSE], "guided_json did no better: the form's own answer");
+    assert!(fits(&texts[3], &tight()));
+    assert_eq!(
+        forms_sent(&server),
+        ["json_schema", "json_object", "json_object", "guided_json", "json_object", "json_object"],
+        "one guided_json request, for the first answer that missed (not the cut-off one)"
+    );
+    assert_eq!(model.output_form(), Some(OutputForm::JsonObject));
+    assert_eq!(model.json_mode_supported(), Some(true));
+    assert!(model.ignored_forms().is_empty());
+    // Without guided_json in the mode, nothing is sent again.
+    let server = badly_writing_llama(&[0], &[]);
+    let mut c = config_for(&server.url());
+    c.json_mode = JsonMode::JsonObject;
+    assert_eq!(ServerModel::new(c).unwrap().chat(&req).unwrap().text, LOOSE);
+    assert_eq!(forms_sent(&server), ["json_object"]);
+}
+
+#[test]
+fn json_object_ignored_and_guided_json_refused_keeps_json_object() {
+    // json_schema refused, json_object read as plain JSON mode, guided_json unknown.
+    let server = FakeServer::start(|req| {
+        if req.body.get("guided_json").is_some() {
+            return FakeReply::status(400, "Unrecognized request argument supplied: guided_json");
+        }
+        match Dialect::GuidedJsonOnly.judge(&req.body) {
+            Err(refusal) => refusal,
+            Ok(_) => FakeReply::chat(LOOSE),
+        }
+    });
+    let model = model_for(&server);
+    let mut req = schema_request();
+    req.constraint_schema = Some(tight());
+    assert_eq!(model.chat(&req).unwrap().text, LOOSE);
+    assert_eq!(model.chat(&req).unwrap().text, LOOSE);
+    assert_eq!(forms_sent(&server), ["json_schema", "json_object", "guided_json", "json_object"]);
+    assert_eq!(model.refused_forms(), [OutputForm::JsonSchema, OutputForm::GuidedJson]);
+    assert_eq!(model.output_form(), Some(OutputForm::JsonObject));
+}
+
+#[test]
+fn concurrent_calls_to_a_server_that_ignores_json_object_all_get_constrained_answers() {
+    let (server, _) = dialect_server(Dialect::GuidedJsonOnly);
+    let model = Arc::new(model_for(&server));
+    let mut req = schema_request();
+    req.constraint_schema = Some(tight());
+    let threads: Vec<_> = (0..6)
+        .map(|_| {
+            let (model, req) = (Arc::clone(&model), req.clone());
+            std::thread::spawn(move || model.chat(&req).map(|r| r.text))
+        })
+        .collect();
+    for t in threads {
+        let text = t.join().unwrap().unwrap();
+        assert!(fits(&text, &tight()), "{text}");
+    }
+    assert_eq!(model.output_form(), Some(OutputForm::GuidedJson));
+    assert_eq!(model.ignored_forms(), [OutputForm::JsonObject]);
+    let sent = forms_sent(&server);
+    let json_objects = sent.iter().filter(|f| **f == "json_object").count();
+    let guided = sent.iter().filter(|f| **f == "guided_json").count();
+    assert_eq!(guided, 6, "{sent:?}: every call's answer in guided_json");
+    assert!((1..=6).contains(&json_objects), "{sent:?}");
+    // Later calls go straight to it.
+    model.chat(&req).unwrap();
+    assert_eq!(forms_sent(&server).last(), Some(&"guided_json"));
 }
 
 #[test]
