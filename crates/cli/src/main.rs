@@ -1064,15 +1064,20 @@ fn cmd_doctor(a: DoctorArgs) -> Result<()> {
     }
     let mut problems = Vec::new();
     for (config, roles) in &servers {
-        let report = colmin_openai::doctor_roles(config, roles);
-        print!("{report}");
-        let form = report.form().map_or("not known", colmin_openai::OutputForm::as_str);
-        match report.problem() {
-            None => lines.extend(roles.iter().map(|r| {
-                format!("ok      {:<18} {} at {} (structured output {form})", r.as_str(), config.model, config.base())
-            })),
-            Some(p) => {
-                problems.push(format!("{}: {p}", roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(", ")))
+        // Each of a role's base URLs on its own: failover would hide a dead one.
+        for report in colmin_openai::doctor::doctor_each_endpoint(config, roles) {
+            print!("{report}");
+            let url = &report.base_url;
+            let form = report.form().map_or("not known", colmin_openai::OutputForm::as_str);
+            match report.problem() {
+                None => lines.extend(roles.iter().map(|r| {
+                    format!("ok      {:<18} {} at {url} (structured output {form})", r.as_str(), config.model)
+                })),
+                Some(p) => {
+                    let names = roles.iter().map(|r| r.as_str()).collect::<Vec<_>>().join(", ");
+                    let at = if p.contains(url.as_str()) { String::new() } else { format!(" at {url}") };
+                    problems.push(format!("{names}{at}: {p}"))
+                }
             }
         }
     }

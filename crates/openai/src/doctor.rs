@@ -8,7 +8,10 @@
 //! (whatever `max_retries` says), and the probes are skipped when the listing shows the server
 //! is unreachable or refuses the key, so a dead server is diagnosed in seconds. The report's
 //! [`Display`](fmt::Display) is its detail lines; [`DoctorReport::problem`] is the one line
-//! that says what is wrong (the command-line tool prints it once, as its error).
+//! that says what is wrong (the command-line tool prints it once, as its error), and the
+//! structured-output forms the server refused are a line of their own.
+//! [`doctor_each_endpoint`] checks each of a configuration's base URLs on its own (a client of
+//! several fails over, which would hide a dead one).
 //! [`crate::profile()`] measures a server's latency profile.
 //!
 //! ```
@@ -31,7 +34,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use crate::client::{OutputForm, ServerConfig, ServerError, ServerErrorKind, ServerModel};
+use crate::client::{BaseUrls, OutputForm, ServerConfig, ServerError, ServerErrorKind, ServerModel};
 use colmin_llm::{extract_json, ChatRequest, Message, Role, SamplingParams, Usage, UsageSource};
 
 /// What one probe got back.
@@ -84,6 +87,14 @@ pub struct DoctorReport {
     pub models_latency_ms: f64,
     /// One probe per role, in [`Role::ALL`] order; empty when they were skipped.
     pub probes: Vec<Probe>,
+    /// The structured-output forms the server refused by name during the probes (in
+    /// [`OutputForm::ALL`] order); empty when it refused none.
+    #[serde(default)]
+    pub refused_forms: Vec<OutputForm>,
+    /// The forms the server took without constraining the answer (`json_object` read as plain
+    /// JSON mode, found when `guided_json`'s answer fitted where its did not); empty when none.
+    #[serde(default)]
+    pub ignored_forms: Vec<OutputForm>,
 }
 
 /// What a probe says just before the JSON object it asks for (a server that recognises probes,
@@ -133,6 +144,8 @@ pub fn doctor_roles(config: &ServerConfig, roles: &[Role]) -> DoctorReport {
         models: None,
         models_latency_ms: 0.0,
         probes: Vec::new(),
+        refused_forms: Vec::new(),
+        ignored_forms: Vec::new(),
     };
     let mut patient = config.clone();
     patient.max_retries = patient.max_retries.min(1);
@@ -172,7 +185,23 @@ pub fn doctor_roles(config: &ServerConfig, roles: &[Role]) -> DoctorReport {
             form: model.output_form(),
         });
     }
+    report.refused_forms = model.refused_forms();
+    report.ignored_forms = model.ignored_forms();
     report
+}
+
+/// [`doctor_roles`] for each of the base URLs `config` lists, on its own (a configuration of
+/// that URL alone): one report per URL, in the configuration's order. A client of several
+/// endpoints fails over from a dead one to a live one, so only this shows each endpoint's
+/// state.
+pub fn doctor_each_endpoint(config: &ServerConfig, roles: &[Role]) -> Vec<DoctorReport> {
+    let urls = config.base_url.all();
+    if urls.len() < 2 {
+        return vec![doctor_roles(config, roles)];
+    }
+    urls.into_iter()
+        .map(|url| doctor_roles(&ServerConfig { base_url: BaseUrls::One(url.to_string()), ..config.clone() }, roles))
+        .collect()
 }
 
 /// `text` on one line, at most `n` characters.
@@ -296,6 +325,20 @@ impl fmt::Display for DoctorReport {
         if self.probes.is_empty() && self.models.is_some() && self.config_error.is_none() {
             writeln!(f, "probes  skipped")?;
         }
+        if !self.refused_forms.is_empty() || !self.ignored_forms.is_empty() {
+            let names = |forms: &[OutputForm]| forms.iter().map(|f| f.as_str()).collect::<Vec<_>>().join(", ");
+            let mut parts = Vec::new();
+            if !self.refused_forms.is_empty() {
+                parts.push(format!("refused {}", names(&self.refused_forms)));
+            }
+            if !self.ignored_forms.is_empty() {
+                parts.push(format!("ignored {}", names(&self.ignored_forms)));
+            }
+            if let Some(form) = self.form() {
+                parts.push(format!("answered in {}", form.as_str()));
+            }
+            writeln!(f, "forms   {}", parts.join("; "))?;
+        }
         for p in &self.probes {
             let json_mode = match p.form {
                 Some(form) => format!("structured output {}", form.as_str()),
@@ -328,6 +371,7 @@ impl fmt::Display for DoctorReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testserver::{config_for, Dialect, FakeReply, FakeServer, MODEL};
 
     #[test]
     fn invalid_configuration_is_reported_without_sending() {
@@ -345,5 +389,95 @@ mod tests {
             assert!(r.response_schema.is_some());
             assert!(r.last_user_text().unwrap_or_default().contains("{\"ok\": true}"));
         }
+    }
+
+    /// A server of `dialect` answering `{"ok": true}` (or refusing the form as it does).
+    fn dialect_server(dialect: Dialect) -> FakeServer {
+        FakeServer::start(move |req| {
+            if req.path == "/v1/models" {
+                return FakeReply::models(&[MODEL]);
+            }
+            match dialect.judge(&req.body) {
+                Ok(_) => FakeReply::chat("{\"ok\": true}"),
+                Err(refusal) => refusal,
+            }
+        })
+    }
+
+    #[test]
+    fn refused_forms_are_reported_with_the_form_answered_in() {
+        // llama-cpp-python's server refuses `json_schema` (a 500 naming `response_format`) and
+        // takes `json_object`.
+        let server = dialect_server(Dialect::LlamaCppPython);
+        let report = doctor(&config_for(&server.url()));
+        assert_eq!(report.problem(), None, "{report}");
+        assert_eq!(report.refused_forms, [OutputForm::JsonSchema]);
+        let text = report.to_string();
+        let lines: Vec<&str> = text.lines().filter(|l| l.starts_with("forms ")).collect();
+        assert_eq!(lines, ["forms   refused json_schema; answered in json_object"], "{text}");
+        // Kept through JSON, and a report written before the field existed still reads.
+        let json = serde_json::to_value(&report).expect("a report serialises");
+        assert_eq!(json["refused_forms"], serde_json::json!(["json_schema"]));
+        let mut old = json.clone();
+        old.as_object_mut().expect("an object").remove("refused_forms");
+        let read: DoctorReport = serde_json::from_value(old).expect("an older report reads");
+        assert!(read.refused_forms.is_empty());
+        // A server that takes the first form refuses nothing, and no line says otherwise.
+        let server = dialect_server(Dialect::OpenAi);
+        let report = doctor(&config_for(&server.url()));
+        assert!(report.refused_forms.is_empty());
+        assert!(!report.to_string().contains("forms "), "{report}");
+    }
+
+    #[test]
+    fn a_form_the_server_ignores_is_reported_beside_the_refused_ones() {
+        // An older vLLM: `json_schema` is a 400, `json_object` is plain JSON mode (here its
+        // answer breaks the schema), `guided_json` constrains.
+        let server = FakeServer::start(|req| {
+            if req.path == "/v1/models" {
+                return FakeReply::models(&[MODEL]);
+            }
+            match Dialect::GuidedJsonOnly.judge(&req.body) {
+                Ok(true) => FakeReply::chat("{\"ok\": true}"),
+                Ok(false) => FakeReply::chat("{\"ok\": \"yes\"}"),
+                Err(refusal) => refusal,
+            }
+        });
+        let report = doctor(&config_for(&server.url()));
+        assert_eq!(report.problem(), None, "{report}");
+        assert_eq!(report.refused_forms, [OutputForm::JsonSchema]);
+        assert_eq!(report.ignored_forms, [OutputForm::JsonObject]);
+        assert_eq!(report.form(), Some(OutputForm::GuidedJson));
+        let text = report.to_string();
+        let lines: Vec<&str> = text.lines().filter(|l| l.starts_with("forms ")).collect();
+        assert_eq!(lines, ["forms   refused json_schema; ignored json_object; answered in guided_json"], "{text}");
+        let json = serde_json::to_value(&report).expect("a report serialises");
+        let mut old = json.clone();
+        old.as_object_mut().expect("an object").remove("ignored_forms");
+        let read: DoctorReport = serde_json::from_value(old).expect("an older report reads");
+        assert!(read.ignored_forms.is_empty());
+    }
+
+    #[test]
+    fn each_endpoint_is_checked_on_its_own() {
+        let live = dialect_server(Dialect::OpenAi);
+        let dead = {
+            let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+            let port = listener.local_addr().expect("its address").port();
+            format!("http://127.0.0.1:{port}/v1")
+        };
+        let mut config = config_for(&live.url());
+        config.base_url = BaseUrls::Many(vec![live.url(), format!("{dead}/")]);
+        // Together, failover hides the dead one...
+        assert_eq!(doctor_roles(&config, &[Role::Negotiator, Role::Consensus]).problem(), None);
+        // ... on its own, it is found, and named.
+        let reports = doctor_each_endpoint(&config, &[Role::Negotiator, Role::Consensus]);
+        let urls: Vec<&str> = reports.iter().map(|r| r.base_url.as_str()).collect();
+        assert_eq!(urls, [live.url(), dead.clone()]);
+        assert_eq!(reports[0].problem(), None, "{}", reports[0]);
+        let problem = reports[1].problem().unwrap_or_default();
+        assert!(problem.contains("cannot reach") && problem.contains(&dead), "{problem}");
+        // One URL: one report, as before.
+        assert_eq!(doctor_each_endpoint(&config_for(&live.url()), &[Role::Negotiator]).len(), 1);
     }
 }
