@@ -6,12 +6,20 @@
 #
 # It creates (or reuses) a venv with llama-cpp-python[server] (installing it compiles
 # llama.cpp: about 10-15 minutes on 2 cores, once), fetches SmolLM2 (scripts/fetch-smollm2.sh),
-# starts the server on loopback, and runs `colmin doctor --config --negotiate` (the probes, then
-# one three-round negotiation with every role's real prompts and schemas) and one `colmin run` episode
-# against it. It fails unless every probe passes, the answers come back schema-constrained (the
-# structured-output form found is not `none`), and the episode records no format fallback
-# (no "unusable answer" or "model error" other than a deadline). Needs python3 >= 3.9 and a
-# release build of colmin (`cargo build --release -p colmin`), or COLMIN=path/to/colmin.
+# starts the server on loopback (with `--interrupt_requests False`: by default it ends a running
+# streamed answer as soon as another request arrives, which cuts off a round's concurrent
+# calls), and runs against it:
+#   1. `colmin doctor --config --negotiate` (the probes, then one three-round negotiation with
+#      every role's real prompts and schemas) and one `colmin run` episode, in the paper's
+#      setting (every role asked, one call at a time);
+#   2. one episode in the default setting (modelled latency, a round's negotiator calls at once);
+#   3. one episode under `--latency realtime`, where the 135M model on a CPU is slower than the
+#      negotiation's budget: the calls past it are abandoned, and the server must see them go
+#      (its log says "Disconnected from client") and be free again soon after.
+# It fails unless every probe passes, the answers come back schema-constrained (the
+# structured-output form found is not `none`), episodes 1 and 2 record no fallback, and in 3 the
+# server saw abandoned requests go. Needs python3 >= 3.9 and a release build of colmin (`cargo
+# build --release -p colmin`), or COLMIN=path/to/colmin.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${LLAMA_VENV:-$root/target/llama-venv}"
@@ -35,7 +43,7 @@ echo "llama-cpp-python $("$venv/bin/python" -c 'import llama_cpp; print(llama_cp
 model="$("$root/scripts/fetch-smollm2.sh")"
 
 "$venv/bin/python" -m llama_cpp.server --model "$model" --model_alias smollm2 --host 127.0.0.1 \
-  --port "$port" --n_ctx 8192 >"$work/server.log" 2>&1 &
+  --port "$port" --n_ctx 8192 --interrupt_requests False >"$work/server.log" 2>&1 &
 server_pid=$!
 url="http://127.0.0.1:$port/v1"
 for _ in $(seq 120); do
@@ -46,15 +54,18 @@ done
 curl -sf "$url/models" >/dev/null || fail "the server does not answer at $url"
 
 # Every role on the server; streamed, so that an abandoned request is cancelled (this server
-# stops generating only when a streamed request's connection closes). In the paper's setting
+# stops generating a running request only when a streamed request's connection closes; a plain
+# one runs to its end). In the paper's setting
 # (configs/paper.toml's three settings), so that every role is asked, the candidates model
 # included, and in `ideal` latency: on 2 CPU cores the 135M model needs longer than a
 # negotiation's budget, and ideal latency sets no deadline; a generous timeout.
-config="$work/llama.toml"
+roles="$work/roles.toml"
 for role in negotiator candidates consensus shallow_reflection deep_reflection; do
   printf '[models.%s]\nbase_url = "%s"\nmodel = "smollm2"\ntimeout_s = 600.0\nmax_retries = 1\nstream = true\n\n' \
-    "$role" "$url" >>"$config"
+    "$role" "$url" >>"$roles"
 done
+config="$work/llama.toml"
+cp "$roles" "$config"
 printf '[latency]\nmode = "ideal"\n\n[negotiation]\nfeedback = "model"\nspeaking = "in_turn"\ncandidate_plans = "model"\n' \
   >>"$config"
 
@@ -64,15 +75,10 @@ echo "== colmin doctor --config $config"
 grep -q 'structured output none' "$work/doctor.txt" && fail "the answers are not schema-constrained"
 grep -q 'structured output json_object' "$work/doctor.txt" || fail "the server did not take json_object with a schema"
 
-echo "== colmin run $scenario --method colmin --config $config"
-start=$(date +%s)
-"$colmin" run "$scenario" --method colmin --config "$config" --out "$work/run" --transcript \
-  >"$work/run.txt" 2>"$work/run.err" || { cat "$work/run.err" >&2; fail "colmin run failed"; }
-tail -n 15 "$work/run.txt"
-echo "(episode: $(( $(date +%s) - start )) s wall time)"
-transcripts="$work/run/transcripts.jsonl"
-[ -s "$transcripts" ] || fail "no transcripts written"
-python3 - "$transcripts" <<'PY' || fail "the episode recorded format fallbacks"
+# The model calls, fallbacks and repairs of an episode's transcripts (a file); exits 1 on a
+# fallback, or on no call at all.
+fallbacks() {
+  python3 - "$1" <<'PY'
 import json, sys
 calls = fallbacks = repairs = 0
 reasons = {}
@@ -102,4 +108,43 @@ for reason, n in sorted(reasons.items(), key=lambda kv: -kv[1]):
     print(f"  {n} x {reason}")
 sys.exit(1 if fallbacks or calls == 0 else 0)
 PY
+}
+
+# `colmin run` of the scenario with configuration $1 into $work/$2; prints its end.
+episode() {
+  local start
+  start=$(date +%s)
+  "$colmin" run "$scenario" --method colmin --config "$1" --out "$work/$2" --transcript \
+    >"$work/$2.txt" 2>"$work/$2.err" || { cat "$work/$2.err" >&2; fail "colmin run failed"; }
+  tail -n 15 "$work/$2.txt"
+  echo "(episode: $(( $(date +%s) - start )) s wall time)"
+  [ -s "$work/$2/transcripts.jsonl" ] || fail "no transcripts written"
+}
+
+echo "== 1. colmin run $scenario --method colmin --config $config (the paper's setting)"
+episode "$config" run
+fallbacks "$work/run/transcripts.jsonl" || fail "the episode recorded format fallbacks"
+
+echo "== 2. the same in the default setting (modelled latency, a round's calls at once)"
+episode "$roles" default
+fallbacks "$work/default/transcripts.jsonl" || fail "the episode in the default setting recorded fallbacks"
+
+echo "== 3. the same under --latency realtime: the calls past the budget are abandoned"
+realtime="$work/realtime.toml"
+cp "$roles" "$realtime"
+printf '[latency]\nmode = "realtime"\n' >>"$realtime"
+gone_before=$(grep -c "Disconnected from client" "$work/server.log" || true)
+episode "$realtime" realtime
+late=$(grep -o '[0-9]* x [a-z_]*: model error: model timed out: no answer within the budget' "$work/realtime.err" \
+  | awk '{n += $1} END {print n + 0}')
+# Until the server is free again: a tiny request's answer, timed from the episode's end.
+freed=$(date +%s.%N)
+curl -sf "$url/chat/completions" -H 'content-type: application/json' \
+  -d '{"model":"smollm2","messages":[{"role":"user","content":"Say ok."}],"max_tokens":4}' >/dev/null \
+  || fail "the server does not answer after the realtime episode"
+freed=$(python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.2f}')" "$freed" "$(date +%s.%N)")
+gone=$(( $(grep -c "Disconnected from client" "$work/server.log" || true) - gone_before ))
+echo "calls abandoned at the budget: $late; requests the server saw go: $gone; free again after ${freed} s"
+[ "$late" -gt 0 ] || fail "no call was abandoned under realtime latency (is the server faster than the budget?)"
+[ "$gone" -gt 0 ] || fail "the server saw none of the abandoned requests go"
 echo "llama-cpp-server-check: PASS"

@@ -86,7 +86,8 @@ pub fn render(n: &NegotiationRecord) -> String {
         t.accounting.calls.values().sum::<u64>(),
         t.accounting.prompt_tokens,
         t.accounting.completion_tokens,
-        t.accounting.usage_source
+        // Empty when no call got an answer to count.
+        if t.accounting.usage_source.is_empty() { "no answer" } else { t.accounting.usage_source.as_str() }
     );
     if let Some(why) = &t.out_of_time {
         let _ = writeln!(out, "   ended {why}");
