@@ -162,3 +162,35 @@ fn a_single_intent_negotiation_that_esrm_ends_is_not_called_out_of_time() {
     req.time_limit = Some(TimeLimit { useful_s: 0.5, clock: per_call(0.0) });
     assert!(negotiation(0, LateRounds::Skip).negotiate(&req).out_of_time.is_some());
 }
+
+/// Every model call of a negotiation carries its time budget as a deadline (what a server's
+/// client waits and retries no longer than): `budget_s` from the negotiation's start, on
+/// every role's requests; none without a budget, or with one that is not a duration.
+#[test]
+fn every_call_carries_the_negotiations_budget_as_its_deadline() {
+    let deadlines = |budget_s: Option<f64>| {
+        let spy = Arc::new(colmin_llm::RecordingModel::new(colmin_negotiate::EmbeddedModel::default()));
+        let model: Arc<dyn ChatModel> = spy.clone();
+        let mut group = crossing_group();
+        group.budget_s = budget_s;
+        let before = std::time::Instant::now();
+        ModelNegotiation::new(Variant::Colmin, RoleModels::all(model), NegotiationParams::paper(), 1).negotiate(&group);
+        let after = std::time::Instant::now();
+        let seen = spy.seen();
+        let roles: std::collections::BTreeSet<&str> = seen.iter().map(|(r, _)| r.role.as_str()).collect();
+        assert!(roles.len() >= 3, "negotiator, candidates and consensus at least: {roles:?}");
+        (before, after, seen.into_iter().map(|(r, _)| r.deadline).collect::<Vec<_>>())
+    };
+    let budget = std::time::Duration::from_secs(30);
+    let (before, after, with) = deadlines(Some(30.0));
+    assert!(with.len() > 3);
+    for d in &with {
+        let d = d.expect("a deadline on every call");
+        assert!(d >= before + budget && d <= after + budget, "30 s from the negotiation's start");
+    }
+    assert!(with.windows(2).all(|w| w[0] == w[1]), "one deadline for the whole negotiation");
+    for budget_s in [None, Some(f64::INFINITY), Some(f64::NAN), Some(-1.0)] {
+        let (_, _, without) = deadlines(budget_s);
+        assert!(without.iter().all(Option::is_none), "{budget_s:?}");
+    }
+}

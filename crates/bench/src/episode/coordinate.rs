@@ -1203,6 +1203,22 @@ mod tests {
         // The evaluator re-plans from the received state: its arc length on the route.
         let s_received = cavs[1].route.path.project(received.pos).s;
         assert!((r.members[1].planner.s - s_received).abs() < 1e-6);
+        // The time budget every model call's deadline follows (lmin's `deadline`) is set only
+        // where wall time is the negotiation's time: the time to the closest approach.
+        assert_eq!(config.latency.mode, LatencyMode::Modelled, "the default");
+        assert_eq!(request(&scene, &agents, &[0, 1], 0, vec![edge(0, 1, 0.2)]).budget_s, None);
+        for (mode, budget) in [(LatencyMode::Ideal, None), (LatencyMode::Realtime, Some(5.0 * planner.step_s))] {
+            let mut config = config.clone();
+            config.latency.mode = mode;
+            let scene = Scene { config: &config, ..scene };
+            let r = request(&scene, &agents, &[0, 1], 0, vec![edge(0, 1, 0.2)]);
+            assert_eq!(r.budget_s, budget, "{mode:?}");
+        }
+        // No conflict left: no closest approach, no budget.
+        let mut realtime = config.clone();
+        realtime.latency.mode = LatencyMode::Realtime;
+        let scene = Scene { config: &realtime, ..scene };
+        assert_eq!(request(&scene, &agents, &[0, 1], 0, Vec::new()).budget_s, None);
     }
 
     #[test]
