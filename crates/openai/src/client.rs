@@ -469,6 +469,24 @@ impl Timing {
     }
 }
 
+/// `answer` with the tokens of `other`, a second request of the same call, added to its usage
+/// (both requests ran on the server). The source is theirs when they agree; else the less
+/// exact one (`server_implausible` above `counted`, either above `server`).
+fn with_tokens_of(mut answer: ChatResponse, other: &ChatResponse) -> ChatResponse {
+    answer.usage.prompt_tokens = answer.usage.prompt_tokens.saturating_add(other.usage.prompt_tokens);
+    answer.usage.completion_tokens = answer.usage.completion_tokens.saturating_add(other.usage.completion_tokens);
+    let rank = |s: UsageSource| match s {
+        UsageSource::Implausible => 3,
+        UsageSource::Estimated => 2,
+        UsageSource::Counted => 1,
+        UsageSource::Server => 0,
+    };
+    if rank(other.usage_source) > rank(answer.usage_source) {
+        answer.usage_source = other.usage_source;
+    }
+    answer
+}
+
 /// The schema a request is sent with: its tightest ([`constraint_schema`](ChatRequest::constraint_schema),
 /// else its [`response_schema`](ChatRequest::response_schema)).
 fn schema_of(request: &ChatRequest) -> Option<&Value> {
@@ -678,7 +696,8 @@ impl ServerModel {
     /// the `guided_json` answer fits, `json_object` is ignored from then on; else it is kept.
     /// Calls that meet one meanwhile wait for the verdict and then ask in `guided_json` too, or
     /// keep their answer. An answer cut off at `max_tokens` decides nothing; neither does a
-    /// `guided_json` request that fails on the way (its call keeps `first`).
+    /// `guided_json` request that fails on the way (its call keeps `first`). Whichever answer
+    /// is returned carries the tokens and time of both requests ([`with_tokens_of`]).
     fn unless_ignored(&self, call: &Call<'_>, first: (ChatResponse, Timing), body: &str) -> (ChatResponse, Timing) {
         let guided = OutputForm::GuidedJson;
         let Some(schema) = schema_of(call.request) else { return first };
@@ -695,7 +714,7 @@ impl ServerModel {
             JsonObjectVerdict::Ignored => {
                 drop(verdict);
                 match self.ask_in(guided, call, schema) {
-                    Asked::Answer(response, timing, _) => (response, timing.after(&first.1)),
+                    Asked::Answer(response, timing, _) => (with_tokens_of(response, &first.0), timing.after(&first.1)),
                     Asked::Refused(Refusal::Named) => {
                         self.forms.refuse(guided);
                         first
@@ -707,9 +726,16 @@ impl ServerModel {
                 Asked::Answer(response, timing, true) => {
                     self.forms.ignore(OutputForm::JsonObject, guided);
                     *verdict = JsonObjectVerdict::Ignored;
-                    (response, timing.after(&first.1))
+                    (with_tokens_of(response, &first.0), timing.after(&first.1))
                 }
-                Asked::Answer(_, _, false) | Asked::Refused(Refusal::Suspect) | Asked::Unreadable => {
+                Asked::Answer(response, timing, false) => {
+                    // The form's own answer is kept; the guided request's tokens and time were
+                    // spent on it too.
+                    *verdict = JsonObjectVerdict::Kept;
+                    let elapsed = first.1.elapsed + timing.elapsed;
+                    (with_tokens_of(first.0, &response), Timing { elapsed, ..first.1 })
+                }
+                Asked::Refused(Refusal::Suspect) | Asked::Unreadable => {
                     *verdict = JsonObjectVerdict::Kept;
                     first
                 }

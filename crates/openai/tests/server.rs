@@ -213,9 +213,18 @@ fn each_dialect_gets_the_form_it_takes_once_negotiated() {
         let mut req = schema_request();
         req.constraint_schema = Some(tight());
         for call in 0..2 {
-            let text = model.chat(&req).unwrap().text;
+            let answer = model.chat(&req).unwrap();
+            let text = answer.text;
             // What the caller gets fits the schema wherever the server can constrain at all.
             assert_eq!(fits(&text, &tight()), form != None, "{dialect:?} call {call}: {text}");
+            // Its usage is every answered request's (11 + 7 tokens each): the json_object
+            // answer that was asked again in guided_json ran on the server too.
+            let answered = if dialect == Dialect::GuidedJsonOnly && call == 0 { 2 } else { 1 };
+            assert_eq!(
+                (answer.usage.prompt_tokens, answer.usage.completion_tokens),
+                (11 * answered, 7 * answered),
+                "{dialect:?} call {call}"
+            );
         }
         assert_eq!(model.output_form(), Some(form), "{dialect:?}");
         assert_eq!(model.json_mode_supported(), Some(form != None), "{dialect:?}");
@@ -267,7 +276,10 @@ fn an_odd_answer_under_a_json_object_that_constrains_costs_one_guided_json_reque
     let model = model_for(&server);
     let mut req = schema_request();
     req.constraint_schema = Some(tight());
-    let texts: Vec<String> = (0..4).map(|_| model.chat(&req).unwrap().text).collect();
+    let answers: Vec<_> = (0..4).map(|_| model.chat(&req).unwrap()).collect();
+    let tokens: Vec<u64> = answers.iter().map(|a| a.usage.prompt_tokens + a.usage.completion_tokens).collect();
+    assert_eq!(tokens, [18, 36, 18, 18], "the guided_json request's tokens are counted with the answer kept");
+    let texts: Vec<String> = answers.into_iter().map(|a| a.text).collect();
     assert_eq!(texts[0], "{\"go\": tr", "a cut-off answer is returned as it is");
     assert_eq!(texts[1..3], [LOOSE, LOOSE], "guided_json did no better: the form's own answer");
     assert!(fits(&texts[3], &tight()));
