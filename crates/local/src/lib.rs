@@ -330,6 +330,26 @@ impl LocalModel {
         schema: &serde_json::Value,
         sampling: &SamplingParams,
     ) -> Result<Generation, ChatError> {
+        self.generate_by(messages, schema, sampling, None)
+    }
+
+    /// [`LocalModel::generate`] that gives up at `deadline` (a negotiation's time budget, what
+    /// [`ChatRequest::deadline`] carries): nothing is computed once it has passed, and prefill
+    /// and decoding stop at the next chunk or token after it, with a [`ChatError::Timeout`]
+    /// that says `no answer within the budget`. The session of an abandoned answer is dropped,
+    /// not kept for reuse.
+    pub fn generate_by(
+        &self,
+        messages: &[Message],
+        schema: &serde_json::Value,
+        sampling: &SamplingParams,
+        deadline: Option<Instant>,
+    ) -> Result<Generation, ChatError> {
+        let past = || deadline.is_some_and(|d| Instant::now() >= d);
+        let late = |stage: &str| ChatError::Timeout(format!("no answer within the budget (in-process, {stage})"));
+        if past() {
+            return Err(late("not started"));
+        }
         let prompt = self.prompt_tokens(messages).map_err(ChatError::BadResponse)?;
         let max_tokens = (sampling.max_tokens.max(1)).min(self.config.max_tokens) as usize;
         let context = self.model.config.context;
@@ -359,16 +379,28 @@ impl LocalModel {
         // starts, so each token's keys and values come out the same either way.
         let mut at = reused;
         while at < prompt.len() {
+            if past() {
+                return Err(late("reading the prompt"));
+            }
             let end = ((at / PREFILL_CHUNK + 1) * PREFILL_CHUNK).min(prompt.len());
             logits = self.model.forward(&mut session, &prompt[at..end], Pass::Prompt).map_err(infer)?;
             at = end;
         }
         let prefilled = Instant::now();
         let model = &self.model;
+        let mut out_of_time = false;
         let decoded = constrain::decode(&mut matcher, logits, &mut sampler, max_tokens, self.vocab.eos, |step| {
+            if past() {
+                out_of_time = true;
+                return Err("out of time".to_string());
+            }
             model.forward(&mut session, step, Pass::Answer).map_err(|e| format!("inference failed: {e}"))
-        })
-        .map_err(ChatError::BadResponse)?;
+        });
+        let decoded = match decoded {
+            Ok(decoded) => decoded,
+            Err(_) if out_of_time => return Err(late("writing the answer")),
+            Err(e) => return Err(ChatError::BadResponse(e)),
+        };
         let done = Instant::now();
         self.checkin(session, prompt.len());
 
@@ -403,11 +435,12 @@ impl ChatModel for LocalModel {
     }
 
     /// Answers under the request's tightest schema (`constraint_schema`, else
-    /// `response_schema`, else any JSON object).
+    /// `response_schema`, else any JSON object), by the request's deadline if it has one
+    /// ([`LocalModel::generate_by`]).
     fn chat(&self, request: &ChatRequest) -> Result<ChatResponse, ChatError> {
         let any_object = serde_json::json!({"type": "object"});
         let schema = request.constraint_schema.as_ref().or(request.response_schema.as_deref()).unwrap_or(&any_object);
-        let g = self.generate(&request.messages, schema, &request.sampling)?;
+        let g = self.generate_by(&request.messages, schema, &request.sampling, request.deadline)?;
         Ok(ChatResponse {
             text: g.text,
             usage: Usage { prompt_tokens: g.prompt_tokens as u64, completion_tokens: g.completion_tokens as u64 },

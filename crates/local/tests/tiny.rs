@@ -200,3 +200,45 @@ fn a_tokenizer_json_beside_the_file_is_used_and_a_broken_one_is_a_clear_error() 
     let e = LocalModel::load(&LocalConfig::new(&path)).expect_err("broken tokenizer.json");
     assert!(e.to_string().contains("tokenizer.json") && e.to_string().contains("not a tokenizer.json"), "{e}");
 }
+
+#[test]
+fn a_call_past_its_deadline_is_not_computed_and_one_that_runs_out_stops() {
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = tiny(Arch::Qwen2, &dir);
+    let model = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+    // A long answer: a string of at least 200 characters.
+    let schema = json!({"type": "object", "properties": {"why": {"type": "string", "minLength": 200, "maxLength": 240}},
+        "required": ["why"], "additionalProperties": false});
+    let mut request = ChatRequest::new(Role::Negotiator, vec![Message::system("s"), Message::user("u")]);
+    request.response_schema = Some(schema.into());
+    request.sampling.max_tokens = 400;
+    let free = model.chat(&request).expect("an answer without a deadline");
+    // A deadline far off changes nothing.
+    request.deadline = Some(Instant::now() + Duration::from_secs(3600));
+    assert_eq!(model.chat(&request).expect("in time").text, free.text);
+    let calls = model.stats().calls;
+    // One already past: nothing is computed.
+    request.deadline = Some(Instant::now());
+    let e = model.chat(&request).expect_err("out of time");
+    assert!(
+        matches!(&e, colmin_llm::ChatError::Timeout(m) if m.contains("within the budget") && m.contains("not started")),
+        "{e}"
+    );
+    assert_eq!(model.stats().calls, calls, "no call was computed");
+    // One that passes while the answer is written: it stops there, long before the answer's end.
+    let other = LocalModel::load(&LocalConfig::new(&path)).expect("load");
+    request.deadline = None;
+    let started = Instant::now();
+    other.chat(&request).expect("warm");
+    let whole = started.elapsed();
+    let mut fresh = request.clone();
+    fresh.messages[1] = Message::user("another question, so that little of it is cached");
+    fresh.deadline = Some(Instant::now() + whole / 20);
+    let e = other.chat(&fresh).expect_err("runs out");
+    assert!(
+        matches!(&e, colmin_llm::ChatError::Timeout(m) if m.contains("within the budget") && !m.contains("not started")),
+        "{e}"
+    );
+    assert_eq!(other.stats().calls, 1, "the abandoned answer is not counted as a call");
+}
