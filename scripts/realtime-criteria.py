@@ -60,17 +60,20 @@ def run(cmd):
     return p.stdout
 
 
+def setting_args(a, extra_sets=()):
+    """The run's setting as `colmin bench` takes it: `--config`, `--filter` and each `--set`."""
+    args = ["--config", a.config] if a.config else []
+    args += ["--filter", a.filter] if a.filter else []
+    for s in list(a.set) + list(extra_sets):
+        args += ["--set", s]
+    return args
+
+
 def bench(a, out):
     cmd = [a.colmin, "bench", "--seeds", str(max(a.seeds, a.gap_seeds)), "--traffic", "none"]
     cmd += ["--method", "colmin", "--llm", "builtin:embedded,builtin:random", "--latency", "ideal,modelled"]
     cmd += ["--quiet", "--replays", "none", "--out", out]
-    if a.config:
-        cmd += ["--config", a.config]
-    if a.filter:
-        cmd += ["--filter", a.filter]
-    for s in a.set:
-        cmd += ["--set", s]
-    run(cmd)
+    run(cmd + setting_args(a))
 
 
 def bench_every_round(a, out):
@@ -78,13 +81,7 @@ def bench_every_round(a, out):
     seeds 0..SEEDS-1, into `out`."""
     cmd = [a.colmin, "bench", "--seeds", str(a.seeds), "--traffic", "none", "--method", "colmin"]
     cmd += ["--latency", "modelled", "--quiet", "--replays", "none", "--out", out]
-    if a.config:
-        cmd += ["--config", a.config]
-    if a.filter:
-        cmd += ["--filter", a.filter]
-    for s in a.set + ["negotiation.late_rounds=run"]:
-        cmd += ["--set", s]
-    run(cmd)
+    run(cmd + setting_args(a, ["negotiation.late_rounds=run"]))
 
 
 def converged_applied(out, seeds):

@@ -83,10 +83,10 @@ def latency_gaps(eps, method, model, ideal_eps=None, seeds=None):
                 runs[(r["scenario"], r["traffic"])][(m, latency, r["seed"])] = (loss, r["ds"])
     by_traffic = defaultdict(lambda: defaultdict(list))
     for (route, traffic), d in runs.items():
-        seeds = sorted({k[2] for k in d})
+        route_seeds = sorted({k[2] for k in d})
 
         def gap(latency, i):
-            pairs = [(d.get((model, latency, s)), d.get(("builtin:embedded", latency, s))) for s in seeds]
+            pairs = [(d.get((model, latency, s)), d.get(("builtin:embedded", latency, s))) for s in route_seeds]
             pairs = [(m[i], e[i]) for m, e in pairs if m and e]
             return statistics.mean(m - e for m, e in pairs) if pairs else None
 

@@ -4,11 +4,13 @@
 //! writing a `[latency]` section a run accepts. Servers are loopback ones: the scripted
 //! [`FakeServer`] (its requests recorded) or a `colmin fake-server` process.
 
+mod support;
+
 use colmin_openai::testserver::{FakeReply, FakeRequest, FakeServer};
-use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Output, Stdio};
+use std::process::{Command, Output};
+use support::Server;
 
 const MODEL: &str = "test-model";
 
@@ -165,41 +167,9 @@ fn doctor_config_probes_exactly_the_server_roles_and_lists_the_built_in_ones() {
     }
 }
 
-/// A `colmin fake-server` process (it stops when its stdin closes).
-struct Process {
-    child: Child,
-    stdin: Option<ChildStdin>,
-    url: String,
-}
-
-impl Process {
-    fn start(model: &str) -> Process {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_colmin"))
-            .args(["fake-server", "--model", model])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("colmin fake-server starts");
-        let stdin = child.stdin.take();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("the URL line");
-        let url = line.trim().to_string();
-        assert!(url.starts_with("http://127.0.0.1:") && url.ends_with("/v1"), "{url}");
-        Process { child, stdin, url }
-    }
-}
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        drop(self.stdin.take());
-        let _ = self.child.wait();
-    }
-}
-
 #[test]
 fn write_latency_writes_a_section_a_run_accepts() {
-    let server = Process::start(MODEL);
+    let server = Server::start(&["--model", MODEL]);
     let dir = tempfile::tempdir().expect("a temporary directory");
     let config = write(dir.path(), "server.toml", &server_table("negotiator", &format!("\"{}\"", server.url)));
     let latency = dir.path().join("latency.toml");

@@ -5,12 +5,14 @@
 //! chat completion). Every episode completes, every fallback is recorded and accounted for by
 //! the server's log, and the same run repeated gives byte-identical results and transcripts.
 
+mod support;
+
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::Command;
 use std::time::Instant;
+use support::Server;
 
 const SCENARIOS: [&str; 4] = ["ic_straight_left_01", "lm_neighbour_lane_01", "ic_opposite_lane_01", "ic_chaos_01"];
 const METHODS: [&str; 2] = ["colmin", "single"];
@@ -31,56 +33,6 @@ const RETRIED: [&str; 7] = [
 const MODEL_ERROR: [&str; 2] = ["huge_body", "not_openai"];
 const UNUSABLE: [&str; 4] = ["prose", "truncated_json", "empty_answer", "oversized_answer"];
 const REPAIRED: [&str; 2] = ["fenced_json", "wrong_ids"];
-
-struct Server {
-    child: Child,
-    stdin: Option<ChildStdin>,
-    url: String,
-}
-
-impl Server {
-    fn start(extra: &[&str]) -> Server {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_colmin"))
-            .arg("fake-server")
-            .args(extra)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("colmin fake-server starts");
-        let stdin = child.stdin.take();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().expect("stdout")).read_line(&mut line).expect("the URL line");
-        let url = line.trim().to_string();
-        assert!(url.starts_with("http://127.0.0.1:") && url.ends_with("/v1"), "{url}");
-        Server { child, stdin, url }
-    }
-
-    fn port(&self) -> String {
-        self.url.trim_start_matches("http://127.0.0.1:").trim_end_matches("/v1").to_string()
-    }
-
-    /// Closes its stdin (which stops it) and returns what it printed on stderr.
-    fn stop(mut self) -> String {
-        drop(self.stdin.take());
-        let status = self.child.wait().expect("fake-server exits");
-        let mut err = String::new();
-        if let Some(mut e) = self.child.stderr.take() {
-            let _ = e.read_to_string(&mut err);
-        }
-        assert!(status.success(), "fake-server failed: {err}");
-        err
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        if self.stdin.is_some() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
 
 /// A directory holding only the test's scenarios.
 fn scenario_dir(root: &Path) -> PathBuf {

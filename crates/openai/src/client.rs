@@ -493,13 +493,13 @@ fn schema_of(request: &ChatRequest) -> Option<&Value> {
     request.constraint_schema.as_ref().or(request.response_schema.as_deref())
 }
 
-/// Whether a chat completion's body says its answer was cut off at `max_tokens`
-/// (`finish_reason` `length`).
-fn cut_off(body: &str) -> bool {
-    serde_json::from_str::<Value>(body)
-        .ok()
-        .and_then(|v| v.pointer("/choices/0/finish_reason").and_then(Value::as_str).map(|r| r == "length"))
-        .unwrap_or(false)
+/// A chat completion as read from a 2xx body ([`ServerModel::parse_completion`]).
+struct Completion {
+    response: ChatResponse,
+    /// The prompt tokens the server says it read from its cache.
+    cached_tokens: Option<u64>,
+    /// Whether the answer was cut off at `max_tokens` (`finish_reason` `length`).
+    cut_off: bool,
 }
 
 /// What came back from one HTTP exchange.
@@ -663,14 +663,14 @@ impl ServerModel {
                 self.exchange(url, Some(&bytes), key, retry, deadline)?
             };
             if (200..300).contains(&answer.status) {
-                let (response, cached_tokens) = self.parse_completion(&answer.body, request)?;
+                let Completion { response, cached_tokens, cut_off } = self.parse_completion(&answer.body, request)?;
                 if request.response_schema.is_some() {
                     self.forms.answered(form, suspects);
                 }
                 let timing = Timing { first_token: answer.first_token, elapsed: answer.elapsed, cached_tokens };
-                if form == OutputForm::JsonObject {
+                if form == OutputForm::JsonObject && !cut_off {
                     let call = Call { request, url, key, retry, deadline };
-                    return Ok(self.unless_ignored(&call, (response, timing), &answer.body));
+                    return Ok(self.unless_ignored(&call, (response, timing)));
                 }
                 return Ok((response, timing));
             }
@@ -689,22 +689,20 @@ impl ServerModel {
         }
     }
 
-    /// A `json_object` answer, `first` (its body `body`), or, when it does not fit the schema
+    /// A `json_object` answer, `first` (not cut off at `max_tokens`), or, when it does not fit the schema
     /// it was sent with and the server may have read `json_object` as plain JSON mode, the
     /// answer to the same request in `guided_json` (see [`crate::forms`]). The first call to
     /// meet an unfitting answer decides, once, whether the server ignores `json_object`: when
     /// the `guided_json` answer fits, `json_object` is ignored from then on; else it is kept.
     /// Calls that meet one meanwhile wait for the verdict and then ask in `guided_json` too, or
-    /// keep their answer. An answer cut off at `max_tokens` decides nothing; neither does a
-    /// `guided_json` request that fails on the way (its call keeps `first`). Whichever answer
+    /// keep their answer. An answer cut off at `max_tokens` decides nothing (the caller does
+    /// not ask); neither does a `guided_json` request that fails on the way (its call keeps
+    /// `first`). Whichever answer
     /// is returned carries the tokens and time of both requests ([`with_tokens_of`]).
-    fn unless_ignored(&self, call: &Call<'_>, first: (ChatResponse, Timing), body: &str) -> (ChatResponse, Timing) {
+    fn unless_ignored(&self, call: &Call<'_>, first: (ChatResponse, Timing)) -> (ChatResponse, Timing) {
         let guided = OutputForm::GuidedJson;
         let Some(schema) = schema_of(call.request) else { return first };
-        if !self.config.json_mode.forms().contains(&guided)
-            || self.forms.is_out(guided)
-            || fits(&first.0.text, schema)
-            || cut_off(body)
+        if !self.config.json_mode.forms().contains(&guided) || self.forms.is_out(guided) || fits(&first.0.text, schema)
         {
             return first;
         }
@@ -763,7 +761,7 @@ impl ServerModel {
             return format_refused(answer.status, &answer.body).map_or(Asked::Failed, Asked::Refused);
         }
         match self.parse_completion(&answer.body, call.request) {
-            Ok((response, cached_tokens)) => {
+            Ok(Completion { response, cached_tokens, .. }) => {
                 let fitted = fits(&response.text, schema);
                 let timing = Timing { first_token: answer.first_token, elapsed: answer.elapsed, cached_tokens };
                 Asked::Answer(response, timing, fitted)
@@ -1055,9 +1053,9 @@ impl ServerModel {
         error
     }
 
-    /// Reads a chat completion, and the cached prompt tokens its usage reports
-    /// (`usage.prompt_tokens_details.cached_tokens`), if any.
-    fn parse_completion(&self, body: &str, request: &ChatRequest) -> Result<(ChatResponse, Option<u64>), ServerError> {
+    /// Reads a chat completion, the cached prompt tokens its usage reports
+    /// (`usage.prompt_tokens_details.cached_tokens`), if any, and whether it was cut off.
+    fn parse_completion(&self, body: &str, request: &ChatRequest) -> Result<Completion, ServerError> {
         let bad = |msg: String| ServerError::new(ServerErrorKind::BadResponse, None, msg);
         let value: Value =
             serde_json::from_str(body).map_err(|e| bad(format!("the answer is not JSON ({e}): {}", snippet(body))))?;
@@ -1096,8 +1094,9 @@ impl ServerModel {
             .filter(|m| !m.trim().is_empty())
             .unwrap_or(&self.config.model)
             .to_string();
-        let cached = value.pointer("/usage/prompt_tokens_details/cached_tokens").and_then(token_count);
-        Ok((ChatResponse { text, usage, usage_source, model }, cached))
+        let cached_tokens = value.pointer("/usage/prompt_tokens_details/cached_tokens").and_then(token_count);
+        let cut_off = choice.get("finish_reason").and_then(Value::as_str) == Some("length");
+        Ok(Completion { response: ChatResponse { text, usage, usage_source, model }, cached_tokens, cut_off })
     }
 
     /// The usage of an answer: the server's `reported` counts when they can be true of the

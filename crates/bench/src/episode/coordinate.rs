@@ -518,9 +518,10 @@ impl Negotiations {
     /// view, which it drives the members ahead under: the rule-priority order, or everyone
     /// stopping; none (their own intents) for `own` and for a far group.
     fn host_interim(&self, request: &NegotiationRequest, far: bool) -> JointPlan {
-        match far {
-            true => JointPlan::default(),
-            false => interim_on(self.interim, request),
+        if far {
+            JointPlan::default()
+        } else {
+            interim_on(self.interim, request)
         }
     }
 
@@ -792,9 +793,10 @@ fn interim_plan(
     members: &[usize],
     edges: &[ConflictEdge],
 ) -> JointPlan {
-    if mode != Interim::Rule {
-        // The same plan from every member's view: one view will do.
-        return interim_on(mode, &request(scene, agents, members, 0, Vec::new()));
+    match mode {
+        Interim::Own => return JointPlan::default(),
+        Interim::Yield => return everyone_stops(members.iter().map(|&k| agents[k].actor)),
+        Interim::Rule => {}
     }
     let mut plan = JointPlan::default();
     for (host, &k) in members.iter().enumerate() {
@@ -813,9 +815,14 @@ fn interim_plan(
 fn interim_on(mode: Interim, request: &NegotiationRequest) -> JointPlan {
     match mode {
         Interim::Rule => interim_order(request).unwrap_or_default(),
-        Interim::Yield => JointPlan(request.members.iter().map(|m| (m.vehicle, SpeedIntent::Stop)).collect()),
+        Interim::Yield => everyone_stops(request.members.iter().map(|m| m.vehicle)),
         Interim::Own => JointPlan::default(),
     }
+}
+
+/// The `yield` interim plan of the vehicles `ids`: each stops.
+fn everyone_stops(ids: impl Iterator<Item = ActorId>) -> JointPlan {
+    JointPlan(ids.map(|id| (id, SpeedIntent::Stop)).collect())
 }
 
 /// The deceleration at which a CAV that can no longer stop before the conflict point is
